@@ -68,3 +68,7 @@ class AutopilotStatus:
     flight_regime: str                      #: e.g. "axial", "transition", "forward"
     distance_to_target_m: float = float("nan")
     messages: tuple = field(default=())      #: (severity, text) pairs queued for STATUSTEXT since last read
+    mission_seq: int = -1                    #: current mission item's sequence number (-1: no mission)
+    mission_count: int = 0                   #: items in the mission
+    mission_complete: bool = False
+    mission_reached: tuple = field(default=())   #: sequence numbers of the items done since last read

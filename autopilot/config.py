@@ -86,6 +86,16 @@ class AutopilotParams:
         GCS failsafe: a ground station's HEARTBEAT missing this long (sim time) is a lost link.
     fs_gcs_action : int
         GCS failsafe action while armed and flying: 0 none, 1 RTL, 2 land, 3 hold.
+    fs_sp_timeout_s, fs_sp_action : float, int
+        Setpoint-stream failsafe (GUIDED / PX4 offboard): a stream of setpoints that stops for
+        this long (sim time) triggers the action (0 none, 1 RTL, 2 land, 3 hold).
+    batt_low_pct, batt_crt_pct : float
+        Battery failsafes: state of charge (percent) below which the low / critical action is
+        taken (0 disables); arming is refused below the low level.
+    batt_fs_low_act, batt_fs_crt_act : int
+        Their actions: 0 none, 1 RTL, 2 land, 3 hold.
+    batt_low_timer_s : float
+        The state of charge must stay below a level this long (s) before its action is taken.
     gain_sets : tuple of GainSetParams
     """
     gain_sets: tuple[GainSetParams, ...]
@@ -103,6 +113,13 @@ class AutopilotParams:
     max_turn_rate_degps: float = field(default=25.0, metadata={"check": positive})
     fs_gcs_timeout_s: float = field(default=5.0, metadata={"check": in_range(0.5, 120.0)})
     fs_gcs_action: int = field(default=1, metadata={"check": in_range(0, 3)})
+    fs_sp_timeout_s: float = field(default=1.0, metadata={"check": in_range(0.1, 60.0)})
+    fs_sp_action: int = field(default=3, metadata={"check": in_range(0, 3)})
+    batt_low_pct: float = field(default=20.0, metadata={"check": in_range(0.0, 100.0)})
+    batt_crt_pct: float = field(default=10.0, metadata={"check": in_range(0.0, 100.0)})
+    batt_fs_low_act: int = field(default=1, metadata={"check": in_range(0, 3)})
+    batt_fs_crt_act: int = field(default=2, metadata={"check": in_range(0, 3)})
+    batt_low_timer_s: float = field(default=5.0, metadata={"check": in_range(0.0, 120.0)})
 
     def validate(self):
         names = [g.name for g in self.gain_sets]

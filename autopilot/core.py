@@ -32,6 +32,7 @@ from .api import AutopilotStatus, CommandResult, LandedState, Mode, VtolState
 from .config import AutopilotParams, autopilot_params
 from .guidance import approach, wrap_pi, limit_attitude, quat_conj, quat_exp, quat_log, quat_yaw, wing_heading
 from .linearise import error_state
+from .mission import MissionRunner
 from . import parameters as _params
 from .schedule import GainSet, design_schedule
 
@@ -100,6 +101,10 @@ class Autopilot:
         servo_hi = np.radians([s.max_deg for s in vehicle.params.servos])
         self._servo_lim = (servo_lo, servo_hi)
         self.gcs_failsafe = False        # True from a GCS-link loss acted on until the link is restored
+        self.forward_allowed = True      # False after a transition to MC: gotos are flown in axial flight
+        self.mission = MissionRunner(self)
+        self._batt_level = 0             # battery failsafe level acted on: 0 none, 1 low, 2 critical
+        self._batt_timer = [0.0, 0.0]    # time below the low / critical thresholds, s
 
     # ------------------------------------------------------------------ commands
     def _say(self, severity: int, text: str):
@@ -113,8 +118,9 @@ class Autopilot:
             if tr is not None:
                 if tr.crashed:
                     return CommandResult(False, "pre-arm: vehicle crashed")
-                if tr.battery_soc < 0.2:
-                    return CommandResult(False, f"pre-arm: battery at {tr.battery_soc * 100:.0f} %")
+                if tr.battery_soc * 100.0 < max(self.p.batt_low_pct, 0.0):
+                    return CommandResult(False, f"pre-arm: battery at {tr.battery_soc * 100:.0f} % "
+                                                f"(BATT_LOW_PCT {self.p.batt_low_pct:.0f})")
                 if tr.contacts == 0:
                     return CommandResult(False, "pre-arm: not on the ground (use force to arm in the air)")
         self.armed = True
@@ -142,7 +148,13 @@ class Autopilot:
         except ValueError:
             return CommandResult(False, f"unknown mode {mode}", denied=True)
         if mode == Mode.AUTO:
-            return CommandResult(False, "AUTO needs a mission (not supported yet)")
+            if not self.mission.items:
+                return CommandResult(False, "AUTO needs a mission: upload one first")
+            if self.mission.complete:
+                self.mission.set_current(self.mission.items[0].seq)
+            self.mode = Mode.AUTO
+            self.mission.restart_item()
+            return CommandResult(True)
         if mode == Mode.TAKEOFF:
             return self.takeoff(self.takeoff_alt)
         if mode == Mode.QLAND:
@@ -173,15 +185,19 @@ class Autopilot:
             return CommandResult(False, f"take-off altitude {altitude_m} m outside 1..500 m", denied=True)
         if not self.armed:
             return CommandResult(False, "not armed")
-        self.takeoff_alt = float(altitude_m)
         self.mode = Mode.TAKEOFF
+        self._start_takeoff(altitude_m)
+        return CommandResult(True)
+
+    def _start_takeoff(self, altitude_m: float):
+        """Climb vertically from where the vehicle is to ``altitude_m`` above home (mode unchanged)."""
+        self.takeoff_alt = float(altitude_m)
         pos = self._last.position_ned_m if self._last is not None else self.home
         self.hold = np.array([pos[0], pos[1], self.home[2] - self.takeoff_alt])
         self.climb_ref_down = float(pos[2])
         self.phase = TAKEOFF
         self.target = None
         self.forward_trip = False
-        return CommandResult(True)
 
     def land(self) -> CommandResult:
         if not self.armed:
@@ -195,6 +211,30 @@ class Autopilot:
         self.phase = LANDING if self.phase != ARRIVE else ARRIVE
         self.climb_ref_down = float(pos[2])
         return CommandResult(True)
+
+    def _start_land(self, point_ned):
+        """Descend vertically onto ``point_ned``'s north/east from the current altitude (mode unchanged)."""
+        pos = self._last.position_ned_m if self._last is not None else point_ned
+        self.hold = np.array([point_ned[0], point_ned[1], pos[2]], float)
+        self.phase = LANDING
+        self.climb_ref_down = float(pos[2])
+
+    def _hold_point(self, point_ned):
+        """Hover at ``point_ned`` (braking first when in forward flight); mode unchanged."""
+        p = np.array(point_ned, float)
+        if self.phase in (DEPART, FORWARD, ARRIVE):
+            self.phase = ARRIVE
+            self.target = p
+        elif self.phase == HOLD:
+            self.hold = p
+            self.target = None
+
+    def _allow_forward(self, allowed: bool):
+        """Let later gotos beyond the transition distance fly forward (or not); an axial-only
+        order brings a leg being flown forward back to axial flight, still towards its target."""
+        self.forward_allowed = bool(allowed)
+        if not allowed and self.phase in (DEPART, FORWARD):
+            self.phase = ARRIVE
 
     def return_to_launch(self) -> CommandResult:
         if not self.armed:
@@ -213,21 +253,26 @@ class Autopilot:
             return CommandResult(False, "speed must be positive", denied=True)
         if not self.armed or self.phase in (GROUND, LANDING):
             return CommandResult(False, "not flying (arm and take off first)")
+        self.mode = Mode.GUIDED
+        self._goto(north_m, east_m, down_m, speed_mps)
+        return CommandResult(True)
+
+    def _goto(self, north_m: float, east_m: float, down_m: float, speed_mps: float | None):
+        """Fly to a checked target by the 20 m rule (mode unchanged)."""
         if speed_mps is not None:
             self.speed_cmd = min(float(speed_mps), self.p.max_speed_mps)
-        self.mode = Mode.GUIDED
         self.target = np.array([north_m, east_m, down_m], float)
         pos = self._last.position_ned_m if self._last is not None else self.hold
         dist = float(np.hypot(*(self.target[:2] - pos[:2])))
+        far = dist > self.p.transition_distance_m and self.forward_allowed
         if self.phase in (DEPART, FORWARD):
-            self.forward_trip = dist > self.p.transition_distance_m
+            self.forward_trip = far
             self.phase = FORWARD if self.forward_trip else ARRIVE
         else:
-            self.forward_trip = dist > self.p.transition_distance_m and self.phase != TAKEOFF
+            self.forward_trip = far and self.phase != TAKEOFF
             self.phase = DEPART if self.forward_trip else ARRIVE
             if self._last is not None:
                 self.heading_ref = wing_heading(self._last.quaternion)
-        return CommandResult(True)
 
     def set_velocity(self, vn: float, ve: float, vd: float) -> CommandResult:
         return CommandResult(False, "velocity setpoints are not supported; use position targets")
@@ -239,12 +284,41 @@ class Autopilot:
         return CommandResult(True)
 
     def transition(self, to_forward: bool) -> CommandResult:
+        """To MC: stop forward flight (hold here) and fly later gotos in axial flight; to FW: allow
+        forward flight again for gotos beyond the transition distance (it is entered by a goto)."""
         if not self.armed or self.phase in (GROUND, LANDING, TAKEOFF):
             return CommandResult(False, "not flying")
-        if to_forward:
-            return CommandResult(False, "forward flight is entered by a goto beyond the transition distance")
-        if self.phase in (DEPART, FORWARD):
+        self.forward_allowed = bool(to_forward)
+        if not to_forward and self.phase in (DEPART, FORWARD):
             self._hold_here()
+        return CommandResult(True)
+
+    # ------------------------------------------------------------------ missions (autopilot.mission)
+    def set_mission(self, items) -> CommandResult:
+        """Replace the mission with ``items`` (:class:`autopilot.mission.MissionItem`); all or nothing.
+
+        In AUTO the new mission is flown from its first item.
+        """
+        why = self.mission.load(items)
+        if why:
+            return CommandResult(False, why, denied=True)
+        if self.mode == Mode.AUTO and not self.mission.items:
+            self.set_mode(Mode.LOITER)
+        return CommandResult(True)
+
+    def clear_mission(self) -> CommandResult:
+        """Remove the mission; in AUTO the vehicle holds where it is (LOITER)."""
+        self.mission.clear()
+        if self.mode == Mode.AUTO:
+            self.set_mode(Mode.LOITER)
+        return CommandResult(True)
+
+    def set_mission_current(self, seq: int) -> CommandResult:
+        """Make item ``seq`` current (in AUTO it is flown at once)."""
+        if not self.mission.items:
+            return CommandResult(False, "no mission")
+        if not self.mission.set_current(int(seq)):
+            return CommandResult(False, f"no mission item {seq}", denied=True)
         return CommandResult(True)
 
     # ------------------------------------------------------------------ parameters (autopilot.parameters)
@@ -292,31 +366,33 @@ class Autopilot:
         if not res.accepted:
             raise ValueError(f"{path}: {res.reason}")
 
-    # ------------------------------------------------------------------ GCS failsafe
+    # ------------------------------------------------------------------ failsafes
+    def _failsafe(self, action: int, kind: str, what: str, param: str) -> CommandResult:
+        """Perform the ``kind`` failsafe's ``action`` (0 none, 1 RTL, 2 land, 3 hold) for ``what``."""
+        if not self.armed or self.phase in (GROUND, LANDING):
+            return CommandResult(False, "not flying: no failsafe action")
+        if action == 0:
+            self._say(4, f"{kind} failsafe: {what} ({param} 0: no action)")
+            return CommandResult(False, f"{param} is 0")
+        res, name = CommandResult(False), "land"
+        if action == 1:
+            res, name = self.return_to_launch(), "RTL"
+        if action == 2 or (action == 1 and not res.accepted):
+            res, name = self.land(), "land"
+        elif action == 3:
+            res, name = self.set_mode(Mode.QHOVER), "hold"
+        self._say(2, f"{kind} failsafe: {what}, {name}")
+        return res
+
     def gcs_link_lost(self) -> CommandResult:
         """The ground station's heartbeat is lost: perform FS_GCS_ACTION if armed and flying.
 
         Returns accepted when an action was taken.  Until :meth:`gcs_link_restored`,
         ``gcs_failsafe`` is True (the MAVLink face then refuses commands).
         """
-        if not self.armed or self.phase in (GROUND, LANDING):
-            return CommandResult(False, "not flying: no failsafe action")
-        action = int(self.p.fs_gcs_action)
-        if action == 0:
-            self._say(4, "GCS heartbeat lost (FS_GCS_ACTION 0: no action)")
-            return CommandResult(False, "FS_GCS_ACTION is 0")
-        self.gcs_failsafe = True
-        res = CommandResult(False)
-        if action == 1:
-            res = self.return_to_launch()
-            what = "RTL"
-        if action == 2 or (action == 1 and not res.accepted):
-            res = self.land()
-            what = "land"
-        elif action == 3:
-            res = self.set_mode(Mode.QHOVER)
-            what = "hold"
-        self._say(2, f"GCS failsafe: heartbeat lost, {what}")
+        res = self._failsafe(int(self.p.fs_gcs_action), "GCS", "heartbeat lost", "FS_GCS_ACTION")
+        if res.accepted:
+            self.gcs_failsafe = True
         return res
 
     def gcs_link_restored(self) -> CommandResult:
@@ -326,6 +402,33 @@ class Autopilot:
         if was:
             self._say(5, "GCS heartbeat restored")
         return CommandResult(True)
+
+    def setpoint_stream_lost(self) -> CommandResult:
+        """A stream of position setpoints (GUIDED/offboard) stopped: perform FS_SP_ACTION.
+
+        Control returns to the ground station at once: a new mode and new setpoints are obeyed.
+        """
+        if self.mode != Mode.GUIDED:
+            return CommandResult(False, "not in GUIDED: no setpoint failsafe")
+        return self._failsafe(int(self.p.fs_sp_action), "Setpoint", "stream lost", "FS_SP_ACTION")
+
+    def _check_battery(self, truth):
+        """Low and critical state-of-charge failsafes (BATT_LOW_PCT / BATT_CRT_PCT), debounced."""
+        p = self.p
+        soc = 100.0 * float(truth.battery_soc)
+        for level, pct, action, name in ((1, p.batt_low_pct, p.batt_fs_low_act, "BATT_FS_LOW_ACT"),
+                                         (2, p.batt_crt_pct, p.batt_fs_crt_act, "BATT_FS_CRT_ACT")):
+            if pct <= 0.0 or soc >= pct:
+                self._batt_timer[level - 1] = 0.0
+                continue
+            self._batt_timer[level - 1] += self.dt
+            if self._batt_level < level and self._batt_timer[level - 1] >= p.batt_low_timer_s:
+                self._batt_level = level
+                what = f"{'critical' if level == 2 else 'low'} ({soc:.0f} %)"
+                if self.phase in (GROUND, LANDING):
+                    self._say(2, f"Battery {what}")
+                elif level == 1 or int(action) != 1 or self.mode != Mode.RTL:
+                    self._failsafe(int(action), "Battery", what, name)
 
     # ------------------------------------------------------------------ status
     def _vtol_state(self) -> VtolState:
@@ -355,9 +458,13 @@ class Autopilot:
             dist = float(np.linalg.norm(self.target - tr.position_ned_m))
         msgs = tuple(self._messages)
         self._messages.clear()
+        ms = self.mission
+        reached = tuple(ms.reached)
+        ms.reached.clear()
         return AutopilotStatus(self.t, self.mode, self.armed, self._vtol_state(), landed, self.home.copy(),
                                None if self.target is None else self.target.copy(), self.speed_cmd,
-                               self.flight_regime(), dist, msgs)
+                               self.flight_regime(), dist, msgs, ms.current_seq, len(ms.items), ms.complete,
+                               reached)
 
     def _reference_trim(self, v: float):
         """Trim state and input at speed ``v``, interpolated between the sets' design trims."""
@@ -391,8 +498,11 @@ class Autopilot:
         """One controller step: actuator commands for ``truth``."""
         self._last = truth
         self.t = truth.t_s
+        if self.mode == Mode.AUTO:
+            self.mission.step(truth)
         if not self.armed:
             return self._zero
+        self._check_battery(truth)
         x = truth.x
         pos = truth.position_ned_m
         q = truth.quaternion
@@ -408,7 +518,8 @@ class Autopilot:
             goal = np.array([self.hold[0], self.hold[1], self.climb_ref_down])
             if abs(pos[2] - self.hold[2]) < 0.5:
                 self.phase = HOLD
-                self.mode = Mode.QHOVER
+                if self.mode == Mode.TAKEOFF:
+                    self.mode = Mode.QHOVER
                 self._say(6, f"take-off complete at {-(pos[2] - self.home[2]):.1f} m")
         elif self.phase == LANDING:
             self.climb_ref_down = approach(self.climb_ref_down, pos[2] + 2.0, self.p.descent_rate_mps * dt)

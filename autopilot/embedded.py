@@ -79,7 +79,8 @@ class EmbeddedAutopilot:
             listens=config.listens, bind_address=config.bind_address,
             tlog_path=None if log_dir is None else log_dir / "flight.tlog",
             stream_rates_hz=dict(config.stream_rates_hz),
-            default_takeoff_alt_m=float(config.option("takeoff_alt_m", 10.0)))
+            default_takeoff_alt_m=float(config.option("takeoff_alt_m", 10.0)),
+            persona=str(config.option("persona", "ardupilot")))
         self._host = None
 
     # ------------------------------------------------------------------ FlightController

@@ -78,6 +78,8 @@ from sitl.geodesy import DEFAULT_HOME, FlatEarth
 
 from . import parameters as _pdefs
 from .api import Mode, VtolState
+from .mission_protocol import MissionProtocol
+from .persona import PX4, persona as make_persona
 
 __all__ = ["MavlinkFace", "VehicleInfo", "STREAMS", "FORCE_MAGIC", "parse_endpoint", "mav_type_for"]
 
@@ -114,6 +116,7 @@ STREAMS = OrderedDict([
     ("SERVO_OUTPUT_RAW", (2.0, _DS.MAV_DATA_STREAM_RC_CHANNELS)),
     ("POSITION_TARGET_LOCAL_NED", (2.0, _DS.MAV_DATA_STREAM_EXTENDED_STATUS)),
     ("POSITION_TARGET_GLOBAL_INT", (2.0, _DS.MAV_DATA_STREAM_EXTENDED_STATUS)),
+    ("MISSION_CURRENT", (1.0, _DS.MAV_DATA_STREAM_EXTENDED_STATUS)),
     ("AUTOPILOT_VERSION", (0.0, None)),
 ])
 _MSG_ID = {name: getattr(mavlink, "MAVLINK_MSG_ID_" + name) for name in STREAMS}
@@ -316,11 +319,15 @@ class MavlinkFace:
 
     def __init__(self, autopilot, info: VehicleInfo, *, sysid: int = 1, compid: int = 1, home=DEFAULT_HOME,
                  outs=(("127.0.0.1", 14550),), listens=(), bind_address: str = "127.0.0.1", tlog_path=None,
-                 stream_rates_hz: dict | None = None, default_takeoff_alt_m: float = 10.0):
+                 stream_rates_hz: dict | None = None, default_takeoff_alt_m: float = 10.0,
+                 persona: str = "ardupilot"):
         if not 1 <= int(sysid) <= 255:
             raise ValueError(f"sysid must be 1..255, got {sysid}")
         self.ap = autopilot
         self.info = info
+        self.persona = make_persona(persona)
+        self.auto_mode = Mode.AUTO
+        self.missions = MissionProtocol(self, home_item=self.persona.home_item)
         self.sysid, self.compid = int(sysid), int(compid)
         self.geo = FlatEarth(*home)
         self.home = self.geo.home
@@ -363,9 +370,14 @@ class MavlinkFace:
             "SET_POSITION_TARGET_LOCAL_NED": self._on_setpoint_local,
             "SET_POSITION_TARGET_GLOBAL_INT": self._on_setpoint_global,
             "REQUEST_DATA_STREAM": self._on_request_data_stream,
-            "MISSION_REQUEST_LIST": self._on_mission_request_list,
-            "MISSION_COUNT": self._on_mission_count,
-            "MISSION_CLEAR_ALL": self._on_mission_clear_all,
+            "MISSION_REQUEST_LIST": self._mission_handler("on_request_list"),
+            "MISSION_COUNT": self._mission_handler("on_count"),
+            "MISSION_ITEM_INT": self._mission_handler("on_item"),
+            "MISSION_ITEM": self._mission_handler("on_item"),
+            "MISSION_REQUEST_INT": self._mission_handler("on_request"),
+            "MISSION_REQUEST": self._mission_handler("on_request"),
+            "MISSION_CLEAR_ALL": self._mission_handler("on_clear_all"),
+            "MISSION_SET_CURRENT": self._mission_handler("on_set_current"),
             "PARAM_REQUEST_LIST": self._on_param_request_list,
             "PARAM_REQUEST_READ": self._on_param_request_read,
             "PARAM_SET": self._on_param_set,
@@ -385,11 +397,19 @@ class MavlinkFace:
             mavlink.MAV_CMD_GET_MESSAGE_INTERVAL: self._cmd_get_message_interval,
             mavlink.MAV_CMD_REQUEST_MESSAGE: self._cmd_request_message,
             mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: self._cmd_request_capabilities,
+            mavlink.MAV_CMD_DO_SET_MISSION_CURRENT: self._cmd_set_mission_current,
+            mavlink.MAV_CMD_MISSION_START: self._cmd_mission_start,
         }
         self._after_ack: list = []
         self._gcs_hb_us: int | None = None      # sim time of the last GCS HEARTBEAT
         self._gcs_hb_wall = 0.0
         self._gcs_lost = False
+        # setpoint stream (failsafe) and the PX4 persona's latest setpoint outside OFFBOARD
+        self._sp_last_us: int | None = None
+        self._sp_last_wall = 0.0
+        self._sp_run = 0                 # consecutive setpoints less than a second (wall) apart
+        self._sp_stream = False          # a stream is being flown: its loss triggers the failsafe
+        self._sp_pending: tuple | None = None   # (ned, wall time) of the last setpoint not flown
 
     # ================================================================== lifecycle
     def open(self, tick_us: int = 10_000, clock=None):
@@ -513,6 +533,8 @@ class MavlinkFace:
         self._snap = None
         self._refresh_status()
         self._check_gcs_link()
+        self._check_setpoint_stream()
+        self.missions.poll()
         tick = self.t_us // self.tick_us
         for s in self._streams.values():
             if s.ticks and tick >= s.next_tick:
@@ -542,9 +564,10 @@ class MavlinkFace:
             except (TypeError, ValueError):
                 sev, text = mavlink.MAV_SEVERITY_INFO, str(item)
             self.statustext(sev, text)
+        self.missions.on_status(st)
         if self.truth is None:
             return
-        key = (int(st.mode), bool(st.armed), bool(self.truth.crashed))
+        key = (self.persona.custom_mode(st.mode), bool(st.armed), bool(self.truth.crashed))
         if key != self._last_hb_key:
             self._last_hb_key = key
             self._send_now("HEARTBEAT")
@@ -617,8 +640,8 @@ class MavlinkFace:
             state = mavlink.MAV_STATE_EMERGENCY
         else:
             state = mavlink.MAV_STATE_ACTIVE if st.armed else mavlink.MAV_STATE_STANDBY
-        return self.mav.heartbeat_encode(self.info.mav_type, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
-                                         self._base_mode(), int(st.mode), state, 3)
+        return self.mav.heartbeat_encode(self.persona.mav_type(self.info.tailsitter), self.persona.autopilot,
+                                         self._base_mode(), self.persona.custom_mode(st.mode), state, 3)
 
     def _msg_attitude(self):
         s = self._snapshot()
@@ -677,9 +700,11 @@ class MavlinkFace:
     def _msg_sys_status(self):
         st, tr, info = self.status, self.truth, self.info
         mv, ca, pct = self._battery_fields()
-        present = _SENSORS | _CONTROL
-        enabled = _SENSORS | (_CONTROL if st.armed else 0)
+        present = _SENSORS | _CONTROL | mavlink.MAV_SYS_STATUS_PREARM_CHECK
+        enabled = _SENSORS | (_CONTROL if st.armed else 0) | mavlink.MAV_SYS_STATUS_PREARM_CHECK
         health = present
+        if not self._prearm_ok():
+            health &= ~mavlink.MAV_SYS_STATUS_PREARM_CHECK
         if tr.battery_V < info.battery_min_cell_V * info.battery_cells:
             health &= ~mavlink.MAV_SYS_STATUS_SENSOR_BATTERY
         if tr.crashed:
@@ -687,6 +712,15 @@ class MavlinkFace:
         load = int(getattr(self, "load_permille", 0) or 0)
         return self.mav.sys_status_encode(present, enabled, health, _clamp_int(load, 0, 1000), mv, ca, pct,
                                           0, 0, self.stats.rx_bad % 65536, 0, 0, 0)
+
+    def _prearm_ok(self) -> bool:
+        """The pre-arm checks the core makes (MAVSDK's ``is_armable``): not crashed, battery above BATT_LOW_PCT."""
+        tr = self.truth
+        low = float(getattr(getattr(self.ap, "p", None), "batt_low_pct", 0.0))
+        return not tr.crashed and tr.battery_soc * 100.0 >= low
+
+    def _msg_mission_current(self):
+        return self.missions.current_message()
 
     def _msg_battery_status(self):
         tr, info = self.truth, self.info
@@ -931,19 +965,28 @@ class MavlinkFace:
         if m.target_system not in (0, self.sysid):
             self.stats.rx_other_target += 1
             return
-        result, reason = self._set_mode_number(m.custom_mode)
+        result, reason = self._set_mode(*self.persona.decode_custom_mode(m.custom_mode))
         # like ArduPilot: answered with a COMMAND_ACK whose command is the SET_MODE message id (11)
         self._ack(mavlink.MAVLINK_MSG_ID_SET_MODE, result, (m.get_srcSystem(), m.get_srcComponent()), reason,
                   "Set mode")
 
-    def _set_mode_number(self, number):
-        if not _finite(number) or float(number) != int(number):
-            return DENIED, f"mode {number} is not a mode number"
-        try:
-            mode = Mode(int(number))
-        except ValueError:
-            return DENIED, f"unknown mode {int(number)}"
-        return self._call("set_mode", mode)
+    def _set_mode(self, mode, key, why):
+        """Switch the core to ``mode`` for the persona's mode ``key`` (see :mod:`autopilot.persona`)."""
+        if mode is None:
+            return DENIED, why
+        offboard = key == (PX4.OFFBOARD, 0)
+        if offboard:
+            pend = self._sp_pending
+            if pend is None or time.monotonic() - pend[1] > 1.0:
+                return DENIED, "Offboard needs a setpoint stream first"
+        res = self._call("set_mode", mode)
+        if res[0] == ACCEPTED:
+            self.persona.remember(key, mode)
+            if offboard:
+                self._sp_pending = None
+                self._sp_run, self._sp_stream = 3, True
+                res = self._call("goto", *pend[0], None)
+        return res
 
     # ------------------------------------------------------------------ commands
     def _cmd_arm_disarm(self, p, frame, is_int):
@@ -982,7 +1025,24 @@ class MavlinkFace:
         return self._call("return_to_launch")
 
     def _cmd_set_mode(self, p, frame, is_int):
-        return self._set_mode_number(p[1])
+        main, sub = p[1], p[2]
+        if not _finite(main) or float(main) != int(main):
+            return DENIED, f"mode {main} is not a mode number"
+        sub = int(sub) if _finite(sub) and float(sub) == int(sub) else 0
+        if self.persona.px4:
+            return self._set_mode(*self.persona.decode(int(main), sub))
+        return self._set_mode(*self.persona.decode(int(main)))
+
+    def _cmd_set_mission_current(self, p, frame, is_int):
+        return self.missions.set_current(p[0])
+
+    def _cmd_mission_start(self, p, frame, is_int):
+        first = p[0]
+        if _finite(first) and first > 0:
+            res = self.missions.set_current(first)
+            if res[0] != ACCEPTED:
+                return res
+        return self._set_mode(Mode.AUTO, (PX4.AUTO, PX4.MISSION) if self.persona.px4 else None, "")
 
     def _cmd_reposition(self, p, frame, is_int):
         speed, flags = p[0], p[1]
@@ -1027,7 +1087,10 @@ class MavlinkFace:
             n, e = cur[0], cur[1]
         else:
             n, e, _ = self.geo.to_ned(lat, lon, self.home[2])
-        return self._call("goto", n, e, down, spd)
+        res = self._call("goto", n, e, down, spd)
+        if res[0] == ACCEPTED:
+            self.persona.remember((PX4.AUTO, PX4.LOITER), Mode.GUIDED)     # PX4 flies a reposition in Hold
+        return res
 
     def _cmd_transition(self, p, frame, is_int):
         state = p[0]
@@ -1111,10 +1174,46 @@ class MavlinkFace:
 
     # ------------------------------------------------------------------ setpoints
     def _setpoint_allowed(self, what: str) -> bool:
-        if self.status is None or self.status.mode != Mode.GUIDED:
-            self._warn_once_per_s(f"{what} ignored: not in GUIDED")
+        """Setpoints are flown in GUIDED (ArduPilot persona) or Offboard (PX4 persona)."""
+        st = self.status
+        if st is None or st.mode != Mode.GUIDED:
+            if not self.persona.px4:
+                self._warn_once_per_s(f"{what} ignored: not in GUIDED")
             return False
+        if self.persona.px4 and not self.persona.is_offboard(st.mode):
+            return False          # PX4: setpoints stream before Offboard is entered; kept, not flown
         return True
+
+    def _setpoint_goto(self, what: str, ned):
+        """A position setpoint: flown when allowed, else kept (PX4: for entering Offboard)."""
+        now = time.monotonic()
+        gap = now - self._sp_last_wall
+        self._sp_run = self._sp_run + 1 if gap < 1.0 else 1
+        self._sp_last_wall, self._sp_last_us = now, self.t_us
+        if not self._setpoint_allowed(what):
+            self._sp_pending = (tuple(float(v) for v in ned), now)
+            return
+        # three setpoints less than a second apart make a stream, whose loss is a failsafe
+        self._sp_stream = self._sp_stream or self._sp_run >= 3
+        self._setpoint_result(what, self._call("goto", ned[0], ned[1], ned[2], None))
+
+    def _check_setpoint_stream(self):
+        """FS_SP_TIMEOUT s of sim time (and as much wall time, at most 1.5 s) without a setpoint
+        ends a stream being flown: the core's ``setpoint_stream_lost`` acts (FS_SP_ACTION)."""
+        st = self.status
+        if not self._sp_stream:
+            return
+        if st is None or st.mode != Mode.GUIDED or (self.persona.px4 and not self.persona.is_offboard(st.mode)):
+            self._sp_stream = False        # left GUIDED/Offboard: no stream to lose
+            return
+        timeout = float(getattr(getattr(self.ap, "p", None), "fs_sp_timeout_s", 1.0))
+        if self.t_us - (self._sp_last_us or 0) < timeout * 1e6:
+            return
+        if time.monotonic() - self._sp_last_wall < min(timeout, self.GCS_MIN_WALL_GAP_S):
+            return
+        self._sp_stream = False
+        self._sp_run = 0
+        self._failsafe_call("setpoint_stream_lost")
 
     def _setpoint_result(self, what: str, result):
         code, reason = result
@@ -1138,7 +1237,7 @@ class MavlinkFace:
         if frame not in (mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_OFFSET_NED):
             self._warn_once_per_s(f"{what}: frame {frame} not supported")
             return
-        if not self._setpoint_allowed(what):
+        if not self.persona.px4 and not self._setpoint_allowed(what):
             return
         pos = [None if mask & (1 << i) else v for i, v in enumerate((m.x, m.y, m.z))]
         vel = [None if mask & (8 << i) else v for i, v in enumerate((m.vx, m.vy, m.vz))]
@@ -1152,7 +1251,7 @@ class MavlinkFace:
             else:
                 cur = self._current_ned()
                 ned = [cur[i] + (0.0 if pos[i] is None else float(pos[i])) for i in range(3)]
-            self._setpoint_result(what, self._call("goto", ned[0], ned[1], ned[2], None))
+            self._setpoint_goto(what, ned)
         elif any(v is not None for v in vel):
             if not _finite(*[v for v in vel if v is not None]):
                 self._warn_once_per_s(f"{what}: velocity not finite")
@@ -1170,7 +1269,7 @@ class MavlinkFace:
         if frame not in _FRAMES_AMSL + _FRAMES_REL:
             self._warn_once_per_s(f"{what}: frame {frame} not supported")
             return
-        if not self._setpoint_allowed(what):
+        if not self.persona.px4 and not self._setpoint_allowed(what):
             return
         if mask & _TM_POS != _TM_POS:
             base = self._current_target()
@@ -1189,7 +1288,7 @@ class MavlinkFace:
                     self._warn_once_per_s(f"{what}: altitude not finite")
                     return
                 d = self.home[2] - float(m.alt) if frame in _FRAMES_AMSL else -float(m.alt)
-            self._setpoint_result(what, self._call("goto", n, e, d, None))
+            self._setpoint_goto(what, (n, e, d))
         elif mask & _TM_VEL != _TM_VEL:
             vel = [None if mask & (8 << i) else v for i, v in enumerate((m.vx, m.vy, m.vz))]
             if not _finite(*[v for v in vel if v is not None]):
@@ -1199,28 +1298,14 @@ class MavlinkFace:
         else:
             self._warn_once_per_s(f"{what}: only position and velocity used")
 
-    # ------------------------------------------------------------------ missions (minimal) and parameters
-    def _on_mission_request_list(self, m):
-        if not self._for_us(m.target_system, m.target_component):
-            return
-        self._send(self.mav.mission_count_encode(m.get_srcSystem(), m.get_srcComponent(), 0,
-                                                 getattr(m, "mission_type", 0)))
+    # ------------------------------------------------------------------ missions (autopilot.mission_protocol)
+    def _mission_handler(self, name: str):
+        def handle(m):
+            if self._for_us(m.target_system, m.target_component):
+                getattr(self.missions, name)(m)
+        return handle
 
-    def _on_mission_count(self, m):
-        if not self._for_us(m.target_system, m.target_component):
-            return
-        result = mavlink.MAV_MISSION_ACCEPTED if m.count == 0 else mavlink.MAV_MISSION_UNSUPPORTED
-        self._send(self.mav.mission_ack_encode(m.get_srcSystem(), m.get_srcComponent(), result,
-                                               getattr(m, "mission_type", 0)))
-        if m.count:
-            self._warn_once_per_s("missions are not supported yet")
-
-    def _on_mission_clear_all(self, m):
-        if not self._for_us(m.target_system, m.target_component):
-            return
-        self._send(self.mav.mission_ack_encode(m.get_srcSystem(), m.get_srcComponent(),
-                                               mavlink.MAV_MISSION_ACCEPTED, getattr(m, "mission_type", 0)))
-
+    # ------------------------------------------------------------------ parameters
     def _param_values(self) -> dict:
         """name -> value: the autopilot's tunables (``parameters()``) and the face's SYSID_THISMAV."""
         vals = {}

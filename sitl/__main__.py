@@ -156,6 +156,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="default rate of a telemetry stream, e.g. ATTITUDE=50 (0 = off; repeatable)")
     g.add_argument("--takeoff-alt", type=float, default=10.0, metavar="M",
                    help="take-off altitude used when NAV_TAKEOFF gives none (NaN), m above home (default 10)")
+    g.add_argument("--persona", choices=("ardupilot", "px4"), default="ardupilot",
+                   help="mode numbering shown to ground stations: ardupilot (ArduPlane modes; pymavlink, MAVProxy, "
+                        "QGC) or px4 (PX4 modes; MAVSDK) (default ardupilot)")
     g.add_argument("--params", default=None, metavar="FILE",
                    help="load autopilot parameters (NAME VALUE lines, e.g. WPNAV_SPEED 10; ArduPilot .parm "
                         "style) at start; they can also be read and set over MAVLink (PARAM_* messages)")
@@ -303,7 +306,8 @@ def run(argv=None) -> int:
     vehicle = load_vehicle_with(args.vehicle, args.param, args.home[2], wind)
     config = SitlConfig(vehicle=args.vehicle, home=tuple(args.home), sysid=args.sysid, outs=tuple(outs),
                         listens=tuple(listens), bind_address=args.bind, log_dir=log_dir,
-                        stream_rates_hz=tuple(rates), options=(("takeoff_alt_m", args.takeoff_alt),))
+                        stream_rates_hz=tuple(rates), options=(("takeoff_alt_m", args.takeoff_alt),
+                                                                    ("persona", args.persona)))
     try:
         factory = load_factory(args.controller)
     except (ImportError, ValueError) as exc:

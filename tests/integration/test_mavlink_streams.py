@@ -14,7 +14,7 @@ ACCEPTED, DENIED = mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_DENIED
 ALL_TELEMETRY = ("HEARTBEAT", "ATTITUDE", "ATTITUDE_QUATERNION", "GLOBAL_POSITION_INT", "LOCAL_POSITION_NED",
                  "GPS_RAW_INT", "VFR_HUD", "SYS_STATUS", "BATTERY_STATUS", "HOME_POSITION", "EXTENDED_SYS_STATE",
                  "SERVO_OUTPUT_RAW", "STATUSTEXT", "AUTOPILOT_VERSION", "SYSTEM_TIME", "POSITION_TARGET_LOCAL_NED",
-                 "POSITION_TARGET_GLOBAL_INT")
+                 "POSITION_TARGET_GLOBAL_INT", "MISSION_CURRENT")
 
 
 @pytest.mark.parametrize("name, mav_type", [("hybrid_quadrotor", 20), ("hybrid_plane", mavlink.MAV_TYPE_FIXED_WING)])
@@ -48,7 +48,7 @@ def test_every_telemetry_message_arrives_with_sane_fields(make_rig):
     c.command_long(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
     got = {}
     end = time.monotonic() + 3.0
-    while time.monotonic() < end and len(got) < len(ALL_TELEMETRY):
+    while time.monotonic() < end and not set(ALL_TELEMETRY) <= set(got):
         m = c.recv(0.1)
         if m is not None:
             got.setdefault(m.get_type(), m)
@@ -209,8 +209,9 @@ def test_minimal_mission_and_parameter_protocol(rig):
     c = rig.client
     c.m.mav.mission_request_list_send(1, 1)
     mc = c.wait("MISSION_COUNT", 2.0)
-    assert mc is not None and mc.count == 0 and mc.target_system == 255
-    c.m.mav.mission_count_send(1, 1, 3)
+    # the ArduPilot persona: no mission is just the home item
+    assert mc is not None and mc.count == 1 and mc.target_system == 255
+    c.m.mav.mission_count_send(1, 1, 3, mavlink.MAV_MISSION_TYPE_FENCE)       # no geofences
     ma = c.wait("MISSION_ACK", 2.0)
     assert ma is not None and ma.type == mavlink.MAV_MISSION_UNSUPPORTED
     c.m.mav.param_request_list_send(1, 1)

@@ -1,0 +1,395 @@
+"""The MAVLink mission protocol of the autopilot's face (upload, download, clear, set current).
+
+Part of the MAVLink edge (pymavlink lives here and in :mod:`autopilot.mavlink_face`).
+It keeps the MAVLink items as uploaded (for download), translates them into the
+core's :class:`autopilot.mission.MissionItem` (local NED from home) and hands the
+whole mission to the autopilot (``set_mission``) only when every item has arrived
+and been understood: a refused upload changes nothing.
+
+Protocol, as in https://mavlink.io/en/services/mission.html:
+
+* upload: MISSION_COUNT -> MISSION_REQUEST_INT(0..n-1) answered by MISSION_ITEM_INT
+  (or the legacy MISSION_ITEM) -> MISSION_ACK.  A request with no answer is sent again
+  after ``RETRY_S`` of wall time; after ``TIMEOUT_S`` without progress the upload is
+  abandoned (MISSION_ACK OPERATION_CANCELLED).  A second MISSION_COUNT restarts it.
+* download: MISSION_REQUEST_LIST -> MISSION_COUNT; MISSION_REQUEST_INT(seq) ->
+  MISSION_ITEM_INT; MISSION_REQUEST(seq) -> MISSION_ITEM.
+* MISSION_CLEAR_ALL -> MISSION_ACK; MISSION_SET_CURRENT and MAV_CMD_DO_SET_MISSION_CURRENT
+  -> MISSION_CURRENT; progress: MISSION_CURRENT (1 Hz and on change) and MISSION_ITEM_REACHED.
+* only the MISSION type holds items; FENCE and RALLY are empty (uploads refused
+  with MAV_MISSION_UNSUPPORTED).
+
+Sequence 0: with ``home_item`` (the ArduPilot persona) item 0 is the home position,
+as ArduPilot and MAVProxy's waypoint files have it: an uploaded item 0 is not flown
+and a download returns the current home there.  Without it (PX4 persona) every item
+is flown.
+
+Items understood (frames GLOBAL, GLOBAL_RELATIVE_ALT, GLOBAL_TERRAIN_ALT (the ground
+is flat at home altitude) and their _INT forms; MISSION for items without a position):
+NAV_WAYPOINT (p1 hold s, p2 acceptance radius m), NAV_LOITER_UNLIM, NAV_LOITER_TIME
+(p1 s), NAV_RETURN_TO_LAUNCH, NAV_LAND / NAV_VTOL_LAND (latitude and longitude 0:
+where the vehicle is), NAV_TAKEOFF / NAV_VTOL_TAKEOFF (altitude in the frame),
+NAV_DELAY (p1 s), DO_VTOL_TRANSITION (p1 3 MC / 4 FW), DO_CHANGE_SPEED (p2 m/s; -1
+no change).  Any other command is refused at upload (MAV_MISSION_UNSUPPORTED,
+with a STATUSTEXT naming the item) rather than skipped in flight.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from .mission import MissionItem
+
+__all__ = ["MissionProtocol", "RawItem", "translate_item"]
+
+M = mavlink
+_GLOBAL_AMSL = (M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT)
+_GLOBAL_REL = (M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+               M.MAV_FRAME_GLOBAL_TERRAIN_ALT, M.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT)
+_GLOBAL = _GLOBAL_AMSL + _GLOBAL_REL
+_NO_POSITION_FRAMES = _GLOBAL + (M.MAV_FRAME_MISSION,)
+
+MAX_ITEMS = 700
+
+
+@dataclass(frozen=True)
+class RawItem:
+    """A MAVLink mission item as uploaded (x, y in degrees for global frames)."""
+    seq: int
+    frame: int
+    command: int
+    current: int
+    autocontinue: int
+    params: tuple          #: param1..param4
+    x: float
+    y: float
+    z: float
+
+    @classmethod
+    def from_message(cls, m) -> "RawItem":
+        is_int = m.get_type() == "MISSION_ITEM_INT"
+        x, y = m.x, m.y
+        if is_int and m.frame in _GLOBAL:
+            x, y = m.x * 1e-7, m.y * 1e-7
+        return cls(int(m.seq), int(m.frame), int(m.command), int(m.current), int(m.autocontinue),
+                   (m.param1, m.param2, m.param3, m.param4), float(x), float(y), float(m.z))
+
+
+class _Refused(Exception):
+    def __init__(self, code: int, text: str):
+        super().__init__(text)
+        self.code = code
+
+
+def _finite(v) -> bool:
+    return isinstance(v, (int, float)) and math.isfinite(v)
+
+
+def translate_item(raw: RawItem, geo, home) -> MissionItem:
+    """The core's item for ``raw``; raises ``_Refused(code, why)``."""
+    cmd, fr, p = raw.command, raw.frame, raw.params
+
+    def position(optional: bool):
+        if fr not in _GLOBAL:
+            if optional and fr == M.MAV_FRAME_MISSION:
+                return None, None
+            raise _Refused(M.MAV_MISSION_UNSUPPORTED_FRAME, f"frame {fr} not supported (use a global frame)")
+        lat, lon = raw.x, raw.y
+        if optional and lat == 0.0 and lon == 0.0:
+            return None, None
+        if not (_finite(lat) and -90.0 <= lat <= 90.0):
+            raise _Refused(M.MAV_MISSION_INVALID_PARAM5_X, "latitude out of range")
+        if not (_finite(lon) and -180.0 <= lon <= 180.0):
+            raise _Refused(M.MAV_MISSION_INVALID_PARAM6_Y, "longitude out of range")
+        n, e, _ = geo.to_ned(lat, lon, home[2])
+        if max(abs(n), abs(e)) > 1e5:
+            raise _Refused(M.MAV_MISSION_INVALID_PARAM5_X, "more than 100 km from home")
+        return float(n), float(e)
+
+    def down():
+        z = raw.z
+        if not _finite(z):
+            raise _Refused(M.MAV_MISSION_INVALID_PARAM7, "altitude must be finite")
+        if fr in _GLOBAL_AMSL:
+            return float(home[2] - z)
+        if fr in _GLOBAL_REL:
+            return -float(z)
+        return None
+
+    def seconds(v, what):
+        if not (_finite(v) and 0.0 <= v <= 86400.0):
+            raise _Refused(M.MAV_MISSION_INVALID_PARAM1, f"{what} must be 0..86400 s")
+        return float(v)
+
+    seq = raw.seq
+    if cmd == M.MAV_CMD_NAV_WAYPOINT:
+        n, e = position(False)
+        radius = p[1] if _finite(p[1]) and p[1] > 0 else 0.0
+        return MissionItem(seq, "waypoint", n, e, down(), hold_s=seconds(p[0] if _finite(p[0]) else 0.0, "hold time"),
+                           radius_m=float(radius))
+    if cmd in (M.MAV_CMD_NAV_LOITER_UNLIM, M.MAV_CMD_NAV_LOITER_TIME):
+        n, e = position(True)
+        d = down() if fr in _GLOBAL and raw.z != 0.0 else None
+        if cmd == M.MAV_CMD_NAV_LOITER_UNLIM:
+            return MissionItem(seq, "loiter_unlim", n, e, d)
+        return MissionItem(seq, "loiter_time", n, e, d, hold_s=seconds(p[0], "loiter time"))
+    if cmd == M.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+        return MissionItem(seq, "rtl")
+    if cmd in (M.MAV_CMD_NAV_LAND, M.MAV_CMD_NAV_VTOL_LAND):
+        if fr not in _NO_POSITION_FRAMES:
+            raise _Refused(M.MAV_MISSION_UNSUPPORTED_FRAME, f"frame {fr} not supported")
+        n, e = position(True)
+        return MissionItem(seq, "land", n, e)
+    if cmd in (M.MAV_CMD_NAV_TAKEOFF, M.MAV_CMD_NAV_VTOL_TAKEOFF):
+        if fr not in _GLOBAL:
+            raise _Refused(M.MAV_MISSION_UNSUPPORTED_FRAME, f"frame {fr} not supported")
+        if not _finite(raw.z):
+            raise _Refused(M.MAV_MISSION_INVALID_PARAM7, "altitude must be finite")
+        alt = raw.z - home[2] if fr in _GLOBAL_AMSL else raw.z
+        if not 1.0 <= alt <= 500.0:
+            raise _Refused(M.MAV_MISSION_INVALID_PARAM7, f"take-off altitude {alt:.1f} m outside 1..500 m")
+        return MissionItem(seq, "takeoff", altitude_m=float(alt))
+    if cmd == M.MAV_CMD_NAV_DELAY:
+        if not (_finite(p[0]) and p[0] >= 0.0):
+            raise _Refused(M.MAV_MISSION_INVALID_PARAM1, "only a delay in seconds (param1 >= 0) is supported")
+        return MissionItem(seq, "delay", hold_s=seconds(p[0], "delay"))
+    if cmd == M.MAV_CMD_DO_VTOL_TRANSITION:
+        if p[0] not in (float(M.MAV_VTOL_STATE_MC), float(M.MAV_VTOL_STATE_FW)):
+            raise _Refused(M.MAV_MISSION_INVALID_PARAM1, "transition state must be 3 (MC) or 4 (FW)")
+        return MissionItem(seq, "transition", value=float(p[0]))
+    if cmd == M.MAV_CMD_DO_CHANGE_SPEED:
+        speed = p[1]
+        if not _finite(speed) or speed == -1.0:
+            return _no_change(seq)
+        if speed <= 0.0:
+            raise _Refused(M.MAV_MISSION_INVALID_PARAM2, "speed must be > 0 m/s (or -1: no change)")
+        return MissionItem(seq, "change_speed", value=float(speed))
+    e = M.enums["MAV_CMD"].get(cmd)
+    name = e.name if e is not None else str(cmd)
+    raise _Refused(M.MAV_MISSION_UNSUPPORTED, f"{name} not supported")
+
+
+def _no_change(seq: int) -> MissionItem:
+    """DO_CHANGE_SPEED with speed -1: a no-op item (kept so the sequence numbers stay)."""
+    return MissionItem(seq, "delay", hold_s=0.0)
+
+
+class MissionProtocol:
+    """Mission transfer and progress for a :class:`autopilot.mavlink_face.MavlinkFace`."""
+
+    RETRY_S = 0.5
+    TIMEOUT_S = 8.0
+
+    def __init__(self, face, home_item: bool):
+        self.face = face
+        self.home_item = bool(home_item)
+        self.raw: list[RawItem] = []          # the mission as uploaded (download returns it)
+        self._up = None                       # upload in progress: dict
+        self._last_key = None
+
+    # ------------------------------------------------------------------ helpers
+    def _ack(self, m, code: int, mission_type: int = M.MAV_MISSION_TYPE_MISSION):
+        f = self.face
+        f._send(f.mav.mission_ack_encode(m.get_srcSystem(), m.get_srcComponent(), code, mission_type))
+
+    @staticmethod
+    def _type(m) -> int:
+        return int(getattr(m, "mission_type", 0) or 0)
+
+    # ------------------------------------------------------------------ upload
+    def on_count(self, m):
+        f = self.face
+        mt = self._type(m)
+        if mt != M.MAV_MISSION_TYPE_MISSION:
+            self._ack(m, M.MAV_MISSION_ACCEPTED if m.count == 0 else M.MAV_MISSION_UNSUPPORTED, mt)
+            if m.count:
+                f._warn_once_per_s("only missions are supported (no fence or rally points)")
+            return
+        if m.count > MAX_ITEMS:
+            self._ack(m, M.MAV_MISSION_NO_SPACE)
+            f._warn_once_per_s(f"mission too long ({m.count} > {MAX_ITEMS} items)")
+            return
+        src = (m.get_srcSystem(), m.get_srcComponent())
+        if m.count == 0:
+            self._up = None
+            self._install([], m)
+            return
+        self._up = dict(src=src, count=int(m.count), items=[], next=0, t_req=0.0, t_progress=time.monotonic())
+        self._request()
+
+    def _request(self):
+        up = self._up
+        f = self.face
+        f._send(f.mav.mission_request_int_encode(up["src"][0], up["src"][1], up["next"], M.MAV_MISSION_TYPE_MISSION))
+        up["t_req"] = time.monotonic()
+
+    def on_item(self, m):
+        up = self._up
+        f = self.face
+        if self._type(m) != M.MAV_MISSION_TYPE_MISSION:
+            return
+        if up is None or (m.get_srcSystem(), m.get_srcComponent()) != up["src"]:
+            # not uploading, or someone else's: say so (MAVLink: MISSION_ACK with an error)
+            self._ack(m, M.MAV_MISSION_DENIED if up is not None else M.MAV_MISSION_ERROR)
+            return
+        if m.seq != up["next"]:
+            if m.seq < up["next"]:
+                return            # a duplicate of an item we have: ignore, our request is on its way
+            self._request()       # out of order: ask again for the one we need
+            return
+        up["items"].append(RawItem.from_message(m))
+        up["next"] += 1
+        up["t_progress"] = time.monotonic()
+        if up["next"] < up["count"]:
+            self._request()
+            return
+        items, self._up = up["items"], None
+        self._install(items, m)
+
+    def _install(self, raw_items, m):
+        """Translate and hand over a complete upload (all or nothing)."""
+        f = self.face
+        core = []
+        try:
+            for r in raw_items:
+                if self.home_item and r.seq == 0:
+                    continue
+                core.append(translate_item(r, f.geo, f.home))
+        except _Refused as exc:
+            self._ack(m, exc.code)
+            f.statustext(M.MAV_SEVERITY_WARNING, f"Mission refused: item {r.seq}: {exc}")
+            return
+        code, reason = f._call("set_mission", core)
+        if code != M.MAV_RESULT_ACCEPTED:
+            self._ack(m, M.MAV_MISSION_INVALID if code == M.MAV_RESULT_DENIED else M.MAV_MISSION_ERROR)
+            f.statustext(M.MAV_SEVERITY_WARNING, f"Mission refused: {reason}")
+            return
+        self.raw = list(raw_items)
+        self._ack(m, M.MAV_MISSION_ACCEPTED)
+        n = len(core)
+        f.statustext(M.MAV_SEVERITY_INFO, f"Mission: {n} item{'s' if n != 1 else ''} received")
+        self.send_current()
+
+    def poll(self):
+        """Re-request a lost item; abandon a stalled upload (called every controller step)."""
+        up = self._up
+        if up is None:
+            return
+        now = time.monotonic()
+        if now - up["t_progress"] > self.TIMEOUT_S:
+            self._up = None
+            f = self.face
+            f._send(f.mav.mission_ack_encode(up["src"][0], up["src"][1], M.MAV_MISSION_OPERATION_CANCELLED,
+                                             M.MAV_MISSION_TYPE_MISSION))
+            f.statustext(M.MAV_SEVERITY_WARNING, "Mission upload timed out: mission unchanged")
+        elif now - up["t_req"] > self.RETRY_S:
+            self._request()
+
+    # ------------------------------------------------------------------ download
+    def _download_items(self) -> list[RawItem]:
+        items = list(self.raw)
+        if self.home_item:
+            lat, lon, alt = self.face.home
+            home = RawItem(0, M.MAV_FRAME_GLOBAL, M.MAV_CMD_NAV_WAYPOINT, 0, 1, (0.0, 0.0, 0.0, 0.0),
+                           lat, lon, alt)
+            items = [home] + [r for r in items if r.seq != 0]
+        return items
+
+    def on_request_list(self, m):
+        f = self.face
+        mt = self._type(m)
+        n = len(self._download_items()) if mt == M.MAV_MISSION_TYPE_MISSION else 0
+        f._send(f.mav.mission_count_encode(m.get_srcSystem(), m.get_srcComponent(), n, mt))
+
+    def on_request(self, m):
+        f = self.face
+        if self._type(m) != M.MAV_MISSION_TYPE_MISSION:
+            self._ack(m, M.MAV_MISSION_INVALID_SEQUENCE, self._type(m))
+            return
+        items = self._download_items()
+        if not 0 <= m.seq < len(items):
+            self._ack(m, M.MAV_MISSION_INVALID_SEQUENCE)
+            return
+        r = items[m.seq]
+        cur = 1 if r.seq == self._current_seq() else 0
+        dst = (m.get_srcSystem(), m.get_srcComponent())
+        if m.get_type() == "MISSION_REQUEST_INT":
+            x, y = r.x, r.y
+            if r.frame in _GLOBAL:
+                x, y = int(round(r.x * 1e7)), int(round(r.y * 1e7))
+            else:
+                x, y = int(round(x)), int(round(y))
+            f._send(f.mav.mission_item_int_encode(dst[0], dst[1], r.seq, r.frame, r.command, cur, r.autocontinue,
+                                                  *[float(v) for v in r.params], x, y, r.z,
+                                                  M.MAV_MISSION_TYPE_MISSION))
+        else:
+            f._send(f.mav.mission_item_encode(dst[0], dst[1], r.seq, r.frame, r.command, cur, r.autocontinue,
+                                              *[float(v) for v in r.params], r.x, r.y, r.z,
+                                              M.MAV_MISSION_TYPE_MISSION))
+
+    # ------------------------------------------------------------------ clear, current, progress
+    def on_clear_all(self, m):
+        mt = self._type(m)
+        if mt in (M.MAV_MISSION_TYPE_MISSION, M.MAV_MISSION_TYPE_ALL):
+            self.face._call("clear_mission")
+            self.raw = []
+            self._up = None
+        self._ack(m, M.MAV_MISSION_ACCEPTED, mt)
+        self.send_current()
+
+    def set_current(self, seq) -> tuple[int, str]:
+        """MISSION_SET_CURRENT / DO_SET_MISSION_CURRENT -> (MAV_RESULT, reason)."""
+        if not _finite(seq) or float(seq) != int(seq) or seq < 0:
+            return M.MAV_RESULT_DENIED, "sequence number must be a whole number >= 0"
+        seq = int(seq)
+        if self.home_item and seq == 0:
+            seq = 1                      # like ArduPilot: item 0 is home, the mission starts at 1
+        res = self.face._call("set_mission_current", seq)
+        self.send_current()
+        return res
+
+    def on_set_current(self, m):
+        code, reason = self.set_current(m.seq)
+        if code != M.MAV_RESULT_ACCEPTED:
+            self.face._warn_once_per_s(f"set current: {reason}")
+
+    def _current_seq(self) -> int:
+        st = self.face.status
+        return -1 if st is None else int(st.mission_seq)
+
+    def send_current(self):
+        msg = self.current_message()
+        if msg is not None:
+            self.face._send(msg)
+
+    def current_message(self):
+        """MISSION_CURRENT (with MAVLink 2's total, mission_state and mission_mode) or None."""
+        f = self.face
+        st = f.status
+        if st is None:
+            return None
+        total = st.mission_count + (1 if self.home_item and st.mission_count else 0)
+        if st.mission_count == 0:
+            state, seq = M.MISSION_STATE_NO_MISSION, 0
+        elif st.mission_complete:
+            state, seq = M.MISSION_STATE_COMPLETE, max(0, st.mission_seq)
+        elif st.mode == f.auto_mode:
+            state, seq = M.MISSION_STATE_ACTIVE, st.mission_seq
+        else:
+            state, seq = M.MISSION_STATE_NOT_STARTED if st.mission_seq <= (1 if self.home_item else 0) \
+                else M.MISSION_STATE_PAUSED, st.mission_seq
+        seq = max(0, min(65535, int(seq)))
+        return f.mav.mission_current_encode(seq, min(total, 65535), state, 1 if st.mode == f.auto_mode else 0)
+
+    def on_status(self, st):
+        """For every status read: MISSION_ITEM_REACHED for each item done, MISSION_CURRENT on change."""
+        f = self.face
+        for seq in st.mission_reached:
+            f._send(f.mav.mission_item_reached_encode(max(0, min(65535, int(seq)))))
+        key = (max(0, min(65535, int(st.mission_seq))), st.mission_count, st.mission_complete, st.mode == f.auto_mode)
+        if key != self._last_key:
+            self._last_key = key
+            self.send_current()

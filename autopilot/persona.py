@@ -1,0 +1,151 @@
+"""Autopilot personas: how the MAVLink face names its modes to a ground station.
+
+One set of mode numbers cannot satisfy every client: pymavlink, MAVProxy and
+QGroundControl name ArduPilot's ``custom_mode`` numbers when the HEARTBEAT says
+``MAV_AUTOPILOT_ARDUPILOTMEGA``; MAVSDK drives PX4 and expects PX4's encoding
+(``custom_mode = main_mode << 16 | sub_mode << 24``, HEARTBEAT autopilot
+``MAV_AUTOPILOT_PX4``, flight modes set by ``MAV_CMD_DO_SET_MODE`` with the main
+mode in param2 and the sub mode in param3).  ``--persona`` chooses:
+
+``ardupilot`` (default)
+    ArduPlane's numbers (:class:`autopilot.api.Mode` is numbered so); mission item 0
+    is home.  Use with pymavlink/mavutil, MAVProxy, QGroundControl (as ArduPilot).
+``px4``
+    PX4's modes: Hold (AUTO_LOITER), Position (POSCTL), Takeoff, Mission, Return,
+    Land and Offboard; every mission item is flown (no home item).  Use with MAVSDK
+    (and QGroundControl as PX4).
+
+How PX4 modes map onto the autopilot core's modes:
+
+========================  ==========================================================
+PX4 mode                  core
+========================  ==========================================================
+AUTO_LOITER (Hold)        GUIDED: holds, and DO_REPOSITION moves the hold point (as PX4)
+POSCTL (Position)         QHOVER: holds where it is
+AUTO_TAKEOFF / VTOL_TO    TAKEOFF
+AUTO_MISSION              AUTO
+AUTO_RTL                  RTL
+AUTO_LAND                 QLAND
+OFFBOARD                  GUIDED flown by the setpoint stream (entering it needs one)
+========================  ==========================================================
+
+The face remembers the PX4 mode a client asked for and shows it while the core
+stays in the mode it maps to (Hold and Offboard are both GUIDED in the core);
+otherwise the core's mode is shown through the table above.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from .api import Mode
+
+__all__ = ["Persona", "PERSONAS", "persona", "px4_custom_mode", "PX4"]
+
+
+class PX4:
+    """PX4's main and sub mode numbers (px4_custom_mode.h)."""
+    MANUAL, ALTCTL, POSCTL, AUTO, ACRO, OFFBOARD, STABILIZED = 1, 2, 3, 4, 5, 6, 7
+    READY, TAKEOFF, LOITER, MISSION, RTL, LAND, RTGS, FOLLOW, PRECLAND, VTOL_TAKEOFF = range(1, 11)
+
+
+def px4_custom_mode(main: int, sub: int = 0) -> int:
+    return (int(main) << 16) | (int(sub) << 24)
+
+
+#: (main, sub) -> core mode, for the PX4 modes we fly
+_PX4_TO_CORE = {
+    (PX4.AUTO, PX4.LOITER): Mode.GUIDED,
+    (PX4.POSCTL, 0): Mode.QHOVER,
+    (PX4.AUTO, PX4.TAKEOFF): Mode.TAKEOFF,
+    (PX4.AUTO, PX4.VTOL_TAKEOFF): Mode.TAKEOFF,
+    (PX4.AUTO, PX4.MISSION): Mode.AUTO,
+    (PX4.AUTO, PX4.RTL): Mode.RTL,
+    (PX4.AUTO, PX4.LAND): Mode.QLAND,
+    (PX4.OFFBOARD, 0): Mode.GUIDED,
+}
+#: core mode -> the PX4 mode shown when no client request says otherwise
+_CORE_TO_PX4 = {
+    Mode.GUIDED: (PX4.AUTO, PX4.LOITER), Mode.LOITER: (PX4.AUTO, PX4.LOITER), Mode.QHOVER: (PX4.AUTO, PX4.LOITER),
+    Mode.TAKEOFF: (PX4.AUTO, PX4.TAKEOFF), Mode.AUTO: (PX4.AUTO, PX4.MISSION), Mode.RTL: (PX4.AUTO, PX4.RTL),
+    Mode.QLAND: (PX4.AUTO, PX4.LAND),
+}
+_PX4_NAMES = {(PX4.AUTO, PX4.LOITER): "Hold", (PX4.POSCTL, 0): "Position", (PX4.AUTO, PX4.TAKEOFF): "Takeoff",
+              (PX4.AUTO, PX4.VTOL_TAKEOFF): "VTOL takeoff", (PX4.AUTO, PX4.MISSION): "Mission",
+              (PX4.AUTO, PX4.RTL): "Return", (PX4.AUTO, PX4.LAND): "Land", (PX4.OFFBOARD, 0): "Offboard"}
+
+
+@dataclass
+class Persona:
+    """Mode numbering and protocol details of one autopilot family (see the module notes)."""
+    name: str
+    autopilot: int                 #: HEARTBEAT autopilot field
+    home_item: bool                #: mission item 0 is home
+    #: the PX4 (main, sub) a client last asked for, and the core mode it was mapped to
+    shown: tuple | None = None
+
+    @property
+    def px4(self) -> bool:
+        return self.name == "px4"
+
+    def mav_type(self, tailsitter: bool) -> int:
+        """HEARTBEAT type (see :func:`autopilot.mavlink_face.mav_type_for` for ArduPilot's choice)."""
+        if tailsitter:
+            return 20                                  # MAV_TYPE_VTOL_TAILSITTER_QUADROTOR
+        return 22 if self.px4 else mavlink.MAV_TYPE_FIXED_WING   # PX4 calls a quadplane VTOL_FIXEDROTOR
+
+    def custom_mode(self, mode: Mode) -> int:
+        """HEARTBEAT custom_mode of the core's ``mode``."""
+        if not self.px4:
+            return int(mode)
+        if self.shown is not None and self.shown[1] == mode:
+            return px4_custom_mode(*self.shown[0])
+        self.shown = None
+        return px4_custom_mode(*_CORE_TO_PX4.get(mode, (PX4.AUTO, PX4.LOITER)))
+
+    def is_offboard(self, mode: Mode) -> bool:
+        return self.px4 and self.shown is not None and self.shown[0] == (PX4.OFFBOARD, 0) and self.shown[1] == mode
+
+    def decode(self, main, sub=0):
+        """The core mode asked for by (custom_mode) or (main, sub) -> (Mode or None, (main, sub) or None, why)."""
+        if not self.px4:
+            try:
+                return Mode(int(main)), None, ""
+            except ValueError:
+                return None, None, f"unknown mode {int(main)}"
+        key = (int(main), int(sub))
+        if key[0] in (PX4.POSCTL, PX4.OFFBOARD):
+            key = (key[0], 0)
+        mode = _PX4_TO_CORE.get(key)
+        if mode is None:
+            return None, None, f"PX4 mode {key[0]}/{key[1]} not available (no RC: manual modes are not flown)"
+        return mode, key, ""
+
+    def decode_custom_mode(self, custom_mode: int):
+        if not self.px4:
+            return self.decode(custom_mode)
+        return self.decode((int(custom_mode) >> 16) & 0xFF, (int(custom_mode) >> 24) & 0xFF)
+
+    def remember(self, key, mode: Mode):
+        """A client's PX4 mode request was accepted: show it while the core stays in ``mode``."""
+        if self.px4:
+            self.shown = (key, mode) if key is not None else None
+
+    def mode_name(self, mode: Mode) -> str:
+        if not self.px4:
+            return mode.name
+        cm = self.custom_mode(mode)
+        return _PX4_NAMES.get(((cm >> 16) & 0xFF, (cm >> 24) & 0xFF), mode.name)
+
+
+PERSONAS = ("ardupilot", "px4")
+
+
+def persona(name: str) -> Persona:
+    """A fresh persona by name (``ardupilot`` or ``px4``)."""
+    if name == "ardupilot":
+        return Persona("ardupilot", mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, home_item=True)
+    if name == "px4":
+        return Persona("px4", mavlink.MAV_AUTOPILOT_PX4, home_item=False)
+    raise ValueError(f"unknown persona {name!r} (choose from {', '.join(PERSONAS)})")
