@@ -204,13 +204,13 @@ class MissionProtocol:
         f = self.face
         mt = self._type(m)
         if mt != M.MAV_MISSION_TYPE_MISSION:
-            self._ack(m, M.MAV_MISSION_ACCEPTED if m.count == 0 else M.MAV_MISSION_UNSUPPORTED, mt)
             if m.count:
                 f._warn_once_per_s("only missions are supported (no fence or rally points)")
+            self._ack(m, M.MAV_MISSION_ACCEPTED if m.count == 0 else M.MAV_MISSION_UNSUPPORTED, mt)
             return
         if m.count > MAX_ITEMS:
-            self._ack(m, M.MAV_MISSION_NO_SPACE)
             f._warn_once_per_s(f"mission too long ({m.count} > {MAX_ITEMS} items)")
+            self._ack(m, M.MAV_MISSION_NO_SPACE)
             return
         src = (m.get_srcSystem(), m.get_srcComponent())
         if m.count == 0:
@@ -258,20 +258,20 @@ class MissionProtocol:
                 if self.home_item and r.seq == 0:
                     continue
                 core.append(translate_item(r, f.geo, f.home))
-        except _Refused as exc:
-            self._ack(m, exc.code)
+        except _Refused as exc:           # the reason first, so a client has it when the ACK arrives
             f.statustext(M.MAV_SEVERITY_WARNING, f"Mission refused: item {r.seq}: {exc}")
+            self._ack(m, exc.code)
             return
         code, reason = f._call("set_mission", core)
         if code != M.MAV_RESULT_ACCEPTED:
-            self._ack(m, M.MAV_MISSION_INVALID if code == M.MAV_RESULT_DENIED else M.MAV_MISSION_ERROR)
             f.statustext(M.MAV_SEVERITY_WARNING, f"Mission refused: {reason}")
+            self._ack(m, M.MAV_MISSION_INVALID if code == M.MAV_RESULT_DENIED else M.MAV_MISSION_ERROR)
             return
         self.raw = list(raw_items)
         self._ack(m, M.MAV_MISSION_ACCEPTED)
         n = len(core)
         f.statustext(M.MAV_SEVERITY_INFO, f"Mission: {n} item{'s' if n != 1 else ''} received")
-        self.send_current()
+        self._fresh_current()
 
     def poll(self):
         """Re-request a lost item; abandon a stalled upload (called every controller step)."""
@@ -338,7 +338,7 @@ class MissionProtocol:
             self.raw = []
             self._up = None
         self._ack(m, M.MAV_MISSION_ACCEPTED, mt)
-        self.send_current()
+        self._fresh_current()
 
     def set_current(self, seq) -> tuple[int, str]:
         """MISSION_SET_CURRENT / DO_SET_MISSION_CURRENT -> (MAV_RESULT, reason)."""
@@ -348,8 +348,13 @@ class MissionProtocol:
         if self.home_item and seq == 0:
             seq = 1                      # like ArduPilot: item 0 is home, the mission starts at 1
         res = self.face._call("set_mission_current", seq)
-        self.send_current()
+        self._fresh_current()
         return res
+
+    def _fresh_current(self):
+        """MISSION_CURRENT from a status read now (the answer to a change, even if nothing changed)."""
+        self.face._refresh_status()
+        self.send_current()
 
     def on_set_current(self, m):
         code, reason = self.set_current(m.seq)

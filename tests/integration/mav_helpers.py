@@ -190,7 +190,8 @@ class SimRig:
     """An in-process SITL: SimLoop + EmbeddedAutopilot(FakeAutopilot) in a thread, a Client on its --out port."""
 
     def __init__(self, vehicle_name: str = "hybrid_quadrotor", speedup: float = 2.0, rates=None, log_dir=None,
-                 listens=(), sysid: int = 1, fake_kwargs=None, autopilot=None, truth_csv=None, home=None):
+                 listens=(), sysid: int = 1, fake_kwargs=None, autopilot=None, truth_csv=None, home=None,
+                 persona: str = "ardupilot"):
         from autopilot.embedded import EmbeddedAutopilot
         from sitl.loop import SimLoop, SitlConfig
         from tests.integration.fake_autopilot import FakeAutopilot
@@ -200,7 +201,8 @@ class SimRig:
         kw = {} if home is None else {"home": tuple(home)}
         self.config = SitlConfig(vehicle=vehicle_name, sysid=sysid, outs=(("127.0.0.1", self.port),),
                                  listens=tuple(listens), log_dir=log_dir,
-                                 stream_rates_hz=tuple((rates or {}).items()), **kw)
+                                 stream_rates_hz=tuple((rates or {}).items()),
+                                 options=(("persona", persona),), **kw)
         self.ctrl = EmbeddedAutopilot(self.vehicle, self.config, autopilot=self.autopilot)
         self.face = self.ctrl.face
         self.loop = SimLoop(self.vehicle, self.ctrl, speedup=speedup, config=self.config, truth_csv=truth_csv)
