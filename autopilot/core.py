@@ -611,7 +611,10 @@ class Autopilot:
             xr = x_ref.copy()
             if s.regime == "axial":
                 xr[0:3] = p_ref
-                xr[3:6] = R_ref.T @ v_ned if not forward else x_ref[3:6]
+                # the plant's velocity is in the current body axes: so is the reference
+                # (in the reference's axes it mixed attitude error into velocity error and
+                # made a limit cycle of diagonal climbing hops)
+                xr[3:6] = R_now.T @ v_ned if not forward else x_ref[3:6]
             else:
                 xr[0:2] = pos[0:2]
                 xr[2] = pos[2] + float(np.clip(goal[2] - pos[2], -3.0, 3.0))

@@ -39,3 +39,13 @@ def real_autopilot_factory():
     if not hasattr(core, "Autopilot"):
         pytest.skip("autopilot.core has no Autopilot class yet")
     return core.Autopilot
+
+
+def need_client(available: bool, what: str, install: str):
+    """Skip a client test when the client is not installed, except in CI (``CI`` set), where a
+    missing client is an installation error and fails the test instead."""
+    if available:
+        return
+    if os.environ.get("CI"):
+        pytest.fail(f"{what} is not installed in CI ({install})")
+    pytest.skip(f"{what} is not installed ({install})")

@@ -1,0 +1,154 @@
+"""MAVSDK-Python (the classic gRPC API of ``mavsdk<4``, whose wheel carries ``mavsdk_server``) flies
+``python -m sitl --persona px4`` over UDP on 127.0.0.1, unmodified: connect, health all ok and
+armable, arm, takeoff, goto_location, offboard set_position_ned, mission upload and run (progress
+and is_mission_finished), return_to_launch, and the position, attitude, flight-mode and in-air
+telemetry.  MAVSDK expects PX4's mode encoding, hence the PX4 persona (docs/sitl.md).
+
+MAVSDK tolerates a speed-up: its timeouts are wall-clock and generous, and our streams follow sim time.
+"""
+from __future__ import annotations
+
+import asyncio
+import math
+import socket
+import time
+
+import pytest
+
+from tests.integration.conftest import need_client, real_autopilot_factory
+from tests.integration.mav_helpers import free_udp_port, start_sitl, stop_sitl, wait_started
+
+try:
+    import warnings
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")           # 3.x warns that the name moves to mavsdk-grpc
+        from mavsdk import System
+        from mavsdk.mission import MissionItem, MissionPlan
+        from mavsdk.offboard import PositionNedYaw
+        from mavsdk.telemetry import FlightMode
+    HAVE_MAVSDK = True
+except ImportError:                               # pragma: no cover - installed in CI
+    HAVE_MAVSDK = False
+
+SPEEDUP = "3"
+M_PER_DEG = 111_111.0
+
+
+def free_tcp_port() -> int:
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+async def first(gen, cond=lambda v: True, timeout=60.0, what="a value"):
+    """The first value of an async telemetry stream satisfying ``cond``, within a wall-clock timeout.
+
+    The stream is closed explicitly (a cancelled gRPC stream can otherwise keep the loop alive).
+    """
+    end = time.monotonic() + timeout
+    last = None
+    try:
+        while True:
+            left = end - time.monotonic()
+            if left <= 0:
+                raise AssertionError(f"MAVSDK: no {what} within {timeout:.0f} s (last seen: {last})")
+            try:
+                v = await asyncio.wait_for(gen.__anext__(), left)
+            except asyncio.TimeoutError:
+                continue
+            last = v
+            if cond(v):
+                return v
+    finally:
+        await gen.aclose()
+
+
+async def fly_with_mavsdk(udp_port: int, log: list):
+    drone = System(port=free_tcp_port())
+    await drone.connect(system_address=f"udpin://127.0.0.1:{udp_port}")
+    await first(drone.core.connection_state(), lambda s: s.is_connected, 30.0)
+    health = await first(drone.telemetry.health(), lambda h: h.is_armable and h.is_global_position_ok
+                         and h.is_home_position_ok and h.is_local_position_ok, 30.0)
+    assert health.is_gyrometer_calibration_ok and health.is_accelerometer_calibration_ok
+    assert await first(drone.telemetry.health_all_ok(), lambda ok: ok, 10.0)
+    home = await first(drone.telemetry.home())
+    assert await first(drone.telemetry.flight_mode()) == FlightMode.HOLD
+    assert not await first(drone.telemetry.in_air())
+
+    await drone.action.arm()
+    assert await first(drone.telemetry.armed(), lambda a: a, 10.0)
+    await drone.action.takeoff()
+    assert await first(drone.telemetry.flight_mode(), lambda m: m == FlightMode.TAKEOFF, 10.0)
+    assert await first(drone.telemetry.in_air(), lambda a: a, 10.0)
+    await first(drone.telemetry.position(), lambda p: p.relative_altitude_m > 9.4, 60.0)
+    log.append("takeoff")
+
+    # goto_location: Hold, then DO_REPOSITION (AMSL altitude)
+    lat = home.latitude_deg + 10.0 / M_PER_DEG
+    await drone.action.goto_location(lat, home.longitude_deg, home.absolute_altitude_m + 12.0, float("nan"))
+    pv = await first(drone.telemetry.position_velocity_ned(), lambda p: abs(p.position.north_m - 10.0) < 0.7
+                     and abs(p.position.down_m + 12.0) < 0.7 and math.hypot(p.velocity.north_m_s, p.velocity.east_m_s) < 0.3, 90.0)
+    assert await first(drone.telemetry.flight_mode()) == FlightMode.HOLD
+    log.append("goto_location")
+
+    # offboard: the setpoint stream first, then the mode
+    await drone.offboard.set_position_ned(PositionNedYaw(0.0, 8.0, -10.0, 0.0))
+    await drone.offboard.start()
+    assert await first(drone.telemetry.flight_mode(), lambda m: m == FlightMode.OFFBOARD, 10.0)
+    await first(drone.telemetry.position_velocity_ned(), lambda p: math.hypot(p.position.north_m, p.position.east_m - 8.0)
+                < 0.7 and math.hypot(p.velocity.north_m_s, p.velocity.east_m_s) < 0.3, 90.0)
+    await drone.offboard.stop()
+    assert await first(drone.telemetry.flight_mode(), lambda m: m == FlightMode.HOLD, 10.0)
+    log.append("offboard")
+
+    # attitude telemetry is sane while hovering
+    att = await first(drone.telemetry.attitude_euler())
+    assert abs(att.roll_deg) < 15.0 and abs(att.pitch_deg) < 15.0
+
+    # a mission: two waypoints (one with a speed), flown in Mission mode, progress to the end
+    def wp(north, east, alt, speed=float("nan")):
+        return MissionItem(home.latitude_deg + north / M_PER_DEG,
+                           home.longitude_deg + east / (M_PER_DEG * math.cos(math.radians(home.latitude_deg))),
+                           alt, speed, True, float("nan"), float("nan"), MissionItem.CameraAction.NONE,
+                           float("nan"), float("nan"), 1.0, float("nan"), float("nan"),
+                           MissionItem.VehicleAction.NONE)
+    plan = MissionPlan([wp(5.0, 3.0, 12.0, 3.0), wp(-4.0, 6.0, 10.0)])
+    await drone.mission.upload_mission(plan)
+    down = await drone.mission.download_mission()
+    assert len(down.mission_items) == 2
+    await drone.mission.start_mission()
+    assert await first(drone.telemetry.flight_mode(), lambda m: m == FlightMode.MISSION, 10.0)
+    await first(drone.mission.mission_progress(), lambda p: p.current == p.total == 2, 120.0)
+    assert await drone.mission.is_mission_finished()
+    log.append("mission")
+
+    await drone.action.return_to_launch()
+    assert await first(drone.telemetry.flight_mode(), lambda m: m == FlightMode.RETURN_TO_LAUNCH, 10.0)
+    await first(drone.telemetry.in_air(), lambda a: not a, 180.0)
+    assert await first(drone.telemetry.armed(), lambda a: not a, 20.0) is False
+    p = await first(drone.telemetry.position_velocity_ned())
+    log.append("rtl")
+    return p.position
+
+
+@pytest.mark.parametrize("vehicle", ["hybrid_quadrotor", "hybrid_plane"])
+def test_mavsdk_flies_the_px4_persona(tmp_path, vehicle):
+    need_client(HAVE_MAVSDK, "MAVSDK-Python", 'pip install "mavsdk<4"')
+    real_autopilot_factory()
+    port = free_udp_port()
+    proc = start_sitl("--vehicle", vehicle, "--persona", "px4", "--speedup", SPEEDUP, "--log-dir", tmp_path,
+                      "--duration", "900", "--out", f"udp:127.0.0.1:{port}", controller=None)
+    log: list = []
+    try:
+        wait_started(proc)
+        t0 = time.monotonic()
+        final = asyncio.run(asyncio.wait_for(fly_with_mavsdk(port, log), 400.0))
+        print(f"\nMAVSDK ({vehicle}): {', '.join(log)} in {time.monotonic() - t0:.0f} s wall at {SPEEDUP}x; "
+              f"landed {math.hypot(final.north_m, final.east_m):.2f} m from home")
+        assert math.hypot(final.north_m, final.east_m) < 1.0
+    finally:
+        code, out, err = stop_sitl(proc)
+    assert code == 0, err
+    assert (tmp_path / "flight.tlog").stat().st_size > 10_000
