@@ -10,6 +10,7 @@ import math
 
 import numpy as np
 
+from sitl._jit import njit
 from sitl.rigid_body import quat_multiply, quat_to_dcm
 
 
@@ -58,12 +59,48 @@ def wing_heading(q) -> float:
 def limit_attitude(q_current, q_target, max_angle_rad: float) -> np.ndarray:
     """The attitude reference: ``q_target``, or the attitude ``max_angle_rad`` from
     ``q_current`` along the shortest rotation towards it (thesis: at most pi/16)."""
-    dq = quat_multiply(quat_conj(q_current), np.asarray(q_target, float))
-    v = quat_log(dq)
-    a = float(np.linalg.norm(v))
+    return _limit_attitude(np.asarray(q_current, float), np.asarray(q_target, float), float(max_angle_rad))
+
+
+@njit
+def _limit_attitude(qc, qt, max_angle_rad):
+    """Compiled :func:`limit_attitude` (called every controller step): the same
+    ``qc (x) exp(clip(log(qc^-1 (x) qt)))`` as :func:`quat_log` and :func:`quat_exp`."""
+    # dq = conj(qc) (x) qt
+    aw, ax, ay, az = qc[0], -qc[1], -qc[2], -qc[3]
+    bw, bx, by, bz = qt[0], qt[1], qt[2], qt[3]
+    w = aw * bw - ax * bx - ay * by - az * bz
+    x = aw * bx + ax * bw + ay * bz - az * by
+    y = aw * by - ax * bz + ay * bw + az * bx
+    z = aw * bz + ax * by - ay * bx + az * bw
+    # v = log(dq), the short way round
+    if w < 0:
+        w, x, y, z = -w, -x, -y, -z
+    s = math.sqrt(x * x + y * y + z * z)
+    if s < 1e-12:
+        vx, vy, vz = 2.0 * x, 2.0 * y, 2.0 * z
+    else:
+        k = 2.0 * math.atan2(s, w)
+        vx, vy, vz = k * x / s, k * y / s, k * z / s
+    a = math.sqrt(vx * vx + vy * vy + vz * vz)
     if a > max_angle_rad:
-        v *= max_angle_rad / a
-    return quat_multiply(np.asarray(q_current, float), quat_exp(v))
+        f = max_angle_rad / a
+        vx, vy, vz = vx * f, vy * f, vz * f
+    # e = exp(v)
+    a = math.sqrt(vx * vx + vy * vy + vz * vz)
+    if a < 1e-12:
+        n = math.sqrt(1 + 0.25 * a * a)
+        ew, ex, ey, ez = 1.0 / n, 0.5 * vx / n, 0.5 * vy / n, 0.5 * vz / n
+    else:
+        sh = math.sin(a / 2) / a
+        ew, ex, ey, ez = math.cos(a / 2), sh * vx, sh * vy, sh * vz
+    # qc (x) e
+    out = np.empty(4)
+    out[0] = qc[0] * ew - qc[1] * ex - qc[2] * ey - qc[3] * ez
+    out[1] = qc[0] * ex + qc[1] * ew + qc[2] * ez - qc[3] * ey
+    out[2] = qc[0] * ey - qc[1] * ez + qc[2] * ew + qc[3] * ex
+    out[3] = qc[0] * ez + qc[1] * ey - qc[2] * ex + qc[3] * ew
+    return out
 
 
 def wrap_pi(a: float) -> float:
