@@ -21,6 +21,7 @@ The core does no I/O: :meth:`Autopilot.update` maps a truth sample to actuator c
 """
 from __future__ import annotations
 
+import bisect
 import math
 
 import numpy as np
@@ -31,9 +32,10 @@ from sitl.rigid_body import quat_multiply, quat_to_dcm
 from .api import AutopilotStatus, CommandResult, LandedState, Mode, VtolState
 from .config import AutopilotParams, autopilot_params
 from .guidance import approach, wrap_pi, limit_attitude, quat_conj, quat_exp, quat_log, quat_yaw, wing_heading
-from .linearise import error_state
+from .linearise import _error           # the compiled error-state kernel behind error_state()
 from . import parameters as _params
 from .schedule import GainSet, design_schedule
+from sitl._jit import njit
 
 # phases of the mode logic
 GROUND, TAKEOFF, HOLD, DEPART, FORWARD, ARRIVE, LANDING = "ground", "takeoff", "hold", "depart", "forward", "arrive", "landing"
@@ -55,6 +57,23 @@ def blend_weights(airspeeds, v: float) -> np.ndarray:
         w[order[j]] = 1.0 - f
         w[order[j + 1]] = f
     return w
+
+
+@njit
+def _blended_lqr_into(x, xr, K, clip, w, dx, u):
+    """``u -= w K clip(x (-) xr)``: one gain set's LQR action added to ``u`` (compiled; the
+    error state of :func:`autopilot.linearise.error_state`, clipped to +-``clip``)."""
+    _error(x, xr, dx)
+    for j in range(dx.shape[0]):
+        if dx[j] > clip[j]:
+            dx[j] = clip[j]
+        elif dx[j] < -clip[j]:
+            dx[j] = -clip[j]
+    for k in range(u.shape[0]):
+        acc = 0.0
+        for j in range(dx.shape[0]):
+            acc += K[k, j] * dx[j]
+        u[k] -= w * acc
 
 
 class Autopilot:
@@ -369,22 +388,36 @@ class Autopilot:
         return x.copy(), u.copy()
 
     def _interpolate_trim(self, v: float):
-        speeds, idx = [], []
-        for i, s in enumerate(self.sets):
-            if s.airspeed_mps not in speeds:
-                speeds.append(s.airspeed_mps)
-                idx.append(i)
+        prep = self.__dict__.get("_trim_prep")
+        if prep is None:
+            # one set per design airspeed (the first), and each pair's relative rotation as a
+            # rotation vector: constant, so kept (the reference speed ramps every step)
+            speeds, idx = [], []
+            for i, s in enumerate(self.sets):
+                if s.airspeed_mps not in speeds:
+                    speeds.append(s.airspeed_mps)
+                    idx.append(i)
+            logs = {}
+            for i in idx:
+                for j in idx:
+                    a, b = self.sets[i].x_trim[6:10], self.sets[j].x_trim[6:10]
+                    logs[i, j] = quat_log(quat_multiply(quat_conj(a), b))
+            prep = self._trim_prep = (speeds, idx, logs)
+        speeds, idx, logs = prep
         w = blend_weights(speeds, v)
-        nz = [(wi, self.sets[i]) for wi, i in zip(w, idx) if wi > 0]
-        x = sum(wi * s.x_trim for wi, s in nz)
-        u = sum(wi * s.u_trim for wi, s in nz)
+        nz = [(wi, i) for wi, i in zip(w, idx) if wi > 0]
         if len(nz) == 2:
-            (w0, a), (w1, b) = nz
-            dq = quat_multiply(quat_conj(a.x_trim[6:10]), b.x_trim[6:10])
-            x[6:10] = quat_multiply(a.x_trim[6:10], quat_exp(w1 * quat_log(dq)))
+            (w0, i0), (w1, i1) = nz
+            a, b = self.sets[i0], self.sets[i1]
+            x = w0 * a.x_trim + w1 * b.x_trim
+            u = w0 * a.u_trim + w1 * b.u_trim
+            x[6:10] = quat_multiply(a.x_trim[6:10], quat_exp(w1 * logs[i0, i1]))
         else:
-            x[6:10] = nz[0][1].x_trim[6:10]
-        return np.array(x, float), np.array(u, float)
+            wi, i = nz[0]
+            x = wi * self.sets[i].x_trim
+            u = wi * self.sets[i].u_trim
+            x[6:10] = self.sets[i].x_trim[6:10]
+        return x, u
 
     # ------------------------------------------------------------------ the control law
     def update(self, truth: TruthSample) -> ActuatorCommand:
@@ -425,7 +458,7 @@ class Autopilot:
         elif self.phase in (DEPART, FORWARD, ARRIVE) and self.target is not None:
             goal = self.target
         to_goal = goal - pos
-        dist_h = float(np.hypot(to_goal[0], to_goal[1]))
+        dist_h = math.hypot(to_goal[0], to_goal[1])
 
         if self.phase in (DEPART, FORWARD) and dist_h <= self.p.transition_distance_m:
             self.phase = ARRIVE
@@ -453,7 +486,7 @@ class Autopilot:
                 # bounded turn rate; the transition itself is flown straight ahead
                 bearing = math.atan2(to_goal[1], to_goal[0])
                 step = math.radians(self.p.max_turn_rate_degps) * dt
-                self.heading_ref = wrap_pi(self.heading_ref + float(np.clip(wrap_pi(bearing - self.heading_ref), -step, step)))
+                self.heading_ref = wrap_pi(self.heading_ref + min(step, max(-step, wrap_pi(bearing - self.heading_ref))))
         else:
             if self.phase == ARRIVE and self.forward_trip:
                 self.v_ref = approach(self.v_ref, 0.0, self.p.acceleration_mps2 * dt)
@@ -463,7 +496,7 @@ class Autopilot:
                 self.heading_ref = wing_heading(q)
         # axial carrot: position reference at most a few metres ahead, velocity towards it
         carrot = self.p.axial_max_speed_mps / self.p.position_gain_per_s
-        d = np.linalg.norm(to_goal)
+        d = math.sqrt(to_goal[0] * to_goal[0] + to_goal[1] * to_goal[1] + to_goal[2] * to_goal[2])
         step = to_goal if d <= carrot else to_goal * (carrot / d)
         p_ref = pos + step
         v_ned = self.p.position_gain_per_s * step
@@ -473,14 +506,12 @@ class Autopilot:
 
         # ---------------- weights: airspeed, and start/stop by distance (departing vs arriving)
         use = "stop" if self.phase in (ARRIVE, LANDING) else "start"
-        usable = [i for i, s in enumerate(self.sets) if s.use in (use, "any")]
-        if not forward and not (self.phase == ARRIVE and self.forward_trip):
-            usable = [i for i in usable if self.sets[i].regime == "axial"] or usable
+        axial_only = not forward and not (self.phase == ARRIVE and self.forward_trip)
         # departing, the blend follows the measured airspeed (the vehicle tilts, then speeds up);
         # arriving, it follows the reference speed as it ramps down, so the stop sets' hover
         # attitude takes over and the vehicle pitches up to brake
         v_blend = truth.airspeed_mps if self.phase != ARRIVE else min(truth.airspeed_mps, self.v_ref)
-        w = blend_weights([self.sets[i].airspeed_mps for i in usable], v_blend)
+        active = self._active_sets(use, axial_only, v_blend)
 
         # ---------------- intermediate and inner loops
         # The outer loop's reference is the trim at the reference speed v_ref (interpolated
@@ -490,27 +521,50 @@ class Autopilot:
         x_ref, u_ff = self._reference_trim(self.v_ref)
         q_ref = limit_attitude(q, quat_multiply(quat_yaw(self.heading_ref), x_ref[6:10]), lim)
         x_ref[6:10] = q_ref
-        R_ref = quat_to_dcm(*q_ref)
-        R_now = quat_to_dcm(*q)
-        u = u_ff.copy()
-        for wi, i in zip(w, usable):
-            if wi <= 0.0:
-                continue
-            s = self.sets[i]
+        R_ref = quat_to_dcm(q_ref[0], q_ref[1], q_ref[2], q_ref[3])
+        u = u_ff            # a fresh copy (from _reference_trim), the LQR actions are added in place
+        dx = np.empty(len(x) - 2)
+        for wi, s in active:
             xr = x_ref.copy()
             if s.regime == "axial":
                 xr[0:3] = p_ref
                 xr[3:6] = R_ref.T @ v_ned if not forward else x_ref[3:6]
             else:
                 xr[0:2] = pos[0:2]
-                xr[2] = pos[2] + float(np.clip(goal[2] - pos[2], -3.0, 3.0))
+                xr[2] = pos[2] + min(3.0, max(-3.0, goal[2] - pos[2]))
                 # on the wing the reference is an airspeed: the trim's air-relative velocity
                 # plus the wind, both in body axes (the plant's velocity is inertial)
-                xr[3:6] = x_ref[3:6] + R_now.T @ truth.wind_ned_mps
-            dx = np.clip(error_state(self.vehicle, x, xr), -s.error_clip, s.error_clip)
-            u -= wi * (s.K @ dx)
+                xr[3:6] = x_ref[3:6] + quat_to_dcm(q[0], q[1], q[2], q[3]).T @ truth.wind_ned_mps
+            _blended_lqr_into(x, xr, s.K, s.error_clip, wi, dx, u)
         # ---------------- saturation to what the actuators can do
         nr = self.vehicle.n_rotors
-        volts = np.clip(u[:nr], 0.0, max(truth.battery_V, 0.0))
-        servos = np.clip(u[nr:], *self._servo_lim) if self.vehicle.n_servos else u[nr:]
+        volts = np.minimum(np.maximum(u[:nr], 0.0), max(truth.battery_V, 0.0))
+        servos = np.minimum(np.maximum(u[nr:], self._servo_lim[0]), self._servo_lim[1]) if self.vehicle.n_servos else u[nr:]
         return ActuatorCommand(volts, servos)
+
+    def _active_sets(self, use: str, axial_only: bool, v: float) -> list:
+        """``(weight, GainSet)`` of every set acting at blend airspeed ``v``: the sets for
+        ``use`` (``start``/``stop``, and ``any``), only the axial ones if ``axial_only`` (when
+        there are any), weighted as :func:`blend_weights` does.  The set lists and their sorted
+        airspeeds depend only on ``(use, axial_only)`` and are kept per pair."""
+        cache = self.__dict__.setdefault("_active_cache", {})
+        key = (use, axial_only)
+        entry = cache.get(key)
+        if entry is None:
+            usable = [i for i, s in enumerate(self.sets) if s.use in (use, "any")]
+            if axial_only:
+                usable = [i for i in usable if self.sets[i].regime == "axial"] or usable
+            a = np.asarray([self.sets[i].airspeed_mps for i in usable], float)
+            order = np.argsort(a)
+            entry = ([(usable[k], self.sets[usable[k]]) for k in order], [float(a[k]) for k in order])
+            cache[key] = entry
+        sets, speeds = entry
+        # blend_weights on the sorted airspeeds, in plain floats
+        if v <= speeds[0]:
+            return [(1.0, sets[0][1])]
+        if v >= speeds[-1]:
+            return [(1.0, sets[-1][1])]
+        j = bisect.bisect_left(speeds, v) - 1
+        f = (v - speeds[j]) / (speeds[j + 1] - speeds[j])
+        pair = sorted(((sets[j][0], 1.0 - f, sets[j][1]), (sets[j + 1][0], f, sets[j + 1][1])), key=lambda e: e[0])
+        return [(wi, s) for _, wi, s in pair if wi > 0.0]      # in file order, as the actions are summed
