@@ -125,6 +125,9 @@ def fly(vehicle_name: str, start_ned, targets, wind=None, duration_s: float = 90
     held = 0.0
     active = None
     n = int(round(duration_s * ap.rate_hz))
+    # no contact point is farther than this from the CG: higher than it, no ground event can happen
+    g = vehicle.params.ground
+    reach_m = max(math.sqrt(sum(c * c for c in pt)) for pt in list(g.gear_points_m) + list(g.structure_points_m))
     for k in range(n + 1):
         t = k * per * dt_s
         truth = vehicle.truth(t, x, u, crashed is not None)
@@ -147,7 +150,7 @@ def fly(vehicle_name: str, start_ned, targets, wind=None, duration_s: float = 90
         regimes.append(ap.flight_regime())
         batt.append((truth.battery_V, truth.battery_A))
         if active is not None:
-            if ap.phase in ("hold", "arrive") and np.linalg.norm(x[0:3] - active) < ap.p.acceptance_radius_m:
+            if ap.phase in ("hold", "arrive") and math.dist(x[0:3], active) < ap.p.acceptance_radius_m:
                 held += per * dt_s
                 if held >= settle_s:
                     active = None
@@ -155,10 +158,10 @@ def fly(vehicle_name: str, start_ned, targets, wind=None, duration_s: float = 90
                         break
             else:
                 held = 0.0
-        ev = vehicle.ground_event(x)
+        ev = vehicle.ground_event(x) if x[2] > -reach_m else None
         if ev and crashed is None:
             crashed = f"t={t:.2f} s: {ev}"
-        if not np.all(np.isfinite(x)):
+        if not np.isfinite(x).all():
             crashed = crashed or f"t={t:.2f} s: state not finite"
             break
         x = vehicle.advance(x, u, t, per, dt_s)
