@@ -27,7 +27,7 @@ import math
 import numpy as np
 
 from sitl.controller import ActuatorCommand, TruthSample
-from sitl.rigid_body import quat_multiply, quat_to_dcm
+from sitl.rigid_body import quat_multiply, quat_to_dcm_into
 
 from .api import AutopilotStatus, CommandResult, LandedState, Mode, VtolState
 from .config import AutopilotParams, autopilot_params
@@ -74,6 +74,54 @@ def _blended_lqr_into(x, xr, K, clip, w, dx, u):
         for j in range(dx.shape[0]):
             acc += K[k, j] * dx[j]
         u[k] -= w * acc
+
+
+@njit
+def _inner_loops(x, x_ref, q_ref, p_ref, v_ned, forward, down_ref, wind_ned, K, clip, axial, i0, w0, i1, w1,
+                 u_ff, nr, bus_V, servo_lo, servo_hi):
+    """The intermediate and inner loops (compiled): each acting set's reference, its LQR action
+    ``-w K clip(x (-) x_ref_i)`` added to the feed-forward ``u_ff``, and the saturation.
+
+    ``x_ref`` is the trim at the reference speed and ``q_ref`` the limited attitude reference;
+    an axial set follows the carrot (``p_ref``, and ``v_ned`` in axial flight), a wing-borne
+    set holds ``down_ref`` and the trim airspeed (the wind added: the plant's velocity is
+    inertial).  Returns the motor voltages in ``[0, bus_V]`` and the servo commands within
+    their travel.
+    """
+    ne = x.shape[0] - 2
+    R_ref = np.empty((3, 3))
+    quat_to_dcm_into(q_ref[0], q_ref[1], q_ref[2], q_ref[3], R_ref)
+    R_now = np.empty((3, 3))
+    quat_to_dcm_into(x[6], x[7], x[8], x[9], R_now)
+    u = u_ff.copy()
+    dx = np.empty(ne)
+    xr = np.empty(x.shape[0])
+    for i, w in ((i0, w0), (i1, w1)):
+        if i < 0:
+            continue
+        xr[:] = x_ref
+        xr[6:10] = q_ref
+        if axial[i]:
+            xr[0], xr[1], xr[2] = p_ref
+            if not forward:
+                for a in range(3):
+                    xr[3 + a] = R_ref[0, a] * v_ned[0] + R_ref[1, a] * v_ned[1] + R_ref[2, a] * v_ned[2]
+        else:
+            xr[0] = x[0]
+            xr[1] = x[1]
+            xr[2] = down_ref
+            for a in range(3):
+                xr[3 + a] = x_ref[3 + a] + (R_now[0, a] * wind_ned[0] + R_now[1, a] * wind_ned[1]
+                                            + R_now[2, a] * wind_ned[2])
+        _blended_lqr_into(x, xr, K[i], clip[i], w, dx, u)
+    volts = np.empty(nr)
+    for k in range(nr):
+        volts[k] = min(max(u[k], 0.0), bus_V)
+    ns = u.shape[0] - nr
+    servos = np.empty(ns)
+    for k in range(ns):
+        servos[k] = min(max(u[nr + k], servo_lo[k]), servo_hi[k])
+    return volts, servos
 
 
 class Autopilot:
@@ -496,13 +544,17 @@ class Autopilot:
                 self.heading_ref = wing_heading(q)
         # axial carrot: position reference at most a few metres ahead, velocity towards it
         carrot = self.p.axial_max_speed_mps / self.p.position_gain_per_s
-        d = math.sqrt(to_goal[0] * to_goal[0] + to_goal[1] * to_goal[1] + to_goal[2] * to_goal[2])
-        step = to_goal if d <= carrot else to_goal * (carrot / d)
-        p_ref = pos + step
-        v_ned = self.p.position_gain_per_s * step
+        kp = self.p.position_gain_per_s
+        t0, t1, t2 = float(to_goal[0]), float(to_goal[1]), float(to_goal[2])
+        d = math.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
+        if d > carrot:
+            f = carrot / d
+            t0, t1, t2 = t0 * f, t1 * f, t2 * f
+        p_ref = (float(pos[0]) + t0, float(pos[1]) + t1, float(pos[2]) + t2)
         if forward:
-            v_ned = np.array([math.cos(self.heading_ref), math.sin(self.heading_ref), 0.0]) * self.v_ref
-            v_ned[2] = self.p.position_gain_per_s * step[2]
+            v_ned = (math.cos(self.heading_ref) * self.v_ref, math.sin(self.heading_ref) * self.v_ref, kp * t2)
+        else:
+            v_ned = (kp * t0, kp * t1, kp * t2)
 
         # ---------------- weights: airspeed, and start/stop by distance (departing vs arriving)
         use = "stop" if self.phase in (ARRIVE, LANDING) else "start"
@@ -511,7 +563,7 @@ class Autopilot:
         # arriving, it follows the reference speed as it ramps down, so the stop sets' hover
         # attitude takes over and the vehicle pitches up to brake
         v_blend = truth.airspeed_mps if self.phase != ARRIVE else min(truth.airspeed_mps, self.v_ref)
-        active = self._active_sets(use, axial_only, v_blend)
+        (w0, i0), (w1, i1) = self._active_sets(use, axial_only, v_blend)
 
         # ---------------- intermediate and inner loops
         # The outer loop's reference is the trim at the reference speed v_ref (interpolated
@@ -520,33 +572,30 @@ class Autopilot:
         # it; the LQRs that apply at the measured airspeed act on it.
         x_ref, u_ff = self._reference_trim(self.v_ref)
         q_ref = limit_attitude(q, quat_multiply(quat_yaw(self.heading_ref), x_ref[6:10]), lim)
-        x_ref[6:10] = q_ref
-        R_ref = quat_to_dcm(q_ref[0], q_ref[1], q_ref[2], q_ref[3])
-        u = u_ff            # a fresh copy (from _reference_trim), the LQR actions are added in place
-        dx = np.empty(len(x) - 2)
-        for wi, s in active:
-            xr = x_ref.copy()
-            if s.regime == "axial":
-                xr[0:3] = p_ref
-                xr[3:6] = R_ref.T @ v_ned if not forward else x_ref[3:6]
-            else:
-                xr[0:2] = pos[0:2]
-                xr[2] = pos[2] + min(3.0, max(-3.0, goal[2] - pos[2]))
-                # on the wing the reference is an airspeed: the trim's air-relative velocity
-                # plus the wind, both in body axes (the plant's velocity is inertial)
-                xr[3:6] = x_ref[3:6] + quat_to_dcm(q[0], q[1], q[2], q[3]).T @ truth.wind_ned_mps
-            _blended_lqr_into(x, xr, s.K, s.error_clip, wi, dx, u)
-        # ---------------- saturation to what the actuators can do
-        nr = self.vehicle.n_rotors
-        volts = np.minimum(np.maximum(u[:nr], 0.0), max(truth.battery_V, 0.0))
-        servos = np.minimum(np.maximum(u[nr:], self._servo_lim[0]), self._servo_lim[1]) if self.vehicle.n_servos else u[nr:]
+        down_ref = float(pos[2]) + min(3.0, max(-3.0, float(goal[2] - pos[2])))
+        K, clip, axial, servo_lo, servo_hi = self._set_arrays()
+        volts, servos = _inner_loops(x, x_ref, q_ref, p_ref, v_ned, forward, down_ref, truth.wind_ned_mps,
+                                     K, clip, axial, i0, w0, i1, w1, u_ff, self.vehicle.n_rotors,
+                                     max(truth.battery_V, 0.0), servo_lo, servo_hi)
         return ActuatorCommand(volts, servos)
 
-    def _active_sets(self, use: str, axial_only: bool, v: float) -> list:
-        """``(weight, GainSet)`` of every set acting at blend airspeed ``v``: the sets for
-        ``use`` (``start``/``stop``, and ``any``), only the axial ones if ``axial_only`` (when
-        there are any), weighted as :func:`blend_weights` does.  The set lists and their sorted
-        airspeeds depend only on ``(use, axial_only)`` and are kept per pair."""
+    def _set_arrays(self):
+        """The gain sets stacked for :func:`_inner_loops`: K (sets, nu, ne), error clips
+        (sets, ne), axial flags, and the servo limits (kept; the sets never change)."""
+        arr = self.__dict__.get("_stacked")
+        if arr is None:
+            arr = self._stacked = (np.array([s.K for s in self.sets], float),
+                                   np.array([s.error_clip for s in self.sets], float),
+                                   np.array([s.regime == "axial" for s in self.sets]),
+                                   np.asarray(self._servo_lim[0], float), np.asarray(self._servo_lim[1], float))
+        return arr
+
+    def _active_sets(self, use: str, axial_only: bool, v: float):
+        """The (at most two) gain sets acting at blend airspeed ``v``, as two ``(weight, index)``
+        pairs in file order (index -1: none): the sets for ``use`` (``start``/``stop``, and
+        ``any``), only the axial ones if ``axial_only`` (when there are any), weighted as
+        :func:`blend_weights` does.  The set lists and their sorted airspeeds depend only on
+        ``(use, axial_only)`` and are kept per pair."""
         cache = self.__dict__.setdefault("_active_cache", {})
         key = (use, axial_only)
         entry = cache.get(key)
@@ -556,15 +605,19 @@ class Autopilot:
                 usable = [i for i in usable if self.sets[i].regime == "axial"] or usable
             a = np.asarray([self.sets[i].airspeed_mps for i in usable], float)
             order = np.argsort(a)
-            entry = ([(usable[k], self.sets[usable[k]]) for k in order], [float(a[k]) for k in order])
+            entry = ([usable[k] for k in order], [float(a[k]) for k in order])
             cache[key] = entry
-        sets, speeds = entry
+        idx, speeds = entry
+        none = (0.0, -1)
         # blend_weights on the sorted airspeeds, in plain floats
         if v <= speeds[0]:
-            return [(1.0, sets[0][1])]
+            return (1.0, idx[0]), none
         if v >= speeds[-1]:
-            return [(1.0, sets[-1][1])]
+            return (1.0, idx[-1]), none
         j = bisect.bisect_left(speeds, v) - 1
         f = (v - speeds[j]) / (speeds[j + 1] - speeds[j])
-        pair = sorted(((sets[j][0], 1.0 - f, sets[j][1]), (sets[j + 1][0], f, sets[j + 1][1])), key=lambda e: e[0])
-        return [(wi, s) for _, wi, s in pair if wi > 0.0]      # in file order, as the actions are summed
+        pair = [(1.0 - f, idx[j]), (f, idx[j + 1])]
+        pair = [e for e in pair if e[0] > 0.0] + [none] * sum(e[0] <= 0.0 for e in pair)
+        if pair[1][1] >= 0 and pair[1][1] < pair[0][1]:
+            pair.reverse()                       # in file order, as the actions are summed
+        return pair[0], pair[1]
