@@ -31,7 +31,7 @@ from sitl.rigid_body import quat_multiply, quat_to_dcm_into
 
 from .api import AutopilotStatus, CommandResult, LandedState, Mode, VtolState
 from .config import AutopilotParams, autopilot_params
-from .guidance import approach, wrap_pi, limit_attitude, quat_conj, quat_exp, quat_log, quat_yaw, wing_heading
+from .guidance import _limit_attitude, approach, wrap_pi, quat_conj, quat_exp, quat_log, quat_yaw, wing_heading
 from .linearise import _error           # the compiled error-state kernel behind error_state()
 from . import parameters as _params
 from .schedule import GainSet, design_schedule
@@ -77,18 +77,21 @@ def _blended_lqr_into(x, xr, K, clip, w, dx, u):
 
 
 @njit
-def _inner_loops(x, x_ref, q_ref, p_ref, v_ned, forward, down_ref, wind_ned, K, clip, axial, i0, w0, i1, w1,
-                 u_ff, nr, bus_V, servo_lo, servo_hi):
-    """The intermediate and inner loops (compiled): each acting set's reference, its LQR action
-    ``-w K clip(x (-) x_ref_i)`` added to the feed-forward ``u_ff``, and the saturation.
+def _inner_loops(x, x_ref, heading_ref, att_lim, p_ref, v_ned, forward, down_ref, wind_ned, K, clip, axial,
+                 i0, w0, i1, w1, u_ff, nr, bus_V, servo_lo, servo_hi):
+    """The intermediate and inner loops (compiled): the attitude reference, each acting set's
+    reference, its LQR action ``-w K clip(x (-) x_ref_i)`` added to the feed-forward ``u_ff``,
+    and the saturation.
 
-    ``x_ref`` is the trim at the reference speed and ``q_ref`` the limited attitude reference;
-    an axial set follows the carrot (``p_ref``, and ``v_ned`` in axial flight), a wing-borne
+    ``x_ref`` is the trim at the reference speed; its attitude, turned to ``heading_ref``, is
+    moved at most ``att_lim`` (rad) from the current one (:func:`limit_attitude`).  An axial
+    set follows the carrot (``p_ref``, and ``v_ned`` in axial flight), a wing-borne
     set holds ``down_ref`` and the trim airspeed (the wind added: the plant's velocity is
     inertial).  Returns the motor voltages in ``[0, bus_V]`` and the servo commands within
     their travel.
     """
     ne = x.shape[0] - 2
+    q_ref = _limit_attitude(x[6:10], quat_multiply(quat_yaw(heading_ref), x_ref[6:10]), att_lim)
     R_ref = np.empty((3, 3))
     quat_to_dcm_into(q_ref[0], q_ref[1], q_ref[2], q_ref[3], R_ref)
     R_now = np.empty((3, 3))
@@ -427,13 +430,16 @@ class Autopilot:
                                self.flight_regime(), dist, msgs)
 
     def _reference_trim(self, v: float):
-        """Trim state and input at speed ``v``, interpolated between the sets' design trims."""
+        """Trim state and input at speed ``v``, interpolated between the sets' design trims
+        (kept for the last ``v``; read-only arrays, copy to modify)."""
         cached = getattr(self, "_ref_cache", None)
         if cached is not None and cached[0] == v:
-            return cached[1].copy(), cached[2].copy()
+            return cached[1], cached[2]
         x, u = self._interpolate_trim(v)
+        x.flags.writeable = False
+        u.flags.writeable = False
         self._ref_cache = (v, x, u)
-        return x.copy(), u.copy()
+        return x, u
 
     def _interpolate_trim(self, v: float):
         prep = self.__dict__.get("_trim_prep")
@@ -571,10 +577,9 @@ class Autopilot:
         # and limited to pi/16 from the current attitude.  Each LQR measures its own error from
         # it; the LQRs that apply at the measured airspeed act on it.
         x_ref, u_ff = self._reference_trim(self.v_ref)
-        q_ref = limit_attitude(q, quat_multiply(quat_yaw(self.heading_ref), x_ref[6:10]), lim)
         down_ref = float(pos[2]) + min(3.0, max(-3.0, float(goal[2] - pos[2])))
         K, clip, axial, servo_lo, servo_hi = self._set_arrays()
-        volts, servos = _inner_loops(x, x_ref, q_ref, p_ref, v_ned, forward, down_ref, truth.wind_ned_mps,
+        volts, servos = _inner_loops(x, x_ref, self.heading_ref, lim, p_ref, v_ned, forward, down_ref, truth.wind_ned_mps,
                                      K, clip, axial, i0, w0, i1, w1, u_ff, self.vehicle.n_rotors,
                                      max(truth.battery_V, 0.0), servo_lo, servo_hi)
         return ActuatorCommand(volts, servos)

@@ -40,6 +40,7 @@ def quat_log(q) -> np.ndarray:
     return 2.0 * math.atan2(s, q[0]) * q[1:] / s
 
 
+@njit
 def quat_yaw(psi_rad: float) -> np.ndarray:
     """Rotation by ``psi_rad`` about the NED down axis."""
     return np.array([math.cos(psi_rad / 2), 0.0, 0.0, math.sin(psi_rad / 2)])
