@@ -21,20 +21,22 @@ The core does no I/O: :meth:`Autopilot.update` maps a truth sample to actuator c
 """
 from __future__ import annotations
 
+import bisect
 import math
 
 import numpy as np
 
 from sitl.controller import ActuatorCommand, TruthSample
-from sitl.rigid_body import quat_multiply, quat_to_dcm
+from sitl.rigid_body import quat_multiply, quat_to_dcm_into
 
 from .api import AutopilotStatus, CommandResult, LandedState, Mode, VtolState
 from .config import AutopilotParams, autopilot_params
-from .guidance import approach, wrap_pi, limit_attitude, quat_conj, quat_exp, quat_log, quat_yaw, wing_heading
-from .linearise import error_state
+from .guidance import _limit_attitude, approach, wrap_pi, quat_conj, quat_exp, quat_log, quat_yaw, wing_heading
+from .linearise import _error           # the compiled error-state kernel behind error_state()
 from .mission import MissionRunner
 from . import parameters as _params
 from .schedule import GainSet, design_schedule
+from sitl._jit import njit
 
 # phases of the mode logic
 GROUND, TAKEOFF, HOLD, DEPART, FORWARD, ARRIVE, LANDING = "ground", "takeoff", "hold", "depart", "forward", "arrive", "landing"
@@ -56,6 +58,75 @@ def blend_weights(airspeeds, v: float) -> np.ndarray:
         w[order[j]] = 1.0 - f
         w[order[j + 1]] = f
     return w
+
+
+@njit
+def _blended_lqr_into(x, xr, K, clip, w, dx, u):
+    """``u -= w K clip(x (-) xr)``: one gain set's LQR action added to ``u`` (compiled; the
+    error state of :func:`autopilot.linearise.error_state`, clipped to +-``clip``)."""
+    _error(x, xr, dx)
+    for j in range(dx.shape[0]):
+        if dx[j] > clip[j]:
+            dx[j] = clip[j]
+        elif dx[j] < -clip[j]:
+            dx[j] = -clip[j]
+    for k in range(u.shape[0]):
+        acc = 0.0
+        for j in range(dx.shape[0]):
+            acc += K[k, j] * dx[j]
+        u[k] -= w * acc
+
+
+@njit
+def _inner_loops(x, x_ref, heading_ref, att_lim, p_ref, v_ned, forward, down_ref, wind_ned, K, clip, axial,
+                 i0, w0, i1, w1, u_ff, nr, bus_V, servo_lo, servo_hi):
+    """The intermediate and inner loops (compiled): the attitude reference, each acting set's
+    reference, its LQR action ``-w K clip(x (-) x_ref_i)`` added to the feed-forward ``u_ff``,
+    and the saturation.
+
+    ``x_ref`` is the trim at the reference speed; its attitude, turned to ``heading_ref``, is
+    moved at most ``att_lim`` (rad) from the current one (:func:`limit_attitude`).  An axial
+    set follows the carrot (``p_ref``, and ``v_ned`` in axial flight), a wing-borne
+    set holds ``down_ref`` and the trim airspeed (the wind added: the plant's velocity is
+    inertial).  Returns the motor voltages in ``[0, bus_V]`` and the servo commands within
+    their travel.
+    """
+    ne = x.shape[0] - 2
+    q_ref = _limit_attitude(x[6:10], quat_multiply(quat_yaw(heading_ref), x_ref[6:10]), att_lim)
+    R_now = np.empty((3, 3))
+    quat_to_dcm_into(x[6], x[7], x[8], x[9], R_now)
+    u = u_ff.copy()
+    dx = np.empty(ne)
+    xr = np.empty(x.shape[0])
+    for i, w in ((i0, w0), (i1, w1)):
+        if i < 0:
+            continue
+        xr[:] = x_ref
+        xr[6:10] = q_ref
+        if axial[i]:
+            xr[0], xr[1], xr[2] = p_ref
+            if not forward:
+                # the plant's velocity is in the current body axes: so is the reference (in the
+                # reference's axes it mixed attitude error into velocity error and made a limit
+                # cycle of diagonal climbing hops)
+                for a in range(3):
+                    xr[3 + a] = R_now[0, a] * v_ned[0] + R_now[1, a] * v_ned[1] + R_now[2, a] * v_ned[2]
+        else:
+            xr[0] = x[0]
+            xr[1] = x[1]
+            xr[2] = down_ref
+            for a in range(3):
+                xr[3 + a] = x_ref[3 + a] + (R_now[0, a] * wind_ned[0] + R_now[1, a] * wind_ned[1]
+                                            + R_now[2, a] * wind_ned[2])
+        _blended_lqr_into(x, xr, K[i], clip[i], w, dx, u)
+    volts = np.empty(nr)
+    for k in range(nr):
+        volts[k] = min(max(u[k], 0.0), bus_V)
+    ns = u.shape[0] - nr
+    servos = np.empty(ns)
+    for k in range(ns):
+        servos[k] = min(max(u[nr + k], servo_lo[k]), servo_hi[k])
+    return volts, servos
 
 
 class Autopilot:
@@ -467,31 +538,48 @@ class Autopilot:
                                reached)
 
     def _reference_trim(self, v: float):
-        """Trim state and input at speed ``v``, interpolated between the sets' design trims."""
+        """Trim state and input at speed ``v``, interpolated between the sets' design trims
+        (kept for the last ``v``; read-only arrays, copy to modify)."""
         cached = getattr(self, "_ref_cache", None)
         if cached is not None and cached[0] == v:
-            return cached[1].copy(), cached[2].copy()
+            return cached[1], cached[2]
         x, u = self._interpolate_trim(v)
+        x.flags.writeable = False
+        u.flags.writeable = False
         self._ref_cache = (v, x, u)
-        return x.copy(), u.copy()
+        return x, u
 
     def _interpolate_trim(self, v: float):
-        speeds, idx = [], []
-        for i, s in enumerate(self.sets):
-            if s.airspeed_mps not in speeds:
-                speeds.append(s.airspeed_mps)
-                idx.append(i)
+        prep = self.__dict__.get("_trim_prep")
+        if prep is None:
+            # one set per design airspeed (the first), and each pair's relative rotation as a
+            # rotation vector: constant, so kept (the reference speed ramps every step)
+            speeds, idx = [], []
+            for i, s in enumerate(self.sets):
+                if s.airspeed_mps not in speeds:
+                    speeds.append(s.airspeed_mps)
+                    idx.append(i)
+            logs = {}
+            for i in idx:
+                for j in idx:
+                    a, b = self.sets[i].x_trim[6:10], self.sets[j].x_trim[6:10]
+                    logs[i, j] = quat_log(quat_multiply(quat_conj(a), b))
+            prep = self._trim_prep = (speeds, idx, logs)
+        speeds, idx, logs = prep
         w = blend_weights(speeds, v)
-        nz = [(wi, self.sets[i]) for wi, i in zip(w, idx) if wi > 0]
-        x = sum(wi * s.x_trim for wi, s in nz)
-        u = sum(wi * s.u_trim for wi, s in nz)
+        nz = [(wi, i) for wi, i in zip(w, idx) if wi > 0]
         if len(nz) == 2:
-            (w0, a), (w1, b) = nz
-            dq = quat_multiply(quat_conj(a.x_trim[6:10]), b.x_trim[6:10])
-            x[6:10] = quat_multiply(a.x_trim[6:10], quat_exp(w1 * quat_log(dq)))
+            (w0, i0), (w1, i1) = nz
+            a, b = self.sets[i0], self.sets[i1]
+            x = w0 * a.x_trim + w1 * b.x_trim
+            u = w0 * a.u_trim + w1 * b.u_trim
+            x[6:10] = quat_multiply(a.x_trim[6:10], quat_exp(w1 * logs[i0, i1]))
         else:
-            x[6:10] = nz[0][1].x_trim[6:10]
-        return np.array(x, float), np.array(u, float)
+            wi, i = nz[0]
+            x = wi * self.sets[i].x_trim
+            u = wi * self.sets[i].u_trim
+            x[6:10] = self.sets[i].x_trim[6:10]
+        return x, u
 
     # ------------------------------------------------------------------ the control law
     def update(self, truth: TruthSample) -> ActuatorCommand:
@@ -536,7 +624,7 @@ class Autopilot:
         elif self.phase in (DEPART, FORWARD, ARRIVE) and self.target is not None:
             goal = self.target
         to_goal = goal - pos
-        dist_h = float(np.hypot(to_goal[0], to_goal[1]))
+        dist_h = math.hypot(to_goal[0], to_goal[1])
 
         if self.phase in (DEPART, FORWARD) and dist_h <= self.p.transition_distance_m:
             self.phase = ARRIVE
@@ -564,7 +652,7 @@ class Autopilot:
                 # bounded turn rate; the transition itself is flown straight ahead
                 bearing = math.atan2(to_goal[1], to_goal[0])
                 step = math.radians(self.p.max_turn_rate_degps) * dt
-                self.heading_ref = wrap_pi(self.heading_ref + float(np.clip(wrap_pi(bearing - self.heading_ref), -step, step)))
+                self.heading_ref = wrap_pi(self.heading_ref + min(step, max(-step, wrap_pi(bearing - self.heading_ref))))
         else:
             if self.phase == ARRIVE and self.forward_trip:
                 self.v_ref = approach(self.v_ref, 0.0, self.p.acceleration_mps2 * dt)
@@ -574,24 +662,26 @@ class Autopilot:
                 self.heading_ref = wing_heading(q)
         # axial carrot: position reference at most a few metres ahead, velocity towards it
         carrot = self.p.axial_max_speed_mps / self.p.position_gain_per_s
-        d = np.linalg.norm(to_goal)
-        step = to_goal if d <= carrot else to_goal * (carrot / d)
-        p_ref = pos + step
-        v_ned = self.p.position_gain_per_s * step
+        kp = self.p.position_gain_per_s
+        t0, t1, t2 = float(to_goal[0]), float(to_goal[1]), float(to_goal[2])
+        d = math.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
+        if d > carrot:
+            f = carrot / d
+            t0, t1, t2 = t0 * f, t1 * f, t2 * f
+        p_ref = (float(pos[0]) + t0, float(pos[1]) + t1, float(pos[2]) + t2)
         if forward:
-            v_ned = np.array([math.cos(self.heading_ref), math.sin(self.heading_ref), 0.0]) * self.v_ref
-            v_ned[2] = self.p.position_gain_per_s * step[2]
+            v_ned = (math.cos(self.heading_ref) * self.v_ref, math.sin(self.heading_ref) * self.v_ref, kp * t2)
+        else:
+            v_ned = (kp * t0, kp * t1, kp * t2)
 
         # ---------------- weights: airspeed, and start/stop by distance (departing vs arriving)
         use = "stop" if self.phase in (ARRIVE, LANDING) else "start"
-        usable = [i for i, s in enumerate(self.sets) if s.use in (use, "any")]
-        if not forward and not (self.phase == ARRIVE and self.forward_trip):
-            usable = [i for i in usable if self.sets[i].regime == "axial"] or usable
+        axial_only = not forward and not (self.phase == ARRIVE and self.forward_trip)
         # departing, the blend follows the measured airspeed (the vehicle tilts, then speeds up);
         # arriving, it follows the reference speed as it ramps down, so the stop sets' hover
         # attitude takes over and the vehicle pitches up to brake
         v_blend = truth.airspeed_mps if self.phase != ARRIVE else min(truth.airspeed_mps, self.v_ref)
-        w = blend_weights([self.sets[i].airspeed_mps for i in usable], v_blend)
+        (w0, i0), (w1, i1) = self._active_sets(use, axial_only, v_blend)
 
         # ---------------- intermediate and inner loops
         # The outer loop's reference is the trim at the reference speed v_ref (interpolated
@@ -599,32 +689,52 @@ class Autopilot:
         # and limited to pi/16 from the current attitude.  Each LQR measures its own error from
         # it; the LQRs that apply at the measured airspeed act on it.
         x_ref, u_ff = self._reference_trim(self.v_ref)
-        q_ref = limit_attitude(q, quat_multiply(quat_yaw(self.heading_ref), x_ref[6:10]), lim)
-        x_ref[6:10] = q_ref
-        R_ref = quat_to_dcm(*q_ref)
-        R_now = quat_to_dcm(*q)
-        u = u_ff.copy()
-        for wi, i in zip(w, usable):
-            if wi <= 0.0:
-                continue
-            s = self.sets[i]
-            xr = x_ref.copy()
-            if s.regime == "axial":
-                xr[0:3] = p_ref
-                # the plant's velocity is in the current body axes: so is the reference
-                # (in the reference's axes it mixed attitude error into velocity error and
-                # made a limit cycle of diagonal climbing hops)
-                xr[3:6] = R_now.T @ v_ned if not forward else x_ref[3:6]
-            else:
-                xr[0:2] = pos[0:2]
-                xr[2] = pos[2] + float(np.clip(goal[2] - pos[2], -3.0, 3.0))
-                # on the wing the reference is an airspeed: the trim's air-relative velocity
-                # plus the wind, both in body axes (the plant's velocity is inertial)
-                xr[3:6] = x_ref[3:6] + R_now.T @ truth.wind_ned_mps
-            dx = np.clip(error_state(self.vehicle, x, xr), -s.error_clip, s.error_clip)
-            u -= wi * (s.K @ dx)
-        # ---------------- saturation to what the actuators can do
-        nr = self.vehicle.n_rotors
-        volts = np.clip(u[:nr], 0.0, max(truth.battery_V, 0.0))
-        servos = np.clip(u[nr:], *self._servo_lim) if self.vehicle.n_servos else u[nr:]
+        down_ref = float(pos[2]) + min(3.0, max(-3.0, float(goal[2] - pos[2])))
+        K, clip, axial, servo_lo, servo_hi = self._set_arrays()
+        volts, servos = _inner_loops(x, x_ref, self.heading_ref, lim, p_ref, v_ned, forward, down_ref, truth.wind_ned_mps,
+                                     K, clip, axial, i0, w0, i1, w1, u_ff, self.vehicle.n_rotors,
+                                     max(truth.battery_V, 0.0), servo_lo, servo_hi)
         return ActuatorCommand(volts, servos)
+
+    def _set_arrays(self):
+        """The gain sets stacked for :func:`_inner_loops`: K (sets, nu, ne), error clips
+        (sets, ne), axial flags, and the servo limits (kept; the sets never change)."""
+        arr = self.__dict__.get("_stacked")
+        if arr is None:
+            arr = self._stacked = (np.array([s.K for s in self.sets], float),
+                                   np.array([s.error_clip for s in self.sets], float),
+                                   np.array([s.regime == "axial" for s in self.sets]),
+                                   np.asarray(self._servo_lim[0], float), np.asarray(self._servo_lim[1], float))
+        return arr
+
+    def _active_sets(self, use: str, axial_only: bool, v: float):
+        """The (at most two) gain sets acting at blend airspeed ``v``, as two ``(weight, index)``
+        pairs in file order (index -1: none): the sets for ``use`` (``start``/``stop``, and
+        ``any``), only the axial ones if ``axial_only`` (when there are any), weighted as
+        :func:`blend_weights` does.  The set lists and their sorted airspeeds depend only on
+        ``(use, axial_only)`` and are kept per pair."""
+        cache = self.__dict__.setdefault("_active_cache", {})
+        key = (use, axial_only)
+        entry = cache.get(key)
+        if entry is None:
+            usable = [i for i, s in enumerate(self.sets) if s.use in (use, "any")]
+            if axial_only:
+                usable = [i for i in usable if self.sets[i].regime == "axial"] or usable
+            a = np.asarray([self.sets[i].airspeed_mps for i in usable], float)
+            order = np.argsort(a)
+            entry = ([usable[k] for k in order], [float(a[k]) for k in order])
+            cache[key] = entry
+        idx, speeds = entry
+        none = (0.0, -1)
+        # blend_weights on the sorted airspeeds, in plain floats
+        if v <= speeds[0]:
+            return (1.0, idx[0]), none
+        if v >= speeds[-1]:
+            return (1.0, idx[-1]), none
+        j = bisect.bisect_left(speeds, v) - 1
+        f = (v - speeds[j]) / (speeds[j + 1] - speeds[j])
+        pair = [(1.0 - f, idx[j]), (f, idx[j + 1])]
+        pair = [e for e in pair if e[0] > 0.0] + [none] * sum(e[0] <= 0.0 for e in pair)
+        if pair[1][1] >= 0 and pair[1][1] < pair[0][1]:
+            pair.reverse()                       # in file order, as the actions are summed
+        return pair[0], pair[1]
