@@ -11,6 +11,8 @@ from __future__ import annotations
 import asyncio
 import math
 import socket
+import subprocess
+import threading
 import time
 
 import pytest
@@ -49,24 +51,20 @@ async def first(gen, cond=lambda v: True, timeout=60.0, what="a value"):
     """
     end = time.monotonic() + timeout
     last = None
-    try:
-        while True:
-            left = end - time.monotonic()
-            if left <= 0:
-                raise AssertionError(f"MAVSDK: no {what} within {timeout:.0f} s (last seen: {last})")
-            try:
-                v = await asyncio.wait_for(gen.__anext__(), left)
-            except asyncio.TimeoutError:
-                continue
-            last = v
-            if cond(v):
-                return v
-    finally:
-        await gen.aclose()
+    while True:
+        left = end - time.monotonic()
+        try:
+            v = await asyncio.wait_for(gen.__anext__(), max(left, 0.01))
+        except asyncio.TimeoutError:
+            raise AssertionError(f"MAVSDK: no {what} within {timeout:.0f} s (last seen: {last})") from None
+        last = v
+        if cond(v):
+            await gen.aclose()
+            return v
 
 
-async def fly_with_mavsdk(udp_port: int, log: list):
-    drone = System(port=free_tcp_port())
+async def fly_with_mavsdk(udp_port: int, grpc_port: int, log: list):
+    drone = System(port=grpc_port)
     await drone.connect(system_address=f"udpin://127.0.0.1:{udp_port}")
     await first(drone.core.connection_state(), lambda s: s.is_connected, 30.0)
     health = await first(drone.telemetry.health(), lambda h: h.is_armable and h.is_global_position_ok
@@ -133,6 +131,26 @@ async def fly_with_mavsdk(udp_port: int, log: list):
     return p.position
 
 
+def run_guarded(coro, timeout_s: float, log: list):
+    """Run the MAVSDK session in its own thread and event loop with a hard wall-clock limit: a
+    failing gRPC stream can hang the loop's shutdown, which must fail the test, not stall it."""
+    box = {}
+
+    def target():
+        try:
+            box["value"] = asyncio.run(coro)
+        except BaseException as exc:        # re-raised in the test's thread
+            box["error"] = exc
+    th = threading.Thread(target=target, daemon=True)
+    th.start()
+    th.join(timeout_s)
+    if th.is_alive():
+        raise AssertionError(f"MAVSDK session still running after {timeout_s:.0f} s (done: {log})")
+    if "error" in box:
+        raise box["error"]
+    return box["value"]
+
+
 @pytest.mark.parametrize("vehicle", ["hybrid_quadrotor", "hybrid_plane"])
 def test_mavsdk_flies_the_px4_persona(tmp_path, vehicle):
     need_client(HAVE_MAVSDK, "MAVSDK-Python", 'pip install "mavsdk<4"')
@@ -141,14 +159,17 @@ def test_mavsdk_flies_the_px4_persona(tmp_path, vehicle):
     proc = start_sitl("--vehicle", vehicle, "--persona", "px4", "--speedup", SPEEDUP, "--log-dir", tmp_path,
                       "--duration", "900", "--out", f"udp:127.0.0.1:{port}", controller=None)
     log: list = []
+    grpc_port = free_tcp_port()
     try:
         wait_started(proc)
         t0 = time.monotonic()
-        final = asyncio.run(asyncio.wait_for(fly_with_mavsdk(port, log), 400.0))
+        final = run_guarded(fly_with_mavsdk(port, grpc_port, log), 400.0, log)
         print(f"\nMAVSDK ({vehicle}): {', '.join(log)} in {time.monotonic() - t0:.0f} s wall at {SPEEDUP}x; "
               f"landed {math.hypot(final.north_m, final.east_m):.2f} m from home")
         assert math.hypot(final.north_m, final.east_m) < 1.0
     finally:
+        # the mavsdk_server of a failed session may outlive it
+        subprocess.run(["pkill", "-f", f"mavsdk_server -p {grpc_port}"], check=False)
         code, out, err = stop_sitl(proc)
     assert code == 0, err
     assert (tmp_path / "flight.tlog").stat().st_size > 10_000
