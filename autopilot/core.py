@@ -256,7 +256,8 @@ class Autopilot:
             return CommandResult(False, f"take-off altitude {altitude_m} m outside 1..500 m", denied=True)
         if not self.armed:
             return CommandResult(False, "not armed")
-        self.mode = Mode.TAKEOFF
+        if self.mode != Mode.GUIDED:
+            self.mode = Mode.TAKEOFF       # in GUIDED (as ArduPilot) it climbs and holds in GUIDED
         self._start_takeoff(altitude_m)
         return CommandResult(True)
 

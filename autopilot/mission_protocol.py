@@ -16,6 +16,8 @@ Protocol, as in https://mavlink.io/en/services/mission.html:
   MISSION_ITEM_INT; MISSION_REQUEST(seq) -> MISSION_ITEM.
 * MISSION_CLEAR_ALL -> MISSION_ACK; MISSION_SET_CURRENT and MAV_CMD_DO_SET_MISSION_CURRENT
   -> MISSION_CURRENT; progress: MISSION_CURRENT (1 Hz and on change) and MISSION_ITEM_REACHED.
+* a MISSION_ITEM(_INT) with current=2 (3: altitude only) outside an upload is ArduPilot's
+  guided goto, flown in GUIDED and answered by MISSION_ACK.
 * only the MISSION type holds items; FENCE and RALLY are empty (uploads refused
   with MAV_MISSION_UNSUPPORTED).
 
@@ -41,6 +43,7 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from .api import Mode
 from .mission import MissionItem
 
 __all__ = ["MissionProtocol", "RawItem", "translate_item"]
@@ -231,6 +234,9 @@ class MissionProtocol:
         f = self.face
         if self._type(m) != M.MAV_MISSION_TYPE_MISSION:
             return
+        if m.current in (2, 3) and up is None:
+            self._guided_item(m)
+            return
         if up is None or (m.get_srcSystem(), m.get_srcComponent()) != up["src"]:
             # not uploading, or someone else's: say so (MAVLink: MISSION_ACK with an error)
             self._ack(m, M.MAV_MISSION_DENIED if up is not None else M.MAV_MISSION_ERROR)
@@ -248,6 +254,36 @@ class MissionProtocol:
             return
         items, self._up = up["items"], None
         self._install(items, m)
+
+    def _guided_item(self, m):
+        """ArduPilot's guided goto: a MISSION_ITEM(_INT) with current=2 (go there) or 3 (change altitude
+        only), in GUIDED, answered by MISSION_ACK (MAVProxy's ``guided`` without reposition)."""
+        f = self.face
+        r = RawItem.from_message(m)
+        st = f.status
+        if st is None or st.mode != Mode.GUIDED:
+            f._warn_once_per_s("guided waypoint ignored: not in GUIDED")
+            self._ack(m, M.MAV_MISSION_DENIED)
+            return
+        try:
+            if r.frame not in _GLOBAL:
+                raise _Refused(M.MAV_MISSION_UNSUPPORTED_FRAME, f"frame {r.frame} not supported")
+            if not _finite(r.z):
+                raise _Refused(M.MAV_MISSION_INVALID_PARAM7, "altitude must be finite")
+            down = float(f.home[2] - r.z) if r.frame in _GLOBAL_AMSL else -float(r.z)
+            n, e, _ = f._current_target()
+            if m.current == 2:
+                item = translate_item(RawItem(r.seq, r.frame, M.MAV_CMD_NAV_WAYPOINT, 0, 1, (0.0,) * 4, r.x, r.y, r.z),
+                                      f.geo, f.home)
+                n, e = item.north_m, item.east_m
+        except _Refused as exc:
+            f.statustext(M.MAV_SEVERITY_WARNING, f"Guided waypoint refused: {exc}")
+            self._ack(m, exc.code)
+            return
+        code, reason = f._call("goto", n, e, down, None)
+        if code != M.MAV_RESULT_ACCEPTED:
+            f.statustext(M.MAV_SEVERITY_WARNING, f"Guided waypoint refused: {reason}")
+        self._ack(m, M.MAV_MISSION_ACCEPTED if code == M.MAV_RESULT_ACCEPTED else M.MAV_MISSION_ERROR)
 
     def _install(self, raw_items, m):
         """Translate and hand over a complete upload (all or nothing)."""

@@ -8,6 +8,7 @@ pyserial``: nothing else is imported by a headless session).
 from __future__ import annotations
 
 import csv
+import math
 import os
 import shutil
 import subprocess
@@ -183,9 +184,9 @@ def test_mavproxy_arm_takeoff_goto_land(sitl, tmp_path, vehicle):
         mp.type("takeoff 8")
         assert recv(watch, "GLOBAL_POSITION_INT", 40.0, lambda g: g.relative_alt > 7000) is not None, mp.text()
         # "guided LAT LON ALT" is a DO_REPOSITION COMMAND_INT while guided_use_reposition is on (MAVProxy
-        # 1.8.75's default, set here for older versions); off, it is ArduPilot's MISSION_ITEM_INT with
-        # current=2, which the face does not handle (ignored silently: no mission protocol yet).
-        mp.type("set guided_use_reposition 1")
+        # 1.8.75's default); off, it is ArduPilot's MISSION_ITEM_INT with current=2: both are flown
+        # (the quadrotor tries the second)
+        mp.type(f"set guided_use_reposition {1 if vehicle == 'hybrid_plane' else 0}")
         gp = recv(watch, "GLOBAL_POSITION_INT")
         lat, lon = -35.363261 + 10.0 / 111_000.0, 149.165230    # 10 m north of home
         mp.type(f"guided {lat:.7f} {lon:.7f} 8")
@@ -197,7 +198,8 @@ def test_mavproxy_arm_takeoff_goto_land(sitl, tmp_path, vehicle):
         assert recv(watch, "HEARTBEAT", 60.0, lambda h: not h.base_mode & ARMED) is not None, mp.text()
         out = mp.text()
         assert "COMPONENT_ARM_DISARM: ACCEPTED" in out and "NAV_TAKEOFF: ACCEPTED" in out
-        assert "DO_REPOSITION: ACCEPTED" in out
+        if vehicle == "hybrid_plane":
+            assert "DO_REPOSITION: ACCEPTED" in out
     finally:
         mp.close()
         watch.close()
@@ -207,6 +209,43 @@ def test_mavproxy_arm_takeoff_goto_land(sitl, tmp_path, vehicle):
     last = rows[-1]
     assert last["armed"] == "0" and last["crashed"] == "0" and float(last["down_m"]) > -0.5
     assert abs(float(last["north_m"]) - 10.0) < 1.5 and abs(float(last["east_m"])) < 1.5
+
+
+MISSION = Path(__file__).resolve().parents[2] / "gcs_scripts" / "missions" / "short_vtol.waypoints"
+
+
+@pytest.mark.parametrize("vehicle", ["hybrid_quadrotor", "hybrid_plane"])
+def test_mavproxy_loads_and_flies_a_waypoint_file(sitl, tmp_path, vehicle):
+    """``wp load`` a QGC WPL 110 file (VTOL take-off, waypoint, timed loiter, VTOL land where it is),
+    ``wp list`` it back, arm, ``mode AUTO``: the vehicle flies it and lands at the loiter point."""
+    gcs_port, watch_port = sitl(vehicle, n_outs=2)
+    watch = connect(watch_port, sysid=254)
+    mp = MavProxy(gcs_port, tmp_path / "mavproxy")
+    try:
+        within(30.0, watch.wait_heartbeat)
+        assert mp.wait_output("Detected vehicle 1:1"), mp.text()
+        mp.type(f"wp load {MISSION}")
+        assert mp.wait_output("Sent all 5 waypoints", 30.0) or mp.wait_output("Loaded 5", 1.0), mp.text()
+        mp.type("wp list")
+        assert mp.wait_output("Saved 5 waypoints", 30.0) or mp.wait_output("Requesting 5 waypoints", 1.0), mp.text()
+        mp.type("arm throttle")
+        assert recv(watch, "HEARTBEAT", 10.0, lambda h: h.base_mode & ARMED) is not None, mp.text()
+        mp.type("mode AUTO")
+        assert recv(watch, "HEARTBEAT", 10.0, lambda h: mavutil.mode_string_v10(h) == "AUTO") is not None, mp.text()
+        reached = set()
+        end = time.monotonic() + 90.0
+        while time.monotonic() < end and not (4 in reached):
+            msg = recv(watch, "MISSION_ITEM_REACHED", 5.0)
+            if msg is not None:
+                reached.add(msg.seq)
+        assert reached == {1, 2, 3, 4}, (reached, mp.text())
+        assert recv(watch, "HEARTBEAT", 30.0, lambda h: not h.base_mode & ARMED) is not None, mp.text()
+    finally:
+        mp.close()
+        watch.close()
+    last = truth_rows(tmp_path)[-1]
+    assert last["armed"] == "0" and last["crashed"] == "0" and float(last["down_m"]) > -0.5
+    assert math.hypot(float(last["north_m"]) - 12.0, float(last["east_m"]) - 10.0) < 1.0
 
 
 # -- 3. several clients at once ---------------------------------------------------------------------------------

@@ -168,3 +168,35 @@ def test_closed_loop_flight_is_the_same_at_any_pacing(tmp_path):
     assert a.shape == b.shape == (400, v.nx)
     np.testing.assert_array_equal(a, b)
     assert a[-1, 2] < -2.0              # it did take off
+
+
+@pytest.mark.parametrize("vehicle", ["hybrid_quadrotor", "hybrid_plane"])
+def test_fly_mission_script_flies_a_waypoint_file(tmp_path, vehicle):
+    """gcs_scripts/fly_mission.py uploads gcs_scripts/missions/short_vtol.waypoints (QGC WPL 110), arms,
+    switches to AUTO and follows the progress to the landing; the tlog holds the mission traffic."""
+    port = free_udp_port()
+    proc = start_sitl("--vehicle", vehicle, "--speedup", SPEEDUP, "--log-dir", tmp_path, "--duration", "400",
+                      "--out", "none", "--listen", f"udp:127.0.0.1:{port}", controller=None)
+    try:
+        wait_started(proc)
+        res = subprocess.run([PY, str(GCS / "fly_mission.py"), "--connect", f"udpout:127.0.0.1:{port}",
+                              "--file", str(GCS / "missions" / "short_vtol.waypoints"), "--timeout", "120"],
+                             capture_output=True, text=True, timeout=200)
+    finally:
+        code, out, err = stop_sitl(proc)
+    assert code == 0, err
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert "mission done and landed" in res.stdout and "reached item 4" in res.stdout, res.stdout
+    row = final_truth(tmp_path)
+    assert math.hypot(float(row["north_m"]) - 12.0, float(row["east_m"]) - 10.0) < 1.0
+    assert row["armed"] == "0" and row["crashed"] == "0"
+    s = tlog_summary(tmp_path / "flight.tlog")
+    assert "AUTO" in s["modes"] and {"MISSION_COUNT", "MISSION_ITEM_INT"} <= s["gcs_types"]
+
+
+def test_fly_mission_script_reports_a_bad_file(tmp_path):
+    bad = tmp_path / "bad.waypoints"
+    bad.write_text("QGC WPL 110\n0\t1\t0\t16\t0\t0\t0\t0\t1\t2\n")
+    res = subprocess.run([PY, str(GCS / "fly_mission.py"), "--file", str(bad)], capture_output=True, text=True,
+                         timeout=30)
+    assert res.returncode != 0 and f"{bad}:2: expected 12 fields" in res.stderr + res.stdout

@@ -38,7 +38,8 @@ def airborne(r, alt=10.0):
 
 
 def test_the_scripts_exist():
-    assert set(SCRIPTS) >= {"watch.py", "takeoff_goto_land.py", "goto_local.py", "goto_global.py", "plot_tlog.py"}
+    assert set(SCRIPTS) >= {"watch.py", "takeoff_goto_land.py", "goto_local.py", "goto_global.py", "plot_tlog.py",
+                            "fly_mission.py"}
 
 
 @pytest.mark.parametrize("name", SCRIPTS)
