@@ -1,8 +1,8 @@
 """MAVSDK-Python (the classic gRPC API of ``mavsdk<4``, whose wheel carries ``mavsdk_server``) flies
 ``python -m sitl --persona px4`` over UDP on 127.0.0.1, unmodified: connect, health all ok and
 armable, arm, takeoff, goto_location, offboard set_position_ned, mission upload and run (progress
-and is_mission_finished), return_to_launch, and the position, attitude, flight-mode and in-air
-telemetry.  MAVSDK expects PX4's mode encoding, hence the PX4 persona (docs/sitl.md).
+and is_mission_finished), return_to_launch (tail-sitter) or land (quadplane), and the position,
+attitude, flight-mode and in-air telemetry.  MAVSDK expects PX4's mode encoding, hence the PX4 persona (docs/sitl.md).
 
 MAVSDK tolerates a speed-up: its timeouts are wall-clock and generous, and our streams follow sim time.
 """
@@ -63,7 +63,7 @@ async def first(gen, cond=lambda v: True, timeout=60.0, what="a value"):
             return v
 
 
-async def fly_with_mavsdk(udp_port: int, grpc_port: int, log: list):
+async def fly_with_mavsdk(udp_port: int, grpc_port: int, log: list, finish: str):
     drone = System(port=grpc_port)
     await drone.connect(system_address=f"udpin://127.0.0.1:{udp_port}")
     await first(drone.core.connection_state(), lambda s: s.is_connected, 30.0)
@@ -122,13 +122,21 @@ async def fly_with_mavsdk(udp_port: int, grpc_port: int, log: list):
     assert await drone.mission.is_mission_finished()
     log.append("mission")
 
-    await drone.action.return_to_launch()
-    assert await first(drone.telemetry.flight_mode(), lambda m: m == FlightMode.RETURN_TO_LAUNCH, 10.0)
+    if finish == "rtl":
+        await drone.action.return_to_launch()
+        assert await first(drone.telemetry.flight_mode(), lambda m: m == FlightMode.RETURN_TO_LAUNCH, 10.0)
+    else:
+        at = (await first(drone.telemetry.position_velocity_ned())).position
+        await drone.action.land()
+        assert await first(drone.telemetry.flight_mode(), lambda m: m == FlightMode.LAND, 10.0)
     await first(drone.telemetry.in_air(), lambda a: not a, 180.0)
     assert await first(drone.telemetry.armed(), lambda a: not a, 20.0) is False
-    p = await first(drone.telemetry.position_velocity_ned())
-    log.append("rtl")
-    return p.position
+    p = (await first(drone.telemetry.position_velocity_ned())).position
+    log.append(finish)
+    if finish == "land":         # where it was: report the distance from there
+        p.north_m -= at.north_m
+        p.east_m -= at.east_m
+    return p
 
 
 def run_guarded(coro, timeout_s: float, log: list):
@@ -151,8 +159,8 @@ def run_guarded(coro, timeout_s: float, log: list):
     return box["value"]
 
 
-@pytest.mark.parametrize("vehicle", ["hybrid_quadrotor", "hybrid_plane"])
-def test_mavsdk_flies_the_px4_persona(tmp_path, vehicle):
+@pytest.mark.parametrize("vehicle, finish", [("hybrid_quadrotor", "rtl"), ("hybrid_plane", "land")])
+def test_mavsdk_flies_the_px4_persona(tmp_path, vehicle, finish):
     need_client(HAVE_MAVSDK, "MAVSDK-Python", 'pip install "mavsdk<4"')
     real_autopilot_factory()
     port = free_udp_port()
@@ -163,9 +171,9 @@ def test_mavsdk_flies_the_px4_persona(tmp_path, vehicle):
     try:
         wait_started(proc)
         t0 = time.monotonic()
-        final = run_guarded(fly_with_mavsdk(port, grpc_port, log), 400.0, log)
+        final = run_guarded(fly_with_mavsdk(port, grpc_port, log, finish), 400.0, log)
         print(f"\nMAVSDK ({vehicle}): {', '.join(log)} in {time.monotonic() - t0:.0f} s wall at {SPEEDUP}x; "
-              f"landed {math.hypot(final.north_m, final.east_m):.2f} m from home")
+              f"landed {math.hypot(final.north_m, final.east_m):.2f} m from {'home' if finish == 'rtl' else 'where it was'}")
         assert math.hypot(final.north_m, final.east_m) < 1.0
     finally:
         # the mavsdk_server of a failed session may outlive it
