@@ -998,6 +998,10 @@ class MavlinkFace:
     def _cmd_takeoff(self, p, frame, is_int):
         alt = p[6]
         if isinstance(alt, float) and math.isnan(alt):
+            # PX4 takes off to MIS_TAKEOFF_ALT (our TKOFF_ALT); ArduPilot's NaN is --takeoff-alt
+            p = getattr(self.ap, "p", None)
+            if self.persona.px4 and p is not None and hasattr(p, "takeoff_altitude_m"):
+                return self._call("takeoff", float(p.takeoff_altitude_m))
             return self._call("takeoff", self.default_takeoff_alt_m)
         if not _finite(alt):
             return DENIED, "altitude must be a finite number"
@@ -1319,21 +1323,30 @@ class MavlinkFace:
         order = [d.name for d in _pdefs.PARAMS if d.name in vals]
         return OrderedDict((n, vals[n]) for n in order + sorted(set(vals) - set(order)))
 
-    def _param_value(self, name: str, vals: dict):
+    def _param_value(self, name: str, vals: dict, alias: str | None = None):
         names = list(vals)
         d = _pdefs.BY_NAME.get(name)
         ptype = mavlink.MAV_PARAM_TYPE_INT32 if d is not None and d.type == _pdefs.INT32 else \
             mavlink.MAV_PARAM_TYPE_REAL32
-        # like ArduPilot, integer parameters travel as their float value (C cast), typed INT32
-        self._send(self.mav.param_value_encode(name.encode()[:16], float(vals[name]), ptype, len(names),
+        # like ArduPilot, integer parameters travel as their float value (C cast), typed INT32;
+        # a parameter asked for by its persona alias is answered under that name
+        self._send(self.mav.param_value_encode((alias or name).encode()[:16], float(vals[name]), ptype, len(names),
                                                names.index(name)))
 
-    @staticmethod
-    def _param_id(m) -> str:
+    def _param_id(self, m) -> str:
+        """The parameter's own name (a persona alias, e.g. PX4's MIS_TAKEOFF_ALT, translated)."""
         pid = m.param_id
         if isinstance(pid, (bytes, bytearray)):
             pid = pid.split(b"\0", 1)[0].decode("ascii", errors="replace")
-        return str(pid).split("\0", 1)[0]
+        pid = str(pid).split("\0", 1)[0]
+        return self.persona.param_aliases.get(pid, pid)
+
+    def _alias(self, m, name: str):
+        pid = m.param_id
+        if isinstance(pid, (bytes, bytearray)):
+            pid = pid.split(b"\0", 1)[0].decode("ascii", errors="replace")
+        pid = str(pid).split("\0", 1)[0]
+        return pid if pid != name else None
 
     def _on_param_request_list(self, m):
         if not self._for_us(m.target_system, m.target_component):
@@ -1354,7 +1367,7 @@ class MavlinkFace:
             name = self._param_id(m)
             what = name
         if name in vals:
-            self._param_value(name, vals)
+            self._param_value(name, vals, self._alias(m, name) if m.param_index < 0 else None)
         else:          # no PARAM_VALUE, as ArduPilot; say why
             self._warn_once_per_s(f"unknown parameter {what}")
 
@@ -1376,7 +1389,7 @@ class MavlinkFace:
             else:
                 self.statustext(mavlink.MAV_SEVERITY_WARNING, f"Param {reason}" if reason else
                                 f"Param write denied ({name})")
-        self._param_value(name, vals)      # the value now in force (unchanged when refused)
+        self._param_value(name, vals, self._alias(m, name))      # the value now in force (unchanged when refused)
 
 
 _SHORT = {mavlink.MAV_CMD_COMPONENT_ARM_DISARM: "Arm/disarm", mavlink.MAV_CMD_NAV_TAKEOFF: "Takeoff",

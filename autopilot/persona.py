@@ -29,13 +29,17 @@ AUTO_LAND                 QLAND
 OFFBOARD                  GUIDED flown by the setpoint stream (entering it needs one)
 ========================  ==========================================================
 
+PX4 clients' parameter names MIS_TAKEOFF_ALT, MPC_XY_CRUISE, NAV_ACC_RAD and COM_OF_LOSS_T read and
+set TKOFF_ALT, WPNAV_SPEED, WP_RADIUS and FS_SP_TIMEOUT (answered under the name asked for); a
+NAV_TAKEOFF without an altitude climbs to TKOFF_ALT, as PX4 to MIS_TAKEOFF_ALT.
+
 The face remembers the PX4 mode a client asked for and shows it while the core
 stays in the mode it maps to (Hold and Offboard are both GUIDED in the core);
 otherwise the core's mode is shown through the table above.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
@@ -84,6 +88,8 @@ class Persona:
     home_item: bool                #: mission item 0 is home
     #: the PX4 (main, sub) a client last asked for, and the core mode it was mapped to
     shown: tuple | None = None
+    #: other names clients use for our parameters (PX4's, as MAVSDK's Action plugin reads them)
+    param_aliases: dict = field(default_factory=dict)
 
     @property
     def px4(self) -> bool:
@@ -141,11 +147,15 @@ class Persona:
 
 PERSONAS = ("ardupilot", "px4")
 
+#: PX4 parameter names read or set by PX4 clients -> ours (same units: m, m/s, s)
+PX4_PARAM_ALIASES = {"MIS_TAKEOFF_ALT": "TKOFF_ALT", "MPC_XY_CRUISE": "WPNAV_SPEED", "NAV_ACC_RAD": "WP_RADIUS",
+                     "COM_OF_LOSS_T": "FS_SP_TIMEOUT"}
+
 
 def persona(name: str) -> Persona:
     """A fresh persona by name (``ardupilot`` or ``px4``)."""
     if name == "ardupilot":
         return Persona("ardupilot", mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, home_item=True)
     if name == "px4":
-        return Persona("px4", mavlink.MAV_AUTOPILOT_PX4, home_item=False)
+        return Persona("px4", mavlink.MAV_AUTOPILOT_PX4, home_item=False, param_aliases=dict(PX4_PARAM_ALIASES))
     raise ValueError(f"unknown persona {name!r} (choose from {', '.join(PERSONAS)})")

@@ -75,6 +75,9 @@ async def fly_with_mavsdk(udp_port: int, grpc_port: int, log: list, finish: str)
     assert await first(drone.telemetry.flight_mode()) == FlightMode.HOLD
     assert not await first(drone.telemetry.in_air())
 
+    # PX4's take-off altitude parameter (our TKOFF_ALT through the persona's alias)
+    await drone.action.set_takeoff_altitude(10.0)
+    assert await drone.action.get_takeoff_altitude() == pytest.approx(10.0)
     await drone.action.arm()
     assert await first(drone.telemetry.armed(), lambda a: a, 10.0)
     await drone.action.takeoff()
