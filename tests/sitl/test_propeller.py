@@ -260,6 +260,22 @@ def test_stopped_propeller_in_edgewise_flow_has_finite_drag(prop):
         assert abs(side) < 1e-6 * drag + 1e-12
 
 
+def test_parked_closed_form_equals_the_flat_plate_sum(prop):
+    """The Omega = 0 fast path (_parked_loads) is the annulus-by-annulus flat plate, summed."""
+    pk = prop.pk
+    rng = np.random.default_rng(3)
+    for ve, Lam, v, kx in [(0.0, 3.0, 0.1, 0.0), (13.6, -0.4, 0.02, 0.9), (0.0, 0.0, 0.0, 0.0)] + [
+            tuple(rng.normal(0.0, 8.0, 4) * (1.0, 1.0, 0.1, 0.1)) for _ in range(20)]:
+        ve = abs(ve)
+        ref = np.zeros(7)
+        for k in range(P.N_ANNULI):
+            ref += np.array(P._flat_plate(0.0, ve, Lam, v, kx, pk, P.P_ANN + k * P.ANN_STRIDE, True))
+        fast = np.array(P._parked_loads(ve, Lam, v * kx, pk))
+        np.testing.assert_allclose(fast, ref, rtol=1e-12, atol=1e-14 * (1.0 + np.max(np.abs(ref))))
+    d = prop.detail(0.0, (-0.4, 13.6, 0.0))
+    assert d["w_separated"] == pytest.approx(1.0, abs=1e-15)
+
+
 def test_stopped_limit_is_continuous():
     prop = P.Propeller("apc_17x8e")
     for v in ((20.0, 0.0, 0.0), (0.0, 20.0, 0.0), (5.0, 10.0, -3.0)):
