@@ -91,11 +91,25 @@ def rigid_body_rates(x, F_b, M_b, mass_kg, J, J_inv, out, R=None):
     R : ndarray (3, 3), optional
         Body -> NED rotation of ``x``'s attitude, if the caller has it already.
     """
+    if R is None:
+        R = quat_to_dcm(x[6], x[7], x[8], x[9])
+    jj = np.empty(18)
+    for i in range(3):
+        for j in range(3):
+            jj[3 * i + j] = J[i, j]
+            jj[9 + 3 * i + j] = J_inv[i, j]
+    rigid_body_rates_flat(x, F_b, M_b, mass_kg, jj, 0, 9, out, R)
+
+
+@njit
+def rigid_body_rates_flat(x, F_b, M_b, mass_kg, jrow, i_J, i_Jinv, out, R):
+    """:func:`rigid_body_rates` with ``J`` and ``J_inv`` read row-major from ``jrow[i_J:i_J+9]`` and
+    ``jrow[i_Jinv:i_Jinv+9]`` and ``R`` given: the plant's hot path (a reshape to 3x3 costs a
+    helper call per evaluation, more than the arithmetic here).
+    """
     u, v, w = x[3], x[4], x[5]
     qw, qx, qy, qz = x[6], x[7], x[8], x[9]
     p, q, r = x[10], x[11], x[12]
-    if R is None:
-        R = quat_to_dcm(qw, qx, qy, qz)
     for i in range(3):
         out[i] = R[i, 0] * u + R[i, 1] * v + R[i, 2] * w
     # m Vdot = -omega x m V + F   (eq. 1)
@@ -108,11 +122,13 @@ def rigid_body_rates(x, F_b, M_b, mass_kg, J, J_inv, out, R=None):
     out[8] = 0.5 * (qw * q + qz * p - qx * r)
     out[9] = 0.5 * (qw * r + qx * q - qy * p)
     # J omegadot = -omega x J omega + M
-    h0 = J[0, 0] * p + J[0, 1] * q + J[0, 2] * r
-    h1 = J[1, 0] * p + J[1, 1] * q + J[1, 2] * r
-    h2 = J[2, 0] * p + J[2, 1] * q + J[2, 2] * r
+    J = i_J
+    h0 = jrow[J] * p + jrow[J + 1] * q + jrow[J + 2] * r
+    h1 = jrow[J + 3] * p + jrow[J + 4] * q + jrow[J + 5] * r
+    h2 = jrow[J + 6] * p + jrow[J + 7] * q + jrow[J + 8] * r
     m0 = M_b[0] - (q * h2 - r * h1)
     m1 = M_b[1] - (r * h0 - p * h2)
     m2 = M_b[2] - (p * h1 - q * h0)
     for i in range(3):
-        out[10 + i] = J_inv[i, 0] * m0 + J_inv[i, 1] * m1 + J_inv[i, 2] * m2
+        k = i_Jinv + 3 * i
+        out[10 + i] = jrow[k] * m0 + jrow[k + 1] * m1 + jrow[k + 2] * m2

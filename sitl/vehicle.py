@@ -44,7 +44,7 @@ from .atmosphere import isa
 from .ground import GroundParams, contact_events, contact_loads, pack_ground
 from .integrate import etdrk4_coefficients, normalise_quaternion
 from .params import PARAMS_DIR, ParamError, build, in_range, load_toml, positive, resolve
-from .rigid_body import RIGID_BODY_STATES, quat_to_dcm, quat_to_dcm_into, rigid_body_rates
+from .rigid_body import RIGID_BODY_STATES, quat_to_dcm, quat_to_dcm_into, rigid_body_rates_flat
 
 __all__ = ["VehicleParams", "Vehicle", "load_vehicle", "derivative", "VEHICLES"]
 
@@ -158,8 +158,9 @@ DIAG_PER_ROTOR = 4   # thrust_N, aero_torque_Nm, motor_V, electrical_W
 DIAG_PER_STRIP = 2   # alpha_rad, airspeed_mps
 
 
-#: scratch floats the plant needs (force, moment, rotation matrix)
-PLANT_SCRATCH = 15
+#: shape of the plant's scratch: rows force, moment, then the 3x3 rotation matrix (2-D, so that no
+#: reshape, a helper call per evaluation, is needed on the hot path)
+PLANT_SCRATCH = (5, 3)
 
 
 @njit
@@ -176,7 +177,8 @@ def _plant(t, x, u, body, rotors, props, motors, strips, strip_servo, knots, nkn
 def _plant_ws(t, x, u, body, rotors, props, motors, strips, strip_servo, knots, nknots, coef,
               drag, batt, soc_tab, v_tab, servos, contacts, env, wrow, turb_t0, turb_dt, turb,
               out, diag, ws):
-    """:func:`_plant` with caller-provided scratch ``ws`` (no allocation: the integrator's hot path)."""
+    """:func:`_plant` with caller-provided scratch ``ws`` of shape ``PLANT_SCRATCH`` (no allocation: the
+    integrator's hot path)."""
     nr = rotors.shape[0]
     nsv = servos.shape[0]
     i_cur = 13
@@ -185,7 +187,7 @@ def _plant_ws(t, x, u, body, rotors, props, motors, strips, strip_servo, knots, 
     i_charge = i_delta + nsv
 
     qn = math.sqrt(x[6] ** 2 + x[7] ** 2 + x[8] ** 2 + x[9] ** 2)
-    R = ws[6:15].reshape((3, 3))
+    R = ws[2:5]
     quat_to_dcm_into(x[6] / qn, x[7] / qn, x[8] / qn, x[9] / qn, R)
     p, q, r = x[10], x[11], x[12]
 
@@ -200,8 +202,8 @@ def _plant_ws(t, x, u, body, rotors, props, motors, strips, strip_servo, knots, 
     ocv = _battery.open_circuit_voltage(x[i_charge], batt, soc_tab, v_tab)
     bus, i_batt = _battery.esc_bus_solve(ocv, batt[_battery.B_R], u[:nr], x[i_cur:i_cur + nr])
 
-    F = ws[0:3]
-    M = ws[3:6]
+    F = ws[0]
+    M = ws[1]
     F[:] = 0.0
     M[:] = 0.0
     hx = 0.0
@@ -293,9 +295,7 @@ def _plant_ws(t, x, u, body, rotors, props, motors, strips, strip_servo, knots, 
 
     n_touch = contact_loads(x, R, contacts, env[E_GROUND_DOWN], env[E_SLIP], F, M)
 
-    J = body[B_J:B_J + 9].reshape(3, 3)
-    Ji = body[B_JINV:B_JINV + 9].reshape(3, 3)
-    rigid_body_rates(x, F, M, body[B_MASS], J, Ji, out, R)
+    rigid_body_rates_flat(x, F, M, body[B_MASS], body, B_J, B_JINV, out, R)
 
     for k in range(nsv):
         out[i_delta + k] = _servo.servo_rate(x[i_delta + k], u[nr + k], servos[k])
@@ -312,10 +312,10 @@ def _plant_ws(t, x, u, body, rotors, props, motors, strips, strip_servo, knots, 
 
 
 @njit
-def _step(t, x, u, dt, co, m, out_x, diag, ws):
+def _step(t, x, u, dt, co, m, out_x, diag, ws, pw):
     """One ETDRK4/RK4 step of ``dt`` from ``x`` (see :mod:`sitl.integrate`); writes ``out_x``.
 
-    ``ws`` is scratch of at least ``7 * len(x) + PLANT_SCRATCH`` floats.
+    ``ws`` is scratch of at least ``7 * len(x)`` floats, ``pw`` the plant's (``PLANT_SCRATCH``).
     """
     (body, rotors, props, motors, strips, strip_servo, knots, nknots, coef, drag, batt, soc_tab, v_tab,
      servos, contacts, env, wrow, turb_t0, turb_dt, turb) = m
@@ -329,7 +329,6 @@ def _step(t, x, u, dt, co, m, out_x, diag, ws):
     xa = ws[4 * n:5 * n]
     xb = ws[5 * n:6 * n]
     xc = ws[6 * n:7 * n]
-    pw = ws[7 * n:7 * n + PLANT_SCRATCH]
     _plant_ws(t, x, u, body, rotors, props, motors, strips, strip_servo, knots, nknots, coef, drag, batt,
               soc_tab, v_tab, servos, contacts, env, wrow, turb_t0, turb_dt, turb, k1, diag, pw)
     for i in range(n):
@@ -362,10 +361,11 @@ def _run(t0, x0, u, dt, n_steps, co, m, record_every, hist_x, hist_diag):
     x = x0.copy()
     xn = np.empty_like(x)
     diag = np.empty(hist_diag.shape[1])
-    ws = np.empty(7 * x.shape[0] + PLANT_SCRATCH)
+    ws = np.empty(7 * x.shape[0])
+    pw = np.empty(PLANT_SCRATCH)
     j = 0
     for i in range(n_steps):
-        _step(t0 + i * dt, x, u, dt, co, m, xn, diag, ws)
+        _step(t0 + i * dt, x, u, dt, co, m, xn, diag, ws, pw)
         x[:] = xn
         if record_every > 0 and (i + 1) % record_every == 0 and j < hist_x.shape[0]:
             # diagnostics of the recorded state itself, not of the last RK stage
@@ -543,9 +543,9 @@ class Vehicle:
         """State after one integrator step of ``dt_s`` with input ``u`` held."""
         out = np.empty(self.nx)
         diag = np.empty(self.nd)
-        ws = np.empty(7 * self.nx + PLANT_SCRATCH)
+        ws = np.empty(7 * self.nx)
         _step(float(t), np.asarray(x, dtype=float), np.asarray(u, dtype=float), float(dt_s),
-              self._coefficients(dt_s), self._model, out, diag, ws)
+              self._coefficients(dt_s), self._model, out, diag, ws, np.empty(PLANT_SCRATCH))
         return out
 
     def advance(self, x, u, t: float, n_steps: int, dt_s: float = 1e-3) -> np.ndarray:
