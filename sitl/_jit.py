@@ -15,9 +15,19 @@ try:  # pragma: no cover - exercised implicitly
         raise ImportError
     import numba as _numba
 
-    def njit(fn=None, **kw):
-        """Compile ``fn`` with numba in nopython mode, cached, IEEE-exact maths."""
+    def njit(fn=None, *, borrow=False, **kw):
+        """Compile ``fn`` with numba in nopython mode, cached, IEEE-exact maths.
+
+        ``borrow=True`` is for kernels that neither allocate nor return arrays: they are compiled
+        without numba's reference counting (numba's ``_nrt=False``), so their array arguments and
+        views are borrowed from the caller, which keeps them alive.  Otherwise every call pays an
+        atomic increment and decrement per array argument, which in the plant (23 arrays, four
+        evaluations per step) cost more than a third of the step.  An allocation in such a kernel
+        fails at compile time.
+        """
         opts = dict(cache=True, nogil=True, fastmath=False)
+        if borrow:
+            opts["_nrt"] = False
         opts.update(kw)
         if fn is None:
             return lambda f: _numba.njit(**opts)(f)
@@ -25,7 +35,7 @@ try:  # pragma: no cover - exercised implicitly
 
     JIT_ENABLED = True
 except ImportError:  # pragma: no cover
-    def njit(fn=None, **kw):
+    def njit(fn=None, *, borrow=False, **kw):
         """No-op decorator used when numba is absent or disabled."""
         if fn is None:
             return lambda f: f

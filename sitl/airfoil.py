@@ -185,7 +185,7 @@ def pchip_periodic_coef(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(np.stack([c0, c1, c2, c3], axis=-1).transpose(1, 0, 2))
 
 
-@njit
+@njit(borrow=True)
 def _wrap_pi(a):
     """Wrap an angle to [-pi, pi)."""
     if a < -math.pi or a >= math.pi:
@@ -197,7 +197,7 @@ def _wrap_pi(a):
     return a
 
 
-@njit
+@njit(borrow=True)
 def airfoil_coeffs(alpha_rad, knots_rad, nknots, coef):
     """Interpolated ``(cl, cd, cm)`` of one table at any angle.
 
@@ -232,7 +232,7 @@ def airfoil_coeffs(alpha_rad, knots_rad, nknots, coef):
     return cl, cd, cm
 
 
-@njit
+@njit(borrow=True)
 def airfoil_coeffs_k(k, alpha_rad, knots, nknots, coef):
     """Interpolated ``(cl, cd, cm)`` of table ``k`` of a packed set (:func:`pack_airfoils`)."""
     a = _wrap_pi(alpha_rad)

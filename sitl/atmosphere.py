@@ -61,7 +61,7 @@ _P2 = _P1 * math.exp(-G0 * (_H2 - _H1) / (R_AIR * _T1))  # 5474.89 Pa
 _L2 = 0.001
 
 
-@njit
+@njit(borrow=True)
 def isa(altitude_m, temperature_offset_K=0.0):
     """Standard atmosphere at geometric altitude ``altitude_m`` (m above MSL).
 
@@ -100,7 +100,7 @@ def pack_atmosphere(params: AtmosphereParams) -> np.ndarray:
     return np.array([params.origin_altitude_m, params.temperature_offset_K], dtype=float)
 
 
-@njit
+@njit(borrow=True)
 def atmosphere_ned(down_m, arow):
     """:func:`isa` at NED position ``down_m`` (altitude = origin altitude - down)."""
     return isa(arow[0] - down_m, arow[1])

@@ -121,7 +121,7 @@ def pack_battery(params):
 
 
 # ---------------------------------------------------------------- kernels
-@njit
+@njit(borrow=True)
 def state_of_charge(charge_used_C, row):
     """``1 - q / Q``, clamped to [0, 1]."""
     s = 1.0 - charge_used_C / row[B_CAPACITY_C]
@@ -132,7 +132,7 @@ def state_of_charge(charge_used_C, row):
     return s
 
 
-@njit
+@njit(borrow=True)
 def _interp(x, xs, ys):
     n = xs.shape[0]
     if x <= xs[0]:
@@ -150,20 +150,20 @@ def _interp(x, xs, ys):
     return ys[lo] + f * (ys[hi] - ys[lo])
 
 
-@njit
+@njit(borrow=True)
 def open_circuit_voltage(charge_used_C, row, soc_tab, v_tab):
     """Pack open-circuit voltage at the charge state, V."""
     return row[B_CELLS] * _interp(state_of_charge(charge_used_C, row), soc_tab, v_tab)
 
 
-@njit
+@njit(borrow=True)
 def battery_terminal_voltage(charge_used_C, current_A, row, soc_tab, v_tab):
     """``OCV(SOC) - R I`` clamped to >= 0 (``current_A`` > 0 discharges)."""
     v = open_circuit_voltage(charge_used_C, row, soc_tab, v_tab) - row[B_R] * current_A
     return v if v > 0.0 else 0.0
 
 
-@njit
+@njit(borrow=True)
 def esc(voltage_cmd_V, bus_V):
     """Lossless ESC: ``(motor_V, duty)`` with ``motor_V = clip(cmd, 0, bus)``, ``duty = motor_V / bus``.
 
@@ -180,7 +180,7 @@ def esc(voltage_cmd_V, bus_V):
     return v, v / bus_V
 
 
-@njit
+@njit(borrow=True)
 def esc_bus_solve(ocv_V, resistance_ohm, voltage_cmd_V, motor_current_A):
     """Solve the bus/ESC algebraic loop for one battery feeding n ESCs.
 

@@ -72,7 +72,7 @@ def pack_ground(params: GroundParams, mass_kg: float, g_mps2: float = 9.80665) -
     return np.array(rows, dtype=float).reshape(-1, CONTACT_COLUMNS)
 
 
-@njit
+@njit(borrow=True)
 def _point_state(x, R, row, ground_down_m):
     """Depth below the ground (m, > 0 in contact) and NED velocity of contact point ``row``."""
     rx, ry, rz = row[C_X], row[C_Y], row[C_Z]
@@ -87,7 +87,7 @@ def _point_state(x, R, row, ground_down_m):
     return depth, vn, ve, vd
 
 
-@njit
+@njit(borrow=True)
 def contact_loads(x, R, contacts, ground_down_m, slip_speed_mps, F_b, M_b):
     """Add contact forces and moments (body axes, about the CG) to ``F_b``, ``M_b``.
 
@@ -135,7 +135,7 @@ def contact_loads(x, R, contacts, ground_down_m, slip_speed_mps, F_b, M_b):
     return n_touch
 
 
-@njit
+@njit(borrow=True)
 def contact_events(x, R, contacts, ground_down_m):
     """Touchdown state of the vehicle.
 

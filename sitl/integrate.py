@@ -66,7 +66,7 @@ def etdrk4_coefficients(decay_rates, dt_s, explicit_limit=2.5):
     return np.vstack([E, E2, Q, f1, f2, f3, a])
 
 
-@njit
+@njit(borrow=True)
 def normalise_quaternion(x, i0):
     """Renormalise the quaternion ``x[i0:i0+4]`` in place."""
     n = np.sqrt(x[i0] ** 2 + x[i0 + 1] ** 2 + x[i0 + 2] ** 2 + x[i0 + 3] ** 2)

@@ -159,7 +159,7 @@ def current_decay_rate(params) -> float:
 
 
 # ---------------------------------------------------------------- kernels
-@njit
+@njit(borrow=True)
 def motor_rates(current_A, omega_radps, voltage_V, load_torque_Nm, row):
     """Right-hand side of eq. (7).
 
@@ -190,7 +190,7 @@ def motor_rates(current_A, omega_radps, voltage_V, load_torque_Nm, row):
     return di, dw, shaft
 
 
-@njit
+@njit(borrow=True)
 def current_step_exact(current_A, omega_radps, voltage_V, dt_s, row):
     """Exponential-Euler step of the current with ``Omega`` and ``V`` frozen.
 

@@ -344,7 +344,7 @@ def _pack_parked(pk):
 # --------------------------------------------------------------------------------------------------
 # Kernels
 # --------------------------------------------------------------------------------------------------
-@njit
+@njit(borrow=True)
 def _smoothstep(x):
     """C1 ramp: 0 for x <= 0, 1 for x >= 1, 3x^2 - 2x^3 between."""
     if x <= 0.0:
@@ -369,7 +369,7 @@ VRS_KNOTS_DH = (1.0, -0.2633, -0.6574, -1.0)
 VRS_S_WINDMILL = -2.2
 
 
-@njit
+@njit(borrow=True)
 def _vrs_bridge(s):
     """h(s), dh/ds on the vortex-ring bridge ``VRS_S_WINDMILL < s < 0`` (C1 cubic Hermite)."""
     S0, S1, S2, S3 = VRS_KNOTS_S
@@ -392,7 +392,7 @@ def _vrs_bridge(s):
     return h, dh
 
 
-@njit
+@njit(borrow=True)
 def mass_flow_velocity(vx, v):
     """Signed axial mass-flow velocity ``G`` through the disk and ``dG/dv``.
 
@@ -407,7 +407,7 @@ def mass_flow_velocity(vx, v):
     return vx + v, 1.0
 
 
-@njit
+@njit(borrow=True)
 def _antider(r, mu):
     """Continuous antiderivatives G1..G6 at r of the non-polynomial psi-averages, so that
     ``N_j = int_a^b ... dr = G_j(b) - G_j(a)``:
@@ -446,7 +446,7 @@ def _antider(r, mu):
     return g1, g2, g3, g4, g5, g6
 
 
-@njit
+@njit(borrow=True)
 def _m6_block(mu, lam, kap, pk, g, n1, n2, n3, n4, n5, n6):
     """Model 6 coefficients from a block of groups at ``pk[g:]`` and the non-polynomial integrals."""
     h = 0.5 * pk[P_SIGMA]
@@ -464,7 +464,7 @@ def _m6_block(mu, lam, kap, pk, g, n1, n2, n3, n4, n5, n6):
     return h * ct, h * cq, h * chw, h * chn, h * cmw, h * cmn
 
 
-@njit
+@njit(borrow=True)
 def model6_coefficients(mu, lam, kap, pk):
     """Closed-form Model 6 coefficients at edgewise advance ratio ``mu``, mean inflow ``lam`` and
     inflow-skew amplitude ``kap = k_x lambda_0``, whole blade ``r in [r_i, 1]``.
@@ -480,7 +480,7 @@ def model6_coefficients(mu, lam, kap, pk):
     return _m6_block(mu, lam, kap, pk, P_G, u1 - l1, u2 - l2, u3 - l3, u4 - l4, u5 - l5, u6 - l6)
 
 
-@njit
+@njit(borrow=True)
 def model6_coefficients_annulus(mu, lam, kap, pk, k):
     """As :func:`model6_coefficients` over annulus ``k`` only (the annuli sum to the whole blade)."""
     b = P_ANN + k * ANN_STRIDE
@@ -489,7 +489,7 @@ def model6_coefficients_annulus(mu, lam, kap, pk, k):
     return _m6_block(mu, lam, kap, pk, b + A_G, u1 - l1, u2 - l2, u3 - l3, u4 - l4, u5 - l5, u6 - l6)
 
 
-@njit
+@njit(borrow=True)
 def _flat_plate(OR, ve, Lam, v, kx, pk, b, full):
     """Separated-flow blade element over annulus block ``b`` (flat plate: normal force
     ``cd90 |U| U_n``, chordwise friction ``cd0 |U| U_c``), dimensional (per unit rho).
@@ -534,7 +534,7 @@ def _flat_plate(OR, ve, Lam, v, kx, pk, b, full):
     return K * T, K * R * Q, K * Hw, K * Hn, K * R * Mw, K * R * Mn, K * dT
 
 
-@njit
+@njit(borrow=True)
 def _parked_loads(ve, Lam, vkx, pk):
     """:func:`_flat_plate` summed over all annuli for a parked rotor (``Omega R = 0``), in closed form.
 
@@ -553,7 +553,7 @@ def _parked_loads(ve, Lam, vkx, pk):
             pk[P_PARK + K_MW] * ue * ve, -pk[P_PARK + K_MN] * ue * vkx, dT)
 
 
-@njit
+@njit(borrow=True)
 def _edge_weight(OR, ve, pk):
     """Separated-flow weight from the edgewise advance ratio: 0 below mu = 1, 1 above mu = 2."""
     if ve <= MU1 * OR:
@@ -562,7 +562,7 @@ def _edge_weight(OR, ve, pk):
     return _smoothstep((ve / den - pk[P_M1]) / (pk[P_M2] - pk[P_M1]))
 
 
-@njit
+@njit(borrow=True)
 def _annulus_weight(OR, ve, Lam, wm, pk, b):
     """Separated-flow weight of annulus block ``b``, ``w = 1 - (1 - w_alpha)(1 - w_mu)``, and
     ``dw/dLambda`` (only ``w_alpha`` depends on the inflow).
@@ -593,7 +593,7 @@ def _annulus_weight(OR, ve, Lam, wm, pk, b):
     return 1.0 - (1.0 - wa) * (1.0 - wm), (1.0 - wm) * dwa
 
 
-@njit
+@njit(borrow=True)
 def _skew(ve, G, pk):
     """k_x = tan(X/2), X = atan2(V_e, |G|), written without trigonometry.
 
@@ -606,7 +606,7 @@ def _skew(ve, G, pk):
     return ve / (abs(G) + math.sqrt(ve * ve + G * G))
 
 
-@njit
+@njit(borrow=True)
 def _thrust6(pk, g, OR, ve, Lam, vk):
     """Model 6 thrust of a group block, dimensional per unit rho, and its partials in Lambda, vk."""
     hA = 0.5 * pk[P_SIGMA] * pk[P_AREA]
@@ -617,7 +617,7 @@ def _thrust6(pk, g, OR, ve, Lam, vk):
     return t, dL, dk
 
 
-@njit
+@njit(borrow=True)
 def _residual(v, OR, vx, ve, pk):
     """f(v) = momentum thrust - blade thrust (both per unit rho), df/dv, and whether df is exact."""
     area = pk[P_AREA]
@@ -688,7 +688,7 @@ def _residual(v, OR, vx, ve, pk):
     return m - T, dm - dT, exact
 
 
-@njit
+@njit(borrow=True)
 def _solve_inflow(OR, vx, ve, pk):
     """Mean induced velocity v (m/s) solving 2 A v U_m(v) = T(v)/rho; returns (v, iterations).
 
@@ -761,7 +761,7 @@ def _solve_inflow(OR, vx, ve, pk):
     return v, it
 
 
-@njit
+@njit(borrow=True)
 def prop_loads_detail(omega_radps, vx, vy, vz, rho, pk):
     """:func:`prop_loads` plus diagnostics.
 
@@ -855,7 +855,7 @@ def prop_loads_detail(omega_radps, vx, vy, vz, rho, pk):
     return (rho * T, rho * Fy, rho * Fz, -rho * Q, rho * My, rho * Mz, v, kx, wsum, it)
 
 
-@njit
+@njit(borrow=True)
 def prop_loads(omega_radps, vx, vy, vz, rho, pk):
     """-> (Fx, Fy, Fz, Mx, My, Mz): aerodynamic force (N) and moment (N m) ON THE ROTOR about the hub,
     in the propeller frame: x_p = thrust axis, (y_p, z_p) complete a right-handed frame. The rotor spins

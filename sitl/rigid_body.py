@@ -21,7 +21,7 @@ RIGID_BODY_STATES = ("north_m", "east_m", "down_m", "u_mps", "v_mps", "w_mps",
                      "qw", "qx", "qy", "qz", "p_radps", "q_radps", "r_radps")
 
 
-@njit
+@njit(borrow=True)
 def quat_to_dcm_into(qw, qx, qy, qz, R):
     """Write the body -> NED rotation matrix of a unit quaternion into ``R`` (3x3)."""
     R[0, 0] = 1 - 2 * (qy * qy + qz * qz)
@@ -101,7 +101,7 @@ def rigid_body_rates(x, F_b, M_b, mass_kg, J, J_inv, out, R=None):
     rigid_body_rates_flat(x, F_b, M_b, mass_kg, jj, 0, 9, out, R)
 
 
-@njit
+@njit(borrow=True)
 def rigid_body_rates_flat(x, F_b, M_b, mass_kg, jrow, i_J, i_Jinv, out, R):
     """:func:`rigid_body_rates` with ``J`` and ``J_inv`` read row-major from ``jrow[i_J:i_J+9]`` and
     ``jrow[i_Jinv:i_Jinv+9]`` and ``R`` given: the plant's hot path (a reshape to 3x3 costs a

@@ -72,7 +72,7 @@ def pack_servo(params: ServoParams) -> np.ndarray:
     return row
 
 
-@njit
+@njit(borrow=True)
 def servo_rate(delta_rad, cmd_rad, row):
     """``d delta / dt`` (rad/s) for deflection ``delta_rad`` and command ``cmd_rad``."""
     c = cmd_rad

@@ -173,7 +173,7 @@ def _plant(t, x, u, body, rotors, props, motors, strips, strip_servo, knots, nkn
               drag, batt, soc_tab, v_tab, servos, contacts, env, wrow, turb_t0, turb_dt, turb, out, diag, ws)
 
 
-@njit
+@njit(borrow=True)
 def _plant_ws(t, x, u, body, rotors, props, motors, strips, strip_servo, knots, nknots, coef,
               drag, batt, soc_tab, v_tab, servos, contacts, env, wrow, turb_t0, turb_dt, turb,
               out, diag, ws):
@@ -311,7 +311,7 @@ def _plant_ws(t, x, u, body, rotors, props, motors, strips, strip_servo, knots, 
     diag[D_WD] = wd
 
 
-@njit
+@njit(borrow=True)
 def _step(t, x, u, dt, co, m, out_x, diag, ws, pw):
     """One ETDRK4/RK4 step of ``dt`` from ``x`` (see :mod:`sitl.integrate`); writes ``out_x``.
 

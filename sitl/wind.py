@@ -268,7 +268,7 @@ def dryden_series(scales: DrydenScales, airspeed_mps: float, dt_s: float, n: int
 
 
 # ---------------------------------------------------------------- kernel
-@njit
+@njit(borrow=True)
 def wind_ned(t_s, north_m, east_m, down_m, wrow, turb_t0, turb_dt, turb_table):
     """Velocity of the air in NED (m/s) at time ``t_s``: steady + gust + turbulence.
 

@@ -357,7 +357,7 @@ def pack_body_drag(body: BodyDragParams) -> np.ndarray:
 
 
 # ------------------------------------------------------------- kernels
-@njit
+@njit(borrow=True)
 def strip_loads(vax, vay, vaz, p, q, r, rho, row, delta_rad, knots, nknots, coef):
     """Force (body axes) and moment about the CG of one strip.
 
@@ -418,7 +418,7 @@ def strip_loads(vax, vay, vaz, p, q, r, rho, row, delta_rad, knots, nknots, coef
     return fx, fy, fz, mx, my, mz, alpha, va
 
 
-@njit
+@njit(borrow=True)
 def strips_total(vax, vay, vaz, p, q, r, rho, rows, deltas, knots, nknots, coef):
     """Sum of :func:`strip_loads` over all rows (eq. 13); ``deltas[j]`` is strip j's servo angle.
 
@@ -437,7 +437,7 @@ def strips_total(vax, vay, vaz, p, q, r, rho, rows, deltas, knots, nknots, coef)
     return fx, fy, fz, mx, my, mz
 
 
-@njit
+@njit(borrow=True)
 def body_drag(vax, vay, vaz, p, q, r, rho, row):
     """Body drag force (body axes) and moment about the CG.
 
