@@ -697,7 +697,8 @@ def _solve_inflow(OR, vx, ve, pk):
     one side is still open).  At most 60 evaluations.  Starting guess: the exact uniform-inflow
     momentum solution of the quadratic Model 6 thrust in the normal working state, refined by up to
     three cheap Newton steps on the whole-blade Glauert equation (edgewise flow, vortex-ring bridge,
-    skew; no stall blend); zero
+    skew; no stall blend; stopped early once a step is within the tolerance below, as near hover,
+    which changes the converged root only at the 1e-12 level of that tolerance); zero
     where the separated-flow model dominates.  The derivative is exact (blend weights included), so
     a returned step of relative size 1e-6 leaves an error ~1e-12 (quadratic convergence).
     """
@@ -727,7 +728,10 @@ def _solve_inflow(OR, vx, ve, pk):
             dg = (2.0 * Um + (2.0 * v * G * dG / Um if Um > 0.0 else 0.0)
                   - h * pk[P_G + G_TL] * OR - 2.0 * h * pk[P_G + G_TLL] * L)
             if dg > 0.0:
-                v -= g / dg
+                dv = g / dg
+                v -= dv
+                if abs(dv) <= 1e-6 * (abs(v) + vscale):
+                    break                 # within the full solve's step tolerance: it finishes below
     lo = -1e300
     hi = 1e300
     it = 0
