@@ -202,10 +202,11 @@ def load_propeller(path) -> PropellerParams:
  G_H0, G_HL, G_N0, G_NL, G_M0, G_ML, G_MN0, G_MNL) = range(18)
 NG = 18
 P_G = 22
-# annuli: [r_a, r_b], mid radius, blade angle there, attached band as tan(phi) limits, groups,
+# annuli: [r_a, r_b], mid radius, blade angle there, attached band as tan(phi) limits, the same
+# limits of full separation (beyond the blend), groups,
 # two Gauss nodes (r, weight, cos theta, sin theta) of the flat-plate model
-A_RA, A_RB, A_RMID, A_THMID, A_TLO, A_THI = range(6)
-A_G = 6
+A_RA, A_RB, A_RMID, A_THMID, A_TLO, A_THI, A_TSLO, A_TSHI = range(8)
+A_G = 8
 A_NODES = A_G + NG
 NODES_PER_ANNULUS = 1
 ANN_STRIDE = A_NODES + 4 * NODES_PER_ANNULUS
@@ -306,6 +307,13 @@ def pack_propeller(p: PropellerParams) -> np.ndarray:
         # (clipped to +-89 deg: the fast path is then only taken where the weight is surely 0)
         pk[b + A_TLO] = math.tan(max(-lim, min(lim, thm - ahi)))
         pk[b + A_THI] = math.tan(max(-lim, min(lim, thm - alo)))
+        # fully separated <=> alpha >= ahi + dalpha (Lambda / (Omega R r_mid) <= A_TSLO) or
+        # alpha <= alo - dalpha (>= A_TSHI); an angle beyond +-89 deg disables that side (+-inf) or
+        # is clipped where clipping only narrows the fast path
+        up = thm - ahi - pk[P_DALPHA]
+        dn = thm - alo + pk[P_DALPHA]
+        pk[b + A_TSLO] = math.tan(min(lim, up)) if up > -lim else -math.inf
+        pk[b + A_TSHI] = math.tan(max(-lim, dn)) if dn < lim else math.inf
         pk[b + A_G:b + A_G + NG] = _groups(ra, rb, th0, thtw, A0, B, a2, cd0, cda)
         for j in range(NODES_PER_ANNULUS):
             r = 0.5 * (rb - ra) * x[j] + rm
@@ -576,6 +584,8 @@ def _annulus_weight(OR, ve, Lam, wm, pk, b):
     q = OR * pk[b + A_RMID]
     if q * pk[b + A_TLO] <= Lam <= q * pk[b + A_THI]:
         return wm, 0.0                    # fast path: inside the attached band
+    if Lam <= q * pk[b + A_TSLO] or Lam >= q * pk[b + A_TSHI]:
+        return 1.0, 0.0                   # fast path: beyond the blend, fully separated (w_alpha = 1)
     a = pk[b + A_THMID] - math.atan2(Lam, q)
     da = pk[P_DALPHA]
     dadL = -q / (Lam * Lam + q * q)

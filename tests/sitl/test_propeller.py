@@ -276,6 +276,31 @@ def test_parked_closed_form_equals_the_flat_plate_sum(prop):
     assert d["w_separated"] == pytest.approx(1.0, abs=1e-15)
 
 
+def test_annulus_weight_fast_paths_equal_the_direct_blend(prop):
+    """The tan-limit shortcuts of _annulus_weight (attached band, full separation) give the weight
+    of the direct formula 1 - (1 - w_alpha)(1 - w_mu), w_alpha from the mid-radius angle of attack."""
+    pk = prop.pk
+
+    def smooth(x):
+        return 0.0 if x <= 0 else 1.0 if x >= 1 else x * x * (3 - 2 * x)
+
+    rng = np.random.default_rng(5)
+    n_fast = 0
+    for _ in range(3000):
+        OR = rng.uniform(0.01, 150.0)
+        Lam = rng.normal(0.0, 1.0) * OR * rng.choice([0.05, 0.3, 2.0, 20.0])
+        wm = rng.choice([0.0, 0.4, 1.0])
+        for k in range(P.N_ANNULI):
+            b = P.P_ANN + k * P.ANN_STRIDE
+            q = OR * pk[b + P.A_RMID]
+            a = pk[b + P.A_THMID] - math.atan2(Lam, q)
+            wa = min(1.0, smooth((pk[P.P_ALO] - a) / pk[P.P_DALPHA]) + smooth((a - pk[P.P_AHI]) / pk[P.P_DALPHA]))
+            w, _ = P._annulus_weight(OR, 0.0, Lam, wm, pk, b)
+            assert w == pytest.approx(1.0 - (1.0 - wa) * (1.0 - wm), abs=1e-12)
+            n_fast += Lam <= q * pk[b + P.A_TSLO] or Lam >= q * pk[b + P.A_TSHI]
+    assert n_fast > 100                   # the separated shortcut was exercised
+
+
 def test_stopped_limit_is_continuous():
     prop = P.Propeller("apc_17x8e")
     for v in ((20.0, 0.0, 0.0), (0.0, 20.0, 0.0), (5.0, 10.0, -3.0)):
