@@ -212,12 +212,13 @@ NODES_PER_ANNULUS = 1
 ANN_STRIDE = A_NODES + 4 * NODES_PER_ANNULUS
 N_ANNULI = 4
 P_ANN = P_G + NG
-# parked rotor (Omega = 0): every annulus is pure flat plate and U_eff is the same at every node,
-# so the node sums collapse to constants (see _parked_loads): thrust, torque, Hw, Hn, Mw, Mn
-# factors, and the area-weighted separated-flow weight of the whole disk
+# parked rotor (Omega R ~ 0, see _is_parked): every annulus is pure flat plate and U_eff is the same
+# at every node, so the node sums collapse to constants (see _parked_loads): thrust (in Lambda and
+# in Omega R), torque (the same), Hw, Hn, Mw, Mn factors, and the area-weighted separated-flow
+# weight of the whole disk
 P_PARK = P_ANN + N_ANNULI * ANN_STRIDE
-K_T, K_Q, K_HW, K_HN, K_MW, K_MN, K_WSUM = range(7)
-PACK_SIZE = P_PARK + 7
+K_T, K_TO, K_Q, K_QO, K_HW, K_HN, K_MW, K_MN, K_WSUM = range(9)
+PACK_SIZE = P_PARK + 9
 
 #: edgewise blend: Model 6 (with its principal-value reverse-flow integrals) is used fully below
 #: mu = 1 and not at all above mu = 2, where the flat plate takes over (checked against the
@@ -329,7 +330,7 @@ def _pack_parked(pk):
     cN = pk[P_CN]
     cf = pk[P_CF]
     K = 0.5 * pk[P_CHORD] * R * pk[P_NB]
-    a1 = a2 = a3 = a4 = 0.0
+    a1 = a2 = a3 = a4 = a5 = 0.0
     wsum = 0.0
     for k in range(N_ANNULI):
         b = P_ANN + k * ANN_STRIDE
@@ -339,9 +340,12 @@ def _pack_parked(pk):
             a2 += wq * r * s * c * (cf - cN)
             a3 += wq * (cN * s * s + cf * c * c)
             a4 += wq * r * r * (cN * c * c + cf * s * s)
+            a5 += wq * r * r * (cN * s * s + cf * c * c)
         wsum += pk[b + A_RB] ** 2 - pk[b + A_RA] ** 2
     pk[P_PARK + K_T] = K * a1
+    pk[P_PARK + K_TO] = -K * a2
     pk[P_PARK + K_Q] = K * R * a2
+    pk[P_PARK + K_QO] = K * R * a5
     pk[P_PARK + K_HW] = 0.5 * K * a3
     pk[P_PARK + K_HN] = 0.5 * K * a2
     pk[P_PARK + K_MW] = 0.5 * K * R * a2
@@ -543,22 +547,31 @@ def _flat_plate(OR, ve, Lam, v, kx, pk, b, full):
 
 
 @njit(borrow=True)
-def _parked_loads(ve, Lam, vkx, pk):
-    """:func:`_flat_plate` summed over all annuli for a parked rotor (``Omega R = 0``), in closed form.
+def _is_parked(OR, ve, Lam):
+    """Whether :func:`_parked_loads` applies: the rotor is stopped, or turns so slowly that every
+    annulus has separated-flow weight 1 (the first test of :func:`_annulus_weight`) and
+    ``(Omega R)^2 <= 1e-14 U_eff^2``, so that ``U_eff`` is the same at every node to 5e-15."""
+    return OR == 0.0 or (not OR > 1e-9 * (1.0 + ve + abs(Lam))
+                         and OR * OR <= 1e-14 * (K_E * ve * ve + Lam * Lam))
 
-    With the blade still every annulus has separated-flow weight 1 and the effective speed
-    ``U_eff = sqrt(K_E V_e^2 + Lambda^2)`` is the same at every node, so ``<U_n> = -Lambda cos theta``,
-    ``<U_c> = Lambda sin theta`` and each node sum is a constant of the blade (``pk[P_PARK:]``) times
-    a product of ``U_eff``, ``Lambda``, ``V_e`` and ``v k_x``: the same loads as the node-by-node
-    sum up to round-off, at a fraction of the cost.  Returns ``(T, Q, Hw, Hn, Mw, Mn, dT/dLambda)``
-    per unit rho.
+
+@njit(borrow=True)
+def _parked_loads(OR, ve, Lam, vkx, pk):
+    """:func:`_flat_plate` summed over all annuli for a parked rotor (:func:`_is_parked`), in closed form.
+
+    Every annulus has separated-flow weight 1 and the effective speed
+    ``U_eff = sqrt(K_E V_e^2 + Lambda^2)`` is the same at every node, so with
+    ``<U_n> = Omega R r sin theta - Lambda cos theta`` and ``<U_c> = Omega R r cos theta + Lambda sin theta``
+    each node sum is a constant of the blade (``pk[P_PARK:]``) times a product of ``U_eff``,
+    ``Lambda``, ``Omega R``, ``V_e`` and ``v k_x``: the same loads as the node-by-node sum up to
+    round-off, at a fraction of the cost.  Returns ``(T, Q, Hw, Hn, Mw, Mn, dT/dLambda)`` per unit rho.
     """
     ue = math.sqrt(K_E * ve * ve + Lam * Lam)
     kt = pk[P_PARK + K_T]
-    T = -kt * ue * Lam
-    dT = -kt * (ue + Lam * Lam / ue) if ue > 0.0 else 0.0
-    return (T, pk[P_PARK + K_Q] * ue * Lam, -pk[P_PARK + K_HW] * ue * ve, pk[P_PARK + K_HN] * ue * vkx,
-            pk[P_PARK + K_MW] * ue * ve, -pk[P_PARK + K_MN] * ue * vkx, dT)
+    tsum = pk[P_PARK + K_TO] * OR - kt * Lam
+    dT = -kt * ue + Lam / ue * tsum if ue > 0.0 else 0.0
+    return (ue * tsum, ue * (pk[P_PARK + K_QO] * OR + pk[P_PARK + K_Q] * Lam), -pk[P_PARK + K_HW] * ue * ve,
+            pk[P_PARK + K_HN] * ue * vkx, pk[P_PARK + K_MW] * ue * ve, -pk[P_PARK + K_MN] * ue * vkx, dT)
 
 
 @njit(borrow=True)
@@ -660,8 +673,8 @@ def _residual(v, OR, vx, ve, pk):
             dkx = -kx * (sg + G * iUm) / (aG + Um) * dG
         dvk = kx + v * dkx
     vk = kx * v
-    if OR == 0.0:                         # parked: all flat plate, closed form
-        r = _parked_loads(ve, Lam, vk, pk)
+    if _is_parked(OR, ve, Lam):           # parked: all flat plate, closed form
+        r = _parked_loads(OR, ve, Lam, vk, pk)
         return m - r[0], dm - r[6], True
     wm = _edge_weight(OR, ve, pk)
     exact = True
@@ -814,8 +827,8 @@ def prop_loads_detail(omega_radps, vx, vy, vz, rho, pk):
             if not (q * pk[b + A_TLO] <= Lam <= q * pk[b + A_THI]):
                 allzero = False
                 break
-    if OR == 0.0:                         # parked: every annulus is flat plate (weight 1)
-        T, Q, Hw, Hn, Mw, Mn, _ = _parked_loads(ve, Lam, kx * v, pk)
+    if _is_parked(OR, ve, Lam):           # parked: every annulus is flat plate (weight 1)
+        T, Q, Hw, Hn, Mw, Mn, _ = _parked_loads(OR, ve, Lam, kx * v, pk)
         wsum = pk[P_PARK + K_WSUM]
     elif allzero:
         ct, cq, chw, chn, cmw, cmn = model6_coefficients(ve / OR, Lam / OR, kx * v / OR, pk)

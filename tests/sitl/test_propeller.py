@@ -261,17 +261,27 @@ def test_stopped_propeller_in_edgewise_flow_has_finite_drag(prop):
 
 
 def test_parked_closed_form_equals_the_flat_plate_sum(prop):
-    """The Omega = 0 fast path (_parked_loads) is the annulus-by-annulus flat plate, summed."""
+    """The parked fast path (_parked_loads) is the annulus-by-annulus flat plate, summed, wherever
+    _is_parked holds (stopped, or turning slowly enough), and _is_parked implies weight 1."""
     pk = prop.pk
     rng = np.random.default_rng(3)
-    for ve, Lam, v, kx in [(0.0, 3.0, 0.1, 0.0), (13.6, -0.4, 0.02, 0.9), (0.0, 0.0, 0.0, 0.0)] + [
+    n_slow = 0
+    for ve, Lam, v, kx in [(0.0, 3.0, 0.1, 0.0), (13.6, -0.4, 0.02, 0.9), (0.0, 0.0, 0.0, 0.0),
+                           (0.01, 0.001, 1e-5, 0.0)] + [
             tuple(rng.normal(0.0, 8.0, 4) * (1.0, 1.0, 0.1, 0.1)) for _ in range(20)]:
         ve = abs(ve)
-        ref = np.zeros(7)
-        for k in range(P.N_ANNULI):
-            ref += np.array(P._flat_plate(0.0, ve, Lam, v, kx, pk, P.P_ANN + k * P.ANN_STRIDE, True))
-        fast = np.array(P._parked_loads(ve, Lam, v * kx, pk))
-        np.testing.assert_allclose(fast, ref, rtol=1e-12, atol=1e-14 * (1.0 + np.max(np.abs(ref))))
+        for OR in (0.0, 1e-12, 1e-10, 3e-9 * math.hypot(ve, Lam)):
+            if not P._is_parked(OR, ve, Lam):
+                continue
+            n_slow += OR > 0.0
+            ref = np.zeros(7)
+            for k in range(P.N_ANNULI):
+                b = P.P_ANN + k * P.ANN_STRIDE
+                assert OR == 0.0 or P._annulus_weight(OR, ve, Lam, 0.0, pk, b) == (1.0, 0.0)
+                ref += np.array(P._flat_plate(OR, ve, Lam, v, kx, pk, b, True))
+            fast = np.array(P._parked_loads(OR, ve, Lam, v * kx, pk))
+            np.testing.assert_allclose(fast, ref, rtol=1e-12, atol=1e-14 * (1.0 + np.max(np.abs(ref))))
+    assert n_slow > 20
     d = prop.detail(0.0, (-0.4, 13.6, 0.0))
     assert d["w_separated"] == pytest.approx(1.0, abs=1e-15)
 
