@@ -173,7 +173,7 @@ def _plant(t, x, u, body, rotors, props, motors, strips, strip_servo, knots, nkn
               drag, batt, soc_tab, v_tab, servos, contacts, env, wrow, turb_t0, turb_dt, turb, out, diag, ws)
 
 
-@njit(borrow=True)
+@njit(borrow=True, inline="always")
 def _plant_ws(t, x, u, body, rotors, props, motors, strips, strip_servo, knots, nknots, coef,
               drag, batt, soc_tab, v_tab, servos, contacts, env, wrow, turb_t0, turb_dt, turb,
               out, diag, ws):
@@ -329,26 +329,35 @@ def _step(t, x, u, dt, co, m, out_x, diag, ws, pw):
     xa = ws[4 * n:5 * n]
     xb = ws[5 * n:6 * n]
     xc = ws[6 * n:7 * n]
-    _plant_ws(t, x, u, body, rotors, props, motors, strips, strip_servo, knots, nknots, coef, drag, batt,
-              soc_tab, v_tab, servos, contacts, env, wrow, turb_t0, turb_dt, turb, k1, diag, pw)
-    for i in range(n):
-        k1[i] += a[i] * x[i]          # N = f + a x (the stiff linear part removed)
-        xa[i] = E2[i] * x[i] + Q[i] * k1[i]
-    _plant_ws(t + 0.5 * dt, xa, u, body, rotors, props, motors, strips, strip_servo, knots, nknots, coef,
-              drag, batt, soc_tab, v_tab, servos, contacts, env, wrow, turb_t0, turb_dt, turb, k2, diag, pw)
-    for i in range(n):
-        k2[i] += a[i] * xa[i]
-        xb[i] = E2[i] * x[i] + Q[i] * k2[i]
-    _plant_ws(t + 0.5 * dt, xb, u, body, rotors, props, motors, strips, strip_servo, knots, nknots, coef,
-              drag, batt, soc_tab, v_tab, servos, contacts, env, wrow, turb_t0, turb_dt, turb, k3, diag, pw)
-    for i in range(n):
-        k3[i] += a[i] * xb[i]
-        xc[i] = E2[i] * xa[i] + Q[i] * (2.0 * k3[i] - k1[i])
-    _plant_ws(t + dt, xc, u, body, rotors, props, motors, strips, strip_servo, knots, nknots, coef,
-              drag, batt, soc_tab, v_tab, servos, contacts, env, wrow, turb_t0, turb_dt, turb, k4, diag, pw)
-    for i in range(n):
-        k4[i] += a[i] * xc[i]
-        out_x[i] = E[i] * x[i] + f1[i] * k1[i] + 2.0 * f2[i] * (k2[i] + k3[i]) + f3[i] * k4[i]
+    # one call site for the four stages: _plant_ws is inlined here once (passing its 23 arrays by
+    # value four times a step cost ~10 % of the step)
+    xs = x
+    ts = t
+    for stage in range(4):
+        ks = ws[stage * n:(stage + 1) * n]
+        _plant_ws(ts, xs, u, body, rotors, props, motors, strips, strip_servo, knots, nknots, coef, drag,
+                  batt, soc_tab, v_tab, servos, contacts, env, wrow, turb_t0, turb_dt, turb, ks, diag, pw)
+        if stage == 0:
+            for i in range(n):
+                k1[i] += a[i] * x[i]          # N = f + a x (the stiff linear part removed)
+                xa[i] = E2[i] * x[i] + Q[i] * k1[i]
+            xs = xa
+            ts = t + 0.5 * dt
+        elif stage == 1:
+            for i in range(n):
+                k2[i] += a[i] * xa[i]
+                xb[i] = E2[i] * x[i] + Q[i] * k2[i]
+            xs = xb
+        elif stage == 2:
+            for i in range(n):
+                k3[i] += a[i] * xb[i]
+                xc[i] = E2[i] * xa[i] + Q[i] * (2.0 * k3[i] - k1[i])
+            xs = xc
+            ts = t + dt
+        else:
+            for i in range(n):
+                k4[i] += a[i] * xc[i]
+                out_x[i] = E[i] * x[i] + f1[i] * k1[i] + 2.0 * f2[i] * (k2[i] + k3[i]) + f3[i] * k4[i]
     normalise_quaternion(out_x, 6)
 
 
