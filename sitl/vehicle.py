@@ -173,12 +173,22 @@ def _plant(t, x, u, body, rotors, props, motors, strips, strip_servo, knots, nkn
               drag, batt, soc_tab, v_tab, servos, contacts, env, wrow, turb_t0, turb_dt, turb, out, diag, ws)
 
 
-@njit(borrow=True, inline="always")
+@njit(borrow=True)
 def _plant_ws(t, x, u, body, rotors, props, motors, strips, strip_servo, knots, nknots, coef,
               drag, batt, soc_tab, v_tab, servos, contacts, env, wrow, turb_t0, turb_dt, turb,
               out, diag, ws):
-    """:func:`_plant` with caller-provided scratch ``ws`` of shape ``PLANT_SCRATCH`` (no allocation: the
-    integrator's hot path)."""
+    """:func:`_plant` with caller-provided scratch ``ws`` of shape ``PLANT_SCRATCH`` (no allocation)."""
+    _plant_body(t, x, u, body, rotors, props, motors, strips, strip_servo, knots, nknots, coef,
+                drag, batt, soc_tab, v_tab, servos, contacts, env, wrow, turb_t0, turb_dt, turb, out, diag, ws)
+
+
+@njit(borrow=True, inline="always")
+def _plant_body(t, x, u, body, rotors, props, motors, strips, strip_servo, knots, nknots, coef,
+                drag, batt, soc_tab, v_tab, servos, contacts, env, wrow, turb_t0, turb_dt, turb,
+                out, diag, ws):
+    """The body of :func:`_plant_ws`, inlined where it is called (its one call site in :func:`_step`,
+    and :func:`_plant_ws`).  Call it only from ``borrow=True`` kernels: inlined into a
+    reference-counted function its array views would pay the reference counts again."""
     nr = rotors.shape[0]
     nsv = servos.shape[0]
     i_cur = 13
@@ -329,14 +339,14 @@ def _step(t, x, u, dt, co, m, out_x, diag, ws, pw):
     xa = ws[4 * n:5 * n]
     xb = ws[5 * n:6 * n]
     xc = ws[6 * n:7 * n]
-    # one call site for the four stages: _plant_ws is inlined here once (passing its 23 arrays by
+    # one call site for the four stages: the plant is inlined here once (passing its 23 arrays by
     # value four times a step cost ~10 % of the step)
     xs = x
     ts = t
     for stage in range(4):
         ks = ws[stage * n:(stage + 1) * n]
-        _plant_ws(ts, xs, u, body, rotors, props, motors, strips, strip_servo, knots, nknots, coef, drag,
-                  batt, soc_tab, v_tab, servos, contacts, env, wrow, turb_t0, turb_dt, turb, ks, diag, pw)
+        _plant_body(ts, xs, u, body, rotors, props, motors, strips, strip_servo, knots, nknots, coef, drag,
+                    batt, soc_tab, v_tab, servos, contacts, env, wrow, turb_t0, turb_dt, turb, ks, diag, pw)
         if stage == 0:
             for i in range(n):
                 k1[i] += a[i] * x[i]          # N = f + a x (the stiff linear part removed)
