@@ -6,6 +6,11 @@ representative flight condition (hover, and forward flight at 13 m/s), after
 a warm-up that excludes compilation, and prints steps/s.  In the same run it
 times JSBSim's c172x at 1 kHz (``pip install jsbsim``), the reference the
 project's target is set against (Hybrid Plane >= 2x JSBSim).
+
+Both are timed the same way, best of ``--repeats``: by default on the CPU time
+of the calling thread (``time.thread_time``; JSBSim and the compiled plant both
+run in it), which on a shared machine is not inflated by other processes taking
+the cores; ``--clock wall`` times wall-clock instead (``time.perf_counter``).
 """
 from __future__ import annotations
 
@@ -14,12 +19,17 @@ import time
 
 
 
-def _time(fn, n_steps: int, repeats: int = 3) -> float:
+CLOCKS = {"cpu": time.thread_time, "wall": time.perf_counter}
+_clock = CLOCKS["cpu"]
+_repeats = 5
+
+
+def _time(fn, n_steps: int) -> float:
     best = float("inf")
-    for _ in range(repeats):
-        t0 = time.perf_counter()
+    for _ in range(_repeats):
+        t0 = _clock()
         fn(n_steps)
-        best = min(best, time.perf_counter() - t0)
+        best = min(best, _clock() - t0)
     return n_steps / best
 
 
@@ -77,8 +87,14 @@ def _bench_jsbsim(jsbsim, n_steps: int) -> float:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=50000, help="steps per timing (default 50000)")
+    ap.add_argument("--repeats", type=int, default=5, help="timings per figure, the best is kept (default 5)")
+    ap.add_argument("--clock", choices=sorted(CLOCKS), default="cpu",
+                    help="cpu: CPU time of this thread (default); wall: wall-clock")
     args = ap.parse_args(argv)
+    global _clock, _repeats
+    _clock, _repeats = CLOCKS[args.clock], args.repeats
     js = bench_jsbsim(args.steps)
+    print(f"best of {_repeats} x {args.steps} steps, {args.clock} clock")
     print(f"{'model':34s} {'steps/s':>12s} {'x real time':>12s} {'vs JSBSim':>10s}")
     if js:
         print(f"{'JSBSim c172x @ 1 kHz':34s} {js:12,.0f} {js / 1000:12.1f} {1.0:10.2f}")
