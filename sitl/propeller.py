@@ -720,8 +720,9 @@ def _solve_inflow(OR, vx, ve, pk):
     one side is still open).  At most 60 evaluations.  Starting guess: the exact uniform-inflow
     momentum solution of the quadratic Model 6 thrust in the normal working state, refined by up to
     three cheap Newton steps on the whole-blade Glauert equation (edgewise flow, vortex-ring bridge,
-    skew; no stall blend; stopped early once a step is within the tolerance below, as near hover,
-    which changes the converged root only at the 1e-12 level of that tolerance); zero
+    skew; no stall blend; stopped early once a step is within the tolerance below, and skipped
+    where the edgewise and axial speeds are below 1e-4 v, as near hover: this changes the
+    converged root only at the 1e-12 level of that tolerance); zero
     where the separated-flow model dominates.  The derivative is exact (blend weights included), so
     a returned step of relative size 1e-6 leaves an error ~1e-12 (quadratic convergence).
     """
@@ -735,7 +736,10 @@ def _solve_inflow(OR, vx, ve, pk):
     if ve < MU1 * OR and disc >= 0.0:
         L = (qb + math.sqrt(disc)) / (2.0 * qa)
         v = L - vx
-        nref = 0 if (ve == 0.0 and vx >= 0.0) else NREF
+        # the start is exact in axial climb/hover; with edgewise or descent speeds that small
+        # beside v (the refinement would move v by ~(V/v)^2 <= 1e-8 relative, below the full
+        # solve's first-step tolerance) the refinement is skipped as well
+        nref = 0 if (ve == 0.0 and vx >= 0.0) or ve * ve + vx * vx <= 1e-8 * v * v else NREF
         ive = 1.0 / ve if ve > 0.0 else 0.0
         skew = pk[P_NONUNI] != 0.0
         for _ in range(nref):
