@@ -202,16 +202,23 @@ def load_propeller(path) -> PropellerParams:
  G_H0, G_HL, G_N0, G_NL, G_M0, G_ML, G_MN0, G_MNL) = range(18)
 NG = 18
 P_G = 22
-# annuli: [r_a, r_b], mid radius, blade angle there, attached band as tan(phi) limits, groups,
+# annuli: [r_a, r_b], mid radius, blade angle there, attached band as tan(phi) limits, the same
+# limits of full separation (beyond the blend), groups,
 # two Gauss nodes (r, weight, cos theta, sin theta) of the flat-plate model
-A_RA, A_RB, A_RMID, A_THMID, A_TLO, A_THI = range(6)
-A_G = 6
+A_RA, A_RB, A_RMID, A_THMID, A_TLO, A_THI, A_TSLO, A_TSHI = range(8)
+A_G = 8
 A_NODES = A_G + NG
 NODES_PER_ANNULUS = 1
 ANN_STRIDE = A_NODES + 4 * NODES_PER_ANNULUS
 N_ANNULI = 4
 P_ANN = P_G + NG
-PACK_SIZE = P_ANN + N_ANNULI * ANN_STRIDE
+# parked rotor (Omega R ~ 0, see _is_parked): every annulus is pure flat plate and U_eff is the same
+# at every node, so the node sums collapse to constants (see _parked_loads): thrust (in Lambda and
+# in Omega R), torque (the same), Hw, Hn, Mw, Mn factors, and the area-weighted separated-flow
+# weight of the whole disk
+P_PARK = P_ANN + N_ANNULI * ANN_STRIDE
+K_T, K_TO, K_Q, K_QO, K_HW, K_HN, K_MW, K_MN, K_WSUM = range(9)
+PACK_SIZE = P_PARK + 9
 
 #: edgewise blend: Model 6 (with its principal-value reverse-flow integrals) is used fully below
 #: mu = 1 and not at all above mu = 2, where the flat plate takes over (checked against the
@@ -301,18 +308,55 @@ def pack_propeller(p: PropellerParams) -> np.ndarray:
         # (clipped to +-89 deg: the fast path is then only taken where the weight is surely 0)
         pk[b + A_TLO] = math.tan(max(-lim, min(lim, thm - ahi)))
         pk[b + A_THI] = math.tan(max(-lim, min(lim, thm - alo)))
+        # fully separated <=> alpha >= ahi + dalpha (Lambda / (Omega R r_mid) <= A_TSLO) or
+        # alpha <= alo - dalpha (>= A_TSHI); an angle beyond +-89 deg disables that side (+-inf) or
+        # is clipped where clipping only narrows the fast path
+        up = thm - ahi - pk[P_DALPHA]
+        dn = thm - alo + pk[P_DALPHA]
+        pk[b + A_TSLO] = math.tan(min(lim, up)) if up > -lim else -math.inf
+        pk[b + A_TSHI] = math.tan(max(-lim, dn)) if dn < lim else math.inf
         pk[b + A_G:b + A_G + NG] = _groups(ra, rb, th0, thtw, A0, B, a2, cd0, cda)
         for j in range(NODES_PER_ANNULUS):
             r = 0.5 * (rb - ra) * x[j] + rm
             th = th0 + thtw * r
             pk[b + A_NODES + 4 * j: b + A_NODES + 4 * j + 4] = r, 0.5 * (rb - ra) * w[j], math.cos(th), math.sin(th)
+    _pack_parked(pk)
     return pk
+
+
+def _pack_parked(pk):
+    """Fill the parked-rotor constants ``pk[P_PARK:]`` from the flat-plate nodes (see :func:`_parked_loads`)."""
+    R = pk[P_R]
+    cN = pk[P_CN]
+    cf = pk[P_CF]
+    K = 0.5 * pk[P_CHORD] * R * pk[P_NB]
+    a1 = a2 = a3 = a4 = a5 = 0.0
+    wsum = 0.0
+    for k in range(N_ANNULI):
+        b = P_ANN + k * ANN_STRIDE
+        for j in range(NODES_PER_ANNULUS):
+            r, wq, c, s = pk[b + A_NODES + 4 * j: b + A_NODES + 4 * j + 4]
+            a1 += wq * (cN * c * c + cf * s * s)
+            a2 += wq * r * s * c * (cf - cN)
+            a3 += wq * (cN * s * s + cf * c * c)
+            a4 += wq * r * r * (cN * c * c + cf * s * s)
+            a5 += wq * r * r * (cN * s * s + cf * c * c)
+        wsum += pk[b + A_RB] ** 2 - pk[b + A_RA] ** 2
+    pk[P_PARK + K_T] = K * a1
+    pk[P_PARK + K_TO] = -K * a2
+    pk[P_PARK + K_Q] = K * R * a2
+    pk[P_PARK + K_QO] = K * R * a5
+    pk[P_PARK + K_HW] = 0.5 * K * a3
+    pk[P_PARK + K_HN] = 0.5 * K * a2
+    pk[P_PARK + K_MW] = 0.5 * K * R * a2
+    pk[P_PARK + K_MN] = 0.5 * K * R * a4
+    pk[P_PARK + K_WSUM] = wsum / (1.0 - pk[P_RI] ** 2)
 
 
 # --------------------------------------------------------------------------------------------------
 # Kernels
 # --------------------------------------------------------------------------------------------------
-@njit
+@njit(borrow=True)
 def _smoothstep(x):
     """C1 ramp: 0 for x <= 0, 1 for x >= 1, 3x^2 - 2x^3 between."""
     if x <= 0.0:
@@ -337,7 +381,7 @@ VRS_KNOTS_DH = (1.0, -0.2633, -0.6574, -1.0)
 VRS_S_WINDMILL = -2.2
 
 
-@njit
+@njit(borrow=True)
 def _vrs_bridge(s):
     """h(s), dh/ds on the vortex-ring bridge ``VRS_S_WINDMILL < s < 0`` (C1 cubic Hermite)."""
     S0, S1, S2, S3 = VRS_KNOTS_S
@@ -360,7 +404,7 @@ def _vrs_bridge(s):
     return h, dh
 
 
-@njit
+@njit(borrow=True)
 def mass_flow_velocity(vx, v):
     """Signed axial mass-flow velocity ``G`` through the disk and ``dG/dv``.
 
@@ -375,7 +419,7 @@ def mass_flow_velocity(vx, v):
     return vx + v, 1.0
 
 
-@njit
+@njit(borrow=True)
 def _antider(r, mu):
     """Continuous antiderivatives G1..G6 at r of the non-polynomial psi-averages, so that
     ``N_j = int_a^b ... dr = G_j(b) - G_j(a)``:
@@ -414,7 +458,7 @@ def _antider(r, mu):
     return g1, g2, g3, g4, g5, g6
 
 
-@njit
+@njit(borrow=True)
 def _m6_block(mu, lam, kap, pk, g, n1, n2, n3, n4, n5, n6):
     """Model 6 coefficients from a block of groups at ``pk[g:]`` and the non-polynomial integrals."""
     h = 0.5 * pk[P_SIGMA]
@@ -432,7 +476,7 @@ def _m6_block(mu, lam, kap, pk, g, n1, n2, n3, n4, n5, n6):
     return h * ct, h * cq, h * chw, h * chn, h * cmw, h * cmn
 
 
-@njit
+@njit(borrow=True)
 def model6_coefficients(mu, lam, kap, pk):
     """Closed-form Model 6 coefficients at edgewise advance ratio ``mu``, mean inflow ``lam`` and
     inflow-skew amplitude ``kap = k_x lambda_0``, whole blade ``r in [r_i, 1]``.
@@ -448,7 +492,7 @@ def model6_coefficients(mu, lam, kap, pk):
     return _m6_block(mu, lam, kap, pk, P_G, u1 - l1, u2 - l2, u3 - l3, u4 - l4, u5 - l5, u6 - l6)
 
 
-@njit
+@njit(borrow=True)
 def model6_coefficients_annulus(mu, lam, kap, pk, k):
     """As :func:`model6_coefficients` over annulus ``k`` only (the annuli sum to the whole blade)."""
     b = P_ANN + k * ANN_STRIDE
@@ -457,7 +501,7 @@ def model6_coefficients_annulus(mu, lam, kap, pk, k):
     return _m6_block(mu, lam, kap, pk, b + A_G, u1 - l1, u2 - l2, u3 - l3, u4 - l4, u5 - l5, u6 - l6)
 
 
-@njit
+@njit(borrow=True)
 def _flat_plate(OR, ve, Lam, v, kx, pk, b, full):
     """Separated-flow blade element over annulus block ``b`` (flat plate: normal force
     ``cd90 |U| U_n``, chordwise friction ``cd0 |U| U_c``), dimensional (per unit rho).
@@ -502,7 +546,35 @@ def _flat_plate(OR, ve, Lam, v, kx, pk, b, full):
     return K * T, K * R * Q, K * Hw, K * Hn, K * R * Mw, K * R * Mn, K * dT
 
 
-@njit
+@njit(borrow=True)
+def _is_parked(OR, ve, Lam):
+    """Whether :func:`_parked_loads` applies: the rotor is stopped, or turns so slowly that every
+    annulus has separated-flow weight 1 (the first test of :func:`_annulus_weight`) and
+    ``(Omega R)^2 <= 1e-14 U_eff^2``, so that ``U_eff`` is the same at every node to 5e-15."""
+    return OR == 0.0 or (not OR > 1e-9 * (1.0 + ve + abs(Lam))
+                         and OR * OR <= 1e-14 * (K_E * ve * ve + Lam * Lam))
+
+
+@njit(borrow=True)
+def _parked_loads(OR, ve, Lam, vkx, pk):
+    """:func:`_flat_plate` summed over all annuli for a parked rotor (:func:`_is_parked`), in closed form.
+
+    Every annulus has separated-flow weight 1 and the effective speed
+    ``U_eff = sqrt(K_E V_e^2 + Lambda^2)`` is the same at every node, so with
+    ``<U_n> = Omega R r sin theta - Lambda cos theta`` and ``<U_c> = Omega R r cos theta + Lambda sin theta``
+    each node sum is a constant of the blade (``pk[P_PARK:]``) times a product of ``U_eff``,
+    ``Lambda``, ``Omega R``, ``V_e`` and ``v k_x``: the same loads as the node-by-node sum up to
+    round-off, at a fraction of the cost.  Returns ``(T, Q, Hw, Hn, Mw, Mn, dT/dLambda)`` per unit rho.
+    """
+    ue = math.sqrt(K_E * ve * ve + Lam * Lam)
+    kt = pk[P_PARK + K_T]
+    tsum = pk[P_PARK + K_TO] * OR - kt * Lam
+    dT = -kt * ue + Lam / ue * tsum if ue > 0.0 else 0.0
+    return (ue * tsum, ue * (pk[P_PARK + K_QO] * OR + pk[P_PARK + K_Q] * Lam), -pk[P_PARK + K_HW] * ue * ve,
+            pk[P_PARK + K_HN] * ue * vkx, pk[P_PARK + K_MW] * ue * ve, -pk[P_PARK + K_MN] * ue * vkx, dT)
+
+
+@njit(borrow=True)
 def _edge_weight(OR, ve, pk):
     """Separated-flow weight from the edgewise advance ratio: 0 below mu = 1, 1 above mu = 2."""
     if ve <= MU1 * OR:
@@ -511,7 +583,7 @@ def _edge_weight(OR, ve, pk):
     return _smoothstep((ve / den - pk[P_M1]) / (pk[P_M2] - pk[P_M1]))
 
 
-@njit
+@njit(borrow=True)
 def _annulus_weight(OR, ve, Lam, wm, pk, b):
     """Separated-flow weight of annulus block ``b``, ``w = 1 - (1 - w_alpha)(1 - w_mu)``, and
     ``dw/dLambda`` (only ``w_alpha`` depends on the inflow).
@@ -525,6 +597,8 @@ def _annulus_weight(OR, ve, Lam, wm, pk, b):
     q = OR * pk[b + A_RMID]
     if q * pk[b + A_TLO] <= Lam <= q * pk[b + A_THI]:
         return wm, 0.0                    # fast path: inside the attached band
+    if Lam <= q * pk[b + A_TSLO] or Lam >= q * pk[b + A_TSHI]:
+        return 1.0, 0.0                   # fast path: beyond the blend, fully separated (w_alpha = 1)
     a = pk[b + A_THMID] - math.atan2(Lam, q)
     da = pk[P_DALPHA]
     dadL = -q / (Lam * Lam + q * q)
@@ -542,7 +616,7 @@ def _annulus_weight(OR, ve, Lam, wm, pk, b):
     return 1.0 - (1.0 - wa) * (1.0 - wm), (1.0 - wm) * dwa
 
 
-@njit
+@njit(borrow=True)
 def _skew(ve, G, pk):
     """k_x = tan(X/2), X = atan2(V_e, |G|), written without trigonometry.
 
@@ -555,7 +629,7 @@ def _skew(ve, G, pk):
     return ve / (abs(G) + math.sqrt(ve * ve + G * G))
 
 
-@njit
+@njit(borrow=True)
 def _thrust6(pk, g, OR, ve, Lam, vk):
     """Model 6 thrust of a group block, dimensional per unit rho, and its partials in Lambda, vk."""
     hA = 0.5 * pk[P_SIGMA] * pk[P_AREA]
@@ -566,7 +640,7 @@ def _thrust6(pk, g, OR, ve, Lam, vk):
     return t, dL, dk
 
 
-@njit
+@njit(borrow=True)
 def _residual(v, OR, vx, ve, pk):
     """f(v) = momentum thrust - blade thrust (both per unit rho), df/dv, and whether df is exact."""
     area = pk[P_AREA]
@@ -599,6 +673,9 @@ def _residual(v, OR, vx, ve, pk):
             dkx = -kx * (sg + G * iUm) / (aG + Um) * dG
         dvk = kx + v * dkx
     vk = kx * v
+    if _is_parked(OR, ve, Lam):           # parked: all flat plate, closed form
+        r = _parked_loads(OR, ve, Lam, vk, pk)
+        return m - r[0], dm - r[6], True
     wm = _edge_weight(OR, ve, pk)
     exact = True
     T = 0.0
@@ -634,7 +711,7 @@ def _residual(v, OR, vx, ve, pk):
     return m - T, dm - dT, exact
 
 
-@njit
+@njit(borrow=True)
 def _solve_inflow(OR, vx, ve, pk):
     """Mean induced velocity v (m/s) solving 2 A v U_m(v) = T(v)/rho; returns (v, iterations).
 
@@ -643,7 +720,9 @@ def _solve_inflow(OR, vx, ve, pk):
     one side is still open).  At most 60 evaluations.  Starting guess: the exact uniform-inflow
     momentum solution of the quadratic Model 6 thrust in the normal working state, refined by up to
     three cheap Newton steps on the whole-blade Glauert equation (edgewise flow, vortex-ring bridge,
-    skew; no stall blend); zero
+    skew; no stall blend; stopped early once a step is within the tolerance below, and skipped
+    where the edgewise and axial speeds are below 1e-4 v, as near hover: this changes the
+    converged root only at the 1e-12 level of that tolerance); zero
     where the separated-flow model dominates.  The derivative is exact (blend weights included), so
     a returned step of relative size 1e-6 leaves an error ~1e-12 (quadratic convergence).
     """
@@ -657,7 +736,10 @@ def _solve_inflow(OR, vx, ve, pk):
     if ve < MU1 * OR and disc >= 0.0:
         L = (qb + math.sqrt(disc)) / (2.0 * qa)
         v = L - vx
-        nref = 0 if (ve == 0.0 and vx >= 0.0) else NREF
+        # the start is exact in axial climb/hover; with edgewise or descent speeds that small
+        # beside v (the refinement would move v by ~(V/v)^2 <= 1e-8 relative, below the full
+        # solve's first-step tolerance) the refinement is skipped as well
+        nref = 0 if (ve == 0.0 and vx >= 0.0) or ve * ve + vx * vx <= 1e-8 * v * v else NREF
         ive = 1.0 / ve if ve > 0.0 else 0.0
         skew = pk[P_NONUNI] != 0.0
         for _ in range(nref):
@@ -673,7 +755,10 @@ def _solve_inflow(OR, vx, ve, pk):
             dg = (2.0 * Um + (2.0 * v * G * dG / Um if Um > 0.0 else 0.0)
                   - h * pk[P_G + G_TL] * OR - 2.0 * h * pk[P_G + G_TLL] * L)
             if dg > 0.0:
-                v -= g / dg
+                dv = g / dg
+                v -= dv
+                if abs(dv) <= 1e-6 * (abs(v) + vscale):
+                    break                 # within the full solve's step tolerance: it finishes below
     lo = -1e300
     hi = 1e300
     it = 0
@@ -707,7 +792,7 @@ def _solve_inflow(OR, vx, ve, pk):
     return v, it
 
 
-@njit
+@njit(borrow=True)
 def prop_loads_detail(omega_radps, vx, vy, vz, rho, pk):
     """:func:`prop_loads` plus diagnostics.
 
@@ -746,7 +831,10 @@ def prop_loads_detail(omega_radps, vx, vy, vz, rho, pk):
             if not (q * pk[b + A_TLO] <= Lam <= q * pk[b + A_THI]):
                 allzero = False
                 break
-    if allzero:
+    if _is_parked(OR, ve, Lam):           # parked: every annulus is flat plate (weight 1)
+        T, Q, Hw, Hn, Mw, Mn, _ = _parked_loads(OR, ve, Lam, kx * v, pk)
+        wsum = pk[P_PARK + K_WSUM]
+    elif allzero:
         ct, cq, chw, chn, cmw, cmn = model6_coefficients(ve / OR, Lam / OR, kx * v / OR, pk)
         T = f2 * ct
         Hw = f2 * chw
@@ -798,7 +886,7 @@ def prop_loads_detail(omega_radps, vx, vy, vz, rho, pk):
     return (rho * T, rho * Fy, rho * Fz, -rho * Q, rho * My, rho * Mz, v, kx, wsum, it)
 
 
-@njit
+@njit(borrow=True)
 def prop_loads(omega_radps, vx, vy, vz, rho, pk):
     """-> (Fx, Fy, Fz, Mx, My, Mz): aerodynamic force (N) and moment (N m) ON THE ROTOR about the hub,
     in the propeller frame: x_p = thrust axis, (y_p, z_p) complete a right-handed frame. The rotor spins
