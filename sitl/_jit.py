@@ -6,14 +6,38 @@ compiled (and cached on disk, so a second run starts fast); setting the
 environment variable ``SITL_NO_JIT=1`` runs the very same source as plain
 Python, which is what coverage tools and debuggers want.
 """
+import hashlib
 import os
+from pathlib import Path
 
 _DISABLED = os.environ.get("SITL_NO_JIT", "") not in ("", "0")
+
+
+def _source_cache_dir() -> str:
+    """A numba cache directory keyed by the content of every module of ``sitl/`` and ``autopilot/``.
+
+    Numba revalidates a cached kernel against its own source file only: a kernel that inlines or
+    calls kernels of other modules (the plant in ``autopilot/trim.py``, say) would otherwise keep
+    a stale compiled copy after those modules change - and read new parameter layouts at old
+    offsets, silently.  Keying the whole cache by all sources makes any change recompile.
+    ``NUMBA_CACHE_DIR``, when set, is honoured as given.
+    """
+    root = Path(__file__).resolve().parents[1]
+    h = hashlib.sha256()
+    for pkg in ("sitl", "autopilot"):
+        for f in sorted((root / pkg).glob("*.py")):
+            h.update(f.name.encode())
+            h.update(f.read_bytes())
+    base = Path(os.environ.get("HYBRID_SITL_CACHE", Path.home() / ".cache" / "hybrid-vtol-sitl"))
+    return str(base / f"numba-{h.hexdigest()[:16]}")
 
 try:  # pragma: no cover - exercised implicitly
     if _DISABLED:
         raise ImportError
     import numba as _numba
+
+    if not os.environ.get("NUMBA_CACHE_DIR"):
+        _numba.config.CACHE_DIR = _source_cache_dir()
 
     def njit(fn=None, *, borrow=False, **kw):
         """Compile ``fn`` with numba in nopython mode, cached, IEEE-exact maths.
