@@ -15,7 +15,9 @@ re-entering it restarts the current item):
 ``waypoint``
     A goto (:meth:`Autopilot.goto` semantics, so the 20 m rule decides whether the
     leg is flown in forward flight), done within ``radius_m`` (0: WP_RADIUS) of
-    the point, then ``hold_s`` of hovering there.
+    the point once stopped (below 0.5 m/s: every leg ends in axial flight, and a
+    hovering VTOL that passed its waypoint at speed would have to reverse), then
+    ``hold_s`` of hovering there.
 ``loiter_time`` / ``loiter_unlim``
     Fly to the point, then hover there ``hold_s`` seconds / until the mission is
     changed.
@@ -116,6 +118,9 @@ class MissionRunner:
     and landing logic fly it.  ``reached`` collects the sequence numbers of the
     items done since the autopilot's last status read.
     """
+
+    #: ground speed below which the vehicle counts as stopped at a point, m/s
+    STOPPED_MPS = 0.5
 
     def __init__(self, autopilot):
         self.ap = autopilot
@@ -269,6 +274,10 @@ class MissionRunner:
         if not self._at_point:
             tgt = ap.target if ap.target is not None else ap.hold
             if ap.phase in ("depart", "forward") or np.linalg.norm(tgt - truth.position_ned_m) > self._radius(it):
+                return False
+            # a hovering VTOL stops at its waypoints: the next leg starts from rest, not from a
+            # pass at speed that it would have to reverse
+            if float(np.linalg.norm(truth.velocity_ned_mps)) > self.STOPPED_MPS:
                 return False
             self._at_point = True
             if kind in ("land", "rtl"):
