@@ -29,49 +29,60 @@ SYSID_NAME = "SYSID_THISMAV"
 class ParamDef:
     name: str               #: ground-station name (<= 16 characters)
     field: str | None       #: AutopilotParams field (None: owned by the MAVLink face)
-    lo: float
-    hi: float
+    lo: float | None        #: None: the field's ``in_range`` check in autopilot.config (one home for limits)
+    hi: float | None
     type: str               #: REAL32 or INT32
     description: str
     readonly: bool = False
 
 
+def _with_field_bounds(d: ParamDef) -> ParamDef:
+    """Fill ``lo``/``hi`` from the AutopilotParams field's ``in_range`` check."""
+    if d.lo is not None:
+        return d
+    from .config import AutopilotParams
+    f = {f.name: f for f in dataclasses.fields(AutopilotParams)}[d.field]
+    lo, hi = f.metadata["check"].bounds
+    return dataclasses.replace(d, lo=lo, hi=hi)
+
+
 #: the table, in the order of the parameter indices
 PARAMS: tuple[ParamDef, ...] = (
-    ParamDef("ATT_REF_LIM", "attitude_ref_limit_deg", 0.5, 90.0, REAL32,
+    ParamDef("ATT_REF_LIM", "attitude_ref_limit_deg", None, None, REAL32,
              "largest step of the attitude reference from the current attitude, deg"),
-    ParamDef("BATT_CRT_PCT", "batt_crt_pct", 0.0, 100.0, REAL32,
+    ParamDef("BATT_CRT_PCT", "batt_crt_pct", None, None, REAL32,
              "battery critical below this state of charge, percent (0 disables)"),
-    ParamDef("BATT_FS_CRT_ACT", "batt_fs_crt_act", 0, 3, INT32,
+    ParamDef("BATT_FS_CRT_ACT", "batt_fs_crt_act", None, None, INT32,
              "action on critical battery: 0 none, 1 RTL, 2 land, 3 hold"),
-    ParamDef("BATT_FS_LOW_ACT", "batt_fs_low_act", 0, 3, INT32,
+    ParamDef("BATT_FS_LOW_ACT", "batt_fs_low_act", None, None, INT32,
              "action on low battery: 0 none, 1 RTL, 2 land, 3 hold"),
-    ParamDef("BATT_LOW_PCT", "batt_low_pct", 0.0, 100.0, REAL32,
+    ParamDef("BATT_LOW_PCT", "batt_low_pct", None, None, REAL32,
              "battery low below this state of charge, percent (0 disables); no arming below it"),
-    ParamDef("BATT_LOW_TIMER", "batt_low_timer_s", 0.0, 120.0, REAL32,
+    ParamDef("BATT_LOW_TIMER", "batt_low_timer_s", None, None, REAL32,
              "state of charge below a level this long triggers its action, s"),
-    ParamDef("FS_GCS_ACTION", "fs_gcs_action", 0, 3, INT32,
+    ParamDef("FS_GCS_ACTION", "fs_gcs_action", None, None, INT32,
              "action on loss of GCS heartbeat: 0 none, 1 RTL, 2 land, 3 hold"),
-    ParamDef("FS_GCS_TIMEOUT", "fs_gcs_timeout_s", 0.5, 120.0, REAL32,
+    ParamDef("FS_GCS_TIMEOUT", "fs_gcs_timeout_s", None, None, REAL32,
              "GCS heartbeat missing this long (sim s) triggers the GCS failsafe"),
-    ParamDef("FS_SP_ACTION", "fs_sp_action", 0, 3, INT32,
+    ParamDef("FS_SP_ACTION", "fs_sp_action", None, None, INT32,
              "action when a GUIDED/offboard setpoint stream stops: 0 none, 1 RTL, 2 land, 3 hold"),
-    ParamDef("FS_SP_TIMEOUT", "fs_sp_timeout_s", 0.1, 60.0, REAL32,
+    ParamDef("FS_SP_TIMEOUT", "fs_sp_timeout_s", None, None, REAL32,
              "a setpoint stream missing this long (sim s) triggers the setpoint failsafe"),
-    ParamDef("Q_ACCEL", "acceleration_mps2", 0.1, 10.0, REAL32, "rate of change of the reference speed, m/s/s"),
-    ParamDef("Q_LAND_SPEED", "descent_rate_mps", 0.1, 5.0, REAL32, "landing descent rate, m/s"),
-    ParamDef("Q_TRANS_DIST", "transition_distance_m", 1.0, 1000.0, REAL32,
+    ParamDef("Q_ACCEL", "acceleration_mps2", None, None, REAL32, "rate of change of the reference speed, m/s/s"),
+    ParamDef("Q_LAND_SPEED", "descent_rate_mps", None, None, REAL32, "landing descent rate, m/s"),
+    ParamDef("Q_TRANS_DIST", "transition_distance_m", None, None, REAL32,
              "farther than this from the target: transition to forward flight, m"),
-    ParamDef("Q_WP_SPEED", "axial_max_speed_mps", 0.2, 10.0, REAL32, "largest speed in axial flight, m/s"),
-    ParamDef("Q_WP_SPEED_UP", "climb_rate_mps", 0.1, 10.0, REAL32, "take-off climb rate, m/s"),
+    ParamDef("Q_WP_SPEED", "axial_max_speed_mps", None, None, REAL32, "largest speed in axial flight, m/s"),
+    ParamDef("Q_WP_SPEED_UP", "climb_rate_mps", None, None, REAL32, "take-off climb rate, m/s"),
     ParamDef("SYSID_THISMAV", None, 1, 255, INT32, "MAVLink system id (read-only; --sysid)", readonly=True),
-    ParamDef("TKOFF_ALT", "takeoff_altitude_m", 1.0, 500.0, REAL32,
+    ParamDef("TKOFF_ALT", "takeoff_altitude_m", None, None, REAL32,
              "take-off altitude of the TAKEOFF mode, m above home"),
-    ParamDef("TURN_RATE_MAX", "max_turn_rate_degps", 1.0, 180.0, REAL32,
+    ParamDef("TURN_RATE_MAX", "max_turn_rate_degps", None, None, REAL32,
              "turn rate of the heading reference in forward flight, deg/s"),
-    ParamDef("WP_RADIUS", "acceptance_radius_m", 0.1, 100.0, REAL32, "a target is reached within this distance, m"),
-    ParamDef("WPNAV_SPEED", "max_speed_mps", 1.0, 40.0, REAL32, "largest commanded (cruise) speed, m/s"),
+    ParamDef("WP_RADIUS", "acceptance_radius_m", None, None, REAL32, "a target is reached within this distance, m"),
+    ParamDef("WPNAV_SPEED", "max_speed_mps", None, None, REAL32, "largest commanded (cruise) speed, m/s"),
 )
+PARAMS = tuple(_with_field_bounds(d) for d in PARAMS)
 BY_NAME = {p.name: p for p in PARAMS}
 assert all(len(p.name) <= 16 for p in PARAMS)
 

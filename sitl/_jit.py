@@ -14,20 +14,23 @@ _DISABLED = os.environ.get("SITL_NO_JIT", "") not in ("", "0")
 
 
 def _source_cache_dir() -> str:
-    """A numba cache directory keyed by the content of every module of ``sitl/`` and ``autopilot/``.
+    """A numba cache directory keyed by the content of the kernel modules of ``sitl/`` and ``autopilot/``.
 
     Numba revalidates a cached kernel against its own source file only: a kernel that inlines or
     calls kernels of other modules (the plant in ``autopilot/trim.py``, say) would otherwise keep
     a stale compiled copy after those modules change - and read new parameter layouts at old
-    offsets, silently.  Keying the whole cache by all sources makes any change recompile.
+    offsets, silently.  Keying the whole cache by every module that has kernels makes any change
+    to one of them recompile them all.
     ``NUMBA_CACHE_DIR``, when set, is honoured as given.
     """
     root = Path(__file__).resolve().parents[1]
     h = hashlib.sha256()
     for pkg in ("sitl", "autopilot"):
         for f in sorted((root / pkg).glob("*.py")):
-            h.update(f.name.encode())
-            h.update(f.read_bytes())
+            text = f.read_bytes()
+            if b"njit" in text:          # only modules with kernels: other edits need no recompile
+                h.update(f.name.encode())
+                h.update(text)
     base = Path(os.environ.get("HYBRID_SITL_CACHE", Path.home() / ".cache" / "hybrid-vtol-sitl"))
     return str(base / f"numba-{h.hexdigest()[:16]}")
 

@@ -82,6 +82,7 @@ def in_range(lo: float, hi: float) -> Callable:
     def check(v):
         a = np.asarray(v)
         return None if np.all((a >= lo) & (a <= hi)) else f"a value in [{lo}, {hi}]"
+    check.bounds = (lo, hi)          # readable by tables built on the same limits
     return check
 
 
