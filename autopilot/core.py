@@ -95,6 +95,8 @@ def _inner_loops(x, x_ref, heading_ref, att_lim, p_ref, v_ned, forward, down_ref
     q_ref = _limit_attitude(x[6:10], quat_multiply(quat_yaw(heading_ref), x_ref[6:10]), att_lim)
     R_now = np.empty((3, 3))
     quat_to_dcm_into(x[6], x[7], x[8], x[9], R_now)
+    ch = math.cos(heading_ref)
+    sh = math.sin(heading_ref)
     u = u_ff.copy()
     dx = np.empty(ne)
     xr = np.empty(x.shape[0])
@@ -104,7 +106,14 @@ def _inner_loops(x, x_ref, heading_ref, att_lim, p_ref, v_ned, forward, down_ref
         xr[:] = x_ref
         xr[6:10] = q_ref
         if axial[i]:
-            xr[0], xr[1], xr[2] = p_ref
+            # the sets are designed at heading 0: their gains read the horizontal position
+            # error in axes turned by the reference heading (read in north/east, a vehicle
+            # hovering facing south held a 1-2 m offset from the target)
+            en = x[0] - p_ref[0]
+            ee = x[1] - p_ref[1]
+            xr[0] = x[0] - (ch * en + sh * ee)
+            xr[1] = x[1] - (ch * ee - sh * en)
+            xr[2] = p_ref[2]
             if not forward:
                 # the plant's velocity is in the current body axes: so is the reference (in the
                 # reference's axes it mixed attitude error into velocity error and made a limit
