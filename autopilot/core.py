@@ -77,9 +77,64 @@ def _blended_lqr_into(x, xr, K, clip, w, dx, u):
         u[k] -= w * acc
 
 
+def rotor_groups(vehicle) -> np.ndarray:
+    """Group number of each rotor (-1: none): rotors sharing a thrust axis, in groups of three
+    or more (they steer the vehicle by differential thrust)."""
+    axes = [np.asarray(r.axis, float) / np.linalg.norm(r.axis) for r in vehicle.params.rotors]
+    group = -np.ones(len(axes), np.int64)
+    n = 0
+    for i, a in enumerate(axes):
+        if group[i] >= 0:
+            continue
+        members = [j for j in range(len(axes)) if group[j] < 0 and float(axes[j] @ a) > 0.999]
+        if len(members) >= 3:
+            group[members] = n
+            n += 1
+    return group
+
+
+@njit
+def _desaturate(u, u_ff, group, bus_V):
+    """Attitude-priority desaturation of the rotor groups, in place (as ArduPilot's mixer).
+
+    A group whose commands leave ``0..bus_V`` is shifted back into the range as a whole, so
+    its differential (steering) part is kept and collective thrust is given up first; a spread
+    wider than the range is scaled about its centre.  Only groups meant to run (positive
+    feed-forward: not the plane's lift rotors in cruise) are touched.  Why: a tail-sitter
+    braking on its rotors drove two of them to 0 V and lost roll and yaw with them."""
+    for g in range(group.shape[0]):
+        n = 0
+        mean_ff = 0.0
+        lo, hi, mean = 1e300, -1e300, 0.0
+        for k in range(group.shape[0]):
+            if group[k] == g:
+                n += 1
+                mean_ff += u_ff[k]
+                mean += u[k]
+                lo = min(lo, u[k])
+                hi = max(hi, u[k])
+        if n == 0:
+            break
+        if mean_ff <= 0.0:
+            continue
+        mean /= n
+        shift, scale, centre = 0.0, 1.0, mean
+        if hi - lo > bus_V:
+            scale = bus_V / (hi - lo)
+            shift = 0.5 * bus_V - mean
+        elif lo < 0.0:
+            shift = -lo
+        elif hi > bus_V:
+            shift = bus_V - hi
+        if shift != 0.0 or scale != 1.0:
+            for k in range(group.shape[0]):
+                if group[k] == g:
+                    u[k] = centre + shift + (u[k] - centre) * scale
+
+
 @njit
 def _inner_loops(x, x_ref, heading_ref, att_lim, p_ref, v_ned, forward, down_ref, wind_ned, K, clip, axial,
-                 i0, w0, i1, w1, u_ff, nr, bus_V, servo_lo, servo_hi):
+                 i0, w0, i1, w1, u_ff, nr, bus_V, servo_lo, servo_hi, group):
     """The intermediate and inner loops (compiled): the attitude reference, each acting set's
     reference, its LQR action ``-w K clip(x (-) x_ref_i)`` added to the feed-forward ``u_ff``,
     and the saturation.
@@ -128,6 +183,7 @@ def _inner_loops(x, x_ref, heading_ref, att_lim, p_ref, v_ned, forward, down_ref
                 xr[3 + a] = x_ref[3 + a] + (R_now[0, a] * wind_ned[0] + R_now[1, a] * wind_ned[1]
                                             + R_now[2, a] * wind_ned[2])
         _blended_lqr_into(x, xr, K[i], clip[i], w, dx, u)
+    _desaturate(u, u_ff, group, bus_V)
     volts = np.empty(nr)
     for k in range(nr):
         volts[k] = min(max(u[k], 0.0), bus_V)
@@ -180,6 +236,7 @@ class Autopilot:
         servo_lo = np.radians([s.min_deg for s in vehicle.params.servos])
         servo_hi = np.radians([s.max_deg for s in vehicle.params.servos])
         self._servo_lim = (servo_lo, servo_hi)
+        self._rotor_group = rotor_groups(vehicle)
         self.gcs_failsafe = False        # True from a GCS-link loss acted on until the link is restored
         self.forward_allowed = True      # False after a transition to MC: gotos are flown in axial flight
         self.mission = MissionRunner(self)
@@ -702,7 +759,7 @@ class Autopilot:
         K, clip, axial, servo_lo, servo_hi = self._set_arrays()
         volts, servos = _inner_loops(x, x_ref, self.heading_ref, lim, p_ref, v_ned, forward, down_ref, truth.wind_ned_mps,
                                      K, clip, axial, i0, w0, i1, w1, u_ff, self.vehicle.n_rotors,
-                                     max(truth.battery_V, 0.0), servo_lo, servo_hi)
+                                     max(truth.battery_V, 0.0), servo_lo, servo_hi, self._rotor_group)
         return ActuatorCommand(volts, servos)
 
     def _set_arrays(self):
