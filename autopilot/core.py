@@ -14,8 +14,10 @@ Levels, as in the thesis' figure 20:
 
 Mode logic: farther than ``transition_distance_m`` (20 m) from a goto target the vehicle
 transitions to forward flight; within it, it returns to axial flight and stops on the
-target; a goto that starts closer never transitions.  Take-off climbs vertically to an
-altitude; landing descends vertically to touchdown and disarms.
+target; a goto that starts closer never transitions.  A leg shorter than five transition
+distances whose target is more than 20 deg off the heading first turns, hovering, to face it
+(phase *align*), so it is flown straight rather than turned on the wing near the target.
+Take-off climbs vertically to an altitude; landing descends vertically to touchdown and disarms.
 
 The core does no I/O: :meth:`Autopilot.update` maps a truth sample to actuator commands.
 """
@@ -40,6 +42,11 @@ from sitl._jit import njit
 
 # phases of the mode logic
 GROUND, TAKEOFF, HOLD, DEPART, FORWARD, ARRIVE, LANDING = "ground", "takeoff", "hold", "depart", "forward", "arrive", "landing"
+# a short forward leg first turns, hovering, to face its target ("align"), then departs straight
+ALIGN = "align"
+ALIGN_BELOW_LEGS = 5.0      # legs shorter than this many transition distances align first...
+ALIGN_ABOVE_DEG = 20.0      # ...when the target is farther off the heading than this (deg)
+ALIGN_RATE_DEGPS = 20.0     # heading-reference rate while aligning (deg/s)
 
 
 def blend_weights(airspeeds, v: float) -> np.ndarray:
@@ -228,6 +235,7 @@ class Autopilot:
         self.takeoff_alt = self.p.takeoff_altitude_m
         self.climb_ref_down = 0.0
         self._touch_time = 0.0
+        self._align_s = 0.0              # time spent aligning (ALIGN phase), s
         self._last: TruthSample | None = None
         self._messages: list = []
         self.t = 0.0
@@ -362,7 +370,8 @@ class Autopilot:
         if self.phase in (DEPART, FORWARD, ARRIVE):
             self.phase = ARRIVE
             self.target = p
-        elif self.phase == HOLD:
+        elif self.phase in (HOLD, ALIGN):
+            self.phase = HOLD
             self.hold = p
             self.target = None
 
@@ -372,6 +381,8 @@ class Autopilot:
         self.forward_allowed = bool(allowed)
         if not allowed and self.phase in (DEPART, FORWARD):
             self.phase = ARRIVE
+        elif not allowed and self.phase == ALIGN:
+            self.phase, self.forward_trip = ARRIVE, False
 
     def return_to_launch(self) -> CommandResult:
         if not self.armed:
@@ -410,6 +421,15 @@ class Autopilot:
             self.phase = DEPART if self.forward_trip else ARRIVE
             if self._last is not None:
                 self.heading_ref = wing_heading(self._last.quaternion)
+                off = abs(wrap_pi(math.atan2(self.target[1] - pos[1], self.target[0] - pos[0]) - self.heading_ref))
+                if self.forward_trip and dist < ALIGN_BELOW_LEGS * self.p.transition_distance_m \
+                        and off > math.radians(ALIGN_ABOVE_DEG):
+                    # too short a leg to turn on the wing near the target (a turn there, chasing
+                    # the target's fast-moving bearing, made the tail-sitter yaw off and dive and
+                    # the plane circle): face it hovering, then fly straight at it
+                    self.phase = ALIGN
+                    self.hold = np.array(pos, float)
+                    self._align_s = 0.0
 
     def set_velocity(self, vn: float, ve: float, vd: float) -> CommandResult:
         return CommandResult(False, "velocity setpoints are not supported; use position targets")
@@ -426,7 +446,7 @@ class Autopilot:
         if not self.armed or self.phase in (GROUND, LANDING, TAKEOFF):
             return CommandResult(False, "not flying")
         self.forward_allowed = bool(to_forward)
-        if not to_forward and self.phase in (DEPART, FORWARD):
+        if not to_forward and self.phase in (DEPART, FORWARD, ALIGN):
             self._hold_here()
         return CommandResult(True)
 
@@ -691,6 +711,21 @@ class Autopilot:
             goal = self.target
         to_goal = goal - pos
         dist_h = math.hypot(to_goal[0], to_goal[1])
+        if self.phase == ALIGN:
+            # hover on the hold point, turning the heading reference towards the target
+            brg = math.atan2(self.target[1] - pos[1], self.target[0] - pos[0])
+            err = wrap_pi(brg - self.heading_ref)
+            step = math.radians(ALIGN_RATE_DEGPS) * dt
+            self.heading_ref = wrap_pi(self.heading_ref + min(step, max(-step, err)))
+            self._align_s += dt
+            # depart once facing the target (or after the time a half turn takes, and 5 s more:
+            # a heading held a few degrees off in a gust must not keep the vehicle here)
+            if abs(err) <= step and (abs(wrap_pi(brg - wing_heading(q))) < math.radians(3.0)
+                                     or self._align_s > 180.0 / ALIGN_RATE_DEGPS + 5.0):
+                self.phase = DEPART
+                goal = self.target
+                to_goal = goal - pos
+                dist_h = math.hypot(to_goal[0], to_goal[1])
 
         if self.phase in (DEPART, FORWARD) and dist_h <= self.p.transition_distance_m:
             self.phase = ARRIVE

@@ -1,0 +1,50 @@
+"""Short forward legs: arrivals from forward flight for any leg beyond the transition distance.
+
+The tail-sitter used to depart along its wing heading and turn on the wing near the target:
+it entered the arrival banked at cruise speed, drove two rotors to 0 V and spiralled into the
+ground (legs of 45-60 m); the plane's ~125 m turn circle held a target 90 m abeam inside it,
+and it circled.  Legs shorter than five transition distances whose target is more than 20 deg
+off the heading now face the target hovering first ("align"), then fly straight at it.
+"""
+import math
+
+import pytest
+
+from autopilot.fly import fly
+
+# (distance m, bearing deg relative to the initial wing heading, north)
+QUADROTOR_LEGS = [(d, b) for d in (45, 60, 90) for b in (0, -45, -90, 135, 180)]
+PLANE_LEGS = [(60, -90), (90, -90), (90, 180)]
+
+
+def _fly_leg(name, dist, bearing, alt=30.0):
+    b = math.radians(bearing)
+    target = [dist * math.cos(b), dist * math.sin(b), -alt]
+    f = fly(name, [0, 0, -alt], [target], duration_s=120)
+    m = f.metrics
+    print(f"\n{name} {dist} m at {bearing} deg: crashed {f.crashed}, final error {m['final_error_m']:.2f} m, "
+          f"altitude error {m['max_altitude_error_m']:.1f} m, overshoot {m.get('overshoot_m', 0):.1f} m, "
+          f"flight {m['flight_time_s']:.1f} s, phases {sorted(set(f.phases))}")
+    return f
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("dist,bearing", QUADROTOR_LEGS)
+def test_hybrid_quadrotor_short_leg(dist, bearing):
+    f = _fly_leg("hybrid_quadrotor", dist, bearing)
+    assert f.crashed is None
+    assert f.metrics["final_error_m"] < 1.0
+    assert "depart" in f.phases                       # flown on the wing, not hovered across
+
+
+def test_hybrid_quadrotor_short_leg_from_20_m():
+    f = _fly_leg("hybrid_quadrotor", 60, 180, alt=20.0)
+    assert f.crashed is None and f.metrics["final_error_m"] < 1.0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("dist,bearing", PLANE_LEGS)
+def test_hybrid_plane_short_leg(dist, bearing):
+    f = _fly_leg("hybrid_plane", dist, bearing)
+    assert f.crashed is None
+    assert f.metrics["final_error_m"] < 1.0
