@@ -45,7 +45,8 @@ GROUND, TAKEOFF, HOLD, DEPART, FORWARD, ARRIVE, LANDING = "ground", "takeoff", "
 # a short forward leg first turns, hovering, to face its target ("align"), then departs straight
 ALIGN = "align"
 ALIGN_BELOW_LEGS = 5.0      # legs shorter than this many transition distances align first...
-ALIGN_ABOVE_DEG = 20.0      # ...when the target is farther off the heading than this (deg)
+ALIGN_ABOVE_DEG = 20.0      # ...when the target is farther off the heading than this (deg);
+ALIGN_ALWAYS_DEG = 100.0    # any leg aligns first when its target is farther off than this (deg)
 ALIGN_RATE_DEGPS = 20.0     # heading-reference rate while aligning (deg/s)
 
 
@@ -236,6 +237,7 @@ class Autopilot:
         self.climb_ref_down = 0.0
         self._touch_time = 0.0
         self._align_s = 0.0              # time spent aligning (ALIGN phase), s
+        self._turned = 0.0               # heading-reference turn since entering FORWARD, rad
         self._last: TruthSample | None = None
         self._messages: list = []
         self.t = 0.0
@@ -416,17 +418,21 @@ class Autopilot:
         if self.phase in (DEPART, FORWARD):
             self.forward_trip = far
             self.phase = FORWARD if self.forward_trip else ARRIVE
+            self._turned = 0.0
         else:
             self.forward_trip = far and self.phase != TAKEOFF
             self.phase = DEPART if self.forward_trip else ARRIVE
             if self._last is not None:
                 self.heading_ref = wing_heading(self._last.quaternion)
                 off = abs(wrap_pi(math.atan2(self.target[1] - pos[1], self.target[0] - pos[0]) - self.heading_ref))
-                if self.forward_trip and dist < ALIGN_BELOW_LEGS * self.p.transition_distance_m \
-                        and off > math.radians(ALIGN_ABOVE_DEG):
+                short = dist < ALIGN_BELOW_LEGS * self.p.transition_distance_m
+                if self.forward_trip and (off > math.radians(ALIGN_ALWAYS_DEG)
+                                          or (short and off > math.radians(ALIGN_ABOVE_DEG))):
                     # too short a leg to turn on the wing near the target (a turn there, chasing
                     # the target's fast-moving bearing, made the tail-sitter yaw off and dive and
-                    # the plane circle): face it hovering, then fly straight at it
+                    # the plane circle), or a turn-back (in wind the tail-sitter's half turn on
+                    # its weak reaction-torque roll rolled it inverted): face the target
+                    # hovering, then fly straight at it
                     self.phase = ALIGN
                     self.hold = np.array(pos, float)
                     self._align_s = 0.0
@@ -732,6 +738,7 @@ class Autopilot:
             self._say(6, f"within {self.p.transition_distance_m:.0f} m of the target: back to axial flight")
         if self.phase == DEPART and truth.airspeed_mps > 0.8 * self.speed_cmd:
             self.phase = FORWARD
+            self._turned = 0.0
         if self.phase == ARRIVE and dist_h < self.p.acceptance_radius_m and truth.airspeed_mps < 1.0:
             if self.mode == Mode.RTL:
                 self.mode = Mode.QLAND
@@ -753,7 +760,14 @@ class Autopilot:
                 # bounded turn rate; the transition itself is flown straight ahead
                 bearing = math.atan2(to_goal[1], to_goal[0])
                 step = math.radians(self.p.max_turn_rate_degps) * dt
-                self.heading_ref = wrap_pi(self.heading_ref + min(step, max(-step, wrap_pi(bearing - self.heading_ref))))
+                turn = min(step, max(-step, wrap_pi(bearing - self.heading_ref)))
+                self.heading_ref = wrap_pi(self.heading_ref + turn)
+                # a target inside the turn circle is circled for ever (the plane, ~130 m turn
+                # radius, and a target 150 m abeam): after a full turn, fly to it axially
+                self._turned += abs(turn)
+                if self._turned > 2.0 * math.pi:
+                    self.phase = ARRIVE
+                    self._say(4, "circling the target on the wing: back to axial flight")
         else:
             if self.phase == ARRIVE and self.forward_trip:
                 self.v_ref = approach(self.v_ref, 0.0, self.p.acceleration_mps2 * dt)
