@@ -25,6 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
+from sitl.wind import Wind
+
 from .config import AutopilotParams, GainSetParams
 
 CACHE_DIR = Path(os.environ.get("HYBRID_SITL_CACHE", Path.home() / ".cache" / "hybrid-vtol-sitl"))
@@ -131,7 +133,13 @@ def _fingerprint(vehicle, params: AutopilotParams) -> str:
 
 
 def design_schedule(vehicle, params: AutopilotParams, use_cache: bool = True) -> list[GainSet]:
-    """All gain sets of a vehicle, from the disk cache when nothing they depend on has changed."""
+    """All gain sets of a vehicle, from the disk cache when nothing they depend on has changed.
+
+    The sets are designed in still air whatever wind ``vehicle`` flies in: the cache key does not
+    hold the wind, and a design trimmed in a flight's 5 m/s wind (transition trim at 2.3 instead
+    of 5.2 m/s body speed) was cached for every later flight, calm ones included.
+    """
+    vehicle = vehicle.with_wind(Wind.calm())
     key = _fingerprint(vehicle, params)
     path = CACHE_DIR / f"{vehicle.params.name}-{key}.pkl"
     if use_cache and path.is_file():
