@@ -14,8 +14,10 @@ Levels, as in the thesis' figure 20:
 
 Mode logic: farther than ``transition_distance_m`` (20 m) from a goto target the vehicle
 transitions to forward flight; within it, it returns to axial flight and stops on the
-target; a goto that starts closer never transitions.  Take-off climbs vertically to an
-altitude; landing descends vertically to touchdown and disarms.
+target; a goto that starts closer never transitions.  A leg shorter than five transition
+distances whose target is more than 20 deg off the heading first turns, hovering, to face it
+(phase *align*), so it is flown straight rather than turned on the wing near the target.
+Take-off climbs vertically to an altitude; landing descends vertically to touchdown and disarms.
 
 The core does no I/O: :meth:`Autopilot.update` maps a truth sample to actuator commands.
 """
@@ -40,6 +42,12 @@ from sitl._jit import njit
 
 # phases of the mode logic
 GROUND, TAKEOFF, HOLD, DEPART, FORWARD, ARRIVE, LANDING = "ground", "takeoff", "hold", "depart", "forward", "arrive", "landing"
+# a short forward leg first turns, hovering, to face its target ("align"), then departs straight
+ALIGN = "align"
+ALIGN_BELOW_LEGS = 5.0      # legs shorter than this many transition distances align first...
+ALIGN_ABOVE_DEG = 20.0      # ...when the target is farther off the heading than this (deg);
+ALIGN_ALWAYS_DEG = 100.0    # any leg aligns first when its target is farther off than this (deg)
+ALIGN_RATE_DEGPS = 20.0     # heading-reference rate while aligning (deg/s)
 
 
 def blend_weights(airspeeds, v: float) -> np.ndarray:
@@ -77,9 +85,64 @@ def _blended_lqr_into(x, xr, K, clip, w, dx, u):
         u[k] -= w * acc
 
 
+def rotor_groups(vehicle) -> np.ndarray:
+    """Group number of each rotor (-1: none): rotors sharing a thrust axis, in groups of three
+    or more (they steer the vehicle by differential thrust)."""
+    axes = [np.asarray(r.axis, float) / np.linalg.norm(r.axis) for r in vehicle.params.rotors]
+    group = -np.ones(len(axes), np.int64)
+    n = 0
+    for i, a in enumerate(axes):
+        if group[i] >= 0:
+            continue
+        members = [j for j in range(len(axes)) if group[j] < 0 and float(axes[j] @ a) > 0.999]
+        if len(members) >= 3:
+            group[members] = n
+            n += 1
+    return group
+
+
+@njit
+def _desaturate(u, u_ff, group, bus_V):
+    """Attitude-priority desaturation of the rotor groups, in place (as ArduPilot's mixer).
+
+    A group whose commands leave ``0..bus_V`` is shifted back into the range as a whole, so
+    its differential (steering) part is kept and collective thrust is given up first; a spread
+    wider than the range is scaled about its centre.  Only groups meant to run (positive
+    feed-forward: not the plane's lift rotors in cruise) are touched.  Why: a tail-sitter
+    braking on its rotors drove two of them to 0 V and lost roll and yaw with them."""
+    for g in range(group.shape[0]):
+        n = 0
+        mean_ff = 0.0
+        lo, hi, mean = 1e300, -1e300, 0.0
+        for k in range(group.shape[0]):
+            if group[k] == g:
+                n += 1
+                mean_ff += u_ff[k]
+                mean += u[k]
+                lo = min(lo, u[k])
+                hi = max(hi, u[k])
+        if n == 0:
+            break
+        if mean_ff <= 0.0:
+            continue
+        mean /= n
+        shift, scale, centre = 0.0, 1.0, mean
+        if hi - lo > bus_V:
+            scale = bus_V / (hi - lo)
+            shift = 0.5 * bus_V - mean
+        elif lo < 0.0:
+            shift = -lo
+        elif hi > bus_V:
+            shift = bus_V - hi
+        if shift != 0.0 or scale != 1.0:
+            for k in range(group.shape[0]):
+                if group[k] == g:
+                    u[k] = centre + shift + (u[k] - centre) * scale
+
+
 @njit
 def _inner_loops(x, x_ref, heading_ref, att_lim, p_ref, v_ned, forward, down_ref, wind_ned, K, clip, axial,
-                 i0, w0, i1, w1, u_ff, nr, bus_V, servo_lo, servo_hi):
+                 i0, w0, i1, w1, u_ff, nr, bus_V, servo_lo, servo_hi, group):
     """The intermediate and inner loops (compiled): the attitude reference, each acting set's
     reference, its LQR action ``-w K clip(x (-) x_ref_i)`` added to the feed-forward ``u_ff``,
     and the saturation.
@@ -95,6 +158,8 @@ def _inner_loops(x, x_ref, heading_ref, att_lim, p_ref, v_ned, forward, down_ref
     q_ref = _limit_attitude(x[6:10], quat_multiply(quat_yaw(heading_ref), x_ref[6:10]), att_lim)
     R_now = np.empty((3, 3))
     quat_to_dcm_into(x[6], x[7], x[8], x[9], R_now)
+    ch = math.cos(heading_ref)
+    sh = math.sin(heading_ref)
     u = u_ff.copy()
     dx = np.empty(ne)
     xr = np.empty(x.shape[0])
@@ -104,7 +169,14 @@ def _inner_loops(x, x_ref, heading_ref, att_lim, p_ref, v_ned, forward, down_ref
         xr[:] = x_ref
         xr[6:10] = q_ref
         if axial[i]:
-            xr[0], xr[1], xr[2] = p_ref
+            # the sets are designed at heading 0: their gains read the horizontal position
+            # error in axes turned by the reference heading (read in north/east, a vehicle
+            # hovering facing south held a 1-2 m offset from the target)
+            en = x[0] - p_ref[0]
+            ee = x[1] - p_ref[1]
+            xr[0] = x[0] - (ch * en + sh * ee)
+            xr[1] = x[1] - (ch * ee - sh * en)
+            xr[2] = p_ref[2]
             if not forward:
                 # the plant's velocity is in the current body axes: so is the reference (in the
                 # reference's axes it mixed attitude error into velocity error and made a limit
@@ -119,6 +191,7 @@ def _inner_loops(x, x_ref, heading_ref, att_lim, p_ref, v_ned, forward, down_ref
                 xr[3 + a] = x_ref[3 + a] + (R_now[0, a] * wind_ned[0] + R_now[1, a] * wind_ned[1]
                                             + R_now[2, a] * wind_ned[2])
         _blended_lqr_into(x, xr, K[i], clip[i], w, dx, u)
+    _desaturate(u, u_ff, group, bus_V)
     volts = np.empty(nr)
     for k in range(nr):
         volts[k] = min(max(u[k], 0.0), bus_V)
@@ -163,6 +236,8 @@ class Autopilot:
         self.takeoff_alt = self.p.takeoff_altitude_m
         self.climb_ref_down = 0.0
         self._touch_time = 0.0
+        self._align_s = 0.0              # time spent aligning (ALIGN phase), s
+        self._turned = 0.0               # heading-reference turn since entering FORWARD, rad
         self._last: TruthSample | None = None
         self._messages: list = []
         self.t = 0.0
@@ -171,6 +246,7 @@ class Autopilot:
         servo_lo = np.radians([s.min_deg for s in vehicle.params.servos])
         servo_hi = np.radians([s.max_deg for s in vehicle.params.servos])
         self._servo_lim = (servo_lo, servo_hi)
+        self._rotor_group = rotor_groups(vehicle)
         self.gcs_failsafe = False        # True from a GCS-link loss acted on until the link is restored
         self.forward_allowed = True      # False after a transition to MC: gotos are flown in axial flight
         self.mission = MissionRunner(self)
@@ -297,7 +373,8 @@ class Autopilot:
         if self.phase in (DEPART, FORWARD, ARRIVE):
             self.phase = ARRIVE
             self.target = p
-        elif self.phase == HOLD:
+        elif self.phase in (HOLD, ALIGN):
+            self.phase = HOLD
             self.hold = p
             self.target = None
 
@@ -307,6 +384,8 @@ class Autopilot:
         self.forward_allowed = bool(allowed)
         if not allowed and self.phase in (DEPART, FORWARD):
             self.phase = ARRIVE
+        elif not allowed and self.phase == ALIGN:
+            self.phase, self.forward_trip = ARRIVE, False
 
     def return_to_launch(self) -> CommandResult:
         if not self.armed:
@@ -340,11 +419,24 @@ class Autopilot:
         if self.phase in (DEPART, FORWARD):
             self.forward_trip = far
             self.phase = FORWARD if self.forward_trip else ARRIVE
+            self._turned = 0.0
         else:
             self.forward_trip = far and self.phase != TAKEOFF
             self.phase = DEPART if self.forward_trip else ARRIVE
             if self._last is not None:
                 self.heading_ref = wing_heading(self._last.quaternion)
+                off = abs(wrap_pi(math.atan2(self.target[1] - pos[1], self.target[0] - pos[0]) - self.heading_ref))
+                short = dist < ALIGN_BELOW_LEGS * self.p.transition_distance_m
+                if self.forward_trip and (off > math.radians(ALIGN_ALWAYS_DEG)
+                                          or (short and off > math.radians(ALIGN_ABOVE_DEG))):
+                    # too short a leg to turn on the wing near the target (a turn there, chasing
+                    # the target's fast-moving bearing, made the tail-sitter yaw off and dive and
+                    # the plane circle), or a turn-back (in wind the tail-sitter's half turn on
+                    # its weak reaction-torque roll rolled it inverted): face the target
+                    # hovering, then fly straight at it
+                    self.phase = ALIGN
+                    self.hold = np.array(pos, float)
+                    self._align_s = 0.0
 
     def set_velocity(self, vn: float, ve: float, vd: float) -> CommandResult:
         return CommandResult(False, "velocity setpoints are not supported; use position targets")
@@ -361,7 +453,7 @@ class Autopilot:
         if not self.armed or self.phase in (GROUND, LANDING, TAKEOFF):
             return CommandResult(False, "not flying")
         self.forward_allowed = bool(to_forward)
-        if not to_forward and self.phase in (DEPART, FORWARD):
+        if not to_forward and self.phase in (DEPART, FORWARD, ALIGN):
             self._hold_here()
         return CommandResult(True)
 
@@ -626,12 +718,28 @@ class Autopilot:
             goal = self.target
         to_goal = goal - pos
         dist_h = math.hypot(to_goal[0], to_goal[1])
+        if self.phase == ALIGN:
+            # hover on the hold point, turning the heading reference towards the target
+            brg = math.atan2(self.target[1] - pos[1], self.target[0] - pos[0])
+            err = wrap_pi(brg - self.heading_ref)
+            step = math.radians(ALIGN_RATE_DEGPS) * dt
+            self.heading_ref = wrap_pi(self.heading_ref + min(step, max(-step, err)))
+            self._align_s += dt
+            # depart once facing the target (or after the time a half turn takes, and 5 s more:
+            # a heading held a few degrees off in a gust must not keep the vehicle here)
+            if abs(err) <= step and (abs(wrap_pi(brg - wing_heading(q))) < math.radians(3.0)
+                                     or self._align_s > 180.0 / ALIGN_RATE_DEGPS + 5.0):
+                self.phase = DEPART
+                goal = self.target
+                to_goal = goal - pos
+                dist_h = math.hypot(to_goal[0], to_goal[1])
 
         if self.phase in (DEPART, FORWARD) and dist_h <= self.p.transition_distance_m:
             self.phase = ARRIVE
             self._say(6, f"within {self.p.transition_distance_m:.0f} m of the target: back to axial flight")
         if self.phase == DEPART and truth.airspeed_mps > 0.8 * self.speed_cmd:
             self.phase = FORWARD
+            self._turned = 0.0
         if self.phase == ARRIVE and dist_h < self.p.acceptance_radius_m and truth.airspeed_mps < 1.0:
             if self.mode == Mode.RTL:
                 self.mode = Mode.QLAND
@@ -653,7 +761,14 @@ class Autopilot:
                 # bounded turn rate; the transition itself is flown straight ahead
                 bearing = math.atan2(to_goal[1], to_goal[0])
                 step = math.radians(self.p.max_turn_rate_degps) * dt
-                self.heading_ref = wrap_pi(self.heading_ref + min(step, max(-step, wrap_pi(bearing - self.heading_ref))))
+                turn = min(step, max(-step, wrap_pi(bearing - self.heading_ref)))
+                self.heading_ref = wrap_pi(self.heading_ref + turn)
+                # a target inside the turn circle is circled for ever (the plane, ~130 m turn
+                # radius, and a target 150 m abeam): after a full turn, fly to it axially
+                self._turned += abs(turn)
+                if self._turned > 2.0 * math.pi:
+                    self.phase = ARRIVE
+                    self._say(4, "circling the target on the wing: back to axial flight")
         else:
             if self.phase == ARRIVE and self.forward_trip:
                 self.v_ref = approach(self.v_ref, 0.0, self.p.acceleration_mps2 * dt)
@@ -694,7 +809,7 @@ class Autopilot:
         K, clip, axial, servo_lo, servo_hi = self._set_arrays()
         volts, servos = _inner_loops(x, x_ref, self.heading_ref, lim, p_ref, v_ned, forward, down_ref, truth.wind_ned_mps,
                                      K, clip, axial, i0, w0, i1, w1, u_ff, self.vehicle.n_rotors,
-                                     max(truth.battery_V, 0.0), servo_lo, servo_hi)
+                                     max(truth.battery_V, 0.0), servo_lo, servo_hi, self._rotor_group)
         return ActuatorCommand(volts, servos)
 
     def _set_arrays(self):
