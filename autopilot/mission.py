@@ -273,7 +273,7 @@ class MissionRunner:
             return self._timer >= it.hold_s
         if not self._at_point:
             tgt = ap.target if ap.target is not None else ap.hold
-            if ap.phase in ("depart", "forward") or np.linalg.norm(tgt - truth.position_ned_m) > self._radius(it):
+            if ap.phase in ("align", "depart", "forward") or np.linalg.norm(tgt - truth.position_ned_m) > self._radius(it):
                 return False
             # a hovering VTOL stops at its waypoints: the next leg starts from rest, not from a
             # pass at speed that it would have to reverse
