@@ -41,6 +41,7 @@ from . import wind as _wind
 from . import wing as _wing
 from ._jit import njit
 from .atmosphere import isa
+from .controller import TruthSample as _TruthSample
 from .ground import GroundParams, contact_events, contact_loads, pack_ground
 from .integrate import etdrk4_coefficients, normalise_quaternion
 from .params import PARAMS_DIR, ParamError, build, in_range, load_toml, positive, resolve
@@ -399,6 +400,47 @@ def _run(t0, x0, u, dt, n_steps, co, m, record_every, hist_x, hist_diag):
     return x
 
 
+#: layout of the buffer :func:`_truth_numbers` fills: the state, then these (offsets from ``len(x)``)
+T_VNED, T_WIND, T_AIRSPEED, T_BUS_V, T_BATT_A, T_SOC, T_CONTACTS = 0, 3, 6, 7, 8, 9, 10
+TRUTH_EXTRA = 11
+
+
+@njit
+def _truth_numbers(t, x, u, m, capacity_C, buf):
+    """Every number of a truth sample in one compiled call (see :meth:`Vehicle.truth`).
+
+    Writes into ``buf`` (``len(x) + TRUTH_EXTRA``): a copy of ``x``, then at ``len(x) + T_*`` the NED
+    velocity, the wind, airspeed, bus voltage, battery current, state of charge and the number of
+    touching contact points.  One call instead of a plant evaluation plus a dozen numpy operations
+    from Python: the truth sample is taken at every controller update.
+    """
+    (body, rotors, props, motors, strips, strip_servo, knots, nknots, coef, drag, batt, soc_tab, v_tab,
+     servos, contacts, env, wrow, turb_t0, turb_dt, turb) = m
+    n = x.shape[0]
+    out = np.empty(n)
+    diag = np.empty(DIAG_GLOBAL + DIAG_PER_ROTOR * rotors.shape[0] + DIAG_PER_STRIP * strips.shape[0])
+    ws = np.empty(PLANT_SCRATCH)
+    _plant_ws(t, x, u, body, rotors, props, motors, strips, strip_servo, knots, nknots, coef, drag, batt,
+              soc_tab, v_tab, servos, contacts, env, wrow, turb_t0, turb_dt, turb, out, diag, ws)
+    for i in range(n):
+        buf[i] = x[i]
+    qn = math.sqrt(x[6] * x[6] + x[7] * x[7] + x[8] * x[8] + x[9] * x[9])
+    R = ws[2:5]
+    quat_to_dcm_into(x[6] / qn, x[7] / qn, x[8] / qn, x[9] / qn, R)
+    for i in range(3):
+        buf[n + T_VNED + i] = R[i, 0] * x[3] + R[i, 1] * x[4] + R[i, 2] * x[5]
+    buf[n + T_WIND] = diag[D_WN]
+    buf[n + T_WIND + 1] = diag[D_WE]
+    buf[n + T_WIND + 2] = diag[D_WD]
+    buf[n + T_AIRSPEED] = diag[D_AIRSPEED]
+    buf[n + T_BUS_V] = diag[D_BUS_V]
+    buf[n + T_BATT_A] = diag[D_BATT_A]
+    soc = 1.0 - x[n - 1] / capacity_C
+    soc = soc if soc > 0.0 else 0.0        # as Python's min(1, max(0, soc)), NaN included
+    buf[n + T_SOC] = soc if soc < 1.0 else 1.0
+    buf[n + T_CONTACTS] = diag[D_TOUCHING]
+
+
 # ----------------------------------------------------------------- Python face
 def _prop_frame(axis) -> np.ndarray:
     """Rotation prop frame -> body whose first column is the (unit) thrust axis."""
@@ -516,6 +558,7 @@ class Vehicle:
         #: a state's decay is split off and advanced exponentially where rate * dt exceeds this
         self.explicit_limit = 2.5
         self._coeff_cache: dict = {}
+        self._capacity_C = float(params.battery.capacity_Ah * 3600.0)
 
     # -------------------------------------------------------------- labels
     def index(self, name: str) -> int:
@@ -627,23 +670,21 @@ class Vehicle:
                        self.input_names, self.diag_names, events)
 
     def truth(self, t: float, x, u, crashed: bool = False):
-        """The :class:`sitl.controller.TruthSample` of state ``x`` under input ``u``."""
-        from .controller import TruthSample
-        x = np.asarray(x, dtype=float)
-        out = np.empty(self.nx)
-        diag = np.empty(self.nd)
-        _plant(float(t), x, np.asarray(u, dtype=float), *self._model, out, diag)
-        R = quat_to_dcm(*(x[6:10] / np.linalg.norm(x[6:10])))
-        nr = self.n_rotors
-        capacity_C = self.params.battery.capacity_Ah * 3600.0
-        return TruthSample(
-            t_s=float(t), x=x.copy(), state_names=self.state_names, position_ned_m=x[0:3].copy(),
-            velocity_ned_mps=R @ x[3:6], velocity_body_mps=x[3:6].copy(), quaternion=x[6:10].copy(),
-            rates_radps=x[10:13].copy(), airspeed_mps=float(diag[D_AIRSPEED]),
-            wind_ned_mps=diag[D_WN:D_WD + 1].copy(), rotor_speeds_radps=x[13 + nr:13 + 2 * nr].copy(),
-            servo_rad=x[13 + 2 * nr:13 + 2 * nr + self.n_servos].copy(), battery_V=float(diag[D_BUS_V]),
-            battery_A=float(diag[D_BATT_A]), battery_soc=float(min(1.0, max(0.0, 1.0 - x[-1] / capacity_C))),
-            contacts=int(diag[D_TOUCHING]), crashed=crashed)
+        """The :class:`sitl.controller.TruthSample` of state ``x`` under input ``u``.
+
+        Its arrays are views of one fresh buffer (filled by one compiled call), not shared with ``x``.
+        """
+        buf = np.empty(self.nx + TRUTH_EXTRA)
+        _truth_numbers(float(t), np.asarray(x, dtype=float), np.asarray(u, dtype=float), self._model,
+                       self._capacity_C, buf)
+        n, nr = self.nx, self.n_rotors
+        airspeed, bus_V, batt_A, soc, touching = buf[n + T_AIRSPEED:].tolist()
+        return _TruthSample(
+            t_s=float(t), x=buf[:n], state_names=self.state_names, position_ned_m=buf[0:3],
+            velocity_ned_mps=buf[n + T_VNED:n + T_VNED + 3], velocity_body_mps=buf[3:6], quaternion=buf[6:10],
+            rates_radps=buf[10:13], airspeed_mps=airspeed, wind_ned_mps=buf[n + T_WIND:n + T_WIND + 3],
+            rotor_speeds_radps=buf[13 + nr:13 + 2 * nr], servo_rad=buf[13 + 2 * nr:13 + 2 * nr + self.n_servos],
+            battery_V=bus_V, battery_A=batt_A, battery_soc=soc, contacts=int(touching), crashed=crashed)
 
     # -------------------------------------------------------------- ground
     def ground_event(self, x) -> str | None:
