@@ -184,9 +184,10 @@ class TruthLog:
                 + list(vehicle.state_names[13 + 2 * nr:13 + 2 * nr + ns]) + list(vehicle.input_names))
         self.columns = TRUTH_COLUMNS + ("mode",) + self.extra_names + tuple(tail)
         self._fh.write(",".join(self.columns) + "\n")
-        self._n_num1 = len(TRUTH_COLUMNS)
-        self._fmt_a = ",".join(["%.9g"] * self._n_num1) + ",%s"
-        self._fmt_b = "," + ",".join(["%.9g"] * (len(tail)))
+        # one %-format per row (the numbers %.9g, mode and extra fields %s): the per-value
+        # formatting is most of the log's cost, so nothing else is done per value
+        self._fmt = (",".join(["%.9g"] * len(TRUTH_COLUMNS) + ["%s"] * (1 + len(extra)) + ["%.9g"] * len(tail))
+                     + "\n")
         self._k = 0
         self.rows = 0
 
@@ -196,13 +197,18 @@ class TruthLog:
         if k % self.every:
             return
         fields = fields or {}
-        head = np.concatenate(((truth.t_s,), truth.position_ned_m, truth.velocity_ned_mps, truth.quaternion,
-                               truth.rates_radps, (truth.airspeed_mps,))).tolist()
-        tail = np.concatenate(((truth.battery_V, truth.battery_A, truth.battery_soc, truth.contacts,
-                                float(truth.crashed)), truth.rotor_speeds_radps, truth.servo_rad, u)).tolist()
-        head.append(fields.get("mode", ""))
-        extra = "".join("," + str(fields.get(n, "")) for n in self.extra_names)
-        self._fh.write(self._fmt_a % tuple(head) + extra + self._fmt_b % tuple(tail) + "\n")
+        row = [truth.t_s]
+        row += truth.position_ned_m.tolist()
+        row += truth.velocity_ned_mps.tolist()
+        row += truth.quaternion.tolist()
+        row += truth.rates_radps.tolist()
+        row += (truth.airspeed_mps, fields.get("mode", ""))
+        row += [fields.get(n, "") for n in self.extra_names]
+        row += (truth.battery_V, truth.battery_A, truth.battery_soc, truth.contacts, float(truth.crashed))
+        row += truth.rotor_speeds_radps.tolist()
+        row += truth.servo_rad.tolist()
+        row += np.asarray(u, dtype=float).tolist()
+        self._fh.write(self._fmt % tuple(row))
         self.rows += 1
 
     def close(self):
@@ -392,7 +398,9 @@ class SimLoop:
         if u.shape != (self.vehicle.nu,):
             raise ValueError(f"controller returned {u.shape} inputs, the vehicle has {self.vehicle.nu} "
                              f"{self.vehicle.input_names}")
-        if not math.isfinite(u.sum()):
+        # u @ u is the cheapest finiteness screen of a small vector (it overflows only for |u| > 1e154:
+        # then the exact test below decides)
+        if not math.isfinite(u @ u) and not np.isfinite(u).all():
             u = np.where(np.isfinite(u), u, 0.0)
             if not self._nonfinite_warned:
                 self._nonfinite_warned = True
@@ -407,7 +415,7 @@ class SimLoop:
         self.x = x
         self.t_us = t_us + self.tick_us
         self.ticks += 1
-        if not math.isfinite(x.sum()):
+        if not math.isfinite(x @ x) and not np.isfinite(x).all():
             self.event("physics diverged (non-finite state): stopping")
             self.request_stop("physics diverged")
         elif not self.crashed and x[2] > -self._reach_m:
