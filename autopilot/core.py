@@ -40,6 +40,8 @@ from sitl._jit import njit
 
 # phases of the mode logic
 GROUND, TAKEOFF, HOLD, DEPART, FORWARD, ARRIVE, LANDING = "ground", "takeoff", "hold", "depart", "forward", "arrive", "landing"
+#: flight regime of a phase (``axial`` otherwise)
+_REGIMES = {DEPART: "transition", FORWARD: "forward"}
 
 
 def blend_weights(airspeeds, v: float) -> np.ndarray:
@@ -513,7 +515,7 @@ class Autopilot:
         return VtolState.MC
 
     def flight_regime(self) -> str:
-        return {DEPART: "transition", FORWARD: "forward"}.get(self.phase, "axial")
+        return _REGIMES.get(self.phase, "axial")
 
     def status(self) -> AutopilotStatus:
         tr = self._last
@@ -527,12 +529,16 @@ class Autopilot:
             landed = LandedState.IN_AIR
         dist = float("nan")
         if self.target is not None and tr is not None:
-            dist = float(np.linalg.norm(self.target - tr.position_ned_m))
-        msgs = tuple(self._messages)
-        self._messages.clear()
+            dist = math.dist(self.target.tolist(), tr.position_ned_m.tolist())   # floats: no numpy per tick
+        msgs = ()
+        if self._messages:
+            msgs = tuple(self._messages)
+            self._messages.clear()
         ms = self.mission
-        reached = tuple(ms.reached)
-        ms.reached.clear()
+        reached = ()
+        if ms.reached:
+            reached = tuple(ms.reached)
+            ms.reached.clear()
         return AutopilotStatus(self.t, self.mode, self.armed, self._vtol_state(), landed, self.home.copy(),
                                None if self.target is None else self.target.copy(), self.speed_cmd,
                                self.flight_regime(), dist, msgs, ms.current_seq, len(ms.items), ms.complete,

@@ -232,6 +232,36 @@ def _hover_view(q):
     return (c * (w + y), c * (x + z), c * (y - w), c * (z - x))
 
 
+def _return_payload(mav, crc_extra, payload, force_mavlink1=False):
+    return payload
+
+
+_HEADER = struct.Struct("<BBBBBBBHB")
+
+
+def _frame(msg, mav) -> bytes:
+    """The MAVLink 2 packet of ``msg``, as ``bytes(msg.pack(mav))`` makes it (sequence ``mav.seq``).
+
+    pymavlink's own field packing makes the payload; the framing (trailing zeros stripped, header,
+    CRC with the message's CRC extra) is done here, which is a third of the cost of ``pack``'s
+    (it builds a header object and three intermediate buffers).  Signed links go through pymavlink.
+    """
+    if mav.signing.sign_outgoing:
+        return bytes(msg.pack(mav))
+    msg._pack = _return_payload        # an instance attribute: the generated pack() hands us its payload
+    try:
+        payload = msg.pack(mav)
+    finally:
+        del msg._pack
+    payload = payload.rstrip(b"\0") or payload[:1]       # MAVLink 2 truncation (at least one byte)
+    mid = msg._header.msgId          # not msg.id: some messages have a field of that name
+    head = _HEADER.pack(253, len(payload), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent, mid & 0xFFFF, mid >> 16)
+    body = head + payload
+    crc = mavlink.x25crc(body[1:])
+    crc.accumulate(bytes((msg.crc_extra,)))
+    return body + struct.pack("<H", crc.crc)
+
+
 class _Endpoint:
     """One UDP socket and the peers it sends to."""
     MAX_LEARNED = 16
@@ -355,6 +385,8 @@ class MavlinkFace:
         self.status = None
         self._snap = None
         self._streams: OrderedDict[str, _Stream] = OrderedDict()
+        #: no stream is due before this tick (0: look; reset whenever a stream's rate or phase is changed)
+        self._next_due = 0
         self._pending: list[str] = []
         self._last_hb_key = None
         self._last_ext_key = None
@@ -491,7 +523,7 @@ class MavlinkFace:
 
     def _send(self, msg):
         try:
-            buf = bytes(msg.pack(self.mav))
+            buf = _frame(msg, self.mav)
         except Exception:
             self.stats.tx_encode_errors += 1
             return
@@ -536,10 +568,12 @@ class MavlinkFace:
         self._check_setpoint_stream()
         self.missions.poll()
         tick = self.t_us // self.tick_us
-        for s in self._streams.values():
-            if s.ticks and tick >= s.next_tick:
-                s.next_tick = tick + s.ticks
-                self._send_named(s.name)
+        if tick >= self._next_due:          # most ticks nothing is due: skip the walk over the streams
+            for s in self._streams.values():
+                if s.ticks and tick >= s.next_tick:
+                    s.next_tick = tick + s.ticks
+                    self._send_named(s.name)
+            self._next_due = min((s.next_tick for s in self._streams.values() if s.ticks), default=tick + 1)
         if self._pending:
             pending, self._pending = self._pending, []
             for name in pending:
@@ -1137,6 +1171,7 @@ class MavlinkFace:
             s.next_tick = self.t_us // self.tick_us
         else:
             return DENIED, "interval must be > 0 us, 0 (default) or -1 (off)"
+        self._next_due = 0
         return ACCEPTED, ""
 
     def _cmd_get_message_interval(self, p, frame, is_int):
@@ -1175,6 +1210,7 @@ class MavlinkFace:
                 s.ticks = s.default_ticks
             else:
                 s.ticks = 0
+        self._next_due = 0
 
     # ------------------------------------------------------------------ setpoints
     def _setpoint_allowed(self, what: str) -> bool:
