@@ -405,21 +405,23 @@ T_VNED, T_WIND, T_AIRSPEED, T_BUS_V, T_BATT_A, T_SOC, T_CONTACTS = 0, 3, 6, 7, 8
 TRUTH_EXTRA = 11
 
 
-@njit
-def _truth_numbers(t, x, u, m, capacity_C, buf):
+@njit(borrow=True)
+def _truth_numbers(t, x, u, m, capacity_C, buf, scratch, pw):
     """Every number of a truth sample in one compiled call (see :meth:`Vehicle.truth`).
 
     Writes into ``buf`` (``len(x) + TRUTH_EXTRA``): a copy of ``x``, then at ``len(x) + T_*`` the NED
     velocity, the wind, airspeed, bus voltage, battery current, state of charge and the number of
     touching contact points.  One call instead of a plant evaluation plus a dozen numpy operations
-    from Python: the truth sample is taken at every controller update.
+    from Python: the truth sample is taken at every controller update.  ``scratch`` holds at least
+    ``len(x)`` + the number of diagnostics floats, ``pw`` is the plant's (``PLANT_SCRATCH``); without
+    allocations the kernel needs no reference counting (cheaper to call: see :func:`sitl._jit.njit`).
     """
     (body, rotors, props, motors, strips, strip_servo, knots, nknots, coef, drag, batt, soc_tab, v_tab,
      servos, contacts, env, wrow, turb_t0, turb_dt, turb) = m
     n = x.shape[0]
-    out = np.empty(n)
-    diag = np.empty(DIAG_GLOBAL + DIAG_PER_ROTOR * rotors.shape[0] + DIAG_PER_STRIP * strips.shape[0])
-    ws = np.empty(PLANT_SCRATCH)
+    out = scratch[0:n]
+    diag = scratch[n:]
+    ws = pw
     _plant_ws(t, x, u, body, rotors, props, motors, strips, strip_servo, knots, nknots, coef, drag, batt,
               soc_tab, v_tab, servos, contacts, env, wrow, turb_t0, turb_dt, turb, out, diag, ws)
     for i in range(n):
@@ -439,6 +441,24 @@ def _truth_numbers(t, x, u, m, capacity_C, buf):
     soc = soc if soc > 0.0 else 0.0        # as Python's min(1, max(0, soc)), NaN included
     buf[n + T_SOC] = soc if soc < 1.0 else 1.0
     buf[n + T_CONTACTS] = diag[D_TOUCHING]
+
+
+@njit(borrow=True)
+def _advance(t0, x0, u, dt, n_steps, co, m, x, ws, pw):
+    """:func:`_run` without recording, into ``x``, with caller-provided scratch (no allocation, so no
+    reference counting of the model's arrays at each call): ``ws`` holds ``8 * len(x)`` + the
+    number of diagnostics floats, ``pw`` is the plant's (``PLANT_SCRATCH``).  The same steps as
+    :func:`_run`, bit for bit."""
+    n = x0.shape[0]
+    for i in range(n):
+        x[i] = x0[i]
+    xn = ws[0:n]
+    sw = ws[n:8 * n]
+    diag = ws[8 * n:]
+    for i in range(n_steps):
+        _step(t0 + i * dt, x, u, dt, co, m, xn, diag, sw, pw)
+        for j in range(n):
+            x[j] = xn[j]
 
 
 # ----------------------------------------------------------------- Python face
@@ -612,10 +632,10 @@ class Vehicle:
 
     def advance(self, x, u, t: float, n_steps: int, dt_s: float = 1e-3) -> np.ndarray:
         """State after ``n_steps`` compiled steps with ``u`` held (no Python per step)."""
-        hx = np.empty((0, self.nx))
-        hd = np.empty((0, self.nd))
-        return _run(float(t), np.asarray(x, dtype=float), np.asarray(u, dtype=float), float(dt_s), int(n_steps),
-                    self._coefficients(dt_s), self._model, 0, hx, hd)
+        out = np.empty(self.nx)
+        _advance(float(t), np.asarray(x, dtype=float), np.asarray(u, dtype=float), float(dt_s), int(n_steps),
+                 self._coefficients(dt_s), self._model, out, np.empty(8 * self.nx + self.nd), np.empty(PLANT_SCRATCH))
+        return out
 
     def simulate(self, x0, controls, duration_s: float, dt_s: float = 1e-3, control_dt_s: float = 0.01,
                  t0_s: float = 0.0) -> History:
@@ -676,15 +696,13 @@ class Vehicle:
         """
         buf = np.empty(self.nx + TRUTH_EXTRA)
         _truth_numbers(float(t), np.asarray(x, dtype=float), np.asarray(u, dtype=float), self._model,
-                       self._capacity_C, buf)
+                       self._capacity_C, buf, np.empty(self.nx + self.nd), np.empty(PLANT_SCRATCH))
         n, nr = self.nx, self.n_rotors
         airspeed, bus_V, batt_A, soc, touching = buf[n + T_AIRSPEED:].tolist()
-        return _TruthSample(
-            t_s=float(t), x=buf[:n], state_names=self.state_names, position_ned_m=buf[0:3],
-            velocity_ned_mps=buf[n + T_VNED:n + T_VNED + 3], velocity_body_mps=buf[3:6], quaternion=buf[6:10],
-            rates_radps=buf[10:13], airspeed_mps=airspeed, wind_ned_mps=buf[n + T_WIND:n + T_WIND + 3],
-            rotor_speeds_radps=buf[13 + nr:13 + 2 * nr], servo_rad=buf[13 + 2 * nr:13 + 2 * nr + self.n_servos],
-            battery_V=bus_V, battery_A=batt_A, battery_soc=soc, contacts=int(touching), crashed=crashed)
+        # positional: a call with 17 keywords costs a microsecond more (field order of TruthSample)
+        return _TruthSample(float(t), buf[:n], self.state_names, buf[0:3], buf[n + T_VNED:n + T_VNED + 3], buf[3:6],
+                            buf[6:10], buf[10:13], airspeed, buf[n + T_WIND:n + T_WIND + 3], buf[13 + nr:13 + 2 * nr],
+                            buf[13 + 2 * nr:13 + 2 * nr + self.n_servos], bus_V, batt_A, soc, int(touching), crashed)
 
     # -------------------------------------------------------------- ground
     def ground_event(self, x) -> str | None:
