@@ -490,6 +490,9 @@ class Autopilot:
         """Low and critical state-of-charge failsafes (BATT_LOW_PCT / BATT_CRT_PCT), debounced."""
         p = self.p
         soc = 100.0 * float(truth.battery_soc)
+        if soc >= p.batt_low_pct and soc >= p.batt_crt_pct:      # the usual case: neither level reached
+            self._batt_timer[0] = self._batt_timer[1] = 0.0
+            return
         for level, pct, action, name in ((1, p.batt_low_pct, p.batt_fs_low_act, "BATT_FS_LOW_ACT"),
                                          (2, p.batt_crt_pct, p.batt_fs_crt_act, "BATT_FS_CRT_ACT")):
             if pct <= 0.0 or soc >= pct:

@@ -72,16 +72,14 @@ class _Script:
 
     def __init__(self, ap):
         self.ap = ap
-        self.done = set()
+        # (sim time s, command), in time order; a command runs at the first tick at or after its time
+        self.todo = [(0.5, ap.arm), (1.0, lambda: ap.takeoff(10.0)), (12.0, lambda: ap.goto(20.0, 10.0, -10.0)),
+                     (40.0, ap.land)]
 
     def before_update(self, t_us, truth):
-        t = t_us / 1e6
-        for at, key, fn in ((0.5, "arm", lambda: self.ap.arm()), (1.0, "takeoff", lambda: self.ap.takeoff(10.0)),
-                            (12.0, "goto", lambda: self.ap.goto(20.0, 10.0, -10.0)),
-                            (40.0, "land", lambda: self.ap.land())):
-            if t >= at and key not in self.done:
-                self.done.add(key)
-                fn()
+        todo = self.todo
+        while todo and t_us / 1e6 >= todo[0][0]:
+            todo.pop(0)[1]()
 
 
 def _sink():

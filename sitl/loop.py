@@ -398,9 +398,9 @@ class SimLoop:
         if u.shape != (self.vehicle.nu,):
             raise ValueError(f"controller returned {u.shape} inputs, the vehicle has {self.vehicle.nu} "
                              f"{self.vehicle.input_names}")
-        # u @ u is the cheapest finiteness screen of a small vector (it overflows only for |u| > 1e154:
-        # then the exact test below decides)
-        if not math.isfinite(u @ u) and not np.isfinite(u).all():
+        # the sum of the floats is the cheapest finiteness screen of a small vector (should a sum of
+        # huge values overflow, the exact test decides)
+        if not math.isfinite(sum(u.tolist())) and not np.isfinite(u).all():
             u = np.where(np.isfinite(u), u, 0.0)
             if not self._nonfinite_warned:
                 self._nonfinite_warned = True
@@ -415,10 +415,11 @@ class SimLoop:
         self.x = x
         self.t_us = t_us + self.tick_us
         self.ticks += 1
-        if not math.isfinite(x @ x) and not np.isfinite(x).all():
+        xl = x.tolist()
+        if not math.isfinite(sum(xl)) and not np.isfinite(x).all():
             self.event("physics diverged (non-finite state): stopping")
             self.request_stop("physics diverged")
-        elif not self.crashed and x[2] > -self._reach_m:
+        elif not self.crashed and xl[2] > -self._reach_m:
             ev = self.vehicle.ground_event(x)
             if ev:
                 self.crashed = True
