@@ -48,6 +48,8 @@ ALIGN_BELOW_LEGS = 5.0      # legs shorter than this many transition distances a
 ALIGN_ABOVE_DEG = 20.0      # ...when the target is farther off the heading than this (deg);
 ALIGN_ALWAYS_DEG = 100.0    # any leg aligns first when its target is farther off than this (deg)
 ALIGN_RATE_DEGPS = 20.0     # heading-reference rate while aligning (deg/s)
+#: flight regime of a phase (``axial`` otherwise)
+_REGIMES = {DEPART: "transition", FORWARD: "forward"}
 
 
 def blend_weights(airspeeds, v: float) -> np.ndarray:
@@ -580,6 +582,9 @@ class Autopilot:
         """Low and critical state-of-charge failsafes (BATT_LOW_PCT / BATT_CRT_PCT), debounced."""
         p = self.p
         soc = 100.0 * float(truth.battery_soc)
+        if soc >= p.batt_low_pct and soc >= p.batt_crt_pct:      # the usual case: neither level reached
+            self._batt_timer[0] = self._batt_timer[1] = 0.0
+            return
         for level, pct, action, name in ((1, p.batt_low_pct, p.batt_fs_low_act, "BATT_FS_LOW_ACT"),
                                          (2, p.batt_crt_pct, p.batt_fs_crt_act, "BATT_FS_CRT_ACT")):
             if pct <= 0.0 or soc >= pct:
@@ -605,7 +610,7 @@ class Autopilot:
         return VtolState.MC
 
     def flight_regime(self) -> str:
-        return {DEPART: "transition", FORWARD: "forward"}.get(self.phase, "axial")
+        return _REGIMES.get(self.phase, "axial")
 
     def status(self) -> AutopilotStatus:
         tr = self._last
@@ -619,12 +624,16 @@ class Autopilot:
             landed = LandedState.IN_AIR
         dist = float("nan")
         if self.target is not None and tr is not None:
-            dist = float(np.linalg.norm(self.target - tr.position_ned_m))
-        msgs = tuple(self._messages)
-        self._messages.clear()
+            dist = math.dist(self.target.tolist(), tr.position_ned_m.tolist())   # floats: no numpy per tick
+        msgs = ()
+        if self._messages:
+            msgs = tuple(self._messages)
+            self._messages.clear()
         ms = self.mission
-        reached = tuple(ms.reached)
-        ms.reached.clear()
+        reached = ()
+        if ms.reached:
+            reached = tuple(ms.reached)
+            ms.reached.clear()
         return AutopilotStatus(self.t, self.mode, self.armed, self._vtol_state(), landed, self.home.copy(),
                                None if self.target is None else self.target.copy(), self.speed_cmd,
                                self.flight_regime(), dist, msgs, ms.current_seq, len(ms.items), ms.complete,
