@@ -92,3 +92,28 @@ def test_publish_without_sockets_is_deterministic():
         outs.append(sent)
         face.close()
     assert outs[0] == outs[1] and len(outs[0]) > 100
+
+
+def test_own_mavlink2_framing_equals_pymavlinks_pack():
+    """The face frames packets itself (a third of pymavlink's pack() cost): every message type it
+    sends must come out byte for byte as pymavlink packs it, including trailing-zero truncation,
+    24-bit message ids and extension fields."""
+    from autopilot.mavlink_face import _frame
+    from pymavlink.dialects.v20 import ardupilotmega as mav2
+
+    a = mav2.MAVLink(None, srcSystem=7, srcComponent=1)
+    b = mav2.MAVLink(None, srcSystem=7, srcComponent=1)
+    msgs = [a.heartbeat_encode(20, 3, 217, 15, 4, 3), a.attitude_encode(123, 0.1, -0.2, 3.0, 0.0, 0.0, 0.0),
+            a.statustext_encode(6, b"armed", 0, 0), a.statustext_encode(4, b"x" * 50, 3, 1),
+            a.command_ack_encode(400, 0, 0, 0, 255, 190), a.mission_current_encode(3, 5, 3, 1),
+            a.mission_item_int_encode(255, 190, 2, 6, 16, 0, 1, 0.0, 1.0, 0.0, float("nan"), -353632610,
+                                      1491652300, 12.0, 0),
+            a.param_value_encode(b"WPNAV_SPEED", 13.0, 9, 20, 19),
+            a.global_position_int_encode(1, 0, 0, 0, 0, 0, 0, 0, 0),          # all-zero payload
+            a.autopilot_version_encode(0, 0, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 0)]
+    for seq, m in enumerate(msgs):
+        a.seq = b.seq = seq
+        mine = _frame(m, a)
+        theirs = bytes(m.pack(b))
+        assert mine == theirs, m.get_type()
+        assert b.parse_buffer(mine)[0].get_type() == m.get_type()
