@@ -1369,19 +1369,22 @@ class MavlinkFace:
         self._send(self.mav.param_value_encode((alias or name).encode()[:16], float(vals[name]), ptype, len(names),
                                                names.index(name)))
 
-    def _param_id(self, m) -> str:
-        """The parameter's own name (a persona alias, e.g. PX4's MIS_TAKEOFF_ALT, translated)."""
+    @staticmethod
+    def _raw_param_id(m) -> str:
+        """``param_id`` as sent (NUL padding removed)."""
         pid = m.param_id
         if isinstance(pid, (bytes, bytearray)):
             pid = pid.split(b"\0", 1)[0].decode("ascii", errors="replace")
-        pid = str(pid).split("\0", 1)[0]
+        return str(pid).split("\0", 1)[0]
+
+    def _param_id(self, m) -> str:
+        """The parameter's own name (a persona alias, e.g. PX4's MIS_TAKEOFF_ALT, translated)."""
+        pid = self._raw_param_id(m)
         return self.persona.param_aliases.get(pid, pid)
 
     def _alias(self, m, name: str):
-        pid = m.param_id
-        if isinstance(pid, (bytes, bytearray)):
-            pid = pid.split(b"\0", 1)[0].decode("ascii", errors="replace")
-        pid = str(pid).split("\0", 1)[0]
+        """The name the client used, when it is an alias of ``name`` (answers go back under it)."""
+        pid = self._raw_param_id(m)
         return pid if pid != name else None
 
     def _on_param_request_list(self, m):

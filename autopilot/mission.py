@@ -131,6 +131,7 @@ class MissionRunner:
         self.reached: list[int] = []
         self._timer = 0.0            #: hover time accumulated at the current point, s
         self._at_point = False
+        self._implicit_takeoff = False   #: the take-off begun is for an item that is not one
 
     # ------------------------------------------------------------------ editing
     def load(self, items) -> str | None:
@@ -258,7 +259,7 @@ class MissionRunner:
             return False                         # waiting for the take-off to start
         if ap.phase == "takeoff":
             return False
-        if getattr(self, "_implicit_takeoff", False):
+        if self._implicit_takeoff:
             # the take-off that was flown first is finished: now fly the item itself
             self._implicit_takeoff = False
             self.started = False

@@ -231,7 +231,6 @@ class MissionProtocol:
 
     def on_item(self, m):
         up = self._up
-        f = self.face
         if self._type(m) != M.MAV_MISSION_TYPE_MISSION:
             return
         if m.current in (2, 3) and up is None:

@@ -147,7 +147,7 @@ def test_auto_flight_reports_progress_and_lands_on_the_land_item(ap_rig):
     assert reached == [1, 2, 3, 4]
     assert {1, 2, 3, 4} <= {s for s, _ in currents} and (4, M.MISSION_STATE_ACTIVE) in currents
     assert not ap.armed and ap.mission.complete
-    p = r.loop.x[0:3] if hasattr(r.loop, "x") else ap._last.position_ned_m
+    p = r.loop.x[0:3]
     assert math.hypot(p[0] - 4.0, p[1] - 8.0) < 1.0
 
 

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import asyncio
 import math
-import socket
 import subprocess
 import threading
 import time
@@ -18,7 +17,7 @@ import time
 import pytest
 
 from tests.integration.conftest import need_client, real_autopilot_factory
-from tests.integration.mav_helpers import free_udp_port, start_sitl, stop_sitl, wait_started
+from tests.integration.mav_helpers import free_tcp_port, free_udp_port, start_sitl, stop_sitl, wait_started
 
 try:
     import warnings
@@ -34,14 +33,6 @@ except ImportError:                               # pragma: no cover - installed
 
 SPEEDUP = "3"
 M_PER_DEG = 111_111.0
-
-
-def free_tcp_port() -> int:
-    s = socket.socket()
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
 
 
 async def first(gen, cond=lambda v: True, timeout=60.0, what="a value"):
@@ -89,7 +80,7 @@ async def fly_with_mavsdk(udp_port: int, grpc_port: int, log: list, finish: str)
     # goto_location: Hold, then DO_REPOSITION (AMSL altitude)
     lat = home.latitude_deg + 10.0 / M_PER_DEG
     await drone.action.goto_location(lat, home.longitude_deg, home.absolute_altitude_m + 12.0, float("nan"))
-    pv = await first(drone.telemetry.position_velocity_ned(), lambda p: abs(p.position.north_m - 10.0) < 0.7
+    await first(drone.telemetry.position_velocity_ned(), lambda p: abs(p.position.north_m - 10.0) < 0.7
                      and abs(p.position.down_m + 12.0) < 0.7 and math.hypot(p.velocity.north_m_s, p.velocity.east_m_s) < 0.3, 90.0)
     assert await first(drone.telemetry.flight_mode()) == FlightMode.HOLD
     log.append("goto_location")
