@@ -12,6 +12,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from sitl.controller import with_of_values
+
 
 class Mode(enum.IntEnum):
     """Flight modes, numbered as ArduPilot Plane numbers them (ground stations know these names)."""
@@ -51,6 +53,7 @@ class CommandResult:
     denied: bool = False
 
 
+@with_of_values
 @dataclass(frozen=True)
 class AutopilotStatus:
     """A snapshot of the autopilot for telemetry.

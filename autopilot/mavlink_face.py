@@ -71,6 +71,7 @@ import traceback
 from collections import OrderedDict
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import SimpleNamespace
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
@@ -239,13 +240,69 @@ def _return_payload(mav, crc_extra, payload, force_mavlink1=False):
 _HEADER = struct.Struct("<BBBBBBBHB")
 
 
-def _frame(msg, mav) -> bytes:
-    """The MAVLink 2 packet of ``msg``, as ``bytes(msg.pack(mav))`` makes it (sequence ``mav.seq``).
+class _Packed:
+    """A message packed straight from its encode arguments, without a pymavlink message object.
 
-    pymavlink's own field packing makes the payload; the framing (trailing zeros stripped, header,
-    CRC with the message's CRC extra) is done here, which is a third of the cost of ``pack``'s
-    (it builds a header object and three intermediate buffers).  Signed links go through pymavlink.
+    Made by :func:`_packer`'s functions for the periodic streams; :func:`_frame` frames it, or, on a
+    signed link, has pymavlink encode the same arguments.
     """
+    __slots__ = ("name", "args", "msg_id", "crc_extra", "payload")
+
+    def __init__(self, name, args, msg_id, crc_extra, payload):
+        self.name, self.args, self.msg_id, self.crc_extra, self.payload = name, args, msg_id, crc_extra, payload
+
+
+def _packer(cls):
+    """``f(*encode_args) -> _Packed`` for a pymavlink message class (arguments as its ``*_encode`` takes them).
+
+    The payload is the class's own ``struct`` over the fields in wire order (arrays flattened), i.e.
+    what the generated ``pack()`` packs, without the object and its attribute writes.  Messages with
+    ``char`` fields keep pymavlink's encoding (None is returned).
+    """
+    if "char" in cls.fieldtypes:
+        return None
+    order = [cls.fieldnames.index(n) for n in cls.ordered_fieldnames]
+    lengths = list(cls.array_lengths)
+    pack, name, mid, extra = cls.unpacker.pack, cls.msgname, cls.id, cls.crc_extra
+    # the encode function's defaults (MAVLink 2 extension fields), for calls that leave them out
+    n_fields = len(cls.fieldnames)
+    defaults = getattr(mavlink.MAVLink, name.lower() + "_encode").__defaults__ or ()
+    if not any(lengths):
+        def packed(*args):
+            if len(args) < n_fields:
+                args += defaults[len(defaults) - (n_fields - len(args)):]
+            return _Packed(name, args, mid, extra, pack(*[args[i] for i in order]))
+    else:
+        def packed(*args):
+            if len(args) < n_fields:
+                args += defaults[len(defaults) - (n_fields - len(args)):]
+            vals = []
+            for i, n in zip(order, lengths):
+                if n:
+                    vals.extend(args[i])
+                else:
+                    vals.append(args[i])
+            return _Packed(name, args, mid, extra, pack(*vals))
+    return packed
+
+
+#: the periodic streams' encoders, by message name (None: pymavlink's own)
+_PACK = {n: _packer(getattr(mavlink, f"MAVLink_{n.lower()}_message")) for n in STREAMS}
+
+
+def _frame(msg, mav) -> bytes:
+    """The MAVLink 2 packet of ``msg`` (a pymavlink message or a :class:`_Packed`), as
+    ``bytes(msg.pack(mav))`` makes it (sequence ``mav.seq``).
+
+    pymavlink's own field packing makes the payload of its messages; the framing (trailing zeros
+    stripped, header, CRC with the message's CRC extra) is done here, which is a third of the cost of
+    ``pack``'s (it builds a header object and three intermediate buffers).  Signed links go through pymavlink.
+    """
+    if type(msg) is _Packed:
+        if mav.signing.sign_outgoing:
+            msg = getattr(mav, msg.name.lower() + "_encode")(*msg.args)
+        else:
+            return _frame_payload(msg.payload, msg.msg_id, msg.crc_extra, mav)
     if mav.signing.sign_outgoing:
         return bytes(msg.pack(mav))
     msg._pack = _return_payload        # an instance attribute: the generated pack() hands us its payload
@@ -253,12 +310,15 @@ def _frame(msg, mav) -> bytes:
         payload = msg.pack(mav)
     finally:
         del msg._pack
+    return _frame_payload(payload, msg._header.msgId, msg.crc_extra, mav)   # not msg.id: a field of some
+
+
+def _frame_payload(payload: bytes, mid: int, crc_extra: int, mav) -> bytes:
     payload = payload.rstrip(b"\0") or payload[:1]       # MAVLink 2 truncation (at least one byte)
-    mid = msg._header.msgId          # not msg.id: some messages have a field of that name
     head = _HEADER.pack(253, len(payload), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent, mid & 0xFFFF, mid >> 16)
     body = head + payload
     crc = mavlink.x25crc(body[1:])
-    crc.accumulate(bytes((msg.crc_extra,)))
+    crc.accumulate(bytes((crc_extra,)))
     return body + struct.pack("<H", crc.crc)
 
 
@@ -371,6 +431,9 @@ class MavlinkFace:
                 raise ValueError(f"unknown telemetry stream {k!r} (known: {', '.join(STREAMS)})")
         self._rate_overrides = rates
         self.mav = mavlink.MAVLink(None, srcSystem=self.sysid, srcComponent=self.compid)
+        #: the streams' encoders (``self._enc.attitude(...)`` as ``self.mav.attitude_encode(...)``)
+        self._enc = SimpleNamespace(**{n.lower(): _PACK[n] or getattr(self.mav, n.lower() + "_encode")
+                                       for n in STREAMS})
         self._parser = mavlink.MAVLink(None)
         self._parser.robust_parsing = True
         self.endpoints: list[_Endpoint] = []
@@ -652,7 +715,11 @@ class MavlinkFace:
                 self._pending.append(name)
             return
         build = getattr(self, "_msg_" + name.lower())
-        msg = build()
+        try:
+            msg = build()
+        except struct.error:                 # a field out of its type's range (packed by the builder)
+            self.stats.tx_encode_errors += 1
+            return
         if msg is not None:
             self._send(msg)
 
@@ -674,23 +741,23 @@ class MavlinkFace:
             state = mavlink.MAV_STATE_EMERGENCY
         else:
             state = mavlink.MAV_STATE_ACTIVE if st.armed else mavlink.MAV_STATE_STANDBY
-        return self.mav.heartbeat_encode(self.persona.mav_type(self.info.tailsitter), self.persona.autopilot,
+        return self._enc.heartbeat(self.persona.mav_type(self.info.tailsitter), self.persona.autopilot,
                                          self._base_mode(), self.persona.custom_mode(st.mode), state, 3)
 
     def _msg_attitude(self):
         s = self._snapshot()
         w = s["rates"]
-        return self.mav.attitude_encode(s["ms"], s["roll"], s["pitch"], s["yaw"], w[0], w[1], w[2])
+        return self._enc.attitude(s["ms"], s["roll"], s["pitch"], s["yaw"], w[0], w[1], w[2])
 
     def _msg_attitude_quaternion(self):
         q, w = self.truth.quaternion, self.truth.rates_radps
-        return self.mav.attitude_quaternion_encode(self._snapshot()["ms"], float(q[0]), float(q[1]), float(q[2]),
+        return self._enc.attitude_quaternion(self._snapshot()["ms"], float(q[0]), float(q[1]), float(q[2]),
                                                    float(q[3]), float(w[0]), float(w[1]), float(w[2]),
                                                    (0.0, 0.0, 0.0, 0.0))
 
     def _msg_global_position_int(self):
         s, v = self._snapshot(), self.truth.velocity_ned_mps
-        return self.mav.global_position_int_encode(
+        return self._enc.global_position_int(
             s["ms"], _clamp_int(s["lat"] * 1e7, -900000000, 900000000), _clamp_int(s["lon"] * 1e7, -1800000000, 1800000000),
             _clamp_int(s["alt"] * 1000, -INT32_MAX, INT32_MAX), _clamp_int(s["rel"] * 1000, -INT32_MAX, INT32_MAX),
             _clamp_int(v[0] * 100, -32767, 32767), _clamp_int(v[1] * 100, -32767, 32767),
@@ -698,7 +765,7 @@ class MavlinkFace:
 
     def _msg_local_position_ned(self):
         p, v = self.truth.position_ned_m, self.truth.velocity_ned_mps
-        return self.mav.local_position_ned_encode(self._snapshot()["ms"], float(p[0]), float(p[1]), float(p[2]),
+        return self._enc.local_position_ned(self._snapshot()["ms"], float(p[0]), float(p[1]), float(p[2]),
                                                   float(v[0]), float(v[1]), float(v[2]))
 
     def _msg_gps_raw_int(self):
@@ -706,7 +773,7 @@ class MavlinkFace:
         v = self.truth.velocity_ned_mps
         cog = UINT16_MAX if s["gs"] < 0.2 else _clamp_int(math.degrees(math.atan2(v[1], v[0])) % 360.0 * 100, 0, 35999)
         alt_mm = _clamp_int(s["alt"] * 1000, -INT32_MAX, INT32_MAX)
-        return self.mav.gps_raw_int_encode(
+        return self._enc.gps_raw_int(
             self.t_us, mavlink.GPS_FIX_TYPE_3D_FIX, _clamp_int(s["lat"] * 1e7, -900000000, 900000000),
             _clamp_int(s["lon"] * 1e7, -1800000000, 1800000000), alt_mm, 80, 120,
             _clamp_int(s["gs"] * 100, 0, UINT16_MAX - 1), cog, 14, alt_mm, 300, 500, 100, 0, 0)
@@ -720,7 +787,7 @@ class MavlinkFace:
 
     def _msg_vfr_hud(self):
         s, v = self._snapshot(), self.truth.velocity_ned_mps
-        return self.mav.vfr_hud_encode(float(self.truth.airspeed_mps), s["gs"],
+        return self._enc.vfr_hud(float(self.truth.airspeed_mps), s["gs"],
                                        _clamp_int(math.degrees(s["hdg"]), 0, 359), self._throttle_pct(),
                                        s["alt"], -float(v[2]))
 
@@ -744,7 +811,7 @@ class MavlinkFace:
         if tr.crashed:
             health &= ~_CONTROL
         load = int(getattr(self, "load_permille", 0) or 0)
-        return self.mav.sys_status_encode(present, enabled, health, _clamp_int(load, 0, 1000), mv, ca, pct,
+        return self._enc.sys_status(present, enabled, health, _clamp_int(load, 0, 1000), mv, ca, pct,
                                           0, 0, self.stats.rx_bad % 65536, 0, 0, 0)
 
     def _prearm_ok(self) -> bool:
@@ -764,20 +831,20 @@ class MavlinkFace:
         volts = [cell_mv if i < min(cells, 10) else UINT16_MAX for i in range(10)]
         ext = [0] * 4
         used_mah = _clamp_int((1.0 - tr.battery_soc) * info.battery_capacity_Ah * 1000, 0, INT32_MAX, -1)
-        return self.mav.battery_status_encode(0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO,
+        return self._enc.battery_status(0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO,
                                               32767, volts, ca, used_mah, -1, pct, 0,
                                               mavlink.MAV_BATTERY_CHARGE_STATE_OK, ext, 0, 0)
 
     def _msg_home_position(self):
         lat, lon, alt = self.home
-        return self.mav.home_position_encode(_clamp_int(lat * 1e7, -900000000, 900000000),
+        return self._enc.home_position(_clamp_int(lat * 1e7, -900000000, 900000000),
                                              _clamp_int(lon * 1e7, -1800000000, 1800000000),
                                              _clamp_int(alt * 1000, -INT32_MAX, INT32_MAX), 0.0, 0.0, 0.0,
                                              (1.0, 0.0, 0.0, 0.0), 0.0, 0.0, 0.0, self.t_us)
 
     def _msg_extended_sys_state(self):
         st = self.status
-        return self.mav.extended_sys_state_encode(int(st.vtol_state), int(st.landed_state))
+        return self._enc.extended_sys_state(int(st.vtol_state), int(st.landed_state))
 
     def _msg_servo_output_raw(self):
         cmd, tr, info = self.command, self.truth, self.info
@@ -797,16 +864,16 @@ class MavlinkFace:
                 if k < 16:
                     pwm[k] = _clamp_int(1500 + 500 * frac, 1000, 2000)
                 k += 1
-        return self.mav.servo_output_raw_encode(self.t_us % (1 << 32), 0, *pwm)
+        return self._enc.servo_output_raw(self.t_us % (1 << 32), 0, *pwm)
 
     def _msg_system_time(self):
-        return self.mav.system_time_encode(self._clock(self.t_us), self._snapshot()["ms"] % (1 << 32))
+        return self._enc.system_time(self._clock(self.t_us), self._snapshot()["ms"] % (1 << 32))
 
     def _msg_position_target_local_ned(self):
         tgt = self.status.target_ned_m
         if tgt is None:
             return None
-        return self.mav.position_target_local_ned_encode(self._snapshot()["ms"], mavlink.MAV_FRAME_LOCAL_NED,
+        return self._enc.position_target_local_ned(self._snapshot()["ms"], mavlink.MAV_FRAME_LOCAL_NED,
                                                          _TM_POSITION_ONLY, float(tgt[0]), float(tgt[1]),
                                                          float(tgt[2]), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
@@ -815,7 +882,7 @@ class MavlinkFace:
         if tgt is None:
             return None
         lat, lon, alt = self.geo.to_geodetic(float(tgt[0]), float(tgt[1]), float(tgt[2]))
-        return self.mav.position_target_global_int_encode(
+        return self._enc.position_target_global_int(
             self._snapshot()["ms"], mavlink.MAV_FRAME_GLOBAL_INT, _TM_POSITION_ONLY,
             _clamp_int(lat * 1e7, -900000000, 900000000), _clamp_int(lon * 1e7, -1800000000, 1800000000),
             alt, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)

@@ -103,7 +103,7 @@ def flight(vehicle_name: str, speedup: float, seconds: float, log_dir: Path, phy
     cfg = SitlConfig(vehicle=vehicle_name, outs=(("127.0.0.1", port),), log_dir=log_dir)
     ctrl = EmbeddedAutopilot(vehicle, cfg, autopilot=_Timed(ap, ["update"], acc))
     ctrl_t = _Timed(ctrl, ["after_update", "service_io"], acc)
-    tv = _Timed(vehicle, ["advance", "truth", "ground_event"], acc)
+    tv = _Timed(vehicle, ["advance_sampled", "truth", "truth_from", "ground_event"], acc)
     loop = SimLoop(tv, ctrl_t, speedup=speedup, config=cfg, truth_csv=log_dir / "truth.csv",
                    participants=[_Script(ap)], physics_hz=physics_hz)
     loop.start()
@@ -203,8 +203,9 @@ def main(argv=None) -> int:
         print(f"   {st.sim_s:.0f} s flight in {st.wall_s:.2f} s wall: {st.real_time_factor:6.1f}x real time "
               f"(target >= 100x); {sent} MAVLink packets sent, tlog {os.path.getsize(Path(d) / 'flight.tlog') / 1e6:.1f}"
               f" MB, truth.csv {os.path.getsize(Path(d) / 'truth.csv') / 1e6:.1f} MB")
-        phys = acc.get("advance", 0.0)
-        parts = [("physics (vehicle.advance)", phys), ("truth sample", acc.get("truth", 0.0)),
+        phys = acc.get("advance_sampled", 0.0)
+        parts = [("physics (vehicle.advance_sampled)", phys),
+                 ("truth sample", acc.get("truth", 0.0) + acc.get("truth_from", 0.0)),
                  ("crash check", acc.get("ground_event", 0.0)), ("autopilot update", acc.get("update", 0.0)),
                  ("MAVLink out (face.publish)", acc.get("after_update", 0.0)),
                  ("MAVLink in (face.receive)", acc.get("service_io", 0.0))]

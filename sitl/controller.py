@@ -14,6 +14,24 @@ from typing import Protocol
 import numpy as np
 
 
+def with_of_values(cls):
+    """Give a frozen dataclass ``cls.of_values(*values)``: ``cls(*values)`` with every field given
+    positionally, at half the cost (one dictionary instead of a guarded attribute write per field;
+    no ``__post_init__``).  For records made at every tick."""
+    names = tuple(cls.__dataclass_fields__)
+
+    def of_values(cls_, *values):
+        if len(values) != len(names):
+            raise TypeError(f"{cls_.__name__}.of_values takes {len(names)} values, got {len(values)}")
+        obj = object.__new__(cls_)
+        object.__setattr__(obj, "__dict__", dict(zip(names, values)))
+        return obj
+
+    cls.of_values = classmethod(of_values)
+    return cls
+
+
+@with_of_values
 @dataclass(frozen=True)
 class TruthSample:
     """True vehicle state at one instant (what perfect sensors would report).
@@ -76,6 +94,8 @@ class ActuatorCommand:
 
     def as_input(self) -> np.ndarray:
         """The plant input vector ``u`` (voltages, then servo commands)."""
+        if not len(self.servo_rad):                  # no control surfaces: a copy is cheaper than a join
+            return np.array(self.motor_voltage_V, dtype=float)
         return np.concatenate([self.motor_voltage_V, self.servo_rad])
 
 

@@ -9,7 +9,9 @@ must be a whole number of microseconds).  The hosted controller runs every
 ``divider = physics_hz / controller.rate_hz`` physics steps (an integer, or
 the loop refuses to start); between two controller updates the command is held
 and the physics is advanced by **one** compiled call,
-``vehicle.advance(x, u, t, divider, dt)``.  A controller update is a *tick*.
+``vehicle.advance_sampled(x, u, t, divider, dt, t_next)``, which also returns
+the truth numbers of the end state (the next tick's sample).  A controller
+update is a *tick*.
 Participants (telemetry, logging, scripted commands) run at ticks and schedule
 themselves in whole ticks, so every stream's period is an integer multiple of
 the physics period too (e.g. 10 ms at a 100 Hz controller).
@@ -57,9 +59,14 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import select
+import struct
+import subprocess
 import sys
+import threading
 import time
+from array import array
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -69,6 +76,8 @@ import numpy as np
 from .geodesy import DEFAULT_HOME
 
 __all__ = ["SitlConfig", "SimLoop", "LoopStats", "TruthLog", "TRUTH_COLUMNS", "load_factory"]
+
+_FRAME = struct.Struct("=II")        # a block's row count and text length (see sitl.truth_writer)
 
 #: the first columns of ``truth.csv`` (then ``mode``, other controller fields, and the rest)
 TRUTH_COLUMNS = ("t_s", "north_m", "east_m", "down_m", "vn_mps", "ve_mps", "vd_mps", "qw", "qx", "qy", "qz",
@@ -168,13 +177,19 @@ class LoopStats:
 
 
 class TruthLog:
-    """``truth.csv``: one row per tick (or per ``every`` ticks) of the true state, mode and inputs."""
+    """``truth.csv``: one row per tick (or per ``every`` ticks) of the true state, mode and inputs.
 
-    def __init__(self, path, vehicle, extra_names=(), every: int = 1):
+    The loop only collects each row's doubles; a writer process (:mod:`sitl.truth_writer`) formats
+    them, in blocks of ``block_rows`` rows (or every ``flush_s`` of wall time, whichever comes first),
+    on another core.  :meth:`close` sends the rest and waits for the file to be complete; a writer that
+    failed is reported there (the flight itself is never stopped by its log).
+    """
+
+    def __init__(self, path, vehicle, extra_names=(), every: int = 1, block_rows: int = 256,
+                 flush_s: float = 0.5):
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.every = max(1, int(every))
-        self._fh = open(self.path, "w", buffering=1 << 16)
         nr, ns = vehicle.n_rotors, vehicle.n_servos
         extra = [n for n in extra_names if n != "mode"]
         self.extra_names = tuple(extra)
@@ -183,11 +198,20 @@ class TruthLog:
                 + [f"omega_{r}_radps" for r in rotor_names]
                 + list(vehicle.state_names[13 + 2 * nr:13 + 2 * nr + ns]) + list(vehicle.input_names))
         self.columns = TRUTH_COLUMNS + ("mode",) + self.extra_names + tuple(tail)
-        self._fh.write(",".join(self.columns) + "\n")
-        # one %-format per row (the numbers %.9g, mode and extra fields %s): the per-value
-        # formatting is most of the log's cost, so nothing else is done per value
-        self._fmt = (",".join(["%.9g"] * len(TRUTH_COLUMNS) + ["%s"] * (1 + len(extra)) + ["%.9g"] * len(tail))
-                     + "\n")
+        # the header here: a path that cannot be written fails now, with its own error
+        self.path.write_text(",".join(self.columns) + "\n")
+        self._n_head, self._n_tail = len(TRUTH_COLUMNS), len(tail)
+        self._proc = subprocess.Popen(
+            [sys.executable, "-I", "-S", str(Path(__file__).with_name("truth_writer.py")), str(self.path),
+             str(self._n_head), str(self._n_tail)],
+            stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        self._nums = array("d")
+        self._texts: list[str] = []
+        self._block_rows = max(1, int(block_rows))
+        self._flush_s = float(flush_s)
+        self._last_send = time.perf_counter()
+        self._failed = ""
+        self._closed = False
         self._k = 0
         self.rows = 0
 
@@ -197,27 +221,122 @@ class TruthLog:
         if k % self.every:
             return
         fields = fields or {}
-        row = [truth.t_s]
-        row += truth.position_ned_m.tolist()
-        row += truth.velocity_ned_mps.tolist()
-        row += truth.quaternion.tolist()
-        row += truth.rates_radps.tolist()
-        row += (truth.airspeed_mps, fields.get("mode", ""))
-        row += [fields.get(n, "") for n in self.extra_names]
-        row += (truth.battery_V, truth.battery_A, truth.battery_soc, truth.contacts, float(truth.crashed))
-        row += truth.rotor_speeds_radps.tolist()
-        row += truth.servo_rad.tolist()
-        row += np.asarray(u, dtype=float).tolist()
-        self._fh.write(self._fmt % tuple(row))
+        nums = self._nums
+        nums.append(truth.t_s)
+        nums.extend(truth.position_ned_m.tolist())
+        nums.extend(truth.velocity_ned_mps.tolist())
+        nums.extend(truth.quaternion.tolist())
+        nums.extend(truth.rates_radps.tolist())
+        nums.extend((truth.airspeed_mps, truth.battery_V, truth.battery_A, truth.battery_soc, truth.contacts,
+                     float(truth.crashed)))
+        nums.extend(truth.rotor_speeds_radps.tolist())
+        nums.extend(truth.servo_rad.tolist())
+        nums.extend(u.tolist() if isinstance(u, np.ndarray) else np.asarray(u, dtype=float).tolist())
+        text = str(fields.get("mode", ""))
+        for n in self.extra_names:
+            text += "," + str(fields.get(n, ""))
+        self._texts.append(text.replace("\0", " "))
         self.rows += 1
+        if len(self._texts) >= self._block_rows:
+            self._send()
+        elif self._flush_s >= 0.0 and (self.rows & 15) == 0 and time.perf_counter() - self._last_send > self._flush_s:
+            self._send()                 # paced runs: the file follows the flight within ~flush_s
+
+    def _send(self):
+        rows, self._texts = self._texts, []
+        nums, self._nums = self._nums, array("d")
+        self._last_send = time.perf_counter()
+        if not rows or self._failed:
+            return
+        text = "\0".join(rows).encode("utf-8")
+        try:
+            self._proc.stdin.write(_FRAME.pack(len(rows), len(text)) + nums.tobytes() + text)
+        except (BrokenPipeError, OSError) as exc:
+            self._failed = f"the truth log writer stopped ({exc})"
 
     def close(self):
-        if not self._fh.closed:
-            self._fh.close()
+        """Write the remaining rows and wait until ``truth.csv`` is complete (idempotent)."""
+        if self._closed:
+            return
+        self._closed = True
+        self._send()
+        try:
+            self._proc.stdin.close()
+        except OSError:
+            pass
+        try:
+            err = self._proc.stderr.read().decode("utf-8", "replace").strip()
+            code = self._proc.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            self._proc.kill()
+            err, code = "did not finish within 60 s", -1
+        finally:
+            self._proc.stderr.close()
+        if code != 0 or self._failed:
+            last = err.splitlines()[-1] if err else self._failed
+            raise RuntimeError(f"{self.path}: the truth log is incomplete: {last}")
 
     @property
     def closed(self) -> bool:
-        return self._fh.closed
+        return self._closed
+
+
+class _OutputThread:
+    """Runs each tick's outputs on a helper thread while the calling thread runs the physics.
+
+    The compiled physics releases the GIL, so the outputs (Python: telemetry, the truth-log row) and
+    the physics run on two cores.  Nothing else happens meanwhile: the loop waits for the outputs
+    before it touches its participants again, so they see the same calls in the same order as
+    inline (the outputs read the tick's truth and command; the physics touches neither), and an
+    exception in an output is raised in the loop's thread by :meth:`wait`.
+    """
+
+    def __init__(self, run):
+        self._run_outputs = run
+        self._go = threading.Lock()
+        self._go.acquire()
+        self._done = threading.Lock()
+        self._done.acquire()
+        self._job = None
+        self._exc: BaseException | None = None
+        self._pending = False
+        self._thread = threading.Thread(target=self._serve, name="sitl-outputs", daemon=True)
+        self._thread.start()
+
+    def _serve(self):
+        while True:
+            self._go.acquire()
+            job = self._job
+            if job is None:
+                self._done.release()
+                return
+            try:
+                self._run_outputs(*job)
+            except BaseException as exc:       # handed to the loop's thread
+                self._exc = exc
+            self._done.release()
+
+    def submit(self, *job):
+        self._job = job
+        self._pending = True
+        self._go.release()
+
+    def wait(self):
+        """Wait for the submitted outputs; re-raise what they raised."""
+        if self._pending:
+            self._done.acquire()
+            self._pending = False
+        exc, self._exc = self._exc, None
+        if exc is not None:
+            raise exc
+
+    def close(self):
+        try:
+            self.wait()
+        finally:
+            self._job = None
+            self._go.release()
+            self._thread.join(5.0)
 
 
 class SimLoop:
@@ -244,11 +363,16 @@ class SimLoop:
         Re-base the pacing origin when further than this behind.
     epoch_s : float, optional
         Unix time of sim time 0 (default: wall clock at start).
+    overlap_outputs : bool, optional
+        Run each tick's outputs (``after_update``, the truth-log row) on a helper thread while the
+        physics runs (default: when the process may use more than one CPU).  Same calls, same order,
+        same results either way; only the wall time differs.
     """
 
     def __init__(self, vehicle, controller, *, physics_hz: float = 1000.0, speedup: float = 1.0,
                  participants=(), x0=None, config: SitlConfig | None = None, truth_csv=None,
-                 truth_every: int = 1, max_lag_s: float = 0.5, epoch_s: float | None = None):
+                 truth_every: int = 1, max_lag_s: float = 0.5, epoch_s: float | None = None,
+                 overlap_outputs: bool | None = None):
         self.vehicle = vehicle
         self.controller = controller
         self.config = config or SitlConfig()
@@ -277,6 +401,11 @@ class SimLoop:
         self._epoch_s = epoch_s
         self._epoch_us = int(round(epoch_s * 1e6)) if epoch_s is not None else 0
         self._truth_csv = truth_csv
+        if overlap_outputs is None:
+            cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+            overlap_outputs = cpus > 1
+        self._overlap = bool(overlap_outputs)
+        self._outputs: _OutputThread | None = None
         self._truth_every = truth_every
         self.truth_log: TruthLog | None = None
         self._stop = False
@@ -285,6 +414,9 @@ class SimLoop:
         self._finished = False
         self.last_truth = None
         self.last_command = None
+        # the truth sample of the next tick, taken by the physics call, and the (x, u, crashed) it is of
+        self._next_truth = None
+        self._sampled = (None, None, False)
         parts = [controller] + [p for p in participants if p is not controller]
         self.participants = parts
         self._hooks = {name: [getattr(p, name) for p in parts if callable(getattr(p, name, None))]
@@ -355,8 +487,10 @@ class SimLoop:
                     self._io_handles.append(fd)
         # load the compiled kernels now, not inside the first paced tick
         self.vehicle.truth(self.t_s, self.x, self.u, self.crashed)
-        self.vehicle.advance(self.x, self.u, self.t_s, 1, self.dt_s)
+        self.vehicle.advance_sampled(self.x, self.u, self.t_s, 1, self.dt_s, self.t_s + self.dt_s)
         self.vehicle.ground_event(self.x)
+        if self._overlap and (self._hooks["after_update"] or self.truth_log is not None):
+            self._outputs = _OutputThread(self._after_update)
         self._wall0 = self._wall_start = time.perf_counter()
         self._t0_us = self.t_us
 
@@ -366,13 +500,22 @@ class SimLoop:
             return
         self._finished = True
         errors = []
+        if self._outputs is not None:
+            try:
+                self._outputs.close()
+            except Exception as exc:
+                errors.append(exc)
+            self._outputs = None
         for fn in self._hooks["stop"]:
             try:
                 fn()
             except Exception as exc:  # keep closing the others
                 errors.append(exc)
         if self.truth_log is not None:
-            self.truth_log.close()
+            try:
+                self.truth_log.close()
+            except Exception as exc:
+                errors.append(exc)
         if errors:
             raise errors[0]
 
@@ -390,7 +533,10 @@ class SimLoop:
         t = t_us / 1_000_000
         for fn in self._hooks["service_io"]:
             fn(t_us)
-        truth = self.vehicle.truth(t, self.x, self.u, self.crashed)
+        truth = self._next_truth
+        sx, su, sc = self._sampled
+        if truth is None or sx is not self.x or su is not self.u or sc != self.crashed:   # changed from outside
+            truth = self.vehicle.truth(t, self.x, self.u, self.crashed)
         for fn in self._hooks["before_update"]:
             fn(t_us, truth)
         cmd = self.controller.update(truth)
@@ -405,15 +551,24 @@ class SimLoop:
             if not self._nonfinite_warned:
                 self._nonfinite_warned = True
                 self.event("controller returned non-finite commands: replaced by 0")
-        for fn in self._hooks["after_update"]:
-            fn(t_us, truth, cmd)
-        if self.truth_log is not None:
-            self.truth_log.write(truth, u, self._log_fields() if callable(self._log_fields) else None)
         self.last_truth, self.last_command = truth, cmd
-        x = self.vehicle.advance(self.x, u, t, self.divider, self.dt_s)
+        t_next_us = t_us + self.tick_us
+        out = self._outputs
+        if out is None:
+            self._after_update(t_us, truth, cmd, u)
+        else:
+            out.submit(t_us, truth, cmd, u)
+        # the physics, and the truth numbers of its end state for the next tick, in one compiled call
+        # (which releases the GIL: the outputs run meanwhile, on another core)
+        try:
+            x, numbers = self.vehicle.advance_sampled(self.x, u, t, self.divider, self.dt_s,
+                                                      t_next_us / 1_000_000)
+        finally:
+            if out is not None:
+                out.wait()
         self.u = u
         self.x = x
-        self.t_us = t_us + self.tick_us
+        self.t_us = t_next_us
         self.ticks += 1
         xl = x.tolist()
         if not math.isfinite(sum(xl)) and not np.isfinite(x).all():
@@ -424,7 +579,16 @@ class SimLoop:
             if ev:
                 self.crashed = True
                 self.event(ev)
+        self._next_truth = self.vehicle.truth_from(t_next_us / 1_000_000, numbers, self.crashed)
+        self._sampled = (x, u, self.crashed)
         self._busy += time.perf_counter() - t0
+
+    def _after_update(self, t_us, truth, cmd, u):
+        """A tick's outputs: the participants' ``after_update`` (telemetry) and the truth-log row."""
+        for fn in self._hooks["after_update"]:
+            fn(t_us, truth, cmd)
+        if self.truth_log is not None:
+            self.truth_log.write(truth, u, self._log_fields() if callable(self._log_fields) else None)
 
     # ------------------------------------------------------------------ pacing
     def _wait_until_due(self):

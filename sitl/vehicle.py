@@ -461,6 +461,17 @@ def _advance(t0, x0, u, dt, n_steps, co, m, x, ws, pw):
             x[j] = xn[j]
 
 
+@njit(borrow=True)
+def _advance_truth(t0, x0, u, dt, n_steps, co, m, x, ws, pw, t1, capacity_C, buf):
+    """:func:`_advance`, then :func:`_truth_numbers` of the end state at time ``t1``, in one call.
+
+    The loop's tick samples the truth of the state the previous tick's physics ended in, under the
+    input that physics held: computing it here saves a compiled call (and its argument checks) per tick.
+    """
+    _advance(t0, x0, u, dt, n_steps, co, m, x, ws, pw)
+    _truth_numbers(t1, x, u, m, capacity_C, buf, ws, pw)
+
+
 # ----------------------------------------------------------------- Python face
 def _prop_frame(axis) -> np.ndarray:
     """Rotation prop frame -> body whose first column is the (unit) thrust axis."""
@@ -689,6 +700,19 @@ class Vehicle:
         return History(np.array(ts), np.array(xs), np.array(us), np.array(ds), self.state_names,
                        self.input_names, self.diag_names, events)
 
+    def advance_sampled(self, x, u, t: float, n_steps: int, dt_s: float, t_end: float):
+        """:meth:`advance`, and the truth numbers of the end state at ``t_end`` (one compiled call).
+
+        Returns ``(x_end, numbers)``; ``self.truth_from(t_end, numbers, crashed)`` makes them the
+        :class:`~sitl.controller.TruthSample` that ``self.truth(t_end, x_end, u, crashed)`` would give, bit for bit.
+        """
+        out = np.empty(self.nx)
+        buf = np.empty(self.nx + TRUTH_EXTRA)
+        _advance_truth(float(t), np.asarray(x, dtype=float), np.asarray(u, dtype=float), float(dt_s), int(n_steps),
+                       self._coefficients(dt_s), self._model, out, np.empty(8 * self.nx + self.nd),
+                       np.empty(PLANT_SCRATCH), float(t_end), self._capacity_C, buf)
+        return out, buf
+
     def truth(self, t: float, x, u, crashed: bool = False):
         """The :class:`sitl.controller.TruthSample` of state ``x`` under input ``u``.
 
@@ -697,12 +721,17 @@ class Vehicle:
         buf = np.empty(self.nx + TRUTH_EXTRA)
         _truth_numbers(float(t), np.asarray(x, dtype=float), np.asarray(u, dtype=float), self._model,
                        self._capacity_C, buf, np.empty(self.nx + self.nd), np.empty(PLANT_SCRATCH))
+        return self.truth_from(t, buf, crashed)
+
+    def truth_from(self, t: float, buf, crashed: bool = False):
+        """The :class:`sitl.controller.TruthSample` of a buffer of truth numbers (its arrays are views of it)."""
         n, nr = self.nx, self.n_rotors
         airspeed, bus_V, batt_A, soc, touching = buf[n + T_AIRSPEED:].tolist()
-        # positional: a call with 17 keywords costs a microsecond more (field order of TruthSample)
-        return _TruthSample(float(t), buf[:n], self.state_names, buf[0:3], buf[n + T_VNED:n + T_VNED + 3], buf[3:6],
-                            buf[6:10], buf[10:13], airspeed, buf[n + T_WIND:n + T_WIND + 3], buf[13 + nr:13 + 2 * nr],
-                            buf[13 + 2 * nr:13 + 2 * nr + self.n_servos], bus_V, batt_A, soc, int(touching), crashed)
+        # positional, in TruthSample's field order
+        return _TruthSample.of_values(
+            float(t), buf[:n], self.state_names, buf[0:3], buf[n + T_VNED:n + T_VNED + 3], buf[3:6], buf[6:10],
+            buf[10:13], airspeed, buf[n + T_WIND:n + T_WIND + 3], buf[13 + nr:13 + 2 * nr],
+            buf[13 + 2 * nr:13 + 2 * nr + self.n_servos], bus_V, batt_A, soc, int(touching), crashed)
 
     # -------------------------------------------------------------- ground
     def ground_event(self, x) -> str | None:

@@ -81,7 +81,7 @@ def test_publish_without_sockets_is_deterministic():
         face = mf.MavlinkFace(ap, vehicle_info(v), outs=())
         face.open(tick_us=10_000, clock=lambda t: 1_700_000_000_000_000 + t)
         sent = []
-        face._send = lambda msg, _s=sent, _f=face: _s.append(bytes(msg.pack(_f.mav)))
+        face._send = lambda msg, _s=sent, _f=face: _s.append(mf._frame(msg, _f.mav))
         x = v.resting_state()
         for k in range(300):
             tr = v.truth(k * 0.01, x, np.zeros(v.nu))
@@ -92,6 +92,56 @@ def test_publish_without_sockets_is_deterministic():
         outs.append(sent)
         face.close()
     assert outs[0] == outs[1] and len(outs[0]) > 100
+
+
+def test_stream_encoders_equal_pymavlinks_pack():
+    """The periodic streams are packed straight from their encode arguments (no pymavlink message
+    object): every one must frame byte for byte as pymavlink encodes and packs the same arguments,
+    arrays and extension fields included; a signed link gets pymavlink's own packet."""
+    import random
+
+    from autopilot.mavlink_face import _PACK, STREAMS, _frame
+    from pymavlink.dialects.v20 import ardupilotmega as mav2
+
+    rng = random.Random(3)
+    ranges = {"uint8_t": (0, 255), "int8_t": (-128, 127), "uint16_t": (0, 65535), "int16_t": (-32768, 32767),
+              "uint32_t": (0, 2**32 - 1), "int32_t": (-2**31, 2**31 - 1), "uint64_t": (0, 2**64 - 1)}
+
+    def value(t):
+        if t in ("float", "double"):
+            return rng.uniform(-1e3, 1e3)
+        lo, hi = ranges[t]
+        return rng.randint(lo, hi)
+
+    a = mav2.MAVLink(None, srcSystem=7, srcComponent=1)
+    b = mav2.MAVLink(None, srcSystem=7, srcComponent=1)
+    checked = 0
+    for name in STREAMS:
+        cls = getattr(mav2, f"MAVLink_{name.lower()}_message")
+        if _PACK[name] is None:
+            continue
+        wire = dict(zip(cls.ordered_fieldnames, cls.array_lengths))
+        for trial in range(5):
+            args = []
+            for f, t in zip(cls.fieldnames, cls.fieldtypes):
+                n = wire[f]
+                zero = trial == 0          # all-zero payload: truncation down to one byte
+                args.append([0 if zero else value(t) for _ in range(n)] if n else (0 if zero else value(t)))
+            a.seq = b.seq = trial
+            mine = _frame(_PACK[name](*args), a)
+            theirs = bytes(getattr(b, name.lower() + "_encode")(*args).pack(b))
+            assert mine == theirs, name
+            checked += 1
+    assert checked >= 5 * 14
+    # extension fields left out take the encode function's defaults
+    args = (1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13)
+    assert _frame(_PACK["SYS_STATUS"](*args), a) == bytes(b.sys_status_encode(*args).pack(b))
+    # a signed link: pymavlink encodes and signs the same arguments
+    key = bytes(range(32))
+    for m in (a, b):
+        m.signing.secret_key, m.signing.sign_outgoing, m.signing.link_id, m.signing.timestamp = key, True, 1, 7
+    signed = _frame(_PACK["ATTITUDE"](5, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0), a)
+    assert signed == bytes(b.attitude_encode(5, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0).pack(b)) and signed[2] & 1
 
 
 def test_own_mavlink2_framing_equals_pymavlinks_pack():

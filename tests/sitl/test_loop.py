@@ -92,9 +92,10 @@ def test_advance_called_once_per_controller_period(quad, hover):
         def __getattr__(self, name):
             return getattr(self.v, name)
 
-        def advance(self, x, u, t, n, dt):
+        def advance_sampled(self, x, u, t, n, dt, t_end):
             calls.append((t, n, dt))
-            return self.v.advance(x, u, t, n, dt)
+            assert abs(t_end - (t + n * dt)) < 1e-12
+            return self.v.advance_sampled(x, u, t, n, dt, t_end)
 
     loop = SimLoop(Spy(quad), Scripted(quad, u0), speedup=0, x0=x0)
     loop.run(0.1)
@@ -102,6 +103,34 @@ def test_advance_called_once_per_controller_period(quad, hover):
     assert [n for _, n, _ in run_calls] == [10] * 10
     assert [t for t, _, _ in run_calls] == [k * 10_000 / 1e6 for k in range(10)]
     assert all(dt == 1e-3 for _, _, dt in run_calls)
+
+
+def test_sampled_advance_equals_advance_then_truth(quad, hover):
+    """The loop's fused physics call gives the state and the truth sample of the separate calls, bit for bit."""
+    x0, u0 = hover
+    x, numbers = quad.advance_sampled(x0, u0, 0.25, 10, 1e-3, 0.26)
+    np.testing.assert_array_equal(x, quad.advance(x0, u0, 0.25, 10, 1e-3))
+    a, b = quad.truth_from(0.26, numbers, True), quad.truth(0.26, x, u0, True)
+    for name in a.__dataclass_fields__:
+        va, vb = getattr(a, name), getattr(b, name)
+        if isinstance(va, np.ndarray):
+            np.testing.assert_array_equal(va, vb)
+        else:
+            assert va == vb, name
+
+
+def test_state_set_from_outside_is_sampled_afresh(quad, hover):
+    """Replacing the loop's state between ticks (a test harness, a reset) is seen by the next truth sample."""
+    x0, u0 = hover
+    loop = SimLoop(quad, Scripted(quad, u0), speedup=0, x0=x0)
+    loop.start()
+    loop.step()
+    moved = loop.x.copy()
+    moved[2] -= 5.0
+    loop.x = moved
+    loop.step()
+    assert loop.last_truth.position_ned_m[2] == moved[2]
+    loop.finish()
 
 
 def test_rates_must_divide(quad, hover):

@@ -1,0 +1,58 @@
+"""The process that formats ``truth.csv``, so the loop does not spend its time printing floats.
+
+Formatting a row of ~45 numbers with ``%.9g`` costs the loop more than the ten
+physics steps of a tick's autopilot update; :class:`sitl.loop.TruthLog` sends
+the rows' raw doubles here in blocks instead, and this process (started with
+``python -I -S``: standard library only, so it is up in a few milliseconds)
+formats and appends them on another core.  The file's text is what the loop
+would have written itself, byte for byte.
+
+Protocol on stdin, one frame per block of rows (native byte order)::
+
+    uint32 rows, uint32 text_bytes, rows * (n_head + n_tail) float64, text
+
+``text`` holds each row's string fields, already joined by commas, rows
+separated by NUL.  Command line: ``PATH N_HEAD N_TAIL``; the row is the
+``n_head`` numbers, the string fields, the ``n_tail`` numbers.  Exit status 0
+once stdin closes and every row is written.
+"""
+import struct
+import sys
+from array import array
+
+_FRAME = struct.Struct("=II")
+
+
+def _read_exact(stream, n: int) -> bytes:
+    data = stream.read(n)
+    if len(data) != n:
+        raise EOFError(f"truth log stream cut: {len(data)} of {n} bytes")
+    return data
+
+
+def main(argv) -> int:
+    path, n_head, n_tail = argv[0], int(argv[1]), int(argv[2])
+    head = ",".join(["%.9g"] * n_head)
+    tail = ",".join(["%.9g"] * n_tail)
+    n = n_head + n_tail
+    stdin = sys.stdin.buffer
+    with open(path, "a", buffering=1 << 16) as fh:
+        while True:
+            hdr = stdin.read(_FRAME.size)
+            if not hdr:
+                return 0
+            if len(hdr) != _FRAME.size:
+                raise EOFError("truth log stream cut inside a frame header")
+            rows, text_bytes = _FRAME.unpack(hdr)
+            nums = array("d")
+            nums.frombytes(_read_exact(stdin, 8 * n * rows))
+            texts = _read_exact(stdin, text_bytes).decode("utf-8").split("\0")
+            out = []
+            for r in range(rows):
+                k = r * n
+                out.append(f"{head % tuple(nums[k:k + n_head])},{texts[r]},{tail % tuple(nums[k + n_head:k + n])}\n")
+            fh.write("".join(out))
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
