@@ -63,6 +63,7 @@ on the next one (docs/sitl.md).
 from __future__ import annotations
 
 import math
+import select
 import socket
 import struct
 import sys
@@ -437,6 +438,7 @@ class MavlinkFace:
         self._parser = mavlink.MAVLink(None)
         self._parser.robust_parsing = True
         self.endpoints: list[_Endpoint] = []
+        self._poll = None
         self.stats = FaceStats()
         self.tick_us = 10_000
         self._clock = None
@@ -538,6 +540,11 @@ class MavlinkFace:
         except BaseException:
             self.close()
             raise
+        if hasattr(select, "poll"):
+            # one poll(0) per tick tells which sockets have data: cheaper than a failing recvfrom on each
+            self._poll = select.poll()
+            for ep in self.endpoints:
+                self._poll.register(ep.sock, select.POLLIN)
         self._opened = True
 
     @staticmethod
@@ -563,6 +570,7 @@ class MavlinkFace:
         if self._closed:
             return
         self._closed = True
+        self._poll = None
         for ep in self.endpoints:
             try:
                 ep.sock.close()
@@ -898,7 +906,17 @@ class MavlinkFace:
         if t_us is not None:
             self.t_us = max(self.t_us, int(t_us))
         n = 0
-        for ep in self.endpoints:
+        eps = self.endpoints
+        if self._poll is not None:
+            try:
+                ready = self._poll.poll(0)
+            except (OSError, ValueError):
+                ready = None
+            if not ready:
+                return 0
+            fds = [fd for fd, _ev in ready]
+            eps = [ep for ep in eps if ep.sock.fileno() in fds]
+        for ep in eps:
             budget = self.MAX_DATAGRAMS_PER_CALL
             while budget > 0:
                 try:

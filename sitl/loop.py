@@ -200,10 +200,10 @@ class TruthLog:
         self.columns = TRUTH_COLUMNS + ("mode",) + self.extra_names + tuple(tail)
         # the header here: a path that cannot be written fails now, with its own error
         self.path.write_text(",".join(self.columns) + "\n")
-        self._n_head, self._n_tail = len(TRUTH_COLUMNS), len(tail)
+        self._layout(vehicle)
         self._proc = subprocess.Popen(
             [sys.executable, "-I", "-S", str(Path(__file__).with_name("truth_writer.py")), str(self.path),
-             str(self._n_head), str(self._n_tail)],
+             str(self._record_len), ",".join(map(str, self._head)), ",".join(map(str, self._tail))],
             stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
         self._nums = array("d")
         self._texts: list[str] = []
@@ -215,6 +215,34 @@ class TruthLog:
         self._k = 0
         self.rows = 0
 
+    @staticmethod
+    def _numbers(truth, u):
+        """The columns' values of a sample, in column order (without the string fields)."""
+        return ([truth.t_s] + truth.position_ned_m.tolist() + truth.velocity_ned_mps.tolist()
+                + truth.quaternion.tolist() + truth.rates_radps.tolist() + [truth.airspeed_mps]
+                + [truth.battery_V, truth.battery_A, truth.battery_soc, truth.contacts, float(truth.crashed)]
+                + truth.rotor_speeds_radps.tolist() + truth.servo_rad.tolist() + np.asarray(u, float).tolist())
+
+    def _layout(self, vehicle):
+        """Where each column is in a row's record ``[t, truth numbers..., crashed, u...]``.
+
+        A sample's arrays are views of the one buffer of truth numbers the physics filled
+        (:meth:`sitl.vehicle.Vehicle.truth_from`), so the loop sends that buffer as it is and the
+        writer picks the columns.  The positions are found by making a sample of the buffer
+        ``0, 1, 2, ...``: whatever the vehicle's layout, each column then holds its own index.
+        """
+        u0 = np.zeros(vehicle.nu)
+        self._nbuf = vehicle.truth(0.0, vehicle.resting_state(), u0).x.base.shape[0]
+        probe = vehicle.truth_from(-1.0, np.arange(self._nbuf, dtype=float), False)
+        n = 1 + self._nbuf
+        cols = [int(v) + 1 for v in self._numbers(probe, np.arange(n + 1, n + 1 + vehicle.nu) - 1)]
+        cols[0] = 0                                              # the time
+        cols[len(TRUTH_COLUMNS) + 4] = n                         # the crash flag
+        self._record_len = n + 1 + vehicle.nu
+        self._head, self._tail = cols[:len(TRUTH_COLUMNS)], cols[len(TRUTH_COLUMNS):]
+        if sorted(set(cols)) != sorted(cols):
+            raise ValueError(f"{vehicle!r}: truth samples are not views of one buffer of distinct numbers")
+
     def write(self, truth, u, fields: dict | None):
         k = self._k
         self._k += 1
@@ -222,16 +250,17 @@ class TruthLog:
             return
         fields = fields or {}
         nums = self._nums
-        nums.append(truth.t_s)
-        nums.extend(truth.position_ned_m.tolist())
-        nums.extend(truth.velocity_ned_mps.tolist())
-        nums.extend(truth.quaternion.tolist())
-        nums.extend(truth.rates_radps.tolist())
-        nums.extend((truth.airspeed_mps, truth.battery_V, truth.battery_A, truth.battery_soc, truth.contacts,
-                     float(truth.crashed)))
-        nums.extend(truth.rotor_speeds_radps.tolist())
-        nums.extend(truth.servo_rad.tolist())
-        nums.extend(u.tolist() if isinstance(u, np.ndarray) else np.asarray(u, dtype=float).tolist())
+        buf = truth.x.base
+        if buf is not None and buf.shape == (self._nbuf,) and buf.dtype == np.float64:
+            nums.append(truth.t_s)
+            nums.frombytes(buf.tobytes())
+            nums.append(float(truth.crashed))
+            nums.frombytes(np.asarray(u, dtype=np.float64).tobytes())
+        else:                       # a sample made some other way: its values put where the writer looks
+            rec = [0.0] * self._record_len
+            for i, v in zip(self._head + self._tail, self._numbers(truth, u)):
+                rec[i] = v
+            nums.extend(rec)
         text = str(fields.get("mode", ""))
         for n in self.extra_names:
             text += "," + str(fields.get(n, ""))

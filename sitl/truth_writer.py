@@ -9,12 +9,15 @@ would have written itself, byte for byte.
 
 Protocol on stdin, one frame per block of rows (native byte order)::
 
-    uint32 rows, uint32 text_bytes, rows * (n_head + n_tail) float64, text
+    uint32 rows, uint32 text_bytes, rows * record_len float64, text
 
-``text`` holds each row's string fields, already joined by commas, rows
-separated by NUL.  Command line: ``PATH N_HEAD N_TAIL``; the row is the
-``n_head`` numbers, the string fields, the ``n_tail`` numbers.  Exit status 0
-once stdin closes and every row is written.
+Each row is sent as a *record* of doubles, as the loop has them (the tick's
+time, the vehicle's truth-number buffer, the crash flag, the inputs); ``text``
+holds each row's string fields, already joined by commas, rows separated by
+NUL.  Command line: ``PATH RECORD_LEN HEAD TAIL``, where ``HEAD`` and ``TAIL``
+are comma-separated record indices: the row is the ``HEAD`` numbers, the string
+fields, the ``TAIL`` numbers.  Exit status 0 once stdin closes and every row is
+written.
 """
 import struct
 import sys
@@ -31,10 +34,11 @@ def _read_exact(stream, n: int) -> bytes:
 
 
 def main(argv) -> int:
-    path, n_head, n_tail = argv[0], int(argv[1]), int(argv[2])
-    head = ",".join(["%.9g"] * n_head)
-    tail = ",".join(["%.9g"] * n_tail)
-    n = n_head + n_tail
+    path, n = argv[0], int(argv[1])
+    head_idx = [int(i) for i in argv[2].split(",")]
+    tail_idx = [int(i) for i in argv[3].split(",")]
+    head = ",".join(["%.9g"] * len(head_idx))
+    tail = ",".join(["%.9g"] * len(tail_idx))
     stdin = sys.stdin.buffer
     with open(path, "a", buffering=1 << 16) as fh:
         while True:
@@ -49,8 +53,9 @@ def main(argv) -> int:
             texts = _read_exact(stdin, text_bytes).decode("utf-8").split("\0")
             out = []
             for r in range(rows):
-                k = r * n
-                out.append(f"{head % tuple(nums[k:k + n_head])},{texts[r]},{tail % tuple(nums[k + n_head:k + n])}\n")
+                rec = nums[r * n:(r + 1) * n]
+                out.append(f"{head % tuple([rec[i] for i in head_idx])},{texts[r]},"
+                           f"{tail % tuple([rec[i] for i in tail_idx])}\n")
             fh.write("".join(out))
 
 

@@ -312,6 +312,42 @@ def test_truth_log(quad, hover, tmp_path):
     assert float(lines[2].split(",")[0]) == pytest.approx(0.02)
 
 
+def test_truth_log_rows_do_not_depend_on_how_the_sample_was_made(quad, hover, tmp_path):
+    """A sample that is not a view of the physics' buffer (made field by field) gives the same row."""
+    import dataclasses
+
+    from sitl.loop import TruthLog
+    x0, u0 = hover
+    tr = quad.truth(0.37, x0, u0, False)
+    copied = dataclasses.replace(tr, **{f.name: getattr(tr, f.name).copy() for f in dataclasses.fields(tr)
+                                        if isinstance(getattr(tr, f.name), np.ndarray)})
+    assert copied.x.base is None
+    log = TruthLog(tmp_path / "t.csv", quad, ("mode", "armed"))
+    log.write(tr, u0, {"mode": "QHOVER", "armed": 1})
+    log.write(copied, u0, {"mode": "QHOVER", "armed": 1})
+    log.close()
+    header, a, b = (tmp_path / "t.csv").read_text().splitlines()
+    assert a == b
+    row = dict(zip(header.split(","), a.split(",")))
+    assert float(row["vn_mps"]) == pytest.approx(tr.velocity_ned_mps[0], rel=1e-8)
+    assert float(row["battery_V"]) == pytest.approx(tr.battery_V, rel=1e-8) and row["mode"] == "QHOVER"
+    assert float(row[quad.input_names[0]]) == pytest.approx(u0[0], rel=1e-8)
+
+
+def test_truth_log_writer_lost_is_reported_at_close(quad, hover, tmp_path):
+    """The writer process dying does not stop the writes (the flight goes on); close() says what happened."""
+    from sitl.loop import TruthLog
+    x0, u0 = hover
+    tr = quad.truth(0.0, x0, u0)
+    log = TruthLog(tmp_path / "t.csv", quad, ("mode",), block_rows=4)
+    log._proc.kill()
+    log._proc.wait()
+    for _ in range(20):
+        log.write(tr, u0, {"mode": "QHOVER"})
+    with pytest.raises(RuntimeError, match="truth log is incomplete"):
+        log.close()
+
+
 def test_io_handles_wake_the_paced_loop(quad, hover):
     """A datagram arriving while the loop waits for a deadline is served before the next tick."""
     x0, u0 = hover
