@@ -90,7 +90,21 @@ class EmbeddedAutopilot:
     # ------------------------------------------------------------------ loop participant
     def start(self, host):
         self._host = host
+        self._warm_up(host)
         self.face.open(tick_us=host.tick_us, clock=host.unix_time_us)
+
+    def _warm_up(self, host):
+        """Fly one controller step on a copy of the core (armed, taking off), so that its compiled
+        kernels are loaded, or on a fresh machine compiled, before the loop's clock starts, not
+        at the first take-off of a paced run (seconds of lost real time).  The core itself is untouched."""
+        import copy
+        try:
+            ap = copy.deepcopy(self.autopilot)
+            truth = host.vehicle.truth(host.t_s, host.x, host.u)
+            if ap.arm(force=True).accepted and ap.takeoff(10.0).accepted:
+                ap.update(truth)
+        except Exception:          # a core that cannot be copied or flown like this just warms up later
+            pass
 
     def io_handles(self):
         return self.face.sockets()

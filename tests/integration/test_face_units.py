@@ -167,3 +167,25 @@ def test_own_mavlink2_framing_equals_pymavlinks_pack():
         theirs = bytes(m.pack(b))
         assert mine == theirs, m.get_type()
         assert b.parse_buffer(mine)[0].get_type() == m.get_type()
+
+
+def test_start_warms_the_core_kernels_on_a_copy(monkeypatch):
+    """Starting the embedded autopilot runs the core's compiled control law once (so a fresh machine
+    compiles it before the clock starts, not at the first take-off) without touching the core."""
+    from autopilot import core
+    from autopilot.embedded import EmbeddedAutopilot
+    from sitl.loop import SimLoop, SitlConfig
+
+    calls = []
+    kernel = core._inner_loops
+    monkeypatch.setattr(core, "_inner_loops", lambda *a: calls.append(1) or kernel(*a))
+    v = vehicle("hybrid_quadrotor")
+    emb = EmbeddedAutopilot(v, SitlConfig(outs=()))
+    loop = SimLoop(v, emb, speedup=0)
+    loop.start()
+    try:
+        assert calls == [1]
+        st = emb.autopilot.status()
+        assert not st.armed and st.mode == emb.autopilot.mode and not st.messages
+    finally:
+        loop.finish()
