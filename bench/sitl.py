@@ -57,6 +57,9 @@ class _Timed:
         return getattr(self._obj, name)
 
 
+_OVERLAP = {"auto": None, "on": True, "off": False}
+
+
 def _autopilot(vehicle):
     try:
         from autopilot.core import Autopilot
@@ -90,8 +93,10 @@ def _sink():
     return s.getsockname()[1], s
 
 
-def flight(vehicle_name: str, speedup: float, seconds: float, log_dir: Path, physics_hz: float = 1000.0):
-    """Fly the scripted flight in-process; returns (stats, breakdown dict, autopilot label, packets sent)."""
+def flight(vehicle_name: str, speedup: float, seconds: float, log_dir: Path, physics_hz: float = 1000.0,
+           overlap: bool | None = None):
+    """Fly the scripted flight in-process; returns (stats, breakdown dict, autopilot label, packets sent,
+    whether the outputs overlapped the physics)."""
     from autopilot.embedded import EmbeddedAutopilot
     from sitl.loop import SimLoop, SitlConfig
     from sitl.vehicle import load_vehicle
@@ -105,12 +110,21 @@ def flight(vehicle_name: str, speedup: float, seconds: float, log_dir: Path, phy
     ctrl_t = _Timed(ctrl, ["after_update", "service_io"], acc)
     tv = _Timed(vehicle, ["advance_sampled", "truth", "truth_from", "ground_event"], acc)
     loop = SimLoop(tv, ctrl_t, speedup=speedup, config=cfg, truth_csv=log_dir / "truth.csv",
-                   participants=[_Script(ap)], physics_hz=physics_hz)
+                   participants=[_Script(ap)], physics_hz=physics_hz, overlap_outputs=overlap)
+    outputs = loop._after_update              # the tick's outputs: telemetry and the truth-log row
+
+    def timed_outputs(*a):
+        t0 = time.perf_counter()
+        try:
+            return outputs(*a)
+        finally:
+            acc["outputs"] = acc.get("outputs", 0.0) + time.perf_counter() - t0
+    loop._after_update = timed_outputs
     loop.start()
     acc.clear()                              # not the warm-up
     stats = loop.run(seconds)
     sock.close()
-    return stats, acc, label, ctrl.face.stats.tx_packets
+    return stats, acc, label, ctrl.face.stats.tx_packets, loop._overlap
 
 
 def startup(n: int, env_extra=None, controller=None) -> list[float]:
@@ -176,9 +190,14 @@ def main(argv=None) -> int:
     ap.add_argument("--vehicle", default="hybrid_quadrotor")
     ap.add_argument("--seconds", type=float, default=60.0, help="length of the real-time run (default 60)")
     ap.add_argument("--afap-seconds", type=float, default=60.0, help="length of the free-running flight (default 60)")
+    ap.add_argument("--afap-runs", type=int, default=3,
+                    help="free-running flights to time; the best is reported, as timeit does (default 3)")
     ap.add_argument("--starts", type=int, default=3, help="warm start-ups to time (default 3)")
     ap.add_argument("--cold", action="store_true", help="also time a start-up with empty caches (slow)")
     ap.add_argument("--physics-hz", type=float, default=1000.0, help="physics rate of the flights (default 1000)")
+    ap.add_argument("--overlap", choices=sorted(_OVERLAP), default="auto",
+                    help="run the tick outputs on a helper thread during the physics (default: auto, "
+                         "when more than one CPU)")
     args = ap.parse_args(argv)
     sys.path.insert(0, str(ROOT))
     try:
@@ -197,24 +216,43 @@ def main(argv=None) -> int:
         print(f"1. start-up to first HEARTBEAT, warm caches: best {min(warm):.2f} s, median "
               f"{statistics.median(warm):.2f} s ({args.starts} starts)")
 
-    with tempfile.TemporaryDirectory() as d:
-        st, acc, label, sent = flight(args.vehicle, 0.0, args.afap_seconds, Path(d), args.physics_hz)
-        print(f"2. as fast as possible, {label}:")
-        print(f"   {st.sim_s:.0f} s flight in {st.wall_s:.2f} s wall: {st.real_time_factor:6.1f}x real time "
-              f"(target >= 100x); {sent} MAVLink packets sent, tlog {os.path.getsize(Path(d) / 'flight.tlog') / 1e6:.1f}"
-              f" MB, truth.csv {os.path.getsize(Path(d) / 'truth.csv') / 1e6:.1f} MB")
-        phys = acc.get("advance_sampled", 0.0)
-        parts = [("physics (vehicle.advance_sampled)", phys),
-                 ("truth sample", acc.get("truth", 0.0) + acc.get("truth_from", 0.0)),
-                 ("crash check", acc.get("ground_event", 0.0)), ("autopilot update", acc.get("update", 0.0)),
-                 ("MAVLink out (face.publish)", acc.get("after_update", 0.0)),
-                 ("MAVLink in (face.receive)", acc.get("service_io", 0.0))]
+    runs = []
+    for _ in range(max(1, args.afap_runs)):
+        with tempfile.TemporaryDirectory() as d:
+            st, acc, label, sent, overlapped = flight(args.vehicle, 0.0, args.afap_seconds, Path(d),
+                                                      args.physics_hz, _OVERLAP[args.overlap])
+            sizes = (os.path.getsize(Path(d) / "flight.tlog"), os.path.getsize(Path(d) / "truth.csv"))
+            runs.append((st.wall_s, st, acc, label, sent, sizes, overlapped))
+    factors = [r[1].real_time_factor for r in runs]
+    _, st, acc, label, sent, sizes, overlapped = min(runs, key=lambda r: r[0])
+    print(f"2. as fast as possible, {label}, best of {len(runs)} flights (median "
+          f"{statistics.median(factors):.1f}x, worst {min(factors):.1f}x):")
+    print(f"   {st.sim_s:.0f} s flight in {st.wall_s:.2f} s wall: {st.real_time_factor:6.1f}x real time "
+          f"(target >= 100x); {sent} MAVLink packets sent, tlog {sizes[0] / 1e6:.1f} MB, truth.csv "
+          f"{sizes[1] / 1e6:.1f} MB")
+    phys = acc.get("advance_sampled", 0.0)
+    outputs = [("MAVLink out (face.publish)", acc.get("after_update", 0.0)),
+               ("truth-log rows", acc.get("outputs", 0.0) - acc.get("after_update", 0.0))]
+    parts = [("physics (vehicle.advance_sampled)", phys),
+             ("truth sample", acc.get("truth", 0.0) + acc.get("truth_from", 0.0)),
+             ("crash check", acc.get("ground_event", 0.0)), ("autopilot update", acc.get("update", 0.0)),
+             ("MAVLink in (face.receive)", acc.get("service_io", 0.0))]
+    if overlapped:
         other = st.wall_s - sum(v for _, v in parts)
-        for name, v in parts + [("loop, truth log, script", other)]:
-            print(f"   {name:28s} {v:7.3f} s {100 * v / st.wall_s:5.1f} %")
-        print(f"   physics alone would run at {st.sim_s / phys:6.1f}x real time" if phys > 0 else "")
+        rows = parts + [("loop, script, output waits", other)]
+    else:
+        other = st.wall_s - sum(v for _, v in parts + outputs)
+        rows = parts + outputs + [("loop, script", other)]
+    for name, v in rows:
+        print(f"   {name:34s} {v:7.3f} s {100 * v / st.wall_s:5.1f} %")
+    if overlapped:
+        print("   on a helper thread, overlapping the physics (outputs: SimLoop overlap_outputs):")
+        for name, v in outputs:
+            print(f"   {name:34s} {v:7.3f} s {100 * v / st.wall_s:5.1f} %")
+    print(f"   physics alone would run at {st.sim_s / phys:6.1f}x real time" if phys > 0 else "")
     with tempfile.TemporaryDirectory() as d:
-        st, acc, label, sent = flight(args.vehicle, 1.0, args.seconds, Path(d), args.physics_hz)
+        st, acc, label, sent, _ = flight(args.vehicle, 1.0, args.seconds, Path(d), args.physics_hz,
+                                         _OVERLAP[args.overlap])
         print(f"3. real time (speedup 1) for {st.sim_s:.0f} s, {label}:")
         print(f"   drift at the end {st.final_drift_ms:.3f} ms (target < 5 ms); tick lateness p50 "
               f"{st.lateness_p50_ms:.3f} ms, p99 {st.lateness_p99_ms:.3f} ms, max {st.lateness_max_ms:.3f} ms; "
