@@ -12,7 +12,8 @@ by heading there); axial sets hold the full position.  Every closed loop is
 checked stable at its design point.
 
 Designs are cached on disk, keyed by a hash of every parameter file the vehicle
-is built from and of this package's source, so a change to either invalidates them.
+is built from, of the vehicle's parameters as built (with any command-line overrides) and of
+this package's source, so a change to any invalidates them.
 """
 from __future__ import annotations
 
@@ -129,6 +130,10 @@ def _fingerprint(vehicle, params: AutopilotParams) -> str:
             h.update(f.name.encode())
             h.update(f.read_bytes())
     h.update(repr(params).encode())
+    # and the parameters as built: ``python -m sitl`` changes them in memory (its default home
+    # is 584 m up; --param), the source file unchanged, and whichever ran first, an emulator or
+    # a sea-level headless flight, set the designs and trims of both
+    h.update(repr(vehicle.params).encode())
     return h.hexdigest()[:20]
 
 
