@@ -82,6 +82,14 @@ class AutopilotParams:
         Axial flight: desired speed per metre of position error.
     max_turn_rate_degps : float
         Rate at which the heading reference turns towards the target in forward flight.
+    turn_speed_mps : float
+        Forward flight: reference speed (at most the commanded one) while the velocity through
+        the air is more than ``turn_heading_deg`` off the target's bearing; 0: no slower turns.
+    turn_heading_deg : float
+        See ``turn_speed_mps``.
+    trim_speeds_mps : tuple of float
+        Airspeeds, besides the gain sets' ones, at which the reference trim is solved (level
+        flight); the reference is interpolated between all of them.
     fs_gcs_timeout_s : float
         GCS failsafe: a ground station's HEARTBEAT missing this long (sim time) is a lost link.
     fs_gcs_action : int
@@ -111,6 +119,9 @@ class AutopilotParams:
     acceptance_radius_m: float = field(default=1.0, metadata={"check": in_range(0.1, 100.0)})
     position_gain_per_s: float = field(default=0.5, metadata={"check": positive})
     max_turn_rate_degps: float = field(default=25.0, metadata={"check": in_range(1.0, 180.0)})
+    turn_speed_mps: float = field(default=0.0, metadata={"check": in_range(0.0, 40.0)})
+    turn_heading_deg: float = field(default=10.0, metadata={"check": in_range(0.0, 180.0)})
+    trim_speeds_mps: tuple[float, ...] = ()
     fs_gcs_timeout_s: float = field(default=5.0, metadata={"check": in_range(0.5, 120.0)})
     fs_gcs_action: int = field(default=1, metadata={"check": in_range(0, 3)})
     fs_sp_timeout_s: float = field(default=1.0, metadata={"check": in_range(0.1, 60.0)})

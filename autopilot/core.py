@@ -37,7 +37,7 @@ from .guidance import _limit_attitude, approach, wrap_pi, quat_conj, quat_exp, q
 from .linearise import _error           # the compiled error-state kernel behind error_state()
 from .mission import MissionRunner
 from . import parameters as _params
-from .schedule import GainSet, design_schedule
+from .schedule import GainSet, design_schedule, reference_trims
 from sitl._jit import njit
 
 # phases of the mode logic
@@ -223,6 +223,7 @@ class Autopilot:
         self.vehicle = vehicle
         self.p = params or autopilot_params(vehicle)
         self.sets = schedule or design_schedule(vehicle, self.p)
+        self._trims = reference_trims(vehicle, self.p)      # (airspeed, x, u) besides the sets' trims
         self.rate_hz = self.p.rate_hz
         self.dt = 1.0 / self.rate_hz
         self.home = np.asarray(home_ned_m, float).copy()
@@ -640,8 +641,9 @@ class Autopilot:
                                reached)
 
     def _reference_trim(self, v: float):
-        """Trim state and input at speed ``v``, interpolated between the sets' design trims
-        (kept for the last ``v``; read-only arrays, copy to modify)."""
+        """Trim state and input at speed ``v``, interpolated between the sets' design trims and
+        the reference trims at ``trim_speeds_mps`` (kept for the last ``v``; read-only arrays,
+        copy to modify)."""
         cached = getattr(self, "_ref_cache", None)
         if cached is not None and cached[0] == v:
             return cached[1], cached[2]
@@ -654,33 +656,28 @@ class Autopilot:
     def _interpolate_trim(self, v: float):
         prep = self.__dict__.get("_trim_prep")
         if prep is None:
-            # one set per design airspeed (the first), and each pair's relative rotation as a
+            # one trim per airspeed: the sets' (the first at each design airspeed) and the
+            # reference trims, sorted; and each neighbour pair's relative rotation as a
             # rotation vector: constant, so kept (the reference speed ramps every step)
-            speeds, idx = [], []
-            for i, s in enumerate(self.sets):
-                if s.airspeed_mps not in speeds:
-                    speeds.append(s.airspeed_mps)
-                    idx.append(i)
-            logs = {}
-            for i in idx:
-                for j in idx:
-                    a, b = self.sets[i].x_trim[6:10], self.sets[j].x_trim[6:10]
-                    logs[i, j] = quat_log(quat_multiply(quat_conj(a), b))
-            prep = self._trim_prep = (speeds, idx, logs)
-        speeds, idx, logs = prep
-        w = blend_weights(speeds, v)
-        nz = [(wi, i) for wi, i in zip(w, idx) if wi > 0]
-        if len(nz) == 2:
-            (w0, i0), (w1, i1) = nz
-            a, b = self.sets[i0], self.sets[i1]
-            x = w0 * a.x_trim + w1 * b.x_trim
-            u = w0 * a.u_trim + w1 * b.u_trim
-            x[6:10] = quat_multiply(a.x_trim[6:10], quat_exp(w1 * logs[i0, i1]))
-        else:
-            wi, i = nz[0]
-            x = wi * self.sets[i].x_trim
-            u = wi * self.sets[i].u_trim
-            x[6:10] = self.sets[i].x_trim[6:10]
+            table = {}
+            for s in self.sets:
+                table.setdefault(s.airspeed_mps, (s.x_trim, s.u_trim))
+            for speed, x, u in self._trims:
+                table.setdefault(speed, (x, u))
+            speeds = sorted(table)
+            trims = [table[sp] for sp in speeds]
+            logs = [quat_log(quat_multiply(quat_conj(a[0][6:10]), b[0][6:10])) for a, b in zip(trims, trims[1:])]
+            prep = self._trim_prep = (speeds, trims, logs)
+        speeds, trims, logs = prep
+        if v <= speeds[0] or v >= speeds[-1]:
+            x, u = trims[0] if v <= speeds[0] else trims[-1]
+            return x.copy(), u.copy()
+        j = bisect.bisect_right(speeds, v) - 1
+        f = (v - speeds[j]) / (speeds[j + 1] - speeds[j])
+        (xa, ua), (xb, ub) = trims[j], trims[j + 1]
+        x = (1.0 - f) * xa + f * xb
+        u = (1.0 - f) * ua + f * ub
+        x[6:10] = quat_multiply(xa[6:10], quat_exp(f * logs[j]))
         return x, u
 
     # ------------------------------------------------------------------ the control law
@@ -762,7 +759,17 @@ class Autopilot:
 
         forward = self.phase in (DEPART, FORWARD)
         if forward:
-            self.v_ref = approach(self.v_ref, self.speed_cmd, self.p.acceleration_mps2 * dt)
+            v_goal = self.speed_cmd
+            if self.phase == FORWARD and self.p.turn_speed_mps > 0.0:
+                # turn slower: the radius at a bank grows with V^2, the roll-out's arc with V
+                # (on the wing the tail-sitter rolls out at only 8-10 deg/s); the turn is over
+                # when the path through the air points at the target (the wing heading lags
+                # it by the roll-out's sideslip, the track leads or lags it by the wind)
+                air = truth.velocity_ned_mps - truth.wind_ned_mps
+                off = wrap_pi(math.atan2(to_goal[1], to_goal[0]) - math.atan2(air[1], air[0]))
+                if abs(off) > math.radians(self.p.turn_heading_deg):
+                    v_goal = min(v_goal, self.p.turn_speed_mps)
+            self.v_ref = approach(self.v_ref, v_goal, self.p.acceleration_mps2 * dt)
             if self.heading_ref is None:
                 self.heading_ref = wing_heading(q)
             if self.phase == FORWARD:

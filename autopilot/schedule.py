@@ -137,6 +137,30 @@ def _fingerprint(vehicle, params: AutopilotParams) -> str:
     return h.hexdigest()[:20]
 
 
+def _cached(vehicle, params: AutopilotParams, kind: str, make, use_cache: bool):
+    """``make(calm_vehicle)``, or its pickle from the disk cache keyed by the fingerprint (and ``kind``)."""
+    vehicle = vehicle.with_wind(Wind.calm())
+    key = _fingerprint(vehicle, params)
+    path = CACHE_DIR / f"{vehicle.params.name}-{kind}{key}.pkl"
+    if use_cache and path.is_file():
+        try:
+            with open(path, "rb") as fh:
+                return pickle.load(fh)
+        except Exception:
+            pass
+    out = make(vehicle)
+    if use_cache:
+        try:
+            CACHE_DIR.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_suffix(f".{os.getpid()}.tmp")
+            with open(tmp, "wb") as fh:
+                pickle.dump(out, fh)
+            os.replace(tmp, path)
+        except OSError:
+            pass
+    return out
+
+
 def design_schedule(vehicle, params: AutopilotParams, use_cache: bool = True) -> list[GainSet]:
     """All gain sets of a vehicle, from the disk cache when nothing they depend on has changed.
 
@@ -144,23 +168,21 @@ def design_schedule(vehicle, params: AutopilotParams, use_cache: bool = True) ->
     hold the wind, and a design trimmed in a flight's 5 m/s wind (transition trim at 2.3 instead
     of 5.2 m/s body speed) was cached for every later flight, calm ones included.
     """
-    vehicle = vehicle.with_wind(Wind.calm())
-    key = _fingerprint(vehicle, params)
-    path = CACHE_DIR / f"{vehicle.params.name}-{key}.pkl"
-    if use_cache and path.is_file():
-        try:
-            with open(path, "rb") as fh:
-                return pickle.load(fh)
-        except Exception:
-            pass
-    sets = [design_gain_set(vehicle, gs, params.rate_hz) for gs in params.gain_sets]
-    if use_cache:
-        try:
-            CACHE_DIR.mkdir(parents=True, exist_ok=True)
-            tmp = path.with_suffix(f".{os.getpid()}.tmp")
-            with open(tmp, "wb") as fh:
-                pickle.dump(sets, fh)
-            os.replace(tmp, path)
-        except OSError:
-            pass
-    return sets
+    return _cached(vehicle, params, "", lambda v: [design_gain_set(v, gs, params.rate_hz) for gs in params.gain_sets],
+                   use_cache)
+
+
+def reference_trims(vehicle, params: AutopilotParams, use_cache: bool = True) -> list[tuple]:
+    """Level trims ``(airspeed_mps, x, u)`` at the vehicle's ``trim_speeds_mps`` (still air,
+    heading north, as the gain sets' trims; cached like :func:`design_schedule`)."""
+    from .trim import trim
+
+    def make(v):
+        out = []
+        for speed in params.trim_speeds_mps:
+            tp = trim(v, float(speed), 0.0, 0.0)
+            if not tp.success:
+                raise RuntimeError(f"{v.params.name}: no reference trim at {speed} m/s: {tp.message}")
+            out.append((float(speed), tp.x.copy(), tp.u.copy()))
+        return out
+    return _cached(vehicle, params, "trims-", make, use_cache) if params.trim_speeds_mps else []
