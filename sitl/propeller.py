@@ -218,7 +218,17 @@ P_ANN = P_G + NG
 # weight of the whole disk
 P_PARK = P_ANN + N_ANNULI * ANN_STRIDE
 K_T, K_TO, K_Q, K_QO, K_HW, K_HN, K_MW, K_MN, K_WSUM = range(9)
-PACK_SIZE = P_PARK + 9
+# groups of every run of consecutive annuli i..j (i <= j), at _run_groups(i, j): the loads of a run
+# of annuli with one separated-flow weight (all those in the attached band) take one block
+P_RUNS = P_PARK + 9
+PACK_SIZE = P_RUNS + NG * N_ANNULI * (N_ANNULI + 1) // 2
+
+
+@njit(borrow=True)
+def _run_groups(i, j):
+    """Offset in the packed vector of the groups of the run of annuli ``i..j`` (``i <= j``)."""
+    return P_RUNS + NG * (j * (j + 1) // 2 + i)
+
 
 #: edgewise blend: Model 6 (with its principal-value reverse-flow integrals) is used fully below
 #: mu = 1 and not at all above mu = 2, where the flat plate takes over (checked against the
@@ -320,6 +330,10 @@ def pack_propeller(p: PropellerParams) -> np.ndarray:
             r = 0.5 * (rb - ra) * x[j] + rm
             th = th0 + thtw * r
             pk[b + A_NODES + 4 * j: b + A_NODES + 4 * j + 4] = r, 0.5 * (rb - ra) * w[j], math.cos(th), math.sin(th)
+    for j in range(N_ANNULI):
+        for i in range(j + 1):
+            g0 = _run_groups(i, j)
+            pk[g0:g0 + NG] = _groups(edges[i], edges[j + 1], th0, thtw, A0, B, a2, cd0, cda)
     _pack_parked(pk)
     return pk
 
@@ -419,7 +433,7 @@ def mass_flow_velocity(vx, v):
     return vx + v, 1.0
 
 
-@njit(borrow=True)
+@njit(borrow=True, inline="always")
 def _antider(r, mu):
     """Continuous antiderivatives G1..G6 at r of the non-polynomial psi-averages, so that
     ``N_j = int_a^b ... dr = G_j(b) - G_j(a)``:
@@ -458,7 +472,7 @@ def _antider(r, mu):
     return g1, g2, g3, g4, g5, g6
 
 
-@njit(borrow=True)
+@njit(borrow=True, inline="always")
 def _m6_block(mu, lam, kap, pk, g, n1, n2, n3, n4, n5, n6):
     """Model 6 coefficients from a block of groups at ``pk[g:]`` and the non-polynomial integrals."""
     h = 0.5 * pk[P_SIGMA]
@@ -476,7 +490,7 @@ def _m6_block(mu, lam, kap, pk, g, n1, n2, n3, n4, n5, n6):
     return h * ct, h * cq, h * chw, h * chn, h * cmw, h * cmn
 
 
-@njit(borrow=True)
+@njit(borrow=True, inline="always")
 def model6_coefficients(mu, lam, kap, pk):
     """Closed-form Model 6 coefficients at edgewise advance ratio ``mu``, mean inflow ``lam`` and
     inflow-skew amplitude ``kap = k_x lambda_0``, whole blade ``r in [r_i, 1]``.
@@ -501,7 +515,7 @@ def model6_coefficients_annulus(mu, lam, kap, pk, k):
     return _m6_block(mu, lam, kap, pk, b + A_G, u1 - l1, u2 - l2, u3 - l3, u4 - l4, u5 - l5, u6 - l6)
 
 
-@njit(borrow=True)
+@njit(borrow=True, inline="always")
 def _flat_plate(OR, ve, Lam, v, kx, pk, b, full):
     """Separated-flow blade element over annulus block ``b`` (flat plate: normal force
     ``cd90 |U| U_n``, chordwise friction ``cd0 |U| U_c``), dimensional (per unit rho).
@@ -583,7 +597,7 @@ def _edge_weight(OR, ve, pk):
     return _smoothstep((ve / den - pk[P_M1]) / (pk[P_M2] - pk[P_M1]))
 
 
-@njit(borrow=True)
+@njit(borrow=True, inline="always")
 def _annulus_weight(OR, ve, Lam, wm, pk, b):
     """Separated-flow weight of annulus block ``b``, ``w = 1 - (1 - w_alpha)(1 - w_mu)``, and
     ``dw/dLambda`` (only ``w_alpha`` depends on the inflow).
@@ -616,6 +630,24 @@ def _annulus_weight(OR, ve, Lam, wm, pk, b):
     return 1.0 - (1.0 - wa) * (1.0 - wm), (1.0 - wm) * dwa
 
 
+@njit(borrow=True, inline="always")
+def _run_end(OR, ve, Lam, wm, pk, i, w, dw):
+    """The last annulus ``j`` of the run ``i..j`` of consecutive annuli sharing annulus ``i``'s
+    weight ``w`` and derivative ``dw`` (:func:`_annulus_weight`; the annuli in the attached band all
+    have ``(wm, 0)``), and the weight and derivative of annulus ``j + 1`` (zeros past the tip).
+
+    Model 6 is linear in the groups, so over a run it is one block of the run's groups
+    (:func:`_run_groups`) instead of one per annulus.
+    """
+    j = i
+    while j + 1 < N_ANNULI:
+        wn, dwn = _annulus_weight(OR, ve, Lam, wm, pk, P_ANN + (j + 1) * ANN_STRIDE)
+        if wn != w or dwn != dw:
+            return j, wn, dwn
+        j += 1
+    return j, 0.0, 0.0
+
+
 @njit(borrow=True)
 def _skew(ve, G, pk):
     """k_x = tan(X/2), X = atan2(V_e, |G|), written without trigonometry.
@@ -629,7 +661,7 @@ def _skew(ve, G, pk):
     return ve / (abs(G) + math.sqrt(ve * ve + G * G))
 
 
-@njit(borrow=True)
+@njit(borrow=True, inline="always")
 def _thrust6(pk, g, OR, ve, Lam, vk):
     """Model 6 thrust of a group block, dimensional per unit rho, and its partials in Lambda, vk."""
     hA = 0.5 * pk[P_SIGMA] * pk[P_AREA]
@@ -640,7 +672,7 @@ def _thrust6(pk, g, OR, ve, Lam, vk):
     return t, dL, dk
 
 
-@njit(borrow=True)
+@njit(borrow=True, inline="always")
 def _residual(v, OR, vx, ve, pk):
     """f(v) = momentum thrust - blade thrust (both per unit rho), df/dv, and whether df is exact."""
     area = pk[P_AREA]
@@ -793,6 +825,62 @@ def _solve_inflow(OR, vx, ve, pk):
 
 
 @njit(borrow=True)
+def _blended_loads(OR, ve, Lam, v, kx, wm, mu, lam, kap, f2, f3, pk):
+    """Loads per unit rho of a turning rotor whose annuli are not all attached: each annulus blends
+    Model 6 (weight ``1 - w``) with the flat plate (weight ``w``, :func:`_annulus_weight`).
+
+    Model 6 is taken run by run (:func:`_run_end`).  ``mu``, ``lam``, ``kap`` are
+    ``V_e``, ``Lambda`` and ``v k_x`` over ``Omega R``; ``f2 = A (Omega R)^2`` (m^4/s^2) and
+    ``f3 = f2 R`` turn coefficients into loads.  Returns ``(T, Q, Hw, Hn, Mw, Mn, w_separated)``.
+    """
+    T = 0.0
+    Q = 0.0
+    Hw = 0.0
+    Hn = 0.0
+    Mw = 0.0
+    Mn = 0.0
+    wsum = 0.0
+    l1 = l2 = l3 = l4 = l5 = l6 = 0.0
+    have_l = False                        # antiderivatives at the current run's inner edge known?
+    i = 0
+    w, dw = _annulus_weight(OR, ve, Lam, wm, pk, P_ANN)
+    while i < N_ANNULI:
+        j, wn, dwn = _run_end(OR, ve, Lam, wm, pk, i, w, dw)
+        if w < 1.0:
+            if not have_l:
+                l1, l2, l3, l4, l5, l6 = _antider(pk[P_ANN + i * ANN_STRIDE + A_RA], mu)
+            u1, u2, u3, u4, u5, u6 = _antider(pk[P_ANN + j * ANN_STRIDE + A_RB], mu)
+            ct, cq, chw, chn, cmw, cmn = _m6_block(mu, lam, kap, pk, _run_groups(i, j), u1 - l1, u2 - l2,
+                                                   u3 - l3, u4 - l4, u5 - l5, u6 - l6)
+            l1, l2, l3, l4, l5, l6 = u1, u2, u3, u4, u5, u6
+            have_l = True
+            c = 1.0 - w
+            T += c * f2 * ct
+            Hw += c * f2 * chw
+            Hn += c * f2 * chn
+            Q += c * f3 * cq
+            Mw += c * f3 * cmw
+            Mn += c * f3 * cmn
+        else:
+            have_l = False
+        if w > 0.0:
+            for k in range(i, j + 1):
+                b = P_ANN + k * ANN_STRIDE
+                t, q, hw, hn, mw, mn, _ = _flat_plate(OR, ve, Lam, v, kx, pk, b, True)
+                T += w * t
+                Q += w * q
+                Hw += w * hw
+                Hn += w * hn
+                Mw += w * mw
+                Mn += w * mn
+                wsum += w * (pk[b + A_RB] ** 2 - pk[b + A_RA] ** 2)
+        i = j + 1
+        w = wn
+        dw = dwn
+    return T, Q, Hw, Hn, Mw, Mn, wsum / (1.0 - pk[P_RI] ** 2)
+
+
+@njit(borrow=True)
 def prop_loads_detail(omega_radps, vx, vy, vz, rho, pk):
     """:func:`prop_loads` plus diagnostics.
 
@@ -812,72 +900,35 @@ def prop_loads_detail(omega_radps, vx, vy, vz, rho, pk):
     v, it = _solve_inflow(OR, vx, ve, pk)
     Lam = vx + v
     kx = _skew(ve, mass_flow_velocity(vx, v)[0], pk)
-    wm = _edge_weight(OR, ve, pk)
-    T = 0.0
-    Q = 0.0
-    Hw = 0.0
-    Hn = 0.0
-    Mw = 0.0
-    Mn = 0.0
     wsum = 0.0
-    ri = pk[P_RI]
-    f2 = pk[P_AREA] * OR * OR
-    f3 = f2 * R
-    allzero = wm == 0.0 and OR > 0.0
-    if allzero:
-        for k in range(N_ANNULI):
-            b = P_ANN + k * ANN_STRIDE
-            q = OR * pk[b + A_RMID]
-            if not (q * pk[b + A_TLO] <= Lam <= q * pk[b + A_THI]):
-                allzero = False
-                break
     if _is_parked(OR, ve, Lam):           # parked: every annulus is flat plate (weight 1)
         T, Q, Hw, Hn, Mw, Mn, _ = _parked_loads(OR, ve, Lam, kx * v, pk)
         wsum = pk[P_PARK + K_WSUM]
-    elif allzero:
-        ct, cq, chw, chn, cmw, cmn = model6_coefficients(ve / OR, Lam / OR, kx * v / OR, pk)
-        T = f2 * ct
-        Hw = f2 * chw
-        Hn = f2 * chn
-        Q = f3 * cq
-        Mw = f3 * cmw
-        Mn = f3 * cmn
     else:
-        mu = ve / OR if OR > 0.0 else 0.0
-        lam = Lam / OR if OR > 0.0 else 0.0
-        kap = kx * v / OR if OR > 0.0 else 0.0
-        l1 = l2 = l3 = l4 = l5 = l6 = 0.0
-        have_l = False                    # antiderivatives at the current annulus' inner edge known?
-        for k in range(N_ANNULI):
-            b = P_ANN + k * ANN_STRIDE
-            w = _annulus_weight(OR, ve, Lam, wm, pk, b)[0]
-            if w < 1.0:
-                if not have_l:
-                    l1, l2, l3, l4, l5, l6 = _antider(pk[b + A_RA], mu)
-                u1, u2, u3, u4, u5, u6 = _antider(pk[b + A_RB], mu)
-                ct, cq, chw, chn, cmw, cmn = _m6_block(mu, lam, kap, pk, b + A_G, u1 - l1, u2 - l2,
-                                                       u3 - l3, u4 - l4, u5 - l5, u6 - l6)
-                l1, l2, l3, l4, l5, l6 = u1, u2, u3, u4, u5, u6
-                have_l = True
-                c = 1.0 - w
-                T += c * f2 * ct
-                Hw += c * f2 * chw
-                Hn += c * f2 * chn
-                Q += c * f3 * cq
-                Mw += c * f3 * cmw
-                Mn += c * f3 * cmn
-            else:
-                have_l = False
-            if w > 0.0:
-                t, q, hw, hn, mw, mn, _ = _flat_plate(OR, ve, Lam, v, kx, pk, b, True)
-                T += w * t
-                Q += w * q
-                Hw += w * hw
-                Hn += w * hn
-                Mw += w * mw
-                Mn += w * mn
-                wsum += w * (pk[b + A_RB] ** 2 - pk[b + A_RA] ** 2)
-        wsum /= 1.0 - ri * ri
+        wm = _edge_weight(OR, ve, pk)
+        f2 = pk[P_AREA] * OR * OR
+        f3 = f2 * R
+        mu = ve / OR                      # OR > 0: not parked
+        lam = Lam / OR
+        kap = kx * v / OR
+        allzero = wm == 0.0
+        if allzero:
+            for k in range(N_ANNULI):
+                b = P_ANN + k * ANN_STRIDE
+                q = OR * pk[b + A_RMID]
+                if not (q * pk[b + A_TLO] <= Lam <= q * pk[b + A_THI]):
+                    allzero = False
+                    break
+        if allzero:                       # the whole blade attached
+            ct, cq, chw, chn, cmw, cmn = model6_coefficients(mu, lam, kap, pk)
+            T = f2 * ct
+            Hw = f2 * chw
+            Hn = f2 * chn
+            Q = f3 * cq
+            Mw = f3 * cmw
+            Mn = f3 * cmn
+        else:
+            T, Q, Hw, Hn, Mw, Mn, wsum = _blended_loads(OR, ve, Lam, v, kx, wm, mu, lam, kap, f2, f3, pk)
     # wind axes (e_w = (0, cb, sb), e_n = (0, -sb, cb)) -> propeller frame
     Fy = Hw * cb - Hn * sb
     Fz = Hw * sb + Hn * cb
