@@ -63,7 +63,7 @@ Simplifications (named)
 
 Packed layout (``Wind.packed()`` -> ``(wrow, turb_t0, turb_dt, turb_table)``)
 -----------------------------------------------------------------------------
-``wrow`` float64[9]:
+``wrow`` float64[10]:
 
 ====  ================================  =====
  idx  quantity                          unit
@@ -73,6 +73,7 @@ Packed layout (``Wind.packed()`` -> ``(wrow, turb_t0, turb_dt, turb_table)``)
   4   gust duration                     s
  5-7  gust amplitude N, E, D            m/s
   8   gust shape (0 = full, 1 = ramp)   -
+  9   turbulence on (1) or off (0)      -
 ====  ================================  =====
 
 ``turb_table`` float64[n, 3]: turbulence N, E, D at ``turb_t0 + k turb_dt``
@@ -95,7 +96,7 @@ __all__ = [
     "dryden_series", "W_ROW_SIZE", "TURBULENCE_W20_KT",
 ]
 
-W_ROW_SIZE = 9
+W_ROW_SIZE = 10
 KNOT = 0.514444
 FT = 0.3048
 #: MIL-F-8785C wind speed at 20 ft for the low-altitude intensities, knots.
@@ -268,7 +269,7 @@ def dryden_series(scales: DrydenScales, airspeed_mps: float, dt_s: float, n: int
 
 
 # ---------------------------------------------------------------- kernel
-@njit(borrow=True)
+@njit(borrow=True, inline="always")
 def wind_ned(t_s, north_m, east_m, down_m, wrow, turb_t0, turb_dt, turb_table):
     """Velocity of the air in NED (m/s) at time ``t_s``: steady + gust + turbulence.
 
@@ -291,7 +292,7 @@ def wind_ned(t_s, north_m, east_m, down_m, wrow, turb_t0, turb_dt, turb_table):
         we += g * wrow[6]
         wd += g * wrow[7]
     n = turb_table.shape[0]
-    if n >= 2:
+    if wrow[9] != 0.0 and n >= 2:         # (a calm table is all zeros: nothing to interpolate)
         s = (t_s - turb_t0) / turb_dt
         span = n - 1.0
         if s < 0.0 or s >= span:
@@ -341,6 +342,7 @@ class Wind:
             table[:, 0] = cs * uvw[:, 0] - sn * uvw[:, 1]
             table[:, 1] = sn * uvw[:, 0] + cs * uvw[:, 1]
             table[:, 2] = uvw[:, 2]
+            wrow[9] = 1.0
         else:
             table = np.zeros((2, 3))
         return cls(p, wrow, 0.0, dt, np.ascontiguousarray(table))
