@@ -55,7 +55,8 @@ from sitl.params import build, nonnegative, positive, TomlParams
 
 __all__ = [
     "BatteryParams", "pack_battery", "state_of_charge", "open_circuit_voltage",
-    "battery_terminal_voltage", "esc", "esc_bus_solve", "LIPO_OCV_SOC", "LIPO_OCV_V_PER_CELL",
+    "battery_terminal_voltage", "esc", "esc_bus_solve", "esc_bus_voltage", "LIPO_OCV_SOC",
+    "LIPO_OCV_V_PER_CELL",
     "B_CELLS", "B_CAPACITY_C", "B_R", "B_MIN_CELL_V", "BATTERY_ROW_SIZE",
 ]
 
@@ -180,6 +181,39 @@ def esc(voltage_cmd_V, bus_V):
     return v, v / bus_V
 
 
+@njit(borrow=True, inline="always")
+def esc_bus_voltage(ocv_V, resistance_ohm, voltage_cmd_V, motor_current_A):
+    """The bus voltage of :func:`esc_bus_solve` alone (V), for callers that sum the battery
+    current themselves (the plant, with the ESC duties it needs anyway)."""
+    n = voltage_cmd_V.shape[0]
+    if ocv_V <= 0.0:
+        return 0.0
+    bus = ocv_V
+    for _ in range(n + 2):
+        p = 0.0
+        isat = 0.0
+        for i in range(n):
+            c = voltage_cmd_V[i]
+            if c <= 0.0:
+                continue
+            if c < bus:
+                p += c * motor_current_A[i]
+            else:
+                isat += motor_current_A[i]
+        a = ocv_V - resistance_ohm * isat
+        disc = a * a - 4.0 * resistance_ohm * p
+        if disc < 0.0:
+            new = 0.5 * a
+        else:
+            new = 0.5 * (a + math.sqrt(disc))
+        if new < 1e-9:
+            new = 1e-9
+        if new == bus:
+            break
+        bus = new
+    return bus
+
+
 @njit(borrow=True)
 def esc_bus_solve(ocv_V, resistance_ohm, voltage_cmd_V, motor_current_A):
     """Solve the bus/ESC algebraic loop for one battery feeding n ESCs.
@@ -205,34 +239,9 @@ def esc_bus_solve(ocv_V, resistance_ohm, voltage_cmd_V, motor_current_A):
     -------
     (bus_V, battery_current_A)
     """
-    n = voltage_cmd_V.shape[0]
-    if ocv_V <= 0.0:
-        return 0.0, 0.0
-    bus = ocv_V
-    for _ in range(n + 2):
-        p = 0.0
-        isat = 0.0
-        for i in range(n):
-            c = voltage_cmd_V[i]
-            if c <= 0.0:
-                continue
-            if c < bus:
-                p += c * motor_current_A[i]
-            else:
-                isat += motor_current_A[i]
-        a = ocv_V - resistance_ohm * isat
-        disc = a * a - 4.0 * resistance_ohm * p
-        if disc < 0.0:
-            new = 0.5 * a
-        else:
-            new = 0.5 * (a + math.sqrt(disc))
-        if new < 1e-9:
-            new = 1e-9
-        if new == bus:
-            break
-        bus = new
+    bus = esc_bus_voltage(ocv_V, resistance_ohm, voltage_cmd_V, motor_current_A)
     ibat = 0.0
-    for i in range(n):
+    for i in range(voltage_cmd_V.shape[0]):
         mv, duty = esc(voltage_cmd_V[i], bus)
         ibat += duty * motor_current_A[i]
     return bus, ibat

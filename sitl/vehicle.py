@@ -211,7 +211,7 @@ def _plant_body(t, x, u, body, rotors, props, motors, strips, strip_servo, knots
 
     # battery bus voltage: V = OCV(SOC) - R_int * sum(duty_i I_i), solved exactly
     ocv = _battery.open_circuit_voltage(x[i_charge], batt, soc_tab, v_tab)
-    bus, i_batt = _battery.esc_bus_solve(ocv, batt[_battery.B_R], u[:nr], x[i_cur:i_cur + nr])
+    bus = _battery.esc_bus_voltage(ocv, batt[_battery.B_R], u[:nr], x[i_cur:i_cur + nr])
 
     F = ws[0]
     M = ws[1]
