@@ -55,6 +55,8 @@ Packed row layout (``pack_motor``), float64
   6   omega_eps friction smooth  rad/s
   7   max_current                A (telemetry/limits only)
   8   R/L current decay rate     1/s
+  9   1/L                        1/H
+ 10   1/J                        1/(kg m^2)
 ====  =========================  =========
 """
 from __future__ import annotations
@@ -73,11 +75,11 @@ from sitl.params import nonnegative, positive, TomlParams
 __all__ = [
     "MotorParams", "pack_motor", "motor_rates", "current_decay_rate", "current_step_exact",
     "steady_state", "kv_to_k", "load_motor", "MOTOR_ROW_SIZE",
-    "M_R", "M_L", "M_K", "M_I0", "M_J", "M_B", "M_EPS", "M_IMAX", "M_DECAY",
+    "M_R", "M_L", "M_K", "M_I0", "M_J", "M_B", "M_EPS", "M_IMAX", "M_DECAY", "M_INV_L", "M_INV_J",
 ]
 
-M_R, M_L, M_K, M_I0, M_J, M_B, M_EPS, M_IMAX, M_DECAY = range(9)
-MOTOR_ROW_SIZE = 9
+M_R, M_L, M_K, M_I0, M_J, M_B, M_EPS, M_IMAX, M_DECAY, M_INV_L, M_INV_J = range(11)
+MOTOR_ROW_SIZE = 11
 
 
 def kv_to_k(kv_rpm_per_V: float) -> float:
@@ -144,6 +146,8 @@ def pack_motor(params: MotorParams, extra_inertia_kgm2: float = 0.0) -> np.ndarr
     row[M_EPS] = p.friction_smoothing_radps
     row[M_IMAX] = p.max_current_A
     row[M_DECAY] = p.resistance_ohm / p.inductance_H
+    row[M_INV_L] = 1.0 / p.inductance_H
+    row[M_INV_J] = 1.0 / p.rotor_inertia_kgm2
     return row
 
 
@@ -183,10 +187,11 @@ def motor_rates(current_A, omega_radps, voltage_V, load_torque_Nm, row):
     """
     r = row[M_R]
     k = row[M_K]
-    di = (voltage_V - r * current_A - k * omega_radps) / row[M_L]
+    # (multiplications by the packed 1/L, 1/J: the plant calls this for every rotor at every stage)
+    di = (voltage_V - r * current_A - k * omega_radps) * row[M_INV_L]
     friction = row[M_B] * omega_radps + k * row[M_I0] * math.tanh(omega_radps / row[M_EPS])
     shaft = k * current_A - friction
-    dw = (shaft - load_torque_Nm) / row[M_J]
+    dw = (shaft - load_torque_Nm) * row[M_INV_J]
     return di, dw, shaft
 
 
