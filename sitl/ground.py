@@ -87,7 +87,7 @@ def _point_state(x, R, row, ground_down_m):
     return depth, vn, ve, vd
 
 
-@njit(borrow=True)
+@njit(borrow=True, inline="always")
 def contact_loads(x, R, contacts, ground_down_m, slip_speed_mps, F_b, M_b):
     """Add contact forces and moments (body axes, about the CG) to ``F_b``, ``M_b``.
 

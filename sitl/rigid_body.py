@@ -101,7 +101,7 @@ def rigid_body_rates(x, F_b, M_b, mass_kg, J, J_inv, out, R=None):
     rigid_body_rates_flat(x, F_b, M_b, mass_kg, jj, 0, 9, out, R)
 
 
-@njit(borrow=True)
+@njit(borrow=True, inline="always")
 def rigid_body_rates_flat(x, F_b, M_b, mass_kg, jrow, i_J, i_Jinv, out, R):
     """:func:`rigid_body_rates` with ``J`` and ``J_inv`` read row-major from ``jrow[i_J:i_J+9]`` and
     ``jrow[i_Jinv:i_Jinv+9]`` and ``R`` given: the plant's hot path (a reshape to 3x3 costs a

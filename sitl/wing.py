@@ -357,7 +357,7 @@ def pack_body_drag(body: BodyDragParams) -> np.ndarray:
 
 
 # ------------------------------------------------------------- kernels
-@njit(borrow=True)
+@njit(borrow=True, inline="always")
 def strip_loads(vax, vay, vaz, p, q, r, rho, row, delta_rad, knots, nknots, coef):
     """Force (body axes) and moment about the CG of one strip.
 
