@@ -690,6 +690,9 @@ def _residual(v, OR, vx, ve, pk):
     iUm = 1.0 / Um if Um > 0.0 else 0.0
     m = 2.0 * area * v * Um
     dm = 2.0 * area * (Um + v * G * dG * iUm)
+    if _is_parked(OR, ve, Lam):           # parked: all flat plate, closed form (its thrust has no skew)
+        r = _parked_loads(OR, ve, Lam, 0.0, pk)
+        return m - r[0], dm - r[6], True
     # inflow skew k_x = V_e / (|G| + U_m) = (U_m - |G|) / V_e and d(k_x v)/dv
     kx = 0.0
     dvk = 0.0
@@ -705,9 +708,6 @@ def _residual(v, OR, vx, ve, pk):
             dkx = -kx * (sg + G * iUm) / (aG + Um) * dG
         dvk = kx + v * dkx
     vk = kx * v
-    if _is_parked(OR, ve, Lam):           # parked: all flat plate, closed form
-        r = _parked_loads(OR, ve, Lam, vk, pk)
-        return m - r[0], dm - r[6], True
     wm = _edge_weight(OR, ve, pk)
     exact = True
     T = 0.0

@@ -403,8 +403,9 @@ def strip_loads(vax, vay, vaz, p, q, r, rho, row, delta_rad, knots, nknots, coef
     k = int(row[14])
     cl, cd, cm = airfoil_coeffs_k(k, alpha + row[15] * delta_rad, knots, nknots, coef)
     qa = 0.5 * rho * va2 * row[12]
-    fl = qa * cl / va
-    fd = qa * cd / va
+    qv = 0.5 * rho * va * row[12]         # = qa / va, without two divisions
+    fl = qv * cl
+    fd = qv * cd
     # F = fl (w x_s - u n_s) - fd (u x_s + w n_s)
     ax = fl * w - fd * u
     an = -(fl * u + fd * w)
