@@ -8,7 +8,8 @@ its state is read back as an :class:`AutopilotStatus` snapshot.
 from __future__ import annotations
 
 import enum
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -54,9 +55,8 @@ class CommandResult:
 
 
 @with_of_values
-@dataclass(frozen=True)
-class AutopilotStatus:
-    """A snapshot of the autopilot for telemetry.
+class AutopilotStatus(NamedTuple):
+    """A snapshot of the autopilot for telemetry (immutable).
 
     Positions are local NED (m) relative to home; ``target_ned_m`` is None when holding.
     """
@@ -70,8 +70,8 @@ class AutopilotStatus:
     commanded_speed_mps: float
     flight_regime: str                      #: e.g. "axial", "transition", "forward"
     distance_to_target_m: float = float("nan")
-    messages: tuple = field(default=())      #: (severity, text) pairs queued for STATUSTEXT since last read
+    messages: tuple = ()                     #: (severity, text) pairs queued for STATUSTEXT since last read
     mission_seq: int = -1                    #: current mission item's sequence number (-1: no mission)
     mission_count: int = 0                   #: items in the mission
     mission_complete: bool = False
-    mission_reached: tuple = field(default=())   #: sequence numbers of the items done since last read
+    mission_reached: tuple = ()              #: sequence numbers of the items done since last read

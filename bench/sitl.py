@@ -57,9 +57,6 @@ class _Timed:
         return getattr(self._obj, name)
 
 
-_OVERLAP = {"auto": None, "on": True, "off": False}
-
-
 def _autopilot(vehicle):
     try:
         from autopilot.core import Autopilot
@@ -93,10 +90,8 @@ def _sink():
     return s.getsockname()[1], s
 
 
-def flight(vehicle_name: str, speedup: float, seconds: float, log_dir: Path, physics_hz: float = 1000.0,
-           overlap: bool | None = None):
-    """Fly the scripted flight in-process; returns (stats, breakdown dict, autopilot label, packets sent,
-    whether the outputs overlapped the physics)."""
+def flight(vehicle_name: str, speedup: float, seconds: float, log_dir: Path, physics_hz: float = 1000.0):
+    """Fly the scripted flight in-process; returns (stats, breakdown dict, autopilot label, packets sent)."""
     from autopilot.embedded import EmbeddedAutopilot
     from sitl.loop import SimLoop, SitlConfig
     from sitl.vehicle import load_vehicle
@@ -110,7 +105,7 @@ def flight(vehicle_name: str, speedup: float, seconds: float, log_dir: Path, phy
     ctrl_t = _Timed(ctrl, ["after_update", "service_io"], acc)
     tv = _Timed(vehicle, ["advance_sampled", "truth", "truth_from", "ground_event"], acc)
     loop = SimLoop(tv, ctrl_t, speedup=speedup, config=cfg, truth_csv=log_dir / "truth.csv",
-                   participants=[_Script(ap)], physics_hz=physics_hz, overlap_outputs=overlap)
+                   participants=[_Script(ap)], physics_hz=physics_hz)
     outputs = loop._after_update              # the tick's outputs: telemetry and the truth-log row
 
     def timed_outputs(*a):
@@ -124,7 +119,7 @@ def flight(vehicle_name: str, speedup: float, seconds: float, log_dir: Path, phy
     acc.clear()                              # not the warm-up
     stats = loop.run(seconds)
     sock.close()
-    return stats, acc, label, ctrl.face.stats.tx_packets, loop._overlap
+    return stats, acc, label, ctrl.face.stats.tx_packets
 
 
 def startup(n: int, env_extra=None, controller=None) -> list[float]:
@@ -195,9 +190,6 @@ def main(argv=None) -> int:
     ap.add_argument("--starts", type=int, default=3, help="warm start-ups to time (default 3)")
     ap.add_argument("--cold", action="store_true", help="also time a start-up with empty caches (slow)")
     ap.add_argument("--physics-hz", type=float, default=1000.0, help="physics rate of the flights (default 1000)")
-    ap.add_argument("--overlap", choices=sorted(_OVERLAP), default="auto",
-                    help="run the tick outputs on a helper thread during the physics (default: auto, "
-                         "when more than one CPU)")
     args = ap.parse_args(argv)
     sys.path.insert(0, str(ROOT))
     try:
@@ -219,12 +211,11 @@ def main(argv=None) -> int:
     runs = []
     for _ in range(max(1, args.afap_runs)):
         with tempfile.TemporaryDirectory() as d:
-            st, acc, label, sent, overlapped = flight(args.vehicle, 0.0, args.afap_seconds, Path(d),
-                                                      args.physics_hz, _OVERLAP[args.overlap])
+            st, acc, label, sent = flight(args.vehicle, 0.0, args.afap_seconds, Path(d), args.physics_hz)
             sizes = (os.path.getsize(Path(d) / "flight.tlog"), os.path.getsize(Path(d) / "truth.csv"))
-            runs.append((st.wall_s, st, acc, label, sent, sizes, overlapped))
+            runs.append((st.wall_s, st, acc, label, sent, sizes))
     factors = [r[1].real_time_factor for r in runs]
-    _, st, acc, label, sent, sizes, overlapped = min(runs, key=lambda r: r[0])
+    _, st, acc, label, sent, sizes = min(runs, key=lambda r: r[0])
     print(f"2. as fast as possible, {label}, best of {len(runs)} flights (median "
           f"{statistics.median(factors):.1f}x, worst {min(factors):.1f}x):")
     print(f"   {st.sim_s:.0f} s flight in {st.wall_s:.2f} s wall: {st.real_time_factor:6.1f}x real time "
@@ -237,22 +228,12 @@ def main(argv=None) -> int:
              ("truth sample", acc.get("truth", 0.0) + acc.get("truth_from", 0.0)),
              ("crash check", acc.get("ground_event", 0.0)), ("autopilot update", acc.get("update", 0.0)),
              ("MAVLink in (face.receive)", acc.get("service_io", 0.0))]
-    if overlapped:
-        other = st.wall_s - sum(v for _, v in parts)
-        rows = parts + [("loop, script, output waits", other)]
-    else:
-        other = st.wall_s - sum(v for _, v in parts + outputs)
-        rows = parts + outputs + [("loop, script", other)]
-    for name, v in rows:
+    other = st.wall_s - sum(v for _, v in parts + outputs)
+    for name, v in parts + outputs + [("loop, script", other)]:
         print(f"   {name:34s} {v:7.3f} s {100 * v / st.wall_s:5.1f} %")
-    if overlapped:
-        print("   on a helper thread, overlapping the physics (outputs: SimLoop overlap_outputs):")
-        for name, v in outputs:
-            print(f"   {name:34s} {v:7.3f} s {100 * v / st.wall_s:5.1f} %")
     print(f"   physics alone would run at {st.sim_s / phys:6.1f}x real time" if phys > 0 else "")
     with tempfile.TemporaryDirectory() as d:
-        st, acc, label, sent, _ = flight(args.vehicle, 1.0, args.seconds, Path(d), args.physics_hz,
-                                         _OVERLAP[args.overlap])
+        st, acc, label, sent = flight(args.vehicle, 1.0, args.seconds, Path(d), args.physics_hz)
         print(f"3. real time (speedup 1) for {st.sim_s:.0f} s, {label}:")
         print(f"   drift at the end {st.final_drift_ms:.3f} ms (target < 5 ms); tick lateness p50 "
               f"{st.lateness_p50_ms:.3f} ms, p99 {st.lateness_p99_ms:.3f} ms, max {st.lateness_max_ms:.3f} ms; "

@@ -9,32 +9,30 @@ the loop never imports ``autopilot``.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 import numpy as np
 
 
 def with_of_values(cls):
-    """Give a frozen dataclass ``cls.of_values(*values)``: ``cls(*values)`` with every field given
-    positionally, at half the cost (one dictionary instead of a guarded attribute write per field;
-    no ``__post_init__``).  For records made at every tick."""
-    names = tuple(cls.__dataclass_fields__)
+    """Give a record class (a ``typing.NamedTuple``) ``cls.of_values(*values)``: ``cls(*values)`` with
+    every field given positionally, without the keyword handling (a tenth of the cost; the loop and
+    the autopilot make these records at every tick)."""
+    n = len(cls._fields)
+    make = tuple.__new__
 
     def of_values(cls_, *values):
-        if len(values) != len(names):
-            raise TypeError(f"{cls_.__name__}.of_values takes {len(names)} values, got {len(values)}")
-        obj = object.__new__(cls_)
-        object.__setattr__(obj, "__dict__", dict(zip(names, values)))
-        return obj
+        if len(values) != n:
+            raise TypeError(f"{cls_.__name__}.of_values takes {n} values, got {len(values)}")
+        return make(cls_, values)
 
     cls.of_values = classmethod(of_values)
     return cls
 
 
 @with_of_values
-@dataclass(frozen=True)
-class TruthSample:
-    """True vehicle state at one instant (what perfect sensors would report).
+class TruthSample(NamedTuple):
+    """True vehicle state at one instant (what perfect sensors would report); immutable.
 
     Attributes
     ----------

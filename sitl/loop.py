@@ -59,12 +59,10 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import select
 import struct
 import subprocess
 import sys
-import threading
 import time
 from array import array
 from dataclasses import asdict, dataclass, field
@@ -310,64 +308,6 @@ class TruthLog:
         return self._closed
 
 
-class _OutputThread:
-    """Runs each tick's outputs on a helper thread while the calling thread runs the physics.
-
-    The compiled physics releases the GIL, so the outputs (Python: telemetry, the truth-log row) and
-    the physics run on two cores.  Nothing else happens meanwhile: the loop waits for the outputs
-    before it touches its participants again, so they see the same calls in the same order as
-    inline (the outputs read the tick's truth and command; the physics touches neither), and an
-    exception in an output is raised in the loop's thread by :meth:`wait`.
-    """
-
-    def __init__(self, run):
-        self._run_outputs = run
-        self._go = threading.Lock()
-        self._go.acquire()
-        self._done = threading.Lock()
-        self._done.acquire()
-        self._job = None
-        self._exc: BaseException | None = None
-        self._pending = False
-        self._thread = threading.Thread(target=self._serve, name="sitl-outputs", daemon=True)
-        self._thread.start()
-
-    def _serve(self):
-        while True:
-            self._go.acquire()
-            job = self._job
-            if job is None:
-                self._done.release()
-                return
-            try:
-                self._run_outputs(*job)
-            except BaseException as exc:       # handed to the loop's thread
-                self._exc = exc
-            self._done.release()
-
-    def submit(self, *job):
-        self._job = job
-        self._pending = True
-        self._go.release()
-
-    def wait(self):
-        """Wait for the submitted outputs; re-raise what they raised."""
-        if self._pending:
-            self._done.acquire()
-            self._pending = False
-        exc, self._exc = self._exc, None
-        if exc is not None:
-            raise exc
-
-    def close(self):
-        try:
-            self.wait()
-        finally:
-            self._job = None
-            self._go.release()
-            self._thread.join(5.0)
-
-
 class SimLoop:
     """Fixed-rate physics hosting a flight controller, with real-time, speed-up or free-running pacing.
 
@@ -392,16 +332,11 @@ class SimLoop:
         Re-base the pacing origin when further than this behind.
     epoch_s : float, optional
         Unix time of sim time 0 (default: wall clock at start).
-    overlap_outputs : bool, optional
-        Run each tick's outputs (``after_update``, the truth-log row) on a helper thread while the
-        physics runs (default: when the process may use more than one CPU).  Same calls, same order,
-        same results either way; only the wall time differs.
     """
 
     def __init__(self, vehicle, controller, *, physics_hz: float = 1000.0, speedup: float = 1.0,
                  participants=(), x0=None, config: SitlConfig | None = None, truth_csv=None,
-                 truth_every: int = 1, max_lag_s: float = 0.5, epoch_s: float | None = None,
-                 overlap_outputs: bool | None = None):
+                 truth_every: int = 1, max_lag_s: float = 0.5, epoch_s: float | None = None):
         self.vehicle = vehicle
         self.controller = controller
         self.config = config or SitlConfig()
@@ -430,11 +365,6 @@ class SimLoop:
         self._epoch_s = epoch_s
         self._epoch_us = int(round(epoch_s * 1e6)) if epoch_s is not None else 0
         self._truth_csv = truth_csv
-        if overlap_outputs is None:
-            cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-            overlap_outputs = cpus > 1
-        self._overlap = bool(overlap_outputs)
-        self._outputs: _OutputThread | None = None
         self._truth_every = truth_every
         self.truth_log: TruthLog | None = None
         self._stop = False
@@ -518,8 +448,6 @@ class SimLoop:
         self.vehicle.truth(self.t_s, self.x, self.u, self.crashed)
         self.vehicle.advance_sampled(self.x, self.u, self.t_s, 1, self.dt_s, self.t_s + self.dt_s)
         self.vehicle.ground_event(self.x)
-        if self._overlap and (self._hooks["after_update"] or self.truth_log is not None):
-            self._outputs = _OutputThread(self._after_update)
         self._wall0 = self._wall_start = time.perf_counter()
         self._t0_us = self.t_us
 
@@ -529,12 +457,6 @@ class SimLoop:
             return
         self._finished = True
         errors = []
-        if self._outputs is not None:
-            try:
-                self._outputs.close()
-            except Exception as exc:
-                errors.append(exc)
-            self._outputs = None
         for fn in self._hooks["stop"]:
             try:
                 fn()
@@ -582,19 +504,9 @@ class SimLoop:
                 self.event("controller returned non-finite commands: replaced by 0")
         self.last_truth, self.last_command = truth, cmd
         t_next_us = t_us + self.tick_us
-        out = self._outputs
-        if out is None:
-            self._after_update(t_us, truth, cmd, u)
-        else:
-            out.submit(t_us, truth, cmd, u)
+        self._after_update(t_us, truth, cmd, u)
         # the physics, and the truth numbers of its end state for the next tick, in one compiled call
-        # (which releases the GIL: the outputs run meanwhile, on another core)
-        try:
-            x, numbers = self.vehicle.advance_sampled(self.x, u, t, self.divider, self.dt_s,
-                                                      t_next_us / 1_000_000)
-        finally:
-            if out is not None:
-                out.wait()
+        x, numbers = self.vehicle.advance_sampled(self.x, u, t, self.divider, self.dt_s, t_next_us / 1_000_000)
         self.u = u
         self.x = x
         self.t_us = t_next_us

@@ -111,7 +111,7 @@ def test_sampled_advance_equals_advance_then_truth(quad, hover):
     x, numbers = quad.advance_sampled(x0, u0, 0.25, 10, 1e-3, 0.26)
     np.testing.assert_array_equal(x, quad.advance(x0, u0, 0.25, 10, 1e-3))
     a, b = quad.truth_from(0.26, numbers, True), quad.truth(0.26, x, u0, True)
-    for name in a.__dataclass_fields__:
+    for name in a._fields:
         va, vb = getattr(a, name), getattr(b, name)
         if isinstance(va, np.ndarray):
             np.testing.assert_array_equal(va, vb)
@@ -314,13 +314,10 @@ def test_truth_log(quad, hover, tmp_path):
 
 def test_truth_log_rows_do_not_depend_on_how_the_sample_was_made(quad, hover, tmp_path):
     """A sample that is not a view of the physics' buffer (made field by field) gives the same row."""
-    import dataclasses
-
     from sitl.loop import TruthLog
     x0, u0 = hover
     tr = quad.truth(0.37, x0, u0, False)
-    copied = dataclasses.replace(tr, **{f.name: getattr(tr, f.name).copy() for f in dataclasses.fields(tr)
-                                        if isinstance(getattr(tr, f.name), np.ndarray)})
+    copied = tr._replace(**{f: getattr(tr, f).copy() for f in tr._fields if isinstance(getattr(tr, f), np.ndarray)})
     assert copied.x.base is None
     log = TruthLog(tmp_path / "t.csv", quad, ("mode", "armed"))
     log.write(tr, u0, {"mode": "QHOVER", "armed": 1})
