@@ -318,9 +318,18 @@ def _frame_payload(payload: bytes, mid: int, crc_extra: int, mav) -> bytes:
     payload = payload.rstrip(b"\0") or payload[:1]       # MAVLink 2 truncation (at least one byte)
     head = _HEADER.pack(253, len(payload), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent, mid & 0xFFFF, mid >> 16)
     body = head + payload
-    crc = mavlink.x25crc(body[1:])
-    crc.accumulate(bytes((crc_extra,)))
-    return body + struct.pack("<H", crc.crc)
+    return body + struct.pack("<H", _crc(body[1:] + _CRC_EXTRA[crc_extra]))
+
+
+_CRC_EXTRA = [bytes((i,)) for i in range(256)]
+
+
+def _crc(data: bytes) -> int:
+    """MAVLink's CRC-16/MCRF4XX of ``data`` (pymavlink's ``x25crc``, in one call of its fastcrc kernel)."""
+    return _MCRF4XX(data, 0xFFFF) if _MCRF4XX is not None else mavlink.x25crc(data).crc
+
+
+_MCRF4XX = getattr(mavlink, "mcrf4xx", None)
 
 
 class _Endpoint:
@@ -697,7 +706,7 @@ class MavlinkFace:
     def _snapshot(self):
         if self._snap is None:
             tr = self.truth
-            n, e, d = (float(v) for v in tr.position_ned_m)
+            n, e, d = tr.position_ned_m.tolist()
             lat, lon, alt = self.geo.to_geodetic(n, e, d)
             w = tr.rates_radps
             rates = (float(w[0]), float(w[1]), float(w[2]))

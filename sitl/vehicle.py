@@ -589,6 +589,7 @@ class Vehicle:
         #: a state's decay is split off and advanced exponentially where rate * dt exceeds this
         self.explicit_limit = 2.5
         self._coeff_cache: dict = {}
+        self._coeff_last = (None, None, None)
         self._capacity_C = float(params.battery.capacity_Ah * 3600.0)
 
     # -------------------------------------------------------------- labels
@@ -625,11 +626,15 @@ class Vehicle:
         return dict(zip(self.diag_names, diag))
 
     def _coefficients(self, dt_s: float) -> np.ndarray:
+        last = self._coeff_last
+        if last[0] == dt_s and last[1] == self.explicit_limit:     # the loop's one step size
+            return last[2]
         key = (dt_s, self.explicit_limit)
         co = self._coeff_cache.get(key)
         if co is None:
             co = etdrk4_coefficients(self.decay_rates, dt_s, self.explicit_limit)
             self._coeff_cache[key] = co
+        self._coeff_last = (dt_s, self.explicit_limit, co)
         return co
 
     def step(self, x, u, t: float, dt_s: float = 1e-3) -> np.ndarray:
