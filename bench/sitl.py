@@ -9,9 +9,11 @@ first run costs).  Three figures:
 2. **as fast as possible**: real-time factor (sim time / wall time) of a
    closed-loop flight (arm, vertical take-off to 10 m, goto 20 m N 10 m E, land)
    at 1 kHz physics and a 100 Hz autopilot, with all telemetry streams sent over
-   UDP and the tlog and truth.csv written, plus where the wall time went; and, for
-   reference, the physics alone (the compiled ``vehicle.advance`` calls) on the
-   same flight.  The target is >= 100x real time.
+   UDP and the tlog and truth.csv written, best of ``--afap-runs`` flights (the
+   VM's speed varies between runs; timeit takes the best too); then one more
+   flight with every part timed, for where the wall time went, including the
+   physics alone (the compiled ``vehicle.advance_sampled`` calls).  The target
+   is >= 100x real time.
 3. **real time**: the same flight at speedup 1 for ``--seconds`` (default 60):
    drift of sim time against wall time at the end (target < 5 ms), the largest
    drift, and the 50th/99th percentile and maximum of the tick lateness (how late
@@ -90,8 +92,12 @@ def _sink():
     return s.getsockname()[1], s
 
 
-def flight(vehicle_name: str, speedup: float, seconds: float, log_dir: Path, physics_hz: float = 1000.0):
-    """Fly the scripted flight in-process; returns (stats, breakdown dict, autopilot label, packets sent)."""
+def flight(vehicle_name: str, speedup: float, seconds: float, log_dir: Path, physics_hz: float = 1000.0,
+           timed: bool = True):
+    """Fly the scripted flight in-process; returns (stats, breakdown dict, autopilot label, packets sent).
+
+    ``timed``: wrap the parts in timers for the breakdown (about a microsecond per wrapped call, a
+    few per cent of the wall time: the headline figure comes from flights without them)."""
     from autopilot.embedded import EmbeddedAutopilot
     from sitl.loop import SimLoop, SitlConfig
     from sitl.vehicle import load_vehicle
@@ -101,20 +107,25 @@ def flight(vehicle_name: str, speedup: float, seconds: float, log_dir: Path, phy
     ap, label = _autopilot(vehicle)
     port, sock = _sink()
     cfg = SitlConfig(vehicle=vehicle_name, outs=(("127.0.0.1", port),), log_dir=log_dir)
-    ctrl = EmbeddedAutopilot(vehicle, cfg, autopilot=_Timed(ap, ["update"], acc))
-    ctrl_t = _Timed(ctrl, ["after_update", "service_io"], acc)
-    tv = _Timed(vehicle, ["advance_sampled", "truth", "truth_from", "ground_event"], acc)
+    if timed:
+        ctrl = EmbeddedAutopilot(vehicle, cfg, autopilot=_Timed(ap, ["update"], acc))
+        ctrl_t = _Timed(ctrl, ["after_update", "service_io"], acc)
+        tv = _Timed(vehicle, ["advance_sampled", "truth", "truth_from", "ground_event"], acc)
+    else:
+        ctrl = ctrl_t = EmbeddedAutopilot(vehicle, cfg, autopilot=ap)
+        tv = vehicle
     loop = SimLoop(tv, ctrl_t, speedup=speedup, config=cfg, truth_csv=log_dir / "truth.csv",
                    participants=[_Script(ap)], physics_hz=physics_hz)
-    outputs = loop._after_update              # the tick's outputs: telemetry and the truth-log row
+    if timed:
+        outputs = loop._after_update              # the tick's outputs: telemetry and the truth-log row
 
-    def timed_outputs(*a):
-        t0 = time.perf_counter()
-        try:
-            return outputs(*a)
-        finally:
-            acc["outputs"] = acc.get("outputs", 0.0) + time.perf_counter() - t0
-    loop._after_update = timed_outputs
+        def timed_outputs(*a):
+            t0 = time.perf_counter()
+            try:
+                return outputs(*a)
+            finally:
+                acc["outputs"] = acc.get("outputs", 0.0) + time.perf_counter() - t0
+        loop._after_update = timed_outputs
     loop.start()
     acc.clear()                              # not the warm-up
     stats = loop.run(seconds)
@@ -211,16 +222,20 @@ def main(argv=None) -> int:
     runs = []
     for _ in range(max(1, args.afap_runs)):
         with tempfile.TemporaryDirectory() as d:
-            st, acc, label, sent = flight(args.vehicle, 0.0, args.afap_seconds, Path(d), args.physics_hz)
+            st, _, label, sent = flight(args.vehicle, 0.0, args.afap_seconds, Path(d), args.physics_hz,
+                                        timed=False)
             sizes = (os.path.getsize(Path(d) / "flight.tlog"), os.path.getsize(Path(d) / "truth.csv"))
-            runs.append((st.wall_s, st, acc, label, sent, sizes))
+            runs.append((st.wall_s, st, label, sent, sizes))
     factors = [r[1].real_time_factor for r in runs]
-    _, st, acc, label, sent, sizes = min(runs, key=lambda r: r[0])
+    _, st, label, sent, sizes = min(runs, key=lambda r: r[0])
     print(f"2. as fast as possible, {label}, best of {len(runs)} flights (median "
           f"{statistics.median(factors):.1f}x, worst {min(factors):.1f}x):")
     print(f"   {st.sim_s:.0f} s flight in {st.wall_s:.2f} s wall: {st.real_time_factor:6.1f}x real time "
           f"(target >= 100x); {sent} MAVLink packets sent, tlog {sizes[0] / 1e6:.1f} MB, truth.csv "
           f"{sizes[1] / 1e6:.1f} MB")
+    with tempfile.TemporaryDirectory() as d:
+        st, acc, label, sent = flight(args.vehicle, 0.0, args.afap_seconds, Path(d), args.physics_hz)
+    print(f"   where the time goes (one more flight, each part timed: {st.real_time_factor:.1f}x with the timers):")
     phys = acc.get("advance_sampled", 0.0)
     outputs = [("MAVLink out (face.publish)", acc.get("after_update", 0.0)),
                ("truth-log rows", acc.get("outputs", 0.0) - acc.get("after_update", 0.0))]
