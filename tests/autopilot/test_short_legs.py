@@ -42,9 +42,10 @@ def test_hybrid_quadrotor_short_leg(dist, bearing):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("dist,bearing", [(60, -90), (120, 180)])
+@pytest.mark.parametrize("dist,bearing", [(60, 0), (60, 90), (60, -90), (120, 180)])
 def test_hybrid_quadrotor_short_leg_in_wind_and_gust(dist, bearing):
-    # the wind and gust of test_fly's wind test; the 120 m turn-back used to roll inverted
+    # the wind and gust of test_fly's wind test; the 120 m turn-back used to roll inverted, and the
+    # 60 m leg north (the wind across it) crashed before the true reference trims
     wind = Wind.from_params(WindParams(steady_ned_mps=(3.0, 4.0, 0.0), gust_start_s=10.0, gust_duration_s=3.0,
                                        gust_amplitude_ned_mps=(0.0, 3.0, 0.0)), 160)
     f = _fly_leg("hybrid_quadrotor", dist, bearing, wind=wind, duration_s=150)
