@@ -722,7 +722,8 @@ class Autopilot:
                 self._touch_time = 0.0
         elif self.phase in (DEPART, FORWARD, ARRIVE) and self.target is not None:
             goal = self.target
-        to_goal = goal - pos
+        pos_l = pos.tolist()             # plain floats from here on: numpy scalars cost ~10x per operation
+        to_goal = [g - p for g, p in zip(goal.tolist(), pos_l)]
         dist_h = math.hypot(to_goal[0], to_goal[1])
         if self.phase == ALIGN:
             # hover on the hold point, turning the heading reference towards the target
@@ -737,7 +738,7 @@ class Autopilot:
                                      or self._align_s > 180.0 / ALIGN_RATE_DEGPS + 5.0):
                 self.phase = DEPART
                 goal = self.target
-                to_goal = goal - pos
+                to_goal = [g - p for g, p in zip(goal.tolist(), pos_l)]
                 dist_h = math.hypot(to_goal[0], to_goal[1])
 
         if self.phase in (DEPART, FORWARD) and dist_h <= self.p.transition_distance_m:
@@ -795,12 +796,12 @@ class Autopilot:
         # axial carrot: position reference at most a few metres ahead, velocity towards it
         carrot = self.p.axial_max_speed_mps / self.p.position_gain_per_s
         kp = self.p.position_gain_per_s
-        t0, t1, t2 = float(to_goal[0]), float(to_goal[1]), float(to_goal[2])
+        t0, t1, t2 = to_goal
         d = math.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
         if d > carrot:
             f = carrot / d
             t0, t1, t2 = t0 * f, t1 * f, t2 * f
-        p_ref = (float(pos[0]) + t0, float(pos[1]) + t1, float(pos[2]) + t2)
+        p_ref = (pos_l[0] + t0, pos_l[1] + t1, pos_l[2] + t2)
         if forward:
             v_ned = (math.cos(self.heading_ref) * self.v_ref, math.sin(self.heading_ref) * self.v_ref, kp * t2)
         else:
@@ -821,7 +822,7 @@ class Autopilot:
         # and limited to pi/16 from the current attitude.  Each LQR measures its own error from
         # it; the LQRs that apply at the measured airspeed act on it.
         x_ref, u_ff = self._reference_trim(self.v_ref)
-        down_ref = float(pos[2]) + min(3.0, max(-3.0, float(goal[2] - pos[2])))
+        down_ref = pos_l[2] + min(3.0, max(-3.0, to_goal[2]))
         K, clip, axial, servo_lo, servo_hi = self._set_arrays()
         volts, servos = _inner_loops(x, x_ref, self.heading_ref, lim, p_ref, v_ned, forward, down_ref, truth.wind_ned_mps,
                                      K, clip, axial, i0, w0, i1, w1, u_ff, self.vehicle.n_rotors,

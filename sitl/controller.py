@@ -8,7 +8,6 @@ the loop never imports ``autopilot``.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import NamedTuple, Protocol
 
 import numpy as np
@@ -76,9 +75,8 @@ class TruthSample(NamedTuple):
     crashed: bool = False
 
 
-@dataclass(frozen=True)
-class ActuatorCommand:
-    """What a flight controller asks of the vehicle.
+class ActuatorCommand(NamedTuple):
+    """What a flight controller asks of the vehicle (immutable).
 
     Attributes
     ----------
