@@ -207,18 +207,25 @@ def _finite(*vals) -> bool:
 
 def _clamp_int(v, lo: int, hi: int, bad: int | None = None) -> int:
     """Round and clamp to an integer field's range; NaN/inf give ``bad`` (default ``lo``)."""
-    try:
-        f = float(v)
-    except (TypeError, ValueError):
+    if type(v) is not float:
+        try:
+            v = float(v)
+        except (TypeError, ValueError):
+            return lo if bad is None else bad
+    if v - v != 0.0:                     # NaN or infinite
         return lo if bad is None else bad
-    if not math.isfinite(f):
-        return lo if bad is None else bad
-    return int(min(hi, max(lo, round(f))))
+    r = round(v)
+    return int(hi) if r > hi else int(lo) if r < lo else r
+
+
+def _floats(a) -> list:
+    """An array's values as Python floats (numpy scalars cost ~10x per operation)."""
+    return a.tolist() if hasattr(a, "tolist") else [float(v) for v in a]
 
 
 def _euler(q):
     """Aerospace 3-2-1 Euler angles of a scalar-first quaternion, with the gimbal-lock case handled."""
-    w, x, y, z = (float(c) for c in q)
+    w, x, y, z = q.tolist() if hasattr(q, "tolist") else map(float, q)
     sinp = 2.0 * (w * y - z * x)
     if abs(sinp) >= 1.0 - 1e-12:
         pitch = math.copysign(math.pi / 2, sinp)
@@ -229,7 +236,7 @@ def _euler(q):
 
 def _hover_view(q):
     """The quaternion of the tail-sitter's hover view: the body frame pitched down 90 deg (q (x) q_y(-90))."""
-    w, x, y, z = (float(c) for c in q)
+    w, x, y, z = q.tolist() if hasattr(q, "tolist") else map(float, q)
     c = math.sqrt(0.5)
     return (c * (w + y), c * (x + z), c * (y - w), c * (z - x))
 
@@ -708,8 +715,7 @@ class MavlinkFace:
             tr = self.truth
             n, e, d = tr.position_ned_m.tolist()
             lat, lon, alt = self.geo.to_geodetic(n, e, d)
-            w = tr.rates_radps
-            rates = (float(w[0]), float(w[1]), float(w[2]))
+            rates = tuple(tr.rates_radps.tolist())
             if self.info.tailsitter and self.status is not None and self.status.vtol_state in (
                     VtolState.MC, VtolState.UNDEFINED):
                 # like ArduPilot's tail-sitter VTOL view: hovering nose-up reads level
@@ -717,10 +723,9 @@ class MavlinkFace:
                 rates = (rates[2], rates[1], -rates[0])
             else:
                 roll, pitch, yaw = _euler(tr.quaternion)
-            v = tr.velocity_ned_mps
+            v = tr.velocity_ned_mps.tolist()
             self._snap = dict(lat=lat, lon=lon, alt=alt, rel=-d, roll=roll, pitch=pitch, yaw=yaw, rates=rates,
-                              hdg=yaw % (2.0 * math.pi), gs=math.hypot(float(v[0]), float(v[1])),
-                              ms=self.t_us // 1000)
+                              hdg=yaw % (2.0 * math.pi), gs=math.hypot(v[0], v[1]), ms=self.t_us // 1000, v=v)
         return self._snap
 
     def _send_named(self, name: str):
@@ -767,13 +772,13 @@ class MavlinkFace:
         return self._enc.attitude(s["ms"], s["roll"], s["pitch"], s["yaw"], w[0], w[1], w[2])
 
     def _msg_attitude_quaternion(self):
-        q, w = self.truth.quaternion, self.truth.rates_radps
-        return self._enc.attitude_quaternion(self._snapshot()["ms"], float(q[0]), float(q[1]), float(q[2]),
-                                                   float(q[3]), float(w[0]), float(w[1]), float(w[2]),
-                                                   (0.0, 0.0, 0.0, 0.0))
+        q, w = self.truth.quaternion.tolist(), self.truth.rates_radps.tolist()
+        return self._enc.attitude_quaternion(self._snapshot()["ms"], q[0], q[1], q[2], q[3], w[0], w[1], w[2],
+                                             (0.0, 0.0, 0.0, 0.0))
 
     def _msg_global_position_int(self):
-        s, v = self._snapshot(), self.truth.velocity_ned_mps
+        s = self._snapshot()
+        v = s["v"]
         return self._enc.global_position_int(
             s["ms"], _clamp_int(s["lat"] * 1e7, -900000000, 900000000), _clamp_int(s["lon"] * 1e7, -1800000000, 1800000000),
             _clamp_int(s["alt"] * 1000, -INT32_MAX, INT32_MAX), _clamp_int(s["rel"] * 1000, -INT32_MAX, INT32_MAX),
@@ -781,13 +786,13 @@ class MavlinkFace:
             _clamp_int(v[2] * 100, -32767, 32767), _clamp_int(math.degrees(s["hdg"]) * 100, 0, 35999))
 
     def _msg_local_position_ned(self):
-        p, v = self.truth.position_ned_m, self.truth.velocity_ned_mps
-        return self._enc.local_position_ned(self._snapshot()["ms"], float(p[0]), float(p[1]), float(p[2]),
-                                                  float(v[0]), float(v[1]), float(v[2]))
+        s, p = self._snapshot(), self.truth.position_ned_m.tolist()
+        v = s["v"]
+        return self._enc.local_position_ned(s["ms"], p[0], p[1], p[2], v[0], v[1], v[2])
 
     def _msg_gps_raw_int(self):
         s = self._snapshot()
-        v = self.truth.velocity_ned_mps
+        v = s["v"]
         cog = UINT16_MAX if s["gs"] < 0.2 else _clamp_int(math.degrees(math.atan2(v[1], v[0])) % 360.0 * 100, 0, 35999)
         alt_mm = _clamp_int(s["alt"] * 1000, -INT32_MAX, INT32_MAX)
         return self._enc.gps_raw_int(
@@ -799,11 +804,12 @@ class MavlinkFace:
         cmd, tr = self.command, self.truth
         if cmd is None or self.info.n_rotors == 0 or not tr.battery_V > 0:
             return 0
-        duty = [min(1.0, max(0.0, float(v) / tr.battery_V)) for v in cmd.motor_voltage_V]
+        duty = [min(1.0, max(0.0, v / tr.battery_V)) for v in _floats(cmd.motor_voltage_V)]
         return _clamp_int(100.0 * sum(duty) / len(duty), 0, 100)
 
     def _msg_vfr_hud(self):
-        s, v = self._snapshot(), self.truth.velocity_ned_mps
+        s = self._snapshot()
+        v = s["v"]
         return self._enc.vfr_hud(float(self.truth.airspeed_mps), s["gs"],
                                        _clamp_int(math.degrees(s["hdg"]), 0, 359), self._throttle_pct(),
                                        s["alt"], -float(v[2]))
@@ -869,14 +875,14 @@ class MavlinkFace:
         if cmd is not None:
             bus = float(tr.battery_V)
             k = 0
-            for v in cmd.motor_voltage_V:
-                duty = min(1.0, max(0.0, float(v) / bus)) if bus > 0 and math.isfinite(float(v)) else 0.0
+            for v in _floats(cmd.motor_voltage_V):
+                duty = min(1.0, max(0.0, v / bus)) if bus > 0 and math.isfinite(v) else 0.0
                 if k < 16:
                     pwm[k] = int(round(1000 + 1000 * duty))
                 k += 1
-            for j, d in enumerate(cmd.servo_rad):
+            for j, d in enumerate(_floats(cmd.servo_rad)):
                 lo, hi = info.servo_limits_rad[j] if j < len(info.servo_limits_rad) else (-0.5, 0.5)
-                d = float(d) if math.isfinite(float(d)) else 0.0
+                d = d if math.isfinite(d) else 0.0
                 frac = d / hi if d >= 0 else -d / lo if lo < 0 else 0.0
                 if k < 16:
                     pwm[k] = _clamp_int(1500 + 500 * frac, 1000, 2000)
