@@ -79,9 +79,16 @@ def within(seconds, fn, *args):
     return box.get("r")
 
 
-def truth_rows(log_dir):
-    with open(Path(log_dir) / "truth.csv", newline="") as f:
-        return list(csv.DictReader(f))
+def truth_rows(log_dir, until=None, timeout=10.0):
+    """The rows of a running emulator's truth.csv, once ``until(last row)`` holds (the file trails the
+    flight by up to half a second of wall time: its rows are formatted in blocks by a writer process)."""
+    end = time.monotonic() + timeout
+    while True:
+        with open(Path(log_dir) / "truth.csv", newline="") as f:
+            rows = list(csv.DictReader(f))
+        if until is None or (rows and until(rows[-1])) or time.monotonic() > end:
+            return rows
+        time.sleep(0.1)
 
 
 # -- 1. pymavlink mavutil, as a user script -------------------------------------------------------------------
@@ -203,7 +210,7 @@ def test_mavproxy_arm_takeoff_goto_land(sitl, tmp_path, vehicle):
     finally:
         mp.close()
         watch.close()
-    rows = truth_rows(tmp_path)
+    rows = truth_rows(tmp_path, until=lambda r: r["armed"] == "0")
     assert any(r["armed"] == "1" for r in rows)
     assert max(-float(r["down_m"]) for r in rows) > 7.0
     last = rows[-1]
@@ -243,7 +250,7 @@ def test_mavproxy_loads_and_flies_a_waypoint_file(sitl, tmp_path, vehicle):
     finally:
         mp.close()
         watch.close()
-    last = truth_rows(tmp_path)[-1]
+    last = truth_rows(tmp_path, until=lambda r: r["armed"] == "0")[-1]
     assert last["armed"] == "0" and last["crashed"] == "0" and float(last["down_m"]) > -0.5
     assert math.hypot(float(last["north_m"]) - 12.0, float(last["east_m"]) - 10.0) < 1.0
 
