@@ -7,10 +7,12 @@ a warm-up that excludes compilation, and prints steps/s.  In the same run it
 times JSBSim's c172x at 1 kHz (``pip install jsbsim``), the reference the
 project's target is set against (Hybrid Plane >= 2x JSBSim).
 
-Both are timed the same way, best of ``--repeats``: by default on the CPU time
-of the calling thread (``time.thread_time``; JSBSim and the compiled plant both
-run in it), which on a shared machine is not inflated by other processes taking
-the cores; ``--clock wall`` times wall-clock instead (``time.perf_counter``).
+Both are timed the same way, best of ``--repeats`` rounds in which every model
+runs once (interleaved, so that the ratios compare the models at the same
+machine speed): by default on the CPU time of the calling thread
+(``time.thread_time``; JSBSim and the compiled plant both run in it), which on a
+shared machine is not inflated by other processes taking the cores; ``--clock
+wall`` times wall-clock instead (``time.perf_counter``).
 """
 from __future__ import annotations
 
@@ -18,22 +20,11 @@ import argparse
 import time
 
 
-
 CLOCKS = {"cpu": time.thread_time, "wall": time.perf_counter}
-_clock = CLOCKS["cpu"]
-_repeats = 5
 
 
-def _time(fn, n_steps: int) -> float:
-    best = float("inf")
-    for _ in range(_repeats):
-        t0 = _clock()
-        fn(n_steps)
-        best = min(best, _clock() - t0)
-    return n_steps / best
-
-
-def bench_vehicle(name: str, n_steps: int) -> dict:
+def vehicle_runners(name: str) -> dict:
+    """``{condition: run(n)}``: ``n`` compiled steps of the vehicle from a hover or cruise state."""
     from sitl.vehicle import load_vehicle
     from sitl.demo import hover_state_and_inputs, cruise_state_and_inputs
 
@@ -42,11 +33,12 @@ def bench_vehicle(name: str, n_steps: int) -> dict:
     for label, make in (("hover", hover_state_and_inputs), ("cruise 13 m/s", cruise_state_and_inputs)):
         x, u = make(v)
         v.advance(x, u, 0.0, 10)                  # compile / load cache
-        out[label] = _time(lambda n: v.advance(x, u, 0.0, n), n_steps)
+        out[label] = lambda n, x=x, u=u: v.advance(x, u, 0.0, n)
     return out
 
 
-def bench_jsbsim(n_steps: int) -> float | None:
+def jsbsim_runner():
+    """``run(n)``: ``n`` steps of JSBSim's c172x at 1 kHz in level flight (None without jsbsim)."""
     try:
         import jsbsim
     except ImportError:
@@ -56,32 +48,41 @@ def bench_jsbsim(n_steps: int) -> float | None:
     cwd = os.getcwd()
     os.chdir(tempfile.mkdtemp(prefix="jsbsim-"))     # c172x writes a CSV log into the cwd at load
     try:
-        return _bench_jsbsim(jsbsim, n_steps)
+        fdm = jsbsim.FGFDMExec(None)
+        fdm.set_debug_level(0)
+        fdm.load_model("c172x")
+        fdm.disable_output()          # the c172x model otherwise writes JSBout172B.csv into the cwd
+        fdm.set_dt(0.001)
+        fdm["ic/h-sl-ft"] = 3000.0
+        fdm["ic/vc-kts"] = 100.0
+        fdm.run_ic()
+        fdm["fcs/mixture-cmd-norm"] = 1.0
+        fdm["propulsion/magneto_cmd"] = 3
+        fdm["propulsion/starter_cmd"] = 1
+        fdm["propulsion/set-running"] = -1
+        fdm["fcs/throttle-cmd-norm"] = 0.8
+        for _ in range(1000):
+            fdm.run()
     finally:
         os.chdir(cwd)
-
-
-def _bench_jsbsim(jsbsim, n_steps: int) -> float:
-    fdm = jsbsim.FGFDMExec(None)
-    fdm.set_debug_level(0)
-    fdm.load_model("c172x")
-    fdm.disable_output()          # the c172x model otherwise writes JSBout172B.csv into the cwd
-    fdm.set_dt(0.001)
-    fdm["ic/h-sl-ft"] = 3000.0
-    fdm["ic/vc-kts"] = 100.0
-    fdm.run_ic()
-    fdm["fcs/mixture-cmd-norm"] = 1.0
-    fdm["propulsion/magneto_cmd"] = 3
-    fdm["propulsion/starter_cmd"] = 1
-    fdm["propulsion/set-running"] = -1
-    fdm["fcs/throttle-cmd-norm"] = 0.8
-    for _ in range(1000):
-        fdm.run()
 
     def run(n):
         for _ in range(n):
             fdm.run()
-    return _time(run, n_steps)
+    return run
+
+
+def timed(runners: dict, n_steps: int, repeats: int, clock) -> dict:
+    """Best steps/s of each runner over ``repeats`` rounds, the runners interleaved in every round:
+    the machine's speed drifts (other jobs, the VM's host), and a ratio of figures taken minutes
+    apart measures that drift as much as the models."""
+    best = {k: float("inf") for k in runners}
+    for _ in range(repeats):
+        for k, run in runners.items():
+            t0 = clock()
+            run(n_steps)
+            best[k] = min(best[k], clock() - t0)
+    return {k: n_steps / t for k, t in best.items()}
 
 
 def main(argv=None) -> int:
@@ -91,19 +92,22 @@ def main(argv=None) -> int:
     ap.add_argument("--clock", choices=sorted(CLOCKS), default="cpu",
                     help="cpu: CPU time of this thread (default); wall: wall-clock")
     args = ap.parse_args(argv)
-    global _clock, _repeats
-    _clock, _repeats = CLOCKS[args.clock], args.repeats
-    js = bench_jsbsim(args.steps)
-    print(f"best of {_repeats} x {args.steps} steps, {args.clock} clock")
-    print(f"{'model':34s} {'steps/s':>12s} {'x real time':>12s} {'vs JSBSim':>10s}")
-    if js:
-        print(f"{'JSBSim c172x @ 1 kHz':34s} {js:12,.0f} {js / 1000:12.1f} {1.0:10.2f}")
-    else:
-        print("JSBSim not installed (pip install jsbsim): no reference figure")
+    runners = {}
+    js_run = jsbsim_runner()
+    if js_run is not None:
+        runners["JSBSim c172x"] = js_run
     for name in ("hybrid_quadrotor", "hybrid_plane"):
-        for label, sps in bench_vehicle(name, args.steps).items():
-            ratio = f"{sps / js:10.2f}" if js else f"{'-':>10s}"
-            print(f"{name + ' ' + label + ' @ 1 kHz':34s} {sps:12,.0f} {sps / 1000:12.1f} {ratio}")
+        for label, run in vehicle_runners(name).items():
+            runners[f"{name} {label}"] = run
+    sps = timed(runners, args.steps, args.repeats, CLOCKS[args.clock])
+    js = sps.get("JSBSim c172x")
+    print(f"best of {args.repeats} x {args.steps} steps, {args.clock} clock, the models interleaved in every round")
+    print(f"{'model':34s} {'steps/s':>12s} {'x real time':>12s} {'vs JSBSim':>10s}")
+    if js is None:
+        print("JSBSim not installed (pip install jsbsim): no reference figure")
+    for k, v in sps.items():
+        ratio = f"{v / js:10.2f}" if js else f"{'-':>10s}"
+        print(f"{k + ' @ 1 kHz':34s} {v:12,.0f} {v / 1000:12.1f} {ratio}")
     print("target: hybrid_plane >= 2.00 x JSBSim")
     return 0
 
