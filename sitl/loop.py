@@ -76,6 +76,7 @@ from .geodesy import DEFAULT_HOME
 __all__ = ["SitlConfig", "SimLoop", "LoopStats", "TruthLog", "TRUTH_COLUMNS", "load_factory"]
 
 _FRAME = struct.Struct("=II")        # a block's row count and text length (see sitl.truth_writer)
+_F64 = np.dtype(np.float64)
 
 #: the first columns of ``truth.csv`` (then ``mode``, other controller fields, and the rest)
 TRUTH_COLUMNS = ("t_s", "north_m", "east_m", "down_m", "vn_mps", "ve_mps", "vd_mps", "qw", "qx", "qy", "qz",
@@ -249,7 +250,8 @@ class TruthLog:
         fields = fields or {}
         nums = self._nums
         buf = truth.x.base
-        if buf is not None and buf.shape == (self._nbuf,) and buf.dtype == np.float64:
+        # (dtype identity: the native float64 dtype is a singleton; anything else takes the other path)
+        if buf is not None and buf.dtype is _F64 and buf.ndim == 1 and buf.size == self._nbuf:
             nums.append(truth.t_s)
             nums.frombytes(buf.tobytes())
             nums.append(float(truth.crashed))
