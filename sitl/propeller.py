@@ -613,7 +613,7 @@ def _annulus_weight(OR, ve, Lam, wm, pk, b):
         return wm, 0.0                    # fast path: inside the attached band
     if Lam <= q * pk[b + A_TSLO] or Lam >= q * pk[b + A_TSHI]:
         return 1.0, 0.0                   # fast path: beyond the blend, fully separated (w_alpha = 1)
-    a = pk[b + A_THMID] - math.atan2(Lam, q)
+    a = pk[b + A_THMID] - math.atan(Lam / q)   # = atan2(Lam, q) as q > 0; atan is the cheaper libm call
     da = pk[P_DALPHA]
     dadL = -q / (Lam * Lam + q * q)
     x1 = (pk[P_ALO] - a) / da

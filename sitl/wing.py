@@ -399,7 +399,8 @@ def strip_loads(vax, vay, vaz, p, q, r, rho, row, delta_rad, knots, nknots, coef
     va = math.sqrt(va2)
     if not va >= VA_MIN:   # also catches NaN
         return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, va
-    alpha = math.atan2(w, u)
+    # atan2(w, u) in (-pi, pi]; for u > 0 it is atan(w / u), the cheaper libm call
+    alpha = math.atan(w / u) if u > 0.0 else math.atan2(w, u)
     k = int(row[14])
     cl, cd, cm = airfoil_coeffs_k(k, alpha + row[15] * delta_rad, knots, nknots, coef)
     qa = 0.5 * rho * va2 * row[12]
