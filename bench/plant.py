@@ -2,8 +2,8 @@
 
 Run ``python -m bench.plant``.  For each vehicle it times the compiled
 integrator (all components, ETDRK4/RK4, 4 plant evaluations per step) in a
-representative flight condition (hover, and forward flight at 13 m/s), after
-a warm-up that excludes compilation, and prints steps/s.  In the same run it
+representative flight condition (hover, and level flight trimmed at 13 m/s),
+after a warm-up that excludes compilation, and prints steps/s.  In the same run it
 times JSBSim's c172x at 1 kHz (``pip install jsbsim``), the reference the
 project's target is set against (Hybrid Plane >= 2x JSBSim).
 
@@ -23,14 +23,24 @@ import time
 CLOCKS = {"cpu": time.thread_time, "wall": time.perf_counter}
 
 
+def _cruise(v):
+    """The vehicle trimmed in level flight at 13 m/s (``autopilot.trim``): open loop it stays in
+    cruise for the timed steps (an untrimmed state accelerated, or fell, out of it)."""
+    from autopilot.trim import trim
+    p = trim(v, 13.0)
+    if not p.success:
+        raise RuntimeError(f"{v.params.name}: no trim at 13 m/s ({p.message})")
+    return p.x, p.u
+
+
 def vehicle_runners(name: str) -> dict:
-    """``{condition: run(n)}``: ``n`` compiled steps of the vehicle from a hover or cruise state."""
+    """``{condition: run(n)}``: ``n`` compiled steps of the vehicle from hover or trimmed cruise."""
     from sitl.vehicle import load_vehicle
-    from sitl.demo import hover_state_and_inputs, cruise_state_and_inputs
+    from sitl.demo import hover_state_and_inputs
 
     v = load_vehicle(name)
     out = {}
-    for label, make in (("hover", hover_state_and_inputs), ("cruise 13 m/s", cruise_state_and_inputs)):
+    for label, make in (("hover", hover_state_and_inputs), ("cruise 13 m/s", _cruise)):
         x, u = make(v)
         v.advance(x, u, 0.0, 10)                  # compile / load cache
         out[label] = lambda n, x=x, u=u: v.advance(x, u, 0.0, n)
