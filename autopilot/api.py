@@ -13,8 +13,6 @@ from typing import NamedTuple
 
 import numpy as np
 
-from sitl.controller import with_of_values
-
 
 class Mode(enum.IntEnum):
     """Flight modes, numbered as ArduPilot Plane numbers them (ground stations know these names)."""
@@ -54,7 +52,6 @@ class CommandResult:
     denied: bool = False
 
 
-@with_of_values
 class AutopilotStatus(NamedTuple):
     """A snapshot of the autopilot for telemetry (immutable).
 

@@ -635,10 +635,10 @@ class Autopilot:
         if ms.reached:
             reached = tuple(ms.reached)
             ms.reached.clear()
-        return AutopilotStatus.of_values(
+        return AutopilotStatus._make((
             self.t, self.mode, self.armed, self._vtol_state(), landed, self.home.copy(),
             None if self.target is None else self.target.copy(), self.speed_cmd, self.flight_regime(), dist, msgs,
-            ms.current_seq, len(ms.items), ms.complete, reached)
+            ms.current_seq, len(ms.items), ms.complete, reached))
 
     def _reference_trim(self, v: float):
         """Trim state and input at speed ``v``, interpolated between the sets' design trims and

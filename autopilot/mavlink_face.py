@@ -225,7 +225,7 @@ def _floats(a) -> list:
 
 def _euler(q):
     """Aerospace 3-2-1 Euler angles of a scalar-first quaternion, with the gimbal-lock case handled."""
-    w, x, y, z = q.tolist() if hasattr(q, "tolist") else map(float, q)
+    w, x, y, z = _floats(q)
     sinp = 2.0 * (w * y - z * x)
     if abs(sinp) >= 1.0 - 1e-12:
         pitch = math.copysign(math.pi / 2, sinp)
@@ -236,7 +236,7 @@ def _euler(q):
 
 def _hover_view(q):
     """The quaternion of the tail-sitter's hover view: the body frame pitched down 90 deg (q (x) q_y(-90))."""
-    w, x, y, z = q.tolist() if hasattr(q, "tolist") else map(float, q)
+    w, x, y, z = _floats(q)
     c = math.sqrt(0.5)
     return (c * (w + y), c * (x + z), c * (y - w), c * (z - x))
 
@@ -275,22 +275,21 @@ def _packer(cls):
     # the encode function's defaults (MAVLink 2 extension fields), for calls that leave them out
     n_fields = len(cls.fieldnames)
     defaults = getattr(mavlink.MAVLink, name.lower() + "_encode").__defaults__ or ()
-    if not any(lengths):
-        def packed(*args):
-            if len(args) < n_fields:
-                args += defaults[len(defaults) - (n_fields - len(args)):]
-            return _Packed(name, args, mid, extra, pack(*[args[i] for i in order]))
-    else:
-        def packed(*args):
-            if len(args) < n_fields:
-                args += defaults[len(defaults) - (n_fields - len(args)):]
+    arrays = any(lengths)
+
+    def packed(*args):
+        if len(args) < n_fields:
+            args += defaults[len(defaults) - (n_fields - len(args)):]
+        if not arrays:
+            vals = [args[i] for i in order]
+        else:
             vals = []
             for i, n in zip(order, lengths):
                 if n:
                     vals.extend(args[i])
                 else:
                     vals.append(args[i])
-            return _Packed(name, args, mid, extra, pack(*vals))
+        return _Packed(name, args, mid, extra, pack(*vals))
     return packed
 
 
@@ -321,14 +320,8 @@ def _frame(msg, mav) -> bytes:
     return _frame_payload(payload, msg._header.msgId, msg.crc_extra, mav)   # not msg.id: a field of some
 
 
-def _frame_payload(payload: bytes, mid: int, crc_extra: int, mav) -> bytes:
-    payload = payload.rstrip(b"\0") or payload[:1]       # MAVLink 2 truncation (at least one byte)
-    head = _HEADER.pack(253, len(payload), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent, mid & 0xFFFF, mid >> 16)
-    body = head + payload
-    return body + struct.pack("<H", _crc(body[1:] + _CRC_EXTRA[crc_extra]))
-
-
 _CRC_EXTRA = [bytes((i,)) for i in range(256)]
+_MCRF4XX = getattr(mavlink, "mcrf4xx", None)      # pymavlink's fastcrc kernel, when installed
 
 
 def _crc(data: bytes) -> int:
@@ -336,7 +329,11 @@ def _crc(data: bytes) -> int:
     return _MCRF4XX(data, 0xFFFF) if _MCRF4XX is not None else mavlink.x25crc(data).crc
 
 
-_MCRF4XX = getattr(mavlink, "mcrf4xx", None)
+def _frame_payload(payload: bytes, mid: int, crc_extra: int, mav) -> bytes:
+    payload = payload.rstrip(b"\0") or payload[:1]       # MAVLink 2 truncation (at least one byte)
+    head = _HEADER.pack(253, len(payload), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent, mid & 0xFFFF, mid >> 16)
+    body = head + payload
+    return body + struct.pack("<H", _crc(body[1:] + _CRC_EXTRA[crc_extra]))
 
 
 class _Endpoint:
@@ -764,7 +761,7 @@ class MavlinkFace:
         else:
             state = mavlink.MAV_STATE_ACTIVE if st.armed else mavlink.MAV_STATE_STANDBY
         return self._enc.heartbeat(self.persona.mav_type(self.info.tailsitter), self.persona.autopilot,
-                                         self._base_mode(), self.persona.custom_mode(st.mode), state, 3)
+                                   self._base_mode(), self.persona.custom_mode(st.mode), state, 3)
 
     def _msg_attitude(self):
         s = self._snapshot()
@@ -780,7 +777,8 @@ class MavlinkFace:
         s = self._snapshot()
         v = s["v"]
         return self._enc.global_position_int(
-            s["ms"], _clamp_int(s["lat"] * 1e7, -900000000, 900000000), _clamp_int(s["lon"] * 1e7, -1800000000, 1800000000),
+            s["ms"], _clamp_int(s["lat"] * 1e7, -900000000, 900000000),
+            _clamp_int(s["lon"] * 1e7, -1800000000, 1800000000),
             _clamp_int(s["alt"] * 1000, -INT32_MAX, INT32_MAX), _clamp_int(s["rel"] * 1000, -INT32_MAX, INT32_MAX),
             _clamp_int(v[0] * 100, -32767, 32767), _clamp_int(v[1] * 100, -32767, 32767),
             _clamp_int(v[2] * 100, -32767, 32767), _clamp_int(math.degrees(s["hdg"]) * 100, 0, 35999))
@@ -811,8 +809,8 @@ class MavlinkFace:
         s = self._snapshot()
         v = s["v"]
         return self._enc.vfr_hud(float(self.truth.airspeed_mps), s["gs"],
-                                       _clamp_int(math.degrees(s["hdg"]), 0, 359), self._throttle_pct(),
-                                       s["alt"], -float(v[2]))
+                                 _clamp_int(math.degrees(s["hdg"]), 0, 359), self._throttle_pct(),
+                                 s["alt"], -float(v[2]))
 
     def _battery_fields(self):
         tr = self.truth
@@ -835,7 +833,7 @@ class MavlinkFace:
             health &= ~_CONTROL
         load = int(getattr(self, "load_permille", 0) or 0)
         return self._enc.sys_status(present, enabled, health, _clamp_int(load, 0, 1000), mv, ca, pct,
-                                          0, 0, self.stats.rx_bad % 65536, 0, 0, 0)
+                                    0, 0, self.stats.rx_bad % 65536, 0, 0, 0)
 
     def _prearm_ok(self) -> bool:
         """The pre-arm checks the core makes (MAVSDK's ``is_armable``): not crashed, battery above BATT_LOW_PCT."""
@@ -855,15 +853,15 @@ class MavlinkFace:
         ext = [0] * 4
         used_mah = _clamp_int((1.0 - tr.battery_soc) * info.battery_capacity_Ah * 1000, 0, INT32_MAX, -1)
         return self._enc.battery_status(0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO,
-                                              32767, volts, ca, used_mah, -1, pct, 0,
-                                              mavlink.MAV_BATTERY_CHARGE_STATE_OK, ext, 0, 0)
+                                        32767, volts, ca, used_mah, -1, pct, 0,
+                                        mavlink.MAV_BATTERY_CHARGE_STATE_OK, ext, 0, 0)
 
     def _msg_home_position(self):
         lat, lon, alt = self.home
         return self._enc.home_position(_clamp_int(lat * 1e7, -900000000, 900000000),
-                                             _clamp_int(lon * 1e7, -1800000000, 1800000000),
-                                             _clamp_int(alt * 1000, -INT32_MAX, INT32_MAX), 0.0, 0.0, 0.0,
-                                             (1.0, 0.0, 0.0, 0.0), 0.0, 0.0, 0.0, self.t_us)
+                                       _clamp_int(lon * 1e7, -1800000000, 1800000000),
+                                       _clamp_int(alt * 1000, -INT32_MAX, INT32_MAX), 0.0, 0.0, 0.0,
+                                       (1.0, 0.0, 0.0, 0.0), 0.0, 0.0, 0.0, self.t_us)
 
     def _msg_extended_sys_state(self):
         st = self.status
@@ -897,8 +895,8 @@ class MavlinkFace:
         if tgt is None:
             return None
         return self._enc.position_target_local_ned(self._snapshot()["ms"], mavlink.MAV_FRAME_LOCAL_NED,
-                                                         _TM_POSITION_ONLY, float(tgt[0]), float(tgt[1]),
-                                                         float(tgt[2]), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+                                                   _TM_POSITION_ONLY, float(tgt[0]), float(tgt[1]),
+                                                   float(tgt[2]), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
     def _msg_position_target_global_int(self):
         tgt = self.status.target_ned_m

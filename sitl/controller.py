@@ -13,25 +13,11 @@ from typing import NamedTuple, Protocol
 import numpy as np
 
 
-def with_of_values(cls):
-    """Give a record class (a ``typing.NamedTuple``) ``cls.of_values(*values)``: ``cls(*values)`` with
-    every field given positionally, without the keyword handling (a tenth of the cost; the loop and
-    the autopilot make these records at every tick)."""
-    n = len(cls._fields)
-    make = tuple.__new__
-
-    def of_values(cls_, *values):
-        if len(values) != n:
-            raise TypeError(f"{cls_.__name__}.of_values takes {n} values, got {len(values)}")
-        return make(cls_, values)
-
-    cls.of_values = classmethod(of_values)
-    return cls
-
-
-@with_of_values
 class TruthSample(NamedTuple):
     """True vehicle state at one instant (what perfect sensors would report); immutable.
+
+    A NamedTuple, not a dataclass: the loop makes one every tick, and ``TruthSample._make(values)``
+    (every field, in order) costs a tenth of a frozen dataclass's constructor.
 
     Attributes
     ----------

@@ -234,8 +234,9 @@ class TruthLog:
         self._nbuf = vehicle.truth(0.0, vehicle.resting_state(), u0).x.base.shape[0]
         probe = vehicle.truth_from(-1.0, np.arange(self._nbuf, dtype=float), False)
         n = 1 + self._nbuf
-        cols = [int(v) + 1 for v in self._numbers(probe, np.arange(n + 1, n + 1 + vehicle.nu) - 1)]
-        cols[0] = 0                                              # the time
+        # buffer number i sits at record index i + 1; the probe's inputs are numbered n, n + 1, ...
+        cols = [int(v) + 1 for v in self._numbers(probe, np.arange(n, n + vehicle.nu))]
+        cols[0] = 0                                              # the time (the probe's, -1)
         cols[len(TRUTH_COLUMNS) + 4] = n                         # the crash flag
         self._record_len = n + 1 + vehicle.nu
         self._head, self._tail = cols[:len(TRUTH_COLUMNS)], cols[len(TRUTH_COLUMNS):]

@@ -589,7 +589,6 @@ class Vehicle:
         #: a state's decay is split off and advanced exponentially where rate * dt exceeds this
         self.explicit_limit = 2.5
         self._coeff_cache: dict = {}
-        self._coeff_last = (None, None, None)
         self._capacity_C = float(params.battery.capacity_Ah * 3600.0)
 
     # -------------------------------------------------------------- labels
@@ -626,15 +625,11 @@ class Vehicle:
         return dict(zip(self.diag_names, diag))
 
     def _coefficients(self, dt_s: float) -> np.ndarray:
-        last = self._coeff_last
-        if last[0] == dt_s and last[1] == self.explicit_limit:     # the loop's one step size
-            return last[2]
         key = (dt_s, self.explicit_limit)
         co = self._coeff_cache.get(key)
         if co is None:
             co = etdrk4_coefficients(self.decay_rates, dt_s, self.explicit_limit)
             self._coeff_cache[key] = co
-        self._coeff_last = (dt_s, self.explicit_limit, co)
         return co
 
     def step(self, x, u, t: float, dt_s: float = 1e-3) -> np.ndarray:
@@ -732,11 +727,11 @@ class Vehicle:
         """The :class:`sitl.controller.TruthSample` of a buffer of truth numbers (its arrays are views of it)."""
         n, nr = self.nx, self.n_rotors
         airspeed, bus_V, batt_A, soc, touching = buf[n + T_AIRSPEED:].tolist()
-        # positional, in TruthSample's field order
-        return _TruthSample.of_values(
+        # every field, in TruthSample's order
+        return _TruthSample._make((
             float(t), buf[:n], self.state_names, buf[0:3], buf[n + T_VNED:n + T_VNED + 3], buf[3:6], buf[6:10],
             buf[10:13], airspeed, buf[n + T_WIND:n + T_WIND + 3], buf[13 + nr:13 + 2 * nr],
-            buf[13 + 2 * nr:13 + 2 * nr + self.n_servos], bus_V, batt_A, soc, int(touching), crashed)
+            buf[13 + 2 * nr:13 + 2 * nr + self.n_servos], bus_V, batt_A, soc, int(touching), crashed))
 
     # -------------------------------------------------------------- ground
     def ground_event(self, x) -> str | None:
