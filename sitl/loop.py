@@ -200,10 +200,12 @@ class TruthLog:
         # the header here: a path that cannot be written fails now, with its own error
         self.path.write_text(",".join(self.columns) + "\n")
         self._layout(vehicle)
+        # in a session of its own: a terminal's Ctrl-C (SIGINT to the whole process group) is for the
+        # loop, which stops, sends the rest and closes the pipe; the writer then finishes the file
         self._proc = subprocess.Popen(
             [sys.executable, "-I", "-S", str(Path(__file__).with_name("truth_writer.py")), str(self.path),
              str(self._record_len), ",".join(map(str, self._head)), ",".join(map(str, self._tail))],
-            stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+            stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
         self._nums = array("d")
         self._texts: list[str] = []
         self._block_rows = max(1, int(block_rows))

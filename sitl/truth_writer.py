@@ -19,6 +19,7 @@ are comma-separated record indices: the row is the ``HEAD`` numbers, the string
 fields, the ``TAIL`` numbers.  Exit status 0 once stdin closes and every row is
 written.
 """
+import signal
 import struct
 import sys
 from array import array
@@ -34,6 +35,9 @@ def _read_exact(stream, n: int) -> bytes:
 
 
 def main(argv) -> int:
+    # the emulator decides when logging ends (it closes our stdin); a console's Ctrl-C reaches us
+    # too where there are no process sessions (Windows)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     path, n = argv[0], int(argv[1])
     head_idx = [int(i) for i in argv[2].split(",")]
     tail_idx = [int(i) for i in argv[3].split(",")]

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
 import time
@@ -49,10 +50,13 @@ def test_telemetry_rates_in_real_time(tmp_path):
     assert "real time" in out and "stopped" in out
 
 
-def test_ctrl_c_stops_cleanly_and_closes_logs(tmp_path):
+@pytest.mark.parametrize("whole_group", [False, True], ids=["process", "terminal"])
+def test_ctrl_c_stops_cleanly_and_closes_logs(tmp_path, whole_group):
+    """SIGINT to the emulator, and, as a terminal's Ctrl-C does, to its whole process group (the
+    truth-log writer process included: it must leave the shutdown to the emulator)."""
     port = free_udp_port()
     client = Client(port)
-    proc = start_sitl("--speedup", "2", "--log-dir", tmp_path, port=port)
+    proc = start_sitl("--speedup", "2", "--log-dir", tmp_path, port=port, start_new_session=whole_group)
     try:
         wait_started(proc)
         client.wait_heartbeat(30.0)
@@ -60,7 +64,16 @@ def test_ctrl_c_stops_cleanly_and_closes_logs(tmp_path):
         assert ack is not None and ack.result == mavlink.MAV_RESULT_ACCEPTED
         client.collect(0.5)
     finally:
-        code, out, err = stop_sitl(proc, signal.SIGINT)
+        if whole_group:
+            os.killpg(proc.pid, signal.SIGINT)
+            try:
+                out, err = proc.communicate(timeout=15.0)
+            finally:
+                if proc.poll() is None:
+                    os.killpg(proc.pid, signal.SIGKILL)
+            code = proc.returncode
+        else:
+            code, out, err = stop_sitl(proc, signal.SIGINT)
         client.close()
     assert code == 0, err
     assert "signal SIGINT" in out
