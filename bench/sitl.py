@@ -10,10 +10,12 @@ first run costs).  Three figures:
    closed-loop flight (arm, vertical take-off to 10 m, goto 20 m N 10 m E, land)
    at 1 kHz physics and a 100 Hz autopilot, with all telemetry streams sent over
    UDP and the tlog and truth.csv written, best of ``--afap-runs`` flights (the
-   VM's speed varies between runs; timeit takes the best too); then one more
-   flight with every part timed, for where the wall time went, including the
-   physics alone (the compiled ``vehicle.advance_sampled`` calls).  The target
-   is >= 100x real time.
+   VM's speed varies between runs; timeit takes the best too), beside the same
+   without truth.csv (the issue asks for telemetry and tlog) and with the
+   physics thread off (:mod:`sitl.physics_thread`), the three interleaved in
+   every round; then one more flight, physics inline, with every part timed,
+   for where the wall time went, including the physics alone (the compiled
+   ``vehicle.advance_sampled`` calls).  The target is >= 100x real time.
 3. **real time**: the same flight at speedup 1 for ``--seconds`` (default 60):
    drift of sim time against wall time at the end (target < 5 ms), the largest
    drift, and the 50th/99th percentile and maximum of the tick lateness (how late
@@ -93,11 +95,13 @@ def _sink():
 
 
 def flight(vehicle_name: str, speedup: float, seconds: float, log_dir: Path, physics_hz: float = 1000.0,
-           timed: bool = True):
+           timed: bool = True, truth_csv: bool = True, physics_thread: bool | None = None):
     """Fly the scripted flight in-process; returns (stats, breakdown dict, autopilot label, packets sent).
 
     ``timed``: wrap the parts in timers for the breakdown (about a microsecond per wrapped call, a
-    few per cent of the wall time: the headline figure comes from flights without them)."""
+    few per cent of the wall time: the headline figure comes from flights without them); the timed
+    flight runs its physics inline (``physics_thread`` False), so the physics can be timed.
+    ``truth_csv``: write the truth log too.  ``physics_thread``: as :class:`sitl.loop.SimLoop`'s."""
     from autopilot.embedded import EmbeddedAutopilot
     from sitl.loop import SimLoop, SitlConfig
     from sitl.vehicle import load_vehicle
@@ -114,8 +118,9 @@ def flight(vehicle_name: str, speedup: float, seconds: float, log_dir: Path, phy
     else:
         ctrl = ctrl_t = EmbeddedAutopilot(vehicle, cfg, autopilot=ap)
         tv = vehicle
-    loop = SimLoop(tv, ctrl_t, speedup=speedup, config=cfg, truth_csv=log_dir / "truth.csv",
-                   participants=[_Script(ap)], physics_hz=physics_hz)
+    loop = SimLoop(tv, ctrl_t, speedup=speedup, config=cfg, truth_csv=log_dir / "truth.csv" if truth_csv else None,
+                   participants=[_Script(ap)], physics_hz=physics_hz,
+                   physics_thread=False if timed else physics_thread)
     if timed:
         outputs = loop._after_update              # the tick's outputs: telemetry and the truth-log row
 
@@ -128,8 +133,10 @@ def flight(vehicle_name: str, speedup: float, seconds: float, log_dir: Path, phy
         loop._after_update = timed_outputs
     loop.start()
     acc.clear()                              # not the warm-up
+    threaded = loop._use_physics_thread
     stats = loop.run(seconds)
     sock.close()
+    acc["physics_thread"] = threaded
     return stats, acc, label, ctrl.face.stats.tx_packets
 
 
@@ -219,23 +226,32 @@ def main(argv=None) -> int:
         print(f"1. start-up to first HEARTBEAT, warm caches: best {min(warm):.2f} s, median "
               f"{statistics.median(warm):.2f} s ({args.starts} starts)")
 
-    runs = []
+    # three settings, interleaved in every round (the VM's speed drifts between runs): everything on,
+    # the issue's setting (telemetry and tlog, no truth.csv), and everything on with the physics inline
+    settings = [("telemetry, tlog and truth.csv", dict(truth_csv=True, physics_thread=None)),
+                ("telemetry and tlog (no truth.csv)", dict(truth_csv=False, physics_thread=None)),
+                ("everything, physics thread off", dict(truth_csv=True, physics_thread=False))]
+    runs = {name: [] for name, _ in settings}
     for _ in range(max(1, args.afap_runs)):
-        with tempfile.TemporaryDirectory() as d:
-            st, _, label, sent = flight(args.vehicle, 0.0, args.afap_seconds, Path(d), args.physics_hz,
-                                        timed=False)
-            sizes = (os.path.getsize(Path(d) / "flight.tlog"), os.path.getsize(Path(d) / "truth.csv"))
-            runs.append((st.wall_s, st, label, sent, sizes))
-    factors = [r[1].real_time_factor for r in runs]
-    _, st, label, sent, sizes = min(runs, key=lambda r: r[0])
-    print(f"2. as fast as possible, {label}, best of {len(runs)} flights (median "
-          f"{statistics.median(factors):.1f}x, worst {min(factors):.1f}x):")
-    print(f"   {st.sim_s:.0f} s flight in {st.wall_s:.2f} s wall: {st.real_time_factor:6.1f}x real time "
-          f"(target >= 100x); {sent} MAVLink packets sent, tlog {sizes[0] / 1e6:.1f} MB, truth.csv "
-          f"{sizes[1] / 1e6:.1f} MB")
+        for name, kw in settings:
+            with tempfile.TemporaryDirectory() as d:
+                st, acc, label, sent = flight(args.vehicle, 0.0, args.afap_seconds, Path(d), args.physics_hz,
+                                              timed=False, **kw)
+                tlog = os.path.getsize(Path(d) / "flight.tlog")
+                truth = os.path.getsize(Path(d) / "truth.csv") if kw["truth_csv"] else 0
+                runs[name].append((st.wall_s, st, sent, tlog, truth, acc["physics_thread"]))
+    print(f"2. as fast as possible, {label}, best of {args.afap_runs} flights per setting (target >= 100x):")
+    for name, _ in settings:
+        factors = [r[1].real_time_factor for r in runs[name]]
+        _, st, sent, tlog, truth, threaded = min(runs[name], key=lambda r: r[0])
+        files = f"tlog {tlog / 1e6:.1f} MB" + (f", truth.csv {truth / 1e6:.1f} MB" if truth else "")
+        print(f"   {name:34s} {st.real_time_factor:6.1f}x real time ({st.sim_s:.0f} s in {st.wall_s:.2f} s; median "
+              f"{statistics.median(factors):.1f}x, worst {min(factors):.1f}x; physics thread "
+              f"{'on' if threaded else 'off'}; {sent} packets, {files})")
     with tempfile.TemporaryDirectory() as d:
         st, acc, label, sent = flight(args.vehicle, 0.0, args.afap_seconds, Path(d), args.physics_hz)
-    print(f"   where the time goes (one more flight, each part timed: {st.real_time_factor:.1f}x with the timers):")
+    print(f"   where the time goes (one more flight, physics inline, each part timed: {st.real_time_factor:.1f}x "
+          f"with the timers):")
     phys = acc.get("advance_sampled", 0.0)
     outputs = [("MAVLink out (face.publish)", acc.get("after_update", 0.0)),
                ("truth-log rows", acc.get("outputs", 0.0) - acc.get("after_update", 0.0))]

@@ -139,6 +139,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="1 = real time (default), K > 0 = K times real time, 0 = as fast as possible")
     g.add_argument("--physics-hz", type=float, default=1000.0, metavar="HZ",
                    help="physics rate (default 1000); the controller rate must divide it")
+    g.add_argument("--physics-thread", choices=("auto", "on", "off"), default="auto",
+                   help="run the physics on a second core while the loop sends the tick's telemetry and log "
+                        "rows (same flight, bit for bit); auto (default): at --speedup 0, when a core is free")
     g.add_argument("--duration", type=float, default=None, metavar="S",
                    help="stop after S seconds of simulated time (default: run until Ctrl-C)")
 
@@ -330,7 +333,8 @@ def run(argv=None) -> int:
             return 2
     try:
         loop = SimLoop(vehicle, controller, physics_hz=args.physics_hz, speedup=args.speedup, config=config,
-                       truth_csv=None if log_dir is None else log_dir / "truth.csv", truth_every=args.truth_every)
+                       truth_csv=None if log_dir is None else log_dir / "truth.csv", truth_every=args.truth_every,
+                       physics_thread={"auto": None, "on": True, "off": False}[args.physics_thread])
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -11,7 +11,9 @@ the loop refuses to start); between two controller updates the command is held
 and the physics is advanced by **one** compiled call,
 ``vehicle.advance_sampled(x, u, t, divider, dt, t_next)``, which also returns
 the truth numbers of the end state (the next tick's sample).  A controller
-update is a *tick*.
+update is a *tick*.  Free-running on a machine with a core to spare, that call
+runs on a thread of its own while the loop sends the tick's telemetry and
+truth-log row (:mod:`sitl.physics_thread`; the same numbers, bit for bit).
 Participants (telemetry, logging, scripted commands) run at ticks and schedule
 themselves in whole ticks, so every stream's period is an integer multiple of
 the physics period too (e.g. 10 ms at a 100 Hz controller).
@@ -71,6 +73,7 @@ from typing import Any
 
 import numpy as np
 
+from . import physics_thread as _physics_thread
 from .geodesy import DEFAULT_HOME
 
 __all__ = ["SitlConfig", "SimLoop", "LoopStats", "TruthLog", "TRUTH_COLUMNS", "load_factory"]
@@ -337,11 +340,17 @@ class SimLoop:
         Re-base the pacing origin when further than this behind.
     epoch_s : float, optional
         Unix time of sim time 0 (default: wall clock at start).
+    physics_thread : bool or None
+        Run the physics on a second core (:mod:`sitl.physics_thread`) while this thread does the
+        tick's outputs; the flight is the same, bit for bit.  None (default): only as fast as
+        possible (a paced loop has time to spare) and where a core is free
+        (:func:`sitl.physics_thread.available`).
     """
 
     def __init__(self, vehicle, controller, *, physics_hz: float = 1000.0, speedup: float = 1.0,
                  participants=(), x0=None, config: SitlConfig | None = None, truth_csv=None,
-                 truth_every: int = 1, max_lag_s: float = 0.5, epoch_s: float | None = None):
+                 truth_every: int = 1, max_lag_s: float = 0.5, epoch_s: float | None = None,
+                 physics_thread: bool | None = None):
         self.vehicle = vehicle
         self.controller = controller
         self.config = config or SitlConfig()
@@ -360,6 +369,13 @@ class SimLoop:
         if not (math.isfinite(speedup) and speedup >= 0):
             raise ValueError(f"speedup must be >= 0 (0 = as fast as possible), got {speedup}")
         self.speedup = float(speedup)
+        if physics_thread is None:      # auto: where the loop never waits for the clock, and a core is free
+            physics_thread = self.speedup == 0.0 and _physics_thread.available()
+        elif physics_thread and not _physics_thread.JIT_ENABLED:
+            raise ValueError("the physics thread needs compiled kernels (numba; SITL_NO_JIT is set or numba is "
+                             "missing)")
+        self._use_physics_thread = bool(physics_thread)
+        self._physics_thread = None
         self.max_lag_s = float(max_lag_s)
         self.x = np.array(vehicle.resting_state() if x0 is None else x0, dtype=float)
         self.u = np.zeros(vehicle.nu)
@@ -453,6 +469,10 @@ class SimLoop:
         self.vehicle.truth(self.t_s, self.x, self.u, self.crashed)
         self.vehicle.advance_sampled(self.x, self.u, self.t_s, 1, self.dt_s, self.t_s + self.dt_s)
         self.vehicle.ground_event(self.x)
+        if self._use_physics_thread:
+            self._physics_thread = _physics_thread.PhysicsThread(self.vehicle, self.dt_s)
+            self._physics_thread.submit(self.x, self.u, self.t_s, 1, self.t_s + self.dt_s)
+            self._physics_thread.collect()
         self._wall0 = self._wall_start = time.perf_counter()
         self._t0_us = self.t_us
 
@@ -462,6 +482,8 @@ class SimLoop:
             return
         self._finished = True
         errors = []
+        if self._physics_thread is not None:
+            self._physics_thread.close()
         for fn in self._hooks["stop"]:
             try:
                 fn()
@@ -509,9 +531,18 @@ class SimLoop:
                 self.event("controller returned non-finite commands: replaced by 0")
         self.last_truth, self.last_command = truth, cmd
         t_next_us = t_us + self.tick_us
-        self._after_update(t_us, truth, cmd, u)
         # the physics, and the truth numbers of its end state for the next tick, in one compiled call
-        x, numbers = self.vehicle.advance_sampled(self.x, u, t, self.divider, self.dt_s, t_next_us / 1_000_000)
+        pt = self._physics_thread
+        if pt is not None:            # on its own core, while this thread does the tick's outputs
+            pt.submit(self.x, u, t, self.divider, t_next_us / 1_000_000)
+            try:
+                self._after_update(t_us, truth, cmd, u)
+            finally:
+                x, numbers = pt.collect()
+        else:
+            self._after_update(t_us, truth, cmd, u)
+            x, numbers = self.vehicle.advance_sampled(self.x, u, t, self.divider, self.dt_s,
+                                                      t_next_us / 1_000_000)
         self.u = u
         self.x = x
         self.t_us = t_next_us
