@@ -11,9 +11,9 @@ first run costs).  Three figures:
    at 1 kHz physics and a 100 Hz autopilot, with all telemetry streams sent over
    UDP and the tlog and truth.csv written, best of ``--afap-runs`` flights (the
    VM's speed varies between runs; timeit takes the best too), beside the same
-   without truth.csv (the issue asks for telemetry and tlog) and with the
-   physics thread off (:mod:`sitl.physics_thread`), the three interleaved in
-   every round; then one more flight, physics inline, with every part timed,
+   without truth.csv (the issue asks for telemetry and tlog), each also with the
+   physics thread (:mod:`sitl.physics_thread`) the other way round from the
+   loop's own choice, the four interleaved in every round; then one more flight, physics inline, with every part timed,
    for where the wall time went, including the physics alone (the compiled
    ``vehicle.advance_sampled`` calls).  The target is >= 100x real time.
 3. **real time**: the same flight at speedup 1 for ``--seconds`` (default 60):
@@ -226,11 +226,13 @@ def main(argv=None) -> int:
         print(f"1. start-up to first HEARTBEAT, warm caches: best {min(warm):.2f} s, median "
               f"{statistics.median(warm):.2f} s ({args.starts} starts)")
 
-    # three settings, interleaved in every round (the VM's speed drifts between runs): everything on,
-    # the issue's setting (telemetry and tlog, no truth.csv), and everything on with the physics inline
+    # four settings, interleaved in every round (the VM's speed drifts between runs): everything on,
+    # and the issue's setting (telemetry and tlog, no truth.csv), each with the physics thread as the
+    # loop chooses it (off beside a truth log, on without) and the other way round
     settings = [("telemetry, tlog and truth.csv", dict(truth_csv=True, physics_thread=None)),
+                ("  the same, physics thread forced on", dict(truth_csv=True, physics_thread=True)),
                 ("telemetry and tlog (no truth.csv)", dict(truth_csv=False, physics_thread=None)),
-                ("everything, physics thread off", dict(truth_csv=True, physics_thread=False))]
+                ("  the same, physics thread off", dict(truth_csv=False, physics_thread=False))]
     runs = {name: [] for name, _ in settings}
     for _ in range(max(1, args.afap_runs)):
         for name, kw in settings:
@@ -245,7 +247,7 @@ def main(argv=None) -> int:
         factors = [r[1].real_time_factor for r in runs[name]]
         _, st, sent, tlog, truth, threaded = min(runs[name], key=lambda r: r[0])
         files = f"tlog {tlog / 1e6:.1f} MB" + (f", truth.csv {truth / 1e6:.1f} MB" if truth else "")
-        print(f"   {name:34s} {st.real_time_factor:6.1f}x real time ({st.sim_s:.0f} s in {st.wall_s:.2f} s; median "
+        print(f"   {name:37s} {st.real_time_factor:6.1f}x real time ({st.sim_s:.0f} s in {st.wall_s:.2f} s; median "
               f"{statistics.median(factors):.1f}x, worst {min(factors):.1f}x; physics thread "
               f"{'on' if threaded else 'off'}; {sent} packets, {files})")
     with tempfile.TemporaryDirectory() as d:

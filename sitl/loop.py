@@ -343,8 +343,8 @@ class SimLoop:
     physics_thread : bool or None
         Run the physics on a second core (:mod:`sitl.physics_thread`) while this thread does the
         tick's outputs; the flight is the same, bit for bit.  None (default): only as fast as
-        possible (a paced loop has time to spare) and where a core is free
-        (:func:`sitl.physics_thread.available`).
+        possible (a paced loop has time to spare), without a truth log (whose writer process needs
+        the second core) and where a core is free (:func:`sitl.physics_thread.available`).
     """
 
     def __init__(self, vehicle, controller, *, physics_hz: float = 1000.0, speedup: float = 1.0,
@@ -369,8 +369,10 @@ class SimLoop:
         if not (math.isfinite(speedup) and speedup >= 0):
             raise ValueError(f"speedup must be >= 0 (0 = as fast as possible), got {speedup}")
         self.speedup = float(speedup)
-        if physics_thread is None:      # auto: where the loop never waits for the clock, and a core is free
-            physics_thread = self.speedup == 0.0 and _physics_thread.available()
+        if physics_thread is None:
+            # auto: where the loop never waits for the clock and a core is free.  Not beside a truth
+            # log: its writer process needs that core, and measured (bench.sitl) the two only took turns
+            physics_thread = self.speedup == 0.0 and truth_csv is None and _physics_thread.available()
         elif physics_thread and not _physics_thread.JIT_ENABLED:
             raise ValueError("the physics thread needs compiled kernels (numba; SITL_NO_JIT is set or numba is "
                              "missing)")

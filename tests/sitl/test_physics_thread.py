@@ -133,13 +133,16 @@ def test_a_flight_is_the_same_with_and_without_the_thread(quad, hover):
     assert x_a[-1][2] < x_a[0][2] - 0.05                        # the script flew the vehicle
 
 
-def test_auto_uses_the_thread_only_free_running_and_with_a_core_free(quad, hover, monkeypatch):
+def test_auto_uses_the_thread_only_free_running_and_with_a_core_free(quad, hover, monkeypatch, tmp_path):
     x0, u0 = hover
     c = Scripted(quad, u0)
     monkeypatch.setattr(pt_mod, "available", lambda: True)
     assert SimLoop(quad, c, speedup=0.0)._use_physics_thread
     assert not SimLoop(quad, c, speedup=1.0)._use_physics_thread
     assert SimLoop(quad, c, speedup=1.0, physics_thread=True)._use_physics_thread
+    # not beside a truth log, whose writer process needs the second core (the log opens at start())
+    assert not SimLoop(quad, c, speedup=0.0, truth_csv=tmp_path / "truth.csv")._use_physics_thread
+    assert SimLoop(quad, c, speedup=0.0, truth_csv=tmp_path / "t2.csv", physics_thread=True)._use_physics_thread
     monkeypatch.setattr(pt_mod, "available", lambda: False)
     assert not SimLoop(quad, c, speedup=0.0)._use_physics_thread
 
