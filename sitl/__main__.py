@@ -141,7 +141,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="physics rate (default 1000); the controller rate must divide it")
     g.add_argument("--physics-thread", choices=("auto", "on", "off"), default="auto",
                    help="run the physics on a second core while the loop sends the tick's telemetry and log "
-                        "rows (same flight, bit for bit); auto (default): at --speedup 0, when a core is free")
+                        "rows (same flight, bit for bit); auto (default): at --speedup 0 without truth.csv (--no-logs), "
+                        "when a core is free")
     g.add_argument("--duration", type=float, default=None, metavar="S",
                    help="stop after S seconds of simulated time (default: run until Ctrl-C)")
 
