@@ -97,7 +97,9 @@ def test_advance_called_once_per_controller_period(quad, hover):
             assert abs(t_end - (t + n * dt)) < 1e-12
             return self.v.advance_sampled(x, u, t, n, dt, t_end)
 
-    loop = SimLoop(Spy(quad), Scripted(quad, u0), speedup=0, x0=x0)
+    # the inline call (free-running, the loop may hand the physics to its thread instead: see
+    # tests/sitl/test_physics_thread.py)
+    loop = SimLoop(Spy(quad), Scripted(quad, u0), speedup=0, x0=x0, physics_thread=False)
     loop.run(0.1)
     run_calls = calls[1:]          # the first is start()'s one-step warm-up, whose result is discarded
     assert [n for _, n, _ in run_calls] == [10] * 10
