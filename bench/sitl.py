@@ -13,9 +13,9 @@ first run costs).  Three figures:
    VM's speed varies between runs; timeit takes the best too), beside the same
    without truth.csv (the issue asks for telemetry and tlog), each also with the
    physics thread (:mod:`sitl.physics_thread`) the other way round from the
-   loop's own choice, the four interleaved in every round; then one more flight, physics inline, with every part timed,
-   for where the wall time went, including the physics alone (the compiled
-   ``vehicle.advance_sampled`` calls).  The target is >= 100x real time.
+   loop's own choice, the four interleaved in every round; then one more
+   flight, physics inline, with every part timed, for where the wall time went,
+   including the physics alone (the compiled ``vehicle.advance_sampled`` calls).  The target is >= 100x real time.
 3. **real time**: the same flight at speedup 1 for ``--seconds`` (default 60):
    drift of sim time against wall time at the end (target < 5 ms), the largest
    drift, and the 50th/99th percentile and maximum of the tick lateness (how late

@@ -11,8 +11,8 @@ the loop refuses to start); between two controller updates the command is held
 and the physics is advanced by **one** compiled call,
 ``vehicle.advance_sampled(x, u, t, divider, dt, t_next)``, which also returns
 the truth numbers of the end state (the next tick's sample).  A controller
-update is a *tick*.  Free-running on a machine with a core to spare, that call
-runs on a thread of its own while the loop sends the tick's telemetry and
+update is a *tick*.  Free-running without a truth log on a machine with a core
+to spare, that call runs on a thread of its own while the loop sends the tick's telemetry and
 truth-log row (:mod:`sitl.physics_thread`; the same numbers, bit for bit).
 Participants (telemetry, logging, scripted commands) run at ticks and schedule
 themselves in whole ticks, so every stream's period is an integer multiple of
@@ -472,6 +472,7 @@ class SimLoop:
         self.vehicle.advance_sampled(self.x, self.u, self.t_s, 1, self.dt_s, self.t_s + self.dt_s)
         self.vehicle.ground_event(self.x)
         if self._use_physics_thread:
+            # one job now: the thread's kernel is compiled or loaded, and running, before the clock starts
             self._physics_thread = _physics_thread.PhysicsThread(self.vehicle, self.dt_s)
             self._physics_thread.submit(self.x, self.u, self.t_s, 1, self.t_s + self.dt_s)
             self._physics_thread.collect()

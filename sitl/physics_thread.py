@@ -62,34 +62,36 @@ if JIT_ENABLED:
     from numba.core import cgutils, types
     from numba.extending import intrinsic
 
+    def _int64_item(arr, i):
+        """Whether ``(arr, i)`` types an item of an int64 array (the intrinsics' one case)."""
+        return isinstance(arr, types.Array) and arr.dtype == types.int64 and isinstance(i, types.Integer)
+
+    def _item_pointer(context, builder, sig, args):
+        """The address of ``args[0][args[1]]`` (strides honoured)."""
+        aty = sig.args[0]
+        ary = context.make_array(aty)(context, builder, args[0])
+        idx = context.cast(builder, args[1], sig.args[1], types.intp)
+        return cgutils.get_item_pointer(context, builder, aty, ary, [idx])
+
     @intrinsic
     def _load_acquire(typingctx, arr, i):
         """``arr[i]`` of an int64 array as an atomic acquire load (never hoisted out of a loop)."""
-        if not (isinstance(arr, types.Array) and arr.dtype == types.int64 and isinstance(i, types.Integer)):
+        if not _int64_item(arr, i):
             return None
 
         def codegen(context, builder, sig, args):
-            aty = sig.args[0]
-            ary = context.make_array(aty)(context, builder, args[0])
-            idx = context.cast(builder, args[1], sig.args[1], types.intp)
-            ptr = cgutils.get_item_pointer(context, builder, aty, ary, [idx])
-            return builder.load_atomic(ptr, "acquire", 8)
+            return builder.load_atomic(_item_pointer(context, builder, sig, args), "acquire", 8)
         return types.int64(arr, i), codegen
 
     @intrinsic
     def _store_release(typingctx, arr, i, value):
         """``arr[i] = value`` of an int64 array as an atomic release store (earlier stores are seen first)."""
-        if not (isinstance(arr, types.Array) and arr.dtype == types.int64 and isinstance(i, types.Integer)
-                and isinstance(value, types.Integer)):
+        if not (_int64_item(arr, i) and isinstance(value, types.Integer)):
             return None
 
         def codegen(context, builder, sig, args):
-            aty = sig.args[0]
-            ary = context.make_array(aty)(context, builder, args[0])
-            idx = context.cast(builder, args[1], sig.args[1], types.intp)
-            ptr = cgutils.get_item_pointer(context, builder, aty, ary, [idx])
             val = context.cast(builder, args[2], sig.args[2], types.int64)
-            builder.store_atomic(val, ptr, "release", 8)
+            builder.store_atomic(val, _item_pointer(context, builder, sig, args), "release", 8)
             return context.get_dummy_value()
         return types.void(arr, i, value), codegen
 
@@ -164,7 +166,8 @@ def available(samples: int = 5, interval_s: float = 0.002) -> bool:
     ``samples`` looks ``interval_s`` apart (a kernel thread or a finishing log writer is runnable
     for a moment; another busy process stays).  Two free-running flights side by side, as
     ``pytest -n 2`` gives, would only take turns on the cores, each spinning while it waits."""
-    if not JIT_ENABLED or _usable_cpus() < 2:
+    cpus = _usable_cpus()
+    if not JIT_ENABLED or cpus < 2:
         return False
     fewest = None
     for k in range(max(1, samples)):
@@ -174,7 +177,7 @@ def available(samples: int = 5, interval_s: float = 0.002) -> bool:
         if n is None:
             return True                   # unknown: the CPU count decides
         fewest = n if fewest is None else min(fewest, n)
-        if fewest <= _usable_cpus() - 1:
+        if fewest <= cpus - 1:
             return True
     return False
 
