@@ -11,18 +11,6 @@ import pytest
 
 from sitl.controller import ActuatorCommand
 from sitl.loop import TRUTH_COLUMNS, SimLoop, SitlConfig, load_factory
-from sitl.vehicle import load_vehicle
-
-
-@pytest.fixture(scope="module")
-def quad():
-    return load_vehicle("hybrid_quadrotor")
-
-
-@pytest.fixture(scope="module")
-def hover(quad):
-    from sitl.demo import hover_state_and_inputs
-    return hover_state_and_inputs(quad)
 
 
 class Scripted:

@@ -8,22 +8,10 @@ import pytest
 
 from sitl import physics_thread as pt_mod
 from sitl.loop import SimLoop
-from sitl.vehicle import load_vehicle
 
 from test_loop import SCRIPT, Commands, Scripted
 
 pytestmark = pytest.mark.skipif(not pt_mod.JIT_ENABLED, reason="the physics thread needs numba")
-
-
-@pytest.fixture(scope="module")
-def quad():
-    return load_vehicle("hybrid_quadrotor")
-
-
-@pytest.fixture(scope="module")
-def hover(quad):
-    from sitl.demo import hover_state_and_inputs
-    return hover_state_and_inputs(quad)
 
 
 @pytest.fixture
