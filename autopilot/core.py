@@ -23,7 +23,6 @@ The core does no I/O: :meth:`Autopilot.update` maps a truth sample to actuator c
 """
 from __future__ import annotations
 
-import bisect
 import math
 
 import numpy as np
@@ -33,7 +32,7 @@ from sitl.rigid_body import quat_multiply, quat_to_dcm_into
 
 from .api import AutopilotStatus, CommandResult, LandedState, Mode, VtolState
 from .config import AutopilotParams, autopilot_params
-from .guidance import _limit_attitude, approach, wrap_pi, quat_conj, quat_exp, quat_log, quat_yaw, wing_heading
+from .guidance import _limit_attitude, approach, wrap_pi, quat_conj, quat_log, quat_yaw, wing_heading
 from .linearise import _error           # the compiled error-state kernel behind error_state()
 from .mission import MissionRunner
 from . import parameters as _params
@@ -143,19 +142,149 @@ def _desaturate(u, u_ff, group, bus_V):
 
 
 @njit
-def _inner_loops(x, x_ref, heading_ref, att_lim, p_ref, v_ned, forward, down_ref, wind_ned, K, clip, axial,
-                 i0, w0, i1, w1, u_ff, nr, bus_V, servo_lo, servo_hi, group):
-    """The intermediate and inner loops (compiled): the attitude reference, each acting set's
-    reference, its LQR action ``-w K clip(x (-) x_ref_i)`` added to the feed-forward ``u_ff``,
-    and the saturation.
+def _blend_pair(speeds, idx, n, v):
+    """The (at most two) gain sets acting at blend airspeed ``v`` among ``n`` sets with sorted
+    design airspeeds ``speeds[:n]`` and set numbers ``idx[:n]``: ``(w0, i0, w1, i1)`` in file
+    order (index -1: none), piecewise-linear as :func:`blend_weights`; a zero weight drops its set."""
+    if v <= speeds[0]:
+        return 1.0, idx[0], 0.0, -1
+    if v >= speeds[n - 1]:
+        return 1.0, idx[n - 1], 0.0, -1
+    i = 0
+    while i < n and speeds[i] < v:       # bisect_left
+        i += 1
+    j = max(i - 1, 0)
+    f = (v - speeds[j]) / (speeds[j + 1] - speeds[j])
+    wa, ia, wb, ib = 1.0 - f, idx[j], f, idx[j + 1]
+    if not wa > 0.0:                     # (NaN too: no set)
+        wa, ia, wb, ib = wb, ib, 0.0, -1
+        if not wa > 0.0:
+            return 0.0, -1, 0.0, -1
+    elif not wb > 0.0:
+        wb, ib = 0.0, -1
+    if ib >= 0 and ib < ia:
+        return wb, ib, wa, ia
+    return wa, ia, wb, ib
 
-    ``x_ref`` is the trim at the reference speed; its attitude, turned to ``heading_ref``, is
-    moved at most ``att_lim`` (rad) from the current one (:func:`limit_attitude`).  An axial
-    set follows the carrot (``p_ref``, and ``v_ned`` in axial flight), a wing-borne
-    set holds ``down_ref`` and the trim airspeed (the wind added: the plant's velocity is
-    inertial).  Returns the motor voltages in ``[0, bus_V]`` and the servo commands within
-    their travel.
+
+@njit
+def _trim_at(v, speeds, xs, us, logs, x_out, u_out):
+    """The reference trim at speed ``v`` into ``x_out``, ``u_out``: linear between the trims at
+    the sorted ``speeds`` (the attitude by slerp, ``q_a exp(f log(q_a^-1 q_b))`` with the pair's
+    rotation vector ``logs[j]``), the end trims outside them."""
+    n = speeds.shape[0]
+    if not (speeds[0] < v < speeds[n - 1]):
+        k = 0 if v <= speeds[0] else n - 1
+        x_out[:] = xs[k]
+        u_out[:] = us[k]
+        return
+    j = 0
+    while j + 2 < n and speeds[j + 1] <= v:   # bisect_right - 1
+        j += 1
+    f = (v - speeds[j]) / (speeds[j + 1] - speeds[j])
+    for i in range(x_out.shape[0]):
+        x_out[i] = (1.0 - f) * xs[j, i] + f * xs[j + 1, i]
+    for i in range(u_out.shape[0]):
+        u_out[i] = (1.0 - f) * us[j, i] + f * us[j + 1, i]
+    px, py, pz = f * logs[j, 0], f * logs[j, 1], f * logs[j, 2]
+    a = math.sqrt(px * px + py * py + pz * pz)
+    if a < 1e-12:
+        nn = math.sqrt(1 + 0.25 * a * a)
+        ew, ex, ey, ez = 1.0 / nn, 0.5 * px / nn, 0.5 * py / nn, 0.5 * pz / nn
+    else:
+        s = math.sin(a / 2) / a
+        ew, ex, ey, ez = math.cos(a / 2), s * px, s * py, s * pz
+    qw, qx, qy, qz = xs[j, 6], xs[j, 7], xs[j, 8], xs[j, 9]
+    x_out[6] = qw * ew - qx * ex - qy * ey - qz * ez
+    x_out[7] = qw * ex + qx * ew + qy * ez - qz * ey
+    x_out[8] = qw * ey - qx * ez + qy * ew + qz * ex
+    x_out[9] = qw * ez + qx * ey - qy * ex + qz * ew
+
+
+def _pack_tables(floats, ints):
+    """Arrays packed into one float64 and one int64 array, ``(fa, ia)``, for a compiled kernel:
+    a call unpacks each array argument separately, a few hundred ns apiece (13 of them cost
+    more than the control law's arithmetic).  ``ia`` starts with four numbers per array, in
+    the order given (floats, then ints): its offset (into ``fa`` or ``ia``) and its shape,
+    padded with 1s to three dimensions; :func:`_segment` reads one back."""
+    arrays = [np.asarray(a, float) for a in floats] + [np.asarray(a, np.int64) for a in ints]
+    header = np.zeros(4 * len(arrays), np.int64)
+    fo, io = 0, header.size
+    for j, a in enumerate(arrays):
+        if a.ndim > 3:
+            raise ValueError(f"array {j}: at most 3 dimensions, got {a.shape}")
+        header[4 * j] = fo if j < len(floats) else io
+        header[4 * j + 1:4 * j + 4] = a.shape + (1,) * (3 - a.ndim)
+        if j < len(floats):
+            fo += a.size
+        else:
+            io += a.size
+    fa = np.concatenate([a.ravel() for a in arrays[:len(floats)]] or [np.zeros(0)])
+    ia = np.concatenate([header] + [a.ravel() for a in arrays[len(floats):]])
+    return fa, ia
+
+
+@njit(inline="always")
+def _segment(arena, ia, j):
+    """Array ``j`` of :func:`_pack_tables`, flat (a view of ``arena``: ``fa`` or ``ia``)."""
+    o = ia[4 * j]
+    return arena[o:o + ia[4 * j + 1] * ia[4 * j + 2] * ia[4 * j + 3]]
+
+
+@njit(inline="always")
+def _segment2(arena, ia, j):
+    """Array ``j`` of :func:`_pack_tables` as a 2-D view."""
+    return _segment(arena, ia, j).reshape((ia[4 * j + 1], ia[4 * j + 2]))
+
+
+@njit
+def _control_law(x, wind_ned, fa, ia, t0, t1, t2, heading_ref, v_ref, v_blend, flags, att_lim, kp, carrot,
+                 bus_V):
+    """The control law below the outer loop's phase logic (compiled): the axial carrot, the
+    acting gain sets and their weights, the reference trim at ``v_ref``, each set's reference
+    and LQR action ``-w K clip(x (-) x_ref_i)`` added to the feed-forward, and the saturation.
+
+    ``(t0, t1, t2)`` is the vector to the goal (NED, m); ``flags`` bit 0: on the wing (departing
+    or forward), bit 1: the *stop* sets (else *start*), bit 2: axial sets only.  The carrot is
+    the goal at most ``carrot`` (m) away, the axial velocity reference ``kp`` (1/s) times the
+    way to it.  ``x_ref`` is the trim at ``v_ref``; its attitude, turned to ``heading_ref``, is
+    moved at most ``att_lim`` (rad) from the current one (:func:`limit_attitude`).  An axial set
+    follows the carrot (position, and velocity in axial flight), a wing-borne set holds the
+    goal's height (within 3 m) and the trim airspeed (the wind added: the plant's velocity is
+    inertial).  ``fa``, ``ia`` are :meth:`Autopilot._law_tables` (:func:`_pack_tables`).  Returns the input vector: motor
+    voltages in ``[0, bus_V]``, then the servo commands within their travel.
     """
+    K = _segment(fa, ia, 0).reshape((ia[1], ia[2], ia[3]))
+    clip = _segment2(fa, ia, 1)
+    set_speeds = _segment2(fa, ia, 2)
+    trim_speeds = _segment(fa, ia, 3)
+    trim_x = _segment2(fa, ia, 4)
+    trim_u = _segment2(fa, ia, 5)
+    trim_logs = _segment2(fa, ia, 6)
+    servo_lo = _segment(fa, ia, 7)
+    servo_hi = _segment(fa, ia, 8)
+    axial = _segment(ia, ia, 9)
+    set_idx = _segment2(ia, ia, 10)
+    set_n = _segment(ia, ia, 11)
+    group = _segment(ia, ia, 12)
+    forward = (flags & 1) != 0
+    key = (flags >> 1) & 3
+    w0, i0, w1, i1 = _blend_pair(set_speeds[key], set_idx[key], set_n[key], v_blend)
+    x_ref = np.empty(x.shape[0])
+    u_ff = np.empty(trim_u.shape[1])
+    _trim_at(v_ref, trim_speeds, trim_x, trim_u, trim_logs, x_ref, u_ff)
+
+    down_ref = x[2] + min(3.0, max(-3.0, t2))
+    d = math.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
+    if d > carrot:
+        f = carrot / d
+        t0, t1, t2 = t0 * f, t1 * f, t2 * f
+    p0, p1, p2 = x[0] + t0, x[1] + t1, x[2] + t2
+    if forward:
+        v0, v1, v2 = math.cos(heading_ref) * v_ref, math.sin(heading_ref) * v_ref, kp * t2
+    else:
+        v0, v1, v2 = kp * t0, kp * t1, kp * t2
+
     ne = x.shape[0] - 2
     q_ref = _limit_attitude(x[6:10], quat_multiply(quat_yaw(heading_ref), x_ref[6:10]), att_lim)
     R_now = np.empty((3, 3))
@@ -174,17 +303,17 @@ def _inner_loops(x, x_ref, heading_ref, att_lim, p_ref, v_ned, forward, down_ref
             # the sets are designed at heading 0: their gains read the horizontal position
             # error in axes turned by the reference heading (read in north/east, a vehicle
             # hovering facing south held a 1-2 m offset from the target)
-            en = x[0] - p_ref[0]
-            ee = x[1] - p_ref[1]
+            en = x[0] - p0
+            ee = x[1] - p1
             xr[0] = x[0] - (ch * en + sh * ee)
             xr[1] = x[1] - (ch * ee - sh * en)
-            xr[2] = p_ref[2]
+            xr[2] = p2
             if not forward:
                 # the plant's velocity is in the current body axes: so is the reference (in the
                 # reference's axes it mixed attitude error into velocity error and made a limit
                 # cycle of diagonal climbing hops)
                 for a in range(3):
-                    xr[3 + a] = R_now[0, a] * v_ned[0] + R_now[1, a] * v_ned[1] + R_now[2, a] * v_ned[2]
+                    xr[3 + a] = R_now[0, a] * v0 + R_now[1, a] * v1 + R_now[2, a] * v2
         else:
             xr[0] = x[0]
             xr[1] = x[1]
@@ -194,14 +323,12 @@ def _inner_loops(x, x_ref, heading_ref, att_lim, p_ref, v_ned, forward, down_ref
                                             + R_now[2, a] * wind_ned[2])
         _blended_lqr_into(x, xr, K[i], clip[i], w, dx, u)
     _desaturate(u, u_ff, group, bus_V)
-    volts = np.empty(nr)
+    nr = group.shape[0]
     for k in range(nr):
-        volts[k] = min(max(u[k], 0.0), bus_V)
-    ns = u.shape[0] - nr
-    servos = np.empty(ns)
-    for k in range(ns):
-        servos[k] = min(max(u[nr + k], servo_lo[k]), servo_hi[k])
-    return volts, servos
+        u[k] = min(max(u[k], 0.0), bus_V)
+    for k in range(u.shape[0] - nr):
+        u[nr + k] = min(max(u[nr + k], servo_lo[k]), servo_hi[k])
+    return u
 
 
 class Autopilot:
@@ -640,46 +767,6 @@ class Autopilot:
             None if self.target is None else self.target.copy(), self.speed_cmd, self.flight_regime(), dist, msgs,
             ms.current_seq, len(ms.items), ms.complete, reached))
 
-    def _reference_trim(self, v: float):
-        """Trim state and input at speed ``v``, interpolated between the sets' design trims and
-        the reference trims at ``trim_speeds_mps`` (kept for the last ``v``; read-only arrays,
-        copy to modify)."""
-        cached = getattr(self, "_ref_cache", None)
-        if cached is not None and cached[0] == v:
-            return cached[1], cached[2]
-        x, u = self._interpolate_trim(v)
-        x.flags.writeable = False
-        u.flags.writeable = False
-        self._ref_cache = (v, x, u)
-        return x, u
-
-    def _interpolate_trim(self, v: float):
-        prep = self.__dict__.get("_trim_prep")
-        if prep is None:
-            # one trim per airspeed: the sets' (the first at each design airspeed) and the
-            # reference trims, sorted; and each neighbour pair's relative rotation as a
-            # rotation vector: constant, so kept (the reference speed ramps every step)
-            table = {}
-            for s in self.sets:
-                table.setdefault(s.airspeed_mps, (s.x_trim, s.u_trim))
-            for speed, x, u in self._trims:
-                table.setdefault(speed, (x, u))
-            speeds = sorted(table)
-            trims = [table[sp] for sp in speeds]
-            logs = [quat_log(quat_multiply(quat_conj(a[0][6:10]), b[0][6:10])) for a, b in zip(trims, trims[1:])]
-            prep = self._trim_prep = (speeds, trims, logs)
-        speeds, trims, logs = prep
-        if v <= speeds[0] or v >= speeds[-1]:
-            x, u = trims[0] if v <= speeds[0] else trims[-1]
-            return x.copy(), u.copy()
-        j = bisect.bisect_right(speeds, v) - 1
-        f = (v - speeds[j]) / (speeds[j + 1] - speeds[j])
-        (xa, ua), (xb, ub) = trims[j], trims[j + 1]
-        x = (1.0 - f) * xa + f * xb
-        u = (1.0 - f) * ua + f * ub
-        x[6:10] = quat_multiply(xa[6:10], quat_exp(f * logs[j]))
-        return x, u
-
     # ------------------------------------------------------------------ the control law
     def update(self, truth: TruthSample) -> ActuatorCommand:
         """One controller step: actuator commands for ``truth``."""
@@ -793,81 +880,67 @@ class Autopilot:
                 self.v_ref = 0.0
             if self.heading_ref is None:
                 self.heading_ref = wing_heading(q)
-        # axial carrot: position reference at most a few metres ahead, velocity towards it
-        carrot = self.p.axial_max_speed_mps / self.p.position_gain_per_s
-        kp = self.p.position_gain_per_s
-        t0, t1, t2 = to_goal
-        d = math.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
-        if d > carrot:
-            f = carrot / d
-            t0, t1, t2 = t0 * f, t1 * f, t2 * f
-        p_ref = (pos_l[0] + t0, pos_l[1] + t1, pos_l[2] + t2)
-        if forward:
-            v_ned = (math.cos(self.heading_ref) * self.v_ref, math.sin(self.heading_ref) * self.v_ref, kp * t2)
-        else:
-            v_ned = (kp * t0, kp * t1, kp * t2)
-
-        # ---------------- weights: airspeed, and start/stop by distance (departing vs arriving)
-        use = "stop" if self.phase in (ARRIVE, LANDING) else "start"
+        # ---------------- the control law (compiled, :func:`_control_law`)
+        # The axial carrot: a position reference at most a few metres ahead, a velocity towards
+        # it.  The gain sets' weights: by airspeed, and start/stop by distance (departing vs
+        # arriving); departing, the blend follows the measured airspeed (the vehicle tilts, then
+        # speeds up); arriving, it follows the reference speed as it ramps down, so the stop
+        # sets' hover attitude takes over and the vehicle pitches up to brake.  The reference is
+        # the trim at the reference speed v_ref (interpolated between the sets' design trims:
+        # attitude by slerp), turned to the reference heading and limited to pi/16 from the
+        # current attitude; each LQR measures its own error from it, and the LQRs that apply at
+        # the measured airspeed act on it.
+        stop = self.phase in (ARRIVE, LANDING)
         axial_only = not forward and not (self.phase == ARRIVE and self.forward_trip)
-        # departing, the blend follows the measured airspeed (the vehicle tilts, then speeds up);
-        # arriving, it follows the reference speed as it ramps down, so the stop sets' hover
-        # attitude takes over and the vehicle pitches up to brake
         v_blend = truth.airspeed_mps if self.phase != ARRIVE else min(truth.airspeed_mps, self.v_ref)
-        (w0, i0), (w1, i1) = self._active_sets(use, axial_only, v_blend)
+        kp = self.p.position_gain_per_s
+        fa, ia = self._law_tables()
+        u = _control_law(x, truth.wind_ned_mps, fa, ia, to_goal[0], to_goal[1], to_goal[2],
+                         self.heading_ref, self.v_ref, v_blend, forward | stop << 1 | axial_only << 2, lim, kp,
+                         self.p.axial_max_speed_mps / kp, max(truth.battery_V, 0.0))
+        nr = self.vehicle.n_rotors
+        return ActuatorCommand(u[:nr], u[nr:])
 
-        # ---------------- intermediate and inner loops
-        # The outer loop's reference is the trim at the reference speed v_ref (interpolated
-        # between the sets' design trims: attitude by slerp), turned to the reference heading
-        # and limited to pi/16 from the current attitude.  Each LQR measures its own error from
-        # it; the LQRs that apply at the measured airspeed act on it.
-        x_ref, u_ff = self._reference_trim(self.v_ref)
-        down_ref = pos_l[2] + min(3.0, max(-3.0, to_goal[2]))
-        K, clip, axial, servo_lo, servo_hi = self._set_arrays()
-        volts, servos = _inner_loops(x, x_ref, self.heading_ref, lim, p_ref, v_ned, forward, down_ref, truth.wind_ned_mps,
-                                     K, clip, axial, i0, w0, i1, w1, u_ff, self.vehicle.n_rotors,
-                                     max(truth.battery_V, 0.0), servo_lo, servo_hi, self._rotor_group)
-        return ActuatorCommand(volts, servos)
+    def _law_tables(self):
+        """The constant tables of :func:`_control_law` (built once; the sets never change).
 
-    def _set_arrays(self):
-        """The gain sets stacked for :func:`_inner_loops`: K (sets, nu, ne), error clips
-        (sets, ne), axial flags, and the servo limits (kept; the sets never change)."""
-        arr = self.__dict__.get("_stacked")
-        if arr is None:
-            arr = self._stacked = (np.array([s.K for s in self.sets], float),
-                                   np.array([s.error_clip for s in self.sets], float),
-                                   np.array([s.regime == "axial" for s in self.sets]),
-                                   np.asarray(self._servo_lim[0], float), np.asarray(self._servo_lim[1], float))
-        return arr
-
-    def _active_sets(self, use: str, axial_only: bool, v: float):
-        """The (at most two) gain sets acting at blend airspeed ``v``, as two ``(weight, index)``
-        pairs in file order (index -1: none): the sets for ``use`` (``start``/``stop``, and
-        ``any``), only the axial ones if ``axial_only`` (when there are any), weighted as
-        :func:`blend_weights` does.  The set lists and their sorted airspeeds depend only on
-        ``(use, axial_only)`` and are kept per pair."""
-        cache = self.__dict__.setdefault("_active_cache", {})
-        key = (use, axial_only)
-        entry = cache.get(key)
-        if entry is None:
-            usable = [i for i, s in enumerate(self.sets) if s.use in (use, "any")]
+        The gain sets stacked: K (sets, nu, ne), error clips (sets, ne), axial flags.  For each
+        blend key ``stop + 2 axial_only`` the usable sets (``stop``/``start`` sets and ``any``;
+        only the axial ones if ``axial_only``, when there are any) sorted by design airspeed:
+        airspeeds, set numbers, counts.  The trims by airspeed (each set's design trim, the first
+        at each airspeed, and the reference trims), sorted, with each neighbour pair's relative
+        rotation as a rotation vector.  The servo limits and the rotor groups."""
+        tab = self.__dict__.get("_tables")
+        if tab is not None:
+            return tab
+        sets = self.sets
+        n_sets = len(sets)
+        set_speeds = np.zeros((4, n_sets))
+        set_idx = -np.ones((4, n_sets), np.int64)
+        set_n = np.zeros(4, np.int64)
+        for key, (use, axial_only) in enumerate((("start", False), ("stop", False), ("start", True), ("stop", True))):
+            usable = [i for i, s in enumerate(sets) if s.use in (use, "any")]
             if axial_only:
-                usable = [i for i in usable if self.sets[i].regime == "axial"] or usable
-            a = np.asarray([self.sets[i].airspeed_mps for i in usable], float)
+                usable = [i for i in usable if sets[i].regime == "axial"] or usable
+            if not usable:
+                raise ValueError(f"the gain schedule has no set for use {use!r} (nor 'any')")
+            a = np.asarray([sets[i].airspeed_mps for i in usable], float)
             order = np.argsort(a)
-            entry = ([usable[k] for k in order], [float(a[k]) for k in order])
-            cache[key] = entry
-        idx, speeds = entry
-        none = (0.0, -1)
-        # blend_weights on the sorted airspeeds, in plain floats
-        if v <= speeds[0]:
-            return (1.0, idx[0]), none
-        if v >= speeds[-1]:
-            return (1.0, idx[-1]), none
-        j = bisect.bisect_left(speeds, v) - 1
-        f = (v - speeds[j]) / (speeds[j + 1] - speeds[j])
-        pair = [(1.0 - f, idx[j]), (f, idx[j + 1])]
-        pair = [e for e in pair if e[0] > 0.0] + [none] * sum(e[0] <= 0.0 for e in pair)
-        if pair[1][1] >= 0 and pair[1][1] < pair[0][1]:
-            pair.reverse()                       # in file order, as the actions are summed
-        return pair[0], pair[1]
+            set_n[key] = len(usable)
+            set_speeds[key, :len(usable)] = a[order]
+            set_idx[key, :len(usable)] = [usable[k] for k in order]
+        table = {}
+        for s in sets:
+            table.setdefault(s.airspeed_mps, (s.x_trim, s.u_trim))
+        for speed, x, u in self._trims:
+            table.setdefault(speed, (x, u))
+        speeds = sorted(table)
+        trims = [table[sp] for sp in speeds]
+        logs = [quat_log(quat_multiply(quat_conj(a[0][6:10]), b[0][6:10])) for a, b in zip(trims, trims[1:])]
+        tab = self._tables = _pack_tables(
+            (np.array([s.K for s in sets], float), np.array([s.error_clip for s in sets], float), set_speeds,
+             np.array(speeds, float), np.array([t[0] for t in trims], float), np.array([t[1] for t in trims], float),
+             np.array(logs, float).reshape(-1, 3) if logs else np.zeros((1, 3)),
+             self._servo_lim[0], self._servo_lim[1]),
+            (np.array([s.regime == "axial" for s in sets]), set_idx, set_n, self._rotor_group))
+        return tab

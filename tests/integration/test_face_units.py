@@ -177,8 +177,8 @@ def test_start_warms_the_core_kernels_on_a_copy(monkeypatch):
     from sitl.loop import SimLoop, SitlConfig
 
     calls = []
-    kernel = core._inner_loops
-    monkeypatch.setattr(core, "_inner_loops", lambda *a: calls.append(1) or kernel(*a))
+    kernel = core._control_law
+    monkeypatch.setattr(core, "_control_law", lambda *a: calls.append(1) or kernel(*a))
     v = vehicle("hybrid_quadrotor")
     emb = EmbeddedAutopilot(v, SitlConfig(outs=()))
     loop = SimLoop(v, emb, speedup=0)
