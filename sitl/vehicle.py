@@ -164,6 +164,24 @@ DIAG_PER_STRIP = 2   # alpha_rad, airspeed_mps
 PLANT_SCRATCH = (5, 3)
 
 
+@njit(borrow=True, inline="always")
+def _air_relative(t, x, R, wrow, turb_t0, turb_dt, turb):
+    """The wind (NED, m/s) and the air-relative velocity in body axes (m/s) of state ``x``,
+    whose body-to-NED rotation is ``R``: ``(wn, we, wd, vax, vay, vaz)``."""
+    wn, we, wd = _wind.wind_ned(t, x[0], x[1], x[2], wrow, turb_t0, turb_dt, turb)
+    vax = x[3] - (R[0, 0] * wn + R[1, 0] * we + R[2, 0] * wd)
+    vay = x[4] - (R[0, 1] * wn + R[1, 1] * we + R[2, 1] * wd)
+    vaz = x[5] - (R[0, 2] * wn + R[1, 2] * we + R[2, 2] * wd)
+    return wn, we, wd, vax, vay, vaz
+
+
+@njit(borrow=True, inline="always")
+def _bus_voltage(x, u, nr, i_charge, batt, soc_tab, v_tab):
+    """The battery bus voltage (V) under ESC commands ``u[:nr]`` and the motor currents of ``x``."""
+    ocv = _battery.open_circuit_voltage(x[i_charge], batt, soc_tab, v_tab)
+    return _battery.esc_bus_voltage(ocv, batt[_battery.B_R], u[:nr], x[13:13 + nr])
+
+
 @njit
 def _plant(t, x, u, body, rotors, props, motors, strips, strip_servo, knots, nknots, coef,
            drag, batt, soc_tab, v_tab, servos, contacts, env, wrow, turb_t0, turb_dt, turb,
@@ -204,14 +222,10 @@ def _plant_body(t, x, u, body, rotors, props, motors, strips, strip_servo, knots
 
     # atmosphere and wind, air-relative velocity in body axes
     rho = isa(env[E_HOME_ALT] - x[2], env[E_DT_OFFSET])[0]
-    wn, we, wd = _wind.wind_ned(t, x[0], x[1], x[2], wrow, turb_t0, turb_dt, turb)
-    vax = x[3] - (R[0, 0] * wn + R[1, 0] * we + R[2, 0] * wd)
-    vay = x[4] - (R[0, 1] * wn + R[1, 1] * we + R[2, 1] * wd)
-    vaz = x[5] - (R[0, 2] * wn + R[1, 2] * we + R[2, 2] * wd)
+    wn, we, wd, vax, vay, vaz = _air_relative(t, x, R, wrow, turb_t0, turb_dt, turb)
 
     # battery bus voltage: V = OCV(SOC) - R_int * sum(duty_i I_i), solved exactly
-    ocv = _battery.open_circuit_voltage(x[i_charge], batt, soc_tab, v_tab)
-    bus = _battery.esc_bus_voltage(ocv, batt[_battery.B_R], u[:nr], x[i_cur:i_cur + nr])
+    bus = _bus_voltage(x, u, nr, i_charge, batt, soc_tab, v_tab)
 
     F = ws[0]
     M = ws[1]
@@ -406,41 +420,49 @@ TRUTH_EXTRA = 11
 
 
 @njit(borrow=True)
-def _truth_numbers(t, x, u, m, capacity_C, buf, scratch, pw):
+def _truth_numbers(t, x, u, m, capacity_C, buf, pw):
     """Every number of a truth sample in one compiled call (see :meth:`Vehicle.truth`).
 
     Writes into ``buf`` (``len(x) + TRUTH_EXTRA``): a copy of ``x``, then at ``len(x) + T_*`` the NED
     velocity, the wind, airspeed, bus voltage, battery current, state of charge and the number of
-    touching contact points.  One call instead of a plant evaluation plus a dozen numpy operations
-    from Python: the truth sample is taken at every controller update.  ``scratch`` holds at least
-    ``len(x)`` + the number of diagnostics floats, ``pw`` is the plant's (``PLANT_SCRATCH``); without
-    allocations the kernel needs no reference counting (cheaper to call: see :func:`sitl._jit.njit`).
+    touching contact points: the plant's diagnostics of the same name, bit for bit (the same
+    helpers), without its loads (a plant evaluation costs as much as the rest of a tick's truth
+    sample).  One call instead of a dozen numpy operations from Python: the truth sample is taken at
+    every controller update.  ``pw`` is the plant's scratch (``PLANT_SCRATCH``); without allocations
+    the kernel needs no reference counting (cheaper to call: see :func:`sitl._jit.njit`).
     """
     (body, rotors, props, motors, strips, strip_servo, knots, nknots, coef, drag, batt, soc_tab, v_tab,
      servos, contacts, env, wrow, turb_t0, turb_dt, turb) = m
     n = x.shape[0]
-    out = scratch[0:n]
-    diag = scratch[n:]
-    ws = pw
-    _plant_ws(t, x, u, body, rotors, props, motors, strips, strip_servo, knots, nknots, coef, drag, batt,
-              soc_tab, v_tab, servos, contacts, env, wrow, turb_t0, turb_dt, turb, out, diag, ws)
+    nr = rotors.shape[0]
     for i in range(n):
         buf[i] = x[i]
     qn = math.sqrt(x[6] * x[6] + x[7] * x[7] + x[8] * x[8] + x[9] * x[9])
-    R = ws[2:5]
+    R = pw[2:5]
     quat_to_dcm_into(x[6] / qn, x[7] / qn, x[8] / qn, x[9] / qn, R)
     for i in range(3):
         buf[n + T_VNED + i] = R[i, 0] * x[3] + R[i, 1] * x[4] + R[i, 2] * x[5]
-    buf[n + T_WIND] = diag[D_WN]
-    buf[n + T_WIND + 1] = diag[D_WE]
-    buf[n + T_WIND + 2] = diag[D_WD]
-    buf[n + T_AIRSPEED] = diag[D_AIRSPEED]
-    buf[n + T_BUS_V] = diag[D_BUS_V]
-    buf[n + T_BATT_A] = diag[D_BATT_A]
+    # the plant's own numbers (its diagnostics), without its loads: the same helpers, bit for bit
+    wn, we, wd, vax, vay, vaz = _air_relative(t, x, R, wrow, turb_t0, turb_dt, turb)
+    bus = _bus_voltage(x, u, nr, n - 1, batt, soc_tab, v_tab)
+    i_batt = 0.0
+    for k in range(nr):
+        duty = _battery.esc(u[k], bus)[1]
+        i_batt += duty * x[13 + k]
+    F = pw[0]
+    M = pw[1]
+    F[:] = 0.0
+    M[:] = 0.0
+    buf[n + T_WIND] = wn
+    buf[n + T_WIND + 1] = we
+    buf[n + T_WIND + 2] = wd
+    buf[n + T_AIRSPEED] = math.sqrt(vax * vax + vay * vay + vaz * vaz)
+    buf[n + T_BUS_V] = bus
+    buf[n + T_BATT_A] = i_batt
     soc = 1.0 - x[n - 1] / capacity_C
     soc = soc if soc > 0.0 else 0.0        # as Python's min(1, max(0, soc)), NaN included
     buf[n + T_SOC] = soc if soc < 1.0 else 1.0
-    buf[n + T_CONTACTS] = diag[D_TOUCHING]
+    buf[n + T_CONTACTS] = contact_loads(x, R, contacts, env[E_GROUND_DOWN], env[E_SLIP], F, M)
 
 
 @njit(borrow=True)
@@ -469,7 +491,7 @@ def _advance_truth(t0, x0, u, dt, n_steps, co, m, x, ws, pw, t1, capacity_C, buf
     input that physics held: computing it here saves a compiled call (and its argument checks) per tick.
     """
     _advance(t0, x0, u, dt, n_steps, co, m, x, ws, pw)
-    _truth_numbers(t1, x, u, m, capacity_C, buf, ws, pw)
+    _truth_numbers(t1, x, u, m, capacity_C, buf, pw)
 
 
 # ----------------------------------------------------------------- Python face
@@ -720,7 +742,7 @@ class Vehicle:
         """
         buf = np.empty(self.nx + TRUTH_EXTRA)
         _truth_numbers(float(t), np.asarray(x, dtype=float), np.asarray(u, dtype=float), self._model,
-                       self._capacity_C, buf, np.empty(self.nx + self.nd), np.empty(PLANT_SCRATCH))
+                       self._capacity_C, buf, np.empty(PLANT_SCRATCH))
         return self.truth_from(t, buf, crashed)
 
     def truth_from(self, t: float, buf, crashed: bool = False):
