@@ -114,7 +114,7 @@ def flight(vehicle_name: str, speedup: float, seconds: float, log_dir: Path, phy
     if timed:
         ctrl = EmbeddedAutopilot(vehicle, cfg, autopilot=_Timed(ap, ["update"], acc))
         ctrl_t = _Timed(ctrl, ["after_update", "service_io"], acc)
-        tv = _Timed(vehicle, ["advance_sampled", "truth", "truth_from", "ground_event"], acc)
+        tv = _Timed(vehicle, ["advance_sampled", "truth", "truth_from", "ground_event_from"], acc)
     else:
         ctrl = ctrl_t = EmbeddedAutopilot(vehicle, cfg, autopilot=ap)
         tv = vehicle
@@ -259,7 +259,7 @@ def main(argv=None) -> int:
                ("truth-log rows", acc.get("outputs", 0.0) - acc.get("after_update", 0.0))]
     parts = [("physics (vehicle.advance_sampled)", phys),
              ("truth sample", acc.get("truth", 0.0) + acc.get("truth_from", 0.0)),
-             ("crash check", acc.get("ground_event", 0.0)), ("autopilot update", acc.get("update", 0.0)),
+             ("crash check", acc.get("ground_event_from", 0.0)), ("autopilot update", acc.get("update", 0.0)),
              ("MAVLink in (face.receive)", acc.get("service_io", 0.0))]
     other = st.wall_s - sum(v for _, v in parts + outputs)
     for name, v in parts + outputs + [("loop, script", other)]:

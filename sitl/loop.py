@@ -470,7 +470,6 @@ class SimLoop:
         # load the compiled kernels now, not inside the first paced tick
         self.vehicle.truth(self.t_s, self.x, self.u, self.crashed)
         self.vehicle.advance_sampled(self.x, self.u, self.t_s, 1, self.dt_s, self.t_s + self.dt_s)
-        self.vehicle.ground_event(self.x)
         if self._use_physics_thread:
             # one job now: the thread's kernel is compiled or loaded, and running, before the clock starts
             self._physics_thread = _physics_thread.PhysicsThread(self.vehicle, self.dt_s)
@@ -555,7 +554,7 @@ class SimLoop:
             self.event("physics diverged (non-finite state): stopping")
             self.request_stop("physics diverged")
         elif not self.crashed and xl[2] > -self._reach_m:
-            ev = self.vehicle.ground_event(x)
+            ev = self.vehicle.ground_event_from(numbers)
             if ev:
                 self.crashed = True
                 self.event(ev)

@@ -415,8 +415,8 @@ def _run(t0, x0, u, dt, n_steps, co, m, record_every, hist_x, hist_diag):
 
 
 #: layout of the buffer :func:`_truth_numbers` fills: the state, then these (offsets from ``len(x)``)
-T_VNED, T_WIND, T_AIRSPEED, T_BUS_V, T_BATT_A, T_SOC, T_CONTACTS = 0, 3, 6, 7, 8, 9, 10
-TRUTH_EXTRA = 11
+T_VNED, T_WIND, T_AIRSPEED, T_BUS_V, T_BATT_A, T_SOC, T_CONTACTS, T_SINK, T_STRUCTURE = 0, 3, 6, 7, 8, 9, 10, 11, 12
+TRUTH_EXTRA = 13
 
 
 @njit(borrow=True)
@@ -426,7 +426,8 @@ def _truth_numbers(t, x, u, m, capacity_C, buf, pw):
     Writes into ``buf`` (``len(x) + TRUTH_EXTRA``): a copy of ``x``, then at ``len(x) + T_*`` the NED
     velocity, the wind, airspeed, bus voltage, battery current, state of charge and the number of
     touching contact points: the plant's diagnostics of the same name, bit for bit (the same
-    helpers), without its loads (a plant evaluation costs as much as the rest of a tick's truth
+    helpers), without its loads; then the touchdown numbers of :meth:`Vehicle.ground_event`
+    (the largest sink speed of a point below the ground, m/s, and 1.0 if a structure point is) (a plant evaluation costs as much as the rest of a tick's truth
     sample).  One call instead of a dozen numpy operations from Python: the truth sample is taken at
     every controller update.  ``pw`` is the plant's scratch (``PLANT_SCRATCH``); without allocations
     the kernel needs no reference counting (cheaper to call: see :func:`sitl._jit.njit`).
@@ -463,6 +464,9 @@ def _truth_numbers(t, x, u, m, capacity_C, buf, pw):
     soc = soc if soc > 0.0 else 0.0        # as Python's min(1, max(0, soc)), NaN included
     buf[n + T_SOC] = soc if soc < 1.0 else 1.0
     buf[n + T_CONTACTS] = contact_loads(x, R, contacts, env[E_GROUND_DOWN], env[E_SLIP], F, M)
+    sink, structure = contact_events(x, R, contacts, env[E_GROUND_DOWN])[1:]
+    buf[n + T_SINK] = sink
+    buf[n + T_STRUCTURE] = 1.0 if structure else 0.0
 
 
 @njit(borrow=True)
@@ -748,7 +752,7 @@ class Vehicle:
     def truth_from(self, t: float, buf, crashed: bool = False):
         """The :class:`sitl.controller.TruthSample` of a buffer of truth numbers (its arrays are views of it)."""
         n, nr = self.nx, self.n_rotors
-        airspeed, bus_V, batt_A, soc, touching = buf[n + T_AIRSPEED:].tolist()
+        airspeed, bus_V, batt_A, soc, touching = buf[n + T_AIRSPEED:n + T_CONTACTS + 1].tolist()
         # every field, in TruthSample's order
         return _TruthSample._make((
             float(t), buf[:n], self.state_names, buf[0:3], buf[n + T_VNED:n + T_VNED + 3], buf[3:6], buf[6:10],
@@ -761,10 +765,21 @@ class Vehicle:
         q = np.asarray(x[6:10], float)
         R = quat_to_dcm(*(q / np.linalg.norm(q)))
         touching, sink, structure = contact_events(np.asarray(x, float), R, self._model[14], 0.0)
+        return self._crash(sink, structure)
+
+    def ground_event_from(self, buf) -> str | None:
+        """:meth:`ground_event` of the state of a buffer of truth numbers (:meth:`advance_sampled`),
+        from the touchdown numbers the compiled call wrote there."""
+        n = self.nx
+        sink, structure = buf[n + T_SINK:n + T_STRUCTURE + 1].tolist()
+        return self._crash(sink, structure > 0.0)
+
+    def _crash(self, sink_mps: float, structure: bool) -> str | None:
         if structure:
             return "crash: structure touched the ground"
-        if touching and sink > self.params.ground.crash_speed_mps:
-            return f"crash: touchdown at {sink:.2f} m/s (limit {self.params.ground.crash_speed_mps} m/s)"
+        limit = self.params.ground.crash_speed_mps
+        if sink_mps > limit:
+            return f"crash: touchdown at {sink_mps:.2f} m/s (limit {limit} m/s)"
         return None
 
     def initial_state(self, position_ned=(0.0, 0.0, 0.0), quaternion=(1.0, 0.0, 0.0, 0.0),

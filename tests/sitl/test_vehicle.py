@@ -179,3 +179,49 @@ def test_demo_command_writes_history(tmp_path):
     data = np.genfromtxt(tmp_path / "truth.csv", delimiter=",", names=True)
     assert data.size == 301 and (tmp_path / "flight.png").stat().st_size > 1000
     assert -data["down_m"].min() > 0.05      # it left the ground
+
+
+def _truth_check_states(vehicle):
+    """States covering the truth numbers: hover, cruise, a turning body in gusty wind, resting on
+    the gear, touching down at 1 m/s and 5 m/s, and lying on its structure."""
+    from sitl.rigid_body import quat_from_euler
+    from sitl.wind import Wind, WindParams
+    windy = vehicle.with_wind(Wind.from_params(WindParams(steady_ned_mps=(3.0, -2.0, 0.5), turbulence="moderate"),
+                                               duration_s=5.0))
+    xh, uh = hover_state_and_inputs(vehicle)
+    xc, uc = cruise_state_and_inputs(vehicle)
+    xt = xc.copy()
+    xt[10:13] = [0.4, -0.3, 0.2]
+    rest = vehicle.resting_state()
+    sinking = [rest.copy(), rest.copy()]
+    for x, w in zip(sinking, (1.0, 5.0)):
+        R = quat_to_dcm(*x[6:10])
+        x[3:6] = R.T @ np.array([0.0, 0.0, w])          # body-axis velocity of a 1 and 5 m/s sink
+        x[2] += 0.01
+    lying = vehicle.initial_state((0.0, 0.0, 0.0), quat_from_euler(math.radians(90.0), 0.0, 0.0))
+    zero = np.zeros(vehicle.nu)
+    return [(vehicle, 0.0, xh, uh), (vehicle, 1.0, xc, uc), (windy, 2.3, xt, uc), (vehicle, 0.0, rest, zero),
+            (vehicle, 0.0, sinking[0], zero), (vehicle, 0.0, sinking[1], zero), (vehicle, 0.0, lying, zero)]
+
+
+def test_truth_numbers_are_the_plant_diagnostics(vehicle):
+    """The truth sample computes its wind, airspeed, bus voltage, battery current and contact count
+    without a plant evaluation: they are the plant's diagnostics of those names, bit for bit."""
+    for v, t, x, u in _truth_check_states(vehicle):
+        tr = v.truth(t, x, u)
+        d = v.diagnostics(t, x, u)
+        assert tr.airspeed_mps == d["airspeed_mps"] and tr.battery_V == d["bus_V"]
+        assert tr.battery_A == d["battery_A"] and tr.contacts == d["contacts"]
+        assert tuple(tr.wind_ned_mps) == (d["wind_n_mps"], d["wind_e_mps"], d["wind_d_mps"])
+
+
+def test_crash_check_from_the_truth_numbers_is_ground_event(vehicle):
+    """The loop's crash check reads touchdown numbers the compiled physics call wrote; they give
+    :meth:`Vehicle.ground_event`'s verdict, crash or not, with the same text."""
+    verdicts = []
+    for v, t, x, u in _truth_check_states(vehicle):
+        x_end, numbers = v.advance_sampled(x, u, t, 1, 1e-3, t + 1e-3)
+        verdicts.append(v.ground_event(x_end))
+        assert v.ground_event_from(numbers) == verdicts[-1]
+    assert verdicts[:5] == [None] * 5
+    assert verdicts[5].startswith("crash: touchdown at") and verdicts[6] == "crash: structure touched the ground"
