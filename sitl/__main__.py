@@ -141,8 +141,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="physics rate (default 1000); the controller rate must divide it")
     g.add_argument("--physics-thread", choices=("auto", "on", "off"), default="auto",
                    help="run the physics on a second core while the loop sends the tick's telemetry and log "
-                        "rows (same flight, bit for bit); auto (default): at --speedup 0 without truth.csv (--no-logs), "
-                        "when a core is free")
+                        "rows (same flight, bit for bit); auto (default): at --speedup 0 without truth.csv "
+                        "(--no-truth-log or --no-logs), when a core is free")
     g.add_argument("--duration", type=float, default=None, metavar="S",
                    help="stop after S seconds of simulated time (default: run until Ctrl-C)")
 
@@ -173,6 +173,9 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--log-dir", default=None, metavar="DIR",
                    help="folder for flight.tlog, truth.csv, run.json (default runs/sitl/<date-time>)")
     g.add_argument("--no-logs", action="store_true", help="write no logs")
+    g.add_argument("--no-truth-log", action="store_true",
+                   help="write flight.tlog and run.json but no truth.csv (the fastest logged run at --speedup 0: "
+                        "the truth-log writer process would take the core the physics thread uses)")
     g.add_argument("--truth-every", type=int, default=1, metavar="N",
                    help="one truth.csv row every N controller ticks (default 1)")
     g.add_argument("--quiet", action="store_true", help="print only errors")
@@ -334,7 +337,8 @@ def run(argv=None) -> int:
             return 2
     try:
         loop = SimLoop(vehicle, controller, physics_hz=args.physics_hz, speedup=args.speedup, config=config,
-                       truth_csv=None if log_dir is None else log_dir / "truth.csv", truth_every=args.truth_every,
+                       truth_csv=None if log_dir is None or args.no_truth_log else log_dir / "truth.csv",
+                       truth_every=args.truth_every,
                        physics_thread={"auto": None, "on": True, "off": False}[args.physics_thread])
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
@@ -356,7 +360,8 @@ def run(argv=None) -> int:
             "real time" if args.speedup == 1 else f"{args.speedup:g}x real time")
         say(f"hybrid-sitl: {vehicle.params.name} at {args.home[0]:.7f},{args.home[1]:.7f},{args.home[2]:g} m, "
             f"sysid {args.sysid}, physics {loop.physics_hz:g} Hz, controller {loop.physics_hz / loop.divider:g} Hz, "
-            f"{pace}; started in {time.perf_counter() - t_start:.1f} s")
+            f"{pace}{', physics on a second core' if loop.physics_on_thread else ''}; "
+            f"started in {time.perf_counter() - t_start:.1f} s")
         for h, p in outs:
             say(f"  MAVLink out    udp:{h}:{p}")
         for h, p in listens:
@@ -376,7 +381,8 @@ def run(argv=None) -> int:
             "argv": sys.argv if argv is None else list(argv), "vehicle": vehicle.params.name, "home": args.home,
             "sysid": args.sysid, "outs": outs, "listens": listens, "controller": args.controller,
             "physics_hz": loop.physics_hz, "controller_hz": loop.physics_hz / loop.divider,
-            "speedup": args.speedup, "stats": stats.as_dict()})
+            "speedup": args.speedup, "physics_thread": loop.physics_on_thread,
+            "truth_log": loop.truth_log is not None, "stats": stats.as_dict()})
     return 1 if stats.stop_reason == "physics diverged" else 0
 
 

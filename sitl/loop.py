@@ -430,6 +430,11 @@ class SimLoop:
         self._stop = True
 
     @property
+    def physics_on_thread(self) -> bool:
+        """Whether the physics runs on its own thread (:mod:`sitl.physics_thread`), as chosen at construction."""
+        return self._use_physics_thread
+
+    @property
     def t_s(self) -> float:
         return self.t_us / 1_000_000
 

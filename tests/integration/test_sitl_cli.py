@@ -137,11 +137,26 @@ def test_duration_and_listen_endpoint(tmp_path):
     assert "duration reached" in out
 
 
+def test_no_truth_log_keeps_the_tlog(tmp_path):
+    """--no-truth-log writes flight.tlog and run.json but no truth.csv; free-running so, the loop
+    may put the physics on a second core, and run.json says whether it did."""
+    proc = subprocess.run([PY, "-m", "sitl", "--speedup", "0", "--duration", "3", "--out", "none", "--no-truth-log",
+                           "--log-dir", str(tmp_path)], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert (tmp_path / "flight.tlog").stat().st_size > 0 and not (tmp_path / "truth.csv").exists()
+    info = json.loads((tmp_path / "run.json").read_text())
+    assert info["truth_log"] is False and isinstance(info["physics_thread"], bool)
+    assert ("physics on a second core" in proc.stdout) is info["physics_thread"]
+    log = mavutil.mavlink_connection(str(tmp_path / "flight.tlog"))
+    assert log.recv_match(type="HEARTBEAT") is not None
+
+
 def test_help_explains_the_options():
     out = subprocess.run([PY, "-m", "sitl", "--help"], cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert out.returncode == 0
     for opt in ("--vehicle", "--home", "--speedup", "--wind", "--gust", "--turbulence", "--sysid", "--out",
-                "--listen", "--bind", "--log-dir", "--param", "--duration", "--controller", "--rate"):
+                "--listen", "--bind", "--log-dir", "--param", "--duration", "--controller", "--rate",
+                "--no-truth-log"):
         assert opt in out.stdout
     assert "as fast as possible" in out.stdout and "flight.tlog" in out.stdout
 
