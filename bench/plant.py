@@ -17,6 +17,7 @@ wall`` times wall-clock instead (``time.perf_counter``).
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 
 
@@ -57,10 +58,18 @@ def jsbsim_runner():
     import tempfile
     cwd = os.getcwd()
     os.chdir(tempfile.mkdtemp(prefix="jsbsim-"))     # c172x writes a CSV log into the cwd at load
+    sys.stdout.flush()
+    saved = os.dup(1)
     try:
-        fdm = jsbsim.FGFDMExec(None)
-        fdm.set_debug_level(0)
-        fdm.load_model("c172x")
+        # JSBSim's banner goes to the process' standard output (file descriptor 1), not sys.stdout
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 1)
+            try:
+                fdm = jsbsim.FGFDMExec(None)
+                fdm.set_debug_level(0)
+                fdm.load_model("c172x")
+            finally:
+                os.dup2(saved, 1)
         fdm.disable_output()          # the c172x model otherwise writes JSBout172B.csv into the cwd
         fdm.set_dt(0.001)
         fdm["ic/h-sl-ft"] = 3000.0
@@ -74,6 +83,7 @@ def jsbsim_runner():
         for _ in range(1000):
             fdm.run()
     finally:
+        os.close(saved)
         os.chdir(cwd)
 
     def run(n):

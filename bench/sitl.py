@@ -16,6 +16,8 @@ first run costs).  Three figures:
    loop's own choice, the four interleaved in every round; then one more
    flight, physics inline, with every part timed, for where the wall time went,
    including the physics alone (the compiled ``vehicle.advance_sampled`` calls).  The target is >= 100x real time.
+   JSBSim's c172x (``bench.plant``'s reference, when jsbsim is installed) is timed in every round
+   too: the machine's speed, for reading figures of different runs and machines side by side.
 3. **real time**: the same flight at speedup 1 for ``--seconds`` (default 60):
    drift of sim time against wall time at the end (target < 5 ms), the largest
    drift, and the 50th/99th percentile and maximum of the tick lateness (how late
@@ -198,6 +200,10 @@ def sleep_baseline(seconds: float, period_s: float = 0.01):
     return float(np.percentile(a, 50)), float(np.percentile(a, 99)), float(a.max())
 
 
+#: JSBSim steps per machine-speed reference timing (0.2-0.4 s on the dev VM)
+REFERENCE_STEPS = 20_000
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--vehicle", default="hybrid_quadrotor")
@@ -234,7 +240,16 @@ def main(argv=None) -> int:
                 ("telemetry and tlog (no truth.csv)", dict(truth_csv=False, physics_thread=None)),
                 ("  the same, physics thread off", dict(truth_csv=False, physics_thread=False))]
     runs = {name: [] for name, _ in settings}
+    # the machine's speed in the same rounds: JSBSim's c172x, the plant benchmark's reference (a
+    # factor above on a VM in a slow spell and one in a fast spell differ by up to 1.5x)
+    from bench.plant import jsbsim_runner
+    js_run = jsbsim_runner()
+    js_sps = []
     for _ in range(max(1, args.afap_runs)):
+        if js_run is not None:
+            t0 = time.perf_counter()
+            js_run(REFERENCE_STEPS)
+            js_sps.append(REFERENCE_STEPS / (time.perf_counter() - t0))
         for name, kw in settings:
             with tempfile.TemporaryDirectory() as d:
                 st, acc, label, sent = flight(args.vehicle, 0.0, args.afap_seconds, Path(d), args.physics_hz,
@@ -250,6 +265,11 @@ def main(argv=None) -> int:
         print(f"   {name:37s} {st.real_time_factor:6.1f}x real time ({st.sim_s:.0f} s in {st.wall_s:.2f} s; median "
               f"{statistics.median(factors):.1f}x, worst {min(factors):.1f}x; physics thread "
               f"{'on' if threaded else 'off'}; {sent} packets, {files})")
+    if js_sps:
+        print(f"   machine speed in the same rounds: JSBSim c172x at 1 kHz {max(js_sps):,.0f} steps/s (best of "
+              f"{len(js_sps)}; median {statistics.median(js_sps):,.0f}), for comparing runs and machines")
+    else:
+        print("   machine speed: JSBSim not installed (pip install jsbsim), no reference figure")
     with tempfile.TemporaryDirectory() as d:
         st, acc, label, sent = flight(args.vehicle, 0.0, args.afap_seconds, Path(d), args.physics_hz)
     print(f"   where the time goes (one more flight, physics inline, each part timed: {st.real_time_factor:.1f}x "
