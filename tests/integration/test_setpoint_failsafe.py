@@ -73,6 +73,13 @@ def test_ardupilot_guided_stream_loss_and_single_goto(flying):
     # one setpoint (a goto) is not a stream: no failsafe when nothing follows
     c.m.mav.set_position_target_local_ned_send(0, 1, 1, M.MAV_FRAME_LOCAL_NED, POSITION_ONLY, 3.0, 0.0, -10.0,
                                                0, 0, 0, 0, 0, 0, 0, 0)
+    # (waits for what the loop has done, not for fixed times: beside another test worker the
+    # loop may run behind its speed-up for a while)
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 30.0 and (ap.target is None or abs(ap.target[0] - 3.0) > 1e-6):
+        c.m.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        c.recv(0.2)
+    assert ap.target is not None and abs(ap.target[0] - 3.0) < 1e-6
     t0 = time.monotonic()
     while time.monotonic() - t0 < 2.5:
         c.m.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
@@ -81,7 +88,7 @@ def test_ardupilot_guided_stream_loss_and_single_goto(flying):
     # a stream (10 Hz) that stops: FS_SP_ACTION (3: hold)
     stream(c, -4.0, 2.0, -11.0, 1.0)
     t0 = time.monotonic()
-    while time.monotonic() - t0 < 4.0 and ap.mode == Mode.GUIDED:
+    while time.monotonic() - t0 < 30.0 and ap.mode == Mode.GUIDED:
         c.m.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
         c.recv(0.2)
     assert ap.mode == Mode.QHOVER
