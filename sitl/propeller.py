@@ -235,8 +235,12 @@ def _run_groups(i, j):
 #: element-wise reference, docs/propeller.md)
 MU_BLEND = (1.0, 2.0)
 MU1 = MU_BLEND[0]
-#: cheap Newton steps on the whole-blade inflow equation before the full solve (edgewise/descent)
+#: cheap Newton steps on the whole-blade inflow equation before the full solve (edgewise/descent),
+#: and the relative step below which they stop (measured on the bench flights' rotor states, in
+#: descent and transition: stopping at a 1e-6 step, one step later, cost 10-20 % more per solve
+#: and saved no full-solve evaluation)
 NREF = 3
+REF_STOP = 1e-4
 #: flat-plate effective speed ``U_eff^2 = (Omega R r)^2 + K_E V_e^2 + Lambda^2``; K_E = (8/(3 pi))^2
 #: makes the psi-average <|U| U_T sin psi> of a stopped blade in edgewise flow exact.
 K_E = (8.0 / (3.0 * math.pi)) ** 2
@@ -752,9 +756,11 @@ def _solve_inflow(OR, vx, ve, pk):
     one side is still open).  At most 60 evaluations.  Starting guess: the exact uniform-inflow
     momentum solution of the quadratic Model 6 thrust in the normal working state, refined by up to
     three cheap Newton steps on the whole-blade Glauert equation (edgewise flow, vortex-ring bridge,
-    skew; no stall blend; stopped early once a step is within the tolerance below, and skipped
-    where the edgewise and axial speeds are below 1e-4 v, as near hover: this changes the
-    converged root only at the 1e-12 level of that tolerance); zero
+    skew; no stall blend; stopped once a step is below ``REF_STOP`` of the scale: Newton's quadratic
+    convergence then leaves an error ~REF_STOP^2, inside the full solve's first-step tolerance, so
+    one more step to confirm it would be wasted; skipped where the edgewise and axial speeds are
+    below 1e-4 v, as near hover: this changes the converged root only at the 1e-12 level of that
+    tolerance); zero
     where the separated-flow model dominates.  The derivative is exact (blend weights included), so
     a returned step of relative size 1e-6 leaves an error ~1e-12 (quadratic convergence).
     """
@@ -789,8 +795,8 @@ def _solve_inflow(OR, vx, ve, pk):
             if dg > 0.0:
                 dv = g / dg
                 v -= dv
-                if abs(dv) <= 1e-6 * (abs(v) + vscale):
-                    break                 # within the full solve's step tolerance: it finishes below
+                if abs(dv) <= REF_STOP * (abs(v) + vscale):
+                    break                 # close enough for the full solve to finish in one step
     lo = -1e300
     hi = 1e300
     it = 0
