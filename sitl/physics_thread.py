@@ -49,7 +49,7 @@ import time
 import numpy as np
 
 from ._jit import JIT_ENABLED, njit
-from .vehicle import PLANT_SCRATCH, TRUTH_EXTRA, _advance_truth
+from .vehicle import _advance_truth
 
 __all__ = ["PhysicsThread", "available"]
 
@@ -188,7 +188,8 @@ class PhysicsThread:
     Parameters
     ----------
     vehicle : sitl.vehicle.Vehicle
-        Its model and coefficients are read once, at construction.
+        Its compiled call's constant arguments (:meth:`~sitl.vehicle.Vehicle.sampled_kernel`) are
+        read once, at construction.
     dt_s : float
         Physics step (s).
     idle_spins : int
@@ -203,19 +204,19 @@ class PhysicsThread:
         if not JIT_ENABLED:
             raise RuntimeError("the physics thread needs numba (SITL_NO_JIT is set or numba is missing)")
         self.dt_s = float(dt_s)
-        nx = vehicle.nx
+        k = vehicle.sampled_kernel(self.dt_s)
         # each array on lines of its own (see _isolated); the job counter and the done counter apart,
         # as one thread writes each and the other polls it
         self._ctl = _isolated(np.zeros(2 * _LINE // 8, dtype=np.int64))[::_LINE // 8]
         self._job = _isolated(np.zeros(4))
-        self._x0 = _isolated(np.zeros(nx))
+        self._x0 = _isolated(np.zeros(vehicle.nx))
         self._u = _isolated(np.zeros(vehicle.nu))
-        self._x = _isolated(np.zeros(nx))
-        self._buf = _isolated(np.zeros(nx + TRUTH_EXTRA))
-        model = tuple(_isolated(a) if isinstance(a, np.ndarray) else a for a in vehicle._model)
-        self._args = (self._ctl, self._job, self._x0, self._u, _isolated(vehicle._coefficients(self.dt_s)), model,
-                      self._x, _isolated(np.zeros(8 * nx + vehicle.nd)), _isolated(np.zeros(PLANT_SCRATCH)),
-                      vehicle._capacity_C, self._buf, int(idle_spins))
+        self._x = _isolated(np.zeros(vehicle.nx))
+        self._buf = _isolated(np.zeros(k.numbers_size))
+        model = tuple(_isolated(a) if isinstance(a, np.ndarray) else a for a in k.model)
+        self._args = (self._ctl, self._job, self._x0, self._u, _isolated(k.coefficients), model, self._x,
+                      _isolated(np.zeros(k.scratch_size)), _isolated(np.zeros(k.plant_scratch_shape)), k.capacity_C,
+                      self._buf, int(idle_spins))
         self._wait_spins = int(wait_spins)
         self._seq = 0
         self._pending = False

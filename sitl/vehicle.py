@@ -29,6 +29,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -539,6 +540,16 @@ class History:
         return path
 
 
+class SampledKernel(NamedTuple):
+    """The constant arguments of ``_advance_truth`` (see :meth:`Vehicle.sampled_kernel`)."""
+    coefficients: np.ndarray        #: ETDRK4 coefficients of the step
+    model: tuple                    #: the packed vehicle model
+    scratch_size: int               #: floats of the step scratch (``ws``)
+    plant_scratch_shape: tuple      #: shape of the plant scratch (``pw``)
+    capacity_C: float               #: battery capacity, C (the state of charge's scale)
+    numbers_size: int               #: floats of the truth-numbers buffer (state, then ``TRUTH_EXTRA``)
+
+
 class Vehicle:
     """A loaded vehicle: labelled plant, packed parameters and an integrator.
 
@@ -615,6 +626,7 @@ class Vehicle:
         #: a state's decay is split off and advanced exponentially where rate * dt exceeds this
         self.explicit_limit = 2.5
         self._coeff_cache: dict = {}
+        self._kernel_cache: dict = {}
         self._capacity_C = float(params.battery.capacity_Ah * 3600.0)
 
     # -------------------------------------------------------------- labels
@@ -732,12 +744,24 @@ class Vehicle:
         Returns ``(x_end, numbers)``; ``self.truth_from(t_end, numbers, crashed)`` makes them the
         :class:`~sitl.controller.TruthSample` that ``self.truth(t_end, x_end, u, crashed)`` would give, bit for bit.
         """
+        k = self.sampled_kernel(dt_s)
         out = np.empty(self.nx)
-        buf = np.empty(self.nx + TRUTH_EXTRA)
+        buf = np.empty(k.numbers_size)
         _advance_truth(float(t), np.asarray(x, dtype=float), np.asarray(u, dtype=float), float(dt_s), int(n_steps),
-                       self._coefficients(dt_s), self._model, out, np.empty(8 * self.nx + self.nd),
-                       np.empty(PLANT_SCRATCH), float(t_end), self._capacity_C, buf)
+                       k.coefficients, k.model, out, np.empty(k.scratch_size), np.empty(k.plant_scratch_shape),
+                       float(t_end), k.capacity_C, buf)
         return out, buf
+
+    def sampled_kernel(self, dt_s: float) -> "SampledKernel":
+        """What the compiled call behind :meth:`advance_sampled` (``_advance_truth``) needs besides
+        the state, input and times, for a caller that runs it elsewhere (:mod:`sitl.physics_thread`).
+        Kept per step (the loop asks every tick)."""
+        key = (dt_s, self.explicit_limit)         # as the coefficients'
+        k = self._kernel_cache.get(key)
+        if k is None:
+            k = self._kernel_cache[key] = SampledKernel(self._coefficients(dt_s), self._model, 8 * self.nx + self.nd,
+                                                         PLANT_SCRATCH, self._capacity_C, self.nx + TRUTH_EXTRA)
+        return k
 
     def truth(self, t: float, x, u, crashed: bool = False):
         """The :class:`sitl.controller.TruthSample` of state ``x`` under input ``u``.
