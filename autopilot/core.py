@@ -377,6 +377,7 @@ class Autopilot:
         servo_hi = np.radians([s.max_deg for s in vehicle.params.servos])
         self._servo_lim = (servo_lo, servo_hi)
         self._rotor_group = rotor_groups(vehicle)
+        self._tables = None              # the control law's constant tables, built at the first update
         self.gcs_failsafe = False        # True from a GCS-link loss acted on until the link is restored
         self.forward_allowed = True      # False after a transition to MC: gotos are flown in axial flight
         self.mission = MissionRunner(self)
@@ -810,7 +811,8 @@ class Autopilot:
         elif self.phase in (DEPART, FORWARD, ARRIVE) and self.target is not None:
             goal = self.target
         pos_l = pos.tolist()             # plain floats from here on: numpy scalars cost ~10x per operation
-        to_goal = [g - p for g, p in zip(goal.tolist(), pos_l)]
+        gn, ge, gd = goal.tolist()
+        to_goal = [gn - pos_l[0], ge - pos_l[1], gd - pos_l[2]]
         dist_h = math.hypot(to_goal[0], to_goal[1])
         if self.phase == ALIGN:
             # hover on the hold point, turning the heading reference towards the target
@@ -894,7 +896,7 @@ class Autopilot:
         axial_only = not forward and not (self.phase == ARRIVE and self.forward_trip)
         v_blend = truth.airspeed_mps if self.phase != ARRIVE else min(truth.airspeed_mps, self.v_ref)
         kp = self.p.position_gain_per_s
-        fa, ia = self._law_tables()
+        fa, ia = self._tables or self._law_tables()
         u = _control_law(x, truth.wind_ned_mps, fa, ia, to_goal[0], to_goal[1], to_goal[2],
                          self.heading_ref, self.v_ref, v_blend, forward | stop << 1 | axial_only << 2, lim, kp,
                          self.p.axial_max_speed_mps / kp, max(truth.battery_V, 0.0))
@@ -910,9 +912,8 @@ class Autopilot:
         airspeeds, set numbers, counts.  The trims by airspeed (each set's design trim, the first
         at each airspeed, and the reference trims), sorted, with each neighbour pair's relative
         rotation as a rotation vector.  The servo limits and the rotor groups."""
-        tab = self.__dict__.get("_tables")
-        if tab is not None:
-            return tab
+        if self._tables is not None:
+            return self._tables
         sets = self.sets
         n_sets = len(sets)
         set_speeds = np.zeros((4, n_sets))
