@@ -79,6 +79,8 @@ __all__ = [
 ]
 
 M_R, M_L, M_K, M_I0, M_J, M_B, M_EPS, M_IMAX, M_DECAY, M_INV_L, M_INV_J = range(11)
+#: beyond this argument math.tanh returns exactly +-1.0 (1 - tanh z = 2 e^(-2z) < 2^-54 from z ~ 19.4)
+TANH_ONE = 20.0
 MOTOR_ROW_SIZE = 11
 
 
@@ -189,7 +191,10 @@ def motor_rates(current_A, omega_radps, voltage_V, load_torque_Nm, row):
     k = row[M_K]
     # (multiplications by the packed 1/L, 1/J: the plant calls this for every rotor at every stage)
     di = (voltage_V - r * current_A - k * omega_radps) * row[M_INV_L]
-    friction = row[M_B] * omega_radps + k * row[M_I0] * math.tanh(omega_radps / row[M_EPS])
+    z = omega_radps / row[M_EPS]
+    # tanh is exactly +-1.0 in double precision beyond |z| ~ 19.4: skip the libm call at speed
+    th = 1.0 if z > TANH_ONE else (-1.0 if z < -TANH_ONE else math.tanh(z))
+    friction = row[M_B] * omega_radps + k * row[M_I0] * th
     shaft = k * current_A - friction
     dw = (shaft - load_torque_Nm) * row[M_INV_J]
     return di, dw, shaft

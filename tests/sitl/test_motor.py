@@ -271,3 +271,17 @@ def test_negative_resistance(tmp_path):
 
 def test_missing_table(tmp_path):
     assert "motor" in _err(tmp_path, GOOD.replace("[motor]", "[motors]"))
+
+
+def test_friction_skips_tanh_only_where_it_is_exactly_one():
+    """motor_rates takes tanh(Omega/omega_eps) as +-1 beyond TANH_ONE without calling it: there
+    math.tanh is +-1.0 to the last bit, so the rates are those of the formula, bit for bit."""
+    from sitl.motor import M_EPS, M_I0, M_INV_J, M_K, M_B, TANH_ONE, motor_rates
+    z = np.concatenate([np.linspace(-40.0, 40.0, 8001), [TANH_ONE, -TANH_ONE, np.nextafter(TANH_ONE, 99.0)]])
+    assert all(math.tanh(float(v)) == math.copysign(1.0, v) for v in z if abs(v) > TANH_ONE)
+    row = np.array([0.08, 4e-5, 0.011, 0.6, 3e-5, 2e-6, 5.0, 40.0, 2000.0, 1 / 4e-5, 1 / 3e-5])
+    for omega in z * row[M_EPS]:
+        di, dw, shaft = motor_rates(3.0, float(omega), 11.0, 0.01, row)
+        friction = row[M_B] * omega + row[M_K] * row[M_I0] * math.tanh(omega / row[M_EPS])
+        assert shaft == row[M_K] * 3.0 - friction
+        assert dw == (shaft - 0.01) * row[M_INV_J]
