@@ -66,7 +66,7 @@ import numpy as np
 
 from sitl._jit import njit
 from sitl.atmosphere import isa
-from sitl.motor import M_B, M_EPS, M_I0, M_K, M_R
+from sitl.motor import M_K, M_R, friction_torque
 from sitl.rigid_body import quat_multiply, quat_to_dcm
 from sitl.vehicle import B_J, D_BATT_A, D_BUS_V, DIAG_GLOBAL, DIAG_PER_ROTOR, DIAG_PER_STRIP, _plant
 
@@ -192,7 +192,7 @@ def _trim_eval(z, qref, vned, hvec, xbase, ubase, om_scale, dl_scale, eqscale, m
         Q = diag[DIAG_GLOBAL + DIAG_PER_ROTOR * k + 1]
         om = x[13 + nr + k]
         mr = motors[k]
-        fric = mr[M_B] * om + mr[M_K] * mr[M_I0] * math.tanh(om / mr[M_EPS])
+        fric = friction_torque(om, mr)
         cur = (Q + fric) / mr[M_K]
         volt = mr[M_R] * cur + mr[M_K] * om
         x[13 + k] = cur

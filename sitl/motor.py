@@ -165,6 +165,17 @@ def current_decay_rate(params) -> float:
 
 
 # ---------------------------------------------------------------- kernels
+@njit(borrow=True, inline="always")
+def friction_torque(omega_radps, row):
+    """Friction torque ``B Omega + K_t I0 tanh(Omega / omega_eps)`` (N m) at rotor speed ``omega_radps``.
+
+    The one copy of the formula (the plant's motor rates, trim, :func:`steady_state`)."""
+    z = omega_radps / row[M_EPS]
+    # tanh is exactly +-1.0 in double precision beyond |z| ~ 19.4: skip the libm call at speed
+    th = 1.0 if z > TANH_ONE else (-1.0 if z < -TANH_ONE else math.tanh(z))
+    return row[M_B] * omega_radps + row[M_K] * row[M_I0] * th
+
+
 @njit(borrow=True)
 def motor_rates(current_A, omega_radps, voltage_V, load_torque_Nm, row):
     """Right-hand side of eq. (7).
@@ -191,10 +202,7 @@ def motor_rates(current_A, omega_radps, voltage_V, load_torque_Nm, row):
     k = row[M_K]
     # (multiplications by the packed 1/L, 1/J: the plant calls this for every rotor at every stage)
     di = (voltage_V - r * current_A - k * omega_radps) * row[M_INV_L]
-    z = omega_radps / row[M_EPS]
-    # tanh is exactly +-1.0 in double precision beyond |z| ~ 19.4: skip the libm call at speed
-    th = 1.0 if z > TANH_ONE else (-1.0 if z < -TANH_ONE else math.tanh(z))
-    friction = row[M_B] * omega_radps + k * row[M_I0] * th
+    friction = friction_torque(omega_radps, row)
     shaft = k * current_A - friction
     dw = (shaft - load_torque_Nm) * row[M_INV_J]
     return di, dw, shaft
@@ -234,11 +242,11 @@ def steady_state(voltage_V: float, load_torque_fn: Callable[[float], float], par
     from scipy.optimize import brentq
 
     row = pack_motor(params) if isinstance(params, MotorParams) else np.asarray(params, dtype=float)
-    r, k, i0, b, eps = row[M_R], row[M_K], row[M_I0], row[M_B], row[M_EPS]
+    r, k = row[M_R], row[M_K]
 
     def resid(w):
         i = (voltage_V - k * w) / r
-        return k * i - b * w - k * i0 * math.tanh(w / eps) - float(load_torque_fn(w))
+        return k * i - friction_torque(w, row) - float(load_torque_fn(w))
 
     w_free = voltage_V / k
     lo, hi = min(0.0, w_free) - 1.0, max(0.0, w_free) + 1.0
