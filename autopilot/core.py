@@ -32,7 +32,7 @@ from sitl.rigid_body import quat_multiply, quat_to_dcm_into
 
 from .api import AutopilotStatus, CommandResult, LandedState, Mode, VtolState
 from .config import AutopilotParams, autopilot_params
-from .guidance import _limit_attitude, approach, wrap_pi, quat_conj, quat_log, quat_yaw, wing_heading
+from .guidance import _limit_attitude, _times_exp, approach, wrap_pi, quat_conj, quat_log, quat_yaw, wing_heading
 from .linearise import _error           # the compiled error-state kernel behind error_state()
 from .mission import MissionRunner
 from . import parameters as _params
@@ -186,19 +186,7 @@ def _trim_at(v, speeds, xs, us, logs, x_out, u_out):
         x_out[i] = (1.0 - f) * xs[j, i] + f * xs[j + 1, i]
     for i in range(u_out.shape[0]):
         u_out[i] = (1.0 - f) * us[j, i] + f * us[j + 1, i]
-    px, py, pz = f * logs[j, 0], f * logs[j, 1], f * logs[j, 2]
-    a = math.sqrt(px * px + py * py + pz * pz)
-    if a < 1e-12:
-        nn = math.sqrt(1 + 0.25 * a * a)
-        ew, ex, ey, ez = 1.0 / nn, 0.5 * px / nn, 0.5 * py / nn, 0.5 * pz / nn
-    else:
-        s = math.sin(a / 2) / a
-        ew, ex, ey, ez = math.cos(a / 2), s * px, s * py, s * pz
-    qw, qx, qy, qz = xs[j, 6], xs[j, 7], xs[j, 8], xs[j, 9]
-    x_out[6] = qw * ew - qx * ex - qy * ey - qz * ez
-    x_out[7] = qw * ex + qx * ew + qy * ez - qz * ey
-    x_out[8] = qw * ey - qx * ez + qy * ew + qz * ex
-    x_out[9] = qw * ez + qx * ey - qy * ex + qz * ew
+    _times_exp(xs[j, 6:10], f * logs[j, 0], f * logs[j, 1], f * logs[j, 2], x_out[6:10])
 
 
 def _pack_tables(floats, ints):

@@ -87,7 +87,15 @@ def _limit_attitude(qc, qt, max_angle_rad):
     if a > max_angle_rad:
         f = max_angle_rad / a
         vx, vy, vz = vx * f, vy * f, vz * f
-    # e = exp(v)
+    out = np.empty(4)
+    _times_exp(qc, vx, vy, vz, out)
+    return out
+
+
+@njit(inline="always")
+def _times_exp(q, vx, vy, vz, out):
+    """``out = q (x) exp(v)``: quaternion ``q`` turned by the rotation vector ``v`` (rad), with
+    :func:`quat_exp`'s exponential (compiled; ``out`` may be a view, e.g. a state's quaternion)."""
     a = math.sqrt(vx * vx + vy * vy + vz * vz)
     if a < 1e-12:
         n = math.sqrt(1 + 0.25 * a * a)
@@ -95,13 +103,11 @@ def _limit_attitude(qc, qt, max_angle_rad):
     else:
         sh = math.sin(a / 2) / a
         ew, ex, ey, ez = math.cos(a / 2), sh * vx, sh * vy, sh * vz
-    # qc (x) e
-    out = np.empty(4)
-    out[0] = qc[0] * ew - qc[1] * ex - qc[2] * ey - qc[3] * ez
-    out[1] = qc[0] * ex + qc[1] * ew + qc[2] * ez - qc[3] * ey
-    out[2] = qc[0] * ey - qc[1] * ez + qc[2] * ew + qc[3] * ex
-    out[3] = qc[0] * ez + qc[1] * ey - qc[2] * ex + qc[3] * ew
-    return out
+    qw, qx, qy, qz = q[0], q[1], q[2], q[3]
+    out[0] = qw * ew - qx * ex - qy * ey - qz * ez
+    out[1] = qw * ex + qx * ew + qy * ez - qz * ey
+    out[2] = qw * ey - qx * ez + qy * ew + qz * ex
+    out[3] = qw * ez + qx * ey - qy * ex + qz * ew
 
 
 def wrap_pi(a: float) -> float:
