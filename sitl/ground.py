@@ -88,6 +88,13 @@ def _point_state(x, R, row, ground_down_m):
 
 
 @njit(borrow=True, inline="always")
+def _out_of_reach(x, row, ground_down_m):
+    """Whether contact point ``row`` cannot reach the ground from the height of ``x`` at any
+    attitude (its depth is at most the CG's plus the point's 1-norm): a cheap exact skip."""
+    return x[2] - ground_down_m < -(abs(row[C_X]) + abs(row[C_Y]) + abs(row[C_Z]))
+
+
+@njit(borrow=True, inline="always")
 def contact_loads(x, R, contacts, ground_down_m, slip_speed_mps, F_b, M_b):
     """Add contact forces and moments (body axes, about the CG) to ``F_b``, ``M_b``.
 
@@ -108,8 +115,8 @@ def contact_loads(x, R, contacts, ground_down_m, slip_speed_mps, F_b, M_b):
     """
     n_touch = 0
     for i in range(contacts.shape[0]):
-        if x[2] - ground_down_m < -(abs(contacts[i, C_X]) + abs(contacts[i, C_Y]) + abs(contacts[i, C_Z])):
-            continue                      # the point cannot reach the ground from this height
+        if _out_of_reach(x, contacts[i], ground_down_m):
+            continue
         depth, vn, ve, vd = _point_state(x, R, contacts[i], ground_down_m)
         if depth <= 0.0:
             continue
@@ -152,6 +159,8 @@ def contact_events(x, R, contacts, ground_down_m):
     worst = 0.0
     structure = False
     for i in range(contacts.shape[0]):
+        if _out_of_reach(x, contacts[i], ground_down_m):
+            continue
         depth, vn, ve, vd = _point_state(x, R, contacts[i], ground_down_m)
         if depth <= 0.0:
             continue

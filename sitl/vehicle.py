@@ -427,10 +427,10 @@ def _truth_numbers(t, x, u, m, capacity_C, buf, pw):
     Writes into ``buf`` (``len(x) + TRUTH_EXTRA``): a copy of ``x``, then at ``len(x) + T_*`` the NED
     velocity, the wind, airspeed, bus voltage, battery current, state of charge and the number of
     touching contact points: the plant's diagnostics of the same name, bit for bit (the same
-    helpers), without its loads; then the touchdown numbers of :meth:`Vehicle.ground_event`
-    (the largest sink speed of a point below the ground, m/s, and 1.0 if a structure point is) (a plant evaluation costs as much as the rest of a tick's truth
-    sample).  One call instead of a dozen numpy operations from Python: the truth sample is taken at
-    every controller update.  ``pw`` is the plant's scratch (``PLANT_SCRATCH``); without allocations
+    helpers), without its loads (a plant evaluation costs as much as the rest of the sample); then
+    the touchdown numbers of :meth:`Vehicle.ground_event` (the largest sink speed of a point below
+    the ground, m/s, and 1.0 if a structure point is).  One call instead of a dozen numpy
+    operations from Python: the truth sample is taken at every controller update.  ``pw`` is the plant's scratch (``PLANT_SCRATCH``); without allocations
     the kernel needs no reference counting (cheaper to call: see :func:`sitl._jit.njit`).
     """
     (body, rotors, props, motors, strips, strip_servo, knots, nknots, coef, drag, batt, soc_tab, v_tab,
@@ -788,7 +788,7 @@ class Vehicle:
         """``"crash: ..."`` if the state touches the ground too hard or on structure, else None."""
         q = np.asarray(x[6:10], float)
         R = quat_to_dcm(*(q / np.linalg.norm(q)))
-        touching, sink, structure = contact_events(np.asarray(x, float), R, self._model[14], 0.0)
+        _, sink, structure = contact_events(np.asarray(x, float), R, self._model[14], 0.0)
         return self._crash(sink, structure)
 
     def ground_event_from(self, buf) -> str | None:
