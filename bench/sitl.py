@@ -135,10 +135,9 @@ def flight(vehicle_name: str, speedup: float, seconds: float, log_dir: Path, phy
         loop._after_update = timed_outputs
     loop.start()
     acc.clear()                              # not the warm-up
-    threaded = loop._use_physics_thread
     stats = loop.run(seconds)
     sock.close()
-    acc["physics_thread"] = threaded
+    acc["physics_thread"] = loop.physics_on_thread
     return stats, acc, label, ctrl.face.stats.tx_packets
 
 
@@ -241,7 +240,7 @@ def main(argv=None) -> int:
                 ("  the same, physics thread off", dict(truth_csv=False, physics_thread=False))]
     runs = {name: [] for name, _ in settings}
     # the machine's speed in the same rounds: JSBSim's c172x, the plant benchmark's reference (a
-    # factor above on a VM in a slow spell and one in a fast spell differ by up to 1.5x)
+    # factor above on a VM in a slow spell and one in a fast spell differ by up to 2x)
     from bench.plant import jsbsim_runner
     js_run = jsbsim_runner()
     js_sps = []
