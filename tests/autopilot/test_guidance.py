@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from autopilot.core import blend_weights
+from autopilot.control_law import blend_weights
 from autopilot.guidance import (approach, limit_attitude, quat_exp, quat_log, quat_yaw, wing_heading,
                                 wrap_pi)
 from sitl.rigid_body import quat_from_euler, quat_multiply
@@ -65,7 +65,7 @@ def test_approach():
 def test_compiled_set_blend_is_blend_weights():
     """The control law's compiled set choice (_blend_pair) gives blend_weights' weights, the two
     acting sets in file order, at the design airspeeds, between them and outside them."""
-    from autopilot.core import _blend_pair
+    from autopilot.control_law import _blend_pair
     rng = np.random.default_rng(3)
     for speeds in ([0.0, 7.0, 13.0], [13.0, 0.0, 7.0, 20.0], [4.0], [0.0, 0.0, 9.0]):
         a = np.asarray(speeds)
@@ -86,7 +86,7 @@ def test_compiled_reference_trim_is_the_slerp():
     """The control law's compiled reference trim (_trim_at): linear in the states and inputs
     between neighbouring trims, the attitude by slerp (q_a exp(f log(q_a^-1 q_b))), the end trims
     outside."""
-    from autopilot.core import _trim_at
+    from autopilot.control_law import _trim_at
     from autopilot.guidance import quat_conj
     rng = np.random.default_rng(4)
     speeds = np.array([0.0, 6.0, 13.0])

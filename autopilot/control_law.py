@@ -1,0 +1,287 @@
+"""The control law below the outer loop's phase logic (thesis section 5, inner levels).
+
+The acting gain sets and their airspeed weights, the reference trim at the reference speed
+(attitude by slerp), each set's LQR action on its own error and the saturation with
+attitude-priority desaturation of the rotor groups, in one compiled call
+(:func:`control_law`); :mod:`autopilot.core` holds the phase logic that feeds it.  Kept apart
+from the phase logic so that the mode logic can change without recompiling the kernels.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from sitl._jit import njit
+from sitl.rigid_body import quat_multiply, quat_to_dcm_into
+
+from .guidance import _limit_attitude, _times_exp, quat_yaw
+from .linearise import _error           # the compiled error-state kernel behind error_state()
+
+
+def blend_weights(airspeeds, v: float) -> np.ndarray:
+    """Piecewise-linear (hat-function) weights of sets designed at ``airspeeds`` at airspeed ``v``."""
+    a = np.asarray(airspeeds, float)
+    order = np.argsort(a)
+    w = np.zeros(len(a))
+    s = a[order]
+    if v <= s[0]:
+        w[order[0]] = 1.0
+    elif v >= s[-1]:
+        w[order[-1]] = 1.0
+    else:
+        j = int(np.searchsorted(s, v)) - 1
+        f = (v - s[j]) / (s[j + 1] - s[j])
+        w[order[j]] = 1.0 - f
+        w[order[j + 1]] = f
+    return w
+
+
+@njit
+def _blended_lqr_into(x, xr, K, clip, w, dx, u):
+    """``u -= w K clip(x (-) xr)``: one gain set's LQR action added to ``u`` (compiled; the
+    error state of :func:`autopilot.linearise.error_state`, clipped to +-``clip``)."""
+    _error(x, xr, dx)
+    for j in range(dx.shape[0]):
+        if dx[j] > clip[j]:
+            dx[j] = clip[j]
+        elif dx[j] < -clip[j]:
+            dx[j] = -clip[j]
+    for k in range(u.shape[0]):
+        acc = 0.0
+        for j in range(dx.shape[0]):
+            acc += K[k, j] * dx[j]
+        u[k] -= w * acc
+
+
+def rotor_groups(vehicle) -> np.ndarray:
+    """Group number of each rotor (-1: none): rotors sharing a thrust axis, in groups of three
+    or more (they steer the vehicle by differential thrust)."""
+    axes = [np.asarray(r.axis, float) / np.linalg.norm(r.axis) for r in vehicle.params.rotors]
+    group = -np.ones(len(axes), np.int64)
+    n = 0
+    for i, a in enumerate(axes):
+        if group[i] >= 0:
+            continue
+        members = [j for j in range(len(axes)) if group[j] < 0 and float(axes[j] @ a) > 0.999]
+        if len(members) >= 3:
+            group[members] = n
+            n += 1
+    return group
+
+
+@njit
+def _desaturate(u, u_ff, group, bus_V):
+    """Attitude-priority desaturation of the rotor groups, in place (as ArduPilot's mixer).
+
+    A group whose commands leave ``0..bus_V`` is shifted back into the range as a whole, so
+    its differential (steering) part is kept and collective thrust is given up first; a spread
+    wider than the range is scaled about its centre.  Only groups meant to run (positive
+    feed-forward: not the plane's lift rotors in cruise) are touched.  Why: a tail-sitter
+    braking on its rotors drove two of them to 0 V and lost roll and yaw with them."""
+    for g in range(group.shape[0]):
+        n = 0
+        mean_ff = 0.0
+        lo, hi, mean = 1e300, -1e300, 0.0
+        for k in range(group.shape[0]):
+            if group[k] == g:
+                n += 1
+                mean_ff += u_ff[k]
+                mean += u[k]
+                lo = min(lo, u[k])
+                hi = max(hi, u[k])
+        if n == 0:
+            break
+        if mean_ff <= 0.0:
+            continue
+        mean /= n
+        shift, scale, centre = 0.0, 1.0, mean
+        if hi - lo > bus_V:
+            scale = bus_V / (hi - lo)
+            shift = 0.5 * bus_V - mean
+        elif lo < 0.0:
+            shift = -lo
+        elif hi > bus_V:
+            shift = bus_V - hi
+        if shift != 0.0 or scale != 1.0:
+            for k in range(group.shape[0]):
+                if group[k] == g:
+                    u[k] = centre + shift + (u[k] - centre) * scale
+
+
+@njit
+def _blend_pair(speeds, idx, n, v):
+    """The (at most two) gain sets acting at blend airspeed ``v`` among ``n`` sets with sorted
+    design airspeeds ``speeds[:n]`` and set numbers ``idx[:n]``: ``(w0, i0, w1, i1)`` in file
+    order (index -1: none), piecewise-linear as :func:`blend_weights`; a zero weight drops its set."""
+    if v <= speeds[0]:
+        return 1.0, idx[0], 0.0, -1
+    if v >= speeds[n - 1]:
+        return 1.0, idx[n - 1], 0.0, -1
+    i = 0
+    while i < n and speeds[i] < v:       # bisect_left
+        i += 1
+    j = max(i - 1, 0)
+    f = (v - speeds[j]) / (speeds[j + 1] - speeds[j])
+    wa, ia, wb, ib = 1.0 - f, idx[j], f, idx[j + 1]
+    if not wa > 0.0:                     # (NaN too: no set)
+        wa, ia, wb, ib = wb, ib, 0.0, -1
+        if not wa > 0.0:
+            return 0.0, -1, 0.0, -1
+    elif not wb > 0.0:
+        wb, ib = 0.0, -1
+    if ib >= 0 and ib < ia:
+        return wb, ib, wa, ia
+    return wa, ia, wb, ib
+
+
+@njit
+def _trim_at(v, speeds, xs, us, logs, x_out, u_out):
+    """The reference trim at speed ``v`` into ``x_out``, ``u_out``: linear between the trims at
+    the sorted ``speeds`` (the attitude by slerp, ``q_a exp(f log(q_a^-1 q_b))`` with the pair's
+    rotation vector ``logs[j]``), the end trims outside them."""
+    n = speeds.shape[0]
+    if not (speeds[0] < v < speeds[n - 1]):
+        k = 0 if v <= speeds[0] else n - 1
+        x_out[:] = xs[k]
+        u_out[:] = us[k]
+        return
+    j = 0
+    while j + 2 < n and speeds[j + 1] <= v:   # bisect_right - 1
+        j += 1
+    f = (v - speeds[j]) / (speeds[j + 1] - speeds[j])
+    for i in range(x_out.shape[0]):
+        x_out[i] = (1.0 - f) * xs[j, i] + f * xs[j + 1, i]
+    for i in range(u_out.shape[0]):
+        u_out[i] = (1.0 - f) * us[j, i] + f * us[j + 1, i]
+    _times_exp(xs[j, 6:10], f * logs[j, 0], f * logs[j, 1], f * logs[j, 2], x_out[6:10])
+
+
+def _pack_tables(floats, ints):
+    """Arrays packed into one float64 and one int64 array, ``(fa, ia)``, for a compiled kernel:
+    a call unpacks each array argument separately, a few hundred ns apiece (13 of them cost
+    more than the control law's arithmetic).  ``ia`` starts with four numbers per array, in
+    the order given (floats, then ints): its offset (into ``fa`` or ``ia``) and its shape,
+    padded with 1s to three dimensions; :func:`_segment` reads one back."""
+    arrays = [np.asarray(a, float) for a in floats] + [np.asarray(a, np.int64) for a in ints]
+    header = np.zeros(4 * len(arrays), np.int64)
+    fo, io = 0, header.size
+    for j, a in enumerate(arrays):
+        if a.ndim > 3:
+            raise ValueError(f"array {j}: at most 3 dimensions, got {a.shape}")
+        header[4 * j] = fo if j < len(floats) else io
+        header[4 * j + 1:4 * j + 4] = a.shape + (1,) * (3 - a.ndim)
+        if j < len(floats):
+            fo += a.size
+        else:
+            io += a.size
+    fa = np.concatenate([a.ravel() for a in arrays[:len(floats)]] or [np.zeros(0)])
+    ia = np.concatenate([header] + [a.ravel() for a in arrays[len(floats):]])
+    return fa, ia
+
+
+@njit(inline="always")
+def _segment(arena, ia, j):
+    """Array ``j`` of :func:`_pack_tables`, flat (a view of ``arena``: ``fa`` or ``ia``)."""
+    o = ia[4 * j]
+    return arena[o:o + ia[4 * j + 1] * ia[4 * j + 2] * ia[4 * j + 3]]
+
+
+@njit(inline="always")
+def _segment2(arena, ia, j):
+    """Array ``j`` of :func:`_pack_tables` as a 2-D view."""
+    return _segment(arena, ia, j).reshape((ia[4 * j + 1], ia[4 * j + 2]))
+
+
+@njit
+def _control_law(x, wind_ned, fa, ia, t0, t1, t2, heading_ref, v_ref, v_blend, flags, att_lim, kp, carrot,
+                 bus_V):
+    """The control law below the outer loop's phase logic (compiled): the axial carrot, the
+    acting gain sets and their weights, the reference trim at ``v_ref``, each set's reference
+    and LQR action ``-w K clip(x (-) x_ref_i)`` added to the feed-forward, and the saturation.
+
+    ``(t0, t1, t2)`` is the vector to the goal (NED, m); ``flags`` bit 0: on the wing (departing
+    or forward), bit 1: the *stop* sets (else *start*), bit 2: axial sets only.  The carrot is
+    the goal at most ``carrot`` (m) away, the axial velocity reference ``kp`` (1/s) times the
+    way to it.  ``x_ref`` is the trim at ``v_ref``; its attitude, turned to ``heading_ref``, is
+    moved at most ``att_lim`` (rad) from the current one (:func:`limit_attitude`).  An axial set
+    follows the carrot (position, and velocity in axial flight), a wing-borne set holds the
+    goal's height (within 3 m) and the trim airspeed (the wind added: the plant's velocity is
+    inertial).  ``fa``, ``ia`` are :meth:`Autopilot._law_tables` (:func:`_pack_tables`).  Returns the input vector: motor
+    voltages in ``[0, bus_V]``, then the servo commands within their travel.
+    """
+    K = _segment(fa, ia, 0).reshape((ia[1], ia[2], ia[3]))
+    clip = _segment2(fa, ia, 1)
+    set_speeds = _segment2(fa, ia, 2)
+    trim_speeds = _segment(fa, ia, 3)
+    trim_x = _segment2(fa, ia, 4)
+    trim_u = _segment2(fa, ia, 5)
+    trim_logs = _segment2(fa, ia, 6)
+    servo_lo = _segment(fa, ia, 7)
+    servo_hi = _segment(fa, ia, 8)
+    axial = _segment(ia, ia, 9)
+    set_idx = _segment2(ia, ia, 10)
+    set_n = _segment(ia, ia, 11)
+    group = _segment(ia, ia, 12)
+    forward = (flags & 1) != 0
+    key = (flags >> 1) & 3
+    w0, i0, w1, i1 = _blend_pair(set_speeds[key], set_idx[key], set_n[key], v_blend)
+    x_ref = np.empty(x.shape[0])
+    u_ff = np.empty(trim_u.shape[1])
+    _trim_at(v_ref, trim_speeds, trim_x, trim_u, trim_logs, x_ref, u_ff)
+
+    down_ref = x[2] + min(3.0, max(-3.0, t2))
+    d = math.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
+    if d > carrot:
+        f = carrot / d
+        t0, t1, t2 = t0 * f, t1 * f, t2 * f
+    p0, p1, p2 = x[0] + t0, x[1] + t1, x[2] + t2
+    if forward:
+        v0, v1, v2 = math.cos(heading_ref) * v_ref, math.sin(heading_ref) * v_ref, kp * t2
+    else:
+        v0, v1, v2 = kp * t0, kp * t1, kp * t2
+
+    ne = x.shape[0] - 2
+    q_ref = _limit_attitude(x[6:10], quat_multiply(quat_yaw(heading_ref), x_ref[6:10]), att_lim)
+    R_now = np.empty((3, 3))
+    quat_to_dcm_into(x[6], x[7], x[8], x[9], R_now)
+    ch = math.cos(heading_ref)
+    sh = math.sin(heading_ref)
+    u = u_ff.copy()
+    dx = np.empty(ne)
+    xr = np.empty(x.shape[0])
+    for i, w in ((i0, w0), (i1, w1)):
+        if i < 0:
+            continue
+        xr[:] = x_ref
+        xr[6:10] = q_ref
+        if axial[i]:
+            # the sets are designed at heading 0: their gains read the horizontal position
+            # error in axes turned by the reference heading (read in north/east, a vehicle
+            # hovering facing south held a 1-2 m offset from the target)
+            en = x[0] - p0
+            ee = x[1] - p1
+            xr[0] = x[0] - (ch * en + sh * ee)
+            xr[1] = x[1] - (ch * ee - sh * en)
+            xr[2] = p2
+            if not forward:
+                # the plant's velocity is in the current body axes: so is the reference (in the
+                # reference's axes it mixed attitude error into velocity error and made a limit
+                # cycle of diagonal climbing hops)
+                for a in range(3):
+                    xr[3 + a] = R_now[0, a] * v0 + R_now[1, a] * v1 + R_now[2, a] * v2
+        else:
+            xr[0] = x[0]
+            xr[1] = x[1]
+            xr[2] = down_ref
+            for a in range(3):
+                xr[3 + a] = x_ref[3 + a] + (R_now[0, a] * wind_ned[0] + R_now[1, a] * wind_ned[1]
+                                            + R_now[2, a] * wind_ned[2])
+        _blended_lqr_into(x, xr, K[i], clip[i], w, dx, u)
+    _desaturate(u, u_ff, group, bus_V)
+    nr = group.shape[0]
+    for k in range(nr):
+        u[k] = min(max(u[k], 0.0), bus_V)
+    for k in range(u.shape[0] - nr):
+        u[nr + k] = min(max(u[nr + k], servo_lo[k]), servo_hi[k])
+    return u
