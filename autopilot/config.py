@@ -104,6 +104,9 @@ class AutopilotParams:
         Their actions: 0 none, 1 RTL, 2 land, 3 hold.
     batt_low_timer_s : float
         The state of charge must stay below a level this long (s) before its action is taken.
+    target_min_alt_m : float
+        Targets (gotos, setpoints, repositions, take-offs, mission items; landing excepted) lower
+        than this above home are refused; RTL flies home no lower than this (m).
     gain_sets : tuple of GainSetParams
     """
     gain_sets: tuple[GainSetParams, ...]
@@ -131,6 +134,7 @@ class AutopilotParams:
     batt_fs_low_act: int = field(default=1, metadata={"check": in_range(0, 3)})
     batt_fs_crt_act: int = field(default=2, metadata={"check": in_range(0, 3)})
     batt_low_timer_s: float = field(default=5.0, metadata={"check": in_range(0.0, 120.0)})
+    target_min_alt_m: float = field(default=5.0, metadata={"check": in_range(0.0, 100.0)})
 
     def validate(self):
         names = [g.name for g in self.gain_sets]

@@ -11,7 +11,10 @@ participant:
   whenever a socket becomes readable while it waits);
 * ``update(truth)`` runs the autopilot core;
 * ``after_update(t_us, truth, command)`` publishes telemetry;
-* ``on_event`` forwards simulation events (crash) as STATUSTEXT;
+* ``on_event`` hands simulation events to the core (``simulation_event``: a crash is reported
+  by its crash check, once) or else sends them as STATUSTEXT;
+* a reboot (MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN) also resets the vehicle through the loop's
+  ``reset_vehicle`` (at rest at home), as ArduPilot's SITL restarts its physics;
 * ``log_fields()`` gives the truth log its ``mode``/``armed`` columns;
 * ``stop()`` closes sockets and the tlog.
 
@@ -90,6 +93,8 @@ class EmbeddedAutopilot:
     # ------------------------------------------------------------------ loop participant
     def start(self, host):
         self._host = host
+        if callable(getattr(host, "reset_vehicle", None)):
+            self.face.plant_reset = host.reset_vehicle
         self._warm_up(host)
         self.face.open(tick_us=host.tick_us, clock=host.unix_time_us)
 
@@ -118,6 +123,9 @@ class EmbeddedAutopilot:
         self.face.publish(t_us, truth, command)
 
     def on_event(self, t_us, text):
+        note = getattr(self.autopilot, "simulation_event", None)
+        if callable(note) and note(text):
+            return                 # the core reports it (a crash: with what it did, at the next update)
         self.face.event(t_us, text)
 
     def log_fields(self) -> dict:

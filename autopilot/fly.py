@@ -97,6 +97,7 @@ def fly(vehicle_name: str, start_ned, targets, wind=None, duration_s: float = 90
     start_ned : (3,)
         Start position. In the air the vehicle starts in axial-flight trim, armed and holding;
         with ``on_ground`` it starts resting there, disarmed (use ``script`` to arm and take off).
+        Home (unless ``autopilot`` is given) is on the ground below it.
     targets : list of (3,)
         Goto targets flown in turn; the next is sent once the vehicle has held the previous
         one within the acceptance radius for ``settle_s``.
@@ -108,7 +109,9 @@ def fly(vehicle_name: str, start_ned, targets, wind=None, duration_s: float = 90
         scripted commands (take-off, land ...); return True to end the flight.
     """
     vehicle = load_vehicle(vehicle_name, wind)
-    ap = autopilot or Autopilot(vehicle, home_ned_m=(start_ned[0], start_ned[1], 0.0 if on_ground else start_ned[2]))
+    # home on the ground below the start (the simulated ground is flat at down 0): target altitudes
+    # are above it (TGT_MIN_ALT)
+    ap = autopilot or Autopilot(vehicle, home_ned_m=(start_ned[0], start_ned[1], 0.0))
     if on_ground:
         x = vehicle.resting_state(start_ned[0], start_ned[1])
         u = np.zeros(vehicle.nu)
@@ -161,6 +164,9 @@ def fly(vehicle_name: str, start_ned, targets, wind=None, duration_s: float = 90
         ev = vehicle.ground_event(x) if x[2] > -reach_m else None
         if ev and crashed is None:
             crashed = f"t={t:.2f} s: {ev}"
+            note = getattr(ap, "simulation_event", None)
+            if callable(note):          # the autopilot's crash check reports it (and disarms) next step
+                note(ev)
         if not np.isfinite(x).all():
             crashed = crashed or f"t={t:.2f} s: state not finite"
             break

@@ -48,7 +48,20 @@ coordinate); position all ignored and velocity used -> ``set_velocity``
 (ignored components 0); a velocity given together with a position is ignored
 (no feed-forward); acceleration/force, yaw and yaw-rate are always ignored.
 Setpoints addressed to another system id are ignored; refusals are reported
-by STATUSTEXT (at most once a second per reason).
+by STATUSTEXT (at most once a second per kind of reason, whatever the numbers in
+it: a 10 Hz stream of targets below TGT_MIN_ALT gives one a second) and the
+setpoint is not flown (the vehicle keeps its target).
+
+Crashes and reboot
+------------------
+HEARTBEAT ``system_status`` is ``MAV_STATE_EMERGENCY`` while a crash is latched
+(the autopilot's ``crash_reason``; with an autopilot that keeps none, the
+simulator's crash flag), as ArduPlane shows a detected crash.
+``MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN`` with param1 = 1 calls the autopilot's
+``reboot`` (refused while armed) and, where the host can (``plant_reset``, set
+by :class:`autopilot.embedded.EmbeddedAutopilot` from the simulation loop's
+``reset_vehicle``), puts the vehicle back at rest at home, as ArduPilot's SITL
+restarts its physics with a reboot.
 
 Parameters and GCS failsafe
 ---------------------------
@@ -63,6 +76,7 @@ on the next one (docs/sitl.md).
 from __future__ import annotations
 
 import math
+import re
 import select
 import socket
 import struct
@@ -509,7 +523,12 @@ class MavlinkFace:
             mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: self._cmd_request_capabilities,
             mavlink.MAV_CMD_DO_SET_MISSION_CURRENT: self._cmd_set_mission_current,
             mavlink.MAV_CMD_MISSION_START: self._cmd_mission_start,
+            mavlink.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN: self._cmd_reboot,
         }
+        #: ``plant_reset()`` puts the simulated vehicle back at rest at home (None: the host cannot)
+        self.plant_reset = None
+        # the crash state shown: the autopilot's latch when it keeps one, else the simulator's flag
+        self._core_crash_latch = hasattr(autopilot, "crash_reason")
         self._after_ack: list = []
         self._gcs_hb_us: int | None = None      # sim time of the last GCS HEARTBEAT
         self._gcs_hb_wall = 0.0
@@ -632,13 +651,15 @@ class MavlinkFace:
         for k, c in enumerate(chunks[:256]):
             self._send(self.mav.statustext_encode(sev, c, self._text_id, k))
 
-    def _warn_once_per_s(self, text: str, severity: int = mavlink.MAV_SEVERITY_WARNING):
-        last = self._warned.get(text)
+    def _warn_once_per_s(self, text: str, severity: int = mavlink.MAV_SEVERITY_WARNING, key: str | None = None):
+        """A STATUSTEXT, at most once a second (sim time) per ``key`` (default: the text itself)."""
+        key = text if key is None else key
+        last = self._warned.get(key)
         if last is not None and self.t_us - last < 1_000_000:
             return
         if len(self._warned) > 256:
             self._warned.clear()
-        self._warned[text] = self.t_us
+        self._warned[key] = self.t_us
         self.statustext(severity, text)
 
     # ================================================================== periodic output
@@ -685,7 +706,7 @@ class MavlinkFace:
         self.missions.on_status(st)
         if self.truth is None:
             return
-        key = (self.persona.custom_mode(st.mode), bool(st.armed), bool(self.truth.crashed))
+        key = (self.persona.custom_mode(st.mode), bool(st.armed), self._crashed())
         if key != self._last_hb_key:
             self._last_hb_key = key
             self._send_now("HEARTBEAT")
@@ -756,7 +777,7 @@ class MavlinkFace:
 
     def _msg_heartbeat(self):
         st = self.status
-        if self.truth.crashed:
+        if self._crashed():
             state = mavlink.MAV_STATE_EMERGENCY
         else:
             state = mavlink.MAV_STATE_ACTIVE if st.armed else mavlink.MAV_STATE_STANDBY
@@ -829,7 +850,7 @@ class MavlinkFace:
             health &= ~mavlink.MAV_SYS_STATUS_PREARM_CHECK
         if tr.battery_V < info.battery_min_cell_V * info.battery_cells:
             health &= ~mavlink.MAV_SYS_STATUS_SENSOR_BATTERY
-        if tr.crashed:
+        if self._crashed():
             health &= ~_CONTROL
         load = int(getattr(self, "load_permille", 0) or 0)
         return self._enc.sys_status(present, enabled, health, _clamp_int(load, 0, 1000), mv, ca, pct,
@@ -839,7 +860,14 @@ class MavlinkFace:
         """The pre-arm checks the core makes (MAVSDK's ``is_armable``): not crashed, battery above BATT_LOW_PCT."""
         tr = self.truth
         low = float(getattr(getattr(self.ap, "p", None), "batt_low_pct", 0.0))
-        return not tr.crashed and tr.battery_soc * 100.0 >= low
+        return not self._crashed() and tr.battery_soc * 100.0 >= low
+
+    def _crashed(self) -> bool:
+        """A crash is shown: the autopilot's latch (cleared by a reboot), or for an autopilot that
+        keeps none, the simulator's crash flag."""
+        if self._core_crash_latch:
+            return getattr(self.ap, "crash_reason", None) is not None
+        return self.truth is not None and bool(self.truth.crashed)
 
     def _msg_mission_current(self):
         return self.missions.current_message()
@@ -1292,6 +1320,24 @@ class MavlinkFace:
         self._after_ack.append(lambda: self._send_named("AUTOPILOT_VERSION"))
         return ACCEPTED, ""
 
+    def _cmd_reboot(self, p, frame, is_int):
+        """PREFLIGHT_REBOOT_SHUTDOWN: param1 1 reboots the autopilot (clearing a crash) and, in the
+        SITL, puts the vehicle back at rest at home; anything else is UNSUPPORTED (as ArduPilot answers
+        a param1 other than 1 or 3; there is no bootloader here).  FAILED while armed, as ArduPilot."""
+        if not (_finite(p[0]) and p[0] == 1.0):
+            return UNSUPPORTED, "only param1 1 (reboot the autopilot) is supported"
+        reset = self.plant_reset
+        res = self._call("reboot", reset is not None)
+        if res[0] != ACCEPTED:
+            return res
+        if reset is not None:
+            try:
+                reset()
+            except Exception:
+                self._internal_error("plant reset")
+        self._sp_stream, self._sp_pending, self._sp_run = False, None, 0
+        return res
+
     # ------------------------------------------------------------------ data streams
     def _on_request_data_stream(self, m):
         if not self._for_us(m.target_system, m.target_component):
@@ -1331,9 +1377,11 @@ class MavlinkFace:
         if not self._setpoint_allowed(what):
             self._sp_pending = (tuple(float(v) for v in ned), now)
             return
-        # three setpoints less than a second apart make a stream, whose loss is a failsafe
-        self._sp_stream = self._sp_stream or self._sp_run >= 3
-        self._setpoint_result(what, self._call("goto", ned[0], ned[1], ned[2], None))
+        res = self._call("goto", ned[0], ned[1], ned[2], None)
+        # three setpoints less than a second apart make a stream, whose loss is a failsafe (refused
+        # ones are not flown: they make none)
+        self._sp_stream = self._sp_stream or (self._sp_run >= 3 and res[0] == ACCEPTED)
+        self._setpoint_result(what, res)
 
     def _check_setpoint_stream(self):
         """FS_SP_TIMEOUT s of sim time (and as much wall time, at most 1.5 s) without a setpoint
@@ -1356,7 +1404,9 @@ class MavlinkFace:
     def _setpoint_result(self, what: str, result):
         code, reason = result
         if code != ACCEPTED:
-            self._warn_once_per_s(f"{what}: {reason}")
+            # one a second per kind of refusal: a stream of targets that differ only in their numbers
+            # (a slowly moving target below TGT_MIN_ALT) must not flood the link
+            self._warn_once_per_s(f"{what}: {reason}", key=f"{what}: {_DIGITS.sub('#', str(reason))}")
         elif self.truth is not None:
             self._refresh_status()
 
@@ -1529,13 +1579,16 @@ class MavlinkFace:
         self._param_value(name, vals, self._alias(m, name))      # the value now in force (unchanged when refused)
 
 
+_DIGITS = re.compile(r"[-+]?\d+(\.\d*)?")
+
 _SHORT = {mavlink.MAV_CMD_COMPONENT_ARM_DISARM: "Arm/disarm", mavlink.MAV_CMD_NAV_TAKEOFF: "Takeoff",
           mavlink.MAV_CMD_NAV_VTOL_TAKEOFF: "VTOL takeoff", mavlink.MAV_CMD_NAV_LAND: "Land",
           mavlink.MAV_CMD_NAV_VTOL_LAND: "VTOL land", mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH: "RTL",
           mavlink.MAV_CMD_DO_SET_MODE: "Set mode", mavlink.MAV_CMD_DO_REPOSITION: "Reposition",
           mavlink.MAV_CMD_DO_VTOL_TRANSITION: "Transition", mavlink.MAV_CMD_DO_CHANGE_SPEED: "Speed",
           mavlink.MAV_CMD_SET_MESSAGE_INTERVAL: "Interval", mavlink.MAV_CMD_GET_MESSAGE_INTERVAL: "Interval",
-          mavlink.MAV_CMD_REQUEST_MESSAGE: "Request", mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: "Request"}
+          mavlink.MAV_CMD_REQUEST_MESSAGE: "Request", mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: "Request",
+          mavlink.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN: "Reboot"}
 
 
 def _cmd_name(command: int) -> str:

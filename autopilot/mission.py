@@ -27,7 +27,8 @@ re-entering it restarts the current item):
     Fly to the point (if given), then land vertically; done at touchdown, when
     the autopilot disarms.
 ``rtl``
-    Fly home at the current altitude and land there; done at touchdown.
+    Fly home at the current altitude (at least TGT_MIN_ALT above home) and land there; done at
+    touchdown.
 ``transition``
     ``value`` 4 (MAV_VTOL_STATE_FW): later legs may be flown in forward flight
     (the default); 3 (MC): later legs are flown in axial flight whatever their
@@ -37,6 +38,8 @@ re-entering it restarts the current item):
 
 A mission started on the ground whose first flying item is not a take-off
 takes off vertically first, to the altitude of that item (as PX4 does).
+Items whose target lies lower than TGT_MIN_ALT above home (landing excepted) refuse the
+whole mission at :meth:`MissionRunner.load`.
 Every item is reported *reached* once, when it is done (DO items at once), so a
 ground station can follow the progress with MISSION_ITEM_REACHED.
 """
@@ -110,6 +113,16 @@ class MissionItem:
             return "transition state must be 3 (MC) or 4 (FW)"
         return None
 
+    def target_down_m(self, home_down_m: float) -> float | None:
+        """The down coordinate (m, local NED) of the target this item flies to, checked against the
+        lowest target altitude at upload; None when there is none to check (landing, RTL, DO items,
+        the vehicle's current altitude)."""
+        if self.kind == "takeoff":
+            return float(home_down_m - self.altitude_m)
+        if self.kind in ("waypoint", "loiter_time", "loiter_unlim"):
+            return self.down_m
+        return None
+
 
 class MissionRunner:
     """Flies a list of :class:`MissionItem` through an :class:`autopilot.core.Autopilot`.
@@ -137,10 +150,16 @@ class MissionRunner:
     def load(self, items) -> str | None:
         """Replace the mission (all or nothing); returns why not, or None."""
         items = list(items)
+        allowed = getattr(self.ap, "target_allowed", None)
         for k, it in enumerate(items):
             why = it.check()
             if why:
                 return f"item {it.seq}: {why}"
+            down = it.target_down_m(float(self.ap.home[2]))
+            if down is not None and allowed is not None:
+                res = allowed(down, f"item {it.seq}")
+                if not res.accepted:
+                    return res.reason
         self.items = items
         self.index = 0
         self.complete = False
@@ -233,7 +252,7 @@ class MissionRunner:
             pos = truth.position_ned_m
             ap._goto(float(pos[0]), float(pos[1]), float(ap.home[2] - it.altitude_m), None)
         elif it.kind == "rtl":
-            ap._goto(float(ap.home[0]), float(ap.home[1]), float(truth.position_ned_m[2]), None)
+            ap._goto(float(ap.home[0]), float(ap.home[1]), ap.rtl_down_m(), None)
         elif it.kind == "delay":
             ap._hold_point(truth.position_ned_m)
         else:

@@ -33,7 +33,10 @@ NAV_WAYPOINT (p1 hold s, p2 acceptance radius m), NAV_LOITER_UNLIM, NAV_LOITER_T
 where the vehicle is), NAV_TAKEOFF / NAV_VTOL_TAKEOFF (altitude in the frame),
 NAV_DELAY (p1 s), DO_VTOL_TRANSITION (p1 3 MC / 4 FW), DO_CHANGE_SPEED (p2 m/s; -1
 no change).  Any other command is refused at upload (MAV_MISSION_UNSUPPORTED,
-with a STATUSTEXT naming the item) rather than skipped in flight.
+with a STATUSTEXT naming the item) rather than skipped in flight.  An item whose target
+lies lower than the autopilot's TGT_MIN_ALT above home (landing excepted) refuses the
+upload with MAV_MISSION_INVALID_PARAM7 (its z) and a STATUSTEXT naming the item and the
+altitudes; the mission loaded before stays.
 """
 from __future__ import annotations
 
@@ -282,7 +285,9 @@ class MissionProtocol:
         code, reason = f._call("goto", n, e, down, None)
         if code != M.MAV_RESULT_ACCEPTED:
             f.statustext(M.MAV_SEVERITY_WARNING, f"Guided waypoint refused: {reason}")
-        self._ack(m, M.MAV_MISSION_ACCEPTED if code == M.MAV_RESULT_ACCEPTED else M.MAV_MISSION_ERROR)
+        # a refused value (a target below TGT_MIN_ALT): INVALID; the state does not allow it: ERROR
+        self._ack(m, M.MAV_MISSION_ACCEPTED if code == M.MAV_RESULT_ACCEPTED else
+                  M.MAV_MISSION_INVALID if code == M.MAV_RESULT_DENIED else M.MAV_MISSION_ERROR)
 
     def _install(self, raw_items, m):
         """Translate and hand over a complete upload (all or nothing)."""
@@ -297,6 +302,19 @@ class MissionProtocol:
             f.statustext(M.MAV_SEVERITY_WARNING, f"Mission refused: item {r.seq}: {exc}")
             self._ack(m, exc.code)
             return
+        # a target below the autopilot's lowest target altitude (TGT_MIN_ALT; landing excepted): its
+        # z / param7 is invalid.  The core's own check (set_mission) would refuse it too, less precisely
+        allowed = getattr(f.ap, "target_allowed", None)
+        if callable(allowed):
+            st = f.status
+            home_down = float(st.home_ned_m[2]) if st is not None else 0.0
+            for it in core:
+                down = it.target_down_m(home_down)
+                res = allowed(down, f"item {it.seq}") if down is not None else None
+                if res is not None and not res.accepted:
+                    f.statustext(M.MAV_SEVERITY_WARNING, f"Mission refused: {res.reason}")
+                    self._ack(m, M.MAV_MISSION_INVALID_PARAM7)
+                    return
         code, reason = f._call("set_mission", core)
         if code != M.MAV_RESULT_ACCEPTED:
             f.statustext(M.MAV_SEVERITY_WARNING, f"Mission refused: {reason}")

@@ -75,6 +75,8 @@ PARAMS: tuple[ParamDef, ...] = (
     ParamDef("Q_WP_SPEED", "axial_max_speed_mps", None, None, REAL32, "largest speed in axial flight, m/s"),
     ParamDef("Q_WP_SPEED_UP", "climb_rate_mps", None, None, REAL32, "take-off climb rate, m/s"),
     ParamDef("SYSID_THISMAV", None, 1, 255, INT32, "MAVLink system id (read-only; --sysid)", readonly=True),
+    ParamDef("TGT_MIN_ALT", "target_min_alt_m", None, None, REAL32,
+             "lowest target altitude accepted (landing excepted) and RTL altitude floor, m above home"),
     ParamDef("TKOFF_ALT", "takeoff_altitude_m", None, None, REAL32,
              "take-off altitude of the TAKEOFF mode, m above home"),
     ParamDef("TURN_RATE_MAX", "max_turn_rate_degps", None, None, REAL32,

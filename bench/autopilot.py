@@ -30,9 +30,9 @@ def main() -> int:
         t0 = time.perf_counter()
         sched = design_schedule(v, p, use_cache=False)
         t_design = time.perf_counter() - t0
-        ap = Autopilot(v, (start[0], start[1], start[2]), p, sched)
+        ap = Autopilot(v, (start[0], start[1], 0.0), p, sched)
         fly(name, start, [target], duration_s=5.0, autopilot=ap)     # warm-up
-        ap = Autopilot(v, (start[0], start[1], start[2]), p, sched)
+        ap = Autopilot(v, (start[0], start[1], 0.0), p, sched)
         t0 = time.perf_counter()
         f = fly(name, start, [target], duration_s=300.0, autopilot=ap)
         t_fly = time.perf_counter() - t0

@@ -41,7 +41,9 @@ has any of these optional methods (all called with sim time ``t_us``):
 ``start(host)``
     once, before the first tick; ``host`` is the :class:`SimLoop` (its
     ``tick_us``, ``physics_dt_us``, ``vehicle``, ``config``,
-    ``unix_time_us(t_us)``, ``request_stop()``, ``load_permille``).
+    ``unix_time_us(t_us)``, ``request_stop()``, ``load_permille``, and
+    ``reset_vehicle()``: the vehicle back at rest at the origin, the crash
+    flag cleared - what a simulator's reboot does).
 ``service_io(t_us)``
     read inputs without blocking: called at the start of every tick and
     whenever one of ``io_handles()`` (sockets, anything with ``fileno``)
@@ -428,6 +430,17 @@ class SimLoop:
         if not self._stop:
             self.stop_reason = reason
         self._stop = True
+
+    def reset_vehicle(self, x=None):
+        """Put the vehicle back at rest on the ground at the origin (or into state ``x``), motors and
+        servos commanded to zero, battery full, and clear the crash flag: what restarting a simulator
+        does (a controller's reboot asks for it).  Call it from a hook or between ticks; the next tick
+        samples the new state.  Recorded in ``events`` (participants are not told)."""
+        self.x = np.array(self.vehicle.resting_state() if x is None else x, dtype=float)
+        self.u = np.zeros(self.vehicle.nu)
+        self.crashed = False
+        self._next_truth = None
+        self.events.append((self.t_us, "vehicle reset: at rest at the origin"))
 
     @property
     def physics_on_thread(self) -> bool:

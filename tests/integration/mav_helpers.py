@@ -199,7 +199,7 @@ class SimRig:
 
     def __init__(self, vehicle_name: str = "hybrid_quadrotor", speedup: float = 2.0, rates=None, log_dir=None,
                  listens=(), sysid: int = 1, fake_kwargs=None, autopilot=None, truth_csv=None, home=None,
-                 persona: str = "ardupilot"):
+                 persona: str = "ardupilot", x0=None):
         from autopilot.embedded import EmbeddedAutopilot
         from sitl.loop import SimLoop, SitlConfig
         from tests.integration.fake_autopilot import FakeAutopilot
@@ -213,7 +213,7 @@ class SimRig:
                                  options=(("persona", persona),), **kw)
         self.ctrl = EmbeddedAutopilot(self.vehicle, self.config, autopilot=self.autopilot)
         self.face = self.ctrl.face
-        self.loop = SimLoop(self.vehicle, self.ctrl, speedup=speedup, config=self.config, truth_csv=truth_csv)
+        self.loop = SimLoop(self.vehicle, self.ctrl, speedup=speedup, config=self.config, truth_csv=truth_csv, x0=x0)
         self.client = Client(self.port)
         self.error = None
         self.thread = threading.Thread(target=self._run, daemon=True)

@@ -109,12 +109,16 @@ def test_a_set_takeoff_altitude_is_flown(real_rig):
     assert pv.param_value == 4.0
     ack, _ = c.command_long(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
     assert ack.result == ACCEPTED
+    ack, texts = c.set_mode(13)               # below TGT_MIN_ALT (5 m): the TAKEOFF mode is refused
+    assert ack.result == mavlink.MAV_RESULT_DENIED and any("TGT_MIN_ALT" in t for t in texts), texts
+    pv, _ = set_param(c, "TKOFF_ALT", 6.0)
+    assert pv.param_value == 6.0
     ack, _ = c.set_mode(13)                   # TAKEOFF mode climbs to TKOFF_ALT
     assert ack.result == ACCEPTED
     text = c.wait_text("take-off complete at", 20.0)
     assert text is not None
     alt = float(text.split(" at ")[1].split()[0])
-    assert alt == pytest.approx(4.0, abs=0.6)
+    assert alt == pytest.approx(6.0, abs=0.6)
 
 
 class Heartbeats:

@@ -92,4 +92,6 @@ def test_ardupilot_guided_stream_loss_and_single_goto(flying):
         c.m.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
         c.recv(0.2)
     assert ap.mode == Mode.QHOVER
-    assert any("Setpoint failsafe: stream lost, hold" in t for t in c.texts(c.seen))
+    # (the mode is seen changed a moment before the loop thread has sent the STATUSTEXT)
+    assert any("Setpoint failsafe: stream lost, hold" in t for t in c.texts(c.seen)) or \
+        c.wait_text("Setpoint failsafe: stream lost, hold", 3.0) is not None

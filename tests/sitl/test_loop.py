@@ -203,6 +203,32 @@ def test_crash_detection(quad):
     assert st.events[0][1].startswith("crash:")
 
 
+def test_reset_vehicle_puts_it_back_at_rest_and_clears_the_crash(quad):
+    """What a controller's reboot asks the host for: the vehicle at rest at the origin, the crash
+    flag cleared, the next tick sampled from the new state; a new crash is detected again."""
+    seen = []
+
+    class Off:
+        rate_hz = 100.0
+
+        def update(self, truth):
+            seen.append((truth.crashed, truth.position_ned_m.copy(), truth.contacts))
+            return ActuatorCommand(np.zeros(quad.n_rotors), np.zeros(quad.n_servos))
+
+    x0 = quad.resting_state()
+    x0[2] -= 6.0
+    loop = SimLoop(quad, Off(), speedup=0, x0=x0)
+    loop.run(2.0)
+    assert loop.crashed and seen[-1][0]
+    loop.reset_vehicle()
+    assert not loop.crashed and loop.events[-1][1].startswith("vehicle reset")
+    loop.run(1.0)
+    crashed, pos, contacts = seen[-1]
+    assert not crashed and not loop.crashed and contacts > 0
+    np.testing.assert_allclose(pos, quad.resting_state()[0:3], atol=0.01)
+    assert [e for _t, e in loop.events if e.startswith("crash:")] == [loop.events[0][1]]
+
+
 def test_participant_hooks_order_and_stop(quad, hover):
     x0, u0 = hover
     log = []
