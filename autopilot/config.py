@@ -34,6 +34,11 @@ class GainSetParams:
         Acceptable excursions of the state error (Bryson's rule: Q = 1/max^2).
     max_voltage_V, max_servo_cmd_deg : float
         Acceptable input excursions (R = 1/max^2).
+    max_heading_error_deg : float, optional
+        Axial sets: the heading error (the attitude error about the body axis that is vertical
+        in the set's trim) fed to the LQR is clipped to this; none by default.  A quadplane's fin
+        yaws it in hover gusts harder than its lift rotors' reaction torque can hold: chasing the
+        heading to saturation took their roll and pitch authority, and it tumbled.
     """
     name: str
     regime: str
@@ -49,6 +54,7 @@ class GainSetParams:
     max_servo_deg: float = field(default=30.0, metadata={"check": positive})
     max_voltage_V: float = field(default=4.0, metadata={"check": positive})
     max_servo_cmd_deg: float = field(default=20.0, metadata={"check": positive})
+    max_heading_error_deg: float | None = field(default=None, metadata={"check": positive})
 
     def validate(self):
         if self.regime not in REGIMES:
@@ -107,6 +113,22 @@ class AutopilotParams:
     target_min_alt_m : float
         Targets (gotos, setpoints, repositions, take-offs, mission items; landing excepted) lower
         than this above home are refused; RTL flies home no lower than this (m).
+    guidance_profile : int
+        How legs are flown: 0 *envelope* (default: a leg from hover whose target is more than
+        ``align_heading_deg`` off the heading first faces it hovering; the arrival starts at the
+        stopping distance ``v^2 / (2 acceleration_mps2)`` plus ``transition_distance_m``; the
+        heading crabs into the wind; a new target inside the turning circle is reached by
+        stopping and facing it), 1 *thesis* (the thesis' rules as published: arrival at
+        ``transition_distance_m``, alignment only for short or turn-back legs).
+    align_heading_deg : float
+        Envelope profile: a leg started in axial flight whose target lies farther off the
+        heading than this is faced hovering first.
+    max_bank_deg : float
+        Envelope profile: the bank angle the turn on the wing is planned with; the heading
+        reference turns at most at the rate of a level turn at this bank (``g tan(bank) / V``).
+    weathervane_wind_mps : float
+        Envelope profile: hovering, or braking below the wind's speed, in a wind stronger than
+        this the heading turns into the wind (0: never; ArduPilot's Q_WVANE).
     gain_sets : tuple of GainSetParams
     """
     gain_sets: tuple[GainSetParams, ...]
@@ -134,6 +156,10 @@ class AutopilotParams:
     batt_fs_low_act: int = field(default=1, metadata={"check": in_range(0, 3)})
     batt_fs_crt_act: int = field(default=2, metadata={"check": in_range(0, 3)})
     batt_low_timer_s: float = field(default=5.0, metadata={"check": in_range(0.0, 120.0)})
+    guidance_profile: int = field(default=0, metadata={"check": in_range(0, 1)})
+    align_heading_deg: float = field(default=10.0, metadata={"check": in_range(1.0, 180.0)})
+    max_bank_deg: float = field(default=30.0, metadata={"check": in_range(5.0, 60.0)})
+    weathervane_wind_mps: float = field(default=0.0, metadata={"check": in_range(0.0, 30.0)})
     target_min_alt_m: float = field(default=5.0, metadata={"check": in_range(0.0, 100.0)})
 
     def validate(self):

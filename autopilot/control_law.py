@@ -71,18 +71,26 @@ def rotor_groups(vehicle) -> np.ndarray:
 
 
 @njit
-def _desaturate(u, u_ff, group, bus_V):
+def _desaturate(u, u_ff, group, bus_V, spin, yaw_first):
     """Attitude-priority desaturation of the rotor groups, in place (as ArduPilot's mixer).
 
-    A group whose commands leave ``0..bus_V`` is shifted back into the range as a whole, so
-    its differential (steering) part is kept and collective thrust is given up first; a spread
-    wider than the range is scaled about its centre.  Only groups meant to run (positive
-    feed-forward: not the plane's lift rotors in cruise) are touched.  Why: a tail-sitter
-    braking on its rotors drove two of them to 0 V and lost roll and yaw with them."""
+    A group whose commands leave ``0..bus_V`` gives up, first, as much of its reaction-torque
+    (yaw) part as it must to fit at its mean, when ``yaw_first[g]``: the group's axis is near
+    the vertical, where that part turns the heading (the tail-sitter on the wing rolls with it,
+    and keeps it).  What still does not fit is shifted back into the range as a whole, so its
+    differential (steering) part is kept and collective thrust is given up; a spread wider than
+    the range is scaled about its centre.  Only groups meant to run (positive feed-forward: not
+    the plane's lift rotors in cruise) are touched.  Why: a tail-sitter braking on its rotors
+    drove two of them to 0 V and lost roll and yaw with them; a quadplane taking off in
+    turbulence held its heading with two rotors at 0 V, and the shift that kept that yaw
+    climbed it at twice the asked rate and took its pitch authority (it tumbled).
+
+    ``spin`` is each rotor's spin (+-1: its yaw pattern), ``yaw_first`` one flag per group.
+    """
     for g in range(group.shape[0]):
         n = 0
         mean_ff = 0.0
-        lo, hi, mean = 1e300, -1e300, 0.0
+        lo, hi, mean, yaw = 1e300, -1e300, 0.0, 0.0
         for k in range(group.shape[0]):
             if group[k] == g:
                 n += 1
@@ -92,9 +100,34 @@ def _desaturate(u, u_ff, group, bus_V):
                 hi = max(hi, u[k])
         if n == 0:
             break
-        if mean_ff <= 0.0:
+        if mean_ff <= 0.0 or (lo >= 0.0 and hi <= bus_V):
             continue
         mean /= n
+        if yaw_first[g] and 0.0 <= mean <= bus_V:
+            for k in range(group.shape[0]):
+                if group[k] == g:
+                    yaw += (u[k] - mean) * spin[k]
+            yaw /= n
+            # u_k(lam) = a_k + lam b_k (lam: the fraction of the yaw part kept): the largest lam
+            # in [0, 1] with every command in range; 0 if even that does not fit
+            lam = 1.0
+            for k in range(group.shape[0]):
+                if group[k] == g:
+                    b = yaw * spin[k]
+                    a = u[k] - b
+                    if a < 0.0 or a > bus_V:
+                        lam = 0.0
+                    elif b > 0.0:
+                        lam = min(lam, (bus_V - a) / b)
+                    elif b < 0.0:
+                        lam = min(lam, a / -b)
+            lam = max(lam, 0.0)
+            lo, hi = 1e300, -1e300
+            for k in range(group.shape[0]):
+                if group[k] == g:
+                    u[k] -= (1.0 - lam) * yaw * spin[k]
+                    lo = min(lo, u[k])
+                    hi = max(hi, u[k])
         shift, scale, centre = 0.0, 1.0, mean
         if hi - lo > bus_V:
             scale = bus_V / (hi - lo)
@@ -219,10 +252,12 @@ def _control_law(x, wind_ned, fa, ia, t0, t1, t2, heading_ref, v_ref, v_blend, f
     trim_logs = _segment2(fa, ia, 6)
     servo_lo = _segment(fa, ia, 7)
     servo_hi = _segment(fa, ia, 8)
-    axial = _segment(ia, ia, 9)
-    set_idx = _segment2(ia, ia, 10)
-    set_n = _segment(ia, ia, 11)
-    group = _segment(ia, ia, 12)
+    spin = _segment(fa, ia, 9)
+    group_axis = _segment2(fa, ia, 10)
+    axial = _segment(ia, ia, 11)
+    set_idx = _segment2(ia, ia, 12)
+    set_n = _segment(ia, ia, 13)
+    group = _segment(ia, ia, 14)
     forward = (flags & 1) != 0
     key = (flags >> 1) & 3
     w0, i0, w1, i1 = _blend_pair(set_speeds[key], set_idx[key], set_n[key], v_blend)
@@ -278,7 +313,12 @@ def _control_law(x, wind_ned, fa, ia, t0, t1, t2, heading_ref, v_ref, v_blend, f
                 xr[3 + a] = x_ref[3 + a] + (R_now[0, a] * wind_ned[0] + R_now[1, a] * wind_ned[1]
                                             + R_now[2, a] * wind_ned[2])
         _blended_lqr_into(x, xr, K[i], clip[i], w, dx, u)
-    _desaturate(u, u_ff, group, bus_V)
+    # a group gives up its yaw first where its axis is near the vertical (45 deg)
+    yaw_first = np.empty(group.shape[0], np.bool_)
+    for g in range(group.shape[0]):
+        up = R_now[2, 0] * group_axis[g, 0] + R_now[2, 1] * group_axis[g, 1] + R_now[2, 2] * group_axis[g, 2]
+        yaw_first[g] = abs(up) > 0.7071
+    _desaturate(u, u_ff, group, bus_V, spin, yaw_first)
     nr = group.shape[0]
     for k in range(nr):
         u[k] = min(max(u[k], 0.0), bus_V)

@@ -46,6 +46,19 @@ ALIGN_BELOW_LEGS = 5.0      # legs shorter than this many transition distances a
 ALIGN_ABOVE_DEG = 20.0      # ...when the target is farther off the heading than this (deg);
 ALIGN_ALWAYS_DEG = 100.0    # any leg aligns first when its target is farther off than this (deg)
 ALIGN_RATE_DEGPS = 20.0     # heading-reference rate while aligning (deg/s)
+#: guidance profiles (``guidance_profile``)
+PROFILE_ENVELOPE, PROFILE_THESIS = 0, 1
+#: an arrival from a forward leg still counts as on the wing above this fraction of the cruise speed
+WING_SPEED_FRACTION = 0.5
+#: a goto this close (m) to the target being flown continues its leg (setpoint streams repeat it)
+SAME_TARGET_M = 0.5
+#: envelope profile: a leg that climbs more than this (m) climbs hovering before it departs
+CLIMB_FIRST_M = 2.0
+#: envelope profile: departing, the reference speed leads the airspeed by at most this, m/s
+LEAD_MPS = 2.0
+#: time constant of the wind estimate the heading crabs against, s
+WIND_FILTER_S = 5.0
+G = 9.80665
 #: flight regime of a phase (``axial`` otherwise)
 _REGIMES = {DEPART: "transition", FORWARD: "forward"}
 
@@ -87,6 +100,8 @@ class Autopilot:
         self._touch_time = 0.0
         self._align_s = 0.0              # time spent aligning (ALIGN phase), s
         self._turned = 0.0               # heading-reference turn since entering FORWARD, rad
+        self._replan = False             # braking from the wing for a target it cannot turn to
+        self._wind = None                # low-passed wind (N, E), m/s: the crab's estimate
         self._last: TruthSample | None = None
         self._messages: list = []
         self.t = 0.0
@@ -96,12 +111,26 @@ class Autopilot:
         servo_hi = np.radians([s.max_deg for s in vehicle.params.servos])
         self._servo_lim = (servo_lo, servo_hi)
         self._rotor_group = rotor_groups(vehicle)
+        self._rotor_spin = np.array([float(r.spin) for r in vehicle.params.rotors])
+        # each rotor group's thrust axis (body, unit; row g for group g): where it is near the
+        # vertical the group's yaw part is given up first when it saturates (control_law._desaturate)
+        self._group_axes = np.zeros((vehicle.n_rotors, 3))
+        for k, r in enumerate(vehicle.params.rotors):
+            g = self._rotor_group[k]
+            if g >= 0 and not self._group_axes[g].any():
+                self._group_axes[g] = np.asarray(r.axis, float) / np.linalg.norm(r.axis)
         self._tables = None              # the control law's constant tables, built at the first update
         self.gcs_failsafe = False        # True from a GCS-link loss acted on until the link is restored
         self.forward_allowed = True      # False after a transition to MC: gotos are flown in axial flight
         self.mission = MissionRunner(self)
         self._batt_level = 0             # battery failsafe level acted on: 0 none, 1 low, 2 critical
         self._batt_timer = [0.0, 0.0]    # time below the low / critical thresholds, s
+        # crash check (_check_crash): the latched crash (None: none) refuses arming until reboot()
+        self.crash_reason: str | None = None
+        self._crash_cause: str | None = None  # the simulator's words for its crash (simulation_event)
+        self._sim_crash_seen = False     # truth.crashed acted on (the simulator keeps it set)
+        self._tipped_s = 0.0             # time tipped over on the ground while armed, s
+        self._up_body = self._resting_up_axis()
 
     # ------------------------------------------------------------------ commands
     def _say(self, severity: int, text: str):
@@ -110,11 +139,17 @@ class Autopilot:
     def arm(self, force: bool = False) -> CommandResult:
         if self.armed:
             return CommandResult(True, "already armed")
+        # a crash refuses arming, forced or not, until a reboot (reboot()) clears it
+        if self.crash_reason is not None:
+            return CommandResult(False, f"crashed ({self.crash_reason}): reboot to clear")
+        if self._last is not None and self._last.crashed and not self._sim_crash_seen:
+            return CommandResult(False, "crashed: reboot to clear")
         if not force:
             tr = self._last
             if tr is not None:
-                if tr.crashed:
-                    return CommandResult(False, "pre-arm: vehicle crashed")
+                tilt = self._tilt_deg(tr)
+                if tr.contacts > 0 and tilt > self.CRASH_TILT_DEG:
+                    return CommandResult(False, f"pre-arm: not upright ({tilt:.0f} deg from the resting attitude)")
                 if tr.battery_soc * 100.0 < max(self.p.batt_low_pct, 0.0):
                     return CommandResult(False, f"pre-arm: battery at {tr.battery_soc * 100:.0f} % "
                                                 f"(BATT_LOW_PCT {self.p.batt_low_pct:.0f})")
@@ -180,6 +215,9 @@ class Autopilot:
     def takeoff(self, altitude_m: float) -> CommandResult:
         if not np.isfinite(altitude_m) or not 1.0 <= altitude_m <= 500.0:
             return CommandResult(False, f"take-off altitude {altitude_m} m outside 1..500 m", denied=True)
+        res = self.target_allowed(self.home[2] - altitude_m, "take-off")
+        if not res.accepted:
+            return res
         if not self.armed:
             return CommandResult(False, "not armed")
         if self.mode != Mode.GUIDED:
@@ -240,8 +278,7 @@ class Autopilot:
     def return_to_launch(self) -> CommandResult:
         if not self.armed:
             return CommandResult(False, "not armed")
-        alt_down = self._last.position_ned_m[2] if self._last is not None else self.home[2] - self.takeoff_alt
-        res = self.goto(self.home[0], self.home[1], alt_down)
+        res = self.goto(self.home[0], self.home[1], self.rtl_down_m())
         if res.accepted:
             self.mode = Mode.RTL
         return res
@@ -252,6 +289,9 @@ class Autopilot:
             return CommandResult(False, "goto target not finite or out of range", denied=True)
         if speed_mps is not None and (not np.isfinite(speed_mps) or speed_mps <= 0):
             return CommandResult(False, "speed must be positive", denied=True)
+        res = self.target_allowed(down_m)
+        if not res.accepted:
+            return res
         if not self.armed or self.phase in (GROUND, LANDING):
             return CommandResult(False, "not flying (arm and take off first)")
         self.mode = Mode.GUIDED
@@ -259,13 +299,24 @@ class Autopilot:
         return CommandResult(True)
 
     def _goto(self, north_m: float, east_m: float, down_m: float, speed_mps: float | None):
-        """Fly to a checked target by the 20 m rule (mode unchanged)."""
+        """Fly to a checked target (mode unchanged): by the guidance profile's leg plan
+        (:meth:`_goto_envelope`) or the thesis' 20 m rule."""
         if speed_mps is not None:
             self.speed_cmd = min(float(speed_mps), self.p.max_speed_mps)
-        self.target = np.array([north_m, east_m, down_m], float)
+        new = np.array([north_m, east_m, down_m], float)
+        if (self.target is not None and self.phase in (ALIGN, DEPART, FORWARD, ARRIVE)
+                and float(np.linalg.norm(new - self.target)) < SAME_TARGET_M):
+            # the leg being flown (a setpoint stream repeats its target at 4-50 Hz): no new plan
+            self.target = new
+            return
+        self.target = new
         pos = self._last.position_ned_m if self._last is not None else self.hold
         dist = float(np.hypot(*(self.target[:2] - pos[:2])))
         far = dist > self.p.transition_distance_m and self.forward_allowed
+        self._replan = False
+        if self.p.guidance_profile == PROFILE_ENVELOPE:
+            self._goto_envelope(pos, dist, far)
+            return
         if self.phase in (DEPART, FORWARD):
             self.forward_trip = far
             self.phase = FORWARD if self.forward_trip else ARRIVE
@@ -287,6 +338,90 @@ class Autopilot:
                     self.phase = ALIGN
                     self.hold = np.array(pos, float)
                     self._align_s = 0.0
+
+    def _on_the_wing(self) -> bool:
+        """Flying a forward leg at speed: departing, forward, or still braking from it."""
+        if self.phase in (DEPART, FORWARD):
+            return True
+        tr = self._last
+        return (self.phase == ARRIVE and self.forward_trip and tr is not None
+                and tr.airspeed_mps > WING_SPEED_FRACTION * self.p.max_speed_mps)
+
+    def turn_radius_m(self, airspeed_mps: float, ground_speed_mps: float | None = None) -> float:
+        """Radius (m) of the turn the envelope profile flies on the wing at ``airspeed_mps``.
+
+        The heading reference turns at ``max_turn_rate_degps``, at most at the rate of a level
+        turn at ``max_bank_deg`` (``g tan(bank) / V``); the track's radius is the ground speed
+        over that rate (the airspeed when no ground speed is given).
+        """
+        v = max(float(airspeed_mps), 1.0)
+        rate = min(math.radians(self.p.max_turn_rate_degps), G * math.tan(math.radians(self.p.max_bank_deg)) / v)
+        return (v if ground_speed_mps is None else max(float(ground_speed_mps), 1.0)) / rate
+
+    def stopping_distance_m(self, speed_mps: float) -> float:
+        """Distance (m) the envelope profile's arrival needs from ``speed_mps``: braking at
+        ``acceleration_mps2`` to the axial stop, then ``transition_distance_m`` in axial flight."""
+        return float(speed_mps) ** 2 / (2.0 * self.p.acceleration_mps2) + self.p.transition_distance_m
+
+    def _reachable_on_the_wing(self, pos, target) -> bool:
+        """Whether a target can be reached by turning on the wing from the current flight: it lies
+        outside the turning circle on its side, with enough straight line after the turn to stop."""
+        tr = self._last
+        if tr is None:
+            return False
+        vn, ve = float(tr.velocity_ned_mps[0]), float(tr.velocity_ned_mps[1])
+        vg = math.hypot(vn, ve)
+        if vg < 1.0:
+            return False
+        r = self.turn_radius_m(tr.airspeed_mps, vg)
+        dn, de = float(target[0] - pos[0]), float(target[1] - pos[1])
+        side = 1.0 if vn * de - ve * dn >= 0.0 else -1.0        # target to the right (+1) or left
+        cn, ce = -side * ve / vg * r, side * vn / vg * r       # the turn's centre, from the vehicle
+        dc = math.hypot(dn - cn, de - ce)
+        if dc <= r:
+            return False
+        return math.sqrt(dc * dc - r * r) >= self.stopping_distance_m(vg)
+
+    def _goto_envelope(self, pos, dist: float, far: bool):
+        """The envelope profile's leg plan.
+
+        From axial flight a far target more than ``align_heading_deg`` off the heading is first
+        faced hovering (phase *align*), so every leg from hover is flown straight: a turn on the
+        wing near a target it cannot reach (inside the turning circle) was what circled or crashed
+        the quadplane.  A new target given on the wing is turned to on the wing when it lies outside
+        the turning circle (:meth:`_reachable_on_the_wing`); otherwise the vehicle stops, faces it
+        and departs again (``_replan``)."""
+        if self.phase == ALIGN and far:
+            # still facing the leg: face the new target instead (and climb to it first)
+            self.hold[2] = min(float(pos[2]), float(self.target[2]))
+            return
+        if self.phase == DEPART and far and abs(wrap_pi(math.atan2(self.target[1] - pos[1], self.target[0] - pos[0])
+                                                        - self.heading_ref)) <= math.radians(self.p.align_heading_deg):
+            return                      # departing about that way already
+        if self._on_the_wing():
+            if far and self._reachable_on_the_wing(pos, self.target):
+                self.forward_trip = True
+                if self.phase == ARRIVE:
+                    self.phase = FORWARD
+                if self.phase == FORWARD:
+                    self._turned = 0.0
+                return
+            # stop first (braking as an arrival), then plan the leg again from hover
+            self.phase, self.forward_trip = ARRIVE, True
+            self._replan = far
+            return
+        self.forward_trip = far and self.phase != TAKEOFF
+        self.phase = DEPART if self.forward_trip else ARRIVE
+        if self._last is not None:
+            self.heading_ref = wing_heading(self._last.quaternion)
+            off = abs(wrap_pi(math.atan2(self.target[1] - pos[1], self.target[0] - pos[0]) - self.heading_ref))
+            # a climb is made hovering, while facing the target: climbing through the transition
+            # pitched the quadplane up near the stall at 10-11 m/s, and it dropped a wing
+            climb = float(pos[2] - self.target[2])
+            if self.forward_trip and (off > math.radians(self.p.align_heading_deg) or climb > CLIMB_FIRST_M):
+                self.phase = ALIGN
+                self.hold = np.array([pos[0], pos[1], min(float(pos[2]), float(self.target[2]))], float)
+                self._align_s = 0.0
 
     def set_velocity(self, vn: float, ve: float, vd: float) -> CommandResult:
         return CommandResult(False, "velocity setpoints are not supported; use position targets")
@@ -447,6 +582,149 @@ class Autopilot:
                 elif level == 1 or int(action) != 1 or self.mode != Mode.RTL:
                     self._failsafe(int(action), "Battery", what, name)
 
+    # ------------------------------------------------------------------ safe targets, crash check, reboot
+    #: crash check: touching the ground, tilted more than this from the resting attitude...
+    CRASH_TILT_DEG = 60.0
+    #: ...and slower than this...
+    CRASH_SPEED_MPS = 2.0
+    #: ...for this long is a crash
+    CRASH_TIME_S = 1.0
+
+    def target_allowed(self, down_m: float, what: str = "target") -> CommandResult:
+        """Whether a target at ``down_m`` is high enough: at least ``TGT_MIN_ALT`` above home.
+
+        The one altitude check of every way a target arrives: :meth:`goto` (and so setpoints,
+        DO_REPOSITION and guided waypoints), :meth:`takeoff` and mission items at upload
+        (:meth:`autopilot.mission.MissionRunner.load`). Landing is not checked.
+
+        Parameters
+        ----------
+        down_m : float
+            Down coordinate of the target, m (local NED).
+        what : str
+            What asks for it, for the reason (``"target"``, ``"take-off"``, ``"item 3"``).
+
+        Returns
+        -------
+        CommandResult
+            Accepted, or refused (``denied``) with the altitude asked and the minimum, both above home.
+        """
+        alt = float(self.home[2] - down_m)
+        lim = float(self.p.target_min_alt_m)
+        if alt >= lim - 1e-3:            # 1 mm: float32 altitudes AMSL of exactly the minimum pass
+            return CommandResult(True)
+        if not math.isfinite(alt):
+            return CommandResult(False, f"{what} altitude not finite", denied=True)
+        return CommandResult(False, f"{what} altitude {alt:.1f} m above home is below the minimum {lim:g} m "
+                                    f"(TGT_MIN_ALT)", denied=True)
+
+    def rtl_down_m(self) -> float:
+        """The down coordinate RTL flies home at: the current altitude, at least ``TGT_MIN_ALT`` above home."""
+        down = self._last.position_ned_m[2] if self._last is not None else self.home[2] - self.takeoff_alt
+        return float(min(float(down), self.home[2] - self.p.target_min_alt_m))
+
+    @property
+    def crashed(self) -> bool:
+        """A crash is latched: disarmed, arming refused until :meth:`reboot`."""
+        return self.crash_reason is not None
+
+    def simulation_event(self, text: str) -> bool:
+        """A simulation event (the loop's ``on_event``; the headless driver's crash check).
+
+        A crash (``"crash: ..."``) is noted for the report the crash check makes at the next
+        update, where ``truth.crashed`` shows it: True (the autopilot reports it). Other events
+        are not the autopilot's: False.
+        """
+        text = str(text)
+        if not text.startswith("crash"):
+            return False
+        self._crash_cause = text.split(":", 1)[1].strip() if ":" in text else text
+        return True
+
+    def reboot(self, plant_reset: bool = False) -> CommandResult:
+        """Restart the autopilot (MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN): disarmed, QHOVER, the crash
+        latch cleared; the parameters and the mission are kept (the mission from its first item).
+
+        Parameters
+        ----------
+        plant_reset : bool
+            The host puts the vehicle back at rest at home with the reboot (the SITL does, as
+            ArduPilot's SITL restarts its physics): no condition. Otherwise the vehicle must be at
+            rest on the ground, and the simulator's crash flag, still set, is not a new crash.
+
+        Refused while armed (as ArduPilot).
+        """
+        if self.armed:
+            return CommandResult(False, "disarm before rebooting")
+        tr = self._last
+        if not plant_reset and tr is not None and (
+                tr.contacts == 0 or float(np.linalg.norm(tr.velocity_ned_mps)) > 0.5):
+            return CommandResult(False, "reboot at rest on the ground only")
+        was = self.crash_reason
+        items, msgs = list(self.mission.items), self._messages
+        self.__init__(self.vehicle, self.home, self.p, self.sets)
+        self._messages = msgs
+        self.mission.load(items)
+        if not plant_reset and tr is not None:
+            self._last = tr
+            self._sim_crash_seen = bool(tr.crashed)
+        self._say(5, "rebooted: crash cleared" if was else "rebooted")
+        return CommandResult(True)
+
+    def _resting_up_axis(self) -> tuple:
+        """The body axis that points up when the vehicle rests on its gear (from its resting state):
+        about body x for the tail-sitter, about -z for the quadplane."""
+        from sitl.rigid_body import quat_to_dcm
+        q = np.asarray(self.vehicle.resting_state()[6:10], float)
+        R = quat_to_dcm(*(q / np.linalg.norm(q)))
+        return tuple(float(v) for v in -R[2])
+
+    def _tilt_deg(self, truth) -> float:
+        """Angle between the resting up axis and the vertical, deg (0 upright, 180 upside down)."""
+        w, x, y, z = truth.quaternion.tolist()
+        ux, uy, uz = self._up_body
+        # the up axis's down component: the body-to-NED rotation's third row times it
+        d = 2.0 * (x * z - w * y) * ux + 2.0 * (y * z + w * x) * uy + (w * w - x * x - y * y + z * z) * uz
+        return math.degrees(math.acos(max(-1.0, min(1.0, -d))))
+
+    def _check_crash(self, truth):
+        """The crash check, first in every update (as ArduPilot's): the simulator's crash flag, or,
+        while armed, touching the ground tilted more than ``CRASH_TILT_DEG`` from the resting
+        attitude and slower than ``CRASH_SPEED_MPS`` for ``CRASH_TIME_S``, latches a crash."""
+        if truth.contacts == 0 and not truth.crashed:          # flying: the usual case
+            self._sim_crash_seen = False
+            self._tipped_s = 0.0
+            return
+        if truth.crashed:
+            if not self._sim_crash_seen:
+                self._sim_crash_seen = True
+                if self.crash_reason is None:
+                    self._crash(self._crash_cause or "the simulator reported a crash")
+                return
+        else:
+            self._sim_crash_seen = False
+        if not self.armed:
+            self._tipped_s = 0.0
+            return
+        tilt = self._tilt_deg(truth)
+        vn, ve, vd = truth.velocity_ned_mps.tolist()
+        if tilt > self.CRASH_TILT_DEG and vn * vn + ve * ve + vd * vd < self.CRASH_SPEED_MPS ** 2:
+            self._tipped_s += self.dt
+            if self._tipped_s >= self.CRASH_TIME_S - 1e-9:
+                self._crash(f"tipped over on the ground ({tilt:.0f} deg from upright)")
+        else:
+            self._tipped_s = 0.0
+
+    def _crash(self, reason: str):
+        """Latch a crash: the motors stop at once (disarmed), one EMERGENCY message; no arming until reboot()."""
+        was_armed = self.armed
+        self.crash_reason = reason
+        self.armed = False
+        self.phase = GROUND
+        self.target = None
+        self._tipped_s = 0.0
+        self._say(0, f"Crash detected: {reason}" + (", disarmed" if was_armed else ""))
+
     # ------------------------------------------------------------------ status
     def _vtol_state(self) -> VtolState:
         if self.phase == DEPART:
@@ -492,6 +770,7 @@ class Autopilot:
         """One controller step: actuator commands for ``truth``."""
         self._last = truth
         self.t = truth.t_s
+        self._check_crash(truth)
         if self.mode == Mode.AUTO:
             self.mission.step(truth)
         if not self.armed:
@@ -542,17 +821,44 @@ class Autopilot:
             self._align_s += dt
             # depart once facing the target (or after the time a half turn takes, and 5 s more:
             # a heading held a few degrees off in a gust must not keep the vehicle here)
+            # (envelope profile: and at the leg's height when it climbs, see _goto_envelope)
             if abs(err) <= step and (abs(wrap_pi(brg - wing_heading(q))) < math.radians(3.0)
-                                     or self._align_s > 180.0 / ALIGN_RATE_DEGPS + 5.0):
+                                     or self._align_s > 180.0 / ALIGN_RATE_DEGPS + 5.0) \
+                    and pos_l[2] - self.hold[2] < CLIMB_FIRST_M:
                 self.phase = DEPART
                 goal = self.target
                 to_goal = [g - p for g, p in zip(goal.tolist(), pos_l)]
                 dist_h = math.hypot(to_goal[0], to_goal[1])
 
-        if self.phase in (DEPART, FORWARD) and dist_h <= self.p.transition_distance_m:
+        envelope = self.p.guidance_profile == PROFILE_ENVELOPE
+        wind = truth.wind_ned_mps
+        if self._wind is None:
+            self._wind = [float(wind[0]), float(wind[1])]
+        else:
+            k = dt / WIND_FILTER_S
+            self._wind[0] += k * (float(wind[0]) - self._wind[0])
+            self._wind[1] += k * (float(wind[1]) - self._wind[1])
+        arrive_m = self.p.transition_distance_m
+        if envelope and self.phase in (DEPART, FORWARD) and dist_h > 0.0:
+            # brake in time: the stopping distance from the ground speed towards the target
+            vel = truth.velocity_ned_mps
+            closing = (float(vel[0]) * to_goal[0] + float(vel[1]) * to_goal[1]) / dist_h
+            arrive_m = self.stopping_distance_m(max(closing, 0.0))
+        if self.phase in (DEPART, FORWARD) and dist_h <= arrive_m:
             self.phase = ARRIVE
-            self._say(6, f"within {self.p.transition_distance_m:.0f} m of the target: back to axial flight")
-        if self.phase == DEPART and truth.airspeed_mps > 0.8 * self.speed_cmd:
+            self._say(6, f"{dist_h:.0f} m from the target: back to axial flight")
+        if (self._replan and self.phase == ARRIVE and truth.airspeed_mps < 1.5
+                and math.hypot(float(truth.velocity_ned_mps[0]), float(truth.velocity_ned_mps[1])) < 1.5):
+            # stopped after a target the turn could not reach: face it and fly the leg from here
+            self._goto(gn, ge, gd, None)
+            if self.phase == ALIGN:
+                goal = self.hold
+                gn, ge, gd = goal.tolist()
+                to_goal = [gn - pos_l[0], ge - pos_l[1], gd - pos_l[2]]
+                dist_h = math.hypot(to_goal[0], to_goal[1])
+        if (self.phase == DEPART and truth.airspeed_mps > 0.8 * self.speed_cmd
+                and (not envelope or self.v_ref > 0.8 * self.speed_cmd)):
+            # (envelope: and the reference speed too: hovering in a strong wind is no wing-borne flight)
             self.phase = FORWARD
             self._turned = 0.0
         if self.phase == ARRIVE and dist_h < self.p.acceptance_radius_m and truth.airspeed_mps < 1.0:
@@ -579,9 +885,33 @@ class Autopilot:
                 if abs(off) > math.radians(self.p.turn_heading_deg):
                     v_goal = min(v_goal, self.p.turn_speed_mps)
             self.v_ref = approach(self.v_ref, v_goal, self.p.acceleration_mps2 * dt)
+            if envelope and self.phase == DEPART:
+                # the reference speed leads the airspeed by at most LEAD_MPS: with its pusher at the
+                # bus voltage (a low battery, thin air) the quadplane accelerated slower than the
+                # ramp, its LQRs pitched it up to hold height on a wing too slow for it, and it stalled
+                self.v_ref = min(self.v_ref, max(truth.airspeed_mps, 0.0) + LEAD_MPS)
             if self.heading_ref is None:
                 self.heading_ref = wing_heading(q)
-            if self.phase == FORWARD:
+            if envelope:
+                # the heading that puts the track on the target against the wind (crab), turned
+                # to at a coordinated turn's rate at max_bank_deg; while departing too (a cross
+                # wind drifts a straight transition off the line)
+                bearing = math.atan2(to_goal[1], to_goal[0])
+                va = max(self.v_ref, truth.airspeed_mps, 1.0)
+                cross = (-math.sin(bearing) * self._wind[0] + math.cos(bearing) * self._wind[1]) / va
+                bearing -= math.asin(min(0.9, max(-0.9, cross)))
+                rate = min(math.radians(self.p.max_turn_rate_degps),
+                           G * math.tan(math.radians(self.p.max_bank_deg)) / va)
+                step = rate * dt
+                turn = min(step, max(-step, wrap_pi(bearing - self.heading_ref)))
+                self.heading_ref = wrap_pi(self.heading_ref + turn)
+                if self.phase == FORWARD:
+                    self._turned += abs(turn)
+                    if self._turned > 2.0 * math.pi:
+                        self.phase = ARRIVE
+                        self._replan = True
+                        self._say(4, "circling the target on the wing: stopping to face it")
+            elif self.phase == FORWARD:
                 # the turn towards the target starts once on the wing (thesis 5.1), at a
                 # bounded turn rate; the transition itself is flown straight ahead
                 bearing = math.atan2(to_goal[1], to_goal[0])
@@ -601,6 +931,15 @@ class Autopilot:
                 self.v_ref = 0.0
             if self.heading_ref is None:
                 self.heading_ref = wing_heading(q)
+            wv = self.p.weathervane_wind_mps
+            if envelope and wv > 0.0 and self.phase in (HOLD, ARRIVE):
+                # weathervane: hovering (or braking below the wind's speed) the nose turns into the
+                # wind; the quadplane's fin yawed it round and out of control in an 8 m/s tail wind
+                ws = math.hypot(self._wind[0], self._wind[1])
+                if ws > wv and self.v_ref < ws:
+                    into = math.atan2(-self._wind[1], -self._wind[0])
+                    step = math.radians(ALIGN_RATE_DEGPS) * dt
+                    self.heading_ref = wrap_pi(self.heading_ref + min(step, max(-step, wrap_pi(into - self.heading_ref))))
         # ---------------- the control law (compiled, :func:`_control_law`)
         # The axial carrot: a position reference at most a few metres ahead, a velocity towards
         # it.  The gain sets' weights: by airspeed, and start/stop by distance (departing vs
@@ -613,7 +952,11 @@ class Autopilot:
         # the measured airspeed act on it.
         stop = self.phase in (ARRIVE, LANDING)
         axial_only = not forward and not (self.phase == ARRIVE and self.forward_trip)
-        v_blend = truth.airspeed_mps if self.phase != ARRIVE else min(truth.airspeed_mps, self.v_ref)
+        # (envelope: departing too; in calm air the airspeed lags the reference, but a gust or a tail
+        # wind at the start gave the transition sets, designed for air from ahead, a hovering plane
+        # with the air from behind, which yawed it round)
+        capped = self.phase == ARRIVE or (envelope and self.phase == DEPART)
+        v_blend = min(truth.airspeed_mps, self.v_ref) if capped else truth.airspeed_mps
         kp = self.p.position_gain_per_s
         fa, ia = self._tables or self._law_tables()
         u = _control_law(x, truth.wind_ned_mps, fa, ia, to_goal[0], to_goal[1], to_goal[2],
@@ -661,6 +1004,6 @@ class Autopilot:
             (np.array([s.K for s in sets], float), np.array([s.error_clip for s in sets], float), set_speeds,
              np.array(speeds, float), np.array([t[0] for t in trims], float), np.array([t[1] for t in trims], float),
              np.array(logs, float).reshape(-1, 3) if logs else np.zeros((1, 3)),
-             self._servo_lim[0], self._servo_lim[1]),
+             self._servo_lim[0], self._servo_lim[1], self._rotor_spin, self._group_axes),
             (np.array([s.regime == "axial" for s in sets]), set_idx, set_n, self._rotor_group))
         return tab

@@ -9,6 +9,7 @@ measured figures (cruise speed, turn radius, overshoot, settle time, final error
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import sys
 from dataclasses import dataclass, field
@@ -19,7 +20,11 @@ import numpy as np
 from sitl.params import main_guard
 from sitl.vehicle import VEHICLES, load_vehicle
 
-from .core import Autopilot
+from .config import autopilot_params
+from .core import PROFILE_ENVELOPE, PROFILE_THESIS, Autopilot
+
+#: guidance profiles by name (``--profile``)
+PROFILES = {"envelope": PROFILE_ENVELOPE, "thesis": PROFILE_THESIS}
 
 TRUTH_COLUMNS = ("t_s", "north_m", "east_m", "down_m", "vn_mps", "ve_mps", "vd_mps", "qw", "qx", "qy", "qz",
                  "p_radps", "q_radps", "r_radps", "airspeed_mps", "mode", "phase", "regime", "pitch_deg",
@@ -89,7 +94,7 @@ def hover_start_state(vehicle, autopilot: Autopilot, position_ned, heading_rad: 
 
 def fly(vehicle_name: str, start_ned, targets, wind=None, duration_s: float = 90.0, dt_s: float = 1e-3,
         on_ground: bool = False, settle_s: float = 3.0, autopilot: Autopilot | None = None,
-        script=None) -> Flight:
+        script=None, profile: str | None = None) -> Flight:
     """Fly ``vehicle_name`` from ``start_ned`` through ``targets`` (local NED, m).
 
     Parameters
@@ -107,11 +112,17 @@ def fly(vehicle_name: str, start_ned, targets, wind=None, duration_s: float = 90
     script : callable, optional
         ``script(t, autopilot, truth)`` called every controller step before the update, for
         scripted commands (take-off, land ...); return True to end the flight.
+    profile : {"envelope", "thesis"}, optional
+        The guidance profile (``guidance_profile``) when no ``autopilot`` is given; default: the
+        vehicle file's (envelope unless it says otherwise).
     """
     vehicle = load_vehicle(vehicle_name, wind)
     # home on the ground below the start (the simulated ground is flat at down 0): target altitudes
     # are above it (TGT_MIN_ALT)
-    ap = autopilot or Autopilot(vehicle, home_ned_m=(start_ned[0], start_ned[1], 0.0))
+    params = None
+    if profile is not None and autopilot is None:
+        params = dataclasses.replace(autopilot_params(vehicle), guidance_profile=PROFILES[profile])
+    ap = autopilot or Autopilot(vehicle, home_ned_m=(start_ned[0], start_ned[1], 0.0), params=params)
     if on_ground:
         x = vehicle.resting_state(start_ned[0], start_ned[1])
         u = np.zeros(vehicle.nu)
@@ -312,6 +323,9 @@ def main(argv=None) -> int:
                     help="1-cos gust from the east")
     ap.add_argument("--turbulence", choices=("none", "light", "moderate", "severe"), default="none")
     ap.add_argument("--seed", type=int, default=0, help="turbulence seed")
+    ap.add_argument("--profile", choices=tuple(PROFILES), default=None,
+                    help="guidance profile: envelope (stop, face, fly straight, braked arrival) or thesis "
+                         "(the thesis' 20 m rule); default: the vehicle file's")
     ap.add_argument("--duration", type=float, default=120.0, help="upper bound on flight time (s)")
     ap.add_argument("--out", default="runs/fly", help="output folder")
     args = ap.parse_args(argv)
@@ -327,7 +341,7 @@ def main(argv=None) -> int:
                             turbulence=args.turbulence, seed=args.seed)
             wind = Wind.from_params(wp, args.duration + 10)
         targets = args.target or [[10.0, -150.0, -30.0]]
-        f = fly(args.vehicle, args.start, targets, wind, args.duration)
+        f = fly(args.vehicle, args.start, targets, wind, args.duration, profile=args.profile)
         out = Path(args.out)
         csv = f.to_csv(out / "truth.csv")
         figs = plot_flight(f, out)

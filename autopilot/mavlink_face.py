@@ -1142,6 +1142,7 @@ class MavlinkFace:
         res = self._call("set_mode", mode)
         if res[0] == ACCEPTED:
             self.persona.remember(key, mode)
+            self._end_setpoint_stream()     # a chosen mode ends a stream (Offboard starts a new one below)
             if offboard:
                 self._sp_pending = None
                 self._sp_run, self._sp_stream = 3, True
@@ -1254,6 +1255,7 @@ class MavlinkFace:
         res = self._call("goto", n, e, down, spd)
         if res[0] == ACCEPTED:
             self.persona.remember((PX4.AUTO, PX4.LOITER), Mode.GUIDED)     # PX4 flies a reposition in Hold
+            self._end_setpoint_stream()     # a commanded goto replaces a setpoint stream: no loss to fail safe on
         return res
 
     def _cmd_transition(self, p, frame, is_int):
@@ -1382,6 +1384,11 @@ class MavlinkFace:
         # ones are not flown: they make none)
         self._sp_stream = self._sp_stream or (self._sp_run >= 3 and res[0] == ACCEPTED)
         self._setpoint_result(what, res)
+
+    def _end_setpoint_stream(self):
+        """The ground station took control by a command: the stream being watched, if any, is over."""
+        self._sp_stream = False
+        self._sp_run = 0
 
     def _check_setpoint_stream(self):
         """FS_SP_TIMEOUT s of sim time (and as much wall time, at most 1.5 s) without a setpoint

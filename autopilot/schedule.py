@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from sitl.rigid_body import quat_to_dcm
 from sitl.wind import Wind
 
 from .config import AutopilotParams, GainSetParams
@@ -114,6 +115,11 @@ def design_gain_set(vehicle, gs: GainSetParams, rate_hz: float) -> GainSet:
             clip[i] = gs.max_altitude_m * 2.0
         elif n in ("du_mps", "dv_mps", "dw_mps"):
             clip[i] = gs.max_velocity_mps * 2.0
+    if gs.max_heading_error_deg is not None and gs.regime == "axial":
+        # the body axis that is vertical in this set's (hover) trim carries the heading error
+        up = int(np.argmax(np.abs(quat_to_dcm(*tp.x[6:10])[2, :])))
+        clip[names.index(("dtheta_x_rad", "dtheta_y_rad", "dtheta_z_rad")[up])] = math.radians(gs.max_heading_error_deg)
+        clip[names.index(("dp_radps", "dq_radps", "dr_radps")[up])] = math.radians(gs.max_heading_error_deg) * 4.0
     return GainSet(gs.name, gs.regime, gs.use, gs.airspeed_mps, tp.x.copy(), tp.u.copy(), K, poles, names, clip)
 
 

@@ -40,7 +40,7 @@ def test_every_gain_set_is_stable_at_its_design_point(name):
 
 
 def test_hybrid_quadrotor_thesis_flight():
-    f = fly("hybrid_quadrotor", [0, 0, -30], [[10, -150, -30]], duration_s=120)
+    f = fly("hybrid_quadrotor", [0, 0, -30], [[10, -150, -30]], duration_s=120, profile="thesis")
     _report("hybrid_quadrotor 150 m goto", f)
     m = f.metrics
     assert f.crashed is None
@@ -54,7 +54,7 @@ def test_hybrid_quadrotor_thesis_flight():
 
 
 def test_hybrid_plane_thesis_flight():
-    f = fly("hybrid_plane", [0, 0, -30], [[10, -400, -30]], duration_s=200)
+    f = fly("hybrid_plane", [0, 0, -30], [[10, -400, -30]], duration_s=200, profile="thesis")
     _report("hybrid_plane 400 m goto", f)
     m = f.metrics
     assert f.crashed is None
@@ -69,6 +69,25 @@ def test_hybrid_plane_thesis_flight():
     print(f"hybrid_plane: mean lift-rotor voltage in forward flight {lift_V:.2f} V, max surface {surf_deg:.1f} deg")
     assert lift_V < 1.0 and surf_deg > 1.0
     _check_actuators(f)
+
+
+@pytest.mark.parametrize("name,target", [("hybrid_quadrotor", [10, -150, -30]), ("hybrid_plane", [10, -400, -30])])
+def test_envelope_profile_faces_the_target_and_brakes_in_time(name, target):
+    """The thesis legs under the default (envelope) profile: the target, 86-88 deg off the nose,
+    is faced hovering, the leg is flown straight and the arrival starts at the stopping distance:
+    no overshoot worth the name (the thesis profile overshoots 23 and 51-69 m)."""
+    f = fly(name, [0, 0, -30], [target], duration_s=200)
+    _report(f"{name} envelope profile", f)
+    m = f.metrics
+    assert f.crashed is None and m["final_error_m"] < 1.0
+    assert list(dict.fromkeys(f.phases))[:2] == ["align", "depart"] and "forward" in f.phases
+    assert m["overshoot_m"] < 5.0
+    assert m["max_altitude_error_m"] < 5.0
+    # faster than the thesis profile's overshoot and return: the straight line at 13 m/s, the
+    # alignment (90 deg at 20 deg/s) and the two transitions at the vehicle's acceleration
+    d = np.hypot(target[0], target[1])
+    a = autopilot_params(load_vehicle(name)).acceleration_mps2
+    assert m["settle_time_s"] < 1.5 * (d / 13.0 + 90.0 / 20.0 + 2 * 13.0 / a)
 
 
 @pytest.mark.parametrize("name", VEHICLES)

@@ -18,10 +18,8 @@ per-leg table (printed with ``-s``).
 
 The emulator runs at 20x (~40-50 s of wall time a vehicle); every wait is in vehicle time, with a wall
 limit of twice that at the speed-up.  A stream of setpoints is watched by the setpoint-stream failsafe,
-so before a DO_REPOSITION that follows a streamed leg the ground station ends the stream as a user
-would, by choosing QHOVER (hold), and waits a few controller ticks (the face ends the watch only when a
-tick sees the mode: a QHOVER and a DO_REPOSITION inside one tick leave it watching, and it holds the
-vehicle mid-leg); the DO_REPOSITION's change-mode flag selects GUIDED again.  FS_GCS_TIMEOUT and
+and a DO_REPOSITION that follows a streamed leg is sent straight after the stream's last setpoint:
+the command ends the stream's watch (no setpoint failsafe); its change-mode flag selects GUIDED.  FS_GCS_TIMEOUT and
 FS_SP_TIMEOUT are raised by PARAM_SET (see FAILSAFE_PARAMS) so that a ground station starved of the
 CPU for a second on a busy machine does not trigger a link failsafe; failsafe STATUSTEXTs during a leg
 fail it all the same.  Logs (flight.tlog, truth.csv every 10 ticks, the emulator's output) are in the
@@ -51,8 +49,12 @@ MAX_OVERSHOOT_M, MAX_SINK_M = 15.0, 5.0
 SETPOINT_HZ = 4.0
 POS_ONLY = 0b110111111000
 FAILSAFE_PARAMS = {"FS_GCS_TIMEOUT": 60.0, "FS_SP_TIMEOUT": 30.0}     # vehicle seconds (3 s / 1.5 s wall)
+# the quadplane's 111 Wh pack flies the 24 legs (4.8 km, 24 stops and turns, at 584 m) down to about
+# 15 %: past the default low-battery level (20 %, whose RTL failsafe is tested elsewhere), so this
+# flight, longer than the envelope's, lowers it
+BATTERY_PARAMS = {"BATT_LOW_PCT": 10.0, "BATT_CRT_PCT": 5.0}
 ARMED = mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-GUIDED, QHOVER = 15, 18                     # ArduPlane mode numbers
+GUIDED = 15                                 # ArduPlane's mode number
 NAN = float("nan")
 EARTH_A, EARTH_F = 6378137.0, 1.0 / 298.257223563
 
@@ -321,12 +323,7 @@ def fly_leg(g: Gcs, leg: Leg, streaming: bool) -> bool:
             g.wait_until(lambda: g.hb.custom_mode == GUIDED, 5.0, "GUIDED")
         send_setpoint()
     else:
-        if streaming:
-            # end the setpoint stream as a user would, by choosing hold (QHOVER); the stream watch ends
-            # when a controller tick sees the mode, so give it a few ticks before GUIDED comes back
-            g.set_mode(QHOVER)
-            t_hold = g.t_ms
-            g.wait_until(lambda: g.t_ms >= t_hold + 50 and g.hb.custom_mode == QHOVER, 5.0, "QHOVER")
+        # straight from a setpoint stream (if any): the DO_REPOSITION ends it, no failsafe
         lat, lon = latlon_from_ned(g.home, tn, te)
         g.command(mavlink.MAV_CMD_DO_REPOSITION,
                   [-1.0, mavlink.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, 0.0, NAN,
@@ -449,7 +446,7 @@ def test_envelope_gotos_over_mavlink(tmp_path, vehicle):
         # at the defaults); at 20x the vehicle-time gap is a fraction of a second of wall time, so a
         # ground station starved of the CPU for a second on a busy 2-core machine would trigger them.
         # Longer timeouts (a user's setting) keep the link failsafes out of a test of the guidance.
-        for name, value in FAILSAFE_PARAMS.items():
+        for name, value in {**FAILSAFE_PARAMS, **BATTERY_PARAMS}.items():
             g.set_param(name, value)
 
         # take-off
