@@ -26,6 +26,7 @@ gyroscopic coupling), which covers the thesis' eq. 5 and 6 for both vehicles.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -86,6 +87,9 @@ class RotorParams:
 
     ``axis`` is the thrust direction in body axes; ``spin`` is +1 if the rotor
     turns positively (right-hand rule) about ``axis``, -1 otherwise.
+    ``motor_overrides`` (optional) replaces values of the motor file for this rotor, with the
+    keys of its ``[motor]`` table (``{kv_rpm_per_V = 400.0}``), validated like the file: one
+    motor file serves rotors whose constants differ (``--param rotors[0].motor_overrides.resistance_ohm=0.05``).
     """
     name: str
     position_m: tuple[float, float, float]
@@ -94,6 +98,7 @@ class RotorParams:
     propeller: str
     motor: str
     propeller_inertia_kgm2: float = field(metadata={"check": positive})
+    motor_overrides: dict | None = None
 
 
 @dataclass(frozen=True)
@@ -566,7 +571,11 @@ class Vehicle:
         self.motors = []
         for i, rot in enumerate(params.rotors):
             self.propellers.append(_prop.load_propeller(resolve(rot.propeller, base)))
-            self.motors.append(_motor.load_motor(resolve(rot.motor, PARAMS_DIR / "motors")))
+            mp = _motor.load_motor(resolve(rot.motor, PARAMS_DIR / "motors"))
+            if rot.motor_overrides:
+                mp = _motor.MotorParams.from_dict({**dataclasses.asdict(mp), **rot.motor_overrides}, source,
+                                                  f"rotors[{i}].motor_overrides")
+            self.motors.append(mp)
         servo_names = [s.name for s in params.servos]
         for i, strip in enumerate(params.strips):
             if strip.surface and strip.surface not in servo_names:
