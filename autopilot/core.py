@@ -102,6 +102,7 @@ class Autopilot:
         self._turned = 0.0               # heading-reference turn since entering FORWARD, rad
         self._replan = False             # braking from the wing for a target it cannot turn to
         self._wind = None                # low-passed wind (N, E), m/s: the crab's estimate
+        self._level_phase, self._level_down = None, 0.0   # the transition being flown and its height
         self._last: TruthSample | None = None
         self._messages: list = []
         self.t = 0.0
@@ -872,6 +873,14 @@ class Autopilot:
                 self.hold = goal.copy()
                 self.climb_ref_down = float(pos[2])
 
+        if envelope and self.forward_trip:
+            # transitions hold the height they start at: the goal's height is flown in cruise or,
+            # arriving, once slow (the tail-sitter descending through its back-transition pitched
+            # down and dived in); climbs are made before the departure (_goto_envelope)
+            if self.phase != self._level_phase:
+                self._level_phase, self._level_down = self.phase, float(pos_l[2])
+            if self.phase == DEPART or (self.phase == ARRIVE and self.v_ref > self.p.axial_max_speed_mps):
+                to_goal[2] = self._level_down - pos_l[2]
         forward = self.phase in (DEPART, FORWARD)
         if forward:
             v_goal = self.speed_cmd
@@ -932,9 +941,11 @@ class Autopilot:
             if self.heading_ref is None:
                 self.heading_ref = wing_heading(q)
             wv = self.p.weathervane_wind_mps
-            if envelope and wv > 0.0 and self.phase in (HOLD, ARRIVE):
-                # weathervane: hovering (or braking below the wind's speed) the nose turns into the
-                # wind; the quadplane's fin yawed it round and out of control in an 8 m/s tail wind
+            if envelope and wv > 0.0 and (self.phase in (HOLD, ARRIVE)
+                                           or (self.phase in (TAKEOFF, LANDING) and truth.contacts == 0)):
+                # weathervane: hovering, climbing, descending (off the ground) or braking below the
+                # wind's speed, the nose turns into the wind; the quadplane's fin yawed it round and
+                # out of control in an 8 m/s tail wind, and in take-offs across a 4-7 m/s wind
                 ws = math.hypot(self._wind[0], self._wind[1])
                 if ws > wv and self.v_ref < ws:
                     into = math.atan2(-self._wind[1], -self._wind[0])
