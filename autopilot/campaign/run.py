@@ -143,6 +143,7 @@ def fly_inputs(spec: CampaignSpec, inputs: RunInputs) -> FlownRun:
     """Fly a run's inputs (see the module docstring); errors during the flight end it and are
     recorded in the result, errors before it (building the plant) are raised."""
     from autopilot.fly import hover_start_state
+    from sitl.vehicle import _advance_truth
     up = _nominal(spec)[3]
     plant = build_plant(spec, inputs)
     sc = spec.scenario
@@ -177,10 +178,18 @@ def fly_inputs(spec: CampaignSpec, inputs: RunInputs) -> FlownRun:
     n = int(round(spec.time_limit_s * ap.rate_hz))
     buf = None
     k = 0
+    # Vehicle.advance_sampled's compiled call, with its scratch kept across ticks (as the SITL's
+    # physics thread calls it): the same numbers, a few microseconds less per tick.  The state
+    # and the truth buffer are fresh each tick (the rows keep the one, the autopilot the other).
+    kern = plant.sampled_kernel(dt_s)
+    ws, pw = np.empty(kern.scratch_size), np.empty(kern.plant_scratch_shape)
+    co, model, cap_C, nbuf, nx = kern.coefficients, kern.model, kern.capacity_C, kern.numbers_size, plant.nx
+    n_steps = np.int64(per)
+    truth_from, update = plant.truth_from, ap.update
     try:
         for k in range(n + 1):
             t = k * per * dt_s
-            truth = plant.truth(t, x, u) if buf is None else plant.truth_from(t, buf)
+            truth = plant.truth(t, x, u) if buf is None else truth_from(t, buf)
             if leg is not None:
                 if sent is None:
                     if leg.kind == "takeoff":
@@ -210,7 +219,7 @@ def fly_inputs(spec: CampaignSpec, inputs: RunInputs) -> FlownRun:
                     li += 1
                     leg = None
                     break
-            cmd = ap.update(truth)
+            cmd = update(truth)
             u = cmd.as_input()
             rows_t.append(t)
             rows_x.append(x)
@@ -259,10 +268,14 @@ def fly_inputs(spec: CampaignSpec, inputs: RunInputs) -> FlownRun:
             if ev:
                 crashed, crash_t = f"t={t:.2f} s: {ev}", t
                 break
-            if not math.isfinite(float(x.sum())):      # a NaN or inf anywhere (cheaper than isfinite().all())
+            if not math.isfinite(truth.airspeed_mps + x[2]):
+                # a NaN or inf anywhere in the state reaches the airspeed (or the position) within a
+                # physics step: cheaper than testing every state each tick
                 crashed, crash_t = f"t={t:.2f} s: state not finite", t
                 break
-            x, buf = plant.advance_sampled(x, u, t, per, dt_s, (k + 1) * per * dt_s)
+            xn, buf = np.empty(nx), np.empty(nbuf)
+            _advance_truth(t, x, u, dt_s, n_steps, co, model, xn, ws, pw, (k + 1) * per * dt_s, cap_C, buf)
+            x = xn
         else:
             ended = f"the run's time limit ({spec.time_limit_s:g} s)"
     except Exception as exc:
