@@ -946,9 +946,20 @@ class Autopilot:
                 # weathervane: hovering, climbing, descending (off the ground) or braking below the
                 # wind's speed, the nose turns into the wind; the quadplane's fin yawed it round and
                 # out of control in an 8 m/s tail wind, and in take-offs across a 4-7 m/s wind
-                ws = math.hypot(self._wind[0], self._wind[1])
-                if ws > wv and self.v_ref < ws:
-                    into = math.atan2(-self._wind[1], -self._wind[0])
+                # the heading goes to the horizontal velocity through the air (against the low-passed
+                # wind): hovering that is into the wind; braking downwind it turns only once the
+                # air comes from behind; arriving into the wind it is already there (a turn to the
+                # wind's bearing at 9 m/s of airspeed across it rolled the plane over)
+                van = float(truth.velocity_ned_mps[0]) - self._wind[0]
+                vae = float(truth.velocity_ned_mps[1]) - self._wind[1]
+                if math.hypot(van, vae) > wv and self.v_ref < math.hypot(self._wind[0], self._wind[1]):
+                    into = math.atan2(vae, van)
+                    # the fin turns it that way faster than the reference: let it (held back, the
+                    # LQR rolled the hovering plane over in a cross wind)
+                    ahead = wrap_pi(wing_heading(q) - self.heading_ref)
+                    left = wrap_pi(into - self.heading_ref)
+                    if ahead * left > 0.0 and abs(ahead) < abs(left):
+                        self.heading_ref = wrap_pi(self.heading_ref + ahead)
                     step = math.radians(ALIGN_RATE_DEGPS) * dt
                     self.heading_ref = wrap_pi(self.heading_ref + min(step, max(-step, wrap_pi(into - self.heading_ref))))
         # ---------------- the control law (compiled, :func:`_control_law`)
