@@ -14,6 +14,8 @@ from sitl.params import ParamError, build, in_range, positive
 
 REGIMES = ("axial", "transition", "forward")
 USES = ("start", "stop", "any")
+#: guidance profiles by name (``guidance_profile`` numbers them 0, 1); a gain set serves "any" or one
+PROFILE_NAMES = ("envelope", "thesis")
 
 
 @dataclass(frozen=True)
@@ -34,6 +36,9 @@ class GainSetParams:
         Acceptable excursions of the state error (Bryson's rule: Q = 1/max^2).
     max_voltage_V, max_servo_cmd_deg : float
         Acceptable input excursions (R = 1/max^2).
+    profile : str
+        ``any`` (default), or the one guidance profile (``envelope``, ``thesis``) the set serves:
+        a vehicle may fly the thesis' flights with the thesis' weights and the envelope with others.
     max_heading_error_deg : float, optional
         Axial sets: the heading error (the attitude error about the body axis that is vertical
         in the set's trim) fed to the LQR is clipped to this; none by default.  A quadplane's fin
@@ -55,12 +60,15 @@ class GainSetParams:
     max_voltage_V: float = field(default=4.0, metadata={"check": positive})
     max_servo_cmd_deg: float = field(default=20.0, metadata={"check": positive})
     max_heading_error_deg: float | None = field(default=None, metadata={"check": positive})
+    profile: str = "any"
 
     def validate(self):
         if self.regime not in REGIMES:
             return ("regime", f"one of {REGIMES}")
         if self.use not in USES:
             return ("use", f"one of {USES}")
+        if self.profile not in ("any",) + PROFILE_NAMES:
+            return ("profile", f"one of {('any',) + PROFILE_NAMES}")
         return None
 
 
@@ -166,8 +174,9 @@ class AutopilotParams:
         names = [g.name for g in self.gain_sets]
         if len(set(names)) != len(names):
             return ("gain_sets", "unique gain-set names")
-        if not any(g.regime == "axial" for g in self.gain_sets):
-            return ("gain_sets", "at least one axial gain set")
+        for prof in PROFILE_NAMES:
+            if not any(g.regime == "axial" and g.profile in ("any", prof) for g in self.gain_sets):
+                return ("gain_sets", f"at least one axial gain set for the {prof} profile")
         return None
 
 

@@ -486,6 +486,8 @@ class Autopilot:
         except _params.ParamRefused as exc:
             return CommandResult(False, str(exc), denied=True)
         old, self.p = self.p, new
+        if new.guidance_profile != old.guidance_profile:
+            self._tables = None          # the profile's own gain sets (GainSetParams.profile)
         # values copied out of the parameters at start follow them
         if self.speed_cmd >= old.max_speed_mps - 1e-9 or self.speed_cmd > new.max_speed_mps:
             self.speed_cmd = new.max_speed_mps
@@ -998,7 +1000,8 @@ class Autopilot:
         rotation as a rotation vector.  The servo limits and the rotor groups."""
         if self._tables is not None:
             return self._tables
-        sets = self.sets
+        prof = ("envelope", "thesis")[int(self.p.guidance_profile)]
+        sets = [s for s in self.sets if s.profile in ("any", prof)]
         n_sets = len(sets)
         set_speeds = np.zeros((4, n_sets))
         set_idx = -np.ones((4, n_sets), np.int64)

@@ -49,6 +49,8 @@ class GainSet:
     #: largest error fed to the LQR per error state (position and velocity errors are
     #: clipped to the set's Bryson excursions, so a far target asks for a bounded action)
     error_clip: np.ndarray
+    #: the guidance profile the set serves ("any", "envelope", "thesis")
+    profile: str = "any"
 
     @property
     def max_pole_real(self) -> float:
@@ -120,7 +122,8 @@ def design_gain_set(vehicle, gs: GainSetParams, rate_hz: float) -> GainSet:
         up = int(np.argmax(np.abs(quat_to_dcm(*tp.x[6:10])[2, :])))
         clip[names.index(("dtheta_x_rad", "dtheta_y_rad", "dtheta_z_rad")[up])] = math.radians(gs.max_heading_error_deg)
         clip[names.index(("dp_radps", "dq_radps", "dr_radps")[up])] = math.radians(gs.max_heading_error_deg) * 4.0
-    return GainSet(gs.name, gs.regime, gs.use, gs.airspeed_mps, tp.x.copy(), tp.u.copy(), K, poles, names, clip)
+    return GainSet(gs.name, gs.regime, gs.use, gs.airspeed_mps, tp.x.copy(), tp.u.copy(), K, poles, names, clip,
+                   gs.profile)
 
 
 def _fingerprint(vehicle, params: AutopilotParams) -> str:
