@@ -28,8 +28,10 @@ Per leg (a row of ``legs.parquet``), over the rows from the moment the leg was s
 ``energy_Wh``
     battery energy drawn (bus voltage x battery current, integrated at the controller rate).
 ``time_budget_s``, ``time_ratio``
-    the envelope's time to arrive: ``straight-line distance / cruise_speed_mps +
-    transition_allowance_s`` (13 m/s and 2 x 10 s by default), and ``arrival_time_s`` over it.
+    the envelope's time to arrive (:func:`time_budget_s`): the horizontal distance at the ground
+    speed that ``cruise_speed_mps`` (13 m/s) makes good along the leg in the run's steady wind,
+    the climb or descent at ``climb_rate_mps`` (2 m/s), and ``transition_allowance_s`` (2 x 10
+    s); ``arrival_time_s`` over it.
 
 and the envelope criteria of a goto (``[envelope]``; ``pass_*`` booleans, ``passed`` their
 conjunction; null for legs not flown, and for take-off and landing, whose ``passed`` is their
@@ -139,6 +141,32 @@ def _min(a):
 
 
 # ---------------------------------------------------------------- evaluation
+def cruise_ground_speed_mps(airspeed_mps: float, wind_ne, direction_ne) -> float:
+    """Ground speed (m/s) along the unit horizontal ``direction_ne`` of a vehicle flying at
+    ``airspeed_mps`` crabbed against the steady ``wind_ne`` (the air's velocity, N and E):
+    ``w_along + sqrt(V^2 - w_cross^2)``; at least 1 m/s (a wind it cannot make good against)."""
+    dn, de = direction_ne
+    along = wind_ne[0] * dn + wind_ne[1] * de
+    cross = -wind_ne[0] * de + wind_ne[1] * dn
+    if abs(cross) >= airspeed_mps:
+        return 1.0
+    return max(1.0, along + math.sqrt(airspeed_mps ** 2 - cross ** 2))
+
+
+def time_budget_s(env, leg, wind_ned) -> float:
+    """The envelope's time to arrive for ``leg`` before the factor: the horizontal line at the
+    ground speed that ``cruise_speed_mps`` makes good along it in the run's steady wind, the
+    climb or descent at ``climb_rate_mps`` (the envelope profile climbs hovering before it
+    departs), and ``transition_allowance_s``."""
+    d = np.asarray(leg.target[:2], float) - np.asarray(leg.start[:2], float)
+    horiz = float(np.hypot(*d))
+    v = env.cruise_speed_mps
+    if horiz > 1e-6:
+        v = cruise_ground_speed_mps(env.cruise_speed_mps, wind_ned, d / horiz)
+    vertical = abs(float(leg.target[2]) - float(leg.start[2]))
+    return horiz / v + (vertical / env.climb_rate_mps if env.climb_rate_mps > 0 else 0.0) + env.transition_allowance_s
+
+
 def _leg_row(spec: CampaignSpec, run: int, j: int, leg, ev, flown, series) -> dict:
     env = spec.envelope
     row = {"run": run, "leg": j, "kind": leg.kind,
@@ -177,7 +205,7 @@ def _leg_row(spec: CampaignSpec, run: int, j: int, leg, ev, flown, series) -> di
     row["max_tilt_deg"] = _max(tilt[sl])
     row["max_ground_speed_mps"] = _max(gs[sl])
     row["energy_Wh"] = float(power[sl].sum()) * flown.tick_s / 3600.0
-    budget = leg.straight_m / env.cruise_speed_mps + env.transition_allowance_s
+    budget = time_budget_s(env, leg, (flown.inputs.wind or {}).get("steady_ned_mps", (0.0, 0.0, 0.0)))
     row["time_budget_s"] = budget
     arrived = ev.outcome == "arrived"
     if arrived and budget > 0:

@@ -230,7 +230,8 @@ def write_summary(spec: CampaignSpec, out: Path, runs: dict, legs: dict, s: dict
               f"Thresholds: arrival within {spec.scenario.arrival_radius_m:g} m held {spec.scenario.settle_s:g} s; "
               f"overshoot <= {env.max_overshoot_m:g} m; altitude loss <= {env.max_altitude_loss_m:g} m below the "
               f"lower of start and target; height >= {env.min_height_m:g} m; arrival time <= {env.time_factor:g} x "
-              f"(straight line / {env.cruise_speed_mps:g} m/s + {env.transition_allowance_s:g} s).", "",
+              f"(the line at the ground speed {env.cruise_speed_mps:g} m/s of airspeed makes good in the steady "
+              f"wind, the climb at {env.climb_rate_mps:g} m/s, and {env.transition_allowance_s:g} s).", "",
               "| criterion | legs passed | rate |", "|---|---|---|"]
     for c in CRITERIA + ("passed",):
         k = s["criteria"][c]

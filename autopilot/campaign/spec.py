@@ -359,6 +359,7 @@ class Envelope:
     min_height_m: float = field(default=8.0, metadata={"check": nonnegative})
     cruise_speed_mps: float = field(default=13.0, metadata={"check": positive})
     transition_allowance_s: float = field(default=20.0, metadata={"check": nonnegative})
+    climb_rate_mps: float = field(default=2.0, metadata={"check": nonnegative})
     time_factor: float = field(default=1.5, metadata={"check": positive})
 
 

@@ -144,7 +144,11 @@ def test_autopilot_table_replaces_the_vehicle_files_values(tmp_path):
     from autopilot.campaign.spec import autopilot_params_of
     spec = load_spec(_write(tmp_path, SHORT + "[autopilot]\nmax_speed_mps = 8.0\n"))
     p = autopilot_params_of(spec)
-    assert p.max_speed_mps == 8.0 and p.acceptance_radius_m == 1.0 and len(p.gain_sets) == 4
+    from autopilot.config import autopilot_params
+    from sitl.vehicle import load_vehicle
+    file_params = autopilot_params(load_vehicle(spec.vehicle))
+    assert p.max_speed_mps == 8.0 and p.acceptance_radius_m == file_params.acceptance_radius_m
+    assert p.gain_sets == file_params.gain_sets
 
 
 def test_variations_build_the_plant_by_the_param_mechanism(tmp_path):
