@@ -49,8 +49,8 @@ def replay(path, run: int, out=None, figures: bool = True, say=print) -> dict:
     from autopilot.fly import plot_flight
     from .run import fly_run
     spec, folder = campaign_spec(path)
-    if run < 0:
-        raise ParamError("RUN", str(run), "a run index >= 0")
+    if not 0 <= run < 10_000_000:
+        raise ParamError("RUN", str(run), "a run index in [0, 10000000)")
     res = fly_run(spec, run, keep=True)
     out = Path(out) if out is not None else (folder or Path("runs") / "campaign-replay") / "replay" / f"run-{run}"
     out.mkdir(parents=True, exist_ok=True)
