@@ -35,7 +35,8 @@ examples:
 
 output (DIR): runs.parquet (one row per run), legs.parquet (one row per leg), tracks.parquet,
 summary.md, summary.csv, worst_runs.csv, figures (*.png), spec.toml, campaign.json, parts/.
-exit status: 0 done, 2 bad spec or arguments, 130 interrupted (rerun the same command to resume).
+exit status: 0 done, 1 a Dask task failed (a worker lost...), 2 bad spec or arguments, 130 interrupted
+(rerun the same command to resume).
 """
 
 
@@ -98,7 +99,7 @@ def run(argv=None) -> int:
     say = print
 
     def go():
-        from .execute import Interrupted, run_campaign
+        from .execute import Interrupted, TaskFailed, run_campaign
         from .spec import find_spec, load_spec
         path = find_spec(args.spec)
         spec = load_spec(path, runs=args.runs)
@@ -114,6 +115,9 @@ def run(argv=None) -> int:
             except Exception:            # a second Ctrl-C, a half-written file: the parts are safe
                 pass
             return 130
+        except TaskFailed as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 1
         if res["flown"]:
             rate = res["flown"] / res["wall_s"] * 60.0 if res["wall_s"] > 0 else float("inf")
             say(f"flew {res['flown']} runs in {res['wall_s']:.1f} s ({rate:.0f} flights per minute)"

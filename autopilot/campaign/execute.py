@@ -33,7 +33,7 @@ from .metrics import LEG_COLUMNS, TRACK_COLUMNS, run_columns
 from .run import fly_chunk
 from .spec import CampaignSpec, fingerprint, spec_as_dict, spec_differences
 
-__all__ = ["run_campaign", "Interrupted", "finished_runs", "chunks_of", "FLUSH_EVERY_S"]
+__all__ = ["run_campaign", "Interrupted", "TaskFailed", "finished_runs", "chunks_of", "FLUSH_EVERY_S"]
 
 #: finished runs are written as a part at least this often (s)
 FLUSH_EVERY_S = 5.0
@@ -43,6 +43,11 @@ FLUSH_EVERY_RUNS = 200
 
 class Interrupted(Exception):
     """Ctrl-C: the finished runs are on disk; rerunning resumes."""
+
+
+class TaskFailed(Exception):
+    """A Dask task failed outside the runs (a worker lost, a worker with another project version):
+    the finished runs are on disk; rerunning resumes."""
 
 
 def _pa_type(kind: str):
@@ -274,7 +279,12 @@ def run_campaign(spec: CampaignSpec, out, workers: int | None = None, scheduler:
                 n_workers = workers
             futures = [client.submit(fly_chunk, spec, c, pure=False) for c in chunks_of(todo, n_workers, chunk)]
             for fut in as_completed(futures):
-                res = fut.result()
+                try:
+                    res = fut.result()
+                except Exception as exc:
+                    from .run import error_text
+                    raise TaskFailed(f"a Dask task failed: {error_text(exc)}; {len(prior) + flown} of {spec.runs} "
+                                     f"runs are in {out}; run the same command again to resume") from None
                 fut.release()
                 sink.add(res)
                 prog.update(res)

@@ -405,3 +405,24 @@ def test_tables_summary_figures_and_replay(reference, tmp_path):
         assert (tmp_path / "replay" / name).is_file()
     header = (tmp_path / "replay" / "truth.csv").read_text().splitlines()[0]
     assert header.startswith("t_s,north_m,east_m,down_m")
+
+
+@pytest.mark.filterwarnings("ignore:Port .* is already in use")
+def test_a_failed_dask_task_keeps_the_finished_runs(tmp_path, monkeypatch):
+    from distributed import LocalCluster
+    from autopilot.campaign.execute import TaskFailed
+    spec_path = _write(tmp_path, SHORT)
+    spec = load_spec(spec_path, runs=4)
+    real = execute.fly_chunk
+
+    def lost(spec, indices):
+        if 2 in indices:
+            raise OSError("worker lost")
+        return real(spec, indices)
+    monkeypatch.setattr(execute, "fly_chunk", lost)
+    out = tmp_path / "out"
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None) as cluster:
+        with pytest.raises(TaskFailed, match="OSError: worker lost"):
+            run_campaign(spec, out, scheduler=cluster.scheduler_address, chunk=2, spec_text=spec_path.read_text(),
+                         progress=False, say=lambda *a: None)
+    assert sorted(finished_runs(out)) in ([], [0, 1])            # whatever finished first is kept
