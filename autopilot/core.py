@@ -31,7 +31,7 @@ from sitl.controller import ActuatorCommand, TruthSample
 from sitl.rigid_body import quat_multiply
 
 from .api import AutopilotStatus, CommandResult, LandedState, Mode, VtolState
-from .config import AutopilotParams, autopilot_params
+from .config import PROFILE_NAMES, AutopilotParams, autopilot_params
 from .control_law import _control_law, _pack_tables, blend_weights, rotor_groups  # noqa: F401 (re-exported)
 from .guidance import approach, wrap_pi, quat_conj, quat_log, wing_heading
 from .mission import MissionRunner
@@ -54,7 +54,8 @@ WING_SPEED_FRACTION = 0.5
 SAME_TARGET_M = 0.5
 #: envelope profile: a leg that climbs more than this (m) climbs hovering before it departs
 CLIMB_FIRST_M = 2.0
-#: envelope profile: departing, the reference speed leads the airspeed by at most this, m/s
+#: envelope profile: departing, the reference speed leads the speed made along the heading by
+#: at most this, m/s
 LEAD_MPS = 2.0
 #: time constant of the wind estimate the heading crabs against, s
 WIND_FILTER_S = 5.0
@@ -850,9 +851,10 @@ class Autopilot:
         if self.phase in (DEPART, FORWARD) and dist_h <= arrive_m:
             self.phase = ARRIVE
             self._say(6, f"{dist_h:.0f} m from the target: back to axial flight")
-        if (self._replan and self.phase == ARRIVE and truth.airspeed_mps < 1.5
-                and math.hypot(float(truth.velocity_ned_mps[0]), float(truth.velocity_ned_mps[1])) < 1.5):
-            # stopped after a target the turn could not reach: face it and fly the leg from here
+        if self._replan and self.phase == ARRIVE and self.v_ref < 0.5:
+            # braked from the wing for a target the turn could not reach: face it and fly the leg
+            # from here (else the axial sets creep to it at the axial speed)
+            self.target = None              # a plan anew, not the leg being flown (SAME_TARGET_M)
             self._goto(gn, ge, gd, None)
             if self.phase == ALIGN:
                 goal = self.hold
@@ -897,10 +899,15 @@ class Autopilot:
                     v_goal = min(v_goal, self.p.turn_speed_mps)
             self.v_ref = approach(self.v_ref, v_goal, self.p.acceleration_mps2 * dt)
             if envelope and self.phase == DEPART:
-                # the reference speed leads the airspeed by at most LEAD_MPS: with its pusher at the
-                # bus voltage (a low battery, thin air) the quadplane accelerated slower than the
-                # ramp, its LQRs pitched it up to hold height on a wing too slow for it, and it stalled
-                self.v_ref = min(self.v_ref, max(truth.airspeed_mps, 0.0) + LEAD_MPS)
+                # the reference speed leads the speed made along the heading, through the air or
+                # over the ground, whichever is more, by at most LEAD_MPS: with a low battery in thin
+                # air the quadplane accelerated slower than the ramp, its LQRs pitched it up to hold
+                # height on a wing too slow for it, and it stalled (over the ground too: departing
+                # down a tail wind the air comes from behind until the vehicle outruns it)
+                ch, sh = math.cos(self.heading_ref), math.sin(self.heading_ref)
+                vn, ve = float(truth.velocity_ned_mps[0]), float(truth.velocity_ned_mps[1])
+                made = max(vn * ch + ve * sh, (vn - self._wind[0]) * ch + (ve - self._wind[1]) * sh, 0.0)
+                self.v_ref = min(self.v_ref, made + LEAD_MPS)
             if self.heading_ref is None:
                 self.heading_ref = wing_heading(q)
             if envelope:
@@ -989,6 +996,11 @@ class Autopilot:
         nr = self.vehicle.n_rotors
         return ActuatorCommand(u[:nr], u[nr:])
 
+    def active_sets(self) -> list:
+        """The gain sets the control law blends: those of the current guidance profile and "any"."""
+        prof = PROFILE_NAMES[int(self.p.guidance_profile)]
+        return [s for s in self.sets if s.profile in ("any", prof)]
+
     def _law_tables(self):
         """The constant tables of :func:`_control_law` (built once; the sets never change).
 
@@ -1000,8 +1012,7 @@ class Autopilot:
         rotation as a rotation vector.  The servo limits and the rotor groups."""
         if self._tables is not None:
             return self._tables
-        prof = ("envelope", "thesis")[int(self.p.guidance_profile)]
-        sets = [s for s in self.sets if s.profile in ("any", prof)]
+        sets = self.active_sets()
         n_sets = len(sets)
         set_speeds = np.zeros((4, n_sets))
         set_idx = -np.ones((4, n_sets), np.int64)

@@ -1,0 +1,111 @@
+"""The envelope guidance profile's leg plan (docs/guidance.md), piece by piece.
+
+The whole profile is proven by the envelope campaigns (tests/autopilot/test_envelope_campaign.py,
+docs/guidance.md); these tests pin its parts: the profile's own gain sets, a repeated target that
+continues its leg, the climb made hovering, a target inside the turning circle, the yaw-first
+desaturation, and the campaign's time budget in wind.
+"""
+import math
+
+import numpy as np
+import pytest
+
+from autopilot.campaign.metrics import cruise_ground_speed_mps
+from autopilot.control_law import _desaturate
+from autopilot.core import ALIGN, ARRIVE, DEPART, FORWARD, Autopilot
+from autopilot.fly import fly
+from sitl.vehicle import load_vehicle
+
+
+def test_each_profile_blends_its_own_gain_sets():
+    ap = Autopilot(load_vehicle("hybrid_quadrotor"))
+    names = lambda: {s.name for s in ap.active_sets()}          # noqa: E731
+    assert {"forward_envelope", "transition_envelope"} <= names() and "forward" not in names()
+    ap._law_tables()
+    assert ap.set_parameter("GUID_PROFILE", 1).accepted
+    assert ap._tables is None                                    # rebuilt for the thesis' sets
+    assert {"forward", "transition"} <= names() and "forward_envelope" not in names()
+    assert {"axial_start", "axial_stop"} <= names()              # "any": both profiles
+
+
+def test_a_repeated_target_continues_the_leg():
+    """A setpoint stream repeats its target at 4-50 Hz: each repeat must not plan the leg anew
+    (it reset the alignment and, departing, stopped the vehicle to face the target again)."""
+    seen = {}
+
+    def script(t, ap, truth):
+        if ap.phase == ALIGN and "align" not in seen:
+            seen["align"] = (ap._align_s, ap.heading_ref)
+        if "align" in seen and ap.phase in (ALIGN, DEPART):
+            before = (ap.phase, ap._align_s, ap.heading_ref, ap._replan)
+            assert ap.goto(*ap.target).accepted
+            assert (ap.phase, ap._align_s, ap.heading_ref, ap._replan) == before
+            seen.setdefault(ap.phase, t)
+        return DEPART in seen and t > seen[DEPART] + 2.0
+
+    fly("hybrid_quadrotor", [0, 0, -30], [[0, 120, -30]], duration_s=40, script=script)
+    assert ALIGN in seen and DEPART in seen
+
+
+@pytest.mark.parametrize("name", ["hybrid_quadrotor", "hybrid_plane"])
+def test_a_climbing_leg_climbs_hovering_before_it_departs(name):
+    """Climbing through the transition pitched the quadplane up near the stall and it dropped a
+    wing: the envelope profile climbs first (phase align), then departs at the leg's height."""
+    f = fly(name, [0, 0, -20], [[150, 0, -40]], duration_s=120)
+    k = f.phases.index("depart")
+    assert f.phases[0] == "align" and -f.x[k, 2] > 40.0 - 2.0
+    assert f.crashed is None and f.metrics["final_error_m"] < 1.0
+
+
+def test_a_target_inside_the_turning_circle_is_reached_by_stopping_and_facing_it():
+    """The quadplane on the wing (a ~125 m turning circle) is sent a target 60 m abeam: it cannot
+    turn to it, so it brakes as an arrival, faces the target hovering and flies the leg."""
+    log, target = [], [0.0, 0.0, 0.0]
+
+    def script(t, ap, truth):
+        if ap.phase == FORWARD and not log:
+            p = truth.position_ned_m
+            target[:] = [p[0] + 10.0, p[1] + 60.0, p[2]]
+            assert ap.goto(*target).accepted
+            log.append(("sent", t, ap.phase, ap._replan))
+        elif log and ap.phase != log[-1][2]:
+            log.append(("phase", t, ap.phase, ap._replan))
+        return len(log) > 1 and ap.phase == "arrive" and truth.airspeed_mps < 0.3 and not ap._replan \
+            and ap.status().distance_to_target_m < 1.0
+
+    f = fly("hybrid_plane", [0, 0, -30], [[600, 0, -30]], duration_s=200, script=script)
+    phases = [entry[2] for entry in log]
+    assert phases[0] == ARRIVE and log[0][3], "not braking to plan again"
+    assert ALIGN in phases and DEPART in phases[phases.index(ALIGN):]
+    assert f.crashed is None and math.dist(f.x[-1, 0:3], target) < 1.0
+
+
+def test_desaturation_gives_up_yaw_before_collective_where_the_axis_is_vertical():
+    """Four rotors of one group, spins + + - -: a yaw demand that drives two of them below 0 V.
+    Yaw-first, the mean (collective) and the roll/pitch parts are kept and just enough yaw is
+    given up; otherwise (the axis horizontal: the tail-sitter's roll on the wing) the group is
+    shifted up as a whole, keeping the yaw."""
+    group = np.array([0, 0, 0, 0])
+    spin = np.array([1.0, 1.0, -1.0, -1.0])
+    ff = np.full(4, 8.0)
+    rollpitch = np.array([1.0, -1.0, 0.5, -0.5])
+    yaw = 10.0 * spin
+    u = 8.0 + rollpitch + yaw
+    u1 = u.copy()
+    _desaturate(u1, ff, group, 22.0, spin, np.array([True]))
+    assert u1.min() >= -1e-12 and u1.max() <= 22.0 + 1e-12
+    assert u1.mean() == pytest.approx(u.mean())
+    kept = ((u1 - u1.mean()) * spin).mean()
+    assert 0.0 < kept < 10.0 and u1.min() == pytest.approx(0.0)
+    assert np.allclose((u1 - u1.mean()) - kept * spin, rollpitch - (rollpitch * spin).mean() * spin)
+    u2 = u.copy()
+    _desaturate(u2, ff, group, 22.0, spin, np.array([False]))
+    assert np.allclose(u2 - u2.mean(), u - u.mean()) and u2.min() == pytest.approx(0.0)
+
+
+def test_cruise_ground_speed_in_wind():
+    assert cruise_ground_speed_mps(13.0, (0.0, 0.0), (1.0, 0.0)) == pytest.approx(13.0)
+    assert cruise_ground_speed_mps(13.0, (-8.0, 0.0), (1.0, 0.0)) == pytest.approx(5.0)     # head wind
+    assert cruise_ground_speed_mps(13.0, (8.0, 0.0), (1.0, 0.0)) == pytest.approx(21.0)     # tail wind
+    assert cruise_ground_speed_mps(13.0, (0.0, 5.0), (1.0, 0.0)) == pytest.approx(12.0)     # 5-12-13
+    assert cruise_ground_speed_mps(13.0, (-20.0, 0.0), (1.0, 0.0)) == 1.0
