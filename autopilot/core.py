@@ -54,8 +54,8 @@ WING_SPEED_FRACTION = 0.5
 SAME_TARGET_M = 0.5
 #: envelope profile: a leg that climbs more than this (m) climbs hovering before it departs
 CLIMB_FIRST_M = 2.0
-#: envelope profile: departing, the reference speed leads the speed made along the heading by
-#: at most this, m/s
+#: envelope profile: departing, the reference speed leads the airspeed (or the ground speed
+#: along the heading) by at most this, m/s
 LEAD_MPS = 2.0
 #: time constant of the wind estimate the heading crabs against, s
 WIND_FILTER_S = 5.0
@@ -899,15 +899,14 @@ class Autopilot:
                     v_goal = min(v_goal, self.p.turn_speed_mps)
             self.v_ref = approach(self.v_ref, v_goal, self.p.acceleration_mps2 * dt)
             if envelope and self.phase == DEPART:
-                # the reference speed leads the speed made along the heading, through the air or
-                # over the ground, whichever is more, by at most LEAD_MPS: with a low battery in thin
-                # air the quadplane accelerated slower than the ramp, its LQRs pitched it up to hold
-                # height on a wing too slow for it, and it stalled (over the ground too: departing
-                # down a tail wind the air comes from behind until the vehicle outruns it)
-                ch, sh = math.cos(self.heading_ref), math.sin(self.heading_ref)
-                vn, ve = float(truth.velocity_ned_mps[0]), float(truth.velocity_ned_mps[1])
-                made = max(vn * ch + ve * sh, (vn - self._wind[0]) * ch + (ve - self._wind[1]) * sh, 0.0)
-                self.v_ref = min(self.v_ref, made + LEAD_MPS)
+                # the reference speed leads the airspeed, or the ground speed along the heading if
+                # that is more, by at most LEAD_MPS: with a low battery in thin air the quadplane
+                # accelerated slower than the ramp, its LQRs pitched it up to hold height on a wing
+                # too slow for it, and it stalled (the ground speed too: departing down a tail wind
+                # the airspeed falls to nothing until the vehicle outruns the air)
+                along = (float(truth.velocity_ned_mps[0]) * math.cos(self.heading_ref)
+                         + float(truth.velocity_ned_mps[1]) * math.sin(self.heading_ref))
+                self.v_ref = min(self.v_ref, max(truth.airspeed_mps, along) + LEAD_MPS)
             if self.heading_ref is None:
                 self.heading_ref = wing_heading(q)
             if envelope:
