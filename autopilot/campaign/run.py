@@ -139,9 +139,12 @@ def build_plant(spec: CampaignSpec, inputs: RunInputs):
     return Vehicle(params, str(path), wind)
 
 
-def fly_inputs(spec: CampaignSpec, inputs: RunInputs) -> FlownRun:
+def fly_inputs(spec: CampaignSpec, inputs: RunInputs, full: bool = True) -> FlownRun:
     """Fly a run's inputs (see the module docstring); errors during the flight end it and are
-    recorded in the result, errors before it (building the plant) are raised."""
+    recorded in the result, errors before it (building the plant) are raised.  Without ``full``
+    only what the verdicts read is recorded per step (times, states, battery), not the inputs,
+    airspeed, modes, phases and regimes a replay's ``truth.csv`` and figures show; the flight is
+    the same."""
     from autopilot.fly import hover_start_state
     from sitl.vehicle import _advance_truth
     up = _nominal(spec)[3]
@@ -223,11 +226,12 @@ def fly_inputs(spec: CampaignSpec, inputs: RunInputs) -> FlownRun:
             u = cmd.as_input()
             rows_t.append(t)
             rows_x.append(x)
-            rows_u.append(u)
-            rows_a.append(truth.airspeed_mps)
-            modes.append(ap.mode.name)
-            phases.append(ap.phase)
-            regimes.append(ap.flight_regime())
+            if full:
+                rows_u.append(u)
+                rows_a.append(truth.airspeed_mps)
+                modes.append(ap.mode.name)
+                phases.append(ap.phase)
+                regimes.append(ap.flight_regime())
             batt.append((truth.battery_V, truth.battery_A))
             if sent is not None:
                 done = False
@@ -290,7 +294,7 @@ def fly_inputs(spec: CampaignSpec, inputs: RunInputs) -> FlownRun:
     lims = (np.zeros(plant.n_rotors), np.radians([s.min_deg for s in plant.params.servos]),
             np.radians([s.max_deg for s in plant.params.servos]))
     return FlownRun(inputs, plant.params.name, tick, np.array(rows_t), np.array(rows_x).reshape(len(rows_t), plant.nx),
-                    np.array(rows_u).reshape(len(rows_t), plant.nu), np.array(rows_a), np.array(batt).reshape(-1, 2),
+                    np.array(rows_u).reshape(len(rows_u), plant.nu), np.array(rows_a), np.array(batt).reshape(-1, 2),
                     modes, phases, regimes, events, capacity_C, up, plant.input_names, lims, crashed, crash_t, error,
                     ended)
 
@@ -311,7 +315,7 @@ def fly_run(spec: CampaignSpec, index: int, keep: bool = False):
     error = None
     try:
         inputs = draw_run(spec, index)
-        flown = fly_inputs(spec, inputs)
+        flown = fly_inputs(spec, inputs, full=keep)
     except Exception as exc:
         error = error_text(exc)
     res = evaluate(spec, index, inputs, flown, error)
