@@ -13,6 +13,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from autopilot.campaign.execute import run_campaign
+from autopilot.campaign.report import write_report
 from autopilot.campaign.spec import find_spec, load_spec
 
 RUNS = 25
@@ -23,8 +24,9 @@ RUNS = 25
 def test_fifty_envelope_legs_without_a_crash(vehicle, tmp_path):
     path = find_spec(f"envelope_steady_{vehicle}")
     spec = load_spec(path, runs=RUNS)
-    summary = run_campaign(spec, tmp_path, workers=2, spec_text=path.read_text(), progress=False,
-                           say=lambda *a: None)
+    res = run_campaign(spec, tmp_path, workers=2, spec_text=path.read_text(), progress=False, say=lambda *a: None)
+    assert res["flown"] == RUNS
+    write_report(spec, tmp_path, figures=False)
     runs = pq.read_table(tmp_path / "runs.parquet").to_pylist()
     legs = [x for x in pq.read_table(tmp_path / "legs.parquet").to_pylist() if x["kind"] == "goto"]
     print(f"\n{vehicle}: {(tmp_path / 'summary.md').read_text()}")
@@ -32,4 +34,3 @@ def test_fifty_envelope_legs_without_a_crash(vehicle, tmp_path):
     assert not bad, f"{vehicle}: runs that crashed or raised (replay: python -m autopilot.campaign replay DIR RUN): {bad}"
     late = [(x["run"], x["leg"], x["outcome"], x["distance_m"]) for x in legs if x["outcome"] != "arrived"]
     assert len(legs) == 2 * RUNS and not late, f"{vehicle}: goto legs that did not arrive: {late}"
-    assert summary is not None
