@@ -36,7 +36,7 @@ from dataclasses import dataclass, field
 import pytest
 
 from tests.integration.conftest import real_autopilot_factory
-from tests.integration.mav_helpers import PY, ROOT, free_udp_port, mavlink, mavutil
+from tests.integration.mav_helpers import PY, ROOT, Client, free_udp_port, mavlink, mavutil
 
 SPEEDUP = 20
 CRUISE_MPS = 13.0
@@ -154,15 +154,8 @@ class Gcs:
                 if "crash" in text.lower() and "cleared" not in text.lower():
                     self.fail(f"CRASH: STATUSTEXT {text!r}")
 
-    def _statustext(self, msg):
-        if not msg.id:
-            return msg.text
-        parts = self._chunks.setdefault(msg.id, {})
-        parts[msg.chunk_seq] = msg.text
-        if len(msg.text) < 50:
-            del self._chunks[msg.id]
-            return "".join(parts[k] for k in sorted(parts))
-        return None
+    # MAVLink 2 STATUSTEXT chunks reassembled as the helpers' client does (it keeps them in _chunks too)
+    _statustext = Client.statustext
 
     def close(self):
         self.m.close()
