@@ -503,7 +503,9 @@ class SimLoop:
         self._finished = True
         errors = []
         if self._physics_thread is not None:
+            # a later run() (after a reset, say) steps inline: the same flight, bit for bit
             self._physics_thread.close()
+            self._physics_thread = None
         for fn in self._hooks["stop"]:
             try:
                 fn()

@@ -9,8 +9,11 @@ import time
 import numpy as np
 import pytest
 
+from sitl._jit import JIT_ENABLED
 from sitl.controller import ActuatorCommand
 from sitl.loop import TRUTH_COLUMNS, SimLoop, SitlConfig, load_factory
+
+needs_jit = pytest.mark.skipif(not JIT_ENABLED, reason="the physics thread needs numba")
 
 
 class Scripted:
@@ -203,9 +206,11 @@ def test_crash_detection(quad):
     assert st.events[0][1].startswith("crash:")
 
 
-def test_reset_vehicle_puts_it_back_at_rest_and_clears_the_crash(quad):
+@pytest.mark.parametrize("physics_thread", [False, pytest.param(True, marks=needs_jit)])
+def test_reset_vehicle_puts_it_back_at_rest_and_clears_the_crash(quad, physics_thread):
     """What a controller's reboot asks the host for: the vehicle at rest at the origin, the crash
-    flag cleared, the next tick sampled from the new state; a new crash is detected again."""
+    flag cleared, the next tick sampled from the new state; a new crash is detected again.  The
+    second ``run`` comes after the first one finished (its physics thread closed): it steps inline."""
     seen = []
 
     class Off:
@@ -217,7 +222,7 @@ def test_reset_vehicle_puts_it_back_at_rest_and_clears_the_crash(quad):
 
     x0 = quad.resting_state()
     x0[2] -= 6.0
-    loop = SimLoop(quad, Off(), speedup=0, x0=x0)
+    loop = SimLoop(quad, Off(), speedup=0, x0=x0, physics_thread=physics_thread)
     loop.run(2.0)
     assert loop.crashed and seen[-1][0]
     loop.reset_vehicle()
