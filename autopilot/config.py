@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from sitl.params import ParamError, build, in_range, positive
+from sitl.physics.params import ParamError, build, in_range, positive
 
 REGIMES = ("axial", "transition", "forward")
 USES = ("start", "stop", "any")

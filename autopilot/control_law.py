@@ -13,10 +13,10 @@ import math
 import numpy as np
 
 from sitl._jit import njit
-from sitl.rigid_body import quat_multiply, quat_to_dcm_into
+from sitl.physics.rigid_body import quat_multiply, quat_to_dcm_into
 
-from .guidance import _limit_attitude, _times_exp, quat_yaw
-from .linearise import _error           # the compiled error-state kernel behind error_state()
+from autopilot.guidance import _limit_attitude, _times_exp, quat_yaw
+from autopilot.design.linearise import _error           # the compiled error-state kernel behind error_state()
 
 
 def blend_weights(airspeeds, v: float) -> np.ndarray:
@@ -40,7 +40,7 @@ def blend_weights(airspeeds, v: float) -> np.ndarray:
 @njit
 def _blended_lqr_into(x, xr, K, clip, w, dx, u):
     """``u -= w K clip(x (-) xr)``: one gain set's LQR action added to ``u`` (compiled; the
-    error state of :func:`autopilot.linearise.error_state`, clipped to +-``clip``)."""
+    error state of :func:`autopilot.design.linearise.error_state`, clipped to +-``clip``)."""
     _error(x, xr, dx)
     for j in range(dx.shape[0]):
         if dx[j] > clip[j]:

@@ -6,7 +6,7 @@ Levels, as in the thesis' figure 20:
   ``max_speed_mps``, 13 m/s by default) and a desired attitude; each LQR's attitude
   reference moves at most ``attitude_ref_limit_deg`` (pi/16) from the current attitude;
 * **intermediate** - the error of each LQR's own reference, ``e_i = x_ref_i - x``, in the
-  regular error state of :mod:`autopilot.linearise`;
+  regular error state of :mod:`autopilot.design.linearise`;
 * **inner** - the LQR actions ``u_trim_i - K_i dx_i`` blended with weights that depend on
   the airspeed (piecewise-linear between the sets' design airspeeds) and on the distance
   to the target (the axial *start* set when departing, the *stop* set when arriving),
@@ -28,15 +28,15 @@ import math
 import numpy as np
 
 from sitl.controller import ActuatorCommand, TruthSample
-from sitl.rigid_body import quat_multiply
+from sitl.physics.rigid_body import quat_multiply
 
-from .api import AutopilotStatus, CommandResult, LandedState, Mode, VtolState
-from .config import PROFILE_NAMES, AutopilotParams, autopilot_params
-from .control_law import _control_law, _pack_tables, blend_weights, rotor_groups  # noqa: F401 (re-exported)
-from .guidance import approach, wrap_pi, quat_conj, quat_log, wing_heading
-from .mission import MissionRunner
-from . import parameters as _params
-from .schedule import GainSet, design_schedule, reference_trims
+from autopilot.api import AutopilotStatus, CommandResult, LandedState, Mode, VtolState
+from autopilot.config import PROFILE_NAMES, AutopilotParams, autopilot_params
+from autopilot.control_law import _control_law, _pack_tables, blend_weights, rotor_groups  # noqa: F401 (re-exported)
+from autopilot.guidance import approach, wrap_pi, quat_conj, quat_log, wing_heading
+from autopilot.mission import MissionRunner
+from autopilot import parameters as _params
+from autopilot.design.schedule import GainSet, design_schedule, reference_trims
 
 # phases of the mode logic
 GROUND, TAKEOFF, HOLD, DEPART, FORWARD, ARRIVE, LANDING = "ground", "takeoff", "hold", "depart", "forward", "arrive", "landing"
@@ -69,13 +69,13 @@ class Autopilot:
 
     Parameters
     ----------
-    vehicle : sitl.vehicle.Vehicle
+    vehicle : sitl.physics.vehicle.Vehicle
     home_ned_m : array_like
         Home position in the local NED frame (m).
     params : AutopilotParams, optional
         Defaults to the vehicle file's ``[autopilot]`` table.
     schedule : list of GainSet, optional
-        Defaults to :func:`autopilot.schedule.design_schedule` (cached).
+        Defaults to :func:`autopilot.design.schedule.design_schedule` (cached).
     """
 
     def __init__(self, vehicle, home_ned_m=(0.0, 0.0, 0.0), params: AutopilotParams | None = None,
@@ -678,7 +678,7 @@ class Autopilot:
     def _resting_up_axis(self) -> tuple:
         """The body axis that points up when the vehicle rests on its gear (from its resting state):
         about body x for the tail-sitter, about -z for the quadplane."""
-        from sitl.rigid_body import quat_to_dcm
+        from sitl.physics.rigid_body import quat_to_dcm
         q = np.asarray(self.vehicle.resting_state()[6:10], float)
         R = quat_to_dcm(*(q / np.linalg.norm(q)))
         return tuple(float(v) for v in -R[2])

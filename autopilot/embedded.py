@@ -32,13 +32,13 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from .mavlink_face import MavlinkFace, VehicleInfo
+from autopilot.mavlink.face import MavlinkFace, VehicleInfo
 
 __all__ = ["EmbeddedAutopilot", "vehicle_info"]
 
 
 def vehicle_info(vehicle) -> VehicleInfo:
-    """The airframe facts the MAVLink face needs, from a :class:`sitl.vehicle.Vehicle`."""
+    """The airframe facts the MAVLink face needs, from a :class:`sitl.physics.vehicle.Vehicle`."""
     p = vehicle.params
     rest = float(p.ground.rest_pitch_deg)
     servos = tuple((math.radians(s.min_deg), math.radians(s.max_deg)) for s in p.servos)
@@ -54,7 +54,7 @@ class EmbeddedAutopilot:
 
     Parameters
     ----------
-    vehicle : sitl.vehicle.Vehicle
+    vehicle : sitl.physics.vehicle.Vehicle
     config : sitl.loop.SitlConfig, optional
         Home, sysid, endpoints, log folder, stream rates (defaults if None).
     autopilot : object, optional
@@ -67,7 +67,7 @@ class EmbeddedAutopilot:
             config = SitlConfig()
         if autopilot is None:
             try:
-                from .core import Autopilot
+                from autopilot.core import Autopilot
             except ImportError as exc:
                 raise RuntimeError("autopilot.core is not available (" + str(exc) + "); host another controller "
                                    "with --controller MODULE:FACTORY") from exc

@@ -17,11 +17,11 @@ from pathlib import Path
 
 import numpy as np
 
-from sitl.params import main_guard
-from sitl.vehicle import VEHICLES, load_vehicle
+from sitl.physics.params import main_guard
+from sitl.physics.vehicle import VEHICLES, load_vehicle
 
-from .config import autopilot_params
-from .core import PROFILE_ENVELOPE, PROFILE_THESIS, Autopilot
+from autopilot.config import autopilot_params
+from autopilot.core import PROFILE_ENVELOPE, PROFILE_THESIS, Autopilot
 
 #: guidance profiles by name (``--profile``)
 PROFILES = {"envelope": PROFILE_ENVELOPE, "thesis": PROFILE_THESIS}
@@ -54,12 +54,12 @@ class Flight:
         return self.x[:, 0:3]
 
     def velocity_ned(self):
-        from sitl.rigid_body import quat_to_dcm
+        from sitl.physics.rigid_body import quat_to_dcm
         return np.array([quat_to_dcm(*q) @ v for q, v in zip(self.x[:, 6:10], self.x[:, 3:6])])
 
     def to_csv(self, path) -> Path:
-        from .guidance import wing_heading
-        from sitl.rigid_body import quat_to_dcm
+        from autopilot.guidance import wing_heading
+        from sitl.physics.rigid_body import quat_to_dcm
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         vned = self.velocity_ned()
@@ -82,8 +82,8 @@ class Flight:
 def hover_start_state(vehicle, autopilot: Autopilot, position_ned, heading_rad: float = 0.0):
     """The axial (hover) trim of the autopilot's first axial set, placed at ``position_ned``
     with the belly (tail-sitter) or nose (quadplane) towards ``heading_rad``."""
-    from sitl.rigid_body import quat_multiply
-    from .guidance import quat_yaw
+    from sitl.physics.rigid_body import quat_multiply
+    from autopilot.guidance import quat_yaw
     s = next(s for s in autopilot.sets if s.regime == "axial")
     x = s.x_trim.copy()
     x[0:3] = position_ned
@@ -106,7 +106,7 @@ def fly(vehicle_name: str, start_ned, targets, wind=None, duration_s: float = 90
     targets : list of (3,)
         Goto targets flown in turn; the next is sent once the vehicle has held the previous
         one within the acceptance radius for ``settle_s``.
-    wind : sitl.wind.Wind, optional
+    wind : sitl.physics.wind.Wind, optional
     duration_s : float
         Upper bound on the flight time.
     script : callable, optional
@@ -248,8 +248,8 @@ def plot_flight(f: Flight, out: Path) -> list[Path]:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from sitl.rigid_body import quat_to_dcm
-    from .guidance import wing_heading
+    from sitl.physics.rigid_body import quat_to_dcm
+    from autopilot.guidance import wing_heading
     out.mkdir(parents=True, exist_ok=True)
     paths = []
     pos = f.position
@@ -331,7 +331,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     def run():
-        from sitl.wind import Wind, WindParams
+        from sitl.physics.wind import Wind, WindParams
         wind = None
         if args.wind or args.gust or args.turbulence != "none":
             wp = WindParams(steady_ned_mps=tuple(args.wind or (0.0, 0.0, 0.0)),

@@ -11,7 +11,7 @@ import math
 import numpy as np
 
 from sitl._jit import njit
-from sitl.rigid_body import quat_to_dcm
+from sitl.physics.rigid_body import quat_to_dcm
 
 
 def quat_conj(q) -> np.ndarray:

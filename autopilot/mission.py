@@ -2,7 +2,7 @@
 
 A mission is a list of :class:`MissionItem` in the core's own terms (local NED
 metres relative to home, seconds, m/s); the MAVLink face translates uploaded
-MAVLink items into these (:mod:`autopilot.mission_protocol`) and keeps the
+MAVLink items into these (:mod:`autopilot.mavlink.mission_protocol`) and keeps the
 originals for download.  No I/O and no pymavlink here.
 
 How each kind is flown (``AUTO`` mode only; leaving AUTO pauses the mission,

@@ -40,7 +40,7 @@ def _with_field_bounds(d: ParamDef) -> ParamDef:
     """Fill ``lo``/``hi`` from the AutopilotParams field's ``in_range`` check."""
     if d.lo is not None:
         return d
-    from .config import AutopilotParams
+    from autopilot.config import AutopilotParams
     f = {f.name: f for f in dataclasses.fields(AutopilotParams)}[d.field]
     lo, hi = f.metadata["check"].bounds
     return dataclasses.replace(d, lo=lo, hi=hi)

@@ -19,8 +19,8 @@ def main() -> int:
     from autopilot.config import autopilot_params
     from autopilot.core import Autopilot
     from autopilot.fly import fly
-    from autopilot.schedule import design_schedule
-    from sitl.vehicle import load_vehicle
+    from autopilot.design.schedule import design_schedule
+    from sitl.physics.vehicle import load_vehicle
 
     print(f"{'vehicle':18s} {'design (s)':>11s} {'flight (s)':>11s} {'sim (s)':>9s} {'x real time':>12s}")
     for name, (start, target) in FLIGHTS.items():

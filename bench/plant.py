@@ -25,9 +25,9 @@ CLOCKS = {"cpu": time.thread_time, "wall": time.perf_counter}
 
 
 def _cruise(v):
-    """The vehicle trimmed in level flight at 13 m/s (``autopilot.trim``): open loop it stays in
+    """The vehicle trimmed in level flight at 13 m/s (``autopilot.design.trim``): open loop it stays in
     cruise for the timed steps (an untrimmed state accelerated, or fell, out of it)."""
-    from autopilot.trim import trim
+    from autopilot.design.trim import trim
     p = trim(v, 13.0)
     if not p.success:
         raise RuntimeError(f"{v.params.name}: no trim at 13 m/s ({p.message})")
@@ -36,8 +36,8 @@ def _cruise(v):
 
 def vehicle_runners(name: str) -> dict:
     """``{condition: run(n)}``: ``n`` compiled steps of the vehicle from hover or trimmed cruise."""
-    from sitl.vehicle import load_vehicle
-    from sitl.demo import hover_state_and_inputs
+    from sitl.physics.vehicle import load_vehicle
+    from sitl.physics.equilibrium import hover_state_and_inputs
 
     v = load_vehicle(name)
     out = {}

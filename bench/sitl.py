@@ -106,7 +106,7 @@ def flight(vehicle_name: str, speedup: float, seconds: float, log_dir: Path, phy
     ``truth_csv``: write the truth log too.  ``physics_thread``: as :class:`sitl.loop.SimLoop`'s."""
     from autopilot.embedded import EmbeddedAutopilot
     from sitl.loop import SimLoop, SitlConfig
-    from sitl.vehicle import load_vehicle
+    from sitl.physics.vehicle import load_vehicle
 
     acc: dict = {}
     vehicle = load_vehicle(vehicle_name)

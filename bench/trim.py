@@ -27,10 +27,10 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=3, help="timed repetitions of the sweep (best is shown)")
     args = ap.parse_args(argv)
 
-    from autopilot.linearise import linearise
-    from autopilot.performance import vehicle_with_props
-    from autopilot.trim import trim_sweep
-    from sitl.vehicle import load_vehicle
+    from autopilot.design.linearise import linearise
+    from autopilot.design.performance import vehicle_with_props
+    from autopilot.design.trim import trim_sweep
+    from sitl.physics.vehicle import load_vehicle
 
     speeds = np.arange(0.0, 25.0 + 1e-9, 1.0)
     cases = []
@@ -80,8 +80,8 @@ def main(argv=None) -> int:
     print(f"linearisation: {1e3 * lin.mean():.2f} ms mean, {1e3 * lin.max():.2f} ms max over {lin.size} points "
           f"(target < 50 ms)")
     # raw plant speed through the compiled trim kernel, for scale
-    from autopilot.trim import _Problem, reference_attitude
-    from sitl.demo import hover_state_and_inputs
+    from autopilot.design.trim import _Problem, reference_attitude
+    from sitl.physics.equilibrium import hover_state_and_inputs
     v = cases[0][2]
     x, u = hover_state_and_inputs(v)
     prob = _Problem(v, 13.0, 0.0, 0.0, 30.0, reference_attitude(v), x, u)

@@ -15,8 +15,8 @@ import time
 from datetime import datetime
 from pathlib import Path
 
-from .geodesy import DEFAULT_HOME, parse_home
-from .params import ParamError, main_guard
+from sitl.geodesy import DEFAULT_HOME, parse_home
+from sitl.physics.params import ParamError, main_guard
 
 DEFAULT_CONTROLLER = "autopilot.embedded:EmbeddedAutopilot"
 DEFAULT_OUTS = ("udp:127.0.0.1:14550", "udp:127.0.0.1:14540")
@@ -241,8 +241,8 @@ def apply_overrides(data: dict, overrides, source: str) -> dict:
 
 def load_vehicle_with(name: str, overrides, home_alt_m: float | None, wind):
     """Load a vehicle file, apply ``--param`` overrides and the home altitude, validate, build."""
-    from .params import PARAMS_DIR, build, load_toml, resolve
-    from .vehicle import Vehicle, VehicleParams
+    from sitl.physics.params import PARAMS_DIR, build, load_toml, resolve
+    from sitl.physics.vehicle import Vehicle, VehicleParams
     path = resolve(name, PARAMS_DIR / "vehicles")
     data = load_toml(path)
     keys = {k for k, _ in overrides}
@@ -256,8 +256,8 @@ def load_vehicle_with(name: str, overrides, home_alt_m: float | None, wind):
 
 
 def build_wind(args, duration_s: float):
-    from .params import build
-    from .wind import Wind, WindParams
+    from sitl.physics.params import build
+    from sitl.physics.wind import Wind, WindParams
     d = {"steady_ned_mps": list(args.wind), "turbulence": args.turbulence, "seed": args.wind_seed,
          "gust_shape": args.gust_shape}
     if args.gust is not None:
@@ -302,7 +302,7 @@ def run(argv=None) -> int:
         print("error: --duration must be > 0", file=sys.stderr)
         return 2
 
-    from .loop import SimLoop, SitlConfig, load_factory, write_run_info
+    from sitl.loop import SimLoop, SitlConfig, load_factory, write_run_info
 
     log_dir = None
     if not args.no_logs:

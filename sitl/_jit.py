@@ -17,7 +17,7 @@ def _source_cache_dir() -> str:
     """A numba cache directory keyed by the content of the kernel modules of ``sitl/`` and ``autopilot/``.
 
     Numba revalidates a cached kernel against its own source file only: a kernel that inlines or
-    calls kernels of other modules (the plant in ``autopilot/trim.py``, say) would otherwise keep
+    calls kernels of other modules (the plant in ``autopilot/design/trim.py``, say) would otherwise keep
     a stale compiled copy after those modules change - and read new parameter layouts at old
     offsets, silently.  Keying the whole cache by every module that has kernels makes any change
     to one of them recompile them all.
@@ -26,10 +26,10 @@ def _source_cache_dir() -> str:
     root = Path(__file__).resolve().parents[1]
     h = hashlib.sha256()
     for pkg in ("sitl", "autopilot"):
-        for f in sorted((root / pkg).glob("*.py")):
+        for f in sorted((root / pkg).rglob("*.py")):
             text = f.read_bytes()
             if b"njit" in text:          # only modules with kernels: other edits need no recompile
-                h.update(f.name.encode())
+                h.update(f.relative_to(root).as_posix().encode())
                 h.update(text)
     base = Path(os.environ.get("HYBRID_SITL_CACHE", Path.home() / ".cache" / "hybrid-vtol-sitl"))
     return str(base / f"numba-{h.hexdigest()[:16]}")

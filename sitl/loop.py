@@ -75,8 +75,8 @@ from typing import Any
 
 import numpy as np
 
-from . import physics_thread as _physics_thread
-from .geodesy import DEFAULT_HOME
+from sitl import physics_thread as _physics_thread
+from sitl.geodesy import DEFAULT_HOME
 
 __all__ = ["SitlConfig", "SimLoop", "LoopStats", "TruthLog", "TRUTH_COLUMNS", "load_factory"]
 
@@ -233,7 +233,7 @@ class TruthLog:
         """Where each column is in a row's record ``[t, truth numbers..., crashed, u...]``.
 
         A sample's arrays are views of the one buffer of truth numbers the physics filled
-        (:meth:`sitl.vehicle.Vehicle.truth_from`), so the loop sends that buffer as it is and the
+        (:meth:`sitl.physics.vehicle.Vehicle.truth_from`), so the loop sends that buffer as it is and the
         writer picks the columns.  The positions are found by making a sample of the buffer
         ``0, 1, 2, ...``: whatever the vehicle's layout, each column then holds its own index.
         """
@@ -323,7 +323,7 @@ class SimLoop:
 
     Parameters
     ----------
-    vehicle : sitl.vehicle.Vehicle
+    vehicle : sitl.physics.vehicle.Vehicle
     controller : FlightController
         Anything with ``rate_hz`` and ``update(truth) -> ActuatorCommand``.
     physics_hz : float

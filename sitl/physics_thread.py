@@ -18,8 +18,8 @@ How
 job counter (an atomic acquire load, so the compiler re-reads it).  The loop
 writes the start state, the input and the times into arrays the kernel shares,
 then bumps the counter (:meth:`PhysicsThread.submit`); the kernel runs exactly
-:func:`sitl.vehicle._advance_truth`, the function the synchronous
-:meth:`~sitl.vehicle.Vehicle.advance_sampled` runs, writes its results and
+:func:`sitl.physics.vehicle._advance_truth`, the function the synchronous
+:meth:`~sitl.physics.vehicle.Vehicle.advance_sampled` runs, writes its results and
 publishes them with an atomic release store of the finished job's number.
 :meth:`PhysicsThread.collect` waits for that number and copies the results
 out.  The flight is therefore the same, bit for bit, with and without the
@@ -48,8 +48,8 @@ import time
 
 import numpy as np
 
-from ._jit import JIT_ENABLED, njit
-from .vehicle import _advance_truth
+from sitl._jit import JIT_ENABLED, njit
+from sitl.physics.vehicle import _advance_truth
 
 __all__ = ["PhysicsThread", "available"]
 
@@ -99,7 +99,7 @@ if JIT_ENABLED:
     def _serve(ctl, job, x0, u, co, m, x, ws, pw, capacity_C, buf, idle_spins):
         """Run physics jobs until told to stop (returns 0) or idle for ``idle_spins`` polls (returns 1).
 
-        A job is :func:`sitl.vehicle._advance_truth` from ``x0`` under ``u`` with the times in ``job``;
+        A job is :func:`sitl.physics.vehicle._advance_truth` from ``x0`` under ``u`` with the times in ``job``;
         its results land in ``x`` and ``buf``.  Called without the GIL (the module's ``njit`` is nogil).
         """
         done = ctl[C_DONE]
@@ -183,12 +183,12 @@ def available(samples: int = 5, interval_s: float = 0.002) -> bool:
 
 
 class PhysicsThread:
-    """A vehicle's :meth:`~sitl.vehicle.Vehicle.advance_sampled` on a thread of its own (see the module notes).
+    """A vehicle's :meth:`~sitl.physics.vehicle.Vehicle.advance_sampled` on a thread of its own (see the module notes).
 
     Parameters
     ----------
-    vehicle : sitl.vehicle.Vehicle
-        Its compiled call's constant arguments (:meth:`~sitl.vehicle.Vehicle.sampled_kernel`) are
+    vehicle : sitl.physics.vehicle.Vehicle
+        Its compiled call's constant arguments (:meth:`~sitl.physics.vehicle.Vehicle.sampled_kernel`) are
         read once, at construction.
     dt_s : float
         Physics step (s).
@@ -242,7 +242,7 @@ class PhysicsThread:
         """Start ``n_steps`` physics steps from state ``x`` at time ``t`` (s) under input ``u``.
 
         The truth numbers are of the end state at ``t_end`` (s), as in
-        :meth:`~sitl.vehicle.Vehicle.advance_sampled`.  ``x`` and ``u`` are copied at once.
+        :meth:`~sitl.physics.vehicle.Vehicle.advance_sampled`.  ``x`` and ``u`` are copied at once.
         """
         if self._pending:
             raise RuntimeError("submit() twice without collect()")

@@ -17,6 +17,6 @@ def __getattr__(name):
     # imported on use, so that ``python -m autopilot.campaign`` can set up the process (BLAS
     # threads) before numpy is first imported
     if name in __all__:
-        from . import spec
+        from autopilot.campaign import spec
         return getattr(spec, name)
     raise AttributeError(name)

@@ -20,7 +20,7 @@ import argparse  # noqa: E402
 import sys  # noqa: E402
 from pathlib import Path  # noqa: E402
 
-from sitl.params import main_guard  # noqa: E402
+from sitl.physics.params import main_guard  # noqa: E402
 
 EPILOG = """\
 examples:
@@ -81,7 +81,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _report(spec, out, figures: bool, say) -> dict:
-    from .report import write_report
+    from autopilot.campaign.report import write_report
     s = write_report(spec, out, figures=figures)
     n = max(s["runs"], 1)
     o = s["outcomes"]
@@ -99,8 +99,8 @@ def run(argv=None) -> int:
     say = print
 
     def go():
-        from .execute import Interrupted, TaskFailed, run_campaign
-        from .spec import find_spec, load_spec
+        from autopilot.campaign.execute import Interrupted, TaskFailed, run_campaign
+        from autopilot.campaign.spec import find_spec, load_spec
         path = find_spec(args.spec)
         spec = load_spec(path, runs=args.runs)
         out = Path(args.out) if args.out else Path("runs") / "campaigns" / path.stem
@@ -136,7 +136,7 @@ def run(argv=None) -> int:
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv and argv[0] == "replay":
-        from .replay import main as replay_main
+        from autopilot.campaign.replay import main as replay_main
         return replay_main(argv[1:])
     return run(argv)
 

@@ -22,9 +22,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sitl.params import PARAMS_DIR, load_toml, resolve
+from sitl.physics.params import PARAMS_DIR, load_toml, resolve
 
-from .spec import CampaignSpec, Dist, vehicle_path
+from autopilot.campaign.spec import CampaignSpec, Dist, vehicle_path
 
 __all__ = ["Leg", "RunInputs", "draw_run", "input_columns", "vehicle_file"]
 
@@ -68,7 +68,7 @@ class RunInputs:
     on_ground: bool
     start_ned: tuple
     legs: tuple
-    wind: dict               #: a :class:`sitl.wind.WindParams` table
+    wind: dict               #: a :class:`sitl.physics.wind.WindParams` table
     overrides: tuple         #: (dotted key, TOML value text) pairs for the vehicle file
     initial_soc: float
     columns: dict            #: the drawn inputs, flat, as the run table's columns
@@ -83,7 +83,7 @@ class RunInputs:
 def _vehicle_file(path: str):
     data = load_toml(path)
     motors = []
-    from sitl.motor import load_motor
+    from sitl.physics.motor import load_motor
     for rot in data.get("rotors", []):
         mp = load_motor(resolve(rot["motor"], PARAMS_DIR / "motors"))
         ov = rot.get("motor_overrides") or {}

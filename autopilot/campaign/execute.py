@@ -27,11 +27,11 @@ import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
-from sitl.params import ParamError
+from sitl.physics.params import ParamError
 
-from .metrics import LEG_COLUMNS, TRACK_COLUMNS, run_columns
-from .run import fly_chunk
-from .spec import CampaignSpec, fingerprint, spec_as_dict, spec_differences
+from autopilot.campaign.metrics import LEG_COLUMNS, TRACK_COLUMNS, run_columns
+from autopilot.campaign.run import fly_chunk
+from autopilot.campaign.spec import CampaignSpec, fingerprint, spec_as_dict, spec_differences
 
 __all__ = ["run_campaign", "Interrupted", "TaskFailed", "finished_runs", "chunks_of", "FLUSH_EVERY_S"]
 
@@ -282,7 +282,7 @@ def run_campaign(spec: CampaignSpec, out, workers: int | None = None, scheduler:
                 try:
                     res = fut.result()
                 except Exception as exc:
-                    from .run import error_text
+                    from autopilot.campaign.run import error_text
                     raise TaskFailed(f"a Dask task failed: {error_text(exc)}; {len(prior) + flown} of {spec.runs} "
                                      f"runs are in {out}; run the same command again to resume") from None
                 fut.release()

@@ -54,8 +54,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .draw import input_columns
-from .spec import CampaignSpec
+from autopilot.campaign.draw import input_columns
+from autopilot.campaign.spec import CampaignSpec
 
 __all__ = ["RunResult", "evaluate", "run_columns", "LEG_COLUMNS", "TRACK_COLUMNS", "OUTCOMES", "CRITERIA"]
 

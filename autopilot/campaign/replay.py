@@ -15,9 +15,9 @@ import math
 import sys
 from pathlib import Path
 
-from sitl.params import ParamError, load_toml, main_guard
+from sitl.physics.params import ParamError, load_toml, main_guard
 
-from .spec import CampaignSpec, find_spec, load_spec, parse_spec
+from autopilot.campaign.spec import CampaignSpec, find_spec, load_spec, parse_spec
 
 __all__ = ["campaign_spec", "replay", "main"]
 
@@ -47,7 +47,7 @@ def _same(a, b) -> bool:
 def replay(path, run: int, out=None, figures: bool = True, say=print) -> dict:
     """Re-fly run ``run`` of a campaign folder (or spec file) into ``out``; returns its row, legs and the paths."""
     from autopilot.fly import plot_flight
-    from .run import fly_run
+    from autopilot.campaign.run import fly_run
     spec, folder = campaign_spec(path)
     if not 0 <= run < 10_000_000:
         raise ParamError("RUN", str(run), "a run index in [0, 10000000)")

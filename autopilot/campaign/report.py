@@ -16,9 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .execute import part_dirs, schema
-from .metrics import CRITERIA, LEG_COLUMNS, OUTCOMES, TRACK_COLUMNS, run_columns
-from .spec import CampaignSpec
+from autopilot.campaign.execute import part_dirs, schema
+from autopilot.campaign.metrics import CRITERIA, LEG_COLUMNS, OUTCOMES, TRACK_COLUMNS, run_columns
+from autopilot.campaign.spec import CampaignSpec
 
 __all__ = ["merge", "write_report", "load_tables", "worst_runs", "PERCENTILES"]
 
@@ -176,7 +176,7 @@ def _failed_criteria(legs: dict, run: int) -> str:
 def drawn_inputs(spec: CampaignSpec) -> list[tuple[str, str]]:
     """(key, distribution) of every key of the spec that is drawn per run."""
     import dataclasses
-    from .spec import Dist
+    from autopilot.campaign.spec import Dist
     out = []
 
     def walk(obj, prefix):
@@ -391,8 +391,8 @@ def write_figures(spec: CampaignSpec, out: Path, tables: dict, s: dict) -> list[
 
 
 def _worst_figure(spec, out, worst, plt) -> Path:
-    from .metrics import dcm_rows
-    from .run import fly_run
+    from autopilot.campaign.metrics import dcm_rows
+    from autopilot.campaign.run import fly_run
     fig, axs = plt.subplots(5, 1, figsize=(10, 13), sharex=True, constrained_layout=True)
     for run in worst:
         f = fly_run(spec, run, keep=True).flown

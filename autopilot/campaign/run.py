@@ -16,7 +16,7 @@ legs chained as a campaign needs them:
 * a leg that has not arrived within its time limit (``leg_time_limit_s`` +
   ``leg_time_limit_per_m_s`` x its straight-line length) is a *timeout* and ends the run, as
   does the run's ``time_limit_s``;
-* a crash (:meth:`sitl.vehicle.Vehicle.ground_event`) or a non-finite state ends the run, as
+* a crash (:meth:`sitl.physics.vehicle.Vehicle.ground_event`) or a non-finite state ends the run, as
   does the autopilot disarming during a take-off or a goto (its crash check: a crash; a failsafe
   landing: the leg is a timeout);
 * a landing leg (``land = true``) has arrived when the autopilot has touched down and disarmed.
@@ -33,10 +33,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from sitl.params import build
+from sitl.physics.params import build
 
-from .draw import RunInputs, draw_run, vehicle_file
-from .spec import CampaignSpec, vehicle_path
+from autopilot.campaign.draw import RunInputs, draw_run, vehicle_file
+from autopilot.campaign.spec import CampaignSpec, vehicle_path
 
 __all__ = ["FlownRun", "LegEvent", "fly_run", "fly_chunk", "fly_inputs", "build_plant"]
 
@@ -95,10 +95,10 @@ class FlownRun:
 def _nominal(spec: CampaignSpec):
     key = (spec.vehicle, json.dumps(spec.autopilot, sort_keys=True))
     if key not in _NOMINAL:
-        from autopilot.schedule import design_schedule
-        from sitl.rigid_body import quat_to_dcm
-        from sitl.vehicle import load_vehicle
-        from .spec import autopilot_params_of
+        from autopilot.design.schedule import design_schedule
+        from sitl.physics.rigid_body import quat_to_dcm
+        from sitl.physics.vehicle import load_vehicle
+        from autopilot.campaign.spec import autopilot_params_of
         v = load_vehicle(vehicle_path(spec))
         p = autopilot_params_of(spec)
         sets = design_schedule(v, p)
@@ -126,10 +126,10 @@ def _autopilot(spec: CampaignSpec, home_ned):
 
 def build_plant(spec: CampaignSpec, inputs: RunInputs):
     """The vehicle the run flies: the vehicle file with the run's overrides (validated like the
-    file: :class:`sitl.params.ParamError` names the key), in the run's wind."""
+    file: :class:`sitl.physics.params.ParamError` names the key), in the run's wind."""
     from sitl.__main__ import apply_overrides
-    from sitl.vehicle import Vehicle, VehicleParams
-    from sitl.wind import Wind, WindParams
+    from sitl.physics.vehicle import Vehicle, VehicleParams
+    from sitl.physics.wind import Wind, WindParams
     path = vehicle_path(spec)
     data, _ = vehicle_file(spec)
     source = f"{path} (run {inputs.run}'s variations)" if inputs.overrides else str(path)
@@ -146,7 +146,7 @@ def fly_inputs(spec: CampaignSpec, inputs: RunInputs, full: bool = True) -> Flow
     airspeed, modes, phases and regimes a replay's ``truth.csv`` and figures show; the flight is
     the same."""
     from autopilot.fly import hover_start_state
-    from sitl.vehicle import _advance_truth
+    from sitl.physics.vehicle import _advance_truth
     up = _nominal(spec)[3]
     plant = build_plant(spec, inputs)
     sc = spec.scenario
@@ -310,7 +310,7 @@ def error_text(exc: BaseException) -> str:
 def fly_run(spec: CampaignSpec, index: int, keep: bool = False):
     """Run ``index`` of ``spec``: a :class:`.metrics.RunResult` (its row, its legs' rows, its
     track); with ``keep`` the :class:`FlownRun` too (``result.flown``)."""
-    from .metrics import evaluate
+    from autopilot.campaign.metrics import evaluate
     inputs = flown = None
     error = None
     try:

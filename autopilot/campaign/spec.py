@@ -5,7 +5,7 @@ holds the tables ``[scenario]`` (with ``[scenario.legs]`` for random legs), ``[d
 ``[variations]`` (with ``[variations.param]``), ``[envelope]`` and ``[output]``;
 ``docs/campaigns.md`` is the reference of every key.  Anything missing, unknown, mistyped or
 out of range is refused with one line naming the file and the key, as the vehicle files are
-(:func:`sitl.params.build`), e.g.::
+(:func:`sitl.physics.params.build`), e.g.::
 
     error: spec.toml: variations.mass_scale.low: expected a clip bound >= 0.2 ..., got ...
 
@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from sitl.params import PARAMS_DIR, ParamError, build, in_range, load_toml, nonnegative, positive, resolve
+from sitl.physics.params import PARAMS_DIR, ParamError, build, in_range, load_toml, nonnegative, positive, resolve
 
 __all__ = ["Dist", "Support", "CampaignSpec", "Scenario", "RandomLegs", "Disturbances", "Variations",
            "Envelope", "Output", "load_spec", "parse_spec", "fingerprint", "spec_as_dict", "CAMPAIGNS_DIR"]
@@ -307,7 +307,7 @@ class Scenario:
 
 @dataclass(frozen=True)
 class Disturbances:
-    """``[disturbances]``: steady wind, Dryden turbulence and a 1-cos gust (:mod:`sitl.wind`)."""
+    """``[disturbances]``: steady wind, Dryden turbulence and a 1-cos gust (:mod:`sitl.physics.wind`)."""
     wind_speed_mps: Any = dist_field(0.0, lo=0.0, hi=60.0)
     wind_from_deg: Any = dist_field(0.0)
     wind_down_mps: Any = dist_field(0.0, lo=-20.0, hi=20.0)
@@ -392,7 +392,7 @@ class CampaignSpec:
 # ---------------------------------------------------------------- reading
 def _prepare(cls, data, source: str, prefix: str):
     """Parse the distribution keys of ``data`` (a table for ``cls``) in place, recursing into
-    sub-tables; :func:`sitl.params.build` checks everything else."""
+    sub-tables; :func:`sitl.physics.params.build` checks everything else."""
     if not isinstance(data, dict):
         return data
     data = dict(data)
@@ -492,7 +492,7 @@ def find_spec(path) -> Path:
 
 
 def load_spec(path, runs: int | None = None) -> CampaignSpec:
-    """Read and validate a spec file (:class:`sitl.params.ParamError` on anything wrong);
+    """Read and validate a spec file (:class:`sitl.physics.params.ParamError` on anything wrong);
     ``runs`` replaces its run count."""
     p = find_spec(path)
     spec = parse_spec(load_toml(p), str(p), p.parent)

@@ -20,7 +20,7 @@ from autopilot.campaign.execute import Interrupted, finished_runs, part_dirs, ru
 from autopilot.campaign.report import write_report
 from autopilot.campaign.run import build_plant, fly_run
 from autopilot.campaign.spec import load_spec
-from sitl.params import ParamError
+from sitl.physics.params import ParamError
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -145,7 +145,7 @@ def test_autopilot_table_replaces_the_vehicle_files_values(tmp_path):
     spec = load_spec(_write(tmp_path, SHORT + "[autopilot]\nmax_speed_mps = 8.0\n"))
     p = autopilot_params_of(spec)
     from autopilot.config import autopilot_params
-    from sitl.vehicle import load_vehicle
+    from sitl.physics.vehicle import load_vehicle
     file_params = autopilot_params(load_vehicle(spec.vehicle))
     assert p.max_speed_mps == 8.0 and p.acceptance_radius_m == file_params.acceptance_radius_m
     assert p.gain_sets == file_params.gain_sets
@@ -238,7 +238,7 @@ def test_a_run_flies_what_autopilot_fly_flies(tmp_path):
     """The campaign's loop is fly()'s: the same start, physics, truth samples and settle rule."""
     from autopilot.core import Autopilot
     from autopilot.fly import fly
-    from sitl.vehicle import load_vehicle
+    from sitl.physics.vehicle import load_vehicle
     spec = load_spec(_write(tmp_path, """\
         vehicle = "hybrid_quadrotor"
         runs = 1

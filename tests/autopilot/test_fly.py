@@ -10,9 +10,9 @@ import pytest
 from autopilot.config import autopilot_params
 from autopilot.core import Autopilot
 from autopilot.fly import fly
-from autopilot.schedule import design_schedule
-from sitl.vehicle import VEHICLES, load_vehicle
-from sitl.wind import Wind, WindParams
+from autopilot.design.schedule import design_schedule
+from sitl.physics.vehicle import VEHICLES, load_vehicle
+from sitl.physics.wind import Wind, WindParams
 
 ALTITUDE_BAND_M = 8.0
 

@@ -7,7 +7,7 @@ import pytest
 from autopilot.control_law import blend_weights
 from autopilot.guidance import (approach, limit_attitude, quat_exp, quat_log, quat_yaw, wing_heading,
                                 wrap_pi)
-from sitl.rigid_body import quat_from_euler, quat_multiply
+from sitl.physics.rigid_body import quat_from_euler, quat_multiply
 
 
 def _angle(a, b):

@@ -14,7 +14,7 @@ from autopilot.campaign.metrics import cruise_ground_speed_mps
 from autopilot.control_law import _desaturate
 from autopilot.core import ALIGN, ARRIVE, DEPART, FORWARD, Autopilot
 from autopilot.fly import fly
-from sitl.vehicle import load_vehicle
+from sitl.physics.vehicle import load_vehicle
 
 
 def test_each_profile_blends_its_own_gain_sets():

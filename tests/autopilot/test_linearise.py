@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
-from autopilot.linearise import (compose_state, controllability, error_input_names, error_state,
+from autopilot.design.linearise import (compose_state, controllability, error_input_names, error_state,
                                  error_state_names, jacobians, linearise, quat_exp, quat_log)
-from autopilot.trim import trim_sweep
-from sitl.rigid_body import quat_from_euler
-from sitl.vehicle import VEHICLES, load_vehicle
+from autopilot.design.trim import trim_sweep
+from sitl.physics.rigid_body import quat_from_euler
+from sitl.physics.vehicle import VEHICLES, load_vehicle
 
 SPEEDS = [0.0, 5.0, 10.0, 11.0, 13.0, 20.0]
 

@@ -10,7 +10,7 @@ from autopilot.config import autopilot_params
 from autopilot.core import Autopilot
 from autopilot.fly import fly
 from autopilot.mission import MissionItem as MI
-from sitl.vehicle import load_vehicle
+from sitl.physics.vehicle import load_vehicle
 
 
 def _run_mission(items, name="hybrid_quadrotor", duration_s=300.0):

@@ -11,7 +11,7 @@ from autopilot.api import Mode
 from autopilot.config import AutopilotParams
 from autopilot.core import Autopilot
 from autopilot.parameters import BY_NAME, PARAMS
-from sitl.vehicle import load_vehicle
+from sitl.physics.vehicle import load_vehicle
 
 
 @pytest.fixture(scope="module")

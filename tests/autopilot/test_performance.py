@@ -6,10 +6,10 @@ import math
 import numpy as np
 import pytest
 
-from autopilot.performance import (NOMINAL_CELL_V, best_props, endurance_s, parse_airspeeds, performance_rows,
+from autopilot.design.performance import (NOMINAL_CELL_V, best_props, endurance_s, parse_airspeeds, performance_rows,
                                    prop_comparison, range_m, usable_energy_J, vehicle_with_props)
-from sitl.params import ParamError
-from sitl.vehicle import VEHICLES, load_vehicle
+from sitl.physics.params import ParamError
+from sitl.physics.vehicle import VEHICLES, load_vehicle
 
 SPEEDS = [0.0, 5.0, 10.0, 11.0, 13.0, 16.0, 20.0]
 

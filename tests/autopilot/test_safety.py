@@ -18,8 +18,8 @@ from autopilot.api import Mode
 from autopilot.core import Autopilot
 from autopilot.fly import fly
 from autopilot.mission import MissionItem as MI
-from sitl.rigid_body import quat_from_euler, quat_multiply
-from sitl.vehicle import load_vehicle
+from sitl.physics.rigid_body import quat_from_euler, quat_multiply
+from sitl.physics.vehicle import load_vehicle
 
 VEHICLES = ("hybrid_quadrotor", "hybrid_plane")
 

@@ -13,7 +13,7 @@ import math
 import pytest
 
 from autopilot.fly import fly
-from sitl.wind import Wind, WindParams
+from sitl.physics.wind import Wind, WindParams
 
 # (distance m, bearing deg relative to the initial wing heading, north)
 QUADROTOR_LEGS = [(d, b) for d in (45, 60, 90) for b in (0, -45, -90, 135, 180)] + [(120, 180)]

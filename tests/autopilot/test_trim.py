@@ -10,10 +10,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from autopilot.linearise import error_state, jacobians
-from autopilot.trim import TRIM_TOLERANCE, TrimPoint, trim, trim_sweep
-from sitl.rigid_body import quat_to_dcm
-from sitl.vehicle import VEHICLES, load_vehicle
+from autopilot.design.linearise import error_state, jacobians
+from autopilot.design.trim import TRIM_TOLERANCE, TrimPoint, trim, trim_sweep
+from sitl.physics.rigid_body import quat_to_dcm
+from sitl.physics.vehicle import VEHICLES, load_vehicle
 
 ROOT = Path(__file__).resolve().parents[2]
 SPEEDS = [0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0, 10.0, 11.0, 12.0, 13.0, 15.0, 17.5, 20.0, 22.5, 25.0]
@@ -196,7 +196,7 @@ def test_no_trim_past_the_top_speed_is_reported(vehicles):
 
 
 def test_voltage_limit_is_reported(vehicles):
-    from autopilot.performance import vehicle_with_props
+    from autopilot.design.performance import vehicle_with_props
     v = vehicle_with_props(vehicles["hybrid_quadrotor"], "apc_14x7e")
     p = trim_sweep(v, [20.0, 21.0, 22.0, 23.0, 24.0, 25.0])
     assert p[0].success
@@ -232,7 +232,7 @@ def test_bad_arguments_raise(vehicles):
 
 def test_command_line_writes_csv_and_figures(tmp_path):
     out = tmp_path / "trim"
-    r = subprocess.run([sys.executable, "-m", "autopilot.trim", "--vehicle", "hybrid_quadrotor",
+    r = subprocess.run([sys.executable, "-m", "autopilot.design.trim", "--vehicle", "hybrid_quadrotor",
                         "--airspeeds", "0:13:6.5", "--props", "apc_14x7e,apc_14x10e", "--out", str(out),
                         "--quiet"], cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
@@ -253,7 +253,7 @@ def test_command_line_writes_csv_and_figures(tmp_path):
 @pytest.mark.parametrize("args", [["--airspeeds", "0:x:1"], ["--airspeeds", "5:0:1"], ["--props", "apc_99x99"],
                                   ["--vehicle", "no_such_vehicle"], ["--gamma-deg", "120"]])
 def test_command_line_bad_input_is_one_line_exit_2(args, tmp_path):
-    r = subprocess.run([sys.executable, "-m", "autopilot.trim", "--out", str(tmp_path), "--quiet", *args],
+    r = subprocess.run([sys.executable, "-m", "autopilot.design.trim", "--out", str(tmp_path), "--quiet", *args],
                        cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert r.returncode == 2
     assert len(r.stderr.strip().splitlines()) == 1 and r.stderr.startswith("error:")

@@ -45,7 +45,7 @@ def _free_port(kind) -> int:
 
 @lru_cache(maxsize=None)
 def vehicle(name: str = "hybrid_quadrotor"):
-    from sitl.vehicle import load_vehicle
+    from sitl.physics.vehicle import load_vehicle
     return load_vehicle(name)
 
 

@@ -6,38 +6,39 @@ import math
 import numpy as np
 import pytest
 
-from autopilot import mavlink_face as mf
+from autopilot.mavlink import face as mf
+from autopilot.mavlink import telemetry, wire
 from autopilot.embedded import vehicle_info
-from sitl.rigid_body import quat_from_euler
+from sitl.physics.rigid_body import quat_from_euler
 from tests.integration.fake_autopilot import FakeAutopilot
 from tests.integration.mav_helpers import mavlink, vehicle
 
 
 @pytest.mark.parametrize("rpy", [(0.1, -0.2, 2.5), (0.0, 0.0, -3.0), (-1.0, 0.7, 0.3)])
 def test_euler_inverts_quat_from_euler(rpy):
-    assert mf._euler(quat_from_euler(*rpy)) == pytest.approx(rpy, abs=1e-12)
+    assert telemetry._euler(quat_from_euler(*rpy)) == pytest.approx(rpy, abs=1e-12)
 
 
 def test_euler_at_gimbal_lock():
-    roll, pitch, yaw = mf._euler(quat_from_euler(0.0, math.pi / 2, 0.7))
+    roll, pitch, yaw = telemetry._euler(quat_from_euler(0.0, math.pi / 2, 0.7))
     assert pitch == pytest.approx(math.pi / 2) and roll == 0.0 and yaw == pytest.approx(0.7, abs=1e-6)
 
 
 @pytest.mark.parametrize("yaw", [0.0, 0.6, -2.0, 3.0])
 def test_tailsitter_hover_view_reads_level(yaw):
     q = quat_from_euler(0.0, math.pi / 2, yaw)
-    r, p, y = mf._euler(mf._hover_view(q))
+    r, p, y = telemetry._euler(telemetry._hover_view(q))
     assert (r, p) == (pytest.approx(0.0, abs=1e-9), pytest.approx(0.0, abs=1e-9))
     assert math.remainder(y - yaw, 2 * math.pi) == pytest.approx(0.0, abs=1e-9)
     # a small nose-forward tilt of the hover shows as pitch down in the view
-    r, p, y = mf._euler(mf._hover_view(quat_from_euler(0.0, math.pi / 2 - 0.1, yaw)))
+    r, p, y = telemetry._euler(telemetry._hover_view(quat_from_euler(0.0, math.pi / 2 - 0.1, yaw)))
     assert p == pytest.approx(-0.1, abs=1e-9)
 
 
 def test_clamp_int():
-    assert mf._clamp_int(1e20, 0, 100) == 100 and mf._clamp_int(-5, 0, 100) == 0
-    assert mf._clamp_int(float("nan"), -1, 1, 7) == 7 and mf._clamp_int(float("inf"), 0, 9) == 0
-    assert mf._clamp_int("x", 0, 9, 3) == 3 and mf._clamp_int(2.6, 0, 9) == 3
+    assert wire._clamp_int(1e20, 0, 100) == 100 and wire._clamp_int(-5, 0, 100) == 0
+    assert wire._clamp_int(float("nan"), -1, 1, 7) == 7 and wire._clamp_int(float("inf"), 0, 9) == 0
+    assert wire._clamp_int("x", 0, 9, 3) == 3 and wire._clamp_int(2.6, 0, 9) == 3
 
 
 def test_parse_endpoint():
@@ -81,7 +82,7 @@ def test_publish_without_sockets_is_deterministic():
         face = mf.MavlinkFace(ap, vehicle_info(v), outs=())
         face.open(tick_us=10_000, clock=lambda t: 1_700_000_000_000_000 + t)
         sent = []
-        face._send = lambda msg, _s=sent, _f=face: _s.append(mf._frame(msg, _f.mav))
+        face._send = lambda msg, _s=sent, _f=face: _s.append(wire._frame(msg, _f.mav))
         x = v.resting_state()
         for k in range(300):
             tr = v.truth(k * 0.01, x, np.zeros(v.nu))
@@ -100,7 +101,8 @@ def test_stream_encoders_equal_pymavlinks_pack():
     arrays and extension fields included; a signed link gets pymavlink's own packet."""
     import random
 
-    from autopilot.mavlink_face import _PACK, STREAMS, _frame
+    from autopilot.mavlink.telemetry import _PACK, STREAMS
+    from autopilot.mavlink.wire import _frame
     from pymavlink.dialects.v20 import ardupilotmega as mav2
 
     rng = random.Random(3)
@@ -148,7 +150,7 @@ def test_own_mavlink2_framing_equals_pymavlinks_pack():
     """The face frames packets itself (a third of pymavlink's pack() cost): every message type it
     sends must come out byte for byte as pymavlink packs it, including trailing-zero truncation,
     24-bit message ids and extension fields."""
-    from autopilot.mavlink_face import _frame
+    from autopilot.mavlink.face import _frame
     from pymavlink.dialects.v20 import ardupilotmega as mav2
 
     a = mav2.MAVLink(None, srcSystem=7, srcComponent=1)

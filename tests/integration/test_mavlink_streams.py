@@ -7,7 +7,7 @@ import time
 import pytest
 
 from autopilot.api import Mode
-from autopilot.mavlink_face import STREAMS
+from autopilot.mavlink.face import STREAMS
 from tests.integration.mav_helpers import mavlink, mavutil
 
 ACCEPTED, DENIED = mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_DENIED

@@ -9,7 +9,7 @@ import time
 import pytest
 
 from autopilot.api import Mode
-from autopilot.persona import PX4, px4_custom_mode
+from autopilot.mavlink.persona import PX4, px4_custom_mode
 from tests.integration.conftest import real_autopilot_factory
 from tests.integration.mav_helpers import mavlink, vehicle
 

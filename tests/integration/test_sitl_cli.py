@@ -187,7 +187,7 @@ def test_bad_options_give_one_line_errors(args, message, tmp_path):
 
 def test_param_override_and_home_altitude_reach_the_vehicle():
     from sitl.__main__ import load_vehicle_with
-    from sitl.wind import Wind
+    from sitl.physics.wind import Wind
     v = load_vehicle_with("hybrid_quadrotor", [("body.mass_kg", "2.9"), ("rotors[1].spin", "-1")], 1200.0,
                           Wind.calm())
     assert v.params.body.mass_kg == 2.9

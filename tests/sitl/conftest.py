@@ -1,7 +1,7 @@
 """Fixtures shared by the loop's tests: the tail-sitter and its hover state and inputs."""
 import pytest
 
-from sitl.vehicle import load_vehicle
+from sitl.physics.vehicle import load_vehicle
 
 
 @pytest.fixture(scope="module")
@@ -11,5 +11,5 @@ def quad():
 
 @pytest.fixture(scope="module")
 def hover(quad):
-    from sitl.demo import hover_state_and_inputs
+    from sitl.physics.equilibrium import hover_state_and_inputs
     return hover_state_and_inputs(quad)

@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 from scipy.interpolate import PchipInterpolator
 
-from sitl.airfoil import (AIRFOIL_DIR, airfoil_coeffs, airfoil_coeffs_k, graft_cm, load_airfoil,
+from sitl.physics.airfoil import (AIRFOIL_DIR, airfoil_coeffs, airfoil_coeffs_k, graft_cm, load_airfoil,
                           pack_airfoils, pchip_periodic_coef)
-from sitl.params import ParamError
+from sitl.physics.params import ParamError
 
 NAMES = sorted(p.name for p in AIRFOIL_DIR.glob("*.csv"))
 REQUIRED = ["naca0012_re360k_sheldahl.csv", "naca0015_re360k_sheldahl.csv",

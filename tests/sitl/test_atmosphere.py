@@ -3,8 +3,8 @@ import math
 
 import pytest
 
-from sitl.atmosphere import R_AIR, AtmosphereParams, atmosphere_ned, isa, pack_atmosphere
-from sitl.params import ParamError
+from sitl.physics.atmosphere import R_AIR, AtmosphereParams, atmosphere_ned, isa, pack_atmosphere
+from sitl.physics.params import ParamError
 
 # z (m), rho (kg/m^3), T (K), p (Pa), a (m/s): U.S. Standard Atmosphere 1976 tables
 TABLE = [

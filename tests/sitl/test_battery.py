@@ -2,10 +2,10 @@
 import numpy as np
 import pytest
 
-from sitl.battery import (B_CAPACITY_C, BATTERY_ROW_SIZE, LIPO_OCV_SOC, LIPO_OCV_V_PER_CELL,
+from sitl.physics.battery import (B_CAPACITY_C, BATTERY_ROW_SIZE, LIPO_OCV_SOC, LIPO_OCV_V_PER_CELL,
                           BatteryParams, battery_terminal_voltage, esc, esc_bus_solve,
                           open_circuit_voltage, pack_battery, state_of_charge)
-from sitl.params import ParamError
+from sitl.physics.params import ParamError
 
 
 def pack4s():

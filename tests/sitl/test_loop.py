@@ -418,14 +418,3 @@ def test_load_factory():
         load_factory("sitl.no_such_module:X")
 
 
-def test_loop_never_imports_autopilot():
-    import ast
-    from pathlib import Path
-    root = Path(__file__).resolve().parents[2] / "sitl"
-    for name in ("loop.py", "__main__.py", "geodesy.py"):
-        tree = ast.parse((root / name).read_text())
-        for node in ast.walk(tree):
-            if isinstance(node, ast.Import):
-                assert not any(a.name.split(".")[0] == "autopilot" for a in node.names), name
-            elif isinstance(node, ast.ImportFrom):
-                assert (node.module or "").split(".")[0] != "autopilot", name

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from sitl.motor import (M_DECAY, M_EPS, M_K, MOTOR_ROW_SIZE, MotorParams, current_decay_rate,
+from sitl.physics.motor import (M_DECAY, M_EPS, M_K, MOTOR_ROW_SIZE, MotorParams, current_decay_rate,
                         current_step_exact, kv_to_k, load_motor, motor_rates, pack_motor,
                         steady_state)
-from sitl.params import PARAMS_DIR, ParamError
+from sitl.physics.params import PARAMS_DIR, ParamError
 
 MOTOR_FILES = sorted((PARAMS_DIR / "motors").glob("*.toml"))
 
@@ -276,7 +276,7 @@ def test_missing_table(tmp_path):
 def test_friction_skips_tanh_only_where_it_is_exactly_one():
     """motor_rates takes tanh(Omega/omega_eps) as +-1 beyond TANH_ONE without calling it: there
     math.tanh is +-1.0 to the last bit, so the rates are those of the formula, bit for bit."""
-    from sitl.motor import M_EPS, M_I0, M_INV_J, M_K, M_B, TANH_ONE, motor_rates
+    from sitl.physics.motor import M_EPS, M_I0, M_INV_J, M_K, M_B, TANH_ONE, motor_rates
     z = np.concatenate([np.linspace(-40.0, 40.0, 8001), [TANH_ONE, -TANH_ONE, np.nextafter(TANH_ONE, 99.0)]])
     assert all(math.tanh(float(v)) == math.copysign(1.0, v) for v in z if abs(v) > TANH_ONE)
     row = np.array([0.08, 4e-5, 0.011, 0.6, 3e-5, 2e-6, 5.0, 40.0, 2000.0, 1 / 4e-5, 1 / 3e-5])

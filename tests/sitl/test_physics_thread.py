@@ -114,7 +114,7 @@ def test_a_flight_is_the_same_with_and_without_the_thread(quad, hover):
     t_a, x_a, loop_a = _fly(quad, hover, True)
     t_b, x_b, loop_b = _fly(quad, hover, False)
     assert loop_a._use_physics_thread and not loop_b._use_physics_thread
-    assert not loop_a._physics_thread._thread.is_alive()          # closed with the loop
+    assert loop_a._physics_thread is None                       # closed and dropped with the loop
     np.testing.assert_array_equal(t_a, t_b)
     np.testing.assert_array_equal(x_a, x_b)                     # bit for bit
     np.testing.assert_array_equal(loop_a.x, loop_b.x)

@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import sitl.propeller as P
-from sitl.params import ParamError
-from sitl.propeller_reference import model6_quadrature
+import sitl.physics.propeller as P
+from sitl.physics.params import ParamError
+from sitl.physics.propeller_reference import model6_quadrature
 
 ROOT = Path(__file__).resolve().parents[2]
 RHO = 1.225
@@ -475,7 +475,7 @@ def test_bad_files_give_one_line_errors(tmp_path, label, text, key):
 
 
 def _cli(*args):
-    return subprocess.run([sys.executable, "-m", "sitl.propeller", *args], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "sitl.physics.propeller", *args], capture_output=True, text=True,
                           cwd=ROOT, timeout=300)
 
 

@@ -10,8 +10,8 @@ import math
 import numpy as np
 import pytest
 
-import sitl.propeller as P
-from sitl.propeller_reference import reference_loads, section_polar
+import sitl.physics.propeller as P
+from sitl.physics.propeller_reference import reference_loads, section_polar
 
 RHO = 1.225
 

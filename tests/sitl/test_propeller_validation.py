@@ -9,8 +9,8 @@ import math
 import numpy as np
 import pytest
 
-import sitl.propeller as P
-import sitl.propeller_fit as F
+import sitl.physics.propeller as P
+import sitl.tools.propeller_fit as F
 
 DATA = F.shared_data_dir()
 
@@ -47,7 +47,7 @@ def test_uiuc_14x12_static_and_all_forward_runs():
 
 
 def test_fit_reproduces_the_file():
-    """The section block of apc_14x12e.toml is the least-squares optimum (python -m sitl.propeller_fit)."""
+    """The section block of apc_14x12e.toml is the least-squares optimum (python -m sitl.tools.propeller_fit)."""
     base = P.load_propeller("apc_14x12e")
     fitted, sol = F.fit_section(base, F.load_uiuc_14x12())
     for k in F.SECTION_KEYS:

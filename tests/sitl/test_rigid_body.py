@@ -4,8 +4,8 @@ import math
 import numpy as np
 import pytest
 
-from sitl.integrate import etdrk4_coefficients, normalise_quaternion
-from sitl.rigid_body import (euler_from_quat, quat_from_euler, quat_multiply, quat_to_dcm,
+from sitl.physics.integrate import etdrk4_coefficients, normalise_quaternion
+from sitl.physics.rigid_body import (euler_from_quat, quat_from_euler, quat_multiply, quat_to_dcm,
                              rigid_body_rates)
 
 

@@ -4,8 +4,8 @@ import math
 import numpy as np
 import pytest
 
-from sitl.params import ParamError
-from sitl.servo import S_MAX, S_MIN, S_RATE, SERVO_ROW_SIZE, ServoParams, pack_servo, servo_rate
+from sitl.physics.params import ParamError
+from sitl.physics.servo import S_MAX, S_MIN, S_RATE, SERVO_ROW_SIZE, ServoParams, pack_servo, servo_rate
 
 K, LO, HI, RATE = 40.0, -25.0, 20.0, 300.0
 

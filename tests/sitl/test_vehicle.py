@@ -7,10 +7,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sitl.demo import cruise_state_and_inputs, hover_state_and_inputs, lift_rotors
-from sitl.params import ParamError
-from sitl.rigid_body import quat_to_dcm
-from sitl.vehicle import VEHICLES, derivative, load_vehicle
+from sitl.physics.equilibrium import cruise_state_and_inputs, hover_state_and_inputs, lift_rotors
+from sitl.physics.params import ParamError
+from sitl.physics.rigid_body import quat_to_dcm
+from sitl.physics.vehicle import VEHICLES, derivative, load_vehicle
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -79,7 +79,7 @@ def test_soft_touchdown_is_fine_and_hard_one_is_a_crash(vehicle):
 
 
 def test_wind_acts_through_air_relative_velocity(vehicle):
-    from sitl.wind import Wind, WindParams
+    from sitl.physics.wind import Wind, WindParams
     x, u = cruise_state_and_inputs(vehicle)
     R = quat_to_dcm(*x[6:10])
     w_ned = np.array([4.0, -3.0, 1.0])
@@ -165,7 +165,7 @@ def test_bad_vehicle_file_gives_one_line_error(tmp_path, case):
     with pytest.raises(ParamError) as err:
         load_vehicle(bad)
     assert str(bad) in str(err.value) and key in str(err.value)
-    proc = subprocess.run([sys.executable, "-m", "sitl.demo", "--vehicle", str(bad), "--out", str(tmp_path)],
+    proc = subprocess.run([sys.executable, "-m", "sitl.tools.demo", "--vehicle", str(bad), "--out", str(tmp_path)],
                           capture_output=True, text=True, cwd=ROOT)
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
@@ -173,7 +173,7 @@ def test_bad_vehicle_file_gives_one_line_error(tmp_path, case):
 
 
 def test_demo_command_writes_history(tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "sitl.demo", "--vehicle", "hybrid_quadrotor", "--duration", "3",
+    proc = subprocess.run([sys.executable, "-m", "sitl.tools.demo", "--vehicle", "hybrid_quadrotor", "--duration", "3",
                            "--out", str(tmp_path)], capture_output=True, text=True, cwd=ROOT)
     assert proc.returncode == 0, proc.stderr
     data = np.genfromtxt(tmp_path / "truth.csv", delimiter=",", names=True)
@@ -184,8 +184,8 @@ def test_demo_command_writes_history(tmp_path):
 def _truth_check_states(vehicle):
     """States covering the truth numbers: hover, cruise, a turning body in gusty wind, resting on
     the gear, touching down at 1 m/s and 5 m/s, and lying on its structure."""
-    from sitl.rigid_body import quat_from_euler
-    from sitl.wind import Wind, WindParams
+    from sitl.physics.rigid_body import quat_from_euler
+    from sitl.physics.wind import Wind, WindParams
     windy = vehicle.with_wind(Wind.from_params(WindParams(steady_ned_mps=(3.0, -2.0, 0.5), turbulence="moderate"),
                                                duration_s=5.0))
     xh, uh = hover_state_and_inputs(vehicle)

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 from scipy.signal import welch
 
-from sitl.params import ParamError
-from sitl.wind import (W_ROW_SIZE, Wind, WindParams, dryden_psd_hz, dryden_scales, dryden_series,
+from sitl.physics.params import ParamError
+from sitl.physics.wind import (W_ROW_SIZE, Wind, WindParams, dryden_psd_hz, dryden_scales, dryden_series,
                        wind_ned)
 
 

@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 from scipy.integrate import quad
 
-from sitl.airfoil import load_airfoil, pack_airfoils
-from sitl.params import ParamError, build
-from sitl.wing import (COL_DALPHA_DDELTA, NCOL_STRIP, BodyDragParams, StripParams, body_drag,
+from sitl.physics.airfoil import load_airfoil, pack_airfoils
+from sitl.physics.params import ParamError, build
+from sitl.physics.wing import (COL_DALPHA_DDELTA, NCOL_STRIP, BodyDragParams, StripParams, body_drag,
                        flap_effectiveness, load_strip_airfoils, pack_body_drag, pack_strips,
                        strip_loads, strips_from_toml, strips_total)
 

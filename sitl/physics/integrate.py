@@ -24,7 +24,7 @@ scheme stays stable at any step.
 """
 import numpy as np
 
-from ._jit import njit
+from sitl._jit import njit
 
 
 def etdrk4_coefficients(decay_rates, dt_s, explicit_limit=2.5):

@@ -19,8 +19,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ._jit import njit
-from .params import nonnegative, positive
+from sitl._jit import njit
+from sitl.physics.params import nonnegative, positive
 
 #: Column layout of a packed contact row.
 C_X, C_Y, C_Z, C_K, C_C, C_MU, C_STRUCT = range(7)
@@ -101,7 +101,7 @@ def contact_loads(x, R, contacts, ground_down_m, slip_speed_mps, F_b, M_b):
     Parameters
     ----------
     x : ndarray
-        State; rigid-body block first (see :mod:`sitl.rigid_body`).
+        State; rigid-body block first (see :mod:`sitl.physics.rigid_body`).
     R : ndarray (3, 3)
         Body-to-NED rotation of the current attitude.
     contacts : ndarray (n, CONTACT_COLUMNS)

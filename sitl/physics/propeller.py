@@ -36,8 +36,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ._jit import njit
-from .params import (ParamError, build, finite, in_range, load_toml, main_guard, nonnegative,
+from sitl._jit import njit
+from sitl.physics.params import (ParamError, build, finite, in_range, load_toml, main_guard, nonnegative,
                      positive, resolve, strictly_increasing)
 
 __all__ = [
@@ -1054,9 +1054,9 @@ def _parse_speeds(text: str) -> np.ndarray:
 
 
 def main(argv=None) -> int:
-    """``python -m sitl.propeller PROPFILE --rpm N --speeds 0:20:0.5 [--edgewise-deg A] [--rho R]``."""
+    """``python -m sitl.physics.propeller PROPFILE --rpm N --speeds 0:20:0.5 [--edgewise-deg A] [--rho R]``."""
     ap = argparse.ArgumentParser(
-        prog="python -m sitl.propeller",
+        prog="python -m sitl.physics.propeller",
         description="Propeller performance table (CSV) from the Model 6 blade-element/momentum model. "
                     "CT = T/(rho n^2 D^4), CP = P/(rho n^3 D^5), J = V/(n D) with V the total airspeed. "
                     "--edgewise-deg is the angle between the flight direction and the thrust axis "

@@ -34,7 +34,7 @@ __all__ = [
 ]
 
 #: The repository's ``params/`` folder (vehicles, propellers, airfoils).
-PARAMS_DIR = Path(__file__).resolve().parent.parent / "params"
+PARAMS_DIR = Path(__file__).resolve().parents[2] / "params"
 
 
 class ParamError(ValueError):

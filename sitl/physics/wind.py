@@ -89,7 +89,7 @@ from typing import NamedTuple
 import numpy as np
 
 from sitl._jit import njit
-from sitl.params import finite, length, nonnegative, positive, TomlParams
+from sitl.physics.params import finite, length, nonnegative, positive, TomlParams
 
 __all__ = [
     "WindParams", "Wind", "wind_ned", "DrydenScales", "dryden_scales", "dryden_psd_hz",
@@ -128,7 +128,7 @@ class WindParams(TomlParams):
     turbulence_dt_s: float = field(default=0.01, metadata={"check": positive})
 
     def validate(self):
-        """Cross-field checks, called by :func:`sitl.params.build`."""
+        """Cross-field checks, called by :func:`sitl.physics.params.build`."""
         if self.gust_shape not in _GUST_SHAPES:
             return "gust_shape", "one of " + ", ".join(repr(k) for k in _GUST_SHAPES)
         if self.turbulence not in TURBULENCE_W20_KT:

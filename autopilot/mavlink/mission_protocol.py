@@ -1,6 +1,6 @@
 """The MAVLink mission protocol of the autopilot's face (upload, download, clear, set current).
 
-Part of the MAVLink edge (pymavlink lives here and in :mod:`autopilot.mavlink_face`).
+Part of the MAVLink edge (pymavlink lives here and in :mod:`autopilot.mavlink.face`).
 It keeps the MAVLink items as uploaded (for download), translates them into the
 core's :class:`autopilot.mission.MissionItem` (local NED from home) and hands the
 whole mission to the autopilot (``set_mission``) only when every item has arrived
@@ -46,8 +46,8 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from .api import Mode
-from .mission import MissionItem
+from autopilot.api import Mode
+from autopilot.mission import MissionItem
 
 __all__ = ["MissionProtocol", "RawItem", "translate_item"]
 
@@ -184,7 +184,7 @@ def _no_change(seq: int) -> MissionItem:
 
 
 class MissionProtocol:
-    """Mission transfer and progress for a :class:`autopilot.mavlink_face.MavlinkFace`."""
+    """Mission transfer and progress for a :class:`autopilot.mavlink.face.MavlinkFace`."""
 
     RETRY_S = 0.5
     TIMEOUT_S = 8.0

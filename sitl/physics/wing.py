@@ -118,8 +118,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from sitl._jit import njit
-from sitl.airfoil import AirfoilTable, airfoil_coeffs_k, graft_cm, load_airfoil, resolve_airfoil
-from sitl.params import ParamError, build, finite, in_range, nonnegative, positive
+from sitl.physics.airfoil import AirfoilTable, airfoil_coeffs_k, graft_cm, load_airfoil, resolve_airfoil
+from sitl.physics.params import ParamError, build, finite, in_range, nonnegative, positive
 
 __all__ = [
     "StripParams", "BodyDragParams", "flap_effectiveness", "strip_axes", "strip_table_key",
@@ -298,7 +298,7 @@ def load_strip_airfoils(strips) -> tuple[list[AirfoilTable], dict[str, int]]:
     Returns
     -------
     tables : list of AirfoilTable
-        In first-use order; pass to :func:`sitl.airfoil.pack_airfoils`.
+        In first-use order; pass to :func:`sitl.physics.airfoil.pack_airfoils`.
     airfoil_index : dict
         ``strip_table_key(strip) -> k``; pass to :func:`pack_strips`.
     """
@@ -374,7 +374,7 @@ def strip_loads(vax, vay, vaz, p, q, r, rho, row, delta_rad, knots, nknots, coef
     delta_rad : float
         Angle of the strip's servo (ignored when the strip has no surface).
     knots, nknots, coef
-        Packed airfoil set (:func:`sitl.airfoil.pack_airfoils`).
+        Packed airfoil set (:func:`sitl.physics.airfoil.pack_airfoils`).
 
     Returns
     -------

@@ -25,7 +25,7 @@ and a duty ``motor_V / bus``.  The ESC is lossless and bidirectional: the
 battery current is ``sum_i duty_i * I_i`` (power balance ``bus * I_bat =
 sum_i motor_V_i * I_i``).  A negative motor current (a windmilling or braking
 motor) therefore charges the battery (regeneration is allowed).  ``cmd <= 0``
-gives ``motor_V = 0``: shorted windings (see :mod:`sitl.motor`).
+gives ``motor_V = 0``: shorted windings (see :mod:`sitl.physics.motor`).
 
 Because the bus voltage depends on the battery current, which depends on the
 duty cycles, which depend on the bus voltage, there is an algebraic loop;
@@ -51,7 +51,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from sitl._jit import njit
-from sitl.params import build, nonnegative, positive, TomlParams
+from sitl.physics.params import build, nonnegative, positive, TomlParams
 
 __all__ = [
     "BatteryParams", "pack_battery", "state_of_charge", "open_circuit_voltage",
@@ -87,7 +87,7 @@ class BatteryParams(TomlParams):
     name: str = ""
 
     def validate(self):
-        """Cross-field checks, called by :func:`sitl.params.build`."""
+        """Cross-field checks, called by :func:`sitl.physics.params.build`."""
         s = np.asarray(self.ocv_soc, dtype=float)
         v = np.asarray(self.ocv_V_per_cell, dtype=float)
         if s.size < 2 or s[0] != 0.0 or s[-1] != 1.0 or np.any(np.diff(s) <= 0):

@@ -2,7 +2,7 @@
 
 Error coordinates
 -----------------
-The full state ``x`` (:attr:`sitl.vehicle.Vehicle.state_names`) holds a unit
+The full state ``x`` (:attr:`sitl.physics.vehicle.Vehicle.state_names`) holds a unit
 quaternion, so it has one more attitude coordinate than the dynamics have
 degrees of freedom, and Euler angles are singular exactly where the
 tail-sitter hovers (pitch 90 deg).  We linearise instead in the error state
@@ -54,8 +54,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from sitl._jit import njit
-from sitl.rigid_body import quat_multiply
-from sitl.vehicle import _plant
+from sitl.physics.rigid_body import quat_multiply
+from sitl.physics.vehicle import _plant
 
 __all__ = [
     "quat_exp", "quat_log", "error_state", "compose_state", "error_state_names", "error_input_names",
@@ -388,7 +388,7 @@ def linearise(vehicle, point, u=None, *, name: str | None = None, step_factor: f
 
     Parameters
     ----------
-    vehicle : sitl.vehicle.Vehicle
+    vehicle : sitl.physics.vehicle.Vehicle
     point : TrimPoint or array_like
         A trim point (its ``x`` and ``u`` are used), or a full state ``x`` (then give ``u``).
     u : array_like, optional

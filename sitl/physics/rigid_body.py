@@ -14,7 +14,7 @@ import math
 
 import numpy as np
 
-from ._jit import njit
+from sitl._jit import njit
 
 #: Names of the 13 rigid-body states, in order.
 RIGID_BODY_STATES = ("north_m", "east_m", "down_m", "u_mps", "v_mps", "w_mps",

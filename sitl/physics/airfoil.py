@@ -15,10 +15,10 @@ CSV with the header ``alpha_deg,cl,cd,cm`` and one row per angle:
 * ``cm`` about the quarter chord, nose-up positive; either given in every row or
   blank in every row.  **A blank cm column is read as cm = 0** and the table says
   so with ``has_cm = False``.  Only the NACA 0021 table has measured cm; a strip can
-  borrow it for another section (``cm_airfoil`` in :class:`sitl.wing.StripParams`,
+  borrow it for another section (``cm_airfoil`` in :class:`sitl.physics.wing.StripParams`,
   implemented by :func:`graft_cm`), see ``PROVENANCE.md`` for that decision.
 
-Any violation raises :class:`sitl.params.ParamError` with one line naming the
+Any violation raises :class:`sitl.physics.params.ParamError` with one line naming the
 file, the line and column, and what was expected.
 
 Interpolation
@@ -59,7 +59,7 @@ from pathlib import Path
 import numpy as np
 
 from sitl._jit import njit
-from sitl.params import PARAMS_DIR, ParamError
+from sitl.physics.params import PARAMS_DIR, ParamError
 
 __all__ = [
     "AirfoilTable", "load_airfoil", "resolve_airfoil", "graft_cm", "pchip_periodic_coef",

@@ -1,7 +1,7 @@
 """Trim of a hybrid VTOL vehicle at a given airspeed and flight-path angle, from hover to fast flight.
 
 A trim point is a state ``x`` and an input ``u`` of the plant
-(:func:`sitl.vehicle.derivative`) at which every acceleration vanishes: body
+(:func:`sitl.physics.vehicle.derivative`) at which every acceleration vanishes: body
 accelerations ``du, dv, dw``, angular accelerations ``dp, dq, dr``, every motor's
 ``dI/dt`` and ``dOmega/dt``, every servo rate; body rates are zero and the
 position rate is the commanded velocity
@@ -53,8 +53,8 @@ A trim is reported with ``success=False`` and a message (never silently wrong) w
 solver does not converge, the residual is above :data:`TRIM_TOLERANCE`, or a voltage or a
 deflection would have to leave its limit (e.g. past the top speed).
 
-``python -m autopilot.trim`` is the sweep / propeller-comparison command line
-(:func:`autopilot.performance.main`, see ``docs/trim.md``).
+``python -m autopilot.design.trim`` is the sweep / propeller-comparison command line
+(:func:`autopilot.design.performance.main`, see ``docs/trim.md``).
 """
 from __future__ import annotations
 
@@ -65,12 +65,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from sitl._jit import njit
-from sitl.atmosphere import isa
-from sitl.motor import M_K, M_R, friction_torque
-from sitl.rigid_body import quat_multiply, quat_to_dcm
-from sitl.vehicle import B_J, D_BATT_A, D_BUS_V, DIAG_GLOBAL, DIAG_PER_ROTOR, DIAG_PER_STRIP, _plant
+from sitl.physics.atmosphere import isa
+from sitl.physics.motor import M_K, M_R, friction_torque
+from sitl.physics.rigid_body import quat_multiply, quat_to_dcm
+from sitl.physics.vehicle import B_J, D_BATT_A, D_BUS_V, DIAG_GLOBAL, DIAG_PER_ROTOR, DIAG_PER_STRIP, _plant
 
-from .linearise import _qexp
+from autopilot.design.linearise import _qexp
 
 __all__ = ["TrimPoint", "trim", "trim_sweep", "TRIM_TOLERANCE", "main_wing_strips", "reference_attitude"]
 
@@ -471,13 +471,13 @@ def _polish(prob, z, vtol=1e-6):
 
 # ---------------------------------------------------------------- public API
 def _guess_arrays(vehicle, guess, heading):
-    """(qref, xbase, ubase) from a TrimPoint guess, or the hover balance of sitl.demo."""
+    """(qref, xbase, ubase) from a TrimPoint guess, or the hover balance of sitl.tools.demo."""
     if guess is not None:
         x = np.asarray(guess.x, float)
         u = np.asarray(guess.u, float)
         q = quat_multiply(_qz(heading - guess.heading_rad), x[6:10])
         return q / np.linalg.norm(q), x.copy(), u.copy()
-    from sitl.demo import hover_state_and_inputs
+    from sitl.physics.equilibrium import hover_state_and_inputs
     x, u = hover_state_and_inputs(vehicle)
     q = reference_attitude(vehicle, heading)
     x[6:10] = q
@@ -488,7 +488,7 @@ def _finish(vehicle, prob, z, airspeed, gamma, heading, altitude, solved, optima
     x, u, xdot, r = prob.state(z)
     nr, ns = vehicle.n_rotors, vehicle.n_servos
     d = np.empty(vehicle.nd)
-    from sitl.vehicle import _plant as plant
+    from sitl.physics.vehicle import _plant as plant
     out = np.empty(vehicle.nx)
     plant(0.0, x, u, *vehicle._model, out, d)
     resid = {
@@ -600,7 +600,7 @@ def _forward_rotors(vehicle) -> list[int]:
 
 def _rotor_speed_for(vehicle, k, thrust, v_body, rho):
     """Rotor speed giving ``thrust`` in the body air velocity ``v_body`` (a start value only)."""
-    from sitl.demo import rotor_steady_state
+    from sitl.physics.equilibrium import rotor_steady_state
     a = vehicle._model[1][k, 3:12].reshape(3, 3)
     try:
         return rotor_steady_state(vehicle, k, thrust, a.T @ np.asarray(v_body, float), rho)
@@ -637,7 +637,7 @@ def _start_heuristics(vehicle, airspeed, gamma, heading, altitude):
         share = max(0.0, W * math.cos(gamma) - qdyn * area * 2.0 * math.pi * a)
         if share > 0.05 * W:
             variants.append(("blended", a, share))
-    from sitl.demo import hover_state_and_inputs
+    from sitl.physics.equilibrium import hover_state_and_inputs
     x0, u0 = hover_state_and_inputs(vehicle)
     nr = vehicle.n_rotors
     for label, alpha, lift_share in variants:
@@ -699,7 +699,7 @@ def trim(vehicle, airspeed_mps: float, gamma_rad: float = 0.0, heading_rad: floa
 
     Parameters
     ----------
-    vehicle : sitl.vehicle.Vehicle
+    vehicle : sitl.physics.vehicle.Vehicle
     airspeed_mps : float
         Airspeed = ground speed (no wind), >= 0.
     gamma_rad : float
@@ -814,11 +814,8 @@ def trim_sweep(vehicle, airspeeds, gamma_rad: float = 0.0, heading_rad: float = 
     return out
 
 
-def main(argv=None) -> int:
-    """``python -m autopilot.trim``: see :func:`autopilot.performance.main`."""
-    from autopilot.performance import main as _main
-    return _main(argv)
-
-
 if __name__ == "__main__":
+    # ``python -m autopilot.design.trim`` is the sweep tool of the performance module, which builds on
+    # this one (imported only when run as a program, so the modules do not import each other)
+    from autopilot.design.performance import main
     sys.exit(main())

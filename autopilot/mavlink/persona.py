@@ -43,7 +43,7 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from .api import Mode
+from autopilot.api import Mode
 
 __all__ = ["Persona", "PERSONAS", "persona", "px4_custom_mode", "PX4"]
 
@@ -96,7 +96,7 @@ class Persona:
         return self.name == "px4"
 
     def mav_type(self, tailsitter: bool) -> int:
-        """HEARTBEAT type (see :func:`autopilot.mavlink_face.mav_type_for` for ArduPilot's choice)."""
+        """HEARTBEAT type (see :func:`autopilot.mavlink.face.mav_type_for` for ArduPilot's choice)."""
         if tailsitter:
             return 20                                  # MAV_TYPE_VTOL_TAILSITTER_QUADROTOR
         return 22 if self.px4 else mavlink.MAV_TYPE_FIXED_WING   # PX4 calls a quadplane VTOL_FIXEDROTOR

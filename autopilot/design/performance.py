@@ -6,7 +6,7 @@ Two ways to turn the pack into flight time at a trim point's electrical power ``
 (the sum of the motors' ``V I``; the ESCs are lossless in the plant):
 
 * ``"ocv"`` (default): a constant-power discharge of the Thevenin pack of
-  :mod:`sitl.battery`.  At state of charge ``s`` the pack current is the smaller root of
+  :mod:`sitl.physics.battery`.  At state of charge ``s`` the pack current is the smaller root of
   ``P = (OCV(s) - R I) I``, so the internal loss ``R I^2`` is paid, and the flight ends when the
   loaded terminal voltage reaches ``cells * min_cell_V`` (or the pack cannot deliver ``P``):
   ``endurance = integral Q ds / I(s)``.  The usable energy reported is
@@ -26,7 +26,7 @@ Quadrotor, the four vertical ones of the Hybrid Plane) or of named rotors, by
 
 Command line
 ------------
-``python -m autopilot.trim --vehicle hybrid_quadrotor --airspeeds 0:25:1 --props
+``python -m autopilot.design.trim --vehicle hybrid_quadrotor --airspeeds 0:25:1 --props
 apc_14x7e,apc_14x10e,apc_14x12e --out DIR`` writes ``DIR/trim_<vehicle>_<prop>.csv`` per
 propeller and ``DIR/trim_<vehicle>_attitude.png`` / ``DIR/trim_<vehicle>_range.png`` (one curve
 per propeller), and prints a summary (see ``docs/trim.md``).
@@ -43,9 +43,9 @@ from pathlib import Path
 
 import numpy as np
 
-from sitl.params import PARAMS_DIR, ParamError, main_guard, resolve
+from sitl.physics.params import PARAMS_DIR, ParamError, main_guard, resolve
 
-from .trim import TrimPoint, trim_sweep
+from autopilot.design.trim import TrimPoint, trim_sweep
 
 __all__ = ["NOMINAL_CELL_V", "usable_energy_J", "endurance_s", "range_m", "performance_rows",
            "vehicle_with_props", "prop_label", "prop_comparison", "best_props", "plot_comparison",
@@ -178,7 +178,7 @@ def performance_rows(vehicle, points, method: str = "ocv", prop: str = "") -> li
 
 def _bank_deg(q) -> float:
     """Angle of the body y axis (right wing) below the horizon, deg: regular at every pitch."""
-    from sitl.rigid_body import quat_to_dcm
+    from sitl.physics.rigid_body import quat_to_dcm
     R = quat_to_dcm(*np.asarray(q, float))
     return math.degrees(math.asin(max(-1.0, min(1.0, R[2, 1]))))
 
@@ -203,8 +203,8 @@ def prop_label(prop: str) -> str:
 
 def vehicle_with_props(vehicle, prop: str, rotors=None):
     """A copy of ``vehicle`` with propeller file ``prop`` on the lift rotors (or the named ``rotors``)."""
-    from sitl.demo import lift_rotors
-    from sitl.vehicle import Vehicle
+    from sitl.physics.equilibrium import lift_rotors
+    from sitl.physics.vehicle import Vehicle
 
     path = resolve(prop, PARAMS_DIR / "propellers")
     names = [r.name for r in vehicle.params.rotors]
@@ -392,10 +392,10 @@ def _summary(results, method, speeds=(0.0, 5.0, 10.0, 13.0, 20.0, 25.0)) -> list
 
 
 def main(argv=None) -> int:
-    from sitl.vehicle import VEHICLES, load_vehicle
+    from sitl.physics.vehicle import VEHICLES, load_vehicle
 
     ap = argparse.ArgumentParser(
-        prog="python -m autopilot.trim",
+        prog="python -m autopilot.design.trim",
         description="Trim sweep versus airspeed, range/endurance and propeller comparison (docs/trim.md).")
     ap.add_argument("--vehicle", default="hybrid_quadrotor",
                     help=f"vehicle name {VEHICLES} (comma list allowed) or a vehicle parameter file")
@@ -437,7 +437,7 @@ def main(argv=None) -> int:
             if props_arg:
                 props = props_arg
             else:
-                from sitl.demo import lift_rotors
+                from sitl.physics.equilibrium import lift_rotors
                 k = lift_rotors(v)[0] if rot is None else [r.name for r in v.params.rotors].index(rot[0])
                 props = [v.params.rotors[k].propeller]
             results = prop_comparison(v, props, speeds, math.radians(args.gamma_deg), rotors=rot,

@@ -39,7 +39,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from sitl._jit import njit
-from sitl.params import finite, in_range, TomlParams
+from sitl.physics.params import finite, in_range, TomlParams
 
 __all__ = ["isa", "atmosphere_ned", "AtmosphereParams", "pack_atmosphere",
            "G0", "R_AIR", "GAMMA_AIR", "P0", "T0", "RHO0", "R_EARTH"]

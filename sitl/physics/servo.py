@@ -34,7 +34,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from sitl._jit import njit
-from sitl.params import in_range, positive, TomlParams
+from sitl.physics.params import in_range, positive, TomlParams
 
 __all__ = ["ServoParams", "pack_servo", "servo_rate", "S_K", "S_MIN", "S_MAX", "S_RATE", "SERVO_ROW_SIZE"]
 

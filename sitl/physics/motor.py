@@ -31,7 +31,7 @@ Modelling choices (documented here once, referred to elsewhere)
   rotor about its spin axis.  Electromagnetic torque and bearing friction both
   act between rotor and stator, so the airframe (stator) feels ``-shaft_torque``.
 * **Applied voltage.**  ``voltage_V`` is the mean phase-to-phase voltage the ESC
-  applies (see :func:`sitl.battery.esc`).  ``V = 0`` means shorted windings, which
+  applies (see :func:`sitl.physics.battery.esc`).  ``V = 0`` means shorted windings, which
   brake a spinning rotor through the back-EMF current ``-K_e Omega / R``.  A real
   ESC at zero throttle may instead freewheel (open bridge); that is not modelled.
 * **Stiffness.**  The electrical time constant ``L/R`` is a fraction of a
@@ -70,7 +70,7 @@ from typing import Callable
 import numpy as np
 
 from sitl._jit import njit
-from sitl.params import nonnegative, positive, TomlParams
+from sitl.physics.params import nonnegative, positive, TomlParams
 
 __all__ = [
     "MotorParams", "pack_motor", "motor_rates", "current_decay_rate", "current_step_exact",

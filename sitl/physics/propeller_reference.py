@@ -2,7 +2,7 @@
 
 * :func:`model6_quadrature` integrates **exactly the Model 6 integrand** numerically (Gauss-Legendre
   in r, trapezoid in psi, which is spectrally accurate for the smooth periodic integrand when
-  ``mu < r_i``), so :func:`sitl.propeller.model6_coefficients` can be checked to ~1e-12.
+  ``mu < r_i``), so :func:`sitl.physics.propeller.model6_coefficients` can be checked to ~1e-12.
 * :func:`reference_loads` is a fuller blade-element/momentum model without the small-angle
   approximations: exact inflow angle ``phi = atan2(U_P, U_T)``, ``U = sqrt(U_T^2 + U_P^2)``,
   ``dT = dL cos phi - dD sin phi``, ``dQ = r (dL sin phi + dD cos phi)``, the section polars blended
@@ -19,7 +19,7 @@ import math
 import numpy as np
 from scipy.optimize import brentq
 
-from . import propeller as P
+from sitl.physics import propeller as P
 
 __all__ = ["model6_quadrature", "reference_loads", "section_polar"]
 
@@ -118,7 +118,7 @@ def _element_loads(omega, vhub, v, kx, pk, nr, npsi, rho):
 def reference_loads(omega_radps, v_hub, pk, rho: float = 1.225, nr: int = 40, npsi: int = 72):
     """Fuller blade-element/momentum loads ``(F[3], M[3], v_induced)`` in the propeller frame.
 
-    Same conventions as :func:`sitl.propeller.prop_loads`: positive spin about +x_p, ``v_hub`` the
+    Same conventions as :func:`sitl.physics.propeller.prop_loads`: positive spin about +x_p, ``v_hub`` the
     hub velocity relative to the air, loads on the rotor about the hub.
     """
     omega = max(float(omega_radps), 0.0)

@@ -2,7 +2,7 @@
 
 For each ``[[autopilot.gain_sets]]`` entry of a vehicle file: trim at the set's
 airspeed (level flight, heading north), linearise in the regular error state of
-:mod:`autopilot.linearise`, discretise it with a zero-order hold at the controller
+:mod:`autopilot.design.linearise`, discretise it with a zero-order hold at the controller
 period and solve the discrete LQR (``control.dlqr``) with Bryson weights.  A
 continuous design (``control.lqr``) applied at 100 Hz is not safe here: the rotor
 speed and current modes it places are fast enough (tens of 1/s) for the sample-and-hold
@@ -26,10 +26,10 @@ from pathlib import Path
 
 import numpy as np
 
-from sitl.rigid_body import quat_to_dcm
-from sitl.wind import Wind
+from sitl.physics.rigid_body import quat_to_dcm
+from sitl.physics.wind import Wind
 
-from .config import AutopilotParams, GainSetParams
+from autopilot.config import AutopilotParams, GainSetParams
 
 CACHE_DIR = Path(os.environ.get("HYBRID_SITL_CACHE", Path.home() / ".cache" / "hybrid-vtol-sitl"))
 
@@ -86,8 +86,8 @@ def design_gain_set(vehicle, gs: GainSetParams, rate_hz: float) -> GainSet:
     """Trim, linearise, discretise at ``rate_hz`` and solve the LQR for one gain set."""
     import control
 
-    from .linearise import linearise
-    from .trim import trim
+    from autopilot.design.linearise import linearise
+    from autopilot.design.trim import trim
 
     tp = trim(vehicle, gs.airspeed_mps, 0.0, 0.0)
     if not tp.success:
@@ -129,11 +129,13 @@ def design_gain_set(vehicle, gs: GainSetParams, rate_hz: float) -> GainSet:
 def _fingerprint(vehicle, params: AutopilotParams) -> str:
     h = hashlib.sha256()
     files = [Path(vehicle.source)]
-    from sitl.params import PARAMS_DIR
+    from sitl.physics.params import PARAMS_DIR
     for sub in ("propellers", "motors", "airfoils"):
         files += sorted((PARAMS_DIR / sub).glob("*"))
-    here = Path(__file__).resolve().parent
-    files += sorted(here.glob("*.py")) + sorted((here.parent / "sitl").glob("*.py"))
+    # the code a design depends on: the controller, the design tools and the whole simulator
+    root = Path(__file__).resolve().parents[2]
+    files += (sorted((root / "autopilot").glob("*.py")) + sorted((root / "autopilot" / "design").glob("*.py"))
+              + sorted((root / "sitl").rglob("*.py")))
     for f in files:
         if f.is_file():
             h.update(f.name.encode())
@@ -184,7 +186,7 @@ def design_schedule(vehicle, params: AutopilotParams, use_cache: bool = True) ->
 def reference_trims(vehicle, params: AutopilotParams, use_cache: bool = True) -> list[tuple]:
     """Level trims ``(airspeed_mps, x, u)`` at the vehicle's ``trim_speeds_mps`` (still air,
     heading north, as the gain sets' trims; cached like :func:`design_schedule`)."""
-    from .trim import trim
+    from autopilot.design.trim import trim
 
     def make(v):
         out = []

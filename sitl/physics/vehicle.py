@@ -34,20 +34,20 @@ from typing import NamedTuple
 
 import numpy as np
 
-from . import airfoil as _airfoil
-from . import battery as _battery
-from . import motor as _motor
-from . import propeller as _prop
-from . import servo as _servo
-from . import wind as _wind
-from . import wing as _wing
-from ._jit import njit
-from .atmosphere import isa
-from .controller import TruthSample as _TruthSample
-from .ground import GroundParams, contact_events, contact_loads, pack_ground
-from .integrate import etdrk4_coefficients, normalise_quaternion
-from .params import PARAMS_DIR, ParamError, build, in_range, load_toml, positive, resolve
-from .rigid_body import RIGID_BODY_STATES, quat_to_dcm, quat_to_dcm_into, rigid_body_rates_flat
+from sitl.physics import airfoil as _airfoil
+from sitl.physics import battery as _battery
+from sitl.physics import motor as _motor
+from sitl.physics import propeller as _prop
+from sitl.physics import servo as _servo
+from sitl.physics import wind as _wind
+from sitl.physics import wing as _wing
+from sitl._jit import njit
+from sitl.physics.atmosphere import isa
+from sitl.controller import TruthSample as _TruthSample
+from sitl.physics.ground import GroundParams, contact_events, contact_loads, pack_ground
+from sitl.physics.integrate import etdrk4_coefficients, normalise_quaternion
+from sitl.physics.params import PARAMS_DIR, ParamError, build, in_range, load_toml, positive, resolve
+from sitl.physics.rigid_body import RIGID_BODY_STATES, quat_to_dcm, quat_to_dcm_into, rigid_body_rates_flat
 
 __all__ = ["VehicleParams", "Vehicle", "load_vehicle", "derivative", "VEHICLES"]
 
@@ -344,7 +344,7 @@ def _plant_body(t, x, u, body, rotors, props, motors, strips, strip_servo, knots
 
 @njit(borrow=True)
 def _step(t, x, u, dt, co, m, out_x, diag, ws, pw):
-    """One ETDRK4/RK4 step of ``dt`` from ``x`` (see :mod:`sitl.integrate`); writes ``out_x``.
+    """One ETDRK4/RK4 step of ``dt`` from ``x`` (see :mod:`sitl.physics.integrate`); writes ``out_x``.
 
     ``ws`` is scratch of at least ``7 * len(x)`` floats, ``pw`` the plant's (``PLANT_SCRATCH``).
     """
@@ -831,7 +831,7 @@ class Vehicle:
 
     def resting_state(self, north_m: float = 0.0, east_m: float = 0.0, heading_rad: float = 0.0) -> np.ndarray:
         """The vehicle standing still on its gear on the ground (down = 0), with sunk-in static deflection."""
-        from .rigid_body import quat_from_euler
+        from sitl.physics.rigid_body import quat_from_euler
         q = quat_from_euler(0.0, math.radians(self.params.ground.rest_pitch_deg), heading_rad)
         R = quat_to_dcm(*q)
         gear = np.array(self.params.ground.gear_points_m, float)

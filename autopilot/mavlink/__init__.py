@@ -1,0 +1,7 @@
+"""The autopilot's MAVLink edge: the only part of ``autopilot/`` that imports pymavlink.
+
+``face`` (links, the tick, the tlog), ``telemetry`` (streams and message builders), ``commands``
+(COMMAND_LONG/INT and modes), ``setpoints`` (SET_POSITION_TARGET_*), ``parameters`` (the parameter
+protocol), ``mission_protocol`` (mission upload/download) and ``persona`` (ArduPilot or PX4 as a
+ground station sees them).  MAVLink units (PWM, degE7, centidegrees) live here only.
+"""

@@ -1,0 +1,486 @@
+"""The autopilot's MAVLink face: telemetry out, commands in, over UDP (MAVLink 2, pymavlink).
+
+The package :mod:`autopilot.mavlink` is the only part of ``autopilot/`` that imports pymavlink.  It turns an
+:class:`~autopilot.api.AutopilotStatus` and a truth sample into telemetry, and
+MAVLink commands and setpoints into calls of the autopilot's command methods
+(``arm``, ``set_mode``, ``takeoff``, ``goto`` ...), answering each command with
+a ``COMMAND_ACK``.  PWM, degrees-E7, centidegrees and the other MAVLink units
+appear only here.
+
+The face is one class, :class:`MavlinkFace`, assembled from one module per concern:
+:mod:`~autopilot.mavlink.telemetry`, :mod:`~autopilot.mavlink.commands`,
+:mod:`~autopilot.mavlink.setpoints`, :mod:`~autopilot.mavlink.param_protocol` and
+:mod:`~autopilot.mavlink.mission_protocol`; this module holds the links, the receive path, the
+tlog and the GCS failsafe.
+
+Links
+-----
+UDP only, non-blocking sockets, no threads.  An *out* endpoint (``--out``)
+sends to a fixed address from an ephemeral local port and answers whatever
+comes back to that port; a *listen* endpoint (``--listen``) binds an address
+and sends telemetry to every peer that has talked to it (at most 16, least
+recently heard dropped first).  Every packet is packed once and sent to all
+peers (one sequence number stream).  Each received datagram is parsed on its
+own (a garbage datagram cannot corrupt the next one) with pymavlink's robust
+parser; bad CRCs, bad prefixes and unknown message ids are counted and
+dropped; a handler that raises is counted and logged, never propagated.
+
+Time
+----
+``time_boot_ms`` and ``time_usec`` fields are *sim* time since start;
+``SYSTEM_TIME.time_unix_usec`` and the tlog timestamps are the sim clock's
+calendar time (unix time at start + sim time), so a log recorded at any
+speed-up replays at the simulated pace.
+
+Crashes and reboot
+------------------
+HEARTBEAT ``system_status`` is ``MAV_STATE_EMERGENCY`` while a crash is latched
+(the autopilot's ``crash_reason``; with an autopilot that keeps none, the
+simulator's crash flag), as ArduPlane shows a detected crash.
+``MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN`` with param1 = 1 calls the autopilot's
+``reboot`` (refused while armed) and, where the host can (``plant_reset``, set
+by :class:`autopilot.embedded.EmbeddedAutopilot` from the simulation loop's
+``reset_vehicle``), puts the vehicle back at rest at home, as ArduPilot's SITL
+restarts its physics with a reboot.
+
+GCS failsafe
+------------
+The last HEARTBEAT of a non-autopilot (``MAV_AUTOPILOT_INVALID``) sender is timed here; after
+FS_GCS_TIMEOUT s of sim time (and at least min(timeout, 1.5) s of wall time) the face calls the
+autopilot's ``gcs_link_lost()``, and ``gcs_link_restored()`` on the next one (docs/sitl.md).
+"""
+from __future__ import annotations
+
+import select
+import socket
+import struct
+import sys
+import time
+import traceback
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import SimpleNamespace
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from sitl.geodesy import DEFAULT_HOME, FlatEarth
+
+from autopilot.api import Mode
+from autopilot.mavlink.commands import FORCE_MAGIC, CommandsMixin
+from autopilot.mavlink.mission_protocol import MissionProtocol
+from autopilot.mavlink.param_protocol import ParamProtocolMixin
+from autopilot.mavlink.persona import persona as make_persona
+from autopilot.mavlink.setpoints import SetpointsMixin
+from autopilot.mavlink.telemetry import _MSG_ID, _PACK, STREAMS, TelemetryMixin, VehicleInfo, _Stream, mav_type_for
+from autopilot.mavlink.wire import ACCEPTED, DENIED, FAILED, UNSUPPORTED, _clamp_int, _Endpoint, _frame, parse_endpoint
+
+__all__ = ["MavlinkFace", "VehicleInfo", "STREAMS", "FORCE_MAGIC", "parse_endpoint", "mav_type_for"]
+
+
+@dataclass
+class FaceStats:
+    rx_datagrams: int = 0
+    rx_packets: int = 0
+    rx_bad: int = 0
+    rx_unknown: int = 0
+    rx_other_target: int = 0
+    rx_handler_errors: int = 0
+    tx_packets: int = 0
+    tx_encode_errors: int = 0
+    commands: int = 0
+    acks: dict = field(default_factory=dict)
+
+
+class MavlinkFace(TelemetryMixin, CommandsMixin, SetpointsMixin, ParamProtocolMixin):
+    """MAVLink 2 over UDP for one autopilot (see the module notes).
+
+    Parameters
+    ----------
+    autopilot : object
+        Has ``status()`` and the command methods of :class:`autopilot.core.Autopilot`.
+    info : VehicleInfo
+    sysid, compid : int
+        This vehicle's system and component ids.
+    home : (lat_deg, lon_deg, alt_m)
+        Geodetic position of the local NED origin.
+    outs, listens : sequence of (host, port)
+    bind_address : str
+        Local address of the out sockets.
+    tlog_path : path, optional
+        Write every packet both ways there (8-byte big-endian unix-us timestamp + packet).
+    stream_rates_hz : dict, optional
+        Default-rate overrides by message name.
+    default_takeoff_alt_m : float
+        Used when NAV_TAKEOFF's altitude is NaN.
+    """
+
+    MAX_DATAGRAMS_PER_CALL = 4000
+    #: the GCS failsafe also needs this much wall-clock time without a HEARTBEAT (or FS_GCS_TIMEOUT if less)
+    GCS_MIN_WALL_GAP_S = 1.5
+
+    def __init__(self, autopilot, info: VehicleInfo, *, sysid: int = 1, compid: int = 1, home=DEFAULT_HOME,
+                 outs=(("127.0.0.1", 14550),), listens=(), bind_address: str = "127.0.0.1", tlog_path=None,
+                 stream_rates_hz: dict | None = None, default_takeoff_alt_m: float = 10.0,
+                 persona: str = "ardupilot"):
+        if not 1 <= int(sysid) <= 255:
+            raise ValueError(f"sysid must be 1..255, got {sysid}")
+        self.ap = autopilot
+        self.info = info
+        self.persona = make_persona(persona)
+        self.auto_mode = Mode.AUTO
+        self.missions = MissionProtocol(self, home_item=self.persona.home_item)
+        self.sysid, self.compid = int(sysid), int(compid)
+        self.geo = FlatEarth(*home)
+        self.home = self.geo.home
+        self.outs, self.listens = list(outs), list(listens)
+        self.bind_address = bind_address
+        self.tlog_path = Path(tlog_path) if tlog_path else None
+        self.default_takeoff_alt_m = float(default_takeoff_alt_m)
+        rates = dict(stream_rates_hz or {})
+        for k in rates:
+            if k not in STREAMS:
+                raise ValueError(f"unknown telemetry stream {k!r} (known: {', '.join(STREAMS)})")
+        self._rate_overrides = rates
+        self.mav = mavlink.MAVLink(None, srcSystem=self.sysid, srcComponent=self.compid)
+        #: the streams' encoders (``self._enc.attitude(...)`` as ``self.mav.attitude_encode(...)``)
+        self._enc = SimpleNamespace(**{n.lower(): _PACK[n] or getattr(self.mav, n.lower() + "_encode")
+                                       for n in STREAMS})
+        self._parser = mavlink.MAVLink(None)
+        self._parser.robust_parsing = True
+        self.endpoints: list[_Endpoint] = []
+        self._poll = None
+        self.stats = FaceStats()
+        self.tick_us = 10_000
+        self._clock = None
+        self._tlog = None
+        self._tlog_flush = 0.0
+        self.t_us = 0
+        self.truth = None
+        self.command = None
+        self.status = None
+        self._snap = None
+        self._streams: OrderedDict[str, _Stream] = OrderedDict()
+        #: no stream is due before this tick (0: look; reset whenever a stream's rate or phase is changed)
+        self._next_due = 0
+        self._pending: list[str] = []
+        self._last_hb_key = None
+        self._last_ext_key = None
+        self._warned: dict[str, int] = {}
+        self._text_id = 0
+        self._opened = False
+        self._closed = False
+        self._handlers = {
+            "HEARTBEAT": self._on_heartbeat,
+            "COMMAND_LONG": self._on_command_long,
+            "COMMAND_INT": self._on_command_int,
+            "SET_MODE": self._on_set_mode,
+            "SET_POSITION_TARGET_LOCAL_NED": self._on_setpoint_local,
+            "SET_POSITION_TARGET_GLOBAL_INT": self._on_setpoint_global,
+            "REQUEST_DATA_STREAM": self._on_request_data_stream,
+            "MISSION_REQUEST_LIST": self._mission_handler("on_request_list"),
+            "MISSION_COUNT": self._mission_handler("on_count"),
+            "MISSION_ITEM_INT": self._mission_handler("on_item"),
+            "MISSION_ITEM": self._mission_handler("on_item"),
+            "MISSION_REQUEST_INT": self._mission_handler("on_request"),
+            "MISSION_REQUEST": self._mission_handler("on_request"),
+            "MISSION_CLEAR_ALL": self._mission_handler("on_clear_all"),
+            "MISSION_SET_CURRENT": self._mission_handler("on_set_current"),
+            "PARAM_REQUEST_LIST": self._on_param_request_list,
+            "PARAM_REQUEST_READ": self._on_param_request_read,
+            "PARAM_SET": self._on_param_set,
+        }
+        self._commands = {
+            mavlink.MAV_CMD_COMPONENT_ARM_DISARM: self._cmd_arm_disarm,
+            mavlink.MAV_CMD_NAV_TAKEOFF: self._cmd_takeoff,
+            mavlink.MAV_CMD_NAV_VTOL_TAKEOFF: self._cmd_takeoff,
+            mavlink.MAV_CMD_NAV_LAND: self._cmd_land,
+            mavlink.MAV_CMD_NAV_VTOL_LAND: self._cmd_land,
+            mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH: self._cmd_rtl,
+            mavlink.MAV_CMD_DO_SET_MODE: self._cmd_set_mode,
+            mavlink.MAV_CMD_DO_REPOSITION: self._cmd_reposition,
+            mavlink.MAV_CMD_DO_VTOL_TRANSITION: self._cmd_transition,
+            mavlink.MAV_CMD_DO_CHANGE_SPEED: self._cmd_change_speed,
+            mavlink.MAV_CMD_SET_MESSAGE_INTERVAL: self._cmd_set_message_interval,
+            mavlink.MAV_CMD_GET_MESSAGE_INTERVAL: self._cmd_get_message_interval,
+            mavlink.MAV_CMD_REQUEST_MESSAGE: self._cmd_request_message,
+            mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: self._cmd_request_capabilities,
+            mavlink.MAV_CMD_DO_SET_MISSION_CURRENT: self._cmd_set_mission_current,
+            mavlink.MAV_CMD_MISSION_START: self._cmd_mission_start,
+            mavlink.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN: self._cmd_reboot,
+        }
+        #: ``plant_reset()`` puts the simulated vehicle back at rest at home (None: the host cannot)
+        self.plant_reset = None
+        # the crash state shown: the autopilot's latch when it keeps one, else the simulator's flag
+        self._core_crash_latch = hasattr(autopilot, "crash_reason")
+        self._after_ack: list = []
+        self._gcs_hb_us: int | None = None      # sim time of the last GCS HEARTBEAT
+        self._gcs_hb_wall = 0.0
+        self._gcs_lost = False
+        # setpoint stream (failsafe) and the PX4 persona's latest setpoint outside OFFBOARD
+        self._sp_last_us: int | None = None
+        self._sp_last_wall = 0.0
+        self._sp_run = 0                 # consecutive setpoints less than a second (wall) apart
+        self._sp_stream = False          # a stream is being flown: its loss triggers the failsafe
+        self._sp_pending: tuple | None = None   # (ned, wall time) of the last setpoint not flown
+
+    # ================================================================== lifecycle
+    def open(self, tick_us: int = 10_000, clock=None):
+        """Create the sockets and the tlog; ``clock(t_us)`` gives the unix time (us) of a sim time."""
+        if self._opened:
+            return
+        self.tick_us = int(tick_us)
+        self._clock = clock
+        if self._clock is None:
+            epoch = int(time.time() * 1e6)
+            self._clock = lambda t_us, _e=epoch: _e + int(t_us)
+        for name, (hz, _group) in STREAMS.items():
+            ticks = self._ticks_for_hz(self._rate_overrides.get(name, hz))
+            self._streams[name] = _Stream(name, _MSG_ID[name], ticks, ticks, 0)
+        try:
+            for host, port in self.outs:
+                s = self._socket()
+                s.bind((self.bind_address, 0))
+                self.endpoints.append(_Endpoint(s, f"out udp:{host}:{port}", [(self._resolve(host), int(port))]))
+            for host, port in self.listens:
+                s = self._socket()
+                try:
+                    s.bind((self._resolve(host), int(port)))
+                except OSError as exc:
+                    s.close()
+                    raise OSError(f"cannot listen on udp:{host}:{port}: {exc.strerror or exc}") from None
+                self.endpoints.append(_Endpoint(s, f"listen udp:{host}:{port}"))
+            if self.tlog_path is not None:
+                self.tlog_path.parent.mkdir(parents=True, exist_ok=True)
+                self._tlog = open(self.tlog_path, "wb", buffering=1 << 16)
+        except BaseException:
+            self.close()
+            raise
+        if hasattr(select, "poll"):
+            # one poll(0) per tick tells which sockets have data: cheaper than a failing recvfrom on each
+            self._poll = select.poll()
+            for ep in self.endpoints:
+                self._poll.register(ep.sock, select.POLLIN)
+        self._opened = True
+
+    @staticmethod
+    def _resolve(host: str) -> str:
+        return "127.0.0.1" if host in ("localhost", "") else host
+
+    @staticmethod
+    def _socket() -> socket.socket:
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.setblocking(False)
+        try:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 1 << 20)
+        except OSError:
+            pass
+        return s
+
+    def sockets(self) -> list:
+        return [ep.sock for ep in self.endpoints]
+
+    def close(self):
+        """Close sockets and the tlog (idempotent)."""
+        if self._closed:
+            return
+        self._closed = True
+        self._poll = None
+        for ep in self.endpoints:
+            try:
+                ep.sock.close()
+            except OSError:
+                pass
+        if self._tlog is not None:
+            self._tlog.close()
+
+    @property
+    def tlog_closed(self) -> bool:
+        return self._tlog is None or self._tlog.closed
+
+    def _send(self, msg):
+        try:
+            buf = _frame(msg, self.mav)
+        except Exception:
+            self.stats.tx_encode_errors += 1
+            return
+        self.mav.seq = (self.mav.seq + 1) % 256
+        self.stats.tx_packets += 1
+        for ep in self.endpoints:
+            ep.send(buf)
+        if self._tlog is not None:
+            self._tlog.write(struct.pack(">Q", self._clock(self.t_us)) + buf)
+
+    def statustext(self, severity: int, text: str):
+        """Send a STATUSTEXT, split into 50-byte chunks (MAVLink 2 id/chunk_seq) when longer."""
+        data = str(text).encode("ascii", errors="replace")
+        sev = _clamp_int(severity, 0, 7, 6)
+        if len(data) <= 50:
+            self._send(self.mav.statustext_encode(sev, data, 0, 0))
+            return
+        self._text_id = self._text_id % 65535 + 1
+        chunks = [data[i:i + 50] for i in range(0, len(data), 50)]
+        if len(chunks[-1]) == 50:
+            chunks.append(b"")
+        for k, c in enumerate(chunks[:256]):
+            self._send(self.mav.statustext_encode(sev, c, self._text_id, k))
+
+    def _warn_once_per_s(self, text: str, severity: int = mavlink.MAV_SEVERITY_WARNING, key: str | None = None):
+        """A STATUSTEXT, at most once a second (sim time) per ``key`` (default: the text itself)."""
+        key = text if key is None else key
+        last = self._warned.get(key)
+        if last is not None and self.t_us - last < 1_000_000:
+            return
+        if len(self._warned) > 256:
+            self._warned.clear()
+        self._warned[key] = self.t_us
+        self.statustext(severity, text)
+
+    def event(self, t_us: int, text: str):
+        """A simulation event (crash...): a CRITICAL STATUSTEXT."""
+        self.t_us = max(self.t_us, int(t_us))
+        self.statustext(mavlink.MAV_SEVERITY_CRITICAL, str(text))
+
+    # ================================================================== receiving
+    def receive(self, t_us: int | None = None) -> int:
+        """Read and handle every waiting datagram (bounded per call); returns how many were read."""
+        if t_us is not None:
+            self.t_us = max(self.t_us, int(t_us))
+        n = 0
+        eps = self.endpoints
+        if self._poll is not None:
+            try:
+                ready = self._poll.poll(0)
+            except (OSError, ValueError):
+                ready = None
+            if not ready:
+                return 0
+            fds = [fd for fd, _ev in ready]
+            eps = [ep for ep in eps if ep.sock.fileno() in fds]
+        for ep in eps:
+            budget = self.MAX_DATAGRAMS_PER_CALL
+            while budget > 0:
+                try:
+                    data, addr = ep.sock.recvfrom(65535)
+                except (BlockingIOError, InterruptedError):
+                    break
+                except OSError:          # e.g. ICMP errors reported on the socket: ignore
+                    break
+                budget -= 1
+                n += 1
+                ep.learn(addr)
+                self._datagram(data)
+        return n
+
+    def _datagram(self, data: bytes):
+        st = self.stats
+        st.rx_datagrams += 1
+        p = self._parser
+        p.buf = bytearray()
+        p.buf_index = 0
+        p.expected_length = mavlink.HEADER_LEN_V1 + 2
+        p.have_prefix_error = False
+        try:
+            msgs = p.parse_buffer(data) or ()
+        except Exception:
+            st.rx_bad += 1
+            return
+        for m in msgs:
+            mtype = m.get_type()
+            if mtype == "BAD_DATA":
+                st.rx_bad += 1
+                continue
+            if isinstance(m, mavlink.MAVLink_unknown):
+                st.rx_unknown += 1
+                self._tlog_in(m)
+                continue
+            if m.get_srcSystem() == self.sysid and m.get_srcComponent() == self.compid:
+                continue     # our own packets looped back
+            st.rx_packets += 1
+            self._tlog_in(m)
+            handler = self._handlers.get(mtype)
+            if handler is None:
+                continue
+            try:
+                handler(m)
+            except Exception:
+                st.rx_handler_errors += 1
+                if st.rx_handler_errors <= 20:
+                    print(f"autopilot.mavlink: error handling {mtype}:", file=sys.stderr)
+                    traceback.print_exc(file=sys.stderr)
+
+    def _tlog_in(self, m):
+        if self._tlog is not None:
+            try:
+                self._tlog.write(struct.pack(">Q", self._clock(self.t_us)) + bytes(m.get_msgbuf()))
+            except Exception:
+                pass
+
+    def _for_us(self, target_system, target_component) -> bool:
+        ok = target_system in (0, self.sysid) and target_component in (0, self.compid)
+        if not ok:
+            self.stats.rx_other_target += 1
+        return ok
+
+    def _internal_error(self, what: str):
+        print(f"autopilot.mavlink: autopilot {what} raised:", file=sys.stderr)
+        traceback.print_exc(file=sys.stderr)
+
+    # ------------------------------------------------------------------ calling the autopilot
+    def _call(self, method: str, *args):
+        """Call an autopilot command method -> (MAV_RESULT, reason)."""
+        fn = getattr(self.ap, method, None)
+        if fn is None:
+            return UNSUPPORTED, f"{method} not supported by this autopilot"
+        if method != "set_parameter" and getattr(self.ap, "gcs_failsafe", False) is True:
+            return FAILED, "GCS failsafe: send HEARTBEATs first"
+        try:
+            r = fn(*args)
+        except Exception as exc:
+            self._internal_error(method)
+            return FAILED, f"{method}: internal error ({type(exc).__name__})"
+        if r.accepted:
+            return ACCEPTED, ""
+        return (DENIED if r.denied else FAILED), (r.reason or f"{method} refused")
+
+    # ------------------------------------------------------------------ message handlers
+    def _on_heartbeat(self, m):
+        # peers are learned from any packet; HEARTBEATs of non-autopilots (ground stations) feed the GCS failsafe
+        if m.autopilot != mavlink.MAV_AUTOPILOT_INVALID:
+            return
+        self._gcs_hb_us = self.t_us
+        self._gcs_hb_wall = time.monotonic()
+        if self._gcs_lost:
+            self._gcs_lost = False
+            self._failsafe_call("gcs_link_restored")
+
+    def _failsafe_call(self, method: str):
+        fn = getattr(self.ap, method, None)
+        if fn is None:
+            return
+        try:
+            fn()
+        except Exception:
+            self._internal_error(method)
+        if self.truth is not None:
+            self._refresh_status()
+
+    def _check_gcs_link(self):
+        """Declare the GCS lost after FS_GCS_TIMEOUT s of sim time without its HEARTBEAT (see the docs)."""
+        if self._gcs_hb_us is None or self._gcs_lost or not hasattr(self.ap, "gcs_link_lost"):
+            return
+        timeout = float(getattr(getattr(self.ap, "p", None), "fs_gcs_timeout_s", 5.0))
+        if self.t_us - self._gcs_hb_us < timeout * 1e6:
+            return
+        if time.monotonic() - self._gcs_hb_wall < min(timeout, self.GCS_MIN_WALL_GAP_S):
+            return           # a 1 Hz (wall-clock) ground station is not lost because the sim runs fast
+        self._gcs_lost = True
+        self._failsafe_call("gcs_link_lost")
+
+    # ------------------------------------------------------------------ missions (autopilot.mavlink.mission_protocol)
+    def _mission_handler(self, name: str):
+        def handle(m):
+            if self._for_us(m.target_system, m.target_component):
+                getattr(self.missions, name)(m)
+        return handle

@@ -1,0 +1,487 @@
+"""Telemetry: the streams, their rates and the message builders of the MAVLink face.
+
+Telemetry rates
+---------------
+Every stream's interval is a whole number of controller ticks (10 ms at
+100 Hz); requested intervals are rounded to the nearest tick (at least one).
+Rates change with ``MAV_CMD_SET_MESSAGE_INTERVAL`` (param2 in us, 0 = default,
+-1 = off), ``REQUEST_DATA_STREAM`` (ArduPilot's stream groups) and one-shot
+``MAV_CMD_REQUEST_MESSAGE``.  HEARTBEAT is also sent at once on every mode or
+arming change, EXTENDED_SYS_STATE on every VTOL or landed-state change.
+"""
+from __future__ import annotations
+
+import math
+import struct
+import time
+from collections import OrderedDict
+from dataclasses import dataclass
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from autopilot.api import Mode, VtolState
+from autopilot.mavlink.wire import ACCEPTED, DENIED, INT32_MAX, UINT16_MAX, _clamp_int, _finite, _floats, _packer
+
+FLIGHT_SW_VERSION = (0 << 24) | (1 << 16) | (0 << 8) | 255   # 0.1.0 official
+
+# ArduPilot's REQUEST_DATA_STREAM groups
+_DS = mavlink
+
+#: name -> (default rate Hz, REQUEST_DATA_STREAM group or None)
+STREAMS = OrderedDict([
+    ("HEARTBEAT", (1.0, None)),
+    ("SYS_STATUS", (1.0, _DS.MAV_DATA_STREAM_EXTENDED_STATUS)),
+    ("SYSTEM_TIME", (1.0, _DS.MAV_DATA_STREAM_EXTRA3)),
+    ("ATTITUDE", (10.0, _DS.MAV_DATA_STREAM_EXTRA1)),
+    ("ATTITUDE_QUATERNION", (5.0, _DS.MAV_DATA_STREAM_EXTRA1)),
+    ("GLOBAL_POSITION_INT", (5.0, _DS.MAV_DATA_STREAM_POSITION)),
+    ("LOCAL_POSITION_NED", (5.0, _DS.MAV_DATA_STREAM_POSITION)),
+    ("GPS_RAW_INT", (2.0, _DS.MAV_DATA_STREAM_EXTENDED_STATUS)),
+    ("VFR_HUD", (4.0, _DS.MAV_DATA_STREAM_EXTRA2)),
+    ("BATTERY_STATUS", (1.0, _DS.MAV_DATA_STREAM_EXTRA3)),
+    ("HOME_POSITION", (0.2, None)),
+    ("EXTENDED_SYS_STATE", (1.0, _DS.MAV_DATA_STREAM_EXTRA3)),
+    ("SERVO_OUTPUT_RAW", (2.0, _DS.MAV_DATA_STREAM_RC_CHANNELS)),
+    ("POSITION_TARGET_LOCAL_NED", (2.0, _DS.MAV_DATA_STREAM_EXTENDED_STATUS)),
+    ("POSITION_TARGET_GLOBAL_INT", (2.0, _DS.MAV_DATA_STREAM_EXTENDED_STATUS)),
+    ("MISSION_CURRENT", (1.0, _DS.MAV_DATA_STREAM_EXTENDED_STATUS)),
+    ("AUTOPILOT_VERSION", (0.0, None)),
+])
+
+_MSG_ID = {name: getattr(mavlink, "MAVLINK_MSG_ID_" + name) for name in STREAMS}
+
+_MSG_NAME = {v: k for k, v in _MSG_ID.items()}
+
+_CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                 | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+                 | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+                 | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT)
+
+_SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+            | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+            | mavlink.MAV_SYS_STATUS_SENSOR_DIFFERENTIAL_PRESSURE | mavlink.MAV_SYS_STATUS_SENSOR_GPS
+            | mavlink.MAV_SYS_STATUS_AHRS | mavlink.MAV_SYS_STATUS_SENSOR_BATTERY)
+
+_CONTROL = (mavlink.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL | mavlink.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+            | mavlink.MAV_SYS_STATUS_SENSOR_YAW_POSITION | mavlink.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+            | mavlink.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS)
+
+#: type_mask of the POSITION_TARGET_* feedback: position only
+_TM_POSITION_ONLY = 0b110111111000
+
+_GUIDED_FLAG_MODES = (Mode.GUIDED, Mode.AUTO, Mode.RTL)
+
+
+def mav_type_for(vehicle_name: str, tailsitter: bool) -> int:
+    """HEARTBEAT type of a vehicle.
+
+    The tail-sitter is ``MAV_TYPE_VTOL_TAILSITTER_QUADROTOR`` (20, spelt
+    ``MAV_TYPE_VTOL_QUADROTOR`` in pymavlink 2.4); the quadplane is
+    ``MAV_TYPE_FIXED_WING`` (1), which is what ArduPlane itself reports for a
+    quadplane (``Q_MAV_TYPE`` = 0) and which every client (pymavlink, MAVProxy,
+    QGroundControl) names ArduPlane modes for.  ``MAV_TYPE_VTOL_FIXEDROTOR`` (22)
+    would describe it better but pymavlink maps no mode names for it.  Both send
+    the VTOL state in EXTENDED_SYS_STATE.
+    """
+    return 20 if tailsitter else mavlink.MAV_TYPE_FIXED_WING
+
+
+@dataclass(frozen=True)
+class VehicleInfo:
+    """What the face needs to know about the airframe (built by :mod:`autopilot.embedded`)."""
+    name: str
+    tailsitter: bool
+    n_rotors: int
+    servo_limits_rad: tuple = ()          #: (min, max) per servo
+    battery_cells: int = 4
+    battery_capacity_Ah: float = 5.0
+    battery_min_cell_V: float = 3.3
+    battery_max_cell_V: float = 4.2
+
+    @property
+    def mav_type(self) -> int:
+        return mav_type_for(self.name, self.tailsitter)
+
+
+def _euler(q):
+    """Aerospace 3-2-1 Euler angles of a scalar-first quaternion, with the gimbal-lock case handled."""
+    w, x, y, z = _floats(q)
+    sinp = 2.0 * (w * y - z * x)
+    if abs(sinp) >= 1.0 - 1e-12:
+        pitch = math.copysign(math.pi / 2, sinp)
+        return 0.0, pitch, math.atan2(2.0 * (w * z - x * y), 1.0 - 2.0 * (x * x + z * z))
+    return (math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y)), math.asin(sinp),
+            math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)))
+
+
+def _hover_view(q):
+    """The quaternion of the tail-sitter's hover view: the body frame pitched down 90 deg (q (x) q_y(-90))."""
+    w, x, y, z = _floats(q)
+    c = math.sqrt(0.5)
+    return (c * (w + y), c * (x + z), c * (y - w), c * (z - x))
+
+
+#: the periodic streams' encoders, by message name (None: pymavlink's own)
+_PACK = {n: _packer(getattr(mavlink, f"MAVLink_{n.lower()}_message")) for n in STREAMS}
+
+
+@dataclass
+class _Stream:
+    name: str
+    msg_id: int
+    default_ticks: int
+    ticks: int = 0          #: 0 = off
+    next_tick: int = 0
+
+
+class TelemetryMixin:
+    """The face's telemetry: periodic streams, one-shot messages and their rate commands."""
+
+    # ================================================================== rates (whole ticks)
+    def _ticks_for_hz(self, hz: float) -> int:
+        if not hz or hz <= 0:
+            return 0
+        return max(1, int(round(1e6 / hz / self.tick_us)))
+
+    def _ticks_for_interval_us(self, us: float) -> int:
+        return max(1, int(round(us / self.tick_us)))
+
+    # ================================================================== periodic output
+    def publish(self, t_us: int, truth, command=None):
+        """Called after every controller update: refresh the status and send the streams that are due."""
+        self.t_us = int(t_us)
+        self.truth, self.command = truth, command
+        self._snap = None
+        self._refresh_status()
+        self._check_gcs_link()
+        self._check_setpoint_stream()
+        self.missions.poll()
+        tick = self.t_us // self.tick_us
+        if tick >= self._next_due:          # most ticks nothing is due: skip the walk over the streams
+            for s in self._streams.values():
+                if s.ticks and tick >= s.next_tick:
+                    s.next_tick = tick + s.ticks
+                    self._send_named(s.name)
+            self._next_due = min((s.next_tick for s in self._streams.values() if s.ticks), default=tick + 1)
+        if self._pending:
+            pending, self._pending = self._pending, []
+            for name in pending:
+                self._send_named(name)
+        if self._tlog is not None:
+            now = time.monotonic()
+            if now - self._tlog_flush > 1.0:
+                self._tlog_flush = now
+                self._tlog.flush()
+
+    def _refresh_status(self):
+        """Read the autopilot's status; send its messages, and HEARTBEAT/EXTENDED_SYS_STATE on change."""
+        try:
+            st = self.ap.status()
+        except Exception:
+            self._internal_error("status()")
+            return
+        self.status = st
+        for item in st.messages or ():
+            try:
+                sev, text = item
+            except (TypeError, ValueError):
+                sev, text = mavlink.MAV_SEVERITY_INFO, str(item)
+            self.statustext(sev, text)
+        self.missions.on_status(st)
+        if self.truth is None:
+            return
+        key = (self.persona.custom_mode(st.mode), bool(st.armed), self._crashed())
+        if key != self._last_hb_key:
+            self._last_hb_key = key
+            self._send_now("HEARTBEAT")
+        ext = (int(st.vtol_state), int(st.landed_state))
+        if ext != self._last_ext_key:
+            self._last_ext_key = ext
+            self._send_now("EXTENDED_SYS_STATE")
+
+    def _send_now(self, name: str):
+        """Send a stream's message out of turn and restart its period from now."""
+        self._send_named(name)
+        s = self._streams.get(name)
+        if s is not None and s.ticks:
+            s.next_tick = self.t_us // self.tick_us + s.ticks
+
+    # ------------------------------------------------------------------ snapshot of derived values
+    def _snapshot(self):
+        if self._snap is None:
+            tr = self.truth
+            n, e, d = tr.position_ned_m.tolist()
+            lat, lon, alt = self.geo.to_geodetic(n, e, d)
+            rates = tuple(tr.rates_radps.tolist())
+            if self.info.tailsitter and self.status is not None and self.status.vtol_state in (
+                    VtolState.MC, VtolState.UNDEFINED):
+                # like ArduPilot's tail-sitter VTOL view: hovering nose-up reads level
+                roll, pitch, yaw = _euler(_hover_view(tr.quaternion))
+                rates = (rates[2], rates[1], -rates[0])
+            else:
+                roll, pitch, yaw = _euler(tr.quaternion)
+            v = tr.velocity_ned_mps.tolist()
+            self._snap = dict(lat=lat, lon=lon, alt=alt, rel=-d, roll=roll, pitch=pitch, yaw=yaw, rates=rates,
+                              hdg=yaw % (2.0 * math.pi), gs=math.hypot(v[0], v[1]), ms=self.t_us // 1000, v=v)
+        return self._snap
+
+    def _send_named(self, name: str):
+        if name == "AUTOPILOT_VERSION":
+            self._send(self._autopilot_version())
+            return
+        if self.truth is None or self.status is None:
+            if name not in self._pending:
+                self._pending.append(name)
+            return
+        build = getattr(self, "_msg_" + name.lower())
+        try:
+            msg = build()
+        except struct.error:                 # a field out of its type's range (packed by the builder)
+            self.stats.tx_encode_errors += 1
+            return
+        if msg is not None:
+            self._send(msg)
+
+    # ------------------------------------------------------------------ message builders
+    def _base_mode(self) -> int:
+        st = self.status
+        m = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
+        if st.armed:
+            m |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+        if st.mode in _GUIDED_FLAG_MODES:
+            m |= mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
+        if st.mode == Mode.AUTO:
+            m |= mavlink.MAV_MODE_FLAG_AUTO_ENABLED
+        return m
+
+    def _msg_heartbeat(self):
+        st = self.status
+        if self._crashed():
+            state = mavlink.MAV_STATE_EMERGENCY
+        else:
+            state = mavlink.MAV_STATE_ACTIVE if st.armed else mavlink.MAV_STATE_STANDBY
+        return self._enc.heartbeat(self.persona.mav_type(self.info.tailsitter), self.persona.autopilot,
+                                   self._base_mode(), self.persona.custom_mode(st.mode), state, 3)
+
+    def _msg_attitude(self):
+        s = self._snapshot()
+        w = s["rates"]
+        return self._enc.attitude(s["ms"], s["roll"], s["pitch"], s["yaw"], w[0], w[1], w[2])
+
+    def _msg_attitude_quaternion(self):
+        q, w = self.truth.quaternion.tolist(), self.truth.rates_radps.tolist()
+        return self._enc.attitude_quaternion(self._snapshot()["ms"], q[0], q[1], q[2], q[3], w[0], w[1], w[2],
+                                             (0.0, 0.0, 0.0, 0.0))
+
+    def _msg_global_position_int(self):
+        s = self._snapshot()
+        v = s["v"]
+        return self._enc.global_position_int(
+            s["ms"], _clamp_int(s["lat"] * 1e7, -900000000, 900000000),
+            _clamp_int(s["lon"] * 1e7, -1800000000, 1800000000),
+            _clamp_int(s["alt"] * 1000, -INT32_MAX, INT32_MAX), _clamp_int(s["rel"] * 1000, -INT32_MAX, INT32_MAX),
+            _clamp_int(v[0] * 100, -32767, 32767), _clamp_int(v[1] * 100, -32767, 32767),
+            _clamp_int(v[2] * 100, -32767, 32767), _clamp_int(math.degrees(s["hdg"]) * 100, 0, 35999))
+
+    def _msg_local_position_ned(self):
+        s, p = self._snapshot(), self.truth.position_ned_m.tolist()
+        v = s["v"]
+        return self._enc.local_position_ned(s["ms"], p[0], p[1], p[2], v[0], v[1], v[2])
+
+    def _msg_gps_raw_int(self):
+        s = self._snapshot()
+        v = s["v"]
+        cog = UINT16_MAX if s["gs"] < 0.2 else _clamp_int(math.degrees(math.atan2(v[1], v[0])) % 360.0 * 100, 0, 35999)
+        alt_mm = _clamp_int(s["alt"] * 1000, -INT32_MAX, INT32_MAX)
+        return self._enc.gps_raw_int(
+            self.t_us, mavlink.GPS_FIX_TYPE_3D_FIX, _clamp_int(s["lat"] * 1e7, -900000000, 900000000),
+            _clamp_int(s["lon"] * 1e7, -1800000000, 1800000000), alt_mm, 80, 120,
+            _clamp_int(s["gs"] * 100, 0, UINT16_MAX - 1), cog, 14, alt_mm, 300, 500, 100, 0, 0)
+
+    def _throttle_pct(self) -> int:
+        cmd, tr = self.command, self.truth
+        if cmd is None or self.info.n_rotors == 0 or not tr.battery_V > 0:
+            return 0
+        duty = [min(1.0, max(0.0, v / tr.battery_V)) for v in _floats(cmd.motor_voltage_V)]
+        return _clamp_int(100.0 * sum(duty) / len(duty), 0, 100)
+
+    def _msg_vfr_hud(self):
+        s = self._snapshot()
+        v = s["v"]
+        return self._enc.vfr_hud(float(self.truth.airspeed_mps), s["gs"],
+                                 _clamp_int(math.degrees(s["hdg"]), 0, 359), self._throttle_pct(),
+                                 s["alt"], -float(v[2]))
+
+    def _battery_fields(self):
+        tr = self.truth
+        mv = _clamp_int(tr.battery_V * 1000, 0, UINT16_MAX - 1, UINT16_MAX)
+        ca = _clamp_int(tr.battery_A * 100, -32767, 32767, -1)
+        pct = _clamp_int(tr.battery_soc * 100, 0, 100, -1)
+        return mv, ca, pct
+
+    def _msg_sys_status(self):
+        st, tr, info = self.status, self.truth, self.info
+        mv, ca, pct = self._battery_fields()
+        present = _SENSORS | _CONTROL | mavlink.MAV_SYS_STATUS_PREARM_CHECK
+        enabled = _SENSORS | (_CONTROL if st.armed else 0) | mavlink.MAV_SYS_STATUS_PREARM_CHECK
+        health = present
+        if not self._prearm_ok():
+            health &= ~mavlink.MAV_SYS_STATUS_PREARM_CHECK
+        if tr.battery_V < info.battery_min_cell_V * info.battery_cells:
+            health &= ~mavlink.MAV_SYS_STATUS_SENSOR_BATTERY
+        if self._crashed():
+            health &= ~_CONTROL
+        load = int(getattr(self, "load_permille", 0) or 0)
+        return self._enc.sys_status(present, enabled, health, _clamp_int(load, 0, 1000), mv, ca, pct,
+                                    0, 0, self.stats.rx_bad % 65536, 0, 0, 0)
+
+    def _prearm_ok(self) -> bool:
+        """The pre-arm checks the core makes (MAVSDK's ``is_armable``): not crashed, battery above BATT_LOW_PCT."""
+        tr = self.truth
+        low = float(getattr(getattr(self.ap, "p", None), "batt_low_pct", 0.0))
+        return not self._crashed() and tr.battery_soc * 100.0 >= low
+
+    def _crashed(self) -> bool:
+        """A crash is shown: the autopilot's latch (cleared by a reboot), or for an autopilot that
+        keeps none, the simulator's crash flag."""
+        if self._core_crash_latch:
+            return getattr(self.ap, "crash_reason", None) is not None
+        return self.truth is not None and bool(self.truth.crashed)
+
+    def _msg_mission_current(self):
+        return self.missions.current_message()
+
+    def _msg_battery_status(self):
+        tr, info = self.truth, self.info
+        mv, ca, pct = self._battery_fields()
+        cells = max(1, int(info.battery_cells))
+        cell_mv = _clamp_int(tr.battery_V / cells * 1000, 0, UINT16_MAX - 1, UINT16_MAX)
+        volts = [cell_mv if i < min(cells, 10) else UINT16_MAX for i in range(10)]
+        ext = [0] * 4
+        used_mah = _clamp_int((1.0 - tr.battery_soc) * info.battery_capacity_Ah * 1000, 0, INT32_MAX, -1)
+        return self._enc.battery_status(0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO,
+                                        32767, volts, ca, used_mah, -1, pct, 0,
+                                        mavlink.MAV_BATTERY_CHARGE_STATE_OK, ext, 0, 0)
+
+    def _msg_home_position(self):
+        lat, lon, alt = self.home
+        return self._enc.home_position(_clamp_int(lat * 1e7, -900000000, 900000000),
+                                       _clamp_int(lon * 1e7, -1800000000, 1800000000),
+                                       _clamp_int(alt * 1000, -INT32_MAX, INT32_MAX), 0.0, 0.0, 0.0,
+                                       (1.0, 0.0, 0.0, 0.0), 0.0, 0.0, 0.0, self.t_us)
+
+    def _msg_extended_sys_state(self):
+        st = self.status
+        return self._enc.extended_sys_state(int(st.vtol_state), int(st.landed_state))
+
+    def _msg_servo_output_raw(self):
+        cmd, tr, info = self.command, self.truth, self.info
+        pwm = [0] * 16
+        if cmd is not None:
+            bus = float(tr.battery_V)
+            k = 0
+            for v in _floats(cmd.motor_voltage_V):
+                duty = min(1.0, max(0.0, v / bus)) if bus > 0 and math.isfinite(v) else 0.0
+                if k < 16:
+                    pwm[k] = int(round(1000 + 1000 * duty))
+                k += 1
+            for j, d in enumerate(_floats(cmd.servo_rad)):
+                lo, hi = info.servo_limits_rad[j] if j < len(info.servo_limits_rad) else (-0.5, 0.5)
+                d = d if math.isfinite(d) else 0.0
+                frac = d / hi if d >= 0 else -d / lo if lo < 0 else 0.0
+                if k < 16:
+                    pwm[k] = _clamp_int(1500 + 500 * frac, 1000, 2000)
+                k += 1
+        return self._enc.servo_output_raw(self.t_us % (1 << 32), 0, *pwm)
+
+    def _msg_system_time(self):
+        return self._enc.system_time(self._clock(self.t_us), self._snapshot()["ms"] % (1 << 32))
+
+    def _msg_position_target_local_ned(self):
+        tgt = self.status.target_ned_m
+        if tgt is None:
+            return None
+        return self._enc.position_target_local_ned(self._snapshot()["ms"], mavlink.MAV_FRAME_LOCAL_NED,
+                                                   _TM_POSITION_ONLY, float(tgt[0]), float(tgt[1]),
+                                                   float(tgt[2]), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+    def _msg_position_target_global_int(self):
+        tgt = self.status.target_ned_m
+        if tgt is None:
+            return None
+        lat, lon, alt = self.geo.to_geodetic(float(tgt[0]), float(tgt[1]), float(tgt[2]))
+        return self._enc.position_target_global_int(
+            self._snapshot()["ms"], mavlink.MAV_FRAME_GLOBAL_INT, _TM_POSITION_ONLY,
+            _clamp_int(lat * 1e7, -900000000, 900000000), _clamp_int(lon * 1e7, -1800000000, 1800000000),
+            alt, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+    def _autopilot_version(self):
+        name = self.info.name.encode()[:8].ljust(8, b"\0")
+        return self.mav.autopilot_version_encode(_CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, list(name),
+                                                 [0] * 8, [0] * 8, 0, 0, 0x5155_4144_0000 + self.sysid)
+
+    def _stream_of_id(self, msg_id):
+        if not _finite(msg_id) or float(msg_id) != int(msg_id):
+            return None
+        return _MSG_NAME.get(int(msg_id))
+
+    def _cmd_set_message_interval(self, p, frame, is_int):
+        name = self._stream_of_id(p[0])
+        if name is None:
+            return DENIED, f"message {p[0]} is not available as a stream"
+        us = p[1]
+        if not _finite(us):
+            return DENIED, "interval must be finite"
+        s = self._streams[name]
+        if us == -1:
+            if name == "HEARTBEAT":
+                return DENIED, "HEARTBEAT cannot be switched off"
+            s.ticks = 0
+        elif us == 0:
+            s.ticks = s.default_ticks
+            s.next_tick = self.t_us // self.tick_us
+        elif us > 0:
+            s.ticks = self._ticks_for_interval_us(us)
+            s.next_tick = self.t_us // self.tick_us
+        else:
+            return DENIED, "interval must be > 0 us, 0 (default) or -1 (off)"
+        self._next_due = 0
+        return ACCEPTED, ""
+
+    def _cmd_get_message_interval(self, p, frame, is_int):
+        name = self._stream_of_id(p[0])
+        if name is None:
+            return DENIED, f"message {p[0]} is not available as a stream"
+        s = self._streams[name]
+        interval = s.ticks * self.tick_us if s.ticks else -1
+        self._after_ack.append(lambda: self._send(self.mav.message_interval_encode(s.msg_id, interval)))
+        return ACCEPTED, ""
+
+    def _cmd_request_message(self, p, frame, is_int):
+        name = self._stream_of_id(p[0])
+        if name is None:
+            return DENIED, f"message {p[0]} cannot be requested"
+        self._after_ack.append(lambda: self._send_named(name))
+        return ACCEPTED, ""
+
+    def _cmd_request_capabilities(self, p, frame, is_int):
+        self._after_ack.append(lambda: self._send_named("AUTOPILOT_VERSION"))
+        return ACCEPTED, ""
+
+    # ------------------------------------------------------------------ data streams
+    def _on_request_data_stream(self, m):
+        if not self._for_us(m.target_system, m.target_component):
+            return
+        group, rate, start = m.req_stream_id, m.req_message_rate, m.start_stop
+        for name, (_hz, g) in STREAMS.items():
+            if g is None or not (group == mavlink.MAV_DATA_STREAM_ALL or group == g):
+                continue
+            s = self._streams[name]
+            if start and rate > 0:
+                s.ticks = self._ticks_for_hz(rate)
+                s.next_tick = self.t_us // self.tick_us
+            elif start:
+                s.ticks = s.default_ticks
+            else:
+                s.ticks = 0
+        self._next_due = 0

@@ -1,0 +1,116 @@
+"""The folders say the design: one-way imports between the rooms, pymavlink at the edge only, no cycles.
+
+The rooms (README, *The house*): ``sitl.physics`` (the plant), ``sitl`` (the run-time loop and its
+tools), ``autopilot`` (the flight controller), ``autopilot.design`` (offline design from the
+plant), ``autopilot.mavlink`` (the MAVLink edge), ``autopilot.campaign`` (Monte Carlo flights).
+"""
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _module_name(path: Path) -> str:
+    parts = list(path.relative_to(ROOT).with_suffix("").parts)
+    if parts[-1] == "__init__":
+        parts.pop()
+    return ".".join(parts)
+
+
+def _imports(path: Path) -> set[str]:
+    """Project modules ``path`` imports, at any depth of its code except a ``__main__`` guard."""
+    tree = ast.parse(path.read_text(encoding="utf-8"))
+    pkg = _module_name(path).rsplit(".", 1)[0] if path.name != "__init__.py" else _module_name(path)
+    out: set[str] = set()
+
+    def visit(node):
+        for child in ast.iter_child_nodes(node):
+            if (isinstance(child, ast.If) and isinstance(child.test, ast.Compare)
+                    and isinstance(child.test.left, ast.Name) and child.test.left.id == "__name__"):
+                continue                    # ``if __name__ == "__main__":`` runs the module as a program
+            if isinstance(child, ast.Import):
+                out.update(a.name for a in child.names)
+            elif isinstance(child, ast.ImportFrom):
+                base = child.module or ""
+                if child.level:
+                    up = pkg.split(".")
+                    up = up[:len(up) - (child.level - 1)]
+                    base = ".".join(up + ([base] if base else []))
+                out.add(base)
+                out.update(f"{base}.{a.name}" for a in child.names)
+            visit(child)
+    visit(tree)
+    return {m for m in out if m.split(".")[0] in ("sitl", "autopilot", "pymavlink")}
+
+
+def _modules(*pkgs) -> dict[str, Path]:
+    return {_module_name(p): p for pkg in pkgs for p in sorted((ROOT / pkg).rglob("*.py"))}
+
+
+MODULES = _modules("sitl", "autopilot")
+KNOWN = set(MODULES)
+
+
+def _project_imports(name: str) -> set[str]:
+    """The project modules ``name`` imports (a ``from pkg import mod`` counts as ``pkg.mod``)."""
+    return {m for m in _imports(MODULES[name]) if m in KNOWN and m != name}
+
+
+def test_the_layout_has_its_rooms():
+    for room in ("sitl/physics", "sitl/tools", "autopilot/design", "autopilot/mavlink", "autopilot/campaign"):
+        assert (ROOT / room / "__init__.py").is_file(), room
+
+
+@pytest.mark.parametrize("name", sorted(m for m in MODULES if m.startswith("sitl")))
+def test_sitl_never_imports_autopilot(name):
+    bad = [m for m in _imports(MODULES[name]) if m.split(".")[0] == "autopilot"]
+    assert not bad, f"{name} imports {bad}"
+
+
+@pytest.mark.parametrize("name", sorted(m for m in MODULES if m.startswith("sitl.physics")))
+def test_the_plant_does_not_know_the_loop(name):
+    """The plant is pure: it imports only itself, the shared JIT switch and the controller contract's
+    data types (the vehicle samples its truth as a :class:`sitl.controller.TruthSample`)."""
+    bad = [m for m in _project_imports(name)
+           if not (m.startswith("sitl.physics") or m in ("sitl._jit", "sitl.controller"))]
+    assert not bad, f"{name} imports {bad}"
+
+
+@pytest.mark.parametrize("name", sorted(MODULES))
+def test_pymavlink_lives_at_the_mavlink_edge(name):
+    uses = any(m.split(".")[0] == "pymavlink" for m in _imports(MODULES[name]))
+    edge = name.startswith("autopilot.mavlink") or name == "sitl.__main__"
+    assert edge or not uses, f"{name} imports pymavlink"
+
+
+@pytest.mark.parametrize("name", sorted(m for m in MODULES if m.startswith("autopilot.design")))
+def test_the_design_tools_do_not_know_the_mavlink_edge(name):
+    bad = [m for m in _project_imports(name) if m.startswith(("autopilot.mavlink", "autopilot.campaign"))]
+    assert not bad, f"{name} imports {bad}"
+
+
+def test_no_import_cycles():
+    graph = {m: _project_imports(m) for m in MODULES}
+    # a package's __init__ is imported by its modules implicitly; only explicit edges count
+    state: dict[str, int] = {}
+    stack: list[str] = []
+
+    def dfs(m):
+        state[m] = 1
+        stack.append(m)
+        for n in sorted(graph[m]):
+            if state.get(n) == 1:
+                cycle = stack[stack.index(n):] + [n]
+                raise AssertionError("import cycle: " + " -> ".join(cycle))
+            if n not in state:
+                dfs(n)
+        stack.pop()
+        state[m] = 2
+
+    for m in sorted(graph):
+        if m not in state:
+            dfs(m)
