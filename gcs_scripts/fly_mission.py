@@ -25,6 +25,8 @@ import time
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
+from gcs_link import TwinWatch, send_gcs_heartbeat, wait_vehicle  # noqa: E402
+
 mavlink = mavutil.mavlink
 _GLOBAL = (mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT,
            mavlink.MAV_FRAME_GLOBAL_INT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
@@ -75,19 +77,13 @@ def send_item(m, it, as_int: bool):
                                 x, y, z)
 
 
-def heartbeat(m, state={"t": 0.0}):
-    if time.monotonic() - state["t"] > 1.0:
-        state["t"] = time.monotonic()
-        m.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
-
-
 def upload(m, items, timeout_s: float) -> bool:
     """The mission protocol's upload; True when the vehicle ACKs it ACCEPTED."""
     for attempt in range(3):
         m.mav.mission_count_send(m.target_system, m.target_component, len(items))
         end = time.monotonic() + timeout_s
         while time.monotonic() < end:
-            heartbeat(m)
+            send_gcs_heartbeat(m)
             msg = m.recv_match(type=["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK", "STATUSTEXT"],
                                blocking=True, timeout=0.2)
             if msg is None:
@@ -132,18 +128,7 @@ def main(argv=None) -> int:
     items = read_wpl(args.file)
 
     m = mavutil.mavlink_connection(args.connect, source_system=255, source_component=190)
-    end = time.monotonic() + 30.0
-    hb = None
-    while time.monotonic() < end and hb is None:
-        heartbeat(m)
-        msg = m.recv_match(type="HEARTBEAT", blocking=True, timeout=0.5)
-        if msg is not None and msg.autopilot != mavlink.MAV_AUTOPILOT_INVALID and \
-                (args.sysid is None or msg.get_srcSystem() == args.sysid):
-            hb = msg
-            m.target_system, m.target_component = msg.get_srcSystem(), msg.get_srcComponent()
-    if hb is None:
-        print("error: no vehicle heartbeat", file=sys.stderr)
-        return 1
+    hb = wait_vehicle(m, args.connect, args.sysid, twins=TwinWatch())
     print(f"vehicle {m.target_system}: uploading {len(items)} items from {args.file}", flush=True)
     if not upload(m, items, 3.0):
         return 1
@@ -166,7 +151,7 @@ def main(argv=None) -> int:
     lands = last[3] in _LANDS
     reached, t0_ms, current = set(), None, None
     while True:
-        heartbeat(m)
+        send_gcs_heartbeat(m)
         msg = m.recv_match(blocking=True, timeout=0.2)
         if msg is None:
             continue

@@ -27,24 +27,11 @@ import time
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
+from gcs_link import TwinWatch, wait_vehicle  # noqa: E402
+
 mavlink = mavutil.mavlink
 POSITION_ONLY = 0b110111111000
 VELOCITY_ONLY = 0b110111000111
-
-
-def wait_vehicle(m, sysid, timeout_s=30.0):
-    end = time.monotonic() + timeout_s
-    last = 0.0
-    while time.monotonic() < end:
-        if time.monotonic() - last > 1.0:
-            last = time.monotonic()
-            m.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
-        msg = m.recv_match(type="HEARTBEAT", blocking=True, timeout=0.5)
-        if msg is not None and msg.type != mavlink.MAV_TYPE_GCS and msg.autopilot != mavlink.MAV_AUTOPILOT_INVALID \
-                and (sysid is None or msg.get_srcSystem() == sysid):
-            m.target_system, m.target_component = msg.get_srcSystem(), msg.get_srcComponent()
-            return msg
-    raise SystemExit("error: no vehicle heartbeat")
 
 
 def command(m, cmd, params, timeout_s=3.0):
@@ -80,7 +67,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     m = mavutil.mavlink_connection(args.connect, source_system=246, source_component=190)
-    hb = wait_vehicle(m, args.sysid)
+    hb = wait_vehicle(m, args.connect, args.sysid, twins=TwinWatch())
     print(f"vehicle {m.target_system}: {mavutil.mode_string_v10(hb)}", flush=True)
     if not args.no_guided:
         mapping = m.mode_mapping() or {}

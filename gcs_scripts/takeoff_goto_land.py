@@ -27,6 +27,8 @@ import time
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
+from gcs_link import TwinWatch, wait_vehicle  # noqa: E402
+
 mavlink = mavutil.mavlink
 EARTH_A, EARTH_F = 6378137.0, 1.0 / 298.257223563
 #: ArduPlane mode numbers (used when the vehicle's type gives no mode names)
@@ -40,6 +42,7 @@ class Link:
     def __init__(self, connect: str, sysid: int | None, source_system: int = 245, verbose: bool = True):
         self.m = mavutil.mavlink_connection(connect, source_system=source_system, source_component=190,
                                             autoreconnect=True)
+        self.connect = connect
         self.want_sysid = sysid
         self.verbose = verbose
         self.t_ms = None            # latest vehicle time_boot_ms
@@ -93,17 +96,11 @@ class Link:
         return msg
 
     def wait_vehicle(self, timeout_s: float = 30.0):
-        end = time.monotonic() + timeout_s
-        while time.monotonic() < end:
-            msg = self.recv(0.5)
-            if msg is not None and msg.get_type() == "HEARTBEAT" and msg.type != mavlink.MAV_TYPE_GCS and \
-                    msg.autopilot != mavlink.MAV_AUTOPILOT_INVALID and \
-                    (self.want_sysid is None or msg.get_srcSystem() == self.want_sysid):
-                self.m.target_system, self.m.target_component = msg.get_srcSystem(), msg.get_srcComponent()
-                self.want_sysid = msg.get_srcSystem()
-                self.log(f"vehicle {self.m.target_system}: {mavutil.mode_string_v10(msg)}, type {msg.type}")
-                return msg
-        raise SystemExit("error: no vehicle heartbeat")
+        msg = wait_vehicle(self.m, self.connect, self.want_sysid, timeout_s, twins=TwinWatch(), log=self.log)
+        self._track(msg)
+        self.want_sysid = msg.get_srcSystem()
+        self.log(f"vehicle {self.m.target_system}: {mavutil.mode_string_v10(msg)}, type {msg.type}")
+        return msg
 
     def vehicle_seconds(self) -> float:
         return (self.t_ms or 0) / 1000.0

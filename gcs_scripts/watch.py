@@ -21,6 +21,8 @@ import time
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
+from gcs_link import EMULATOR_HINT, TwinWatch, send_gcs_heartbeat  # noqa: E402
+
 mavlink = mavutil.mavlink
 
 
@@ -44,20 +46,24 @@ def main(argv=None) -> int:
 
     full = {s.strip().upper() for s in args.messages.split(",") if s.strip()}
     m = mavutil.mavlink_connection(args.connect, source_system=248, source_component=190)
+    TwinWatch().attach(m)
     end = None if args.seconds is None else time.monotonic() + args.seconds
-    last_line = last_hb = 0.0
+    print(f"waiting for a vehicle on {args.connect} ...", flush=True)
+    t_start = last_told = time.monotonic()
+    last_line = 0.0
+    last_rx = None                  # wall time of the last message from a vehicle
+    fresh = False                   # a vehicle message since the last status line
     st = {}
     counts: dict[str, int] = {}
     requested = False
     while end is None or time.monotonic() < end:
         now = time.monotonic()
-        if now - last_hb > 1.0:
-            last_hb = now
-            m.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        send_gcs_heartbeat(m)
         msg = m.recv_match(blocking=True, timeout=0.2)
         if msg is not None and msg.get_type() != "BAD_DATA" and \
                 (args.sysid is None or msg.get_srcSystem() == args.sysid):
             t = msg.get_type()
+            last_rx, fresh = now, True
             counts[t] = counts.get(t, 0) + 1
             if t == "HEARTBEAT" and msg.type != mavlink.MAV_TYPE_GCS:
                 st["mode"] = mavutil.mode_string_v10(msg)
@@ -95,8 +101,18 @@ def main(argv=None) -> int:
                       f"{enum_name('MAV_RESULT', msg.result, 'MAV_RESULT_')}", flush=True)
             if t in full:
                 print(msg, flush=True)
-        if now - last_line >= args.interval and st:
-            last_line = now
+        # say why nothing comes rather than repeat old numbers
+        quiet = now - (last_rx if last_rx is not None else t_start)
+        if quiet >= 5.0 and now - last_told >= 5.0:
+            last_told = now
+            if last_rx is None:
+                print(f"still waiting for a vehicle on {args.connect} ({quiet:.0f} s): {EMULATOR_HINT}", flush=True)
+            else:
+                print(f"no telemetry for {quiet:.0f} s on {args.connect}: the vehicle stopped, or another program "
+                      f"now receives this port (two programs cannot share one udpin port: give each its own "
+                      f"--out port on the emulator)", flush=True)
+        if now - last_line >= args.interval and st and fresh:
+            last_line, fresh = now, False
             parts = [f"sys {st.get('sys', '?')}", f"{st.get('mode', '?'):8s}",
                      "ARMED" if st.get("armed") else "disarmed"]
             if "ext" in st:

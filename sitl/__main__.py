@@ -302,6 +302,12 @@ def run(argv=None) -> int:
         print("error: --duration must be > 0", file=sys.stderr)
         return 2
 
+    from sitl._jit import kernel_cache_is_warm
+    if not kernel_cache_is_warm():
+        say("hybrid-sitl: first start of this version: compiling the physics and control kernels (about a "
+            "minute; cached, later starts take seconds) ...")
+    progress = _StartProgress(say)
+    _PROGRESS.append(progress)
     from sitl.loop import SimLoop, SitlConfig, load_factory, write_run_info
 
     log_dir = None
@@ -344,11 +350,20 @@ def run(argv=None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
 
+    progress.cancel()
+
     def on_signal(signum, frame):
         if loop._stop:                      # second signal: give up on a clean stop
             raise KeyboardInterrupt
         loop.request_stop(f"signal {signal.Signals(signum).name}")
 
+    from sitl.instance import claim_sysid
+    ports = ", ".join([f"out udp:{h}:{p}" for h, p in outs] + [f"listen udp:{h}:{p}" for h, p in listens])
+    claim, holder = claim_sysid(args.sysid, f"{vehicle.params.name}, {ports or 'no MAVLink'}")
+    if holder is not None:
+        print(f"warning: another emulator runs as system id {args.sysid} on this machine ({holder}); ground "
+              f"stations will see two vehicles with one id and both obey them: stop it, or start this one "
+              f"with another --sysid (and its own --out ports)", file=sys.stderr, flush=True)
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         try:
@@ -371,6 +386,8 @@ def run(argv=None) -> int:
         stats = loop.run(args.duration)
     finally:
         loop.finish()
+        if claim is not None:
+            claim.release()
         for s, h in old.items():
             signal.signal(s, h)
     for t, e in stats.events:
@@ -386,12 +403,43 @@ def run(argv=None) -> int:
     return 1 if stats.stop_reason == "physics diverged" else 0
 
 
+#: start-progress reporters of the runs in progress (stopped however a run ends)
+_PROGRESS: list = []
+
+
+class _StartProgress:
+    """Lines on stdout while the start takes long (a cold cache: kernels compiled, the gain schedule
+    designed), so that a first start is not a minute of silence; nothing when the start is quick."""
+
+    def __init__(self, say, first_s: float = 5.0, every_s: float = 30.0):
+        import threading
+        self._say, self._every_s, self._t0 = say, every_s, time.perf_counter()
+        self._done = threading.Event()
+        self._thread = threading.Thread(target=self._run, args=(first_s,), daemon=True, name="start-progress")
+        self._thread.start()
+
+    def _run(self, first_s):
+        wait, n = first_s, 0
+        while not self._done.wait(wait):
+            el = time.perf_counter() - self._t0
+            self._say(f"hybrid-sitl: still starting ({el:.0f} s): compiling kernels and designing the gain "
+                      f"schedule for this vehicle and home (first start only: the results are cached)" if n == 0
+                      else f"hybrid-sitl: still starting ({el:.0f} s) ...")
+            wait, n = self._every_s, n + 1
+
+    def cancel(self):
+        self._done.set()
+
+
 def main(argv=None) -> int:
     try:
         return main_guard(lambda: run(argv))
     except KeyboardInterrupt:
         print("hybrid-sitl: interrupted", file=sys.stderr)
         return 130
+    finally:
+        while _PROGRESS:
+            _PROGRESS.pop().cancel()
 
 
 if __name__ == "__main__":

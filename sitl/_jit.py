@@ -69,3 +69,12 @@ except ImportError:  # pragma: no cover
         return fn
 
     JIT_ENABLED = False
+
+
+def kernel_cache_is_warm() -> bool:
+    """Whether the compiled kernels of this source are on disk (False: the next start compiles them,
+    which takes a minute or two).  True without numba: nothing to compile."""
+    if not JIT_ENABLED:
+        return True
+    d = Path(_numba.config.CACHE_DIR)
+    return d.is_dir() and any(d.rglob("*.nbi"))

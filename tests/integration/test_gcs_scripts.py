@@ -10,7 +10,8 @@ import pytest
 from autopilot.api import Mode
 from tests.integration.mav_helpers import GCS, PY, SimRig, free_udp_port, mavlink
 
-SCRIPTS = sorted(p.name for p in GCS.glob("*.py"))
+#: the scripts a user runs (gcs_link.py is their shared link helper)
+SCRIPTS = sorted(p.name for p in GCS.glob("*.py") if p.name != "gcs_link.py")
 NAN = float("nan")
 
 
@@ -42,10 +43,10 @@ def test_the_scripts_exist():
                             "fly_mission.py"}
 
 
-@pytest.mark.parametrize("name", SCRIPTS)
+@pytest.mark.parametrize("name", SCRIPTS + ["gcs_link.py"])
 def test_scripts_import_nothing_of_the_project(name):
     tree = ast.parse((GCS / name).read_text())
-    allowed = set(sys.stdlib_module_names) | {"pymavlink", "matplotlib", "__future__"}
+    allowed = set(sys.stdlib_module_names) | {"pymavlink", "matplotlib", "__future__", "gcs_link"}
     for node in ast.walk(tree):
         mods = [a.name for a in node.names] if isinstance(node, ast.Import) else \
             [node.module] if isinstance(node, ast.ImportFrom) else []
@@ -59,6 +60,52 @@ def test_scripts_have_help(name):
     assert out.returncode == 0, out.stderr
     if name != "plot_tlog.py":
         assert "--connect" in out.stdout
+
+
+WAITERS = {"watch.py": (), "goto_local.py": ("--north", "5"), "goto_global.py": ("--north", "5", "--alt", "20"),
+           "takeoff_goto_land.py": (), "fly_mission.py": ("--file", str(GCS / "missions" / "short_vtol.waypoints"))}
+
+
+@pytest.mark.parametrize("name", sorted(WAITERS))
+def test_scripts_say_what_they_wait_for(name):
+    """Without a vehicle a script says at once what it waits for, on which connection."""
+    connect = f"udpin:127.0.0.1:{free_udp_port()}"
+    proc = subprocess.Popen([PY, str(GCS / name), "--connect", connect, *WAITERS[name]], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, cwd="/")
+    try:
+        line = proc.stdout.readline()          # the first line, before any vehicle could answer
+    finally:
+        proc.kill()
+        proc.wait(timeout=10)
+    assert "waiting for" in line and connect in line, line
+
+
+def test_two_vehicles_with_one_system_id_are_reported():
+    """Two senders of vehicle HEARTBEATs as system 1 (two emulators with one --sysid): the watcher warns."""
+    import socket
+    import threading
+    import time
+    from pymavlink.dialects.v20 import ardupilotmega as mav2
+    port = free_udp_port()
+    stop = threading.Event()
+
+    def vehicle():
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        m = mav2.MAVLink(None, srcSystem=1, srcComponent=1)
+        while not stop.is_set():
+            buf = m.heartbeat_encode(mavlink.MAV_TYPE_FIXED_WING, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 0, 3).pack(m)
+            sock.sendto(buf, ("127.0.0.1", port))
+            time.sleep(0.2)
+        sock.close()
+    threads = [threading.Thread(target=vehicle, daemon=True) for _ in range(2)]
+    for t in threads:
+        t.start()
+    try:
+        out = run_script("watch.py", "--connect", f"udpin:127.0.0.1:{port}", "--seconds", "2.5", timeout=30)
+    finally:
+        stop.set()
+    assert out.returncode == 0, out.stderr
+    assert "two vehicles answer as system 1 component 1" in out.stderr, out.stderr
 
 
 def test_watch_prints_telemetry(listened):
