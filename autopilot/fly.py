@@ -243,61 +243,89 @@ def flight_metrics(f: Flight) -> dict:
     return m
 
 
-def plot_flight(f: Flight, out: Path) -> list[Path]:
-    """The thesis' figures: horizontal path, speed, attitude, mode and actuators."""
+def flight_figures(f: Flight, source: str | None = None, when: str | None = None) -> dict:
+    """The thesis' figures as matplotlib Figures, by file name: ``path.png`` (plan view and
+    altitude profile), ``time_histories.png`` (speed, attitude, flight phase, motor voltages) and,
+    with control surfaces, ``surfaces.png``.  ``source`` and ``when`` go in the titles (default:
+    ``python -m autopilot.fly`` and now)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from sitl.physics.rigid_body import quat_to_dcm
-    from autopilot.guidance import wing_heading
-    out.mkdir(parents=True, exist_ok=True)
-    paths = []
+    from sitl.tools.figures import attitude_deg, label, now_text, strip_unit, title
+    source = source or "python -m autopilot.fly"
+    when = when or now_text()
+    figs = {}
     pos = f.position
-    fig, ax = plt.subplots(figsize=(6, 6), constrained_layout=True)
-    ax.plot(pos[:, 1], pos[:, 0], label="path")
-    for t_ in f.targets:
-        ax.plot(t_[1], t_[0], "rx", ms=10, label="target")
-    ax.plot(pos[0, 1], pos[0, 0], "go", label="start")
-    ax.set(xlabel="east (m)", ylabel="north (m)", title=f"{f.vehicle_name}: horizontal path", aspect="equal")
-    ax.legend()
-    paths.append(out / "path.png")
-    fig.savefig(paths[-1], dpi=90)
-    plt.close(fig)
+    fig = plt.figure(figsize=(10, 10), constrained_layout=True)
+    gs = fig.add_gridspec(2, 1, height_ratios=(3.0, 1.2))
+    ax = fig.add_subplot(gs[0])
+    ax.plot(pos[:, 1], pos[:, 0], lw=1.4, label="path")
+    ax.plot(pos[0, 1], pos[0, 0], "go", ms=9, label="start")
+    ax.plot(pos[-1, 1], pos[-1, 0], "ks", ms=6, mfc="none", label="end")
+    for i, t_ in enumerate(f.targets):
+        ax.plot(t_[1], t_[0], "rx", ms=11, mew=2, label="target" if i == 0 else None)
+        if len(f.targets) > 1:
+            ax.annotate(f" {i + 1}", (t_[1], t_[0]), color="r", fontsize=9)
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set(xlabel=label("east", "m"), ylabel=label("north", "m"), title="plan view (north up, equal scales)")
+    ax.grid(True, alpha=0.4)
+    ax.legend(fontsize=9)
+    ax2 = fig.add_subplot(gs[1])
+    ax2.plot(f.t_s, -pos[:, 2], lw=1.2, label="height above ground")
+    for i, h in enumerate(sorted({float(-t_[2]) for t_ in f.targets})):
+        ax2.axhline(h, color="r", ls="--", lw=0.8, label="target height" if i == 0 else None)
+    ax2.set(xlabel=label("time", "s"), ylabel=label("height above ground", "m"), title="altitude profile")
+    ax2.grid(True, alpha=0.4)
+    ax2.legend(fontsize=8)
+    title(fig, "horizontal path and altitude", f.vehicle_name, when, source)
+    figs["path.png"] = fig
 
     v = f.velocity_ned()
-    pitch = [math.degrees(math.asin(max(-1, min(1, -quat_to_dcm(*q)[2, 0])))) for q in f.x[:, 6:10]]
-    head = [math.degrees(wing_heading(q)) for q in f.x[:, 6:10]]
+    elev, bank, head = attitude_deg(f.x[:, 6:10])
     fig, axs = plt.subplots(4, 1, figsize=(9, 11), sharex=True, constrained_layout=True)
     axs[0].plot(f.t_s, np.hypot(v[:, 0], v[:, 1]), label="ground speed")
     axs[0].plot(f.t_s, f.airspeed_mps, label="airspeed")
     axs[0].plot(f.t_s, -v[:, 2], label="climb rate")
-    axs[0].set(ylabel="m/s", title="speed")
+    axs[0].set(ylabel=label("speed", "m/s"), title="speed")
     axs[0].legend()
-    axs[1].plot(f.t_s, pitch, label="body-x elevation (pitch)")
-    axs[1].plot(f.t_s, head, label="wing heading")
-    axs[1].set(ylabel="deg", title="attitude")
-    axs[1].legend()
+    axs[1].plot(f.t_s, elev, label="body-x elevation (pitch)")
+    axs[1].plot(f.t_s, bank, label="wing bank (body y below horizon)")
+    axs[1].plot(f.t_s, head, label="wing heading (unwrapped)")
+    axs[1].set(ylabel=label("angle", "deg"), title="attitude (angles regular at every pitch; no Euler angles)")
+    axs[1].legend(fontsize=8)
     names = sorted(set(f.phases), key=f.phases.index)
     axs[2].plot(f.t_s, [names.index(p) for p in f.phases])
     axs[2].set_yticks(range(len(names)), names)
-    axs[2].set(title="flight phase")
+    axs[2].set(ylabel="phase (-)", title="flight phase")
     nr = len(f.u_limits[0])
     for i, n in enumerate(f.input_names):
         if i < nr:
-            axs[3].plot(f.t_s, f.u[:, i], label=n)
-    axs[3].plot(f.t_s, f.battery[:, 0], "k--", lw=0.8, label="bus V")
-    axs[3].set(ylabel="V", xlabel="t (s)", title="motor voltages")
+            axs[3].plot(f.t_s, f.u[:, i], label=strip_unit(n).removeprefix("V_"))
+    axs[3].plot(f.t_s, f.battery[:, 0], "k--", lw=0.8, label="bus")
+    axs[3].set(ylabel=label("voltage", "V"), xlabel=label("time", "s"), title="motor voltages")
     axs[3].legend(fontsize=7, ncol=3)
-    paths.append(out / "time_histories.png")
-    fig.savefig(paths[-1], dpi=90)
-    plt.close(fig)
+    title(fig, "time histories", f.vehicle_name, when, source)
+    figs["time_histories.png"] = fig
     if len(f.input_names) > nr:
-        fig, ax = plt.subplots(figsize=(9, 3.5), constrained_layout=True)
+        fig, ax = plt.subplots(figsize=(9, 3.8), constrained_layout=True)
         for i in range(nr, len(f.input_names)):
-            ax.plot(f.t_s, np.degrees(f.u[:, i]), label=f.input_names[i])
-        ax.set(xlabel="t (s)", ylabel="deg", title="control surfaces")
+            ax.plot(f.t_s, np.degrees(f.u[:, i]), label=strip_unit(f.input_names[i]).removeprefix("delta_cmd_"))
+        ax.set(xlabel=label("time", "s"), ylabel=label("commanded deflection", "deg"), title="control surfaces")
+        ax.grid(True, alpha=0.4)
         ax.legend(fontsize=7)
-        paths.append(out / "surfaces.png")
+        title(fig, "control surfaces", f.vehicle_name, when, source)
+        figs["surfaces.png"] = fig
+    return figs
+
+
+def plot_flight(f: Flight, out: Path, source: str | None = None) -> list[Path]:
+    """Write :func:`flight_figures` into ``out`` as PNG; returns the paths."""
+    import matplotlib.pyplot as plt
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for name, fig in flight_figures(f, source).items():
+        paths.append(out / name)
         fig.savefig(paths[-1], dpi=90)
         plt.close(fig)
     return paths
@@ -344,7 +372,10 @@ def main(argv=None) -> int:
         f = fly(args.vehicle, args.start, targets, wind, args.duration, profile=args.profile)
         out = Path(args.out)
         csv = f.to_csv(out / "truth.csv")
-        figs = plot_flight(f, out)
+        pt = lambda p: ",".join(f"{c:g}" for c in p)  # noqa: E731
+        figs = plot_flight(f, out, source=f"python -m autopilot.fly, start {pt(args.start)}, "
+                                          f"target {' > '.join(pt(t_) for t_ in targets)} (N,E,D m)"
+                                          + (", wind/gust/turbulence" if wind is not None else ""))
         for k, v in f.metrics.items():
             print(f"{k}: {v:.2f}" if isinstance(v, float) else f"{k}: {v}")
         print(f"crash: {f.crashed}" if f.crashed else "no crash")

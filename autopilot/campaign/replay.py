@@ -59,7 +59,7 @@ def replay(path, run: int, out=None, figures: bool = True, say=print) -> dict:
         f = res.flown.flight()
         paths.append(f.to_csv(out / "truth.csv"))
         if figures:
-            paths += plot_flight(f, out)
+            paths += plot_flight(f, out, source=f"campaign {folder or path}, run {run} (replay)")
     (out / "run.json").write_text(json.dumps({"run": res.row, "legs": res.legs}, indent=1))
     paths.append(out / "run.json")
     match = None
