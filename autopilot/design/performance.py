@@ -48,8 +48,8 @@ from sitl.physics.params import PARAMS_DIR, ParamError, main_guard, resolve
 from autopilot.design.trim import TrimPoint, trim_sweep
 
 __all__ = ["NOMINAL_CELL_V", "usable_energy_J", "endurance_s", "range_m", "performance_rows",
-           "vehicle_with_props", "prop_label", "prop_comparison", "best_props", "plot_comparison",
-           "write_csv", "main"]
+           "vehicle_with_props", "prop_label", "prop_comparison", "best_props", "CAVEAT",
+           "comparison_figures", "plot_comparison", "write_csv", "main"]
 
 #: Nominal LiPo cell voltage of the ``"nominal"`` energy rule, V.
 NOMINAL_CELL_V = 3.7
@@ -264,51 +264,77 @@ def best_props(results: dict, method: str = "ocv", cruise_mps: float = 13.0) -> 
 
 
 # ---------------------------------------------------------------- figures
-def plot_comparison(results: dict, out_dir, vehicle_name: str, method: str = "ocv") -> list[Path]:
-    """Thesis-style figures (figs. 18-19): attitude and wing angle of attack, power, range and
-    endurance versus airspeed, one curve per propeller.  Failed points are gaps."""
+#: what the trim and performance figures rest on, printed under them and in the summary
+CAVEAT = ("Caveat: the wing strips use 2-D section data (airfoil tables): no induced drag, no finite-wing "
+          "lift slope. Wing-borne power is therefore low, so range and endurance are optimistic and the speed "
+          "of best range is biased low (the missing induced drag grows as the speed falls); trim angles of "
+          "attack are low. No reserve, no wind.")
+
+
+def comparison_figures(results: dict, vehicle_name: str, method: str = "ocv", source: str | None = None,
+                       when: str | None = None) -> dict:
+    """Thesis-style figures (figs. 18-19) as matplotlib Figures by file name: attitude, wing angle
+    of attack and power versus airspeed (``trim_<vehicle>_attitude.png``), range and endurance
+    (``trim_<vehicle>_range.png``), one curve per propeller; failed points are gaps.  Each carries
+    :data:`CAVEAT` as a footnote."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from sitl.tools.figures import footnote, label, now_text, title
 
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    source = source or "python -m autopilot.design.trim"
+    when = when or now_text()
 
     def series(pts, f):
         return np.array([f(p) if p.success else np.nan for p in pts])
-    fig, ax = plt.subplots(3, 1, figsize=(7.5, 9.5), sharex=True, constrained_layout=True)
-    for i, (label, (v, pts)) in enumerate(results.items()):
+    figs = {}
+    fig, ax = plt.subplots(3, 1, figsize=(7.5, 10), sharex=True, constrained_layout=True)
+    for i, (lab, (v, pts)) in enumerate(results.items()):
         V = np.array([p.airspeed_mps for p in pts])
         c = f"C{i}"
-        ax[0].plot(V, series(pts, lambda p: p.pitch_deg), c, marker=".", label=label)
-        ax[1].plot(V, series(pts, lambda p: p.wing_alpha_deg), c, marker=".", label=label)
-        ax[2].plot(V, series(pts, lambda p: p.electrical_power_W), c, marker=".", label=label)
-    ax[0].set(ylabel="pitch of body x above horizon (deg)", title=f"{vehicle_name}: trim vs airspeed")
-    ax[1].set(ylabel="main-wing angle of attack (deg)")
-    ax[2].set(ylabel="electrical power (W)", xlabel="airspeed (m/s)")
+        ax[0].plot(V, series(pts, lambda p: p.pitch_deg), c, marker=".", label=lab)
+        ax[1].plot(V, series(pts, lambda p: p.wing_alpha_deg), c, marker=".", label=lab)
+        ax[2].plot(V, series(pts, lambda p: p.electrical_power_W), c, marker=".", label=lab)
+    ax[0].set(ylabel=label("pitch of body x above horizon", "deg"), title="attitude")
+    ax[1].set(ylabel=label("main-wing angle of attack", "deg"), title="main-wing angle of attack")
+    ax[2].set(ylabel=label("electrical power", "W"), xlabel=label("airspeed", "m/s"), title="electrical power")
     for a in ax:
         a.grid(True, alpha=0.4)
         a.legend(fontsize=8)
-    p1 = out_dir / f"trim_{vehicle_name}_attitude.png"
-    fig.savefig(p1, dpi=90)
-    plt.close(fig)
+    title(fig, "trim vs airspeed", vehicle_name, when, source)
+    footnote(fig, CAVEAT)
+    figs[f"trim_{vehicle_name}_attitude.png"] = fig
 
-    fig, ax = plt.subplots(2, 1, figsize=(7.5, 7), sharex=True, constrained_layout=True)
-    for i, (label, (v, pts)) in enumerate(results.items()):
+    fig, ax = plt.subplots(2, 1, figsize=(7.5, 7.5), sharex=True, constrained_layout=True)
+    for i, (lab, (v, pts)) in enumerate(results.items()):
         V = np.array([p.airspeed_mps for p in pts])
         c = f"C{i}"
-        ax[0].plot(V, series(pts, lambda p: range_m(v, p, method) / 1000.0), c, marker=".", label=label)
+        ax[0].plot(V, series(pts, lambda p: range_m(v, p, method) / 1000.0), c, marker=".", label=lab)
         ax[1].plot(V, series(pts, lambda p: endurance_s(v, p.electrical_power_W, method) / 60.0), c,
-                   marker=".", label=label)
-    ax[0].set(ylabel="range (km)", title=f"{vehicle_name}: range and endurance ({method} energy)")
-    ax[1].set(ylabel="endurance (min)", xlabel="airspeed (m/s)")
+                   marker=".", label=lab)
+    ax[0].set(ylabel=label("range", "km"), title="range (along the flight path)")
+    ax[1].set(ylabel=label("endurance", "min"), xlabel=label("airspeed", "m/s"), title="endurance")
     for a in ax:
         a.grid(True, alpha=0.4)
         a.legend(fontsize=8)
-    p2 = out_dir / f"trim_{vehicle_name}_range.png"
-    fig.savefig(p2, dpi=90)
-    plt.close(fig)
-    return [p1, p2]
+    title(fig, f"range and endurance ({method} energy)", vehicle_name, when, source)
+    footnote(fig, CAVEAT)
+    figs[f"trim_{vehicle_name}_range.png"] = fig
+    return figs
+
+
+def plot_comparison(results: dict, out_dir, vehicle_name: str, method: str = "ocv",
+                    source: str | None = None) -> list[Path]:
+    """Write :func:`comparison_figures` into ``out_dir`` as PNG; returns the paths."""
+    import matplotlib.pyplot as plt
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for name, fig in comparison_figures(results, vehicle_name, method, source).items():
+        paths.append(out_dir / name)
+        fig.savefig(paths[-1], dpi=90)
+        plt.close(fig)
+    return paths
 
 
 # ---------------------------------------------------------------- command line
@@ -449,7 +475,9 @@ def main(argv=None) -> int:
                 files.append(write_csv(performance_rows(vv, pts, args.energy, label),
                                        out / f"trim_{v.params.name}_{label}.csv"))
             if not args.no_plots:
-                files += plot_comparison(results, out, v.params.name, args.energy)
+                files += plot_comparison(results, out, v.params.name, args.energy,
+                                         source=f"python -m autopilot.design.trim, gamma {args.gamma_deg:g} deg, "
+                                                f"altitude {args.altitude:g} m")
             best = best_props(results, args.energy)
             report.append(f"{v.params.name} (gamma {args.gamma_deg:g} deg, {args.energy} energy "
                           f"{usable_energy_J(v, args.energy) / 3600.0:.0f} Wh):")
@@ -465,6 +493,8 @@ def main(argv=None) -> int:
                               f"  range at 13 m/s {t['range_at_cruise_km']:6.2f} km")
             report.append("  wrote " + ", ".join(str(f) for f in files))
         bar.close()
+        import textwrap
+        report += textwrap.wrap(CAVEAT, 100)
         print("\n".join(report))
         print(f"{total} trim points in {time.perf_counter() - t0:.2f} s")
         return 0

@@ -39,7 +39,7 @@ def title(fig, what: str, vehicle: str | None = None, when: str | None = None, s
 
 def footnote(fig, text: str, fontsize: float = 7.5):
     """A caveat or explanation printed under the axes, left-aligned and wrapped; the layout keeps room for it."""
-    lines = _wrap(text, max(40, int(fig.get_figwidth() * 150 / fontsize)))
+    lines = _wrap(text, max(40, int(fig.get_figwidth() * 72.0 / (0.58 * fontsize)) - 4))   # ~0.58 em a character
     h = (len(lines) * fontsize * 1.35 + 6) / 72.0 / fig.get_figheight()
     engine = fig.get_layout_engine()
     if engine is not None and hasattr(engine, "set") and "rect" in getattr(engine, "get", lambda: {})():
