@@ -305,28 +305,30 @@ def write_summary(spec: CampaignSpec, out: Path, runs: dict, legs: dict, s: dict
 _COLOURS = {"arrived": "tab:blue", "crashed": "tab:red", "timeout": "tab:orange", "error": "tab:gray"}
 
 
-def _hist(ax, a, label):
+def _hist(ax, a, label, of="runs"):
     a = _finite(a)
     if a.size:
         ax.hist(a, bins=min(40, max(5, int(math.sqrt(a.size)) + 1)), color="tab:blue", alpha=0.8)
-    ax.set(xlabel=label, ylabel="count")
+    ax.set(xlabel=label if label.endswith(")") else f"{label} (-)", ylabel=f"count ({of})")
 
 
 def write_figures(spec: CampaignSpec, out: Path, tables: dict, s: dict) -> list[Path]:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from sitl.tools.figures import now_text, title
     runs, legs, tracks = tables["runs"], tables["legs"], tables["tracks"]
     paths = []
     name = spec.vehicle.rsplit("/", 1)[-1].removesuffix(".toml")
+    when, source = now_text(), f"campaign {out}"
 
     g = np.nonzero((legs["kind"] == "goto") & (legs["outcome"] != "not_flown"))[0] if len(legs["run"]) else []
     fig, axs = plt.subplots(3, 3, figsize=(12, 10), constrained_layout=True)
     for ax, (c, label) in zip(axs.flat[:6], LEG_FIGURES):
-        _hist(ax, legs[c][g] if len(g) else [], f"goto leg {label}")
+        _hist(ax, legs[c][g] if len(g) else [], f"goto leg {label}", "legs")
     for ax, (c, label) in zip(axs.flat[6:], RUN_FIGURES[:3]):
         _hist(ax, runs[c], f"run {label}")
-    fig.suptitle(f"{name}: {s['runs']} runs, {s['goto_legs']} goto legs")
+    title(fig, f"{s['runs']} runs, {s['goto_legs']} goto legs", name, when, source)
     paths.append(out / "histograms.png")
     fig.savefig(paths[-1], dpi=80)
     plt.close(fig)
@@ -355,8 +357,9 @@ def write_figures(spec: CampaignSpec, out: Path, tables: dict, s: dict) -> list[
                 ax.annotate(str(k), (c, 0 if not np.isfinite(r) else r), ha="center", va="bottom", fontsize=7)
         ax.set_ylim(0, 1.05)
         ax.legend(fontsize=8)
-    ax.set(xlabel="steady wind speed (m/s)", ylabel="fraction of runs", title=f"{name}: failures against wind "
+    ax.set(xlabel="steady wind speed (m/s)", ylabel="fraction of runs (-)", title="failures against wind "
            "(numbers: runs per bin)")
+    title(fig, "failures against wind", name, when, source)
     paths.append(out / "failure_vs_wind.png")
     fig.savefig(paths[-1], dpi=80)
     plt.close(fig)
@@ -379,18 +382,23 @@ def write_figures(spec: CampaignSpec, out: Path, tables: dict, s: dict) -> list[
             first = False
     ax.set(xlabel="east (m)", ylabel="north (m)", title=f"tracks of {len(shown)} runs", aspect="equal")
     ax.legend(fontsize=8)
-    ax2.set(xlabel="t (s)", ylabel="height above ground (m)", title="height")
+    ax2.set(xlabel="time (s)", ylabel="height above ground (m)", title="height")
+    title(fig, "tracks", name, when, source)
     paths.append(out / "tracks.png")
     fig.savefig(paths[-1], dpi=80)
     plt.close(fig)
 
     worst = [int(runs["run"][i]) for i in s["worst"] if runs["outcome"][i] != "error"][:spec.output.replay_worst]
     if worst:
-        paths.append(_worst_figure(spec, out, worst, plt))
+        fig = _worst_figure(spec, out, worst, plt)
+        title(fig, f"the worst {len(worst)} runs, re-flown", name, when, source)
+        paths.append(out / "worst_runs.png")
+        fig.savefig(paths[-1], dpi=80)
+        plt.close(fig)
     return paths
 
 
-def _worst_figure(spec, out, worst, plt) -> Path:
+def _worst_figure(spec, out, worst, plt):
     from autopilot.campaign.metrics import dcm_rows
     from autopilot.campaign.run import fly_run
     fig, axs = plt.subplots(5, 1, figsize=(10, 13), sharex=True, constrained_layout=True)
@@ -413,16 +421,13 @@ def _worst_figure(spec, out, worst, plt) -> Path:
         axs[3].plot(f.t_s, tilt, color=c, lw=0.9)
         axs[3].plot(f.t_s, np.degrees(np.arcsin(np.clip(R[:, 2, 1], -1, 1))), color=c, lw=0.6, ls=":")
         axs[4].plot(f.t_s, f.battery[:, 0], color=c, lw=0.9)
-    axs[0].set(ylabel="m", title="distance to the current leg's target", yscale="symlog")
+    axs[0].set(ylabel="distance (m)", title="distance to the current leg's target", yscale="symlog")
     axs[0].legend(fontsize=8)
-    axs[1].set(ylabel="m", title="height above ground (dashed: the leg's target)")
-    axs[2].set(ylabel="m/s", title="ground speed")
-    axs[3].set(ylabel="deg", title="tilt from the hover attitude (dotted: wing bank)")
-    axs[4].set(ylabel="V", xlabel="t (s)", title="bus voltage")
-    path = out / "worst_runs.png"
-    fig.savefig(path, dpi=80)
-    plt.close(fig)
-    return path
+    axs[1].set(ylabel="height above ground (m)", title="height above ground (dashed: the leg's target)")
+    axs[2].set(ylabel="ground speed (m/s)", title="ground speed")
+    axs[3].set(ylabel="angle (deg)", title="tilt from the hover attitude (dotted: wing bank)")
+    axs[4].set(ylabel="bus voltage (V)", xlabel="time (s)", title="bus voltage")
+    return fig
 
 
 def write_report(spec: CampaignSpec, out, figures: bool = True) -> dict:

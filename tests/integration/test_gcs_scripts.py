@@ -125,4 +125,172 @@ def test_plot_tlog(listened, tmp_path):
     out = run_script("plot_tlog.py", r.config.log_dir / "flight.tlog", "--out", png)
     assert out.returncode == 0, out.stderr
     assert png.stat().st_size > 20_000
-    assert "QHOVER > TAKEOFF" in out.stdout
+    assert "QHOVER > TAKEOFF" in out.stdout and "tail-sitter quadrotor, HEARTBEAT type 20" in out.stdout
+
+
+# ---------------------------------------------------------------- plot_tlog's figure, on logs written here
+def _plot_tlog_module():
+    import importlib.util
+    spec = importlib.util.spec_from_file_location("plot_tlog", GCS / "plot_tlog.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _q(roll_deg, pitch_deg, yaw_deg):
+    import math
+    from sitl.physics.rigid_body import quat_from_euler
+    return quat_from_euler(math.radians(roll_deg), math.radians(pitch_deg), math.radians(yaw_deg))
+
+
+def _rotation_deg(a, b):
+    import math
+    import numpy as np
+    return math.degrees(2.0 * math.acos(min(1.0, abs(float(np.dot(a, b))))))
+
+
+def _tailsitter_flight(n=400, dt=0.1):
+    """A tail-sitter's attitude and VTOL state at 10 Hz: hover (body x up, wobbling a few degrees,
+    the belly turning through 180 deg), transition to the wing, wing-borne, back through the
+    vertical (to 95 deg) and hover again."""
+    import math
+    from sitl.physics.rigid_body import quat_multiply
+    out = []
+    for k in range(n):
+        t = k * dt
+        if t < 10:
+            pitch, state = 90.0, 3
+        elif t < 15:
+            pitch, state = 90.0 - 85.0 * (t - 10) / 5, 1
+        elif t < 25:
+            pitch, state = 5.0, 4
+        elif t < 30:
+            pitch, state = 5.0 + 90.0 * (t - 25) / 5, 2
+        else:
+            pitch, state = 95.0 - 5.0 * min(1.0, (t - 30) / 2), 3
+        heading = 170.0 + 2.0 * t                          # through 180 deg
+        wob = _q(3.0 * math.sin(1.3 * t), 2.0 * math.sin(0.7 * t), 4.0 * math.cos(0.9 * t))
+        q = quat_multiply(quat_multiply(_q(0.0, 0.0, heading), _q(0.0, pitch, 0.0)), wob)
+        out.append((t, q, state))
+    return out
+
+
+def _write_tlog(path, flight, mav_type=20, t0_unix=1735732800.0):
+    """A tlog as the SITL writes it: ATTITUDE in the hover view in MC (the face's own functions),
+    ATTITUDE_QUATERNION of the body, the VTOL state on change, positions, VFR_HUD, SYS_STATUS."""
+    import struct
+    from autopilot.mavlink.telemetry import _euler, _hover_view
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    last = None
+    with open(path, "wb") as fh:
+        def put(t, msg):
+            fh.write(struct.pack(">Q", int((t0_unix + t) * 1e6)) + msg.pack(mav))
+        for k, (t, q, state) in enumerate(flight):
+            ms = int(round(t * 1000))
+            if k % 10 == 0:
+                put(t, mav.heartbeat_encode(mav_type, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                            mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+                                            | mavlink.MAV_MODE_FLAG_SAFETY_ARMED, 15, mavlink.MAV_STATE_ACTIVE))
+                put(t, mav.sys_status_encode(0, 0, 0, 0, 16000 - k, -1, -1, 0, 0, 0, 0, 0, 0))
+            if state != last:
+                put(t, mav.extended_sys_state_encode(state, mavlink.MAV_LANDED_STATE_IN_AIR))
+                last = state
+            tailsitter_hover = mav_type == 20 and state in (0, 3)
+            r, p, y = _euler(_hover_view(q)) if tailsitter_hover else _euler(q)
+            put(t, mav.attitude_encode(ms, r, p, y, 0.0, 0.0, 0.0))
+            put(t, mav.attitude_quaternion_encode(ms, *map(float, q), 0.0, 0.0, 0.0))
+            put(t, mav.global_position_int_encode(ms, int(-353632620 + 10 * k), int(1491652370 + 5 * k), 600000,
+                                                  20000 + 10 * k, 100, 50, -10, 9000))
+            put(t, mav.vfr_hud_encode(8.0, 8.5, 90, 55, 20.0 + 0.01 * k, 0.1))
+
+
+def test_tailsitter_attitude_is_regular_through_hover():
+    """The tail-sitter's displayed angles never jump where the body turns little; its Euler angles do."""
+    import math
+    import numpy as np
+    from sitl.physics.rigid_body import euler_from_quat
+    m = _plot_tlog_module()
+    rng = np.random.default_rng(3)
+    qs = [_q(0.0, 90.0, 0.0)]
+    from sitl.physics.rigid_body import quat_multiply
+    for _ in range(3000):                  # a random walk of 0-2 deg steps about the vertical, heading drifting
+        step = _q(*rng.normal(0.0, 0.7, 3))
+        q = quat_multiply(qs[-1], step)
+        el = math.degrees(math.asin(max(-1.0, min(1.0, -2 * (q[1] * q[3] - q[0] * q[2])))))
+        if el < 70.0:                      # keep it near hover: undo the step
+            q = qs[-1]
+        qs.append(q / np.linalg.norm(q))
+    disp = np.array(m.tailsitter_attitude(qs)).T
+    euler = np.degrees(np.array([euler_from_quat(q) for q in qs]))
+    true = np.array([_rotation_deg(a, b) for a, b in zip(qs[:-1], qs[1:])])
+    small = true < 5.0
+    assert small.all()
+    assert np.abs(np.diff(disp, axis=0))[small].max() < 30.0
+    assert np.abs(np.diff(euler, axis=0))[small].max() > 90.0          # what the Euler panel did
+    # the three angles are what they claim: body x elevation, body y below the horizon, heading
+    from sitl.physics.rigid_body import quat_to_dcm
+    for q, (el, bank, head) in zip(qs[::97], disp[::97]):
+        R = quat_to_dcm(*q)
+        assert el == pytest.approx(math.degrees(math.asin(-R[2, 0])), abs=1e-9)
+        assert bank == pytest.approx(math.degrees(math.asin(R[2, 1])), abs=1e-9)
+        assert (head - math.degrees(math.atan2(-R[0, 1], R[1, 1])) + 180.0) % 360.0 - 180.0 == \
+            pytest.approx(0.0, abs=1e-9)
+
+
+@pytest.mark.parametrize("with_quaternion", [True, False])
+def test_plot_tlog_tailsitter_figure(tmp_path, with_quaternion):
+    """A tail-sitter log through hover and the wing: the attitude panel is continuous (from
+    ATTITUDE_QUATERNION, or from ATTITUDE with its hover view undone), every axis has a unit, the
+    title names the vehicle (run.json beside the log), the log's date and the file."""
+    import json
+    import numpy as np
+    from tests.figure_checks import axes_without_units, axis_titled, line, suptitle
+    m = _plot_tlog_module()
+    flight = _tailsitter_flight()
+    tlog = tmp_path / "flight.tlog"
+    _write_tlog(tlog, flight)
+    (tmp_path / "run.json").write_text(json.dumps({"vehicle": "hybrid_quadrotor"}))
+    d = m.read(str(tlog), None)
+    assert len(d["att"]) == len(flight) and [s for _, s in d["vtol"]] == [3, 1, 4, 2, 3]
+    if not with_quaternion:
+        d["attq"] = []
+    naive = np.degrees(np.array([a[1:4] for a in d["att"]]))
+    assert np.abs(np.diff(naive, axis=0)).max() > 80.0                 # ATTITUDE mixes views and jumps
+    fig = m.make_figure(d, str(tlog))
+    ax = axis_titled(fig, "attitude: tail-sitter body frame from " +
+                     ("ATTITUDE_QUATERNION" if with_quaternion else "ATTITUDE (hover view undone in MC)"))
+    true = np.array([_rotation_deg(a, b) for (_, a, _), (_, b, _) in zip(flight[:-1], flight[1:])])
+    assert true.max() < 5.0
+    for name in ("thrust axis", "wing bank", "wing heading"):
+        t, y = line(ax, name)
+        assert len(y) == len(flight) and np.abs(np.diff(y)).max() < 30.0, name
+    _, el = line(ax, "thrust axis")
+    assert el[:50].min() > 80.0 and abs(el[200] - 5.0) < 6.0         # hover near 90, wing-borne near 5
+    _, head = line(ax, "wing heading")
+    assert head[-1] - head[0] == pytest.approx(2.0 * flight[-1][0], abs=8.0)   # unwrapped through 180
+    assert not axes_without_units(fig), axes_without_units(fig)
+    title = suptitle(fig)
+    assert "hybrid_quadrotor" in title and "tail-sitter" in title and "HEARTBEAT type 20" in title
+    assert "2025-01-01 12:00:00 - 12:00:39 UTC" in title and str(tlog) in title
+    import matplotlib.pyplot as plt
+    plt.close(fig)
+
+
+def test_plot_tlog_quadplane_yaw_unwrapped_and_png(tmp_path):
+    """A quadplane log (HEARTBEAT fixed wing): Euler angles of ATTITUDE, yaw unwrapped through 180;
+    the script writes the PNG and names the vehicle."""
+    import numpy as np
+    from tests.figure_checks import axes_without_units, axis_titled, line, suptitle
+    m = _plot_tlog_module()
+    flight = [(t, _q(2.0, 4.0, 170.0 + 2.0 * t), 4) for t in np.arange(0.0, 20.0, 0.1)]
+    tlog = tmp_path / "plane.tlog"
+    _write_tlog(tlog, flight, mav_type=mavlink.MAV_TYPE_FIXED_WING)
+    fig = m.make_figure(m.read(str(tlog), None), str(tlog))
+    ax = axis_titled(fig, "attitude (ATTITUDE: 3-2-1 Euler")
+    _, yaw = line(ax, "yaw")
+    assert np.abs(np.diff(yaw)).max() < 1.0 and yaw[-1] > 200.0
+    assert not axes_without_units(fig), axes_without_units(fig)
+    assert "fixed wing / quadplane" in suptitle(fig)
+    out = run_script("plot_tlog.py", tlog, "--out", tmp_path / "plane.png")
+    assert out.returncode == 0, out.stderr
+    assert (tmp_path / "plane.png").stat().st_size > 20_000 and "fixed wing / quadplane" in out.stdout
