@@ -147,3 +147,71 @@ def test_commands_are_validated():
     assert ap.goto(float("inf"), 0, 0).denied
     assert not ap.disarm().accepted                            # in the air (no ground contact seen)
     assert ap.disarm(force=True).accepted
+
+
+def _synthetic_flight(name, n=300):
+    """A made-up history (no flying): a climb and a turn through a heading of 180 deg, the
+    tail-sitter pitching from hover (body x up) to the wing; surfaces swinging +-0.2 rad."""
+    import math
+    from autopilot.fly import Flight
+    from sitl.physics.rigid_body import quat_from_euler, quat_multiply
+    v = load_vehicle(name)
+    t = np.arange(n) * 0.1
+    x = np.zeros((n, 14))
+    x[:, 0], x[:, 1], x[:, 2] = 2.0 * t, -1.0 * t, -30.0 - 0.05 * t
+    x[:, 3] = 5.0
+    tail = name == "hybrid_quadrotor"
+    for k, tk in enumerate(t):
+        pitch = math.radians(90.0 - 85.0 * min(1.0, tk / 10.0)) if tail else 0.05
+        x[k, 6:10] = quat_multiply(quat_from_euler(0.0, 0.0, math.radians(150.0 + 2.0 * tk)),
+                                   quat_from_euler(0.02 * math.sin(tk), pitch, 0.0))
+    nr, nu = v.n_rotors, v.nu
+    u = np.zeros((n, nu))
+    u[:, :nr] = 10.0
+    u[:, nr:] = 0.2 * np.sin(t)[:, None]
+    phases = ["hold"] * 50 + ["depart"] * 100 + ["forward"] * (n - 150)
+    lims = (np.zeros(nr), -np.ones(nu - nr), np.ones(nu - nr))
+    return Flight(v.params.name, t, x, u, np.full(n, 5.0), ["GUIDED"] * n, phases, ["axial"] * n,
+                  np.column_stack([np.full(n, 16.0), np.full(n, 10.0)]), [np.array([60.0, -30.0, -31.5])],
+                  None, v.input_names, lims)
+
+
+@pytest.mark.parametrize("name", VEHICLES)
+def test_flight_figures_show_what_they_say(name, tmp_path):
+    """path.png: an equal-scale plan view with start, end and target plus the altitude profile;
+    time_histories.png: attitude without jumps (heading unwrapped through 180 deg); surfaces.png
+    (the quadplane): degrees, labels without ``_rad``; every axis with a unit, the vehicle in every title."""
+    import matplotlib.pyplot as plt
+    from autopilot.fly import flight_figures, plot_flight
+    from tests.figure_checks import axes_without_units, axis_titled, line, suptitle
+    f = _synthetic_flight(name)
+    figs = flight_figures(f, source="test source", when="2025-01-01 12:00 UTC")
+    assert set(figs) == ({"path.png", "time_histories.png", "surfaces.png"} if name == "hybrid_plane"
+                         else {"path.png", "time_histories.png"})
+    for fname, fig in figs.items():
+        assert not axes_without_units(fig), (fname, axes_without_units(fig))
+        assert f.vehicle_name in suptitle(fig) and "test source" in suptitle(fig) and "2025-01-01" in suptitle(fig)
+    plan = axis_titled(figs["path.png"], "plan view")
+    assert plan.get_aspect() == 1.0
+    e, n_ = line(plan, "path")
+    assert np.allclose(e, f.x[:, 1]) and np.allclose(n_, f.x[:, 0])
+    assert line(plan, "start")[0][0] == f.x[0, 1] and line(plan, "target")[1][0] == 60.0
+    prof = axis_titled(figs["path.png"], "altitude profile")
+    t, h = line(prof, "height above ground")
+    assert np.allclose(h, -f.x[:, 2]) and "(m)" in prof.get_ylabel()
+    att = axis_titled(figs["time_histories.png"], "attitude")
+    for label in ("body-x elevation", "wing bank", "wing heading"):
+        assert np.abs(np.diff(line(att, label)[1])).max() < 5.0, label
+    _, head = line(att, "wing heading")
+    assert head[-1] - head[0] == pytest.approx(2.0 * f.t_s[-1], abs=1.0)
+    if name == "hybrid_quadrotor":
+        assert line(att, "body-x elevation")[1][0] == pytest.approx(90.0, abs=1.0)
+    else:
+        ax = axis_titled(figs["surfaces.png"], "control surfaces")
+        labels = [ln.get_label() for ln in ax.get_lines()]
+        assert labels == ["aileron_right", "aileron_left", "elevator", "rudder"]
+        assert "deg" in ax.get_ylabel() and np.allclose(line(ax, "elevator")[1], np.degrees(f.u[:, 7]))
+    for fig in figs.values():
+        plt.close(fig)
+    paths = plot_flight(f, tmp_path)
+    assert [p.name for p in paths] == list(figs) and all(p.stat().st_size > 10_000 for p in paths)

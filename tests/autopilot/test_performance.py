@@ -164,3 +164,29 @@ def test_parse_airspeeds():
     for bad in ("", "0:1", "1:0:1", "0:5:0", "a,b", "-1,2", "nan", "0:1:1:1"):
         with pytest.raises(ParamError):
             parse_airspeeds(bad)
+
+
+# ---------------------------------------------------------------- figures
+def test_comparison_figures_carry_units_vehicle_and_the_caveat(quad_props, tmp_path):
+    """Both trim figures: every axis with a unit, the vehicle in the title, the 2-D section caveat
+    as a footnote; the range curve is the range of the trim points."""
+    import matplotlib.pyplot as plt
+    from autopilot.design.performance import CAVEAT, comparison_figures, plot_comparison
+    from tests.figure_checks import axes_without_units, axis_titled, figure_texts, line, suptitle
+    figs = comparison_figures(quad_props, "hybrid_quadrotor", source="test")
+    assert set(figs) == {"trim_hybrid_quadrotor_attitude.png", "trim_hybrid_quadrotor_range.png"}
+    for name, fig in figs.items():
+        assert not axes_without_units(fig), (name, axes_without_units(fig))
+        assert "hybrid_quadrotor" in suptitle(fig)
+        assert CAVEAT.split(":")[0] in figure_texts(fig)
+        note = " ".join(figure_texts(fig).split())
+        assert "2-D section data" in note and "no induced drag" in note and "optimistic" in note
+        assert "biased low" in note
+    v, pts = quad_props["apc_14x10e"]
+    V, rng = line(axis_titled(figs["trim_hybrid_quadrotor_range.png"], "range"), "apc_14x10e")
+    assert np.allclose(V, SPEEDS)
+    assert np.allclose(rng, [range_m(v, p) / 1000.0 for p in pts], equal_nan=True)
+    for fig in figs.values():
+        plt.close(fig)
+    paths = plot_comparison(quad_props, tmp_path, "hybrid_quadrotor")
+    assert all(p.stat().st_size > 10_000 for p in paths)

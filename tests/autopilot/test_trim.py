@@ -248,6 +248,7 @@ def test_command_line_writes_csv_and_figures(tmp_path):
     for fig in ("attitude", "range"):
         assert (out / f"trim_hybrid_quadrotor_{fig}.png").stat().st_size > 1000
     assert "best in axial flight" in r.stdout
+    assert "2-D section data" in r.stdout and "optimistic" in r.stdout and "biased" in r.stdout
 
 
 @pytest.mark.parametrize("args", [["--airspeeds", "0:x:1"], ["--airspeeds", "5:0:1"], ["--props", "apc_99x99"],

@@ -179,6 +179,44 @@ def test_demo_command_writes_history(tmp_path):
     data = np.genfromtxt(tmp_path / "truth.csv", delimiter=",", names=True)
     assert data.size == 301 and (tmp_path / "flight.png").stat().st_size > 1000
     assert -data["down_m"].min() > 0.05      # it left the ground
+    assert "open loop" in proc.stdout and "python -m autopilot.fly --vehicle hybrid_quadrotor" in proc.stdout
+
+
+@pytest.mark.parametrize("name", VEHICLES)
+def test_demo_story_and_figure_tell_what_the_open_loop_flight_did(name):
+    """The quadplane tips over nose-up in its climb and hits the ground; the tail-sitter stays
+    upright and sinks at the end.  The figure says so in its footnote, marks it, has a unit on
+    every axis and the vehicle in its title."""
+    import matplotlib.pyplot as plt
+    from sitl.tools.demo import TIPPED_DEG, demo_flight, demo_story, history_figure
+    from tests.figure_checks import axes_without_units, axis_titled, figure_texts, line, suptitle
+    v = load_vehicle(name)
+    hist = demo_flight(v)
+    s = demo_story(v, hist)
+    text = " ".join(s["lines"])
+    assert text.startswith("open loop") and "no attitude or position feedback" in text
+    assert f"python -m autopilot.fly --vehicle {name}" in text
+    assert s["liftoff_s"] is not None and 0.5 < s["liftoff_s"] < 2.5
+    if name == "hybrid_plane":
+        assert s["tip_s"] is not None and s["crash"] is not None and s["tip_s"] < s["crash"][0] < 12.0
+        k = int(np.searchsorted(hist.t_s, s["tip_s"]))
+        assert s["tilt_deg"][k] > TIPPED_DEG and s["tilt_deg"][k - 1] <= TIPPED_DEG
+        assert s["impact_speed_mps"] > 1.0
+        assert "tips over (nose-up" in text and f"hits the ground at {s['crash'][0]:.2f} s" in text
+        assert f"{s['impact_speed_mps']:.1f} m/s" in text
+    else:
+        assert s["tip_s"] is None and s["crash"] is None and s["max_tilt_deg"] < 1.0
+        assert "stays upright" in text and "sinking" in text
+    fig = history_figure(hist, "open-loop take-off (no autopilot)", s, v.params.name)
+    assert not axes_without_units(fig), axes_without_units(fig)
+    assert name in suptitle(fig) and "open-loop" in suptitle(fig)
+    note = " ".join(figure_texts(fig).split())
+    assert s["lines"][1].split(";")[0] in note
+    _, tilt = line(axis_titled(fig, "attitude"), "tilt from upright")
+    assert np.allclose(tilt, s["tilt_deg"])
+    for label in ("body-x elevation", "wing bank"):
+        assert np.abs(np.diff(line(axis_titled(fig, "attitude"), label)[1])).max() < 30.0
+    plt.close(fig)
 
 
 def _truth_check_states(vehicle):
