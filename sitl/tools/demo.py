@@ -106,8 +106,8 @@ def demo_story(vehicle: Vehicle, hist) -> dict:
                      "attitude feedback nothing corrects it, so the tilt grows until the vehicle falls.")
     else:
         lines.append("Why it stays upright: its straight-up climb makes no pitching or rolling moment (the vehicle "
-                     "is symmetric about its thrust axis and there is no wind), but nothing would correct one: a disturbance "
-                     "would tip it over, and the height is not held.")
+                     "is symmetric about its thrust axis and there is no wind), but nothing would correct one: "
+                     "a disturbance would tip it over, and the height is not held.")
     lines.append(f"Fly it with the autopilot: python -m autopilot.fly --vehicle {name} --start 0,0,-30 "
                  "--target 10,-150,-30 --out runs/fly (or the SITL, python -m sitl, with a ground station).")
     s["lines"] = lines
