@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sitl.physics.equilibrium import hover_state_and_inputs, lift_rotors, rotor_steady_state
+from sitl.physics.equilibrium import hover_state_and_inputs
 from sitl.physics.params import main_guard
 from sitl.physics.rigid_body import quat_to_dcm
 from sitl.physics.vehicle import VEHICLES, Vehicle, load_vehicle
