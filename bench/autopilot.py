@@ -9,13 +9,18 @@ Targets (issue 4): the Hybrid Quadrotor's 150 m goto under 1 s; design under 1 s
 """
 from __future__ import annotations
 
+import argparse
 import time
 
 FLIGHTS = {"hybrid_quadrotor": ([0.0, 0.0, -30.0], [10.0, -150.0, -30.0]),
            "hybrid_plane": ([0.0, 0.0, -30.0], [10.0, -400.0, -30.0])}
 
 
-def main() -> int:
+def main(argv=None) -> int:
+    argparse.ArgumentParser(
+        prog="python -m bench.autopilot",
+        description="Autopilot benchmark: wall time of the gain-schedule design and of each vehicle's "
+                    "thesis leg (the vehicle's default guidance profile), compiled kernels loaded.").parse_args(argv)
     from autopilot.config import autopilot_params
     from autopilot.core import Autopilot
     from autopilot.fly import fly
