@@ -125,7 +125,8 @@ def _programs() -> set:
                 progs.add(".".join(parts[:-1]))
             elif re.search(r'^if __name__ == "__main__":', text, re.M):
                 progs.add(".".join(parts))
-    progs.update(_rel(f) for f in (ROOT / "gcs_scripts").glob("*.py"))
+    progs.update(_rel(f) for f in (ROOT / "gcs_scripts").glob("*.py")
+                 if re.search(r'^if __name__ == "__main__":', f.read_text(encoding="utf-8"), re.M))
     return progs - set(NOT_TOOLS)
 
 
