@@ -394,7 +394,7 @@ def linearise(vehicle, point, u=None, *, name: str | None = None, step_factor: f
     u : array_like, optional
         Input vector when ``point`` is a state.
     name : str, optional
-        System name (default ``<vehicle>@<airspeed>mps``).
+        System name (default ``<vehicle>@<airspeed>mps``, any ``.`` made ``_``).
     step_factor, richardson :
         Finite-difference controls (see the module docstring).
 
@@ -411,6 +411,7 @@ def linearise(vehicle, point, u=None, *, name: str | None = None, step_factor: f
     if name is None:
         v = getattr(point, "airspeed_mps", None)
         name = f"{vehicle.params.name}@{v:g}mps" if v is not None else f"{vehicle.params.name}_linear"
+        name = name.replace(".", "_")       # python-control refuses a '.' in a system name (5.5 m/s, "a.toml")
     ne = A.shape[0]
     return control.StateSpace(A, B, np.eye(ne), np.zeros((ne, B.shape[1])), states=names,
                               inputs=list(error_input_names(vehicle)), outputs=names, name=name)

@@ -11,16 +11,19 @@ Forward and transition sets leave north/east position out (the outer loop steers
 by heading there); axial sets hold the full position.  Every closed loop is
 checked stable at its design point.
 
-Designs are cached on disk, keyed by a hash of every parameter file the vehicle
+Designs are cached on disk (``CACHE_DIR``: ``$HYBRID_SITL_CACHE``, by default
+``~/.cache/hybrid-vtol-sitl``), keyed by a hash of every parameter file the vehicle
 is built from, of the vehicle's parameters as built (with any command-line overrides) and of
-this package's source, so a change to any invalidates them.
+this package's source, so a change to any invalidates them.  The cache holds data only
+(``.npz`` arrays read without pickle, and JSON), in files named by that hash alone.
 """
 from __future__ import annotations
 
 import hashlib
+import json
 import math
 import os
-import pickle
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -146,27 +149,171 @@ def _fingerprint(vehicle, params: AutopilotParams) -> str:
     return h.hexdigest()[:20]
 
 
+# ---------------------------------------------------------------------- the disk cache
+# Data only: each entry is one ``.npz`` file (written by numpy, read with ``allow_pickle=False``)
+# holding the arrays and, as a 0-d string array, a JSON document that says what they are.  Its
+# name is the kind and the fingerprint, nothing of the vehicle file (whose ``name`` could be
+# "../../x" or an absolute path).  A file that does not parse, or does not describe what this
+# call would compute, is a miss: recomputed and overwritten.
+_CACHE_FORMAT = "hybrid-vtol-sitl cache"
+_CACHE_VERSION = 1
+_GAIN_SET_STRINGS = ("name", "regime", "use", "profile")
+#: the arrays of a GainSet and their dtypes
+_GAIN_SET_ARRAYS = (("x_trim", np.float64), ("u_trim", np.float64), ("K", np.float64),
+                    ("closed_loop_poles", np.complex128), ("error_clip", np.float64))
+
+
+class _CacheMiss(Exception):
+    """A cache file that is absent, unreadable or not what was asked for."""
+
+
+def _cache_path(kind: str, key: str) -> Path:
+    if not (kind.isascii() and kind.isalnum() and key.isascii() and key.isalnum()):   # ours: a literal, a digest
+        raise ValueError(f"bad cache name {kind!r}, {key!r}")
+    return CACHE_DIR / f"{kind}-{key}.npz"
+
+
+def _real(v) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise _CacheMiss(f"not a number: {v!r}")
+    return v
+
+
+def _array(arrays, ref, dtype, ndim: int):
+    if not isinstance(ref, str) or ref not in arrays:
+        raise _CacheMiss(f"no array {ref!r}")
+    a = arrays[ref]
+    if a.dtype != dtype or a.ndim != ndim:
+        raise _CacheMiss(f"array {ref!r} is {a.dtype} {a.shape}")
+    return a
+
+
+def _encode_schedule(sets):
+    items, arrays = [], {}
+    for i, g in enumerate(sets):
+        item = {k: getattr(g, k) for k in _GAIN_SET_STRINGS}
+        item["airspeed_mps"] = g.airspeed_mps
+        item["error_names"] = list(g.error_names)
+        for f, dtype in _GAIN_SET_ARRAYS:
+            arrays[f"{i}.{f}"] = np.asarray(getattr(g, f), dtype=dtype)
+            item[f] = f"{i}.{f}"
+        items.append(item)
+    return items, arrays
+
+
+def _decode_schedule(items, arrays, vehicle, params: AutopilotParams):
+    if not isinstance(items, list) or [i.get("name") if isinstance(i, dict) else None for i in items] != [
+            gs.name for gs in params.gain_sets]:
+        raise _CacheMiss("not this vehicle's gain sets")
+    out = []
+    for item in items:
+        s = {k: item.get(k) for k in _GAIN_SET_STRINGS}
+        names = item.get("error_names")
+        if not all(isinstance(v, str) for v in s.values()) or not (
+                isinstance(names, list) and all(isinstance(n, str) for n in names)):
+            raise _CacheMiss("bad gain set fields")
+        a = {f: _array(arrays, item.get(f), dtype, 2 if f == "K" else 1) for f, dtype in _GAIN_SET_ARRAYS}
+        ne = len(names)
+        if (a["x_trim"].shape != (vehicle.nx,) or a["u_trim"].shape != (vehicle.nu,)
+                or a["K"].shape != (vehicle.nu, ne) or a["error_clip"].shape != (ne,)
+                or a["closed_loop_poles"].shape[0] > ne):
+            raise _CacheMiss("gain set arrays of the wrong shape")
+        out.append(GainSet(s["name"], s["regime"], s["use"], _real(item.get("airspeed_mps")), a["x_trim"],
+                           a["u_trim"], a["K"], a["closed_loop_poles"], tuple(names), a["error_clip"],
+                           s["profile"]))
+    return out
+
+
+def _encode_trims(trims):
+    items, arrays = [], {}
+    for i, (speed, x, u) in enumerate(trims):
+        arrays[f"{i}.x"], arrays[f"{i}.u"] = np.asarray(x, np.float64), np.asarray(u, np.float64)
+        items.append({"airspeed_mps": speed, "x": f"{i}.x", "u": f"{i}.u"})
+    return items, arrays
+
+
+def _decode_trims(items, arrays, vehicle, params: AutopilotParams):
+    if not isinstance(items, list) or len(items) != len(params.trim_speeds_mps) or not all(
+            isinstance(i, dict) for i in items):
+        raise _CacheMiss("not this vehicle's trims")
+    out = []
+    for item in items:
+        x = _array(arrays, item.get("x"), np.float64, 1)
+        u = _array(arrays, item.get("u"), np.float64, 1)
+        if x.shape != (vehicle.nx,) or u.shape != (vehicle.nu,):
+            raise _CacheMiss("trim arrays of the wrong shape")
+        out.append((_real(item.get("airspeed_mps")), x, u))
+    return out
+
+
+_CODECS = {"schedule": (_encode_schedule, _decode_schedule), "trims": (_encode_trims, _decode_trims)}
+
+
+def _load(path: Path, kind: str, key: str, vehicle, params: AutopilotParams):
+    """The cached result in ``path``; :class:`_CacheMiss` for anything but a well-formed entry of ``kind``/``key``."""
+    if not path.is_file():           # (a FIFO or device planted there would block or never end)
+        raise _CacheMiss("no file")
+    try:
+        z = np.load(path, allow_pickle=False)
+    except Exception as exc:          # absent, unreadable, not numpy's, a pickle (refused): a miss
+        raise _CacheMiss(str(exc)) from None
+    if not isinstance(z, np.lib.npyio.NpzFile):
+        raise _CacheMiss("not an .npz archive")
+    try:
+        arrays = {n: z[n] for n in z.files}       # every member read now: a truncated archive fails here
+        head = arrays.pop("structure", None)
+        if head is None or head.dtype.kind != "U" or head.ndim != 0:
+            raise _CacheMiss("no structure")
+        doc = json.loads(str(head[()]))
+        if not (isinstance(doc, dict) and doc.get("format") == _CACHE_FORMAT and doc.get("version") == _CACHE_VERSION
+                and doc.get("kind") == kind and doc.get("key") == key):
+            raise _CacheMiss("another kind, key or version")
+        return _CODECS[kind][1](doc.get("items"), arrays, vehicle, params)
+    except _CacheMiss:
+        raise
+    except Exception as exc:          # a corrupt member, bad JSON, ...: still only a miss
+        raise _CacheMiss(str(exc)) from None
+    finally:
+        z.close()
+
+
+def _store(path: Path, kind: str, key: str, out):
+    """Write ``out`` to ``path`` (atomically; a cache that cannot be written is no error)."""
+    tmp = None
+    try:
+        items, arrays = _CODECS[kind][0](out)
+        doc = {"format": _CACHE_FORMAT, "version": _CACHE_VERSION, "kind": kind, "key": key, "items": items}
+        text = json.dumps(doc, allow_nan=False)       # (a non-finite scalar: not cached, not an error)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        # a fresh name (O_EXCL): a symlink planted at a predictable temporary name is never followed
+        fd, tmp = tempfile.mkstemp(prefix=f".{kind}-", suffix=".tmp", dir=path.parent)
+        with os.fdopen(fd, "wb") as fh:
+            np.savez(fh, structure=np.array(text), **arrays)
+        os.replace(tmp, path)
+        tmp = None
+    except (OSError, TypeError, ValueError):
+        pass
+    finally:
+        if tmp is not None:
+            try:
+                os.unlink(tmp)
+            except OSError:
+                pass
+
+
 def _cached(vehicle, params: AutopilotParams, kind: str, make, use_cache: bool):
-    """``make(calm_vehicle)``, or its pickle from the disk cache keyed by the fingerprint (and ``kind``)."""
+    """``make(calm_vehicle)``, or its saved result from the disk cache, keyed by ``kind`` and the fingerprint."""
     vehicle = vehicle.with_wind(Wind.calm())
+    if not use_cache:
+        return make(vehicle)
     key = _fingerprint(vehicle, params)
-    path = CACHE_DIR / f"{vehicle.params.name}-{kind}{key}.pkl"
-    if use_cache and path.is_file():
-        try:
-            with open(path, "rb") as fh:
-                return pickle.load(fh)
-        except Exception:
-            pass
+    path = _cache_path(kind, key)
+    try:
+        return _load(path, kind, key, vehicle, params)
+    except _CacheMiss:
+        pass
     out = make(vehicle)
-    if use_cache:
-        try:
-            CACHE_DIR.mkdir(parents=True, exist_ok=True)
-            tmp = path.with_suffix(f".{os.getpid()}.tmp")
-            with open(tmp, "wb") as fh:
-                pickle.dump(out, fh)
-            os.replace(tmp, path)
-        except OSError:
-            pass
+    _store(path, kind, key, out)
     return out
 
 
@@ -177,7 +324,7 @@ def design_schedule(vehicle, params: AutopilotParams, use_cache: bool = True) ->
     hold the wind, and a design trimmed in a flight's 5 m/s wind (transition trim at 2.3 instead
     of 5.2 m/s body speed) was cached for every later flight, calm ones included.
     """
-    return _cached(vehicle, params, "", lambda v: [design_gain_set(v, gs, params.rate_hz) for gs in params.gain_sets],
+    return _cached(vehicle, params, "schedule", lambda v: [design_gain_set(v, gs, params.rate_hz) for gs in params.gain_sets],
                    use_cache)
 
 
@@ -194,4 +341,4 @@ def reference_trims(vehicle, params: AutopilotParams, use_cache: bool = True) ->
                 raise RuntimeError(f"{v.params.name}: no reference trim at {speed} m/s: {tp.message}")
             out.append((float(speed), tp.x.copy(), tp.u.copy()))
         return out
-    return _cached(vehicle, params, "trims-", make, use_cache) if params.trim_speeds_mps else []
+    return _cached(vehicle, params, "trims", make, use_cache) if params.trim_speeds_mps else []
