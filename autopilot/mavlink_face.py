@@ -96,6 +96,7 @@ from . import parameters as _pdefs
 from .api import Mode, VtolState
 from .mission_protocol import MissionProtocol
 from .persona import PX4, persona as make_persona
+from .tlog import TlogWriter
 
 __all__ = ["MavlinkFace", "VehicleInfo", "STREAMS", "FORCE_MAGIC", "parse_endpoint", "mav_type_for"]
 
@@ -469,8 +470,7 @@ class MavlinkFace:
         self.stats = FaceStats()
         self.tick_us = 10_000
         self._clock = None
-        self._tlog = None
-        self._tlog_flush = 0.0
+        self._tlog: TlogWriter | None = None
         self.t_us = 0
         self.truth = None
         self.command = None
@@ -568,7 +568,7 @@ class MavlinkFace:
                 self.endpoints.append(_Endpoint(s, f"listen udp:{host}:{port}"))
             if self.tlog_path is not None:
                 self.tlog_path.parent.mkdir(parents=True, exist_ok=True)
-                self._tlog = open(self.tlog_path, "wb", buffering=1 << 16)
+                self._tlog = TlogWriter(self.tlog_path, on_error=self._tlog_failed)
         except BaseException:
             self.close()
             raise
@@ -615,6 +615,16 @@ class MavlinkFace:
     def tlog_closed(self) -> bool:
         return self._tlog is None or self._tlog.closed
 
+    @property
+    def tlog_error(self) -> str | None:
+        """Why the tlog stopped (``"<path>: <reason>"``), or None."""
+        return None if self._tlog is None else self._tlog.error
+
+    def _tlog_failed(self, message: str):
+        # the flight goes on without its tlog: say so once, to the ground station and the console
+        self.statustext(mavlink.MAV_SEVERITY_ERROR, message)
+        print(f"mavlink_face: {message} ({self.tlog_path})", file=sys.stderr, flush=True)
+
     # ================================================================== sending
     def _ticks_for_hz(self, hz: float) -> int:
         if not hz or hz <= 0:
@@ -635,7 +645,7 @@ class MavlinkFace:
         for ep in self.endpoints:
             ep.send(buf)
         if self._tlog is not None:
-            self._tlog.write(struct.pack(">Q", self._clock(self.t_us)) + buf)
+            self._tlog.write(self._clock(self.t_us), buf)
 
     def statustext(self, severity: int, text: str):
         """Send a STATUSTEXT, split into 50-byte chunks (MAVLink 2 id/chunk_seq) when longer."""
@@ -684,10 +694,7 @@ class MavlinkFace:
             for name in pending:
                 self._send_named(name)
         if self._tlog is not None:
-            now = time.monotonic()
-            if now - self._tlog_flush > 1.0:
-                self._tlog_flush = now
-                self._tlog.flush()
+            self._tlog.maybe_flush()
 
     def _refresh_status(self):
         """Read the autopilot's status; send its messages, and HEARTBEAT/EXTENDED_SYS_STATE on change."""
@@ -1012,7 +1019,7 @@ class MavlinkFace:
     def _tlog_in(self, m):
         if self._tlog is not None:
             try:
-                self._tlog.write(struct.pack(">Q", self._clock(self.t_us)) + bytes(m.get_msgbuf()))
+                self._tlog.write(self._clock(self.t_us), bytes(m.get_msgbuf()))
             except Exception:
                 pass
 
