@@ -16,7 +16,8 @@ participant:
 * a reboot (MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN) also resets the vehicle through the loop's
   ``reset_vehicle`` (at rest at home), as ArduPilot's SITL restarts its physics;
 * ``log_fields()`` gives the truth log its ``mode``/``armed`` columns;
-* ``stop()`` closes sockets and the tlog.
+* ``stop()`` closes sockets and the tlog;
+* ``log_errors()`` tells the loop of a tlog that stopped on an error (``run.json``).
 
 Who calls whom::
 
@@ -136,3 +137,7 @@ class EmbeddedAutopilot:
 
     def stop(self):
         self.face.close()
+
+    def log_errors(self) -> list:
+        err = self.face.tlog_error
+        return [err] if err else []

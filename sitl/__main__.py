@@ -377,12 +377,15 @@ def run(argv=None) -> int:
         say(f"  event at {t:.2f} s: {e}")
     say(f"hybrid-sitl: stopped ({stats.stop_reason or 'done'}): {stats.summary()}")
     if log_dir is not None:
-        write_run_info(log_dir / "run.json", {
-            "argv": sys.argv if argv is None else list(argv), "vehicle": vehicle.params.name, "home": args.home,
-            "sysid": args.sysid, "outs": outs, "listens": listens, "controller": args.controller,
-            "physics_hz": loop.physics_hz, "controller_hz": loop.physics_hz / loop.divider,
-            "speedup": args.speedup, "physics_thread": loop.physics_on_thread,
-            "truth_log": loop.truth_log is not None, "stats": stats.as_dict()})
+        try:       # (a log that failed does not change the exit status, run.json included)
+            write_run_info(log_dir / "run.json", {
+                "argv": sys.argv if argv is None else list(argv), "vehicle": vehicle.params.name, "home": args.home,
+                "sysid": args.sysid, "outs": outs, "listens": listens, "controller": args.controller,
+                "physics_hz": loop.physics_hz, "controller_hz": loop.physics_hz / loop.divider,
+                "speedup": args.speedup, "physics_thread": loop.physics_on_thread,
+                "truth_log": loop.truth_log is not None, "log_errors": loop.log_errors(), "stats": stats.as_dict()})
+        except OSError as exc:
+            print(f"hybrid-sitl: run.json not written: {exc}", file=sys.stderr)
     return 1 if stats.stop_reason == "physics diverged" else 0
 
 

@@ -53,7 +53,10 @@ has any of these optional methods (all called with sim time ``t_us``):
 ``after_update(t_us, truth, command)``
     just after it (telemetry goes here).
 ``on_event(t_us, text)``
-    a simulation event (``"crash: ..."``).
+    a simulation event (``"crash: ..."``, ``"truth log stopped: ..."``).
+``log_errors() -> list``
+    the participant's own logs that stopped on an error (``"<path>: <reason>"``); with the
+    truth log's, :meth:`SimLoop.log_errors` (``run.json``).
 ``log_fields() -> dict``
     (controller only) extra truth-log columns, e.g. ``{"mode": "QHOVER"}``.
 ``stop()``
@@ -185,13 +188,20 @@ class TruthLog:
 
     The loop only collects each row's doubles; a writer process (:mod:`sitl.truth_writer`) formats
     them, in blocks of ``block_rows`` rows (or every ``flush_s`` of wall time, whichever comes first),
-    on another core.  :meth:`close` sends the rest and waits for the file to be complete; a writer that
-    failed is reported there (the flight itself is never stopped by its log).
+    on another core.  :meth:`close` sends the rest and waits for the file to be complete.
+
+    The flight is never stopped by its log: a file that cannot be written (a full disk) or a writer
+    that dies stops the log at the next block sent, or at :meth:`close`; ``error`` then says why and
+    ``on_error(message)`` is called once (``"truth log stopped: No space left on device"``).  Only a
+    path that cannot be opened raises, here.
     """
 
     def __init__(self, path, vehicle, extra_names=(), every: int = 1, block_rows: int = 256,
-                 flush_s: float = 0.5):
+                 flush_s: float = 0.5, on_error=None):
         self.path = Path(path)
+        self.on_error = on_error
+        #: ``"<path>: <reason>"`` once the log has stopped on an error, else None
+        self.error: str | None = None
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.every = max(1, int(every))
         nr, ns = vehicle.n_rotors, vehicle.n_servos
@@ -202,21 +212,22 @@ class TruthLog:
                 + [f"omega_{r}_radps" for r in rotor_names]
                 + list(vehicle.state_names[13 + 2 * nr:13 + 2 * nr + ns]) + list(vehicle.input_names))
         self.columns = TRUTH_COLUMNS + ("mode",) + self.extra_names + tuple(tail)
-        # the header here: a path that cannot be written fails now, with its own error
-        self.path.write_text(",".join(self.columns) + "\n")
+        # a path that cannot be opened fails now, with its own error; the writer writes the header,
+        # so a disk that is full (or fills) stops the log, not the start
+        open(self.path, "w").close()
         self._layout(vehicle)
         # in a session of its own: a terminal's Ctrl-C (SIGINT to the whole process group) is for the
         # loop, which stops, sends the rest and closes the pipe; the writer then finishes the file
         self._proc = subprocess.Popen(
             [sys.executable, "-I", "-S", str(Path(__file__).with_name("truth_writer.py")), str(self.path),
-             str(self._record_len), ",".join(map(str, self._head)), ",".join(map(str, self._tail))],
+             str(self._record_len), ",".join(map(str, self._head)), ",".join(map(str, self._tail)),
+             ",".join(self.columns)],
             stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
         self._nums = array("d")
         self._texts: list[str] = []
         self._block_rows = max(1, int(block_rows))
         self._flush_s = float(flush_s)
         self._last_send = time.perf_counter()
-        self._failed = ""
         self._closed = False
         self._k = 0
         self.rows = 0
@@ -253,7 +264,7 @@ class TruthLog:
     def write(self, truth, u, fields: dict | None):
         k = self._k
         self._k += 1
-        if k % self.every:
+        if k % self.every or self.error is not None:
             return
         fields = fields or {}
         nums = self._nums
@@ -283,35 +294,52 @@ class TruthLog:
         rows, self._texts = self._texts, []
         nums, self._nums = self._nums, array("d")
         self._last_send = time.perf_counter()
-        if not rows or self._failed:
+        if not rows or self.error is not None:
             return
         text = "\0".join(rows).encode("utf-8")
         try:
             self._proc.stdin.write(_FRAME.pack(len(rows), len(text)) + nums.tobytes() + text)
-        except (BrokenPipeError, OSError) as exc:
-            self._failed = f"the truth log writer stopped ({exc})"
+            # the whole frame now: a tail left in the pipe's buffer would hold the block back until the next
+            self._proc.stdin.flush()
+        except OSError as exc:           # the writer has gone (it could not write the file, or died)
+            self._finish_writer(5.0, f"the writer stopped ({exc.strerror or exc})")
 
-    def close(self):
-        """Write the remaining rows and wait until ``truth.csv`` is complete (idempotent)."""
-        if self._closed:
-            return
-        self._closed = True
-        self._send()
+    def _finish_writer(self, timeout_s: float, lost: str):
+        """Close the pipe, wait for the writer and report a failure (once); ``lost``: the reason when
+        the writer gives none."""
         try:
             self._proc.stdin.close()
         except OSError:
             pass
         try:
+            code = self._proc.wait(timeout=timeout_s)
             err = self._proc.stderr.read().decode("utf-8", "replace").strip()
-            code = self._proc.wait(timeout=60)
         except subprocess.TimeoutExpired:
             self._proc.kill()
-            err, code = "did not finish within 60 s", -1
+            self._proc.wait()
+            err, code = f"the writer did not finish within {timeout_s:g} s", -1
         finally:
             self._proc.stderr.close()
-        if code != 0 or self._failed:
-            last = err.splitlines()[-1] if err else self._failed
-            raise RuntimeError(f"{self.path}: the truth log is incomplete: {last}")
+        if code != 0 or lost:
+            self._fail(err.splitlines()[-1] if err else lost or f"the writer exited with status {code}")
+
+    def _fail(self, reason: str):
+        if self.error is not None:
+            return
+        self.error = f"{self.path}: {reason}"
+        self._nums, self._texts = array("d"), []
+        if self.on_error is not None:
+            self.on_error(f"truth log stopped: {reason}")
+
+    def close(self):
+        """Write the remaining rows and wait until ``truth.csv`` is complete (idempotent; a failure is
+        reported as in :meth:`write`, never raised)."""
+        if self._closed:
+            return
+        self._closed = True
+        self._send()
+        if self._proc.returncode is None:
+            self._finish_writer(60.0, "")
 
     @property
     def closed(self) -> bool:
@@ -471,7 +499,8 @@ class SimLoop:
         self._epoch_us = int(round(self._epoch_s * 1e6))
         if self._truth_csv is not None:
             names = tuple(self._log_fields().keys()) if callable(self._log_fields) else ()
-            self.truth_log = TruthLog(self._truth_csv, self.vehicle, names, self._truth_every)
+            self.truth_log = TruthLog(self._truth_csv, self.vehicle, names, self._truth_every,
+                                      on_error=self._truth_log_failed)
         try:
             for fn in self._hooks["start"]:
                 fn(self)
@@ -524,6 +553,25 @@ class SimLoop:
         self.events.append((self.t_us, text))
         for fn in self._hooks["on_event"]:
             fn(self.t_us, text)
+
+    def _truth_log_failed(self, message: str):
+        # the flight goes on without its truth log: one line now, and an event (participants relay it;
+        # once they are stopped, at the end, it is only recorded)
+        eprint(f"sitl: {message} ({self._truth_csv})")
+        if self._finished:
+            self.events.append((self.t_us, message))
+        else:
+            self.event(message)
+
+    def log_errors(self) -> list:
+        """The logs that stopped on an error, ``"<path>: <reason>"`` each: the truth log's and the
+        participants' (their ``log_errors()``)."""
+        out = [self.truth_log.error] if self.truth_log is not None and self.truth_log.error else []
+        for p in self.participants:
+            fn = getattr(p, "log_errors", None)
+            if callable(fn):
+                out += [str(e) for e in fn() or ()]
+        return out
 
     # ------------------------------------------------------------------ one tick
     def step(self):

@@ -14,10 +14,12 @@ Protocol on stdin, one frame per block of rows (native byte order)::
 Each row is sent as a *record* of doubles, as the loop has them (the tick's
 time, the vehicle's truth-number buffer, the crash flag, the inputs); ``text``
 holds each row's string fields, already joined by commas, rows separated by
-NUL.  Command line: ``PATH RECORD_LEN HEAD TAIL``, where ``HEAD`` and ``TAIL``
-are comma-separated record indices: the row is the ``HEAD`` numbers, the string
-fields, the ``TAIL`` numbers.  Exit status 0 once stdin closes and every row is
-written.
+NUL.  Command line: ``PATH RECORD_LEN HEAD TAIL HEADER``, where ``HEAD`` and
+``TAIL`` are comma-separated record indices: the row is the ``HEAD`` numbers, the
+string fields, the ``TAIL`` numbers; ``HEADER`` is the first line of the file (the
+column names).  Exit status 0 once stdin closes and every row is written; 3, after
+one line on stderr giving the reason (``No space left on device``), when the file
+cannot be written: the emulator then goes on without its truth log.
 """
 import signal
 import struct
@@ -25,6 +27,8 @@ import sys
 from array import array
 
 _FRAME = struct.Struct("=II")
+#: exit status when the file cannot be written (the reason is the one line on stderr)
+WRITE_FAILED = 3
 
 
 def _read_exact(stream, n: int) -> bytes:
@@ -44,7 +48,16 @@ def main(argv) -> int:
     head = ",".join(["%.9g"] * len(head_idx))
     tail = ",".join(["%.9g"] * len(tail_idx))
     stdin = sys.stdin.buffer
+    try:
+        return _copy(stdin, path, n, head_idx, tail_idx, head, tail, argv[4])
+    except OSError as exc:           # the file, not the stream: a full disk, an I/O error
+        print(exc.strerror or exc, file=sys.stderr)
+        return WRITE_FAILED
+
+
+def _copy(stdin, path, n, head_idx, tail_idx, head, tail, header) -> int:
     with open(path, "a", buffering=1 << 16) as fh:
+        fh.write(header + "\n")
         while True:
             hdr = stdin.read(_FRAME.size)
             if not hdr:
@@ -61,6 +74,7 @@ def main(argv) -> int:
                 out.append(f"{head % tuple([rec[i] for i in head_idx])},{texts[r]},"
                            f"{tail % tuple([rec[i] for i in tail_idx])}\n")
             fh.write("".join(out))
+            fh.flush()              # each block on disk as it comes: the file follows the flight, a full disk shows now
 
 
 if __name__ == "__main__":

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import math
+import os
 import socket
 import threading
 import time
@@ -352,18 +353,58 @@ def test_truth_log_rows_do_not_depend_on_how_the_sample_was_made(quad, hover, tm
     assert float(row[quad.input_names[0]]) == pytest.approx(u0[0], rel=1e-8)
 
 
-def test_truth_log_writer_lost_is_reported_at_close(quad, hover, tmp_path):
-    """The writer process dying does not stop the writes (the flight goes on); close() says what happened."""
+def test_truth_log_writer_lost_is_reported_once(quad, hover, tmp_path):
+    """The writer process dying stops the log, not its caller: ``error`` and one ``on_error`` call say
+    what happened, later writes and close() do nothing more."""
     from sitl.loop import TruthLog
     x0, u0 = hover
     tr = quad.truth(0.0, x0, u0)
-    log = TruthLog(tmp_path / "t.csv", quad, ("mode",), block_rows=4)
+    told = []
+    log = TruthLog(tmp_path / "t.csv", quad, ("mode",), block_rows=4, on_error=told.append)
     log._proc.kill()
     log._proc.wait()
-    for _ in range(20):
+    for _ in range(200):
         log.write(tr, u0, {"mode": "QHOVER"})
-    with pytest.raises(RuntimeError, match="truth log is incomplete"):
-        log.close()
+    log.close()
+    assert len(told) == 1 and told[0].startswith("truth log stopped: ")
+    assert log.error.startswith(f"{tmp_path / 't.csv'}: ") and log.closed
+
+
+@pytest.mark.skipif(not os.path.exists("/dev/full"), reason="no /dev/full")
+def test_a_full_disk_stops_the_truth_log_not_the_flight(quad, hover, tmp_path, capfd):
+    """truth.csv on a full device (a symlink to /dev/full: real ENOSPC, in the writer process): the
+    loop records one event, tells the participants, prints one line on stderr, and flies on to the end
+    of its duration, the same flight, bit for bit, as with a log that works."""
+    x0, u0 = hover
+    seen = []
+
+    class Watcher:
+        def on_event(self, t_us, text):
+            seen.append(("event", t_us, text))
+
+        def after_update(self, t_us, truth, cmd):
+            seen.append(("tick", t_us, None))
+
+    path = tmp_path / "truth.csv"
+    os.symlink("/dev/full", path)
+    c = Scripted(quad, u0)
+    loop = SimLoop(quad, c, speedup=5.0, x0=x0, truth_csv=path, participants=[Watcher(), Commands(c, SCRIPT)])
+    st = loop.run(12.0)
+    assert st.ticks == 1200 and st.stop_reason == "duration reached"
+    texts = [e for _, e in st.events if "log" in e]        # (the open-loop script ends in a crash event too)
+    assert texts == ["truth log stopped: No space left on device"]
+    told = [(t, text) for kind, t, text in seen if kind == "event" and "log" in text]
+    assert [text for _, text in told] == texts
+    # found while flying (the writer fails on the first block, the loop sees it at the next), not at the end
+    assert told[0][0] < 10_000_000
+    assert sum(1 for kind, t, _ in seen if kind == "tick" and t > told[0][0]) >= 200
+    err = capfd.readouterr().err.splitlines()
+    assert [ln for ln in err if "truth log" in ln] == [f"sitl: truth log stopped: No space left on device ({path})"]
+    assert loop.log_errors() == [f"{path}: No space left on device"]
+    ref = Scripted(quad, u0)
+    SimLoop(quad, ref, speedup=0, x0=x0, truth_csv=tmp_path / "good.csv", participants=[Commands(ref, SCRIPT)]).run(12.0)
+    assert np.array_equal(np.array(c.states), np.array(ref.states))
+    assert len((tmp_path / "good.csv").read_text().splitlines()) == 1201
 
 
 def test_io_handles_wake_the_paced_loop(quad, hover):
