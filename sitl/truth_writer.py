@@ -58,6 +58,7 @@ def main(argv) -> int:
 def _copy(stdin, path, n, head_idx, tail_idx, head, tail, header) -> int:
     with open(path, "a", buffering=1 << 16) as fh:
         fh.write(header + "\n")
+        fh.flush()                  # the header at once, as a reader of a running emulator expects it
         while True:
             hdr = stdin.read(_FRAME.size)
             if not hdr:
