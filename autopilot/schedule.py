@@ -324,8 +324,8 @@ def design_schedule(vehicle, params: AutopilotParams, use_cache: bool = True) ->
     hold the wind, and a design trimmed in a flight's 5 m/s wind (transition trim at 2.3 instead
     of 5.2 m/s body speed) was cached for every later flight, calm ones included.
     """
-    return _cached(vehicle, params, "schedule", lambda v: [design_gain_set(v, gs, params.rate_hz) for gs in params.gain_sets],
-                   use_cache)
+    return _cached(vehicle, params, "schedule",
+                   lambda v: [design_gain_set(v, gs, params.rate_hz) for gs in params.gain_sets], use_cache)
 
 
 def reference_trims(vehicle, params: AutopilotParams, use_cache: bool = True) -> list[tuple]:

@@ -402,7 +402,8 @@ def test_a_full_disk_stops_the_truth_log_not_the_flight(quad, hover, tmp_path, c
     assert [ln for ln in err if "truth log" in ln] == [f"sitl: truth log stopped: No space left on device ({path})"]
     assert loop.log_errors() == [f"{path}: No space left on device"]
     ref = Scripted(quad, u0)
-    SimLoop(quad, ref, speedup=0, x0=x0, truth_csv=tmp_path / "good.csv", participants=[Commands(ref, SCRIPT)]).run(12.0)
+    SimLoop(quad, ref, speedup=0, x0=x0, truth_csv=tmp_path / "good.csv",
+            participants=[Commands(ref, SCRIPT)]).run(12.0)
     assert np.array_equal(np.array(c.states), np.array(ref.states))
     assert len((tmp_path / "good.csv").read_text().splitlines()) == 1201
 
