@@ -53,7 +53,6 @@ from __future__ import annotations
 
 import select
 import socket
-import struct
 import sys
 import time
 import traceback
@@ -72,6 +71,7 @@ from autopilot.mavlink.mission_protocol import MissionProtocol
 from autopilot.mavlink.param_protocol import ParamProtocolMixin
 from autopilot.mavlink.persona import persona as make_persona
 from autopilot.mavlink.setpoints import SetpointsMixin
+from autopilot.mavlink.tlog import TlogWriter
 from autopilot.mavlink.telemetry import _MSG_ID, _PACK, STREAMS, TelemetryMixin, VehicleInfo, _Stream, mav_type_for
 from autopilot.mavlink.wire import ACCEPTED, DENIED, FAILED, UNSUPPORTED, _clamp_int, _Endpoint, _frame, parse_endpoint
 
@@ -153,8 +153,7 @@ class MavlinkFace(TelemetryMixin, CommandsMixin, SetpointsMixin, ParamProtocolMi
         self.stats = FaceStats()
         self.tick_us = 10_000
         self._clock = None
-        self._tlog = None
-        self._tlog_flush = 0.0
+        self._tlog: TlogWriter | None = None
         self.t_us = 0
         self.truth = None
         self.command = None
@@ -252,7 +251,7 @@ class MavlinkFace(TelemetryMixin, CommandsMixin, SetpointsMixin, ParamProtocolMi
                 self.endpoints.append(_Endpoint(s, f"listen udp:{host}:{port}"))
             if self.tlog_path is not None:
                 self.tlog_path.parent.mkdir(parents=True, exist_ok=True)
-                self._tlog = open(self.tlog_path, "wb", buffering=1 << 16)
+                self._tlog = TlogWriter(self.tlog_path, on_error=self._tlog_failed)
         except BaseException:
             self.close()
             raise
@@ -299,6 +298,16 @@ class MavlinkFace(TelemetryMixin, CommandsMixin, SetpointsMixin, ParamProtocolMi
     def tlog_closed(self) -> bool:
         return self._tlog is None or self._tlog.closed
 
+    @property
+    def tlog_error(self) -> str | None:
+        """Why the tlog stopped (``"<path>: <reason>"``), or None."""
+        return None if self._tlog is None else self._tlog.error
+
+    def _tlog_failed(self, message: str):
+        # the flight goes on without its tlog: say so once, to the ground station and the console
+        self.statustext(mavlink.MAV_SEVERITY_ERROR, message)
+        print(f"autopilot.mavlink: {message} ({self.tlog_path})", file=sys.stderr, flush=True)
+
     def _send(self, msg):
         try:
             buf = _frame(msg, self.mav)
@@ -310,7 +319,7 @@ class MavlinkFace(TelemetryMixin, CommandsMixin, SetpointsMixin, ParamProtocolMi
         for ep in self.endpoints:
             ep.send(buf)
         if self._tlog is not None:
-            self._tlog.write(struct.pack(">Q", self._clock(self.t_us)) + buf)
+            self._tlog.write(self._clock(self.t_us), buf)
 
     def statustext(self, severity: int, text: str):
         """Send a STATUSTEXT, split into 50-byte chunks (MAVLink 2 id/chunk_seq) when longer."""
@@ -413,7 +422,7 @@ class MavlinkFace(TelemetryMixin, CommandsMixin, SetpointsMixin, ParamProtocolMi
     def _tlog_in(self, m):
         if self._tlog is not None:
             try:
-                self._tlog.write(struct.pack(">Q", self._clock(self.t_us)) + bytes(m.get_msgbuf()))
+                self._tlog.write(self._clock(self.t_us), bytes(m.get_msgbuf()))
             except Exception:
                 pass
 

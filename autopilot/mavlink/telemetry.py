@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import math
 import struct
-import time
 from collections import OrderedDict
 from dataclasses import dataclass
 
@@ -168,10 +167,7 @@ class TelemetryMixin:
             for name in pending:
                 self._send_named(name)
         if self._tlog is not None:
-            now = time.monotonic()
-            if now - self._tlog_flush > 1.0:
-                self._tlog_flush = now
-                self._tlog.flush()
+            self._tlog.maybe_flush()
 
     def _refresh_status(self):
         """Read the autopilot's status; send its messages, and HEARTBEAT/EXTENDED_SYS_STATE on change."""
