@@ -5,7 +5,7 @@ gain schedule from scratch (trim + linearise + discrete LQR for every set; norma
 cached on disk and only redone when a parameter file or the code changes) and the wall
 time and real-time factor of the thesis goto flight (physics at 1 kHz, controller at
 its own rate), with compiled kernels already loaded.
-Targets (issue 4): the Hybrid Quadrotor's 150 m goto under 1 s; design under 1 s.
+Targets: the Hybrid Quadrotor's 150 m goto under 1 s; design under 1 s.
 """
 from __future__ import annotations
 

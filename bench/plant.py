@@ -106,7 +106,7 @@ def timed(runners: dict, n_steps: int, repeats: int, clock) -> dict:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="python -m bench.plant", description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=50000, help="steps per timing (default 50000)")
     ap.add_argument("--repeats", type=int, default=5, help="timings per figure, the best is kept (default 5)")
     ap.add_argument("--clock", choices=sorted(CLOCKS), default="cpu",

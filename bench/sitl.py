@@ -204,7 +204,7 @@ REFERENCE_STEPS = 20_000
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m bench.sitl", description=__doc__.split("\n\n")[0])
     ap.add_argument("--vehicle", default="hybrid_quadrotor")
     ap.add_argument("--seconds", type=float, default=60.0, help="length of the real-time run (default 60)")
     ap.add_argument("--afap-seconds", type=float, default=60.0, help="length of the free-running flight (default 60)")

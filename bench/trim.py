@@ -23,7 +23,7 @@ PROPS = {"hybrid_quadrotor": ("apc_14x7e", "apc_14x10e", "apc_14x12e"),
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="python -m bench.trim", description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=3, help="timed repetitions of the sweep (best is shown)")
     args = ap.parse_args(argv)
 

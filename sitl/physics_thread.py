@@ -8,8 +8,8 @@ compiled call).  The outputs do not feed the physics, and the physics does not
 feed the outputs, so on a machine with a second core they can run at the same
 time.  Handing the physics to an ordinary Python thread does not pay: each
 hand-over then goes through the GIL and a futex wake-up, which on a virtual
-machine costs tens of microseconds (session 3 measured a helper *output*
-thread: 62x real time against 82x without it).
+machine costs tens of microseconds (a helper *output* thread, measured:
+62x real time against 82x without it).
 
 How
 ---

@@ -93,6 +93,17 @@ def test_the_design_tools_do_not_know_the_mavlink_edge(name):
     assert not bad, f"{name} imports {bad}"
 
 
+#: the modules that host the controller and its MAVLink face together (what the loop runs)
+HOSTS = {"autopilot.embedded"}
+
+
+@pytest.mark.parametrize("name", sorted(m for m in MODULES if m.startswith("autopilot.") and m.count(".") == 1))
+def test_the_flight_controller_does_not_know_the_mavlink_edge(name):
+    """The core, guidance, missions and the headless driver run without MAVLink; only the host joins them."""
+    bad = [m for m in _project_imports(name) if m.startswith("autopilot.mavlink")]
+    assert name in HOSTS or not bad, f"{name} imports {bad}"
+
+
 def test_no_import_cycles():
     graph = {m: _project_imports(m) for m in MODULES}
     # a package's __init__ is imported by its modules implicitly; only explicit edges count

@@ -47,7 +47,7 @@ GCS failsafe
 ------------
 The last HEARTBEAT of a non-autopilot (``MAV_AUTOPILOT_INVALID``) sender is timed here; after
 FS_GCS_TIMEOUT s of sim time (and at least min(timeout, 1.5) s of wall time) the face calls the
-autopilot's ``gcs_link_lost()``, and ``gcs_link_restored()`` on the next one (docs/sitl.md).
+autopilot's ``gcs_link_lost()``, and ``gcs_link_restored()`` on the next one (docs/mavlink.md).
 """
 from __future__ import annotations
 

@@ -37,13 +37,10 @@ UIUC_RUNS = (1997, 2498, 2504, 3004, 3005, 3504, 3507)
 
 
 def shared_data_dir() -> Path:
-    """``$SITL_SHARED_DATA``, else ``params/propellers/data`` (the project's copy), else ``<repo>/../shared/data``."""
+    """``$SITL_SHARED_DATA`` when set, else ``params/propellers/data`` (the project's copy of the
+    measured data, with its provenance in ``params/propellers/PROVENANCE.md``)."""
     env = os.environ.get("SITL_SHARED_DATA")
-    if not env and (PARAMS_DIR / "propellers" / "data" / "uiuc_apce_14x12_static.csv").is_file():
-        return PARAMS_DIR / "propellers" / "data"
-    if env:
-        return Path(env)
-    return PARAMS_DIR.parent.parent / "shared" / "data"
+    return Path(env) if env else PARAMS_DIR / "propellers" / "data"
 
 
 def _csv(path: Path) -> dict:

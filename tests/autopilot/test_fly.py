@@ -1,4 +1,4 @@
-"""The thesis' flights, flown by the embedded autopilot on the nonlinear plant (issue 4).
+"""The thesis' flights, flown by the embedded autopilot on the nonlinear plant.
 
 Each test prints its measured figures so a reader sees how close the model comes to the
 thesis (section 5: quadrotor turn radius ~30 m at ~13 m/s, overshoot and return; plane turn
@@ -46,7 +46,7 @@ def test_hybrid_quadrotor_thesis_flight():
     assert f.crashed is None
     assert {"transition", "forward", "axial"} <= set(m["regimes_visited"])
     assert abs(m["cruise_speed_mps"] - 13.0) <= 1.5
-    assert abs(m["turn_radius_m"] - 30.0) <= 0.3 * 30.0        # thesis ~30 m; see the note in README
+    assert abs(m["turn_radius_m"] - 30.0) <= 0.3 * 30.0        # thesis ~30 m; see docs/autopilot.md, the tail-sitter's turn radius
     assert m["final_error_m"] < 1.0
     assert m["max_altitude_error_m"] < ALTITUDE_BAND_M
     assert f.phases[-1] in ("arrive", "hold") and f.regimes[-1] == "axial"

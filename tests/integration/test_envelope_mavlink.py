@@ -1,4 +1,4 @@
-"""The envelope flown over MAVLink as a user flies it (issue 19): ``python -m sitl`` with the real
+"""The envelope flown over MAVLink as a user flies it: ``python -m sitl`` with the real
 autopilot as a subprocess, driven by pymavlink alone.
 
 Per vehicle: GUIDED, arm, NAV_TAKEOFF (COMMAND_LONG) to 30 m, then 24 chained gotos - 100, 200 and

@@ -2,7 +2,7 @@
 ``python -m sitl --persona px4`` over UDP on 127.0.0.1, unmodified: connect, health all ok and
 armable, arm, takeoff, goto_location, offboard set_position_ned, mission upload and run (progress
 and is_mission_finished), return_to_launch (tail-sitter) or land (quadplane), and the position,
-attitude, flight-mode and in-air telemetry.  MAVSDK expects PX4's mode encoding, hence the PX4 persona (docs/sitl.md).
+attitude, flight-mode and in-air telemetry.  MAVSDK expects PX4's mode encoding, hence the PX4 persona (docs/personas.md).
 
 MAVSDK tolerates a speed-up: its timeouts are wall-clock and generous, and our streams follow sim time.
 """
@@ -156,7 +156,7 @@ def run_guarded(coro, timeout_s: float, log: list):
 # Known problem, not hidden: the quadplane's two mission hops (7 m and 9 m, hovering) start a roll and
 # pitch oscillation of up to +-50-130 deg at about 1 Hz right after the mission starts (seen in the
 # truth log of a passing run too); under load it sometimes ends in a crash, and the mission never
-# progresses. It is the quadplane's soft hover control (README, Known problems): headless, the same 7 m
+# progresses. It is the quadplane's soft hover control (README, Known limitations): headless, the same 7 m
 # hop tilts it 51 deg, with or without the axial set's heading-error cap.
 # The test still runs and reports; it does not fail the suite until that is fixed.
 _PLANE_MISSION_HOPS = pytest.mark.xfail(reason="quadplane hover-hop oscillation in the MAVSDK mission (see comment)",
