@@ -33,6 +33,8 @@ import math
 from pathlib import Path
 
 from autopilot.mavlink.face import MavlinkFace, VehicleInfo
+from autopilot.mavlink.signing import read_key_file
+from autopilot.mavlink.trust import parse_gcs_sysids
 
 __all__ = ["EmbeddedAutopilot", "vehicle_info"]
 
@@ -56,7 +58,9 @@ class EmbeddedAutopilot:
     ----------
     vehicle : sitl.physics.vehicle.Vehicle
     config : sitl.loop.SitlConfig, optional
-        Home, sysid, endpoints, log folder, stream rates (defaults if None).
+        Home, sysid, endpoints, log folder, stream rates (defaults if None); options
+        ``signing_key_file`` (a key file, :func:`autopilot.mavlink.signing.read_key_file`) and
+        ``gcs_sysids`` (the trusted ground stations, :mod:`autopilot.mavlink.trust`).
     autopilot : object, optional
         The core to host; by default ``autopilot.core.Autopilot(vehicle)``.
     """
@@ -65,6 +69,13 @@ class EmbeddedAutopilot:
         if config is None:
             from sitl.loop import SitlConfig
             config = SitlConfig()
+        key_file = config.option("signing_key_file")
+        # before the core is built: a bad key file is refused at once, not after a design
+        signing_key = None if key_file is None else read_key_file(key_file)
+        try:
+            gcs_sysids = parse_gcs_sysids(config.option("gcs_sysids"))
+        except ValueError as exc:
+            raise ValueError(f"--gcs-sysid: {exc}") from None
         if autopilot is None:
             try:
                 from autopilot.core import Autopilot
@@ -83,8 +94,19 @@ class EmbeddedAutopilot:
             tlog_path=None if log_dir is None else log_dir / "flight.tlog",
             stream_rates_hz=dict(config.stream_rates_hz),
             default_takeoff_alt_m=float(config.option("takeoff_alt_m", 10.0)),
-            persona=str(config.option("persona", "ardupilot")))
+            persona=str(config.option("persona", "ardupilot")), signing_key=signing_key,
+            gcs_sysids=gcs_sysids)
         self._host = None
+
+    @property
+    def mavlink_signing(self) -> bool:
+        """True while MAVLink packets are signed (the host checks that a key it gave is used)."""
+        return self.face.signing
+
+    @property
+    def gcs_sysids(self):
+        """The system ids obeyed as ground stations (None: all)."""
+        return self.face.gcs_sysids
 
     # ------------------------------------------------------------------ FlightController
     def update(self, truth):

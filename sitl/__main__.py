@@ -29,6 +29,7 @@ examples:
   python -m sitl --vehicle hybrid_plane --speedup 5 --wind 3,0,0 --turbulence light --out udp:127.0.0.1:14560
   python -m sitl --listen udp:127.0.0.1:5760 --out none     # clients connect with udpout:127.0.0.1:5760
   python -m sitl --param body.mass_kg=2.8 --param battery.capacity_Ah=4.0 --duration 60 --speedup 0
+  python -m sitl --signing-key-file ~/.mavlink-key --gcs-sysid 255     # signed MAVLink, one ground station
 
 logs (in --log-dir, default runs/sitl/<date-time>): flight.tlog (every MAVLink packet both ways, 8-byte
 big-endian unix-us timestamp + packet, readable by mavutil/mavlogdump.py), truth.csv (true state, mode and
@@ -163,6 +164,15 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--persona", choices=("ardupilot", "px4"), default="ardupilot",
                    help="mode numbering shown to ground stations: ardupilot (ArduPlane modes; pymavlink, MAVProxy, "
                         "QGC) or px4 (PX4 modes; MAVSDK) (default ardupilot)")
+    g.add_argument("--signing-key-file", default=None, metavar="PATH",
+                   help="MAVLink 2 signing: PATH holds the 32-byte secret key as 64 hexadecimal characters "
+                        "(MAVProxy's 'signing setup PASSPHRASE' key is sha256(PASSPHRASE)); packets sent are signed, "
+                        "unsigned or badly signed ones refused (RADIO_STATUS excepted). Read at start, never written; "
+                        "a SETUP_SIGNING may change the key until the emulator stops (default: no key)")
+    g.add_argument("--gcs-sysid", default=None, metavar="IDS",
+                   help="the ground stations' system ids, e.g. 255,250 or 250-255: commands, mode changes, "
+                        "setpoints, parameter sets and mission uploads from others are refused and only their "
+                        "HEARTBEATs feed the GCS failsafe (default: every sender is obeyed)")
     g.add_argument("--params", default=None, metavar="FILE",
                    help="load autopilot parameters (NAME VALUE lines, e.g. WPNAV_SPEED 10; ArduPilot .parm "
                         "style) at start; they can also be read and set over MAVLink (PARAM_* messages)")
@@ -311,10 +321,14 @@ def run(argv=None) -> int:
         log_dir.mkdir(parents=True, exist_ok=True)
     wind = build_wind(args, args.duration if args.duration else 600.0)
     vehicle = load_vehicle_with(args.vehicle, args.param, args.home[2], wind)
+    options = [("takeoff_alt_m", args.takeoff_alt), ("persona", args.persona)]
+    if args.signing_key_file is not None:
+        options.append(("signing_key_file", args.signing_key_file))
+    if args.gcs_sysid is not None:
+        options.append(("gcs_sysids", args.gcs_sysid))
     config = SitlConfig(vehicle=args.vehicle, home=tuple(args.home), sysid=args.sysid, outs=tuple(outs),
                         listens=tuple(listens), bind_address=args.bind, log_dir=log_dir,
-                        stream_rates_hz=tuple(rates), options=(("takeoff_alt_m", args.takeoff_alt),
-                                                                    ("persona", args.persona)))
+                        stream_rates_hz=tuple(rates), options=tuple(options))
     try:
         factory = load_factory(args.controller)
     except (ImportError, ValueError) as exc:
@@ -324,6 +338,14 @@ def run(argv=None) -> int:
         controller = factory(vehicle, config)
     except (ValueError, OSError, RuntimeError) as exc:
         print(f"error: {exc}", file=sys.stderr)
+        return 2
+    # a security option the controller does not act on must not pass unnoticed
+    if args.signing_key_file is not None and not getattr(controller, "mavlink_signing", False):
+        print(f"error: --signing-key-file: the controller {args.controller} does not sign MAVLink", file=sys.stderr)
+        return 2
+    if args.gcs_sysid is not None and getattr(controller, "gcs_sysids", None) is None:
+        print(f"error: --gcs-sysid: the controller {args.controller} does not filter ground stations",
+              file=sys.stderr)
         return 2
     if args.params is not None:
         target = getattr(controller, "autopilot", controller)
@@ -366,6 +388,10 @@ def run(argv=None) -> int:
             say(f"  MAVLink out    udp:{h}:{p}")
         for h, p in listens:
             say(f"  MAVLink listen udp:{h}:{p}")
+        if args.signing_key_file is not None:
+            say(f"  MAVLink 2 signing on (key from {args.signing_key_file}): unsigned packets refused")
+        if args.gcs_sysid is not None:
+            say(f"  commands obeyed from GCS system ids {args.gcs_sysid} only")
         if log_dir is not None:
             say(f"  logs in {log_dir}")
         stats = loop.run(args.duration)
@@ -380,6 +406,7 @@ def run(argv=None) -> int:
         write_run_info(log_dir / "run.json", {
             "argv": sys.argv if argv is None else list(argv), "vehicle": vehicle.params.name, "home": args.home,
             "sysid": args.sysid, "outs": outs, "listens": listens, "controller": args.controller,
+            "signing": args.signing_key_file is not None, "gcs_sysids": args.gcs_sysid,
             "physics_hz": loop.physics_hz, "controller_hz": loop.physics_hz / loop.divider,
             "speedup": args.speedup, "physics_thread": loop.physics_on_thread,
             "truth_log": loop.truth_log is not None, "stats": stats.as_dict()})

@@ -25,6 +25,13 @@ own (a garbage datagram cannot corrupt the next one) with pymavlink's robust
 parser; bad CRCs, bad prefixes and unknown message ids are counted and
 dropped; a handler that raises is counted and logged, never propagated.
 
+Trust
+-----
+With a signing key (``signing_key``, or a SETUP_SIGNING) packets sent are signed and only
+correctly signed packets are obeyed or make a peer; with ``gcs_sysids`` only those system ids
+may command the vehicle or keep the GCS failsafe quiet (:mod:`autopilot.mavlink.trust`).
+Without either, every sender is obeyed, as before.
+
 Time
 ----
 ``time_boot_ms`` and ``time_usec`` fields are *sim* time since start;
@@ -45,7 +52,8 @@ restarts its physics with a reboot.
 
 GCS failsafe
 ------------
-The last HEARTBEAT of a non-autopilot (``MAV_AUTOPILOT_INVALID``) sender is timed here; after
+The last HEARTBEAT of a non-autopilot (``MAV_AUTOPILOT_INVALID``) sender (a trusted one, see
+*Trust*) is timed here; after
 FS_GCS_TIMEOUT s of sim time (and at least min(timeout, 1.5) s of wall time) the face calls the
 autopilot's ``gcs_link_lost()``, and ``gcs_link_restored()`` on the next one (docs/sitl.md).
 """
@@ -72,7 +80,9 @@ from autopilot.mavlink.mission_protocol import MissionProtocol
 from autopilot.mavlink.param_protocol import ParamProtocolMixin
 from autopilot.mavlink.persona import persona as make_persona
 from autopilot.mavlink.setpoints import SetpointsMixin
+from autopilot.mavlink.signing import unsigned_copy
 from autopilot.mavlink.telemetry import _MSG_ID, _PACK, STREAMS, TelemetryMixin, VehicleInfo, _Stream, mav_type_for
+from autopilot.mavlink.trust import TrustMixin
 from autopilot.mavlink.wire import ACCEPTED, DENIED, FAILED, UNSUPPORTED, _clamp_int, _Endpoint, _frame, parse_endpoint
 
 __all__ = ["MavlinkFace", "VehicleInfo", "STREAMS", "FORCE_MAGIC", "parse_endpoint", "mav_type_for"]
@@ -86,13 +96,17 @@ class FaceStats:
     rx_unknown: int = 0
     rx_other_target: int = 0
     rx_handler_errors: int = 0
+    rx_unsigned: int = 0          # signing on: refused, no signature (autopilot.mavlink.trust)
+    rx_bad_signature: int = 0     # signing on: refused, signature wrong
+    rx_replayed: int = 0          # signing on: refused, timestamp not later than its stream's, or stale
+    rx_untrusted: int = 0         # --gcs-sysid: control refused from another system id
     tx_packets: int = 0
     tx_encode_errors: int = 0
     commands: int = 0
     acks: dict = field(default_factory=dict)
 
 
-class MavlinkFace(TelemetryMixin, CommandsMixin, SetpointsMixin, ParamProtocolMixin):
+class MavlinkFace(TelemetryMixin, CommandsMixin, SetpointsMixin, ParamProtocolMixin, TrustMixin):
     """MAVLink 2 over UDP for one autopilot (see the module notes).
 
     Parameters
@@ -113,6 +127,12 @@ class MavlinkFace(TelemetryMixin, CommandsMixin, SetpointsMixin, ParamProtocolMi
         Default-rate overrides by message name.
     default_takeoff_alt_m : float
         Used when NAV_TAKEOFF's altitude is NaN.
+    signing_key : bytes, optional
+        The 32-byte MAVLink 2 signing key: packets sent are signed, unsigned ones refused
+        (:mod:`autopilot.mavlink.trust`).  None: no signing until a SETUP_SIGNING sets a key.
+    gcs_sysids : iterable of int or str, optional
+        The ground stations' system ids whose control packets are obeyed and whose HEARTBEATs
+        feed the GCS failsafe (``"255,250"``, ``"250-255"``); None: every sender's.
     """
 
     MAX_DATAGRAMS_PER_CALL = 4000
@@ -122,7 +142,7 @@ class MavlinkFace(TelemetryMixin, CommandsMixin, SetpointsMixin, ParamProtocolMi
     def __init__(self, autopilot, info: VehicleInfo, *, sysid: int = 1, compid: int = 1, home=DEFAULT_HOME,
                  outs=(("127.0.0.1", 14550),), listens=(), bind_address: str = "127.0.0.1", tlog_path=None,
                  stream_rates_hz: dict | None = None, default_takeoff_alt_m: float = 10.0,
-                 persona: str = "ardupilot"):
+                 persona: str = "ardupilot", signing_key: bytes | None = None, gcs_sysids=None):
         if not 1 <= int(sysid) <= 255:
             raise ValueError(f"sysid must be 1..255, got {sysid}")
         self.ap = autopilot
@@ -148,6 +168,7 @@ class MavlinkFace(TelemetryMixin, CommandsMixin, SetpointsMixin, ParamProtocolMi
                                        for n in STREAMS})
         self._parser = mavlink.MAVLink(None)
         self._parser.robust_parsing = True
+        self._init_trust(signing_key, gcs_sysids)      # the parser needs no key: signatures are checked on raw packets
         self.endpoints: list[_Endpoint] = []
         self._poll = None
         self.stats = FaceStats()
@@ -189,6 +210,7 @@ class MavlinkFace(TelemetryMixin, CommandsMixin, SetpointsMixin, ParamProtocolMi
             "PARAM_REQUEST_LIST": self._on_param_request_list,
             "PARAM_REQUEST_READ": self._on_param_request_read,
             "PARAM_SET": self._on_param_set,
+            "SETUP_SIGNING": self._on_setup_signing,
         }
         self._commands = {
             mavlink.MAV_CMD_COMPONENT_ARM_DISARM: self._cmd_arm_disarm,
@@ -300,6 +322,9 @@ class MavlinkFace(TelemetryMixin, CommandsMixin, SetpointsMixin, ParamProtocolMi
         return self._tlog is None or self._tlog.closed
 
     def _send(self, msg):
+        signing = self._signer.key is not None
+        if signing:
+            self._signer.refresh()
         try:
             buf = _frame(msg, self.mav)
         except Exception:
@@ -310,7 +335,7 @@ class MavlinkFace(TelemetryMixin, CommandsMixin, SetpointsMixin, ParamProtocolMi
         for ep in self.endpoints:
             ep.send(buf)
         if self._tlog is not None:
-            self._tlog.write(struct.pack(">Q", self._clock(self.t_us)) + buf)
+            self._tlog.write(struct.pack(">Q", self._clock(self.t_us)) + (unsigned_copy(buf) if signing else buf))
 
     def statustext(self, severity: int, text: str):
         """Send a STATUSTEXT, split into 50-byte chunks (MAVLink 2 id/chunk_seq) when longer."""
@@ -369,13 +394,19 @@ class MavlinkFace(TelemetryMixin, CommandsMixin, SetpointsMixin, ParamProtocolMi
                     break
                 budget -= 1
                 n += 1
-                ep.learn(addr)
-                self._datagram(data)
+                self._datagram(data, ep, addr)
         return n
 
-    def _datagram(self, data: bytes):
+    def _datagram(self, data: bytes, ep=None, addr=None):
         st = self.stats
         st.rx_datagrams += 1
+        signing = self._signer.key is not None
+        learn = None
+        if ep is not None:
+            if not signing:
+                ep.learn(addr)           # no key: whoever talks is a peer
+            else:
+                learn = lambda: ep.learn(addr)     # noqa: E731 - only a correctly signed packet makes a peer
         p = self._parser
         p.buf = bytearray()
         p.buf_index = 0
@@ -391,6 +422,8 @@ class MavlinkFace(TelemetryMixin, CommandsMixin, SetpointsMixin, ParamProtocolMi
             if mtype == "BAD_DATA":
                 st.rx_bad += 1
                 continue
+            if signing and not self._authentic(m, learn):
+                continue
             if isinstance(m, mavlink.MAVLink_unknown):
                 st.rx_unknown += 1
                 self._tlog_in(m)
@@ -403,7 +436,8 @@ class MavlinkFace(TelemetryMixin, CommandsMixin, SetpointsMixin, ParamProtocolMi
             if handler is None:
                 continue
             try:
-                handler(m)
+                if self._admitted(m, mtype):
+                    handler(m)
             except Exception:
                 st.rx_handler_errors += 1
                 if st.rx_handler_errors <= 20:
@@ -412,8 +446,13 @@ class MavlinkFace(TelemetryMixin, CommandsMixin, SetpointsMixin, ParamProtocolMi
 
     def _tlog_in(self, m):
         if self._tlog is not None:
+            buf = m.get_msgbuf()
+            if buf[0] == mavlink.PROTOCOL_MARKER_V2 and (buf[2] & 1 or buf[7:10] == b"\x00\x01\x00"):
+                if m.get_type() == "SETUP_SIGNING":
+                    return       # the spec: a key never goes into a log
+                buf = unsigned_copy(buf)     # nor signatures
             try:
-                self._tlog.write(struct.pack(">Q", self._clock(self.t_us)) + bytes(m.get_msgbuf()))
+                self._tlog.write(struct.pack(">Q", self._clock(self.t_us)) + bytes(buf))
             except Exception:
                 pass
 

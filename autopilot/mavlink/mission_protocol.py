@@ -11,7 +11,10 @@ Protocol, as in https://mavlink.io/en/services/mission.html:
 * upload: MISSION_COUNT -> MISSION_REQUEST_INT(0..n-1) answered by MISSION_ITEM_INT
   (or the legacy MISSION_ITEM) -> MISSION_ACK.  A request with no answer is sent again
   after ``RETRY_S`` of wall time; after ``TIMEOUT_S`` without progress the upload is
-  abandoned (MISSION_ACK OPERATION_CANCELLED).  A second MISSION_COUNT restarts it.
+  abandoned (MISSION_ACK OPERATION_CANCELLED).  A second MISSION_COUNT from the uploader restarts
+  it.  The upload belongs to its uploader (system and component id), as ArduPilot's: while it is
+  in progress a MISSION_COUNT, MISSION_ITEM(_INT) or MISSION_CLEAR_ALL from anyone else is
+  answered MISSION_ACK MAV_MISSION_DENIED and changes nothing.
 * download: MISSION_REQUEST_LIST -> MISSION_COUNT; MISSION_REQUEST_INT(seq) ->
   MISSION_ITEM_INT; MISSION_REQUEST(seq) -> MISSION_ITEM.
 * MISSION_CLEAR_ALL -> MISSION_ACK; MISSION_SET_CURRENT and MAV_CMD_DO_SET_MISSION_CURRENT
@@ -205,10 +208,20 @@ class MissionProtocol:
     def _type(m) -> int:
         return int(getattr(m, "mission_type", 0) or 0)
 
+    def _someone_elses_upload(self, m) -> bool:
+        """An upload is in progress and ``m`` is not from its uploader: refuse ``m`` (DENIED)."""
+        up = self._up
+        if up is None or (m.get_srcSystem(), m.get_srcComponent()) == up["src"]:
+            return False
+        self._ack(m, M.MAV_MISSION_DENIED, self._type(m))
+        return True
+
     # ------------------------------------------------------------------ upload
     def on_count(self, m):
         f = self.face
         mt = self._type(m)
+        if self._someone_elses_upload(m):
+            return
         if mt != M.MAV_MISSION_TYPE_MISSION:
             if m.count:
                 f._warn_once_per_s("only missions are supported (no fence or rally points)")
@@ -386,6 +399,8 @@ class MissionProtocol:
     # ------------------------------------------------------------------ clear, current, progress
     def on_clear_all(self, m):
         mt = self._type(m)
+        if self._someone_elses_upload(m):
+            return
         if mt in (M.MAV_MISSION_TYPE_MISSION, M.MAV_MISSION_TYPE_ALL):
             self.face._call("clear_mission")
             self.raw = []

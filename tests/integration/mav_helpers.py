@@ -199,7 +199,7 @@ class SimRig:
 
     def __init__(self, vehicle_name: str = "hybrid_quadrotor", speedup: float = 2.0, rates=None, log_dir=None,
                  listens=(), sysid: int = 1, fake_kwargs=None, autopilot=None, truth_csv=None, home=None,
-                 persona: str = "ardupilot", x0=None):
+                 persona: str = "ardupilot", x0=None, options=()):
         from autopilot.embedded import EmbeddedAutopilot
         from sitl.loop import SimLoop, SitlConfig
         from tests.integration.fake_autopilot import FakeAutopilot
@@ -210,7 +210,7 @@ class SimRig:
         self.config = SitlConfig(vehicle=vehicle_name, sysid=sysid, outs=(("127.0.0.1", self.port),),
                                  listens=tuple(listens), log_dir=log_dir,
                                  stream_rates_hz=tuple((rates or {}).items()),
-                                 options=(("persona", persona),), **kw)
+                                 options=(("persona", persona),) + tuple(options), **kw)
         self.ctrl = EmbeddedAutopilot(self.vehicle, self.config, autopilot=self.autopilot)
         self.face = self.ctrl.face
         self.loop = SimLoop(self.vehicle, self.ctrl, speedup=speedup, config=self.config, truth_csv=truth_csv, x0=x0)
