@@ -28,6 +28,8 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from autopilot.mavlink.wire import _crc
+
 __all__ = ["KEY_BYTES", "Signer", "read_key_file", "mavlink_timestamp", "unsigned_copy",
            "OK", "UNSIGNED", "BAD_SIGNATURE", "REPLAYED"]
 
@@ -79,10 +81,6 @@ def read_key_file(path) -> bytes:
     if not any(key):
         raise ValueError(f"{p}: an all-zero signing key means no signing; remove --signing-key-file instead")
     return key
-
-
-def _crc(data: bytes) -> int:
-    return mavlink.x25crc(data).crc
 
 
 def unsigned_copy(buf) -> bytes:

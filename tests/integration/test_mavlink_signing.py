@@ -8,6 +8,7 @@ replay; ``python -m sitl --signing-key-file`` for the command line.
 from __future__ import annotations
 
 import hashlib
+import json
 import threading
 import time
 from types import SimpleNamespace
@@ -392,8 +393,9 @@ def test_command_line_signing_key_file(tmp_path):
     port = free_udp_port()
     client = Client(port)
     from tests.integration.mav_helpers import start_sitl, stop_sitl, wait_started
-    proc = start_sitl("--no-logs", "--speedup", "2", "--signing-key-file", key_file(tmp_path), "--gcs-sysid", "255",
-                      port=port)
+    logs = tmp_path / "logs"
+    proc = start_sitl("--log-dir", logs, "--no-truth-log", "--speedup", "2", "--signing-key-file", key_file(tmp_path),
+                      "--gcs-sysid", "255", port=port)
     try:
         banner = wait_started(proc, 300.0)
         assert banner.startswith("hybrid-sitl:")
@@ -406,4 +408,13 @@ def test_command_line_signing_key_file(tmp_path):
         client.close()
         rc, out_text, err = stop_sitl(proc)
     assert rc == 0, err
-    assert "signing on" in out_text and "GCS system ids 255" in out_text
+    info = json.loads((logs / "run.json").read_text())
+    assert info["signing"] is True and info["gcs_sysids"] == "255"
+    # the tlog holds the flight without signatures (the spec's rule for logs)
+    from pymavlink import mavutil
+    log = mavutil.mavlink_connection(str(logs / "flight.tlog"))
+    seen = []
+    while (m := log.recv_match()) is not None:
+        seen.append(m)
+    assert any(m.get_type() == "COMMAND_ACK" for m in seen) and all(not m.get_msgbuf()[2] & 1 for m in seen
+                                                                    if m.get_msgbuf()[0] == 253)
