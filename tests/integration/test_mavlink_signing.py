@@ -86,6 +86,14 @@ def arm_packet(e) -> bytes:
     return bytes(e.command_long_encode(1, 1, ARM, 0, 1, 0, 0, 0, 0, 0, 0).pack(e))
 
 
+def until(cond, timeout=3.0) -> bool:
+    """Wait for ``cond()`` (the loop runs in another thread, on a loaded machine)."""
+    end = time.monotonic() + timeout
+    while not cond() and time.monotonic() < end:
+        time.sleep(0.02)
+    return cond()
+
+
 def ack_of(c, command, timeout=1.5):
     return c.wait("COMMAND_ACK", timeout, lambda m: m.command == command)
 
@@ -221,10 +229,8 @@ def test_unsigned_client_is_refused_and_its_heartbeats_keep_no_failsafe(signed_r
         assert st.rx_unsigned >= 3 and not r.face.endpoints[1].learned
         assert ap.lost == 0                                            # the signed GCS keeps it quiet
         signed_beats.stop()
-        end = time.monotonic() + 6.0
-        while ap.lost == 0 and time.monotonic() < end:
-            time.sleep(0.1)
-        assert ap.lost == 1, "the unsigned heartbeats kept the GCS failsafe from firing"
+        assert until(lambda: ap.lost > 0, 6.0) and ap.lost == 1, \
+            "the unsigned heartbeats kept the GCS failsafe from firing"
         assert r.client.wait_text("Refused unsigned packet(s) from 255/190", 3.0) is not None
     finally:
         signed_beats.stop()
@@ -241,7 +247,7 @@ def test_garbage_signature_is_refused(signed_rig):
     c.send_raw(bytes(garbage))
     c.send_raw(arm_packet(signed_encoder(OTHER_KEY, link_id=3)))
     assert ack_of(c, ARM) is None and ("arm", False) not in r.autopilot.calls
-    assert st.rx_bad_signature == 2 and st.rx_bad == bad_before      # parsed, then refused: not malformed
+    assert until(lambda: st.rx_bad_signature == 2) and st.rx_bad == bad_before   # parsed, then refused
     c.send_raw(arm_packet(signed_encoder(KEY)))                      # the same packet, signed right
     ack = ack_of(c, ARM)
     assert ack is not None and ack.result == ACCEPTED
@@ -278,8 +284,8 @@ def test_setup_signing_over_a_trusted_link_only(make_rig):
     c.send_raw(bytes(plain.setup_signing_encode(1, 1, list(OTHER_KEY), 0).pack(plain)))
     forged = signed_encoder(OTHER_KEY)
     c.send_raw(bytes(forged.setup_signing_encode(1, 1, zero, 0).pack(forged)))
-    time.sleep(0.5)
-    assert face._signer.key == KEY and face.stats.rx_unsigned >= 1 and face.stats.rx_bad_signature >= 1
+    assert until(lambda: face.stats.rx_unsigned >= 1 and face.stats.rx_bad_signature >= 1)
+    assert face._signer.key == KEY
     # refused while armed, even signed
     assert c.command_long(ARM, 1)[0].result == ACCEPTED
     c.m.mav.setup_signing_send(1, 1, list(OTHER_KEY), 0)
@@ -287,8 +293,7 @@ def test_setup_signing_over_a_trusted_link_only(make_rig):
     assert c.command_long(ARM, 0)[0].result == ACCEPTED
     # signed with the current key: a new key, then all zeros turn signing off
     c.m.mav.setup_signing_send(1, 1, list(OTHER_KEY), 0)
-    time.sleep(0.3)
-    assert face._signer.key == OTHER_KEY
+    assert until(lambda: face._signer.key == OTHER_KEY)
     c.m.setup_signing(OTHER_KEY, sign_outgoing=True)
     c.m.mav.setup_signing_send(1, 1, zero, 0)
     assert c.wait_text("Signing off", 3.0) is not None and not face.signing
@@ -322,15 +327,13 @@ def test_gcs_sysid_filter(make_rig):
         assert c.set_mode(15)[0].result == ACCEPTED
         other.m.mav.set_position_target_local_ned_send(0, 1, 1, M.MAV_FRAME_LOCAL_NED, 0b110111111000,
                                                        50, 0, -20, 0, 0, 0, 0, 0, 0, 0, 0)
-        time.sleep(0.5)
-        assert not any(call[0] == "goto" for call in ap.calls) and face.stats.rx_untrusted >= 4
+        assert until(lambda: face.stats.rx_untrusted >= 4)
+        assert not any(call[0] == "goto" for call in ap.calls)
         # only 255's heartbeats keep the GCS failsafe quiet
         assert ap.lost == 0
         beats255.stop()
-        end = time.monotonic() + 6.0
-        while ap.lost == 0 and time.monotonic() < end:
-            time.sleep(0.1)
-        assert ap.lost == 1, "sysid 42's heartbeats kept the GCS failsafe from firing"
+        assert until(lambda: ap.lost > 0, 6.0) and ap.lost == 1, \
+            "sysid 42's heartbeats kept the GCS failsafe from firing"
     finally:
         beats255.stop()
         beats42.stop()
