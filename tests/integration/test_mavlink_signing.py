@@ -327,8 +327,10 @@ def test_gcs_sysid_filter(make_rig):
         assert c.set_mode(15)[0].result == ACCEPTED
         other.m.mav.set_position_target_local_ned_send(0, 1, 1, M.MAV_FRAME_LOCAL_NED, 0b110111111000,
                                                        50, 0, -20, 0, 0, 0, 0, 0, 0, 0, 0)
-        assert until(lambda: face.stats.rx_untrusted >= 4)
-        assert not any(call[0] == "goto" for call in ap.calls)
+        other.m.mav.setup_signing_send(1, 1, list(KEY), 0)
+        other.m.mav.param_set_send(1, 1, b"SYSID_THISMAV", 42.0, M.MAV_PARAM_TYPE_INT32)
+        assert until(lambda: face.stats.rx_untrusted >= 6)
+        assert not any(call[0] == "goto" for call in ap.calls) and not face.signing
         # only 255's heartbeats keep the GCS failsafe quiet
         assert ap.lost == 0
         beats255.stop()
