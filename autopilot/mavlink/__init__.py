@@ -2,6 +2,7 @@
 
 ``face`` (links, the tick, the tlog), ``telemetry`` (streams and message builders), ``commands``
 (COMMAND_LONG/INT and modes), ``setpoints`` (SET_POSITION_TARGET_*), ``parameters`` (the parameter
-protocol), ``mission_protocol`` (mission upload/download) and ``persona`` (ArduPilot or PX4 as a
-ground station sees them).  MAVLink units (PWM, degE7, centidegrees) live here only.
+protocol), ``mission_protocol`` (mission upload/download), ``persona`` (ArduPilot or PX4 as a
+ground station sees them), ``signing`` (MAVLink 2 signatures) and ``trust`` (which packets are
+obeyed: signing, the trusted ground stations' system ids).  MAVLink units (PWM, degE7, centidegrees) live here only.
 """
