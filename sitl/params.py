@@ -28,24 +28,27 @@ from typing import Any, Callable
 
 import numpy as np
 
+from .cli import MAX_INPUT_BYTES, InputError, read_limited
+
 __all__ = [
     "ParamError", "build", "load_toml", "positive", "nonnegative", "in_range",
     "length", "strictly_increasing", "finite", "main_guard", "PARAMS_DIR", "resolve", "TomlParams",
+    "resolve_vehicle", "find_param_file", "param_names", "unbounded_keys", "bounds_rows",
 ]
 
 #: The repository's ``params/`` folder (vehicles, propellers, airfoils).
 PARAMS_DIR = Path(__file__).resolve().parent.parent / "params"
 
 
-class ParamError(ValueError):
-    """A parameter file is malformed.
+class ParamError(InputError):
+    """A parameter file (or an option) is malformed: ``SOURCE: KEY: expected ..., got ...``.
 
     Parameters
     ----------
     source : str
-        File (or other origin) of the data.
+        File (or other origin, e.g. an option ``--vehicle``) of the data.
     key : str
-        Dotted key path inside the file, e.g. ``motor.resistance_ohm``.
+        Dotted key path inside the file, e.g. ``motor.resistance_ohm``; "" for none.
     expected : str
         What the key should have held.
     got : object, optional
@@ -53,8 +56,8 @@ class ParamError(ValueError):
     """
 
     def __init__(self, source: str, key: str, expected: str, got: Any = dataclasses.MISSING):
-        self.source, self.key, self.expected = str(source), key, expected
-        msg = f"{source}: {key}: expected {expected}"
+        self.source, self.key, self.expected, self.got = str(source), key, expected, got
+        msg = f"{source}: {key}: expected {expected}" if key else f"{source}: expected {expected}"
         if got is not dataclasses.MISSING:
             text = repr(got)
             msg += f", got {text[:60] + '...' if len(text) > 60 else text}"
@@ -157,6 +160,77 @@ def _convert(tp, value, source: str, key: str):
     raise TypeError(f"unsupported parameter type {tp!r} for {key}")  # programming error
 
 
+# ---------------------------------------------------------------- physical bounds
+# A parameter dataclass lists the plausible physical range of each of its numeric keys in a class
+# attribute ``BOUNDS = {"key": (lo, hi), ...}`` (inclusive; a tuple-valued key: every element),
+# checked by :func:`build` after the key's own checks.  The ranges are those of the vehicles this
+# simulator is for (0.05-50 kg multirotors, tail-sitters and quadplanes), wide enough for any of
+# them and narrow enough to refuse a typo (1e300 ohm, a 2600 kg quadrotor) with the file and key.
+# docs/sitl.md lists them (tests/sitl/test_params.py keeps the two in step).
+def _check_bound(value, bound, source: str, key: str):
+    if isinstance(value, tuple):
+        for i, v in enumerate(value):
+            _check_bound(v, bound, source, f"{key}[{i}]")
+        return
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return
+    lo, hi = bound
+    if not lo <= value <= hi:
+        raise ParamError(source, key, f"a value in [{lo:g}, {hi:g}]", value)
+
+
+def _numeric(tp) -> bool:
+    """True for ``float``, ``int`` and tuples (of tuples) of them, optional or not."""
+    origin, args = typing.get_origin(tp), typing.get_args(tp)
+    if origin in (typing.Union, types.UnionType):
+        return any(_numeric(a) for a in args if a is not type(None))
+    if origin is tuple:
+        return any(_numeric(a) for a in args if a is not Ellipsis)
+    return tp in (float, int)
+
+
+def _nested(tp) -> list:
+    """The dataclasses a field type holds (``X``, ``X | None``, ``tuple[X, ...]``)."""
+    if dataclasses.is_dataclass(tp):
+        return [tp]
+    return [c for a in typing.get_args(tp) if a is not Ellipsis and a is not type(None) for c in _nested(a)]
+
+
+def unbounded_keys(cls, prefix: str = "") -> list[str]:
+    """Numeric keys of ``cls`` and of the dataclasses it holds that have no physical bound (no
+    ``BOUNDS`` entry and no :func:`in_range` check), and ``BOUNDS`` entries naming no field; [] when
+    every number of the file is bounded."""
+    hints = typing.get_type_hints(cls)
+    bounds = getattr(cls, "BOUNDS", None) or {}
+    out = [f"{prefix}{k} (no such field)" for k in bounds if k not in hints]
+    for f in dataclasses.fields(cls):
+        key = f"{prefix}{f.name}"
+        tp = hints[f.name]
+        for sub in _nested(tp):
+            out += unbounded_keys(sub, key + ".")
+        if _numeric(tp):
+            checks = f.metadata.get("check", ())
+            checks = checks if isinstance(checks, (list, tuple)) else (checks,)
+            if f.name not in bounds and not any(hasattr(c, "bounds") for c in checks):
+                out.append(key)
+    return out
+
+
+def bounds_rows(cls, prefix: str = "") -> list[tuple[str, float, float]]:
+    """``(key, lo, hi)`` of every ``BOUNDS`` entry of ``cls`` and the dataclasses it holds, in
+    field order (the table of docs/sitl.md)."""
+    hints = typing.get_type_hints(cls)
+    bounds = getattr(cls, "BOUNDS", None) or {}
+    rows = []
+    for f in dataclasses.fields(cls):
+        if f.name in bounds:
+            rows.append((f"{prefix}{f.name}", *bounds[f.name]))
+        many = typing.get_origin(hints[f.name]) is tuple
+        for sub in _nested(hints[f.name]):
+            rows += bounds_rows(sub, f"{prefix}{f.name}{'[i]' if many else ''}.")
+    return rows
+
+
 def build(cls, data: Any, source: str, prefix: str = ""):
     """Validate ``data`` (a TOML table) into the frozen dataclass ``cls``.
 
@@ -183,6 +257,7 @@ def build(cls, data: Any, source: str, prefix: str = ""):
         raise ParamError(source, where, "a table", data)
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
+    bounds = getattr(cls, "BOUNDS", None) or {}
     for k in data:
         if k not in fields:
             known = ", ".join(sorted(fields))
@@ -203,6 +278,8 @@ def build(cls, data: Any, source: str, prefix: str = ""):
                 err = c(value)
                 if err:
                     raise ParamError(source, key, err, data[name])
+        if value is not None and name in bounds:
+            _check_bound(value, bounds[name], source, key)
         kwargs[name] = value
     obj = cls(**kwargs)
     post = getattr(obj, "validate", None)
@@ -214,9 +291,70 @@ def build(cls, data: Any, source: str, prefix: str = ""):
     return obj
 
 
+def _file_name(text, source: str, key: str, what: str) -> Path:
+    """``text`` as a path, refusing what no file can be named (empty, ``.``, a NUL character)."""
+    if not isinstance(text, (str, Path)) or "\x00" in str(text) or not str(text).strip() \
+            or Path(str(text)).name in ("", ".", ".."):
+        raise ParamError(source, key, what, text)
+    return Path(text)
+
+
+def param_names(kind: str) -> list[str]:
+    """Names of the shipped files of a kind (``vehicles``, ``propellers``, ``motors``)."""
+    return sorted(p.stem for p in (PARAMS_DIR / kind).glob("*.toml"))
+
+
+def find_param_file(name, kind: str, relative_to: Path | None = None, source: str | None = None,
+                    key: str = "") -> Path:
+    """A parameter file named in another file: as given, relative to ``relative_to`` (the naming
+    file's folder), or among the shipped ones in ``params/<kind>/`` (``.toml`` optional).
+
+    Raises
+    ------
+    ParamError
+        Naming ``source`` and ``key`` (e.g. the vehicle file and ``rotors[2].propeller``) and
+        listing the shipped names of that kind.
+    """
+    names = param_names(kind)
+    singular = kind[:-1]
+    what = f"a {singular} file: one of {', '.join(names)} (params/{kind}/) or a path to a .toml file"
+    src = str(name) if source is None else source
+    p = _file_name(name, src, key, what)
+    candidates = [p]
+    if relative_to is not None:
+        candidates.append(Path(relative_to) / p)
+    candidates += [PARAMS_DIR / p, PARAMS_DIR / kind / p]
+    for c in candidates:
+        for cand in (c, c.with_name(c.name + ".toml")):
+            if cand.is_file():
+                return cand
+    raise ParamError(src, key, what, str(name))
+
+
+def resolve_vehicle(name_or_path, source: str = "vehicle") -> Path:
+    """The vehicle file of a name (``hybrid_plane``: ``params/vehicles/hybrid_plane.toml``) or a
+    path to a vehicle .toml file: the one resolver of every tool's ``--vehicle``.
+
+    Raises
+    ------
+    ParamError
+        ``SOURCE: expected a vehicle name (...) or a vehicle .toml file, got ...``, listing the
+        shipped vehicles.
+    """
+    what = f"a vehicle name ({', '.join(param_names('vehicles'))}) or a vehicle .toml file"
+    p = _file_name(name_or_path, source, "", what)
+    shipped = PARAMS_DIR / "vehicles"
+    # as given, a shipped name, or a path under params/ (as campaign records keep it)
+    for c in (p, shipped / p, PARAMS_DIR / p):
+        for cand in (c, c.with_name(c.name + ".toml")):
+            if cand.is_file():
+                return cand
+    raise ParamError(source, "", what, str(name_or_path))
+
+
 def resolve(path: str | Path, relative_to: Path | None = None) -> Path:
     """Find a parameter file: as given, relative to ``relative_to``, or under ``params/``."""
-    p = Path(path)
+    p = _file_name(path, str(path), "<file>", "an existing parameter file")
     candidates = [p]
     if relative_to is not None:
         candidates.append(relative_to / p)
@@ -228,16 +366,27 @@ def resolve(path: str | Path, relative_to: Path | None = None) -> Path:
     raise ParamError(str(path), "<file>", "an existing parameter file")
 
 
-def load_toml(path: str | Path) -> dict:
-    """Read a TOML file, turning syntax errors into :class:`ParamError`."""
+def load_toml(path: str | Path, max_bytes: int = MAX_INPUT_BYTES) -> dict:
+    """Read a TOML file (a regular UTF-8 file of at most ``max_bytes``), turning every way it can
+    be unreadable into :class:`ParamError` naming the file."""
     p = Path(path)
     try:
-        with open(p, "rb") as fh:
-            return tomllib.load(fh)
-    except FileNotFoundError:
-        raise ParamError(str(p), "<file>", "an existing file") from None
+        raw = read_limited(p, max_bytes)
+    except InputError as exc:
+        if str(exc) == "no such file":
+            raise ParamError(str(p), "<file>", "an existing file") from None
+        raise ParamError(str(p), "<file>", f"a readable TOML file ({exc})") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ParamError(str(p), "<file>", f"a UTF-8 text file (byte {exc.start} is not UTF-8)") from None
+    try:
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ParamError(str(p), "<syntax>", f"valid TOML ({exc})") from None
+    except RecursionError:
+        raise ParamError(str(p), "<syntax>", "TOML nested less deeply (arrays or tables inside each other "
+                                             "hundreds of levels deep)") from None
 
 
 class TomlParams:
@@ -265,9 +414,10 @@ class TomlParams:
 
 
 def main_guard(fn: Callable[[], int | None]) -> int:
-    """Run a command-line entry point; a :class:`ParamError` becomes one line and exit code 2."""
+    """Run a command-line entry point; bad input (:class:`ParamError`, any
+    :class:`sitl.cli.InputError`) becomes one line on stderr and exit code 2."""
     try:
         return int(fn() or 0)
-    except ParamError as exc:
+    except InputError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
