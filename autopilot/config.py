@@ -45,9 +45,25 @@ class GainSetParams:
         yaws it in hover gusts harder than its lift rotors' reaction torque can hold: chasing the
         heading to saturation took their roll and pitch authority, and it tumbled.
     """
+    #: plausible range of each key (inclusive; see sitl.params, listed in docs/sitl.md): Bryson
+    #: excursions far outside them make weights of ~0 or ~1e12 and an LQR that is no design
+    BOUNDS = {
+        "airspeed_mps": (0.0, 40.0),
+        "max_position_m": (0.01, 100.0),
+        "max_altitude_m": (0.01, 100.0),
+        "max_velocity_mps": (0.01, 50.0),
+        "max_attitude_deg": (0.1, 180.0),
+        "max_rate_degps": (0.1, 2000.0),
+        "max_current_A": (0.01, 500.0),
+        "max_speed_radps": (0.1, 10000.0),
+        "max_servo_deg": (0.1, 180.0),
+        "max_voltage_V": (0.01, 100.0),
+        "max_servo_cmd_deg": (0.1, 180.0),
+        "max_heading_error_deg": (0.1, 180.0),
+    }
     name: str
     regime: str
-    airspeed_mps: float = field(metadata={"check": in_range(0.0, 60.0)})
+    airspeed_mps: float
     use: str = "any"
     max_position_m: float = field(default=2.0, metadata={"check": positive})
     max_altitude_m: float = field(default=1.0, metadata={"check": positive})
@@ -150,11 +166,11 @@ class AutopilotParams:
     acceleration_mps2: float = field(default=1.5, metadata={"check": in_range(0.1, 10.0)})
     takeoff_altitude_m: float = field(default=30.0, metadata={"check": in_range(1.0, 500.0)})
     acceptance_radius_m: float = field(default=1.0, metadata={"check": in_range(0.1, 100.0)})
-    position_gain_per_s: float = field(default=0.5, metadata={"check": positive})
+    position_gain_per_s: float = field(default=0.5, metadata={"check": in_range(0.01, 10.0)})
     max_turn_rate_degps: float = field(default=25.0, metadata={"check": in_range(1.0, 180.0)})
     turn_speed_mps: float = field(default=0.0, metadata={"check": in_range(0.0, 40.0)})
     turn_heading_deg: float = field(default=10.0, metadata={"check": in_range(0.0, 180.0)})
-    trim_speeds_mps: tuple[float, ...] = ()
+    trim_speeds_mps: tuple[float, ...] = field(default=(), metadata={"check": in_range(0.0, 40.0)})
     fs_gcs_timeout_s: float = field(default=5.0, metadata={"check": in_range(0.5, 120.0)})
     fs_gcs_action: int = field(default=1, metadata={"check": in_range(0, 3)})
     fs_sp_timeout_s: float = field(default=1.0, metadata={"check": in_range(0.1, 60.0)})

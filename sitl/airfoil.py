@@ -11,7 +11,7 @@ CSV with the header ``alpha_deg,cl,cd,cm`` and one row per angle:
 
 * ``alpha_deg`` strictly increasing, first row exactly -180 and last row exactly
   180 (the same physical angle, so ``cl``, ``cd`` and ``cm`` must agree there);
-* ``cl``, ``cd`` finite numbers, ``cd >= 0``;
+* ``cl``, ``cd``, ``cm`` finite numbers within :data:`BOUNDS` (``cd >= 0``);
 * ``cm`` about the quarter chord, nose-up positive; either given in every row or
   blank in every row.  **A blank cm column is read as cm = 0** and the table says
   so with ``has_cm = False``.  Only the NACA 0021 table has measured cm; a strip can
@@ -59,6 +59,7 @@ from pathlib import Path
 import numpy as np
 
 from sitl._jit import njit
+from sitl.cli import InputError, read_limited
 from sitl.params import PARAMS_DIR, ParamError
 
 __all__ = [
@@ -70,6 +71,9 @@ __all__ = [
 AIRFOIL_DIR = PARAMS_DIR / "airfoils"
 #: Required CSV header.
 HEADER = ("alpha_deg", "cl", "cd", "cm")
+#: Plausible physical range of each column (inclusive; listed in docs/sitl.md): sections stall
+#: below |cl| 2, and a flat plate normal to the flow has cd ~2 and |cm| ~0.5.
+BOUNDS = {"alpha_deg": (-180.0, 180.0), "cl": (-3.0, 3.0), "cd": (0.0, 3.0), "cm": (-1.5, 1.5)}
 #: Largest allowed mismatch between the -180 and +180 rows (the tables carry 4 decimals).
 PERIODIC_TOL = 1e-9
 
@@ -285,21 +289,26 @@ def pack_airfoils(tables) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 # ---------------------------------------------------------------- loading
 def resolve_airfoil(name: str | Path) -> Path:
     """Find an airfoil file: as given, or in ``params/airfoils`` (``.csv`` optional)."""
-    p = Path(name)
-    for c in (p, AIRFOIL_DIR / p):
-        for cand in (c, c.with_name(c.name + ".csv")):
-            if cand.is_file():
-                return cand
-    raise ParamError(str(name), "<file>", f"an existing airfoil table (looked in {AIRFOIL_DIR})")
+    if "\x00" not in str(name) and str(name).strip() and Path(str(name)).name not in ("", ".", ".."):
+        p = Path(name)
+        for c in (p, AIRFOIL_DIR / p):
+            for cand in (c, c.with_name(c.name + ".csv")):
+                if cand.is_file():
+                    return cand
+    names = ", ".join(sorted(f.stem for f in AIRFOIL_DIR.glob("*.csv")))
+    raise ParamError(str(name), "<file>", f"an existing airfoil table (one of {names} in {AIRFOIL_DIR})")
 
 
-def _num(text: str, src: str, where: str):
+def _num(text: str, src: str, where: str, column: str):
     try:
         v = float(text)
     except ValueError:
         raise ParamError(src, where, "a number", text) from None
     if not math.isfinite(v):
         raise ParamError(src, where, "a finite number", text)
+    lo, hi = BOUNDS[column]
+    if not lo <= v <= hi:
+        raise ParamError(src, where, f"a value in [{lo:g}, {hi:g}]", text)
     return v
 
 
@@ -319,9 +328,8 @@ def load_airfoil(path: str | Path) -> AirfoilTable:
     p = resolve_airfoil(path)
     src = str(p)
     try:
-        with open(p, newline="", encoding="utf-8-sig") as fh:
-            rows = list(csv.reader(fh))
-    except (OSError, UnicodeDecodeError) as exc:
+        rows = list(csv.reader(read_limited(p).decode("utf-8-sig").splitlines()))
+    except (InputError, UnicodeDecodeError) as exc:
         raise ParamError(src, "<file>", f"a readable UTF-8 CSV file ({exc})") from None
     if not rows:
         raise ParamError(src, "line 1", "the header " + ",".join(HEADER), "<empty file>")
@@ -335,13 +343,11 @@ def load_airfoil(path: str | Path) -> AirfoilTable:
         if len(row) != 4:
             raise ParamError(src, f"line {lineno}", "4 comma-separated fields alpha_deg,cl,cd,cm "
                              "(cm may be empty)", ",".join(row))
-        a = _num(row[0].strip(), src, f"line {lineno} column alpha_deg")
-        cl = _num(row[1].strip(), src, f"line {lineno} column cl")
-        cd = _num(row[2].strip(), src, f"line {lineno} column cd")
-        if cd < 0:
-            raise ParamError(src, f"line {lineno} column cd", "a value >= 0", row[2].strip())
+        a = _num(row[0].strip(), src, f"line {lineno} column alpha_deg", "alpha_deg")
+        cl = _num(row[1].strip(), src, f"line {lineno} column cl", "cl")
+        cd = _num(row[2].strip(), src, f"line {lineno} column cd", "cd")
         cm_text = row[3].strip()
-        cm = None if cm_text == "" else _num(cm_text, src, f"line {lineno} column cm")
+        cm = None if cm_text == "" else _num(cm_text, src, f"line {lineno} column cm", "cm")
         data.append((lineno, a, cl, cd, cm))
     if len(data) < 4:
         raise ParamError(src, "<rows>", "at least 4 data rows spanning -180..180 deg", len(data))

@@ -77,6 +77,15 @@ class BatteryParams(TomlParams):
     """Battery pack: cells in series, capacity, internal resistance, OCV curve."""
 
     TOML_TABLE = "battery"
+    #: plausible physical range of each key (inclusive; see sitl.params, listed in docs/sitl.md)
+    BOUNDS = {
+        "cells_series": (1, 14),                # 1S .. 14S packs
+        "capacity_Ah": (0.05, 100.0),
+        "internal_resistance_ohm": (0.0, 1.0),
+        "min_cell_V": (2.0, 4.5),               # Li-ion cut-off 2.5 V, LiPo 3.0-3.5 V
+        "ocv_soc": (0.0, 1.0),
+        "ocv_V_per_cell": (2.0, 4.5),           # LiPo 3.0 .. 4.2 V, LiHV 4.35 V
+    }
 
     cells_series: int = field(metadata={"check": positive, "doc": "cells in series"})
     capacity_Ah: float = field(metadata={"check": positive, "doc": "capacity, Ah"})

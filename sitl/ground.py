@@ -50,6 +50,17 @@ class GroundParams:
     rest_pitch_deg : float
         Pitch of the vehicle standing on its gear (90 for a tail-sitter on its tail).
     """
+    #: plausible physical range of each key (inclusive; see sitl.params, listed in docs/sitl.md)
+    BOUNDS = {
+        "gear_points_m": (-10.0, 10.0),         # within 10 m of the CG
+        "structure_points_m": (-10.0, 10.0),
+        "static_deflection_m": (1e-5, 0.5),
+        "damping_ratio": (0.01, 10.0),
+        "friction_coefficient": (0.0, 3.0),
+        "slip_speed_mps": (1e-4, 1.0),
+        "crash_speed_mps": (0.1, 50.0),
+        "rest_pitch_deg": (-90.0, 90.0),        # 90: a tail-sitter on its tail
+    }
     gear_points_m: tuple[tuple[float, float, float], ...] = field(metadata={"check": lambda v: None if len(v) >= 3 else "at least 3 points"})
     structure_points_m: tuple[tuple[float, float, float], ...] = ()
     static_deflection_m: float = field(default=0.002, metadata={"check": positive})

@@ -98,6 +98,17 @@ class MotorParams(TomlParams):
     """
 
     TOML_TABLE = "motor"
+    #: plausible physical range of each key (inclusive; see sitl.params, listed in docs/sitl.md)
+    BOUNDS = {
+        "resistance_ohm": (1e-4, 10.0),         # line-to-line, large outrunners .. micro motors
+        "inductance_H": (1e-8, 1e-2),
+        "kv_rpm_per_V": (10.0, 30000.0),        # 50 kg lifters ~100 rpm/V, micro quads ~20000
+        "no_load_current_A": (0.0, 50.0),
+        "rotor_inertia_kgm2": (1e-9, 0.1),
+        "friction_Nms": (0.0, 0.01),
+        "max_current_A": (0.1, 500.0),
+        "friction_smoothing_radps": (0.01, 100.0),
+    }
 
     resistance_ohm: float = field(metadata={"check": positive, "doc": "winding resistance R, ohm"})
     inductance_H: float = field(metadata={"check": positive, "doc": "winding inductance L, H"})

@@ -37,7 +37,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ._jit import njit
-from .params import (ParamError, build, finite, in_range, load_toml, main_guard, nonnegative,
+from .params import (ParamError, build, finite, load_toml, main_guard, nonnegative,
                      positive, resolve, strictly_increasing)
 
 __all__ = [
@@ -72,25 +72,41 @@ class SectionParams:
     chordwise friction ``cd0``).
     """
 
+    #: plausible physical range of each key (inclusive; see sitl.params, listed in docs/sitl.md)
+    BOUNDS = {
+        "cl_max": (0.1, 3.0),
+        "cl_delta": (1e-4, 5.0),
+        "cl_alpha_per_rad": (0.1, 20.0),        # thin-airfoil 2 pi
+        "cd0": (1e-4, 0.5),
+        "cd_alpha_per_rad2": (0.0, 50.0),
+        "cd90": (0.5, 3.0),                     # a flat plate: 1.2 .. 2
+        "alpha_attached_min_deg": (-45.0, 0.0),
+        "alpha_attached_max_deg": (0.0, 60.0),
+        "stall_blend_deg": (0.0, 30.0),
+    }
     cl_max: float = field(metadata={"check": finite, "doc": "C_LM, maximum lift coefficient"})
     cl_delta: float = field(metadata={"check": positive, "doc": "C_LDelta, > 0"})
     cl_alpha_per_rad: float = field(metadata={"check": positive, "doc": "C_Lalpha, 1/rad"})
     cd0: float = field(metadata={"check": positive, "doc": "C_D0"})
     cd_alpha_per_rad2: float = field(metadata={"check": nonnegative, "doc": "C_Dalpha, 1/rad^2"})
     cd90: float = field(metadata={"check": positive, "doc": "flat-plate drag coefficient at 90 deg"})
-    alpha_attached_min_deg: float = field(metadata={"check": in_range(-45.0, 0.0)})
-    alpha_attached_max_deg: float = field(metadata={"check": in_range(0.0, 60.0)})
-    stall_blend_deg: float = field(metadata={"check": [positive, in_range(0.0, 30.0)]})
+    alpha_attached_min_deg: float
+    alpha_attached_max_deg: float
+    stall_blend_deg: float = field(metadata={"check": positive})
 
 
 @dataclass(frozen=True)
 class GeometryTable:
     """Blade geometry in the UIUC form (``[geometry]`` table): radius, chord and pitch angle."""
 
-    r_over_R: tuple[float, ...] = field(
-        metadata={"check": [_at_least(3), positive, in_range(0.0, 1.0), strictly_increasing]})
-    c_over_R: tuple[float, ...] = field(metadata={"check": [_at_least(3), positive, in_range(0.0, 1.0)]})
-    beta_deg: tuple[float, ...] = field(metadata={"check": [_at_least(3), in_range(-90.0, 90.0)]})
+    BOUNDS = {
+        "r_over_R": (0.0, 1.0),
+        "c_over_R": (0.0, 1.0),
+        "beta_deg": (-90.0, 90.0),
+    }
+    r_over_R: tuple[float, ...] = field(metadata={"check": [_at_least(3), positive, strictly_increasing]})
+    c_over_R: tuple[float, ...] = field(metadata={"check": [_at_least(3), positive]})
+    beta_deg: tuple[float, ...] = field(metadata={"check": _at_least(3)})
 
     def validate(self):
         n = len(self.r_over_R)
@@ -113,16 +129,25 @@ class PropellerParams:
     a thrust-weighted least-squares linear twist.
     """
 
+    #: plausible physical range of each key (inclusive; see sitl.params, listed in docs/sitl.md)
+    BOUNDS = {
+        "diameter_m": (0.02, 2.0),              # a 1 in micro propeller to a 80 in lifter
+        "blades": (1, 12),
+        "hub_radius_ratio": (0.0, 0.6),
+        "chord_m": (1e-3, 1.0),
+        "theta0_deg": (-90.0, 90.0),
+        "theta_tw_deg": (-180.0, 180.0),
+    }
     source: str = field(metadata={"doc": "where the numbers come from"})
-    diameter_m: float = field(metadata={"check": [positive, in_range(0.0, 10.0)]})
-    blades: int = field(metadata={"check": [positive, in_range(1, 12)]})
-    hub_radius_ratio: float = field(metadata={"check": [positive, in_range(0.0, 0.6)]})
+    diameter_m: float = field(metadata={"check": positive})
+    blades: int = field(metadata={"check": positive})
+    hub_radius_ratio: float = field(metadata={"check": positive})
     nonuniform_inflow: bool
     section: SectionParams
     name: str = ""
     chord_m: float | None = field(default=None, metadata={"check": positive})
-    theta0_deg: float | None = field(default=None, metadata={"check": in_range(-90.0, 90.0)})
-    theta_tw_deg: float | None = field(default=None, metadata={"check": in_range(-180.0, 180.0)})
+    theta0_deg: float | None = None
+    theta_tw_deg: float | None = None
     geometry: GeometryTable | None = None
 
     def validate(self):

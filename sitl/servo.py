@@ -34,7 +34,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from sitl._jit import njit
-from sitl.params import in_range, positive, TomlParams
+from sitl.params import positive, TomlParams
 
 __all__ = ["ServoParams", "pack_servo", "servo_rate", "S_K", "S_MIN", "S_MAX", "S_RATE", "SERVO_ROW_SIZE"]
 
@@ -47,10 +47,17 @@ class ServoParams(TomlParams):
     """First-order servo: bandwidth, travel limits and slew-rate limit."""
 
     TOML_TABLE = "servo"
+    #: plausible physical range of each key (inclusive; see sitl.params, listed in docs/sitl.md)
+    BOUNDS = {
+        "bandwidth_radps": (1.0, 1000.0),       # time constant 1 ms .. 1 s
+        "min_deg": (-180.0, 180.0),
+        "max_deg": (-180.0, 180.0),
+        "rate_limit_degps": (1.0, 10000.0),
+    }
 
     bandwidth_radps: float = field(metadata={"check": positive, "doc": "K_delta, 1/s"})
-    min_deg: float = field(metadata={"check": in_range(-180.0, 180.0), "doc": "lower travel limit, deg"})
-    max_deg: float = field(metadata={"check": in_range(-180.0, 180.0), "doc": "upper travel limit, deg"})
+    min_deg: float = field(metadata={"doc": "lower travel limit, deg"})
+    max_deg: float = field(metadata={"doc": "upper travel limit, deg"})
     rate_limit_degps: float = field(metadata={"check": positive, "doc": "slew-rate limit, deg/s"})
     name: str = ""
 

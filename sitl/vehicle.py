@@ -46,7 +46,7 @@ from .atmosphere import isa
 from .controller import TruthSample as _TruthSample
 from .ground import GroundParams, contact_events, contact_loads, pack_ground
 from .integrate import etdrk4_coefficients, normalise_quaternion
-from .params import PARAMS_DIR, ParamError, build, in_range, load_toml, positive, resolve
+from .params import PARAMS_DIR, ParamError, build, find_param_file, load_toml, positive, resolve_vehicle
 from .rigid_body import RIGID_BODY_STATES, quat_to_dcm, quat_to_dcm_into, rigid_body_rates_flat
 
 __all__ = ["VehicleParams", "Vehicle", "load_vehicle", "derivative", "VEHICLES"]
@@ -58,27 +58,38 @@ STANDARD_GRAVITY = 9.80665
 
 
 # ----------------------------------------------------------------- parameters
-def _symmetric_pd(v):
+def _inertia(v):
     J = np.asarray(v, dtype=float)
     if J.shape != (3, 3):
         return "a 3x3 matrix"
     if not np.allclose(J, J.T):
         return "a symmetric matrix"
-    if np.any(np.linalg.eigvalsh(J) <= 0):
+    moments = np.linalg.eigvalsh(J)
+    if np.any(moments <= 0):
         return "a positive-definite inertia matrix"
+    # every rigid body's principal moments satisfy it (I1 + I2 >= I3; equal for a flat plate)
+    if moments[2] > (moments[0] + moments[1]) * (1.0 + 1e-9):
+        return (f"principal moments satisfying the triangle inequality (largest {moments[2]:.6g} <= "
+                f"{moments[0]:.6g} + {moments[1]:.6g})")
     return None
 
 
 def _nonzero_vector(v):
-    return None if len(v) == 3 and np.linalg.norm(v) > 1e-9 else "a non-zero 3-vector"
+    with np.errstate(over="ignore"):         # 1e300 components: the bounds refuse them next
+        return None if len(v) == 3 and np.linalg.norm(v) > 1e-9 else "a non-zero 3-vector"
 
 
 @dataclass(frozen=True)
 class BodyParams:
     """Rigid-body mass properties (about the CG, body axes)."""
+    #: plausible physical range of each key (inclusive; see sitl.params, listed in docs/sitl.md)
+    BOUNDS = {
+        "mass_kg": (0.05, 50.0),                # a 50 g micro quadrotor to a 50 kg quadplane
+        "inertia_kgm2": (-100.0, 100.0),        # 50 kg over a 5 m span: m b^2 / 12 ~ 100 kg m^2
+    }
     mass_kg: float = field(metadata={"check": positive})
     inertia_kgm2: tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]] = field(
-        metadata={"check": _symmetric_pd})
+        metadata={"check": _inertia})
 
 
 @dataclass(frozen=True)
@@ -91,6 +102,12 @@ class RotorParams:
     keys of its ``[motor]`` table (``{kv_rpm_per_V = 400.0}``), validated like the file: one
     motor file serves rotors whose constants differ (``--param rotors[0].motor_overrides.resistance_ohm=0.05``).
     """
+    BOUNDS = {
+        "position_m": (-10.0, 10.0),            # within 10 m of the CG
+        "axis": (-10.0, 10.0),                  # a direction (normalised by the model)
+        "spin": (-1, 1),
+        "propeller_inertia_kgm2": (1e-8, 1.0),  # a 2 m, 1 kg propeller: ~0.3 kg m^2
+    }
     name: str
     position_m: tuple[float, float, float]
     axis: tuple[float, float, float] = field(metadata={"check": _nonzero_vector})
@@ -104,6 +121,12 @@ class RotorParams:
 @dataclass(frozen=True)
 class ServoMount:
     """A named servo (its name is what wing strips refer to in ``surface``)."""
+    BOUNDS = {
+        "bandwidth_radps": (1.0, 1000.0),       # time constant 1 ms .. 1 s
+        "min_deg": (-180.0, 180.0),
+        "max_deg": (-180.0, 180.0),
+        "rate_limit_degps": (1.0, 10000.0),
+    }
     name: str
     bandwidth_radps: float = field(metadata={"check": positive})
     min_deg: float = -25.0
@@ -119,9 +142,22 @@ class ServoMount:
 @dataclass(frozen=True)
 class EnvironmentParams:
     """Where the vehicle flies: gravity, home altitude for ISA density."""
+    BOUNDS = {
+        "gravity_mps2": (9.7, 9.9),             # the Earth's surface: 9.76 .. 9.83
+        "home_altitude_m": (-400.0, 10000.0),   # the Dead Sea shore to above any airfield
+        "temperature_offset_K": (-80.0, 80.0),  # from ISA, as sitl.atmosphere
+    }
     gravity_mps2: float = field(default=STANDARD_GRAVITY, metadata={"check": positive})
-    home_altitude_m: float = field(default=0.0, metadata={"check": in_range(-400.0, 10000.0)})
+    home_altitude_m: float = 0.0
     temperature_offset_K: float = 0.0
+
+
+def _unique_names(items, key: str):
+    names = [it.name for it in items]
+    for i, n in enumerate(names):
+        if n in names[:i]:
+            return (f"{key}[{i}].name", f"a name no other {key} entry has ({n!r} is used twice)")
+    return None
 
 
 @dataclass(frozen=True)
@@ -141,6 +177,16 @@ class VehicleParams:
     autopilot: dict | None = None
     #: the mass of rotors etc. is included in ``body``; free text on how the numbers were chosen
     rationale: str = ""
+
+    def validate(self):
+        # the packed model has a row per rotor and an airfoil table per strip: none is not a vehicle
+        if not self.rotors:
+            return ("rotors", "at least one rotor (a [[rotors]] table)")
+        if not self.strips:
+            return ("strips", "at least one wing strip (a [[strips]] table; the wing model needs one)")
+        # names label the states, inputs and diagnostics, and strips find their servo by name
+        return (_unique_names(self.rotors, "rotors") or _unique_names(self.servos, "servos")
+                or _unique_names(self.strips, "strips"))
 
 
 # ----------------------------------------------------------------- packed model
@@ -570,8 +616,9 @@ class Vehicle:
         self.propellers = []
         self.motors = []
         for i, rot in enumerate(params.rotors):
-            self.propellers.append(_prop.load_propeller(resolve(rot.propeller, base)))
-            mp = _motor.load_motor(resolve(rot.motor, PARAMS_DIR / "motors"))
+            self.propellers.append(_prop.load_propeller(
+                find_param_file(rot.propeller, "propellers", base, source, f"rotors[{i}].propeller")))
+            mp = _motor.load_motor(find_param_file(rot.motor, "motors", base, source, f"rotors[{i}].motor"))
             if rot.motor_overrides:
                 mp = _motor.MotorParams.from_dict({**dataclasses.asdict(mp), **rot.motor_overrides}, source,
                                                   f"rotors[{i}].motor_overrides")
@@ -841,8 +888,9 @@ class Vehicle:
 
 
 def load_vehicle(name_or_path: str | Path, wind=None) -> Vehicle:
-    """Load a vehicle by name (``hybrid_quadrotor``, ``hybrid_plane``) or parameter-file path."""
-    path = resolve(name_or_path, PARAMS_DIR / "vehicles")
+    """Load a vehicle by name (``hybrid_quadrotor``, ``hybrid_plane``) or parameter-file path
+    (:func:`sitl.params.resolve_vehicle`)."""
+    path = resolve_vehicle(name_or_path)
     data = load_toml(path)
     params = build(VehicleParams, data, str(path))
     return Vehicle(params, str(path), wind)

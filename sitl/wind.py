@@ -113,6 +113,18 @@ class WindParams(TomlParams):
     """Wind specification (every field optional; the default is calm air)."""
 
     TOML_TABLE = "wind"
+    #: plausible physical range of each key (inclusive; see sitl.params, listed in docs/sitl.md)
+    BOUNDS = {
+        "steady_ned_mps": (-50.0, 50.0),        # each component: a storm is 25-30 m/s
+        "gust_start_s": (0.0, 1e6),
+        "gust_duration_s": (0.1, 3600.0),       # a 1-cos gust shorter than 0.1 s is a step
+        "gust_amplitude_ned_mps": (-50.0, 50.0),
+        "sigma_mps": (0.0, 10.0),               # MIL-F-8785C severe, low altitude: 2-5 m/s
+        "turbulence_altitude_m": (0.5, 1000.0),
+        "airspeed_mps": (1.0, 100.0),
+        "seed": (0, 2 ** 63 - 1),
+        "turbulence_dt_s": (1e-4, 1.0),
+    }
 
     steady_ned_mps: tuple[float, float, float] = field(default=(0.0, 0.0, 0.0), metadata={"check": _vec3})
     gust_start_s: float = field(default=0.0, metadata={"check": nonnegative})

@@ -119,7 +119,7 @@ import numpy as np
 
 from sitl._jit import njit
 from sitl.airfoil import AirfoilTable, airfoil_coeffs_k, graft_cm, load_airfoil, resolve_airfoil
-from sitl.params import ParamError, build, finite, in_range, nonnegative, positive
+from sitl.params import ParamError, build, nonnegative, positive
 
 __all__ = [
     "StripParams", "BodyDragParams", "flap_effectiveness", "strip_axes", "strip_table_key",
@@ -207,23 +207,41 @@ class StripParams:
         Constant factor on tau, in (0, 1] (default 1, ideal thin-airfoil value).
     """
 
+    #: plausible physical range of each key (inclusive; see sitl.params, listed in docs/sitl.md)
+    BOUNDS = {
+        "position_m": (-10.0, 10.0),            # within 10 m of the CG
+        "area_m2": (1e-6, 100.0),               # chord x span, each 1 mm .. 10 m
+        "chord_m": (1e-3, 10.0),
+        "incidence_deg": (-90.0, 90.0),
+        "inclination_deg": (-180.0, 180.0),
+        "flap_chord_ratio": (0.0, 1.0),
+        "surface_gain": (-10.0, 10.0),
+        "flap_efficiency": (0.0, 1.0),
+    }
+    #: the strip's span, area / chord, m
+    SPAN_BOUNDS_M = (1e-3, 10.0)
+
     name: str
     position_m: tuple[float, float, float]
     area_m2: float = field(metadata={"check": positive, "doc": "m^2"})
     chord_m: float = field(metadata={"check": positive, "doc": "m"})
-    incidence_deg: float = field(metadata={"check": in_range(-90.0, 90.0), "doc": "deg"})
-    inclination_deg: float = field(metadata={"check": in_range(-180.0, 180.0), "doc": "deg"})
+    incidence_deg: float = field(metadata={"doc": "deg"})
+    inclination_deg: float = field(metadata={"doc": "deg"})
     airfoil: str = field(metadata={"doc": "file in params/airfoils"})
     cm_airfoil: str = ""
     surface: str = ""
-    flap_chord_ratio: float = field(default=0.0, metadata={"check": in_range(0.0, 1.0)})
+    flap_chord_ratio: float = 0.0
     surface_gain: float = 1.0
-    flap_efficiency: float = field(default=1.0, metadata={"check": in_range(0.0, 1.0)})
+    flap_efficiency: float = 1.0
 
     def validate(self):
         """Cross-field checks; returns ``(key, expected)`` or None."""
         if not self.name.strip():
             return "name", "a non-empty string"
+        lo, hi = self.SPAN_BOUNDS_M
+        if not lo <= self.area_m2 / self.chord_m <= hi:
+            return "area_m2", (f"an area giving a span (area / chord) in [{lo:g}, {hi:g}] m, got "
+                               f"{self.area_m2 / self.chord_m:.6g} m")
         for key in ("airfoil", "cm_airfoil"):
             val = getattr(self, key)
             if key == "cm_airfoil" and val == "":
@@ -261,8 +279,12 @@ class BodyDragParams:
         Centre of pressure in body axes, m.
     """
 
+    BOUNDS = {
+        "cd_area_m2": (0.0, 10.0),
+        "centre_m": (-10.0, 10.0),
+    }
     cd_area_m2: tuple[float, float, float] = field(metadata={"check": nonnegative, "doc": "m^2"})
-    centre_m: tuple[float, float, float] = field(metadata={"check": finite, "doc": "m"})
+    centre_m: tuple[float, float, float] = field(metadata={"doc": "m"})
 
 
 def strips_from_toml(tables, source: str, prefix: str = "strip") -> tuple[StripParams, ...]:

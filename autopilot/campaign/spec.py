@@ -31,7 +31,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from sitl.params import PARAMS_DIR, ParamError, build, in_range, load_toml, nonnegative, positive, resolve
+from sitl.params import PARAMS_DIR, ParamError, build, in_range, load_toml, nonnegative, positive, resolve_vehicle
+from sitl.wind import WindParams
 
 __all__ = ["Dist", "Support", "CampaignSpec", "Scenario", "RandomLegs", "Disturbances", "Variations",
            "Envelope", "Output", "load_spec", "parse_spec", "fingerprint", "spec_as_dict", "CAMPAIGNS_DIR"]
@@ -305,22 +306,26 @@ class Scenario:
         return (0.0, 0.0, 0.0) if self.on_ground else tuple(float(a) for a in self.start)
 
 
+#: the bounds of the flown wind (:class:`sitl.wind.WindParams`), so that a valid spec draws valid winds
+_WIND = WindParams.BOUNDS
+
+
 @dataclass(frozen=True)
 class Disturbances:
     """``[disturbances]``: steady wind, Dryden turbulence and a 1-cos gust (:mod:`sitl.wind`)."""
-    wind_speed_mps: Any = dist_field(0.0, lo=0.0, hi=60.0)
+    wind_speed_mps: Any = dist_field(0.0, lo=0.0, hi=_WIND["steady_ned_mps"][1])
     wind_from_deg: Any = dist_field(0.0)
     wind_down_mps: Any = dist_field(0.0, lo=-20.0, hi=20.0)
     turbulence: Any = dist_field("none", words=TURBULENCE_LEVELS)
-    turbulence_sigma_mps: Any = dist_field(None, lo=0.0, hi=20.0)
+    turbulence_sigma_mps: Any = dist_field(None, lo=0.0, hi=_WIND["sigma_mps"][1])
     turbulence_seed: Any = dist_field("run", lo=0, hi=2 ** 31 - 1, integer=True, run=True)
-    turbulence_altitude_m: float = field(default=20.0, metadata={"check": positive})
-    turbulence_airspeed_mps: float = field(default=13.0, metadata={"check": positive})
-    gust_amplitude_mps: Any = dist_field(0.0, lo=0.0, hi=60.0)
+    turbulence_altitude_m: float = field(default=20.0, metadata={"check": in_range(*_WIND["turbulence_altitude_m"])})
+    turbulence_airspeed_mps: float = field(default=13.0, metadata={"check": in_range(*_WIND["airspeed_mps"])})
+    gust_amplitude_mps: Any = dist_field(0.0, lo=0.0, hi=_WIND["gust_amplitude_ned_mps"][1])
     gust_from_deg: Any = dist_field(0.0)
-    gust_down_mps: Any = dist_field(0.0, lo=-60.0, hi=60.0)
-    gust_start_s: Any = dist_field(10.0, lo=0.0)
-    gust_duration_s: Any = dist_field(3.0, lo=1e-3)
+    gust_down_mps: Any = dist_field(0.0, lo=_WIND["gust_amplitude_ned_mps"][0], hi=_WIND["gust_amplitude_ned_mps"][1])
+    gust_start_s: Any = dist_field(10.0, lo=0.0, hi=_WIND["gust_start_s"][1])
+    gust_duration_s: Any = dist_field(3.0, lo=_WIND["gust_duration_s"][0], hi=_WIND["gust_duration_s"][1])
     gust_shape: str = "full"
 
     def validate(self):
@@ -443,13 +448,13 @@ def _vehicle_ref(name: str, base: Path | None) -> tuple[str, Path]:
     """The vehicle as the workers resolve it (a file under ``params/`` by its path there, so any
     install finds it; any other file by its absolute path) and the file itself."""
     path = None
-    if base is not None:
+    if base is not None and "\x00" not in name and Path(name).name not in ("", ".", ".."):
         for cand in (base / name, (base / name).with_suffix(".toml")):
             if cand.is_file():
                 path = cand.resolve()
                 break
     if path is None:
-        path = resolve(name, PARAMS_DIR / "vehicles").resolve()
+        path = resolve_vehicle(name).resolve()
     try:
         rel = path.relative_to(PARAMS_DIR.resolve())
         return str(rel), path
@@ -463,9 +468,8 @@ def parse_spec(data: dict, source: str, base: Path | None = None) -> CampaignSpe
     spec = build(CampaignSpec, _prepare(CampaignSpec, data, source, ""), source)
     try:
         ref, _ = _vehicle_ref(spec.vehicle, base)
-    except ParamError:
-        raise ParamError(source, "vehicle", "a vehicle name (hybrid_quadrotor, hybrid_plane) or an existing "
-                                            "vehicle file", spec.vehicle) from None
+    except ParamError as exc:
+        raise ParamError(source, "vehicle", exc.expected, spec.vehicle) from None
     spec = dataclasses.replace(spec, vehicle=ref)
     if spec.autopilot:
         autopilot_params_of(spec, source)          # the keys and values are checked now, not in a run
@@ -485,6 +489,8 @@ def autopilot_params_of(spec: CampaignSpec, source: str | None = None):
 def find_spec(path) -> Path:
     """A spec file as given, or by name among the shipped ones (``params/campaigns/``)."""
     p = Path(path)
+    if "\x00" in str(path) or p.name in ("", ".", ".."):
+        return p                            # no such file: load_spec names it
     for cand in (p, p.with_suffix(".toml"), CAMPAIGNS_DIR / p, (CAMPAIGNS_DIR / p).with_suffix(".toml")):
         if cand.is_file():
             return cand
