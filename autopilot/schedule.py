@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from sitl.params import ParamError
 from sitl.rigid_body import quat_to_dcm
 from sitl.wind import Wind
 
@@ -91,7 +92,12 @@ def design_gain_set(vehicle, gs: GainSetParams, rate_hz: float) -> GainSet:
 
     tp = trim(vehicle, gs.airspeed_mps, 0.0, 0.0)
     if not tp.success:
-        raise RuntimeError(f"{vehicle.params.name}: no trim for gain set {gs.name} at {gs.airspeed_mps} m/s: {tp.message}")
+        # bad input, not a fault: one line naming the vehicle file and the set (sitl.params.main_guard)
+        sets = (vehicle.params.autopilot or {}).get("gain_sets") or []
+        i = next((i for i, t in enumerate(sets) if isinstance(t, dict) and t.get("name") == gs.name), None)
+        key = f"autopilot.gain_sets[{i}].airspeed_mps" if i is not None else f"gain set {gs.name}: airspeed_mps"
+        raise ParamError(vehicle.source, key, f"an airspeed the vehicle can be trimmed at in level flight "
+                         f"(no trim: {tp.message})", gs.airspeed_mps)
     sys = linearise(vehicle, tp)
     names = tuple(sys.state_labels)
     A, B = np.asarray(sys.A), np.asarray(sys.B)

@@ -7,7 +7,6 @@ plant alone, before the autopilot), writes the state history to
 """
 from __future__ import annotations
 
-import argparse
 import math
 import sys
 from pathlib import Path
@@ -15,10 +14,11 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import brentq
 
+from . import cli
 from . import motor as _motor
 from . import propeller as _prop
 from .atmosphere import isa
-from .params import main_guard
+from .params import ParamError, main_guard
 from .rigid_body import euler_from_quat, quat_from_euler, quat_to_dcm
 from .vehicle import VEHICLES, Vehicle, load_vehicle
 
@@ -35,12 +35,64 @@ def lift_rotors(vehicle: Vehicle, pitch_deg: float | None = None) -> list[int]:
     return up
 
 
+#: the rotor speeds searched for a steady operating point, rad/s (3000 rad/s: 29000 rpm)
+OMEGA_SEARCH_RADPS = (1.0, 3000.0)
+
+
+def full_voltage_V(vehicle: Vehicle) -> float:
+    """The pack's open-circuit voltage when full (V): no rotor can be driven harder."""
+    b = vehicle.params.battery
+    return b.cells_series * b.ocv_V_per_cell[-1]
+
+
+def max_static_thrust_N(vehicle: Vehicle, k: int, rho: float = 1.225) -> float:
+    """Thrust of rotor ``k`` in still air at :func:`full_voltage_V` (its motor and propeller at their
+    steady state; the pack's sag under load not counted, so no rotor gives more)."""
+    pk = vehicle._model[2][k]
+    mrow = vehicle._model[3][k]
+    omega, _ = _motor.steady_state(full_voltage_V(vehicle),
+                                   lambda w: -_prop.prop_loads(w, 0.0, 0.0, 0.0, rho, pk)[3], mrow)
+    return float(_prop.prop_loads(omega, 0.0, 0.0, 0.0, rho, pk)[0])
+
+
+def check_hover(vehicle: Vehicle, rho: float = 1.225) -> None:
+    """Refuse a vehicle whose lift rotors (:func:`lift_rotors`) cannot carry its weight.
+
+    Raises
+    ------
+    sitl.params.ParamError
+        Naming the vehicle file and ``body.mass_kg``: the thrust hovering needs and the most the
+        lift rotors give at full voltage.  A vehicle without lift rotors is not checked.
+    """
+    up = lift_rotors(vehicle)
+    if not up:
+        return
+    pitch = math.radians(vehicle.params.ground.rest_pitch_deg)
+    R = quat_to_dcm(*quat_from_euler(0.0, pitch, 0.0))
+    most = 0.0
+    for k in up:
+        a = R @ (np.asarray(vehicle.params.rotors[k].axis, float) / np.linalg.norm(vehicle.params.rotors[k].axis))
+        most += max_static_thrust_N(vehicle, k, rho) * -a[2]
+    need = vehicle.weight_N
+    if most < need:
+        names = ", ".join(vehicle.params.rotors[k].name for k in up)
+        raise ParamError(vehicle.source, "body.mass_kg",
+                         f"a vehicle its lift rotors can hover: hovering needs {need:.4g} N, the rotors {names} give "
+                         f"at most {most:.4g} N at full voltage ({full_voltage_V(vehicle):.3g} V)",
+                         vehicle.params.body.mass_kg)
+
+
 def rotor_steady_state(vehicle: Vehicle, k: int, thrust_N: float, v_prop_mps=(0.0, 0.0, 0.0), rho=1.225):
     """Speed, current and voltage of rotor ``k`` giving ``thrust_N`` in a given hub air velocity.
 
     Returns
     -------
     omega_radps, current_A, voltage_V : float
+
+    Raises
+    ------
+    sitl.params.ParamError
+        (a ValueError) when no rotor speed in :data:`OMEGA_SEARCH_RADPS` gives that thrust.
     """
     pk = vehicle._model[2][k]
     mrow = vehicle._model[3][k]
@@ -48,7 +100,12 @@ def rotor_steady_state(vehicle: Vehicle, k: int, thrust_N: float, v_prop_mps=(0.
 
     def thrust(w):
         return _prop.prop_loads(w, vx, vy, vz, rho, pk)[0] - thrust_N
-    omega = brentq(thrust, 1.0, 3000.0, xtol=1e-10)
+    lo, hi = OMEGA_SEARCH_RADPS
+    if thrust(lo) * thrust(hi) > 0.0:
+        raise ParamError(vehicle.source, f"rotors[{k}]",
+                         f"a rotor that can give {thrust_N:.4g} N (it gives {thrust(lo) + thrust_N:.4g} to "
+                         f"{thrust(hi) + thrust_N:.4g} N at {lo:g} to {hi:g} rad/s)", vehicle.params.rotors[k].name)
+    omega = brentq(thrust, lo, hi, xtol=1e-10)
     torque = -_prop.prop_loads(omega, vx, vy, vz, rho, pk)[3]
     # dOmega/dt = 0 and dI/dt = 0 are affine in I and V: two secant evaluations each are exact
     d0 = _motor.motor_rates(0.0, omega, 0.0, torque, mrow)[1]
@@ -65,12 +122,18 @@ def hover_state_and_inputs(vehicle: Vehicle, down_m: float = -30.0):
 
     Thrust is shared equally by the lift rotors; the others stay stopped.  This is the
     static balance only (no moment trim): the trim issue solves the full problem.
+
+    Raises
+    ------
+    sitl.params.ParamError
+        When the lift rotors cannot carry the weight (:func:`check_hover`).
     """
     up = lift_rotors(vehicle)
     x = vehicle.initial_state((0.0, 0.0, down_m),
                               quat_from_euler(0.0, math.radians(vehicle.params.ground.rest_pitch_deg), 0.0))
     u = np.zeros(vehicle.nu)
     rho = isa(vehicle.params.environment.home_altitude_m - down_m, vehicle.params.environment.temperature_offset_K)[0]
+    check_hover(vehicle, rho)
     for k in up:
         w, i, v = rotor_steady_state(vehicle, k, vehicle.weight_N / len(up), rho=rho)
         x[13 + k] = i
@@ -150,18 +213,19 @@ def plot_history(hist, path: Path, title: str) -> Path:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m sitl.demo", description=__doc__.splitlines()[0])
-    ap.add_argument("--vehicle", default="hybrid_quadrotor",
-                    help=f"vehicle name {VEHICLES} or a vehicle parameter file (default hybrid_quadrotor)")
-    ap.add_argument("--duration", type=float, default=12.0, help="flight length in seconds (default 12)")
-    ap.add_argument("--out", default="runs/demo", help="output folder for truth.csv and flight.png")
+    ap = cli.ArgumentParser(prog="python -m sitl.demo", description=__doc__.splitlines()[0])
+    ap.add_argument("--vehicle", type=cli.vehicle, default="hybrid_quadrotor", metavar="NAME",
+                    help=f"vehicle name ({', '.join(VEHICLES)}) or a vehicle .toml file (default hybrid_quadrotor)")
+    ap.add_argument("--duration", type=cli.number(hi=3600.0, above=0.0, unit="s"), default=12.0,
+                    help="flight length in seconds (default 12)")
+    ap.add_argument("--out", type=cli.output_dir, default=Path("runs/demo"), metavar="DIR",
+                    help="output folder for truth.csv and flight.png")
     args = ap.parse_args(argv)
 
     def run():
         v = load_vehicle(args.vehicle)
+        out = cli.make_output_dir(args.out, "--out")
         hist = demo_flight(v, args.duration)
-        out = Path(args.out)
-        out.mkdir(parents=True, exist_ok=True)
         csv = hist.to_csv(out / "truth.csv")
         png = plot_history(hist, out / "flight.png", f"{v.params.name}: open-loop take-off (no autopilot)")
         alt = -hist.column("down_m")
