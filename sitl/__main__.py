@@ -15,6 +15,7 @@ import time
 from datetime import datetime
 from pathlib import Path
 
+from . import cli
 from .geodesy import DEFAULT_HOME, parse_home
 from .params import ParamError, main_guard
 
@@ -34,19 +35,6 @@ logs (in --log-dir, default runs/sitl/<date-time>): flight.tlog (every MAVLink p
 big-endian unix-us timestamp + packet, readable by mavutil/mavlogdump.py), truth.csv (true state, mode and
 inputs each controller tick), run.json (options and run statistics).
 """
-
-
-def _vec(text: str, n: int, what: str) -> tuple:
-    parts = [p.strip() for p in str(text).split(",")]
-    if len(parts) != n:
-        raise argparse.ArgumentTypeError(f"{what} needs {n} comma-separated numbers, got {text!r}")
-    try:
-        vals = tuple(float(p) for p in parts)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{what} needs {n} comma-separated numbers, got {text!r}") from None
-    if not all(math.isfinite(v) for v in vals):
-        raise argparse.ArgumentTypeError(f"{what} must be finite numbers, got {text!r}")
-    return vals
 
 
 def _home(text):
@@ -76,8 +64,48 @@ def _sysid(text):
     return v
 
 
-def parse_udp(text: str, default_host: str = "127.0.0.1") -> tuple[str, int]:
-    """``udp:HOST:PORT`` / ``HOST:PORT`` / ``udp::PORT`` / ``PORT`` -> (host, port)."""
+#: physics rates the loop runs (Hz): a step of at most 4 ms (the integration is stable there, see
+#: README *Integration*) and at least 10 us
+PHYSICS_HZ = (250.0, 100_000.0)
+
+
+def _physics_hz(text):
+    """The loop needs a rate > 0 with a whole-microsecond period (its clock counts microseconds)."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a physics rate in Hz, got {text!r}") from None
+    lo, hi = PHYSICS_HZ
+    if not (math.isfinite(v) and lo <= v <= hi):
+        raise argparse.ArgumentTypeError(f"expected a physics rate in [{lo:g}, {hi:g}] Hz, got {text!r}")
+    period = 1e6 / v
+    if abs(period - round(period)) > 1e-9:
+        raise argparse.ArgumentTypeError(f"physics rate {v:g} Hz has no whole-microsecond period "
+                                         f"({period:.4g} us; e.g. 250, 500, 1000, 2000, 5000 Hz)")
+    return v
+
+
+def _bind(text):
+    s = str(text).strip()
+    if not s:
+        raise argparse.ArgumentTypeError("expected a local address, got an empty string (for all interfaces "
+                                         "say 0.0.0.0)")
+    return "127.0.0.1" if s == "localhost" else _resolve_host(s)
+
+
+def _resolve_host(host: str) -> str:
+    """The IPv4 address of ``host`` (the sockets are IPv4), resolved once: not per packet."""
+    import socket
+    try:
+        return socket.getaddrinfo(host, None, socket.AF_INET, socket.SOCK_DGRAM)[0][4][0]
+    except (socket.gaierror, UnicodeError, ValueError) as exc:
+        why = getattr(exc, "strerror", None) or str(exc)
+        raise argparse.ArgumentTypeError(f"cannot resolve host {host!r} ({why})") from None
+
+
+def parse_udp(text: str, default_host: str = "127.0.0.1", resolve: bool = False) -> tuple[str, int]:
+    """``udp:HOST:PORT`` / ``HOST:PORT`` / ``udp::PORT`` / ``PORT`` -> (host, port); with
+    ``resolve`` a host name becomes its IPv4 address (argparse.ArgumentTypeError if it has none)."""
     s = str(text).strip()
     low = s.lower()
     if low.startswith("udp:"):
@@ -95,6 +123,8 @@ def parse_udp(text: str, default_host: str = "127.0.0.1") -> tuple[str, int]:
         raise argparse.ArgumentTypeError(f"endpoint must be udp:HOST:PORT, got {text!r}") from None
     if not 0 < p < 65536:
         raise argparse.ArgumentTypeError(f"port must be 1..65535, got {p}")
+    if resolve and host:
+        host = _resolve_host(host)
     return host, p
 
 
@@ -106,13 +136,13 @@ def _keyval(text: str) -> tuple[str, str]:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(
+    ap = cli.ArgumentParser(
         prog="python -m sitl",
         description="MAVLink SITL emulator of a hybrid VTOL: fixed-rate physics hosting an autopilot, "
                     "MAVLink 2 over UDP.",
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     g = ap.add_argument_group("vehicle and world")
-    g.add_argument("--vehicle", default="hybrid_quadrotor", metavar="NAME",
+    g.add_argument("--vehicle", type=cli.vehicle, default="hybrid_quadrotor", metavar="NAME",
                    help="hybrid_quadrotor (tail-sitter, default), hybrid_plane (quadplane), or a vehicle .toml path")
     g.add_argument("--home", type=_home, default=DEFAULT_HOME, metavar="LAT,LON,ALT",
                    help="geodetic home = local NED origin, degrees and metres AMSL "
@@ -122,61 +152,57 @@ def build_parser() -> argparse.ArgumentParser:
                    help="override a vehicle-file value by its dotted key (TOML value syntax), e.g. "
                         "body.mass_kg=2.8, rotors[0].spin=-1, ground.crash_speed_mps=4; validated like the file "
                         "(repeatable)")
-    g.add_argument("--wind", type=lambda s: _vec(s, 3, "--wind"), default=(0.0, 0.0, 0.0), metavar="N,E,D",
-                   help="steady wind, velocity of the air in NED m/s (default calm)")
-    g.add_argument("--gust", type=lambda s: _vec(s, 5, "--gust"), default=None, metavar="START,DURATION,N,E,D",
-                   help="one discrete 1-cos gust: start s, duration s, amplitude NED m/s")
-    g.add_argument("--gust-shape", choices=("full", "ramp"), default="full",
-                   help="full: rises and falls within DURATION; ramp: rises and holds (MIL-F-8785C)")
-    g.add_argument("--turbulence", choices=("none", "light", "moderate", "severe"), default="none",
-                   help="Dryden turbulence intensity (MIL-F-8785C low altitude)")
-    g.add_argument("--turbulence-sigma", type=float, default=None, metavar="MPS",
-                   help="Dryden turbulence with this rms intensity instead of --turbulence")
-    g.add_argument("--wind-seed", type=int, default=0, metavar="N", help="turbulence random seed (default 0)")
+    cli.add_wind_options(ap)
 
     g = ap.add_argument_group("time")
     g.add_argument("--speedup", type=_speedup, default=1.0, metavar="K",
                    help="1 = real time (default), K > 0 = K times real time, 0 = as fast as possible")
-    g.add_argument("--physics-hz", type=float, default=1000.0, metavar="HZ",
-                   help="physics rate (default 1000); the controller rate must divide it")
+    g.add_argument("--physics-hz", type=_physics_hz, default=1000.0, metavar="HZ",
+                   help=f"physics rate (default 1000; {PHYSICS_HZ[0]:g}..{PHYSICS_HZ[1]:g} Hz with a whole-microsecond "
+                        "period); the controller rate must divide it")
     g.add_argument("--physics-thread", choices=("auto", "on", "off"), default="auto",
                    help="run the physics on a second core while the loop sends the tick's telemetry and log "
                         "rows (same flight, bit for bit); auto (default): at --speedup 0 without truth.csv "
                         "(--no-truth-log or --no-logs), when a core is free")
-    g.add_argument("--duration", type=float, default=None, metavar="S",
+    g.add_argument("--duration", type=cli.number(hi=1e7, above=0.0, unit="s"), default=None, metavar="S",
                    help="stop after S seconds of simulated time (default: run until Ctrl-C)")
 
     g = ap.add_argument_group("MAVLink")
     g.add_argument("--sysid", type=_sysid, default=1, metavar="N", help="MAVLink system id (default 1)")
     g.add_argument("--out", action="append", default=None, metavar="udp:HOST:PORT",
                    help="send telemetry there and answer what comes back (repeatable; default "
-                        "udp:127.0.0.1:14550 and udp:127.0.0.1:14540, like PX4 SITL; 'none' for no outputs)")
+                        "udp:127.0.0.1:14550 and udp:127.0.0.1:14540, like PX4 SITL; 'none' for no outputs); "
+                        "a host name is resolved once, at start")
     g.add_argument("--listen", action="append", default=[], metavar="udp:HOST:PORT",
                    help="also bind this address and answer whoever talks to it (repeatable); a missing HOST "
                         "means the --bind address")
-    g.add_argument("--bind", default="127.0.0.1", metavar="ADDR",
-                   help="local address of the sockets (default 127.0.0.1: loopback only; 0.0.0.0 for all)")
+    g.add_argument("--bind", type=_bind, default="127.0.0.1", metavar="ADDR",
+                   help="local address of the sockets (default 127.0.0.1: loopback only; 0.0.0.0 for all "
+                        "interfaces, with a warning)")
     g.add_argument("--rate", type=_keyval, action="append", default=[], metavar="MSG=HZ",
                    help="default rate of a telemetry stream, e.g. ATTITUDE=50 (0 = off; repeatable)")
-    g.add_argument("--takeoff-alt", type=float, default=10.0, metavar="M",
-                   help="take-off altitude used when NAV_TAKEOFF gives none (NaN), m above home (default 10)")
+    g.add_argument("--takeoff-alt", type=cli.number(1.0, 500.0, unit="m"), default=10.0, metavar="M",
+                   help="take-off altitude used when NAV_TAKEOFF gives none (NaN), m above home (default 10; "
+                        "1..500, the range of TKOFF_ALT)")
     g.add_argument("--persona", choices=("ardupilot", "px4"), default="ardupilot",
                    help="mode numbering shown to ground stations: ardupilot (ArduPlane modes; pymavlink, MAVProxy, "
                         "QGC) or px4 (PX4 modes; MAVSDK) (default ardupilot)")
-    g.add_argument("--params", default=None, metavar="FILE",
+    g.add_argument("--params", type=cli.input_file, default=None, metavar="FILE",
                    help="load autopilot parameters (NAME VALUE lines, e.g. WPNAV_SPEED 10; ArduPilot .parm "
                         "style) at start; they can also be read and set over MAVLink (PARAM_* messages)")
 
     g = ap.add_argument_group("controller and logs")
     g.add_argument("--controller", default=DEFAULT_CONTROLLER, metavar="MODULE:FACTORY",
-                   help=f"what flies the vehicle: FACTORY(vehicle, config) is called (default {DEFAULT_CONTROLLER})")
-    g.add_argument("--log-dir", default=None, metavar="DIR",
+                   help=f"what flies the vehicle: FACTORY(vehicle, config) is called (default {DEFAULT_CONTROLLER}); "
+                        "FACTORY is a class with an update method or a function marked "
+                        "@sitl.controller.controller_factory")
+    g.add_argument("--log-dir", type=cli.output_dir, default=None, metavar="DIR",
                    help="folder for flight.tlog, truth.csv, run.json (default runs/sitl/<date-time>)")
     g.add_argument("--no-logs", action="store_true", help="write no logs")
     g.add_argument("--no-truth-log", action="store_true",
                    help="write flight.tlog and run.json but no truth.csv (the fastest logged run at --speedup 0: "
                         "the truth-log writer process would take the core the physics thread uses)")
-    g.add_argument("--truth-every", type=int, default=1, metavar="N",
+    g.add_argument("--truth-every", type=cli.number(1, 1_000_000, integer=True), default=1, metavar="N",
                    help="one truth.csv row every N controller ticks (default 1)")
     g.add_argument("--quiet", action="store_true", help="print only errors")
     return ap
@@ -241,9 +267,9 @@ def apply_overrides(data: dict, overrides, source: str) -> dict:
 
 def load_vehicle_with(name: str, overrides, home_alt_m: float | None, wind):
     """Load a vehicle file, apply ``--param`` overrides and the home altitude, validate, build."""
-    from .params import PARAMS_DIR, build, load_toml, resolve
+    from .params import build, load_toml, resolve_vehicle
     from .vehicle import Vehicle, VehicleParams
-    path = resolve(name, PARAMS_DIR / "vehicles")
+    path = resolve_vehicle(name)
     data = load_toml(path)
     keys = {k for k, _ in overrides}
     ov = list(overrides)
@@ -256,16 +282,8 @@ def load_vehicle_with(name: str, overrides, home_alt_m: float | None, wind):
 
 
 def build_wind(args, duration_s: float):
-    from .params import build
-    from .wind import Wind, WindParams
-    d = {"steady_ned_mps": list(args.wind), "turbulence": args.turbulence, "seed": args.wind_seed,
-         "gust_shape": args.gust_shape}
-    if args.gust is not None:
-        d.update(gust_start_s=args.gust[0], gust_duration_s=args.gust[1], gust_amplitude_ned_mps=list(args.gust[2:]))
-    if args.turbulence_sigma is not None:
-        d["sigma_mps"] = args.turbulence_sigma
-    p = build(WindParams, d, "wind options")
-    return Wind.from_params(p, duration_s)
+    """The wind of the options (:func:`sitl.cli.wind_from_args`)."""
+    return cli.wind_from_args(args, duration_s)
 
 
 # ---------------------------------------------------------------------- main
@@ -273,13 +291,19 @@ def run(argv=None) -> int:
     args = build_parser().parse_args(argv)
     say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, flush=True))
     t_start = time.perf_counter()
-    try:
-        outs = [parse_udp(o) for o in (args.out or DEFAULT_OUTS) if o.strip().lower() != "none"]
-        listens = [parse_udp(s, args.bind) for s in args.listen]
-    except argparse.ArgumentTypeError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    if args.bind.startswith("127."):
+    outs, listens = [], []
+    for option, texts, into in (("--out", args.out or DEFAULT_OUTS, outs), ("--listen", args.listen, listens)):
+        for o in texts:
+            if option == "--out" and o.strip().lower() == "none":
+                continue
+            try:
+                into.append(parse_udp(o, resolve=True) if option == "--out" else parse_udp(o, args.bind))
+            except argparse.ArgumentTypeError as exc:
+                raise cli.InputError(f"{option} {o}: {exc}") from None     # one line (main_guard)
+    if args.bind == "0.0.0.0":
+        print("warning: --bind 0.0.0.0: the MAVLink sockets accept packets from any interface (other machines "
+              "can command the vehicle)", file=sys.stderr)
+    elif args.bind.startswith("127."):
         for h, p in outs:
             if not h.startswith("127."):
                 print(f"warning: --out udp:{h}:{p} is not on loopback but the sockets are bound to {args.bind}; "
@@ -291,37 +315,31 @@ def run(argv=None) -> int:
         except ValueError:
             print(f"error: --rate {name}={hz}: rate must be a number", file=sys.stderr)
             return 2
-        if not math.isfinite(v) or v < 0:
-            print(f"error: --rate {name}={hz}: rate must be >= 0", file=sys.stderr)
+        if not math.isfinite(v) or v < 0 or v > 1000.0:
+            print(f"error: --rate {name}={hz}: rate must be in [0, 1000] Hz", file=sys.stderr)
             return 2
         rates.append((name.upper(), v))
-    if args.truth_every < 1:
-        print("error: --truth-every must be >= 1", file=sys.stderr)
-        return 2
-    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
-        print("error: --duration must be > 0", file=sys.stderr)
-        return 2
 
-    from .loop import SimLoop, SitlConfig, load_factory, write_run_info
+    from .loop import SimLoop, SitlConfig, check_controller, load_factory, write_run_info
 
-    log_dir = None
-    if not args.no_logs:
-        log_dir = Path(args.log_dir) if args.log_dir else Path("runs") / "sitl" / datetime.now().strftime(
-            "%Y%m%d-%H%M%S")
-        log_dir.mkdir(parents=True, exist_ok=True)
-    wind = build_wind(args, args.duration if args.duration else 600.0)
-    vehicle = load_vehicle_with(args.vehicle, args.param, args.home[2], wind)
-    config = SitlConfig(vehicle=args.vehicle, home=tuple(args.home), sysid=args.sysid, outs=tuple(outs),
-                        listens=tuple(listens), bind_address=args.bind, log_dir=log_dir,
-                        stream_rates_hz=tuple(rates), options=(("takeoff_alt_m", args.takeoff_alt),
-                                                                    ("persona", args.persona)))
+    # the controller named before anything is built or written (a bad one fails in a second)
     try:
         factory = load_factory(args.controller)
     except (ImportError, ValueError) as exc:
         print(f"error: --controller {args.controller}: {exc}", file=sys.stderr)
         return 2
+    wind = build_wind(args, args.duration if args.duration else 600.0)
+    vehicle = load_vehicle_with(args.vehicle, args.param, args.home[2], wind)
+    log_dir = None
+    if not args.no_logs:
+        log_dir = cli.make_output_dir(args.log_dir if args.log_dir else Path("runs") / "sitl" / datetime.now().strftime(
+            "%Y%m%d-%H%M%S"), "--log-dir")
+    config = SitlConfig(vehicle=args.vehicle, home=tuple(args.home), sysid=args.sysid, outs=tuple(outs),
+                        listens=tuple(listens), bind_address=args.bind, log_dir=log_dir,
+                        stream_rates_hz=tuple(rates), options=(("takeoff_alt_m", args.takeoff_alt),
+                                                                    ("persona", args.persona)))
     try:
-        controller = factory(vehicle, config)
+        controller = check_controller(factory(vehicle, config))
     except (ValueError, OSError, RuntimeError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -81,6 +81,14 @@ class ActuatorCommand(NamedTuple):
         return np.concatenate([self.motor_voltage_V, self.servo_rad])
 
 
+def controller_factory(fn):
+    """Mark a function as a controller factory, ``fn(vehicle, config) -> FlightController``, that
+    ``python -m sitl --controller MODULE:FUNCTION`` may call (a class with an ``update`` method
+    needs no mark; any other function is refused, see :func:`sitl.loop.load_factory`)."""
+    fn.__controller_factory__ = True
+    return fn
+
+
 class FlightController(Protocol):
     """Anything the loop can host."""
     rate_hz: float

@@ -91,6 +91,11 @@ def ecef_to_geodetic(xyz) -> tuple[float, float, float]:
     return math.degrees(lat), math.degrees(lon), h
 
 
+#: home altitudes, m AMSL: the Dead Sea shore to above any airfield (the vehicle files'
+#: ``environment.home_altitude_m``, which ``--home`` sets, has the same range)
+HOME_ALTITUDE_M = (-400.0, 10000.0)
+
+
 def _check_home(lat_deg, lon_deg, alt_m):
     vals = (float(lat_deg), float(lon_deg), float(alt_m))
     if not all(math.isfinite(v) for v in vals):
@@ -99,6 +104,9 @@ def _check_home(lat_deg, lon_deg, alt_m):
         raise ValueError(f"home latitude must lie in [-89, 89] deg, got {vals[0]}")
     if not -180.0 <= vals[1] <= 180.0:
         raise ValueError(f"home longitude must lie in [-180, 180] deg, got {vals[1]}")
+    lo, hi = HOME_ALTITUDE_M
+    if not lo <= vals[2] <= hi:
+        raise ValueError(f"home altitude must lie in [{lo:g}, {hi:g}] m AMSL, got {vals[2]:g}")
     return vals
 
 

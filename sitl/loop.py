@@ -63,6 +63,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import select
 import struct
 import subprocess
@@ -130,12 +131,43 @@ class SitlConfig:
         return default
 
 
+_IDENTIFIERS = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*$")
+
+
 def load_factory(spec: str):
-    """Import ``"package.module:attribute"`` and return the attribute."""
+    """Import ``"package.module:attribute"`` and return it if it is a controller factory.
+
+    ``--controller`` names code the emulator will run, so what it accepts is narrowed before
+    anything is called:
+
+    * ``MODULE:ATTRIBUTE``, both dotted Python identifiers;
+    * the module is imported (that runs its top-level code, as importing any plugin does: the
+      module is code the user chose, on their ``sys.path``);
+    * the attribute must be a **class with an ``update`` method** (a :class:`FlightController`
+      class, e.g. ``autopilot.embedded:EmbeddedAutopilot``) or a **function marked**
+      :func:`sitl.controller.controller_factory`; nothing else is called: ``os:system``,
+      ``builtins:eval``, a module, an unmarked function, a class without ``update`` are refused;
+    * nothing of the standard library or the builtins, whatever it defines
+      (``collections:Counter`` has an ``update``).
+
+    Not an allow-list of known controllers: the loop exists to host controllers written
+    elsewhere, which only have to say what they are.  The object the factory returns is checked
+    by :func:`check_controller`.
+
+    Raises
+    ------
+    ImportError
+        The module cannot be imported.
+    ValueError
+        Anything else, with the reason.
+    """
     import importlib
-    mod_name, sep, attr = spec.partition(":")
+    import inspect
+    mod_name, sep, attr = str(spec).partition(":")
     if not sep or not mod_name or not attr:
         raise ValueError(f"controller must be given as module:attribute, got {spec!r}")
+    if not _IDENTIFIERS.match(mod_name) or not _IDENTIFIERS.match(attr):
+        raise ValueError(f"module and attribute must be dotted Python names, got {spec!r}")
     module = importlib.import_module(mod_name)
     try:
         obj = module
@@ -143,7 +175,27 @@ def load_factory(spec: str):
             obj = getattr(obj, part)
     except AttributeError:
         raise ValueError(f"{mod_name} has no attribute {attr!r}") from None
-    return obj
+    home = str(getattr(obj, "__module__", "") or "").split(".")[0]
+    if home == "builtins" or home in sys.stdlib_module_names:
+        raise ValueError(f"{spec} is part of Python's standard library, not a controller factory")
+    if inspect.isclass(obj):
+        if not callable(getattr(obj, "update", None)):
+            raise ValueError(f"{spec} is a class without an update(truth) method, not a flight controller")
+        return obj
+    if inspect.isfunction(obj) and getattr(obj, "__controller_factory__", False):
+        return obj
+    raise ValueError(f"{spec} is not a controller factory (a class with an update(truth) method, or a "
+                     "function marked @sitl.controller.controller_factory)")
+
+
+def check_controller(controller):
+    """``controller`` if it can be hosted (``rate_hz`` a positive number, ``update`` callable); else ValueError."""
+    rate = getattr(controller, "rate_hz", None)
+    if not callable(getattr(controller, "update", None)):
+        raise ValueError(f"the controller factory returned {type(controller).__name__}, which has no update method")
+    if isinstance(rate, bool) or not isinstance(rate, (int, float)) or not (math.isfinite(rate) and rate > 0):
+        raise ValueError(f"the controller's rate_hz must be a positive number, got {rate!r}")
+    return controller
 
 
 @dataclass
@@ -673,15 +725,28 @@ class SimLoop:
         return st
 
 
+def _strict_json(o):
+    """``o`` with what strict JSON cannot hold replaced: NaN and infinities by None (null), paths
+    by strings, arrays and tuples by lists, other objects by their repr."""
+    if isinstance(o, bool) or o is None or isinstance(o, (str, int)):
+        return o
+    if isinstance(o, float):
+        return o if math.isfinite(o) else None
+    if isinstance(o, np.generic):
+        return _strict_json(o.item())
+    if isinstance(o, dict):
+        return {str(k): _strict_json(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple, np.ndarray)):
+        return [_strict_json(v) for v in (o.tolist() if isinstance(o, np.ndarray) else o)]
+    if isinstance(o, Path):
+        return str(o)
+    return repr(o)
+
+
 def write_run_info(path, info: dict):
-    """Write a JSON summary (command line, vehicle, stats) next to the logs."""
-    def default(o):
-        if isinstance(o, Path):
-            return str(o)
-        if isinstance(o, np.ndarray):
-            return o.tolist()
-        return repr(o)
-    Path(path).write_text(json.dumps(info, indent=2, default=default) + "\n")
+    """Write a JSON summary (command line, vehicle, stats) next to the logs: strict JSON (a value
+    that is not a number, e.g. the lateness of an unpaced run, is null; JSON has no NaN)."""
+    Path(path).write_text(json.dumps(_strict_json(info), indent=2, allow_nan=False) + "\n")
 
 
 def eprint(*args):

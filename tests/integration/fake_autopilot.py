@@ -16,7 +16,7 @@ import math
 import numpy as np
 
 from autopilot.api import AutopilotStatus, CommandResult, LandedState, Mode, VtolState
-from sitl.controller import ActuatorCommand
+from sitl.controller import ActuatorCommand, controller_factory
 
 MAX_RANGE_M = 10_000.0
 MAX_SPEED_MPS = 30.0
@@ -197,6 +197,7 @@ class FakeAutopilot:
         return CommandResult(True)
 
 
+@controller_factory
 def FakeEmbedded(vehicle, config=None):
     """Controller factory: the MAVLink face hosting a :class:`FakeAutopilot`."""
     from autopilot.embedded import EmbeddedAutopilot

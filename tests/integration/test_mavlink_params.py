@@ -178,14 +178,17 @@ def _run_sitl(*args, timeout=120):
 def test_params_file_errors_are_one_line_and_exit_2(tmp_path):
     bad = tmp_path / "bad.parm"
     bad.write_text("WPNAV_SPEED 8\nWPNAV_SPEED 900\n")
-    for args, message in [(["--params", tmp_path / "missing.parm"], "cannot read parameter file"),
+    for args, message in [(["--params", tmp_path / "missing.parm"], "no such file"),
+                          (["--params", "/dev/zero"], "not a regular file"),       # not read without limit
+                          (["--params", tmp_path], "not a regular file"),
                           (["--params", bad], "bad.parm:2: WPNAV_SPEED 900 outside"),
                           (["--params", bad, "--controller", "tests.integration.fake_autopilot:FakeEmbedded"],
                            "has no parameters")]:
         out = _run_sitl(*args)
         assert out.returncode == 2, out.stderr
         lines = out.stderr.strip().splitlines()
-        assert len(lines) == 1 and lines[0].startswith("error: --params") and message in lines[0], out.stderr
+        assert len(lines) == 1 and lines[0].startswith(("error: --params", "error: argument --params")), out.stderr
+        assert message in lines[0], out.stderr
 
 
 def test_params_file_is_loaded_at_start(tmp_path):

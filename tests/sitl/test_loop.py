@@ -1,6 +1,7 @@
 """The simulation loop: integer clock, dividers, pacing, determinism, crash detection, hosting."""
 from __future__ import annotations
 
+import json
 import math
 import socket
 import threading
@@ -10,8 +11,8 @@ import numpy as np
 import pytest
 
 from sitl._jit import JIT_ENABLED
-from sitl.controller import ActuatorCommand
-from sitl.loop import TRUTH_COLUMNS, SimLoop, SitlConfig, load_factory
+from sitl.controller import ActuatorCommand, controller_factory
+from sitl.loop import TRUTH_COLUMNS, SimLoop, check_controller, load_factory, write_run_info
 
 needs_jit = pytest.mark.skipif(not JIT_ENABLED, reason="the physics thread needs numba")
 
@@ -407,15 +408,66 @@ def test_host_clock(quad, hover):
     assert loop.unix_time_us() == 1_700_000_000_050_000
 
 
+@controller_factory
+def _scripted_factory(vehicle, config):
+    return Scripted(vehicle, np.zeros(vehicle.n_rotors))
+
+
+def _unmarked_factory(vehicle, config):
+    return Scripted(vehicle, np.zeros(vehicle.n_rotors))
+
+
 def test_load_factory():
-    assert load_factory("sitl.loop:SimLoop") is SimLoop
-    assert load_factory("sitl.loop:SitlConfig.option") is SitlConfig.option
+    assert load_factory(f"{__name__}:Scripted") is Scripted
+    assert load_factory(f"{__name__}:_scripted_factory") is _scripted_factory
     with pytest.raises(ValueError, match="module:attribute"):
         load_factory("sitl.loop")
     with pytest.raises(ValueError, match="no attribute"):
         load_factory("sitl.loop:Nope")
     with pytest.raises(ImportError):
         load_factory("sitl.no_such_module:X")
+
+
+@pytest.mark.parametrize("spec, message", [
+    ("os:system", "standard library"),                       # a builtin function
+    ("builtins:eval", "standard library"),
+    ("collections:Counter", "standard library"),             # a class with an update method
+    ("shutil:rmtree", "standard library"),
+    ("sitl.loop:SimLoop", "without an update"),               # a class that is no controller
+    ("sitl.loop:SitlConfig.option", "not a controller factory"),   # an unmarked function
+    (f"{__name__}:_unmarked_factory", "not a controller factory"),
+    ("sitl.loop:np", "not a controller factory"),             # a module
+    ("sitl.loop:load_factory()", "dotted Python names"),
+    ("../evil:X", "dotted Python names"),
+])
+def test_load_factory_refuses_what_is_not_a_controller_factory(spec, message):
+    """Nothing that is not declared a controller is called (os:system would run a shell)."""
+    with pytest.raises(ValueError, match=message):
+        load_factory(spec)
+
+
+def test_check_controller_wants_update_and_a_rate(quad):
+    c = Scripted(quad, np.zeros(quad.n_rotors))
+    assert check_controller(c) is c
+    c.rate_hz = float("nan")
+    with pytest.raises(ValueError, match="rate_hz"):
+        check_controller(c)
+    with pytest.raises(ValueError, match="no update"):
+        check_controller(object())
+
+
+def test_run_info_is_strict_json(tmp_path):
+    """NaN and infinities (an unpaced run's lateness) are written as null, which every JSON parser reads."""
+    write_run_info(tmp_path / "run.json", {"stats": {"lateness_p50_ms": float("nan"), "rtf": float("inf"),
+                                                     "n": np.float64(2.5), "a": np.array([1.0, np.nan])},
+                                           "log_dir": tmp_path, "home": (1.0, -2.0, 3.0)})
+    text = (tmp_path / "run.json").read_text()
+
+    def refuse(name):
+        raise ValueError(f"not strict JSON: {name}")
+    data = json.loads(text, parse_constant=refuse)
+    assert data["stats"] == {"lateness_p50_ms": None, "rtf": None, "n": 2.5, "a": [1.0, None]}
+    assert data["log_dir"] == str(tmp_path) and data["home"] == [1.0, -2.0, 3.0]
 
 
 def test_loop_never_imports_autopilot():
