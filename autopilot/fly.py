@@ -8,7 +8,6 @@ measured figures (cruise speed, turn radius, overshoot, settle time, final error
 """
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import math
 import sys
@@ -17,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from sitl import cli
 from sitl.params import main_guard
 from sitl.vehicle import VEHICLES, load_vehicle
 
@@ -29,6 +29,10 @@ PROFILES = {"envelope": PROFILE_ENVELOPE, "thesis": PROFILE_THESIS}
 TRUTH_COLUMNS = ("t_s", "north_m", "east_m", "down_m", "vn_mps", "ve_mps", "vd_mps", "qw", "qx", "qy", "qz",
                  "p_radps", "q_radps", "r_radps", "airspeed_mps", "mode", "phase", "regime", "pitch_deg",
                  "heading_deg", "battery_V", "battery_A")
+
+
+class GotoRefused(RuntimeError):
+    """The autopilot refused a target of :func:`fly` (e.g. below ``TGT_MIN_ALT``)."""
 
 
 @dataclass
@@ -151,7 +155,7 @@ def fly(vehicle_name: str, start_ned, targets, wind=None, duration_s: float = 90
             active = pending.pop(0)
             res = ap.goto(*active)
             if not res.accepted:
-                raise RuntimeError(f"goto refused: {res.reason}")
+                raise GotoRefused(f"goto refused: {res.reason}")
             held = 0.0
         cmd = ap.update(truth)
         u = cmd.as_input()
@@ -303,46 +307,42 @@ def plot_flight(f: Flight, out: Path) -> list[Path]:
     return paths
 
 
-def _vec(text: str):
-    try:
-        v = [float(s) for s in text.split(",")]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected N,E,D in metres, got {text!r}") from None
-    if len(v) != 3 or not all(math.isfinite(a) for a in v):
-        raise argparse.ArgumentTypeError(f"expected N,E,D in metres, got {text!r}")
-    return v
+#: ``--start`` / ``--target``: local NED position, m
+_POSITION = cli.vector(3, "position", "N,E,D", bounds=(cli.DISTANCE_M, cli.DISTANCE_M, cli.DOWN_M), unit="m")
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m autopilot.fly", description=__doc__.splitlines()[0])
-    ap.add_argument("--vehicle", choices=VEHICLES, default="hybrid_quadrotor")
-    ap.add_argument("--start", type=_vec, default=[0.0, 0.0, -30.0], help="N,E,D start (m), default 0,0,-30")
-    ap.add_argument("--target", type=_vec, action="append", help="N,E,D target (m); repeat for a route")
-    ap.add_argument("--wind", type=_vec, help="steady wind N,E,D (m/s, the air's velocity)")
-    ap.add_argument("--gust", type=float, nargs=3, metavar=("START_S", "DURATION_S", "AMPLITUDE_MPS"),
-                    help="1-cos gust from the east")
-    ap.add_argument("--turbulence", choices=("none", "light", "moderate", "severe"), default="none")
-    ap.add_argument("--seed", type=int, default=0, help="turbulence seed")
+def build_parser() -> cli.ArgumentParser:
+    """The options of ``python -m autopilot.fly``."""
+    ap = cli.ArgumentParser(prog="python -m autopilot.fly", description=__doc__.splitlines()[0])
+    ap.add_argument("--vehicle", type=cli.vehicle, default="hybrid_quadrotor", metavar="NAME",
+                    help=f"vehicle name ({', '.join(VEHICLES)}) or a vehicle .toml file (default hybrid_quadrotor)")
+    ap.add_argument("--start", type=_POSITION, default=[0.0, 0.0, -30.0], metavar="N,E,D",
+                    help="start (m, local NED; negative D is up), default 0,0,-30")
+    ap.add_argument("--target", type=_POSITION, action="append", metavar="N,E,D",
+                    help="target (m, local NED); repeat for a route (default 10,-150,-30)")
+    cli.add_wind_options(ap, seed_aliases=("--seed",))
     ap.add_argument("--profile", choices=tuple(PROFILES), default=None,
                     help="guidance profile: envelope (stop, face, fly straight, braked arrival) or thesis "
                          "(the thesis' 20 m rule); default: the vehicle file's")
-    ap.add_argument("--duration", type=float, default=120.0, help="upper bound on flight time (s)")
-    ap.add_argument("--out", default="runs/fly", help="output folder")
-    args = ap.parse_args(argv)
+    ap.add_argument("--duration", type=cli.number(hi=36000.0, above=0.0, unit="s"), default=120.0,
+                    help="upper bound on flight time (s, default 120)")
+    ap.add_argument("--out", type=cli.output_dir, default=Path("runs/fly"), metavar="DIR",
+                    help="output folder (default runs/fly)")
+    return ap
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
 
     def run():
-        from sitl.wind import Wind, WindParams
-        wind = None
-        if args.wind or args.gust or args.turbulence != "none":
-            wp = WindParams(steady_ned_mps=tuple(args.wind or (0.0, 0.0, 0.0)),
-                            gust_start_s=args.gust[0] if args.gust else 0.0,
-                            gust_duration_s=args.gust[1] if args.gust else 1.0,
-                            gust_amplitude_ned_mps=(0.0, args.gust[2], 0.0) if args.gust else (0.0, 0.0, 0.0),
-                            turbulence=args.turbulence, seed=args.seed)
-            wind = Wind.from_params(wp, args.duration + 10)
+        wind = cli.wind_from_args(args, args.duration + 10, calm_as_none=True)
         targets = args.target or [[10.0, -150.0, -30.0]]
-        f = fly(args.vehicle, args.start, targets, wind, args.duration, profile=args.profile)
-        out = Path(args.out)
+        out = cli.make_output_dir(args.out, "--out")
+        try:
+            f = fly(args.vehicle, list(args.start), [list(t) for t in targets], wind, args.duration,
+                    profile=args.profile)
+        except GotoRefused as exc:
+            raise cli.InputError(f"--target: {exc}") from None
         csv = f.to_csv(out / "truth.csv")
         figs = plot_flight(f, out)
         for k, v in f.metrics.items():

@@ -147,11 +147,12 @@ def apply_values(params, changes: dict):
 
 def read_file(path) -> list[tuple[str, float, int]]:
     """``(name, value, line number)`` entries of a ``NAME VALUE`` file; ValueError ``path:line: why``."""
+    from sitl.cli import InputError, read_limited
     path = Path(path)
     try:
-        text = path.read_text()
-    except OSError as exc:
-        raise ValueError(f"cannot read parameter file {path}: {exc.strerror or exc}") from None
+        text = read_limited(path).decode("utf-8")
+    except InputError as exc:        # a device (/dev/zero), a folder, a huge file: refused, not read
+        raise ValueError(f"cannot read parameter file {path}: {exc}") from None
     except UnicodeDecodeError:
         raise ValueError(f"{path}: not a text file") from None
     out = []

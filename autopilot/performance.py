@@ -33,7 +33,6 @@ per propeller), and prints a summary (see ``docs/trim.md``).
 """
 from __future__ import annotations
 
-import argparse
 import csv
 import dataclasses
 import math
@@ -43,7 +42,8 @@ from pathlib import Path
 
 import numpy as np
 
-from sitl.params import PARAMS_DIR, ParamError, main_guard, resolve
+from sitl import cli
+from sitl.params import ParamError, find_param_file, main_guard, resolve_vehicle
 
 from .trim import TrimPoint, trim_sweep
 
@@ -206,7 +206,7 @@ def vehicle_with_props(vehicle, prop: str, rotors=None):
     from sitl.demo import lift_rotors
     from sitl.vehicle import Vehicle
 
-    path = resolve(prop, PARAMS_DIR / "propellers")
+    path = find_param_file(prop, "propellers", source="--props")
     names = [r.name for r in vehicle.params.rotors]
     if rotors is None:
         idx = lift_rotors(vehicle)
@@ -394,15 +394,17 @@ def _summary(results, method, speeds=(0.0, 5.0, 10.0, 13.0, 20.0, 25.0)) -> list
 def main(argv=None) -> int:
     from sitl.vehicle import VEHICLES, load_vehicle
 
-    ap = argparse.ArgumentParser(
+    ap = cli.ArgumentParser(
         prog="python -m autopilot.trim",
         description="Trim sweep versus airspeed, range/endurance and propeller comparison (docs/trim.md).")
     ap.add_argument("--vehicle", default="hybrid_quadrotor",
                     help=f"vehicle name {VEHICLES} (comma list allowed) or a vehicle parameter file")
     ap.add_argument("--airspeeds", default="0:25:1", help="start:stop:step (stop included) or a comma list, m/s")
-    ap.add_argument("--gamma-deg", type=float, default=0.0, help="flight-path angle, climb positive (deg)")
-    ap.add_argument("--heading-deg", type=float, default=0.0, help="course (deg)")
-    ap.add_argument("--altitude", type=float, default=30.0, help="height above home for the density (m)")
+    ap.add_argument("--gamma-deg", type=cli.number(-90.0, 90.0, unit="deg"), default=0.0,
+                    help="flight-path angle, climb positive (deg)")
+    ap.add_argument("--heading-deg", type=cli.number(-360.0, 360.0, unit="deg"), default=0.0, help="course (deg)")
+    ap.add_argument("--altitude", type=cli.number(-400.0, 10000.0, unit="m"), default=30.0,
+                    help="height above home for the density (m)")
     ap.add_argument("--props", default="",
                     help="comma list of propeller files for the lift rotors (default: the vehicle's own)")
     ap.add_argument("--rotors", default="", help="comma list of rotor names to swap instead of the lift rotors")
@@ -410,25 +412,22 @@ def main(argv=None) -> int:
                     help="battery energy rule: OCV curve with internal loss and cut-off (default), or 3.7 V/cell")
     ap.add_argument("--no-multistart", action="store_true",
                     help="continuation only (no wing-borne / blended starts at each airspeed)")
-    ap.add_argument("--out", default="runs/trim", help="output folder (default runs/trim)")
+    ap.add_argument("--out", type=cli.output_dir, default=Path("runs/trim"), metavar="DIR",
+                    help="output folder (default runs/trim)")
     ap.add_argument("--no-plots", action="store_true", help="CSV only")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     args = ap.parse_args(argv)
 
     def run():
         speeds = parse_airspeeds(args.airspeeds)
-        if not (math.isfinite(args.gamma_deg) and abs(args.gamma_deg) <= 90.0):
-            raise ParamError("--gamma-deg", str(args.gamma_deg), "a flight-path angle within +-90 deg")
-        if not math.isfinite(args.altitude) or not -400.0 <= args.altitude <= 10000.0:
-            raise ParamError("--altitude", str(args.altitude), "a height within -400..10000 m")
-        vehicles = [load_vehicle(n.strip()) for n in args.vehicle.split(",") if n.strip()]
+        vehicles = [load_vehicle(resolve_vehicle(n.strip(), "--vehicle")) for n in args.vehicle.split(",") if n.strip()]
         if not vehicles:
             raise ParamError("--vehicle", args.vehicle, "at least one vehicle")
         rot = [r.strip() for r in args.rotors.split(",") if r.strip()] or None
         props_arg = [p.strip() for p in args.props.split(",") if p.strip()]
         for p in props_arg:
-            resolve(p, PARAMS_DIR / "propellers")          # fail early, one line
-        out = Path(args.out)
+            find_param_file(p, "propellers", source="--props")          # fail early, one line
+        out = cli.make_output_dir(args.out, "--out")
         total = len(speeds) * sum(max(1, len(props_arg)) for _ in vehicles)
         bar = _Progress(total, not args.quiet)
         t0 = time.perf_counter()

@@ -20,6 +20,7 @@ import argparse  # noqa: E402
 import sys  # noqa: E402
 from pathlib import Path  # noqa: E402
 
+from sitl import cli  # noqa: E402
 from sitl.params import main_guard  # noqa: E402
 
 EPILOG = """\
@@ -61,10 +62,11 @@ def _positive(text: str) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="python -m autopilot.campaign", description=__doc__.splitlines()[0].split(": ", 1)[1],
-                                 epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("spec", metavar="SPEC.toml", help="the campaign spec (a file, or the name of one in params/campaigns/)")
-    ap.add_argument("--out", metavar="DIR", default=None,
+    ap = cli.ArgumentParser(prog="python -m autopilot.campaign", description=__doc__.splitlines()[0].split(": ", 1)[1],
+                            epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("spec", metavar="SPEC.toml", type=cli.path_text,
+                    help="the campaign spec (a file, or the name of one in params/campaigns/)")
+    ap.add_argument("--out", metavar="DIR", type=cli.output_dir, default=None,
                     help="output folder (default runs/campaigns/<spec name>); rerun with the same folder to resume")
     ap.add_argument("--workers", type=_workers, default=None, metavar="N",
                     help=f"local worker processes (default: one per CPU, here {os.cpu_count()}); 0 = in this process")
@@ -103,7 +105,7 @@ def run(argv=None) -> int:
         from .spec import find_spec, load_spec
         path = find_spec(args.spec)
         spec = load_spec(path, runs=args.runs)
-        out = Path(args.out) if args.out else Path("runs") / "campaigns" / path.stem
+        out = cli.make_output_dir(args.out if args.out else Path("runs") / "campaigns" / path.stem, "--out")
         workers = 0 if args.serial else args.workers
         try:
             res = run_campaign(spec, out, workers=workers, scheduler=args.scheduler, chunk=args.chunk,

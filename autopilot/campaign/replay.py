@@ -9,12 +9,12 @@ legs' rows).  ``DIR`` may also be a spec file (``replay SPEC.toml RUN``).  ``DIR
 """
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import sys
 from pathlib import Path
 
+from sitl import cli
 from sitl.params import ParamError, load_toml, main_guard
 
 from .spec import CampaignSpec, find_spec, load_spec, parse_spec
@@ -88,13 +88,19 @@ def replay(path, run: int, out=None, figures: bool = True, say=print) -> dict:
 
 
 def main(argv=None, prog: str = "python -m autopilot.campaign replay") -> int:
-    ap = argparse.ArgumentParser(prog=prog, description=__doc__.splitlines()[0].split(": ", 1)[1])
-    ap.add_argument("campaign", metavar="DIR", help="a campaign folder (or a spec file)")
-    ap.add_argument("run", metavar="RUN", type=int, help="the run index")
-    ap.add_argument("--out", default=None, metavar="DIR2", help="output folder (default DIR/replay/run-RUN)")
+    ap = cli.ArgumentParser(prog=prog, description=__doc__.splitlines()[0].split(": ", 1)[1])
+    ap.add_argument("campaign", metavar="DIR", type=cli.path_text, help="a campaign folder (or a spec file)")
+    ap.add_argument("run", metavar="RUN", type=cli.number(0, integer=True), help="the run index")
+    ap.add_argument("--out", type=cli.output_dir, default=None, metavar="DIR2",
+                    help="output folder (default DIR/replay/run-RUN)")
     ap.add_argument("--no-figures", action="store_true", help="write truth.csv and run.json only")
     args = ap.parse_args(argv)
-    return main_guard(lambda: replay(args.campaign, args.run, args.out, not args.no_figures) and 0)
+
+    def go():
+        if args.out is not None:
+            cli.make_output_dir(args.out, "--out")
+        return replay(args.campaign, args.run, args.out, not args.no_figures) and 0
+    return main_guard(go)
 
 
 if __name__ == "__main__":
