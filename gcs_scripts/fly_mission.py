@@ -22,6 +22,12 @@ import os
 import sys
 import time
 
+# the project's option helpers (standard library only): the checkout's own, else the installed package's
+_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+if os.path.isfile(os.path.join(_ROOT, "sitl", "cli.py")) and _ROOT not in sys.path:
+    sys.path.insert(0, _ROOT)
+from sitl import cli  # noqa: E402
+
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
@@ -121,13 +127,13 @@ def command(m, cmd, params, timeout_s=3.0):
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+    ap = cli.ArgumentParser(description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
     ap.add_argument("--connect", default="udpin:127.0.0.1:14550", help="pymavlink connection string")
-    ap.add_argument("--sysid", type=int, default=None, help="vehicle system id (default: first heard)")
-    ap.add_argument("--file", required=True, help="QGC WPL 110 waypoint file")
+    ap.add_argument("--sysid", type=cli.number(1, 255, integer=True), default=None, help="vehicle system id (default: first heard)")
+    ap.add_argument("--file", type=cli.input_file, required=True, help="QGC WPL 110 waypoint file")
     ap.add_argument("--upload-only", action="store_true", help="upload, do not arm or fly")
-    ap.add_argument("--timeout", type=float, default=600.0, help="flight timeout, vehicle seconds (default 600)")
+    ap.add_argument("--timeout", type=cli.number(hi=1e6, above=0.0), default=600.0, help="flight timeout, vehicle seconds (default 600)")
     args = ap.parse_args(argv)
     items = read_wpl(args.file)
 

@@ -23,6 +23,12 @@ import os
 import sys
 import time
 
+# the project's option helpers (standard library only): the checkout's own, else the installed package's
+_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+if os.path.isfile(os.path.join(_ROOT, "sitl", "cli.py")) and _ROOT not in sys.path:
+    sys.path.insert(0, _ROOT)
+from sitl import cli  # noqa: E402
+
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
@@ -74,20 +80,20 @@ def command(m, cmd, params, timeout_s=3.0):
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 1)[1],
+    ap = cli.ArgumentParser(description=__doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 1)[1],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--connect", default="udpin:127.0.0.1:14550", help="pymavlink connection string")
-    ap.add_argument("--sysid", type=int, default=None, help="vehicle system id (default: first heard)")
-    ap.add_argument("--lat", type=float, default=None, help="latitude, deg")
-    ap.add_argument("--lon", type=float, default=None, help="longitude, deg")
-    ap.add_argument("--north", type=float, default=None, help="instead of --lat: m north of home")
-    ap.add_argument("--east", type=float, default=None, help="instead of --lon: m east of home")
-    ap.add_argument("--alt", type=float, required=True, help="altitude, m (meaning set by --frame)")
+    ap.add_argument("--sysid", type=cli.number(1, 255, integer=True), default=None, help="vehicle system id (default: first heard)")
+    ap.add_argument("--lat", type=cli.number(-90.0, 90.0), default=None, help="latitude, deg")
+    ap.add_argument("--lon", type=cli.number(-180.0, 180.0), default=None, help="longitude, deg")
+    ap.add_argument("--north", type=cli.number(*cli.DISTANCE_M), default=None, help="instead of --lat: m north of home")
+    ap.add_argument("--east", type=cli.number(*cli.DISTANCE_M), default=None, help="instead of --lon: m east of home")
+    ap.add_argument("--alt", type=cli.number(-500.0, 10000.0), required=True, help="altitude, m (meaning set by --frame)")
     ap.add_argument("--frame", choices=tuple(FRAMES), default="relative",
                     help="altitude reference: relative to home (default), amsl, terrain")
-    ap.add_argument("--rate", type=float, default=4.0, help="setpoint rate, Hz (default 4)")
-    ap.add_argument("--tolerance", type=float, default=1.0, help="arrival tolerance, m (default 1)")
-    ap.add_argument("--timeout", type=float, default=120.0, help="timeout, vehicle seconds (default 120)")
+    ap.add_argument("--rate", type=cli.number(0.1, 100.0), default=4.0, help="setpoint rate, Hz (default 4)")
+    ap.add_argument("--tolerance", type=cli.number(hi=1000.0, above=0.0), default=1.0, help="arrival tolerance, m (default 1)")
+    ap.add_argument("--timeout", type=cli.number(hi=1e6, above=0.0), default=120.0, help="timeout, vehicle seconds (default 120)")
     ap.add_argument("--no-guided", action="store_true", help="do not switch to GUIDED first")
     ap.add_argument("--no-wait", action="store_true", help="only check the POSITION_TARGET_GLOBAL_INT feedback")
     args = ap.parse_args(argv)

@@ -24,6 +24,12 @@ import os
 import sys
 import time
 
+# the project's option helpers (standard library only): the checkout's own, else the installed package's
+_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+if os.path.isfile(os.path.join(_ROOT, "sitl", "cli.py")) and _ROOT not in sys.path:
+    sys.path.insert(0, _ROOT)
+from sitl import cli  # noqa: E402
+
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
@@ -60,21 +66,21 @@ def command(m, cmd, params, timeout_s=3.0):
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 1)[1],
+    ap = cli.ArgumentParser(description=__doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 1)[1],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--connect", default="udpin:127.0.0.1:14550", help="pymavlink connection string")
-    ap.add_argument("--sysid", type=int, default=None, help="vehicle system id (default: first heard)")
-    ap.add_argument("--north", type=float, default=0.0, help="north, m")
-    ap.add_argument("--east", type=float, default=0.0, help="east, m")
+    ap.add_argument("--sysid", type=cli.number(1, 255, integer=True), default=None, help="vehicle system id (default: first heard)")
+    ap.add_argument("--north", type=cli.number(*cli.DISTANCE_M), default=0.0, help="north, m")
+    ap.add_argument("--east", type=cli.number(*cli.DISTANCE_M), default=0.0, help="east, m")
     g = ap.add_mutually_exclusive_group()
-    g.add_argument("--down", type=float, default=None, help="down, m (LOCAL_NED: negative is up)")
-    g.add_argument("--alt", type=float, default=None, help="altitude above the origin, m (= -down)")
+    g.add_argument("--down", type=cli.number(*cli.DOWN_M), default=None, help="down, m (LOCAL_NED: negative is up)")
+    g.add_argument("--alt", type=cli.number(-cli.DOWN_M[1], -cli.DOWN_M[0]), default=None, help="altitude above the origin, m (= -down)")
     ap.add_argument("--offset", action="store_true", help="LOCAL_OFFSET_NED: relative to the vehicle")
-    ap.add_argument("--velocity", default=None, metavar="VN,VE,VD", help="stream a velocity setpoint instead (m/s)")
-    ap.add_argument("--seconds", type=float, default=5.0, help="how long to stream a velocity setpoint (default 5)")
-    ap.add_argument("--rate", type=float, default=4.0, help="setpoint rate, Hz (default 4)")
-    ap.add_argument("--tolerance", type=float, default=1.0, help="arrival tolerance, m (default 1)")
-    ap.add_argument("--timeout", type=float, default=120.0, help="timeout, vehicle seconds (default 120)")
+    ap.add_argument("--velocity", type=cli.vector(3, "--velocity", "VN,VE,VD", (-100.0, 100.0), "m/s"), default=None, metavar="VN,VE,VD", help="stream a velocity setpoint instead (m/s)")
+    ap.add_argument("--seconds", type=cli.number(hi=1e6, above=0.0), default=5.0, help="how long to stream a velocity setpoint (default 5)")
+    ap.add_argument("--rate", type=cli.number(0.1, 100.0), default=4.0, help="setpoint rate, Hz (default 4)")
+    ap.add_argument("--tolerance", type=cli.number(hi=1000.0, above=0.0), default=1.0, help="arrival tolerance, m (default 1)")
+    ap.add_argument("--timeout", type=cli.number(hi=1e6, above=0.0), default=120.0, help="timeout, vehicle seconds (default 120)")
     ap.add_argument("--no-guided", action="store_true", help="do not switch to GUIDED first")
     ap.add_argument("--no-wait", action="store_true", help="only check the POSITION_TARGET_LOCAL_NED feedback")
     args = ap.parse_args(argv)
@@ -104,11 +110,7 @@ def main(argv=None) -> int:
         target_abs = (local.x + args.north, local.y + args.east, local.z + down)
     else:
         target_abs = target
-    vel = None
-    if args.velocity:
-        vel = tuple(float(v) for v in args.velocity.split(","))
-        if len(vel) != 3:
-            ap.error("--velocity needs VN,VE,VD")
+    vel = args.velocity
 
     period = 1.0 / max(args.rate, 0.1)
     t_last = -1e9

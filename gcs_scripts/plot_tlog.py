@@ -18,6 +18,12 @@ import math
 import os
 import sys
 
+# the project's option helpers (standard library only): the checkout's own, else the installed package's
+_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+if os.path.isfile(os.path.join(_ROOT, "sitl", "cli.py")) and _ROOT not in sys.path:
+    sys.path.insert(0, _ROOT)
+from sitl import cli  # noqa: E402
+
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
@@ -64,11 +70,11 @@ def read(path: str, sysid: int | None):
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 1)[1],
+    ap = cli.ArgumentParser(description=__doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 1)[1],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("tlog", help="the .tlog file")
-    ap.add_argument("--out", default=None, help="PNG file (default: the tlog name with .png)")
-    ap.add_argument("--sysid", type=int, default=None, help="vehicle system id (default: the first one)")
+    ap.add_argument("tlog", type=cli.path_text, help="the .tlog file")
+    ap.add_argument("--out", type=cli.path_text, default=None, help="PNG file (default: the tlog name with .png)")
+    ap.add_argument("--sysid", type=cli.number(1, 255, integer=True), default=None, help="vehicle system id (default: the first one)")
     ap.add_argument("--title", default=None)
     args = ap.parse_args(argv)
     d = read(args.tlog, args.sysid)

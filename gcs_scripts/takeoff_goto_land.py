@@ -24,6 +24,12 @@ import os
 import sys
 import time
 
+# the project's option helpers (standard library only): the checkout's own, else the installed package's
+_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+if os.path.isfile(os.path.join(_ROOT, "sitl", "cli.py")) and _ROOT not in sys.path:
+    sys.path.insert(0, _ROOT)
+from sitl import cli  # noqa: E402
+
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
@@ -179,26 +185,26 @@ def latlon_from_ned(home, north, east):
 
 # ---------------------------------------------------------------------- the mission
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+    ap = cli.ArgumentParser(description=__doc__.split("\n\n")[0],
                                  epilog="Positions: --north/--east (m from home) or --lat/--lon (deg).",
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--connect", default="udpin:127.0.0.1:14550",
                     help="pymavlink connection string (default udpin:127.0.0.1:14550; e.g. udpout:HOST:PORT, "
                          "tcp:HOST:PORT, /dev/ttyUSB0)")
-    ap.add_argument("--sysid", type=int, default=None, help="vehicle system id (default: the first one heard)")
-    ap.add_argument("--alt", type=float, default=10.0, help="take-off altitude, m above home (default 10)")
-    ap.add_argument("--goto-alt", type=float, default=None, help="altitude of the goto, m above home (default --alt)")
-    ap.add_argument("--north", type=float, default=0.0, help="target north of home, m")
-    ap.add_argument("--east", type=float, default=0.0, help="target east of home, m")
-    ap.add_argument("--lat", type=float, default=None, help="target latitude, deg (with --lon; overrides N/E)")
-    ap.add_argument("--lon", type=float, default=None, help="target longitude, deg")
+    ap.add_argument("--sysid", type=cli.number(1, 255, integer=True), default=None, help="vehicle system id (default: the first one heard)")
+    ap.add_argument("--alt", type=cli.number(1.0, 500.0), default=10.0, help="take-off altitude, m above home (default 10)")
+    ap.add_argument("--goto-alt", type=cli.number(0.0, 10000.0), default=None, help="altitude of the goto, m above home (default --alt)")
+    ap.add_argument("--north", type=cli.number(*cli.DISTANCE_M), default=0.0, help="target north of home, m")
+    ap.add_argument("--east", type=cli.number(*cli.DISTANCE_M), default=0.0, help="target east of home, m")
+    ap.add_argument("--lat", type=cli.number(-90.0, 90.0), default=None, help="target latitude, deg (with --lon; overrides N/E)")
+    ap.add_argument("--lon", type=cli.number(-180.0, 180.0), default=None, help="target longitude, deg")
     ap.add_argument("--method", choices=("reposition", "local", "global"), default="reposition",
                     help="how to go there: DO_REPOSITION (COMMAND_INT, default), SET_POSITION_TARGET_LOCAL_NED "
                          "or SET_POSITION_TARGET_GLOBAL_INT (streamed at --rate)")
-    ap.add_argument("--speed", type=float, default=None, help="ground speed for the goto, m/s (default: vehicle's)")
-    ap.add_argument("--rate", type=float, default=4.0, help="setpoint stream rate for local/global, Hz (default 4)")
-    ap.add_argument("--tolerance", type=float, default=1.0, help="arrival/landing tolerance, m (default 1)")
-    ap.add_argument("--timeout", type=float, default=120.0, help="timeout of each phase, vehicle seconds (default 120)")
+    ap.add_argument("--speed", type=cli.number(hi=100.0, above=0.0), default=None, help="ground speed for the goto, m/s (default: vehicle's)")
+    ap.add_argument("--rate", type=cli.number(0.1, 100.0), default=4.0, help="setpoint stream rate for local/global, Hz (default 4)")
+    ap.add_argument("--tolerance", type=cli.number(hi=1000.0, above=0.0), default=1.0, help="arrival/landing tolerance, m (default 1)")
+    ap.add_argument("--timeout", type=cli.number(hi=1e6, above=0.0), default=120.0, help="timeout of each phase, vehicle seconds (default 120)")
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
     if (args.lat is None) != (args.lon is None):

@@ -18,6 +18,12 @@ import os
 import sys
 import time
 
+# the project's option helpers (standard library only): the checkout's own, else the installed package's
+_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+if os.path.isfile(os.path.join(_ROOT, "sitl", "cli.py")) and _ROOT not in sys.path:
+    sys.path.insert(0, _ROOT)
+from sitl import cli  # noqa: E402
+
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
@@ -30,13 +36,13 @@ def enum_name(enum: str, value, prefix: str) -> str:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 1)[1],
+    ap = cli.ArgumentParser(description=__doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 1)[1],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--connect", default="udpin:127.0.0.1:14550",
                     help="pymavlink connection string (default udpin:127.0.0.1:14550)")
-    ap.add_argument("--sysid", type=int, default=None, help="only this system id")
-    ap.add_argument("--interval", type=float, default=1.0, help="seconds between status lines (default 1)")
-    ap.add_argument("--seconds", type=float, default=None, help="stop after this many wall seconds")
+    ap.add_argument("--sysid", type=cli.number(1, 255, integer=True), default=None, help="only this system id")
+    ap.add_argument("--interval", type=cli.number(hi=3600.0, above=0.0), default=1.0, help="seconds between status lines (default 1)")
+    ap.add_argument("--seconds", type=cli.number(above=0.0), default=None, help="stop after this many wall seconds")
     ap.add_argument("--messages", default="", help="comma-separated message types to print in full")
     ap.add_argument("--rate", action="append", default=[], metavar="MSG=HZ",
                     help="request a stream rate (repeatable; HZ 0 = default, -1 = off)")
