@@ -8,7 +8,7 @@ import sys
 import pytest
 
 from autopilot.api import Mode
-from tests.integration.mav_helpers import GCS, PY, SimRig, free_udp_port, mavlink
+from tests.integration.mav_helpers import GCS, PY, ROOT, SimRig, free_udp_port, mavlink
 
 SCRIPTS = sorted(p.name for p in GCS.glob("*.py"))
 NAN = float("nan")
@@ -43,14 +43,27 @@ def test_the_scripts_exist():
 
 
 @pytest.mark.parametrize("name", SCRIPTS)
-def test_scripts_import_nothing_of_the_project(name):
+def test_scripts_import_nothing_of_the_project_but_its_option_helpers(name):
+    """pymavlink, matplotlib, the standard library and ``sitl.cli`` (itself standard library only)."""
     tree = ast.parse((GCS / name).read_text())
     allowed = set(sys.stdlib_module_names) | {"pymavlink", "matplotlib", "__future__"}
     for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and node.module == "sitl":
+            assert [a.name for a in node.names] == ["cli"], f"{name} imports more of sitl than sitl.cli"
+            continue
         mods = [a.name for a in node.names] if isinstance(node, ast.Import) else \
             [node.module] if isinstance(node, ast.ImportFrom) else []
         for mod in mods:
             assert mod and mod.split(".")[0] in allowed, f"{name} imports {mod}"
+
+
+def test_the_option_helpers_import_only_the_standard_library_at_import():
+    tree = ast.parse((ROOT / "sitl" / "cli.py").read_text())
+    for node in tree.body:                  # module level (its functions import the physics when called)
+        mods = [a.name for a in node.names] if isinstance(node, ast.Import) else \
+            [node.module] if isinstance(node, ast.ImportFrom) else []
+        for mod in mods:
+            assert mod and mod.split(".")[0] in set(sys.stdlib_module_names) | {"__future__"}, mod
 
 
 @pytest.mark.parametrize("name", SCRIPTS)
