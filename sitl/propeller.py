@@ -29,7 +29,6 @@ Everything the vehicle calls is a pure ``@njit`` function of its arguments (no w
 """
 from __future__ import annotations
 
-import argparse
 import math
 import sys
 from dataclasses import dataclass, field
@@ -1080,24 +1079,21 @@ def _parse_speeds(text: str) -> np.ndarray:
 
 def main(argv=None) -> int:
     """``python -m sitl.propeller PROPFILE --rpm N --speeds 0:20:0.5 [--edgewise-deg A] [--rho R]``."""
-    ap = argparse.ArgumentParser(
+    from . import cli
+    ap = cli.ArgumentParser(
         prog="python -m sitl.propeller",
         description="Propeller performance table (CSV) from the Model 6 blade-element/momentum model. "
                     "CT = T/(rho n^2 D^4), CP = P/(rho n^3 D^5), J = V/(n D) with V the total airspeed. "
                     "--edgewise-deg is the angle between the flight direction and the thrust axis "
                     "(0 = axial, 90 = edgewise).")
-    ap.add_argument("propfile", help="propeller TOML (path, or name under params/propellers)")
-    ap.add_argument("--rpm", type=float, required=True)
+    ap.add_argument("propfile", type=cli.path_text, help="propeller TOML (path, or name under params/propellers)")
+    ap.add_argument("--rpm", type=cli.number(hi=100_000.0, above=0.0, unit="rpm"), required=True)
     ap.add_argument("--speeds", default="0:20:0.5", help="START:STOP:STEP in m/s, STOP included")
-    ap.add_argument("--edgewise-deg", type=float, default=0.0)
-    ap.add_argument("--rho", type=float, default=1.225, help="air density, kg/m^3")
+    ap.add_argument("--edgewise-deg", type=cli.number(-180.0, 180.0, unit="deg"), default=0.0)
+    ap.add_argument("--rho", type=cli.number(0.01, 2.0, unit="kg/m^3"), default=1.225, help="air density, kg/m^3")
     args = ap.parse_args(argv)
 
     def run():
-        if not args.rpm > 0:
-            raise ParamError("--rpm", "<argument>", "a speed > 0 rpm")
-        if not args.rho > 0:
-            raise ParamError("--rho", "<argument>", "a density > 0")
         prop = Propeller(args.propfile)
         c = prop.coefficients(args.rpm, _parse_speeds(args.speeds), args.edgewise_deg, args.rho)
         out = sys.stdout

@@ -17,7 +17,6 @@ The reference data (UIUC measurements, APC PER3 predictions) are copied from the
 """
 from __future__ import annotations
 
-import argparse
 import math
 import os
 import sys
@@ -182,7 +181,8 @@ DERIVED = {  # file stem: (diameter in, pitch in)
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m sitl.propeller_fit", description=__doc__.split("\n\n")[0])
+    from . import cli
+    ap = cli.ArgumentParser(prog="python -m sitl.propeller_fit", description=__doc__.split("\n\n")[0])
     ap.add_argument("--write", action="store_true", help="rewrite params/propellers/*.toml")
     ap.add_argument("--no-fit", action="store_true", help="keep the section in apc_14x12e.toml")
     args = ap.parse_args(argv)
