@@ -253,7 +253,10 @@ def apply_overrides(data: dict, overrides, source: str) -> dict:
                     cur[tok] = [] if isinstance(nxt, int) else {}
                 cur = cur[tok]
         last = tokens[-1]
-        value = _parse_value(text)
+        try:
+            value = _parse_value(text)
+        except RecursionError:
+            raise ParamError(source, key, "a TOML value nested less deeply") from None
         if isinstance(last, int):
             if not isinstance(cur, list) or not 0 <= last < len(cur):
                 raise ParamError(source, key, "an existing list element")

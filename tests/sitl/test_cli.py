@@ -76,6 +76,10 @@ def test_bad_vehicle_values_name_the_file_and_key(override, parts):
     one_line(sitl("--param", override), "hybrid_quadrotor.toml", *parts)
 
 
+def test_a_deeply_nested_param_value():
+    one_line(sitl("--param", "body.mass_kg=" + "[" * 30_000 + "]" * 30_000), "body.mass_kg", "nested")   # argv < 128 kB
+
+
 def test_a_misspelt_vehicle_lists_the_names():
     one_line(sitl("--vehicle", "hybrid_plan"), "--vehicle", "hybrid_plane, hybrid_quadrotor", "'hybrid_plan'")
 
