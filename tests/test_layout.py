@@ -21,8 +21,9 @@ def _module_name(path: Path) -> str:
     return ".".join(parts)
 
 
-def _imports(path: Path) -> set[str]:
-    """Project modules ``path`` imports, at any depth of its code except a ``__main__`` guard."""
+def _imports(path: Path, skip_main: bool = False) -> set[str]:
+    """Project modules ``path`` imports, at any depth of its code except a ``__main__`` guard (and,
+    with ``skip_main``, a command-line ``main()`` function)."""
     tree = ast.parse(path.read_text(encoding="utf-8"))
     pkg = _module_name(path).rsplit(".", 1)[0] if path.name != "__init__.py" else _module_name(path)
     out: set[str] = set()
@@ -32,6 +33,8 @@ def _imports(path: Path) -> set[str]:
             if (isinstance(child, ast.If) and isinstance(child.test, ast.Compare)
                     and isinstance(child.test.left, ast.Name) and child.test.left.id == "__name__"):
                 continue                    # ``if __name__ == "__main__":`` runs the module as a program
+            if skip_main and isinstance(child, ast.FunctionDef) and child.name == "main":
+                continue
             if isinstance(child, ast.Import):
                 out.update(a.name for a in child.names)
             elif isinstance(child, ast.ImportFrom):
@@ -55,9 +58,9 @@ MODULES = _modules("sitl", "autopilot")
 KNOWN = set(MODULES)
 
 
-def _project_imports(name: str) -> set[str]:
+def _project_imports(name: str, skip_main: bool = False) -> set[str]:
     """The project modules ``name`` imports (a ``from pkg import mod`` counts as ``pkg.mod``)."""
-    return {m for m in _imports(MODULES[name]) if m in KNOWN and m != name}
+    return {m for m in _imports(MODULES[name], skip_main) if m in KNOWN and m != name}
 
 
 def test_the_layout_has_its_rooms():
@@ -74,8 +77,9 @@ def test_sitl_never_imports_autopilot(name):
 @pytest.mark.parametrize("name", sorted(m for m in MODULES if m.startswith("sitl.physics")))
 def test_the_plant_does_not_know_the_loop(name):
     """The plant is pure: it imports only itself, the shared JIT switch and the controller contract's
-    data types (the vehicle samples its truth as a :class:`sitl.controller.TruthSample`)."""
-    bad = [m for m in _project_imports(name)
+    data types (the vehicle samples its truth as a :class:`sitl.controller.TruthSample`); a module's
+    command-line ``main()`` (``python -m sitl.physics.propeller``) may use the option helpers."""
+    bad = [m for m in _project_imports(name, skip_main=True)
            if not (m.startswith("sitl.physics") or m in ("sitl._jit", "sitl.controller"))]
     assert not bad, f"{name} imports {bad}"
 

@@ -10,7 +10,6 @@ tail-sitter stays upright but holds no height).
 """
 from __future__ import annotations
 
-import argparse
 import math
 import sys
 import textwrap
@@ -18,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from sitl import cli
 from sitl.physics.equilibrium import hover_state_and_inputs
 from sitl.physics.params import main_guard
 from sitl.physics.rigid_body import quat_to_dcm
@@ -181,18 +181,19 @@ def plot_history(hist, path: Path, title: str, story: dict | None = None, vehicl
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m sitl.tools.demo", description=__doc__.splitlines()[0])
-    ap.add_argument("--vehicle", default="hybrid_quadrotor",
-                    help=f"vehicle name {VEHICLES} or a vehicle parameter file (default hybrid_quadrotor)")
-    ap.add_argument("--duration", type=float, default=12.0, help="flight length in seconds (default 12)")
-    ap.add_argument("--out", default="runs/demo", help="output folder for truth.csv and flight.png")
+    ap = cli.ArgumentParser(prog="python -m sitl.tools.demo", description=__doc__.splitlines()[0])
+    ap.add_argument("--vehicle", type=cli.vehicle, default="hybrid_quadrotor", metavar="NAME",
+                    help=f"vehicle name ({', '.join(VEHICLES)}) or a vehicle .toml file (default hybrid_quadrotor)")
+    ap.add_argument("--duration", type=cli.number(hi=3600.0, above=0.0, unit="s"), default=12.0,
+                    help="flight length in seconds (default 12)")
+    ap.add_argument("--out", type=cli.output_dir, default=Path("runs/demo"), metavar="DIR",
+                    help="output folder for truth.csv and flight.png")
     args = ap.parse_args(argv)
 
     def run():
         v = load_vehicle(args.vehicle)
+        out = cli.make_output_dir(args.out, "--out")
         hist = demo_flight(v, args.duration)
-        out = Path(args.out)
-        out.mkdir(parents=True, exist_ok=True)
         csv = hist.to_csv(out / "truth.csv")
         story = demo_story(v, hist)
         png = plot_history(hist, out / "flight.png", "open-loop take-off (no autopilot)", story, v.params.name)

@@ -8,7 +8,7 @@ import sys
 import pytest
 
 from autopilot.api import Mode
-from tests.integration.mav_helpers import GCS, PY, SimRig, free_udp_port, mavlink
+from tests.integration.mav_helpers import GCS, PY, ROOT, SimRig, free_udp_port, mavlink
 
 #: the scripts a user runs (gcs_link.py is their shared link helper)
 SCRIPTS = sorted(p.name for p in GCS.glob("*.py") if p.name != "gcs_link.py")
@@ -44,14 +44,31 @@ def test_the_scripts_exist():
 
 
 @pytest.mark.parametrize("name", SCRIPTS + ["gcs_link.py"])
-def test_scripts_import_nothing_of_the_project(name):
+def test_scripts_import_nothing_of_the_project_but_its_option_helpers(name):
+    """pymavlink, matplotlib, the standard library and ``sitl.cli`` (itself standard library only)."""
     tree = ast.parse((GCS / name).read_text())
     allowed = set(sys.stdlib_module_names) | {"pymavlink", "matplotlib", "__future__", "gcs_link"}
     for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and node.module == "sitl":
+            assert [a.name for a in node.names] == ["cli"], f"{name} imports more of sitl than sitl.cli"
+            continue
         mods = [a.name for a in node.names] if isinstance(node, ast.Import) else \
             [node.module] if isinstance(node, ast.ImportFrom) else []
         for mod in mods:
             assert mod and mod.split(".")[0] in allowed, f"{name} imports {mod}"
+
+
+@pytest.mark.parametrize("helper", ["sitl/cli.py", "sitl/physics/files.py"])
+def test_the_option_helpers_import_only_the_standard_library_at_import(helper):
+    """``sitl.cli`` and the file reader it takes from the physics: the standard library only, at
+    module level (the functions import the physics when called)."""
+    tree = ast.parse((ROOT / helper).read_text())
+    for node in tree.body:
+        mods = [a.name for a in node.names] if isinstance(node, ast.Import) else \
+            [node.module] if isinstance(node, ast.ImportFrom) else []
+        for mod in mods:
+            assert mod and (mod.split(".")[0] in set(sys.stdlib_module_names) | {"__future__"}
+                            or mod == "sitl.physics.files"), mod
 
 
 @pytest.mark.parametrize("name", SCRIPTS)
