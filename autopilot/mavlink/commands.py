@@ -87,6 +87,7 @@ class CommandsMixin:
         res = self._call("set_mode", mode)
         if res[0] == ACCEPTED:
             self.persona.remember(key, mode)
+            self._intended_custom_mode = self.persona.custom_mode(mode)
             self._end_setpoint_stream()     # a chosen mode ends a stream (Offboard starts a new one below)
             if offboard:
                 self._sp_pending = None
@@ -245,7 +246,8 @@ _SHORT = {mavlink.MAV_CMD_COMPONENT_ARM_DISARM: "Arm/disarm", mavlink.MAV_CMD_NA
           mavlink.MAV_CMD_DO_VTOL_TRANSITION: "Transition", mavlink.MAV_CMD_DO_CHANGE_SPEED: "Speed",
           mavlink.MAV_CMD_SET_MESSAGE_INTERVAL: "Interval", mavlink.MAV_CMD_GET_MESSAGE_INTERVAL: "Interval",
           mavlink.MAV_CMD_REQUEST_MESSAGE: "Request", mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: "Request",
-          mavlink.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN: "Reboot"}
+          mavlink.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN: "Reboot", mavlink.MAV_CMD_GET_HOME_POSITION: "Home",
+          mavlink.MAV_CMD_REQUEST_PROTOCOL_VERSION: "Request"}
 
 
 def _cmd_name(command: int) -> str:

@@ -78,6 +78,7 @@ from autopilot.mavlink.commands import FORCE_MAGIC, CommandsMixin
 from autopilot.mavlink.mission_protocol import MissionProtocol
 from autopilot.mavlink.param_protocol import ParamProtocolMixin
 from autopilot.mavlink.persona import persona as make_persona
+from autopilot.mavlink.services import ServicesMixin
 from autopilot.mavlink.setpoints import SetpointsMixin
 from autopilot.mavlink.signing import unsigned_copy
 from autopilot.mavlink.tlog import TlogWriter
@@ -106,7 +107,7 @@ class FaceStats:
     acks: dict = field(default_factory=dict)
 
 
-class MavlinkFace(TelemetryMixin, CommandsMixin, SetpointsMixin, ParamProtocolMixin, TrustMixin):
+class MavlinkFace(TelemetryMixin, CommandsMixin, SetpointsMixin, ParamProtocolMixin, ServicesMixin, TrustMixin):
     """MAVLink 2 over UDP for one autopilot (see the module notes).
 
     Parameters
@@ -210,6 +211,8 @@ class MavlinkFace(TelemetryMixin, CommandsMixin, SetpointsMixin, ParamProtocolMi
             "PARAM_REQUEST_READ": self._on_param_request_read,
             "PARAM_SET": self._on_param_set,
             "SETUP_SIGNING": self._on_setup_signing,
+            "PING": self._on_ping,
+            "TIMESYNC": self._on_timesync,
         }
         self._commands = {
             mavlink.MAV_CMD_COMPONENT_ARM_DISARM: self._cmd_arm_disarm,
@@ -229,12 +232,15 @@ class MavlinkFace(TelemetryMixin, CommandsMixin, SetpointsMixin, ParamProtocolMi
             mavlink.MAV_CMD_DO_SET_MISSION_CURRENT: self._cmd_set_mission_current,
             mavlink.MAV_CMD_MISSION_START: self._cmd_mission_start,
             mavlink.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN: self._cmd_reboot,
+            mavlink.MAV_CMD_GET_HOME_POSITION: self._cmd_get_home_position,
+            mavlink.MAV_CMD_REQUEST_PROTOCOL_VERSION: self._cmd_request_protocol_version,
         }
         #: ``plant_reset()`` puts the simulated vehicle back at rest at home (None: the host cannot)
         self.plant_reset = None
         # the crash state shown: the autopilot's latch when it keeps one, else the simulator's flag
         self._core_crash_latch = hasattr(autopilot, "crash_reason")
         self._after_ack: list = []
+        self._intended_custom_mode = 0          # CURRENT_MODE: the custom mode last chosen by a client (0 unknown)
         self._gcs_hb_us: int | None = None      # sim time of the last GCS HEARTBEAT
         self._gcs_hb_wall = 0.0
         self._gcs_lost = False

@@ -2,9 +2,23 @@
 
 The values are the autopilot's ``parameters()`` (the table of :mod:`autopilot.parameters`) plus the
 face's read-only SYSID_THISMAV; they are validated and applied by the autopilot's ``set_parameter``.
+
+Encoding, by persona (``Persona.param_bytewise``; AUTOPILOT_VERSION says which):
+
+* ArduPilot (C cast, ``MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST``): an INT32 parameter's value
+  travels as its float value; a PARAM_SET's ``param_type`` is not used, as ArduPilot.
+* PX4 (bytewise, ``MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE``): the INT32 bit pattern sits in
+  the float field; a PARAM_SET must name the parameter's own type (INT32 or REAL32), else it is
+  refused without a PARAM_VALUE, as PX4 refuses it (``param types mismatch param: NAME``).
+
+A value that is not a whole number for an INT32 parameter is refused (a STATUSTEXT and the current
+value), like an out-of-range one; a bytewise value sent C-cast to the ArduPilot persona (2 as
+2.8e-45) is such a value, and is not rounded to 0.
 """
 from __future__ import annotations
 
+import math
+import struct
 from collections import OrderedDict
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -31,13 +45,42 @@ class ParamProtocolMixin:
 
     def _param_value(self, name: str, vals: dict, alias: str | None = None):
         names = list(vals)
-        d = _pdefs.BY_NAME.get(name)
-        ptype = mavlink.MAV_PARAM_TYPE_INT32 if d is not None and d.type == _pdefs.INT32 else \
-            mavlink.MAV_PARAM_TYPE_REAL32
-        # like ArduPilot, integer parameters travel as their float value (C cast), typed INT32;
+        value, ptype = self._param_encode(name, vals[name])
         # a parameter asked for by its persona alias is answered under that name
-        self._send(self.mav.param_value_encode((alias or name).encode()[:16], float(vals[name]), ptype, len(names),
+        self._send(self.mav.param_value_encode((alias or name).encode()[:16], value, ptype, len(names),
                                                names.index(name)))
+
+    def _param_encode(self, name: str, value) -> tuple[float, int]:
+        """``(param_value, param_type)`` of a PARAM_VALUE: INT32 parameters bytewise (PX4) or as their
+        float value (ArduPilot's C cast), typed INT32; the others REAL32."""
+        d = _pdefs.BY_NAME.get(name)
+        if d is None or d.type != _pdefs.INT32:
+            return float(value), mavlink.MAV_PARAM_TYPE_REAL32
+        if self.persona.param_bytewise:
+            return _int32_as_float(int(value)), mavlink.MAV_PARAM_TYPE_INT32
+        return float(int(value)), mavlink.MAV_PARAM_TYPE_INT32
+
+    def _param_decode(self, name: str, m) -> tuple[float | None, str, bool]:
+        """The value a PARAM_SET asks for -> ``(value or None, why not, answer with PARAM_VALUE)``."""
+        d = _pdefs.BY_NAME.get(name)
+        is_int = d is not None and d.type == _pdefs.INT32
+        raw = float(m.param_value)
+        if self.persona.param_bytewise:
+            want = mavlink.MAV_PARAM_TYPE_INT32 if is_int else mavlink.MAV_PARAM_TYPE_REAL32
+            if m.param_type != want:          # PX4 refuses it and sends no PARAM_VALUE
+                return None, f"param types mismatch param: {name}", False
+            if is_int:
+                return float(_float_as_int32(raw)), "", True
+            return raw, "", True
+        if is_int and math.isfinite(raw) and raw != math.floor(raw):
+            return None, f"Param {name} {raw:g} is not a whole number", True
+        return raw, "", True
+
+    def _param_error(self, m, name: str, index: int, error: int):
+        """PARAM_ERROR to the sender, where the persona's autopilot sends one (ArduPilot)."""
+        if self.persona.param_error:
+            self._send(self.mav.param_error_encode(m.get_srcSystem(), m.get_srcComponent(), name.encode()[:16],
+                                                   index, error))
 
     @staticmethod
     def _raw_param_id(m) -> str:
@@ -77,25 +120,47 @@ class ParamProtocolMixin:
             what = name
         if name in vals:
             self._param_value(name, vals, self._alias(m, name) if m.param_index < 0 else None)
-        else:          # no PARAM_VALUE, as ArduPilot; say why
+        else:          # no PARAM_VALUE, as ArduPilot (which sends PARAM_ERROR); say why
             self._warn_once_per_s(f"unknown parameter {what}")
+            self._param_error(m, self._raw_param_id(m) if m.param_index < 0 else "", max(-1, min(m.param_index, 32767)),
+                              mavlink.MAV_PARAM_ERROR_DOES_NOT_EXIST)
 
     def _on_param_set(self, m):
         if not self._for_us(m.target_system, m.target_component):
             return
         name = self._param_id(m)
         vals = self._param_values()
-        if name not in vals:          # ArduPilot ignores it; we also say why (no PARAM_VALUE)
+        if name not in vals:          # no PARAM_VALUE (ArduPilot: PARAM_ERROR); we also say why
             self._warn_once_per_s(f"unknown parameter {name}")
+            self._param_error(m, self._raw_param_id(m), -1, mavlink.MAV_PARAM_ERROR_DOES_NOT_EXIST)
             return
         d = _pdefs.BY_NAME.get(name)
         if d is not None and d.readonly:
             self.statustext(mavlink.MAV_SEVERITY_WARNING, f"Param write denied ({name}): read-only")
+            self._param_error(m, self._raw_param_id(m), -1, mavlink.MAV_PARAM_ERROR_PERMISSION_DENIED)
         else:
-            code, reason = self._call("set_parameter", name, float(m.param_value))
-            if code == ACCEPTED:
-                vals = self._param_values()
+            value, why, answer = self._param_decode(name, m)
+            if value is None:
+                self.statustext(mavlink.MAV_SEVERITY_WARNING, why)
+                if not answer:
+                    return
+                self._param_error(m, self._raw_param_id(m), -1, mavlink.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE)
             else:
-                self.statustext(mavlink.MAV_SEVERITY_WARNING, f"Param {reason}" if reason else
-                                f"Param write denied ({name})")
+                code, reason = self._call("set_parameter", name, value)
+                if code == ACCEPTED:
+                    vals = self._param_values()
+                else:
+                    self.statustext(mavlink.MAV_SEVERITY_WARNING, f"Param {reason}" if reason else
+                                    f"Param write denied ({name})")
+                    self._param_error(m, self._raw_param_id(m), -1, mavlink.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE)
         self._param_value(name, vals, self._alias(m, name))      # the value now in force (unchanged when refused)
+
+
+def _int32_as_float(v: int) -> float:
+    """The float whose bits are the INT32 ``v`` (MAVLink's bytewise parameter encoding)."""
+    return struct.unpack("<f", struct.pack("<i", v))[0]
+
+
+def _float_as_int32(f: float) -> int:
+    """The INT32 whose bits are the float32 ``f``."""
+    return struct.unpack("<i", struct.pack("<f", f))[0]

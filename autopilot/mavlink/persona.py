@@ -95,6 +95,36 @@ class Persona:
     def px4(self) -> bool:
         return self.name == "px4"
 
+    @property
+    def param_bytewise(self) -> bool:
+        """Integer parameters travel bytewise (the INT32 bits in the float field, as PX4), else as
+        their float value (C cast, as ArduPilot)."""
+        return self.px4
+
+    @property
+    def param_capability(self) -> int:
+        """AUTOPILOT_VERSION capability bits of the parameter encoding (PX4 sets BYTEWISE; ArduPilot
+        C_CAST and the older PARAM_FLOAT)."""
+        if self.param_bytewise:
+            return mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+        return mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+
+    @property
+    def param_error(self) -> bool:
+        """Refused PARAM_SETs and unknown names also get PARAM_ERROR (ArduPilot does; PX4 does not)."""
+        return not self.px4
+
+    def available_modes(self) -> list:
+        """The modes a ground station can choose, for AVAILABLE_MODES: ``(standard_mode, custom_mode,
+        properties, name)`` in index order (from 1); the name is empty for a standard mode."""
+        table = _PX4_STANDARD if self.px4 else _AP_STANDARD
+        out = []
+        for key, std, props in table:
+            custom = px4_custom_mode(*key) if self.px4 else int(key)
+            name = "" if std else (_PX4_NAMES[key] if self.px4 else key.name)
+            out.append((std, custom, props, name))
+        return out
+
     def mav_type(self, tailsitter: bool) -> int:
         """HEARTBEAT type (see :func:`autopilot.mavlink.face.mav_type_for` for ArduPilot's choice)."""
         if tailsitter:
@@ -144,6 +174,18 @@ class Persona:
         cm = self.custom_mode(mode)
         return _PX4_NAMES.get(((cm >> 16) & 0xFF, (cm >> 24) & 0xFF), mode.name)
 
+
+# MAV_STANDARD_MODE and MAV_MODE_PROPERTY (development dialect of pymavlink 2.4)
+_NON_STANDARD, _POSITION_HOLD, _SAFE_RECOVERY, _MISSION, _LAND, _TAKEOFF = 0, 1, 5, 6, 7, 8
+_ADVANCED = 1
+#: the persona's selectable modes: (mode, MAV_STANDARD_MODE, MAV_MODE_PROPERTY bits)
+_AP_STANDARD = ((Mode.QHOVER, _POSITION_HOLD, 0), (Mode.LOITER, _NON_STANDARD, 0), (Mode.GUIDED, _NON_STANDARD, 0),
+                (Mode.AUTO, _MISSION, 0), (Mode.RTL, _SAFE_RECOVERY, 0), (Mode.TAKEOFF, _TAKEOFF, 0),
+                (Mode.QLAND, _LAND, 0))
+_PX4_STANDARD = (((PX4.POSCTL, 0), _POSITION_HOLD, 0), ((PX4.AUTO, PX4.LOITER), _NON_STANDARD, 0),
+                 ((PX4.AUTO, PX4.MISSION), _MISSION, 0), ((PX4.AUTO, PX4.RTL), _SAFE_RECOVERY, 0),
+                 ((PX4.AUTO, PX4.TAKEOFF), _TAKEOFF, 0), ((PX4.AUTO, PX4.VTOL_TAKEOFF), _NON_STANDARD, 0),
+                 ((PX4.AUTO, PX4.LAND), _LAND, 0), ((PX4.OFFBOARD, 0), _NON_STANDARD, _ADVANCED))
 
 PERSONAS = ("ardupilot", "px4")
 

@@ -19,7 +19,8 @@ from dataclasses import dataclass
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from autopilot.api import Mode, VtolState
-from autopilot.mavlink.wire import ACCEPTED, DENIED, INT32_MAX, UINT16_MAX, _clamp_int, _finite, _floats, _packer
+from autopilot.mavlink.wire import (ACCEPTED, DENIED, FAILED, INT32_MAX, UINT16_MAX, UNSUPPORTED, _clamp_int, _finite,
+                                    _floats, _packer)
 
 FLIGHT_SW_VERSION = (0 << 24) | (1 << 16) | (0 << 8) | 255   # 0.1.0 official
 
@@ -237,6 +238,8 @@ class TelemetryMixin:
             return
         if msg is not None:
             self._send(msg)
+            if name == "HEARTBEAT":
+                self._send_current_mode()        # the standard modes' CURRENT_MODE goes with every HEARTBEAT
 
     # ------------------------------------------------------------------ message builders
     def _base_mode(self) -> int:
@@ -413,7 +416,7 @@ class TelemetryMixin:
 
     def _autopilot_version(self):
         name = self.info.name.encode()[:8].ljust(8, b"\0")
-        return self.mav.autopilot_version_encode(_CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, list(name),
+        return self.mav.autopilot_version_encode(_CAPABILITIES | self.persona.param_capability, FLIGHT_SW_VERSION, 0, 0, 0, list(name),
                                                  [0] * 8, [0] * 8, 0, 0, 0x5155_4144_0000 + self.sysid)
 
     def _stream_of_id(self, msg_id):
@@ -454,10 +457,26 @@ class TelemetryMixin:
         return ACCEPTED, ""
 
     def _cmd_request_message(self, p, frame, is_int):
+        """One message, sent after the ACK: a stream's, or a one-shot (:meth:`_one_shot`); a message
+        id we cannot send is UNSUPPORTED, as the command protocol asks (QGroundControl moves on at once)."""
+        if not _finite(p[0]) or float(p[0]) != int(p[0]) or p[0] < 0:
+            return DENIED, f"message id {p[0]} is not a message id"
         name = self._stream_of_id(p[0])
         if name is None:
-            return DENIED, f"message {p[0]} cannot be requested"
+            what = self._one_shot(int(p[0]), p)
+            if what is None:
+                return UNSUPPORTED, ""
+            if isinstance(what, tuple):
+                return what
+            self._after_ack.append(what)
+            return ACCEPTED, ""
+        if name.startswith("POSITION_TARGET") and (self.status is None or self.status.target_ned_m is None):
+            return FAILED, "no position target to report"
         self._after_ack.append(lambda: self._send_named(name))
+        return ACCEPTED, ""
+
+    def _cmd_get_home_position(self, p, frame, is_int):
+        self._after_ack.append(lambda: self._send_named("HOME_POSITION"))
         return ACCEPTED, ""
 
     def _cmd_request_capabilities(self, p, frame, is_int):

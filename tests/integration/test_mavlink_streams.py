@@ -189,7 +189,9 @@ def test_request_message(rig):
     assert ack.result == ACCEPTED and c.wait("HOME_POSITION", 1.0) is not None
     ack, _ = c.command_long(mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, 1)
     assert ack.result == ACCEPTED and c.wait("AUTOPILOT_VERSION", 1.0) is not None
-    assert c.command_long(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_RAW_IMU)[0].result == DENIED
+    # a message we cannot send: UNSUPPORTED (the command protocol's answer), not DENIED
+    unsupported = mavlink.MAV_RESULT_UNSUPPORTED
+    assert c.command_long(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_RAW_IMU)[0].result == unsupported
     assert c.command_long(mavlink.MAV_CMD_REQUEST_MESSAGE, float("inf"))[0].result == DENIED
 
 
