@@ -186,3 +186,35 @@ def test_mavsdk_flies_the_px4_persona(tmp_path, vehicle, finish):
         code, out, err = stop_sitl(proc)
     assert code == 0, err
     assert (tmp_path / "flight.tlog").stat().st_size > 10_000
+
+
+async def params_with_mavsdk(address: str, grpc_port: int):
+    """MAVSDK's param plugin on the PX4 persona: integers bytewise, floats as they are."""
+    drone = System(port=grpc_port)
+    try:
+        await drone.connect(system_address=address)
+        await first(drone.core.connection_state(), lambda s: s.is_connected, 30.0)
+        out = {"FS_GCS_ACTION": await drone.param.get_param_int("FS_GCS_ACTION")}
+        await drone.param.set_param_int("FS_GCS_ACTION", 2)
+        out["FS_GCS_ACTION set"] = await drone.param.get_param_int("FS_GCS_ACTION")
+        out["FS_GCS_TIMEOUT"] = await drone.param.get_param_float("FS_GCS_TIMEOUT")
+        await drone.param.set_param_float("FS_GCS_TIMEOUT", 7.5)
+        out["FS_GCS_TIMEOUT set"] = await drone.param.get_param_float("FS_GCS_TIMEOUT")
+        return out
+    finally:
+        drone._stop_mavsdk_server()          # the server this System started
+
+
+def test_mavsdk_reads_and_writes_integer_and_float_parameters(make_rig):
+    """MAVSDK decodes a PX4's integer parameters bytewise: FS_GCS_ACTION reads 1 (not 1065353216) and
+    ``set_param_int(.., 2)`` sets 2 (not 2.8e-45 rounded to 0), with no timeout."""
+    need_client(HAVE_MAVSDK, "MAVSDK-Python", 'pip install "mavsdk<4"')
+    from tests.integration.mav_helpers import vehicle
+    Autopilot = real_autopilot_factory()
+    port = free_udp_port()
+    rig = make_rig(autopilot=Autopilot(vehicle("hybrid_quadrotor")), persona="px4", listens=(("127.0.0.1", port),))
+    got = run_guarded(params_with_mavsdk(f"udpout://127.0.0.1:{port}", free_tcp_port()), 120.0, [])
+    assert got["FS_GCS_ACTION"] == 1 and got["FS_GCS_ACTION set"] == 2
+    assert rig.autopilot.p.fs_gcs_action == 2
+    assert got["FS_GCS_TIMEOUT"] == pytest.approx(5.0) and got["FS_GCS_TIMEOUT set"] == pytest.approx(7.5)
+    assert rig.autopilot.p.fs_gcs_timeout_s == pytest.approx(7.5)
