@@ -37,7 +37,7 @@ try:        # the standard modes messages are in the development dialect of pyma
 except ImportError:                       # pragma: no cover - every pymavlink 2.4 has it
     _dev, _MODES_MSGS = None, False
 
-__all__ = ["ServicesMixin", "MAVLink_protocol_version_message", "MSG_ID_PROTOCOL_VERSION", "STANDARD_MODES",
+__all__ = ["ServicesMixin", "MAVLink_protocol_version_message", "MSG_ID_PROTOCOL_VERSION", "STANDARD_MODES", "EXTRA_MESSAGES",
            "MSG_ID_AVAILABLE_MODES", "MSG_ID_CURRENT_MODE", "MSG_ID_AVAILABLE_MODES_MONITOR"]
 
 MSG_ID_PROTOCOL_VERSION = 300
@@ -85,6 +85,15 @@ class MAVLink_protocol_version_message(mavlink.MAVLink_message):
                           self.unpacker.pack(self.version, self.min_version, self.max_version,
                                              *self.spec_version_hash, *self.library_version_hash),
                           force_mavlink1=force_mavlink1)
+
+
+#: message id -> class of the messages we send that the ardupilotmega dialect lacks (their CRC
+#: extras are needed to frame them again, e.g. without their signature for the tlog)
+EXTRA_MESSAGES = {MSG_ID_PROTOCOL_VERSION: MAVLink_protocol_version_message}
+if _MODES_MSGS:
+    EXTRA_MESSAGES.update({MSG_ID_AVAILABLE_MODES: _dev.MAVLink_available_modes_message,
+                           MSG_ID_CURRENT_MODE: _dev.MAVLink_current_mode_message,
+                           MSG_ID_AVAILABLE_MODES_MONITOR: _dev.MAVLink_available_modes_monitor_message})
 
 
 class ServicesMixin:

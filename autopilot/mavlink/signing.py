@@ -29,6 +29,7 @@ from pathlib import Path
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from autopilot.mavlink.wire import _crc
+from autopilot.mavlink.services import EXTRA_MESSAGES
 
 __all__ = ["KEY_BYTES", "Signer", "read_key_file", "mavlink_timestamp", "unsigned_copy",
            "OK", "UNSIGNED", "BAD_SIGNATURE", "REPLAYED"]
@@ -94,7 +95,7 @@ def unsigned_copy(buf) -> bytes:
     if len(buf) < _HEADER_V2 + 2 + SIGNATURE_LEN or buf[0] != mavlink.PROTOCOL_MARKER_V2 or not buf[2] & 1:
         return buf
     msgid = buf[7] | buf[8] << 8 | buf[9] << 16
-    cls = mavlink.mavlink_map.get(msgid)
+    cls = mavlink.mavlink_map.get(msgid) or EXTRA_MESSAGES.get(msgid)
     if cls is None:
         return buf
     body = bytearray(buf[:-SIGNATURE_LEN - 2])

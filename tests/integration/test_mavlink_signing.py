@@ -203,7 +203,10 @@ def test_signed_client_flies_and_its_telemetry_verifies(signed_rig):
     msgs = c.collect(1.5)
     types = {m.get_type() for m in msgs}
     assert {"HEARTBEAT", "ATTITUDE", "GLOBAL_POSITION_INT", "SYS_STATUS"} <= types
-    assert all(m._signed and verifies(m, KEY) for m in msgs)         # the streams' fast framing signs too
+    assert all(m._signed and verifies(m, KEY) for m in msgs          # the streams' fast framing signs too
+               if not m.get_type().startswith("UNKNOWN_"))
+    # messages the client's dialect lacks (CURRENT_MODE) are not checked by pymavlink: checked here
+    assert all(verifies(m, KEY) for m in msgs if m.get_type().startswith("UNKNOWN_"))
     assert c.command_long(ARM, 1)[0].result == ACCEPTED
     assert c.command_long(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, float("nan"), 0, 0, 12.0)[0].result == ACCEPTED
     assert c.set_mode(15)[0].result == ACCEPTED                    # GUIDED
@@ -213,7 +216,9 @@ def test_signed_client_flies_and_its_telemetry_verifies(signed_rig):
     # a client holding another key verifies nothing of it
     c.m.setup_signing(OTHER_KEY, sign_outgoing=True)
     c.drain()
-    assert c.collect(1.0) == [] and c.m.mav.signing.badsig_count > 0
+    got = c.collect(1.0)              # pymavlink checks no signature of a message its dialect lacks
+    assert [m for m in got if not m.get_type().startswith("UNKNOWN_")] == [] and c.m.mav.signing.badsig_count > 0
+    assert not any(verifies(m, OTHER_KEY) for m in got)
 
 
 def test_unsigned_client_is_refused_and_its_heartbeats_keep_no_failsafe(signed_rig):

@@ -172,13 +172,13 @@ def test_request_data_stream(make_rig):
     time.sleep(0.2)
     c.drain()
     types = {m.get_type() for m in c.collect(0.8)}
-    assert types <= {"HEARTBEAT", "HOME_POSITION", "AUTOPILOT_VERSION"}
+    assert types <= {"HEARTBEAT", "UNKNOWN_436", "HOME_POSITION", "AUTOPILOT_VERSION"}    # 436: CURRENT_MODE
     c.m.mav.request_data_stream_send(1, 1, mavlink.MAV_DATA_STREAM_POSITION, 4, 1)
     c.drain()
     ts = _sim_times(c, "GLOBAL_POSITION_INT", 2.0, 4.0)
     assert len(ts) == 8
-    assert {m.get_type() for m in c.collect(0.5)} <= {"HEARTBEAT", "GLOBAL_POSITION_INT", "LOCAL_POSITION_NED",
-                                                      "HOME_POSITION"}
+    assert {m.get_type() for m in c.collect(0.5)} <= {"HEARTBEAT", "UNKNOWN_436", "GLOBAL_POSITION_INT",
+                                                      "LOCAL_POSITION_NED", "HOME_POSITION"}
     c.m.mav.request_data_stream_send(9, 1, mavlink.MAV_DATA_STREAM_ALL, 10, 1)   # another system: ignored
     assert c.wait("ATTITUDE", 0.5) is None
 
