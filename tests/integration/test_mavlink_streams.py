@@ -172,13 +172,13 @@ def test_request_data_stream(make_rig):
     time.sleep(0.2)
     c.drain()
     types = {m.get_type() for m in c.collect(0.8)}
-    assert types <= {"HEARTBEAT", "HOME_POSITION", "AUTOPILOT_VERSION"}
+    assert types <= {"HEARTBEAT", "UNKNOWN_436", "HOME_POSITION", "AUTOPILOT_VERSION"}    # 436: CURRENT_MODE
     c.m.mav.request_data_stream_send(1, 1, mavlink.MAV_DATA_STREAM_POSITION, 4, 1)
     c.drain()
     ts = _sim_times(c, "GLOBAL_POSITION_INT", 2.0, 4.0)
     assert len(ts) == 8
-    assert {m.get_type() for m in c.collect(0.5)} <= {"HEARTBEAT", "GLOBAL_POSITION_INT", "LOCAL_POSITION_NED",
-                                                      "HOME_POSITION"}
+    assert {m.get_type() for m in c.collect(0.5)} <= {"HEARTBEAT", "UNKNOWN_436", "GLOBAL_POSITION_INT",
+                                                      "LOCAL_POSITION_NED", "HOME_POSITION"}
     c.m.mav.request_data_stream_send(9, 1, mavlink.MAV_DATA_STREAM_ALL, 10, 1)   # another system: ignored
     assert c.wait("ATTITUDE", 0.5) is None
 
@@ -189,7 +189,9 @@ def test_request_message(rig):
     assert ack.result == ACCEPTED and c.wait("HOME_POSITION", 1.0) is not None
     ack, _ = c.command_long(mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, 1)
     assert ack.result == ACCEPTED and c.wait("AUTOPILOT_VERSION", 1.0) is not None
-    assert c.command_long(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_RAW_IMU)[0].result == DENIED
+    # a message we cannot send: UNSUPPORTED (the command protocol's answer), not DENIED
+    unsupported = mavlink.MAV_RESULT_UNSUPPORTED
+    assert c.command_long(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_RAW_IMU)[0].result == unsupported
     assert c.command_long(mavlink.MAV_CMD_REQUEST_MESSAGE, float("inf"))[0].result == DENIED
 
 
