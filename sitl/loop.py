@@ -47,7 +47,10 @@ has any of these optional methods (all called with sim time ``t_us``):
 ``service_io(t_us)``
     read inputs without blocking: called at the start of every tick and
     whenever one of ``io_handles()`` (sockets, anything with ``fileno``)
-    becomes readable while the loop waits for a deadline.
+    becomes readable while the loop waits for a deadline.  Returning ``False``
+    says its input budget for this tick is used and the rest is left waiting on
+    purpose: the loop then stops watching its handles until the next deadline
+    (it sleeps instead of spinning on a socket that stays readable).
 ``before_update(t_us, truth)``
     just before the controller update (scripted commands go here).
 ``after_update(t_us, truth, command)``
@@ -613,7 +616,8 @@ class SimLoop:
                         fn = self._io.get(fd)
                         if fn is not None and fn not in served:
                             served.add(fn)
-                            fn(self.t_us)
+                            if fn(self.t_us) is False:       # its budget is used: not watched until the deadline
+                                fds = [h for h in fds if self._io.get(h) is not fn]
                     self._busy += time.perf_counter() - t0
             else:
                 time.sleep(rem)

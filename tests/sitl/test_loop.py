@@ -399,6 +399,41 @@ def test_io_handles_wake_the_paced_loop(quad, hover):
     assert served and served[0] - sent < 0.02      # the tick is 100 ms: served long before the next one
 
 
+def test_a_participant_whose_budget_is_used_is_not_spun_on(quad, hover):
+    """A handle that stays readable (input left waiting on purpose): a participant whose service_io
+    returns False is not called again before the next deadline; one returning None is, whenever
+    the handle is readable."""
+    x0, u0 = hover
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    tx.sendto(b"never read", rx.getsockname())
+    time.sleep(0.05)
+
+    class IO:
+        def __init__(self, answer):
+            self.answer, self.calls = answer, 0
+
+        def io_handles(self):
+            return [rx]
+
+        def service_io(self, t_us):
+            self.calls += 1
+            return self.answer
+
+    counts = {}
+    for answer in (False, None):
+        io = IO(answer)
+        loop = SimLoop(quad, Scripted(quad, u0, rate_hz=20.0), speedup=1.0, x0=x0, participants=[io])
+        loop.run(0.5)                                  # 10 ticks of 50 ms
+        counts[answer] = io.calls
+    tx.close()
+    rx.close()
+    # False: once at each tick's start and once in each wait (at most 2 a tick, 10 ticks)
+    assert counts[False] <= 22, counts
+    assert counts[None] > 10 * counts[False], counts    # spun on the readable socket
+
+
 def test_host_clock(quad, hover):
     x0, u0 = hover
     loop = SimLoop(quad, Scripted(quad, u0), speedup=0, x0=x0, epoch_s=1_700_000_000.0)
