@@ -8,7 +8,9 @@ participant:
 * ``start(host)`` opens the face's sockets and tlog with the loop's tick and
   sim-clock calendar;
 * ``service_io(t_us)`` reads MAVLink input (the loop calls it every tick and
-  whenever a socket becomes readable while it waits);
+  whenever a socket becomes readable while it waits) within the face's input budget, and
+  returns False once this tick's budget is used (the loop then stops watching the sockets
+  until the next tick);
 * ``update(truth)`` runs the autopilot core;
 * ``after_update(t_us, truth, command)`` publishes telemetry;
 * ``on_event`` hands simulation events to the core (``simulation_event``: a crash is reported
@@ -16,7 +18,8 @@ participant:
 * a reboot (MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN) also resets the vehicle through the loop's
   ``reset_vehicle`` (at rest at home), as ArduPilot's SITL restarts its physics;
 * ``log_fields()`` gives the truth log its ``mode``/``armed`` columns;
-* ``stop()`` closes sockets and the tlog.
+* ``stop()`` closes sockets and the tlog;
+* ``run_info()`` gives ``run.json`` the face's counters (``mavlink``).
 
 Who calls whom::
 
@@ -30,6 +33,7 @@ Who calls whom::
 from __future__ import annotations
 
 import math
+from dataclasses import asdict
 from pathlib import Path
 
 from autopilot.mavlink.face import MavlinkFace, VehicleInfo
@@ -96,7 +100,10 @@ class EmbeddedAutopilot:
         if callable(getattr(host, "reset_vehicle", None)):
             self.face.plant_reset = host.reset_vehicle
         self._warm_up(host)
-        self.face.open(tick_us=host.tick_us, clock=host.unix_time_us)
+        speedup = float(getattr(host, "speedup", 1.0) or 0.0)
+        # the input budget is a share of a tick's wall-clock period (as fast as possible: as at real time)
+        self.face.open(tick_us=host.tick_us, clock=host.unix_time_us,
+                       tick_wall_s=host.tick_us * 1e-6 / speedup if speedup > 0 else None)
 
     def _warm_up(self, host):
         """Fly one controller step on a copy of the core (armed, taking off), so that its compiled
@@ -116,6 +123,7 @@ class EmbeddedAutopilot:
 
     def service_io(self, t_us):
         self.face.receive(t_us)
+        return not self.face.input_saturated
 
     def after_update(self, t_us, truth, command):
         if self._host is not None:
@@ -136,3 +144,7 @@ class EmbeddedAutopilot:
 
     def stop(self):
         self.face.close()
+
+    def run_info(self) -> dict:
+        """For ``run.json``: the MAVLink face's counters (received, shed, sent)."""
+        return {"mavlink": asdict(self.face.stats)}

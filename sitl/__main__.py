@@ -377,12 +377,19 @@ def run(argv=None) -> int:
         say(f"  event at {t:.2f} s: {e}")
     say(f"hybrid-sitl: stopped ({stats.stop_reason or 'done'}): {stats.summary()}")
     if log_dir is not None:
-        write_run_info(log_dir / "run.json", {
+        info = {
             "argv": sys.argv if argv is None else list(argv), "vehicle": vehicle.params.name, "home": args.home,
             "sysid": args.sysid, "outs": outs, "listens": listens, "controller": args.controller,
             "physics_hz": loop.physics_hz, "controller_hz": loop.physics_hz / loop.divider,
             "speedup": args.speedup, "physics_thread": loop.physics_on_thread,
-            "truth_log": loop.truth_log is not None, "stats": stats.as_dict()})
+            "truth_log": loop.truth_log is not None, "stats": stats.as_dict()}
+        extra = getattr(controller, "run_info", None)       # the controller's own figures (MAVLink counters)
+        if callable(extra):
+            try:
+                info.update({k: v for k, v in dict(extra()).items() if k not in info})
+            except Exception as exc:
+                print(f"warning: the controller's run_info() failed: {exc}", file=sys.stderr)
+        write_run_info(log_dir / "run.json", info)
     return 1 if stats.stop_reason == "physics diverged" else 0
 
 

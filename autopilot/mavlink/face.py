@@ -18,12 +18,31 @@ Links
 UDP only, non-blocking sockets, no threads.  An *out* endpoint (``--out``)
 sends to a fixed address from an ephemeral local port and answers whatever
 comes back to that port; a *listen* endpoint (``--listen``) binds an address
-and sends telemetry to every peer that has talked to it (at most 16, least
-recently heard dropped first).  Every packet is packed once and sent to all
-peers (one sequence number stream).  Each received datagram is parsed on its
-own (a garbage datagram cannot corrupt the next one) with pymavlink's robust
-parser; bad CRCs, bad prefixes and unknown message ids are counted and
-dropped; a handler that raises is counted and logged, never propagated.
+and sends telemetry to every peer that has sent it a valid packet (at most 16;
+peers that sent a HEARTBEAT are kept ahead of the others, see
+:class:`~autopilot.mavlink.wire._Endpoint`).  Every packet is packed once and
+sent to all peers (one sequence number stream); answers to requests (a
+parameter list or value, a mission item, a requested message) go to the
+requester only.  Each received datagram is parsed on its own (a garbage
+datagram cannot corrupt the next one) with pymavlink's robust parser; bad
+CRCs, bad prefixes and unknown message ids are counted and dropped; a handler
+that raises is counted and logged, never propagated.
+
+Budgets
+-------
+Input is bounded by time and work, not by what arrives: each tick, reading and
+handling stop once ``RX_BUDGET_SHARE`` of the tick's wall-clock period is used
+(or ``RX_MAX_DATAGRAMS_PER_TICK`` datagrams read, ``RX_MAX_PACKETS_PER_TICK``
+packets parsed); the rest waits in the socket buffers, where the kernel drops
+what overflows.  Each source address has a token bucket (generous for a fixed
+or heartbeat peer, stricter for others); a datagram from a source over its rate
+is dropped unparsed, and a datagram's packets stop where its source's bucket or
+the tick's budget runs out.  Output beyond the telemetry streams is bounded
+too: a parameter list is sent ``PARAM_VALUES_PER_TICK`` at a time, a repeated
+request merged into the list being sent, and at most ``TX_REPLIES_PER_TICK``
+other answers leave a tick (a request repeated within one datagram is answered
+once).  What is shed is counted in :class:`FaceStats` and reported (STATUSTEXT
+and stderr) at most every ``SHED_REPORT_INTERVAL_S``.
 
 Time
 ----
@@ -51,6 +70,7 @@ autopilot's ``gcs_link_lost()``, and ``gcs_link_restored()`` on the next one (do
 """
 from __future__ import annotations
 
+import math
 import select
 import socket
 import struct
@@ -73,23 +93,66 @@ from autopilot.mavlink.param_protocol import ParamProtocolMixin
 from autopilot.mavlink.persona import persona as make_persona
 from autopilot.mavlink.setpoints import SetpointsMixin
 from autopilot.mavlink.telemetry import _MSG_ID, _PACK, STREAMS, TelemetryMixin, VehicleInfo, _Stream, mav_type_for
-from autopilot.mavlink.wire import ACCEPTED, DENIED, FAILED, UNSUPPORTED, _clamp_int, _Endpoint, _frame, parse_endpoint
+from autopilot.mavlink.wire import (ACCEPTED, DENIED, FAILED, UNSUPPORTED, _clamp_int, _Endpoint, _frame,
+                                    heartbeat_like, parse_endpoint)
 
 __all__ = ["MavlinkFace", "VehicleInfo", "STREAMS", "FORCE_MAGIC", "parse_endpoint", "mav_type_for"]
+
+_START_BYTES = (mavlink.PROTOCOL_MARKER_V2, mavlink.PROTOCOL_MARKER_V1)
 
 
 @dataclass
 class FaceStats:
+    """What the face received and sent (in ``run.json`` as ``mavlink``)."""
     rx_datagrams: int = 0
     rx_packets: int = 0
     rx_bad: int = 0
     rx_unknown: int = 0
     rx_other_target: int = 0
     rx_handler_errors: int = 0
+    #: datagrams dropped unparsed: their source was over its rate
+    rx_shed_rate: int = 0
+    #: datagrams whose remaining packets were dropped (their source's rate or the tick's budget ran out)
+    rx_shed_cut: int = 0
+    #: ticks whose input budget was used up (what was left waited in the socket buffers)
+    rx_budget_full: int = 0
+    #: answers not sent: a repeat of a request earlier in the same datagram, or the tick's replies were used up
+    tx_replies_shed: int = 0
+    #: PARAM_REQUEST_LISTs merged into the list already being sent to their requester
+    param_lists_merged: int = 0
     tx_packets: int = 0
     tx_encode_errors: int = 0
     commands: int = 0
     acks: dict = field(default_factory=dict)
+
+
+class _BudgetParser(mavlink.MAVLink):
+    """pymavlink's parser, handing out a datagram's packets one at a time while the face allows.
+
+    ``parse_buffer`` returns an iterator instead of a list: each packet is handled before the next
+    is parsed, and while bytes are left ``more()`` decides whether the datagram goes on (its
+    source's rate, the tick's budget); the rest of a datagram stopped there is dropped.  An exception
+    from pymavlink ends the datagram and calls ``on_error()``, as a failed ``parse_buffer`` counted
+    the datagram bad.
+    """
+
+    def __init__(self, more, on_error):
+        super().__init__(None)
+        self.more, self.on_error = more, on_error
+
+    def parse_buffer(self, s):
+        return self._packets(s)
+
+    def _packets(self, s):
+        try:
+            m = self.parse_char(s)
+            while m is not None:
+                yield m
+                if not self.buf_len() or not self.more():     # asked only when bytes are left
+                    return
+                m = self.parse_char(b"")
+        except Exception:
+            self.on_error()
 
 
 class MavlinkFace(TelemetryMixin, CommandsMixin, SetpointsMixin, ParamProtocolMixin):
@@ -115,7 +178,22 @@ class MavlinkFace(TelemetryMixin, CommandsMixin, SetpointsMixin, ParamProtocolMi
         Used when NAV_TAKEOFF's altitude is NaN.
     """
 
-    MAX_DATAGRAMS_PER_CALL = 4000
+    #: share of a tick's wall-clock period that reading and handling input may use, and its floor (s)
+    RX_BUDGET_SHARE = 0.25
+    RX_BUDGET_MIN_S = 0.0005
+    #: at most this many datagrams read (shed ones too) and packets parsed a tick
+    RX_MAX_DATAGRAMS_PER_TICK = 4000
+    RX_MAX_PACKETS_PER_TICK = 1000
+    #: datagrams read from one socket before the next ready socket has its turn
+    RX_BATCH = 32
+    #: answers to requests (parameter values read, mission items and counts, requested messages) a tick
+    TX_REPLIES_PER_TICK = 20
+    #: PARAM_VALUEs of parameter lists a tick (all requesters together), and lists sent at once (a
+    #: trusted requester's list replaces another's, an untrusted one only an untrusted one's)
+    PARAM_VALUES_PER_TICK = 10
+    PARAM_LISTS_MAX = 4
+    #: shedding is reported (STATUSTEXT and stderr) at most this often, wall-clock seconds
+    SHED_REPORT_INTERVAL_S = 5.0
     #: the GCS failsafe also needs this much wall-clock time without a HEARTBEAT (or FS_GCS_TIMEOUT if less)
     GCS_MIN_WALL_GAP_S = 1.5
 
@@ -146,12 +224,31 @@ class MavlinkFace(TelemetryMixin, CommandsMixin, SetpointsMixin, ParamProtocolMi
         #: the streams' encoders (``self._enc.attitude(...)`` as ``self.mav.attitude_encode(...)``)
         self._enc = SimpleNamespace(**{n.lower(): _PACK[n] or getattr(self.mav, n.lower() + "_encode")
                                        for n in STREAMS})
-        self._parser = mavlink.MAVLink(None)
+        self._parser = _BudgetParser(self._rx_more, self._rx_parse_error)
         self._parser.robust_parsing = True
         self.endpoints: list[_Endpoint] = []
         self._poll = None
         self.stats = FaceStats()
         self.tick_us = 10_000
+        # input budget of the current tick (see receive)
+        self._rx_budget_s = self.RX_BUDGET_SHARE * self.tick_us * 1e-6
+        self._rx_tick = -1
+        self._rx_spent_s = 0.0
+        self._rx_reads = 0
+        self._rx_packets = 0
+        self._rx_deadline = 0.0
+        #: this tick's input budget is used up: input waits in the socket buffers until the next tick
+        self.input_saturated = False
+        self._rx_src = None              # (endpoint, address, trusted) of the datagram being handled
+        self._rx_from = None             # (endpoint, address): where answers to it go
+        self._rx_heartbeat = False
+        self._tx_tick = -1
+        self._tx_replies = 0
+        self._tx_keys: set = set()
+        #: requester -> [next index, values left, count, trusted requester]
+        self._param_lists: OrderedDict = OrderedDict()
+        self._shed_seen = (0, 0, 0, 0)
+        self._shed_report_wall = -math.inf
         self._clock = None
         self._tlog = None
         self._tlog_flush = 0.0
@@ -225,11 +322,15 @@ class MavlinkFace(TelemetryMixin, CommandsMixin, SetpointsMixin, ParamProtocolMi
         self._sp_pending: tuple | None = None   # (ned, wall time) of the last setpoint not flown
 
     # ================================================================== lifecycle
-    def open(self, tick_us: int = 10_000, clock=None):
-        """Create the sockets and the tlog; ``clock(t_us)`` gives the unix time (us) of a sim time."""
+    def open(self, tick_us: int = 10_000, clock=None, tick_wall_s: float | None = None):
+        """Create the sockets and the tlog; ``clock(t_us)`` gives the unix time (us) of a sim time;
+        ``tick_wall_s``: the wall-clock period of a tick (default: the tick, i.e. real time), which
+        the input budget is a share of."""
         if self._opened:
             return
         self.tick_us = int(tick_us)
+        wall = self.tick_us * 1e-6 if tick_wall_s is None or not tick_wall_s > 0 else float(tick_wall_s)
+        self._rx_budget_s = max(self.RX_BUDGET_MIN_S, self.RX_BUDGET_SHARE * wall)
         self._clock = clock
         if self._clock is None:
             epoch = int(time.time() * 1e6)
@@ -299,7 +400,8 @@ class MavlinkFace(TelemetryMixin, CommandsMixin, SetpointsMixin, ParamProtocolMi
     def tlog_closed(self) -> bool:
         return self._tlog is None or self._tlog.closed
 
-    def _send(self, msg):
+    def _send(self, msg, to=None):
+        """Pack ``msg`` once and send it to every peer, or only to ``to`` = (endpoint, address)."""
         try:
             buf = _frame(msg, self.mav)
         except Exception:
@@ -307,8 +409,11 @@ class MavlinkFace(TelemetryMixin, CommandsMixin, SetpointsMixin, ParamProtocolMi
             return
         self.mav.seq = (self.mav.seq + 1) % 256
         self.stats.tx_packets += 1
-        for ep in self.endpoints:
-            ep.send(buf)
+        if to is None:
+            for ep in self.endpoints:
+                ep.send(buf)
+        else:
+            to[0]._sendto(buf, to[1])
         if self._tlog is not None:
             self._tlog.write(struct.pack(">Q", self._clock(self.t_us)) + buf)
 
@@ -344,10 +449,26 @@ class MavlinkFace(TelemetryMixin, CommandsMixin, SetpointsMixin, ParamProtocolMi
 
     # ================================================================== receiving
     def receive(self, t_us: int | None = None) -> int:
-        """Read and handle every waiting datagram (bounded per call); returns how many were read."""
+        """Read and handle waiting datagrams within this tick's input budget; returns how many were read.
+
+        Reading stops once the tick's share of time (``RX_BUDGET_SHARE`` of its wall-clock period,
+        spread over all the calls of the tick) or its datagram or packet budget is used
+        (:attr:`input_saturated`); the rest waits in the socket buffers for the next tick (the kernel
+        drops what overflows them).  Ready sockets take turns, ``RX_BATCH`` datagrams each, so a
+        flood on one does not starve the others.  A datagram whose source is over its rate
+        (:meth:`~autopilot.mavlink.wire._Endpoint.take`) is dropped before it is parsed.
+        """
         if t_us is not None:
             self.t_us = max(self.t_us, int(t_us))
-        n = 0
+        tick = self.t_us // self.tick_us
+        if tick != self._rx_tick:
+            self._rx_tick = tick
+            self._rx_spent_s = 0.0
+            self._rx_reads = self._rx_packets = 0
+            self.input_saturated = False
+            self._report_shedding()
+        if self.input_saturated:
+            return 0
         eps = self.endpoints
         if self._poll is not None:
             try:
@@ -358,20 +479,116 @@ class MavlinkFace(TelemetryMixin, CommandsMixin, SetpointsMixin, ParamProtocolMi
                 return 0
             fds = [fd for fd, _ev in ready]
             eps = [ep for ep in eps if ep.sock.fileno() in fds]
-        for ep in eps:
-            budget = self.MAX_DATAGRAMS_PER_CALL
-            while budget > 0:
-                try:
-                    data, addr = ep.sock.recvfrom(65535)
-                except (BlockingIOError, InterruptedError):
-                    break
-                except OSError:          # e.g. ICMP errors reported on the socket: ignore
-                    break
-                budget -= 1
-                n += 1
-                ep.learn(addr)
-                self._datagram(data)
+        st = self.stats
+        n = 0
+        t0 = time.perf_counter()
+        self._rx_deadline = deadline = t0 + self._rx_budget_s - self._rx_spent_s
+        active = list(eps)
+        try:
+            while active:
+                for ep in tuple(active):
+                    for _ in range(self.RX_BATCH):
+                        now = time.perf_counter()
+                        if (now >= deadline or self._rx_reads >= self.RX_MAX_DATAGRAMS_PER_TICK
+                                or self._rx_packets >= self.RX_MAX_PACKETS_PER_TICK):
+                            self._saturate()
+                            return n
+                        try:
+                            data, addr = ep.sock.recvfrom(65535)
+                        except (BlockingIOError, InterruptedError):
+                            active.remove(ep)
+                            break
+                        except OSError:          # e.g. ICMP errors reported on the socket: ignore
+                            active.remove(ep)
+                            break
+                        self._rx_reads += 1
+                        n += 1
+                        if not data or data[0] not in _START_BYTES:
+                            # MAVLink over UDP sends whole packets: a datagram is not worth parsing otherwise
+                            st.rx_datagrams += 1
+                            st.rx_bad += 1
+                            continue
+                        trusted = ep.trusted(addr)
+                        if not ep.take(addr, now, trusted, trusted or not heartbeat_like(data)):
+                            st.rx_datagrams += 1
+                            st.rx_shed_rate += 1
+                            continue
+                        self._rx_packets += 1
+                        self._handle(ep, addr, trusted, data)
+        finally:
+            self._rx_spent_s += time.perf_counter() - t0
         return n
+
+    def _handle(self, ep, addr, trusted: bool, data: bytes):
+        """One admitted datagram: its packets handled; its source answered, and learned if it sent a valid one."""
+        st = self.stats
+        valid = st.rx_packets
+        self._rx_src, self._rx_from, self._rx_heartbeat = (ep, addr, trusted), (ep, addr), False
+        self._tx_keys.clear()
+        ep.current = addr
+        try:
+            self._datagram(data)
+        finally:
+            ep.current = self._rx_src = self._rx_from = None
+        if st.rx_packets > valid:
+            ep.learn(addr, self._rx_heartbeat, time.perf_counter())
+
+    def _rx_more(self) -> bool:
+        """Asked by the parser before each further packet of a datagram: within its source's rate and
+        the tick's budget?  (Outside :meth:`receive`: always.)"""
+        src = self._rx_src
+        if src is None:
+            return True
+        now = time.perf_counter()
+        if now >= self._rx_deadline or self._rx_packets >= self.RX_MAX_PACKETS_PER_TICK:
+            self.stats.rx_shed_cut += 1
+            self._saturate()
+            return False
+        if not src[0].take(src[1], now, src[2]):
+            self.stats.rx_shed_cut += 1
+            return False
+        self._rx_packets += 1
+        return True
+
+    def _rx_parse_error(self):
+        self.stats.rx_bad += 1
+
+    def _saturate(self):
+        if not self.input_saturated:
+            self.input_saturated = True
+            self.stats.rx_budget_full += 1
+
+    def _report_shedding(self):
+        """A STATUSTEXT and a line on stderr when input or answers were shed, at most every
+        ``SHED_REPORT_INTERVAL_S`` (wall clock)."""
+        st = self.stats
+        seen = (st.rx_shed_rate, st.rx_shed_cut, st.rx_budget_full, st.tx_replies_shed)
+        if seen == self._shed_seen:
+            return
+        now = time.monotonic()
+        if now - self._shed_report_wall < self.SHED_REPORT_INTERVAL_S:
+            return
+        counts = [a - b for a, b in zip(seen, self._shed_seen)]
+        self._shed_seen, self._shed_report_wall = seen, now
+        what = ("datagrams over their source's rate", "datagrams cut short", "ticks at the input budget",
+                "replies")
+        text = "MAVLink input shed: " + ", ".join(f"{n} {w}" for n, w in zip(counts, what) if n)
+        print(f"autopilot.mavlink: {text}", file=sys.stderr)
+        self.statustext(mavlink.MAV_SEVERITY_WARNING, text)
+
+    def _reply_allowed(self, what) -> bool:
+        """May the answer ``what`` (a hashable name) to the requester being handled go out?  Not if it
+        answered the same request earlier in the same datagram, nor beyond ``TX_REPLIES_PER_TICK`` a tick."""
+        tick = self.t_us // self.tick_us
+        if tick != self._tx_tick:
+            self._tx_tick, self._tx_replies = tick, 0
+        key = (self._rx_from, what)
+        if key in self._tx_keys or self._tx_replies >= self.TX_REPLIES_PER_TICK:
+            self.stats.tx_replies_shed += 1
+            return False
+        self._tx_keys.add(key)
+        self._tx_replies += 1
+        return True
 
     def _datagram(self, data: bytes):
         st = self.stats
@@ -446,7 +663,8 @@ class MavlinkFace(TelemetryMixin, CommandsMixin, SetpointsMixin, ParamProtocolMi
 
     # ------------------------------------------------------------------ message handlers
     def _on_heartbeat(self, m):
-        # peers are learned from any packet; HEARTBEATs of non-autopilots (ground stations) feed the GCS failsafe
+        # its sender becomes a heartbeat peer; HEARTBEATs of non-autopilots (ground stations) feed the GCS failsafe
+        self._rx_heartbeat = True
         if m.autopilot != mavlink.MAV_AUTOPILOT_INVALID:
             return
         self._gcs_hb_us = self.t_us

@@ -351,14 +351,19 @@ class MissionProtocol:
             items = [home] + [r for r in items if r.seq != 0]
         return items
 
+    # download answers go to the requester, within the face's reply budget (a repeat in one datagram once)
     def on_request_list(self, m):
         f = self.face
         mt = self._type(m)
+        if not f._reply_allowed(("MISSION_COUNT", mt)):
+            return
         n = len(self._download_items()) if mt == M.MAV_MISSION_TYPE_MISSION else 0
-        f._send(f.mav.mission_count_encode(m.get_srcSystem(), m.get_srcComponent(), n, mt))
+        f._send(f.mav.mission_count_encode(m.get_srcSystem(), m.get_srcComponent(), n, mt), f._rx_from)
 
     def on_request(self, m):
         f = self.face
+        if not f._reply_allowed(("MISSION_ITEM", self._type(m), m.seq, m.get_type())):
+            return
         if self._type(m) != M.MAV_MISSION_TYPE_MISSION:
             self._ack(m, M.MAV_MISSION_INVALID_SEQUENCE, self._type(m))
             return
@@ -377,11 +382,11 @@ class MissionProtocol:
                 x, y = int(round(x)), int(round(y))
             f._send(f.mav.mission_item_int_encode(dst[0], dst[1], r.seq, r.frame, r.command, cur, r.autocontinue,
                                                   *[float(v) for v in r.params], x, y, r.z,
-                                                  M.MAV_MISSION_TYPE_MISSION))
+                                                  M.MAV_MISSION_TYPE_MISSION), f._rx_from)
         else:
             f._send(f.mav.mission_item_encode(dst[0], dst[1], r.seq, r.frame, r.command, cur, r.autocontinue,
                                               *[float(v) for v in r.params], r.x, r.y, r.z,
-                                              M.MAV_MISSION_TYPE_MISSION))
+                                              M.MAV_MISSION_TYPE_MISSION), f._rx_from)
 
     # ------------------------------------------------------------------ clear, current, progress
     def on_clear_all(self, m):

@@ -167,6 +167,7 @@ class TelemetryMixin:
             pending, self._pending = self._pending, []
             for name in pending:
                 self._send_named(name)
+        self._send_param_lists()
         if self._tlog is not None:
             now = time.monotonic()
             if now - self._tlog_flush > 1.0:
@@ -225,9 +226,10 @@ class TelemetryMixin:
                               hdg=yaw % (2.0 * math.pi), gs=math.hypot(v[0], v[1]), ms=self.t_us // 1000, v=v)
         return self._snap
 
-    def _send_named(self, name: str):
+    def _send_named(self, name: str, to=None):
+        """Send a stream's message now, to every peer or only to ``to`` = (endpoint, address)."""
         if name == "AUTOPILOT_VERSION":
-            self._send(self._autopilot_version())
+            self._send(self._autopilot_version(), to)
             return
         if self.truth is None or self.status is None:
             if name not in self._pending:
@@ -240,7 +242,7 @@ class TelemetryMixin:
             self.stats.tx_encode_errors += 1
             return
         if msg is not None:
-            self._send(msg)
+            self._send(msg, to)
 
     # ------------------------------------------------------------------ message builders
     def _base_mode(self) -> int:
@@ -454,18 +456,21 @@ class TelemetryMixin:
             return DENIED, f"message {p[0]} is not available as a stream"
         s = self._streams[name]
         interval = s.ticks * self.tick_us if s.ticks else -1
-        self._after_ack.append(lambda: self._send(self.mav.message_interval_encode(s.msg_id, interval)))
+        self._after_ack.append(lambda to=self._rx_from: self._reply_allowed(("MESSAGE_INTERVAL", name)) and self._send(
+            self.mav.message_interval_encode(s.msg_id, interval), to))
         return ACCEPTED, ""
 
+    # one-shot answers go to the requester, within the face's reply budget (a repeat in one datagram once)
     def _cmd_request_message(self, p, frame, is_int):
         name = self._stream_of_id(p[0])
         if name is None:
             return DENIED, f"message {p[0]} cannot be requested"
-        self._after_ack.append(lambda: self._send_named(name))
+        self._after_ack.append(lambda to=self._rx_from: self._reply_allowed(name) and self._send_named(name, to))
         return ACCEPTED, ""
 
     def _cmd_request_capabilities(self, p, frame, is_int):
-        self._after_ack.append(lambda: self._send_named("AUTOPILOT_VERSION"))
+        self._after_ack.append(lambda to=self._rx_from: self._reply_allowed("AUTOPILOT_VERSION")
+                               and self._send_named("AUTOPILOT_VERSION", to))
         return ACCEPTED, ""
 
     # ------------------------------------------------------------------ data streams

@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 import socket
 import struct
+import time
 from collections import OrderedDict
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -163,23 +164,111 @@ def _frame_payload(payload: bytes, mid: int, crc_extra: int, mav) -> bytes:
 
 
 class _Endpoint:
-    """One UDP socket and the peers it sends to."""
+    """One UDP socket, the peers it sends to and what each source may send it.
+
+    Peers
+        ``fixed`` ones (an ``--out`` address) are never dropped.  *Learned* ones, at most
+        ``MAX_LEARNED``, are sources that sent a valid MAVLink packet, in two tiers: a source that
+        sent a HEARTBEAT (a ground station, a companion computer) is a *heartbeat peer*, evicted
+        only by another heartbeat peer (the least recently heard first), and not while it has been
+        heard in the last ``HOLD_S`` (a peer that talks is not pushed out by newcomers, however
+        many); any other source is an *ordinary* peer, evicted by any newcomer (the least recently
+        heard ordinary peer first).  A newcomer that finds no peer to evict is answered but not
+        added.  A source that sent only garbage never becomes a peer.  The source of the datagram
+        being handled (``current``) is answered even before it is a peer, so a client's first
+        command gets its ACK.
+    Rates
+        Every source has a token bucket of packets (:meth:`take`): ``TRUSTED_RATE_PPS`` and
+        ``TRUSTED_BURST`` for a fixed or heartbeat peer, ``OTHER_RATE_PPS`` and ``OTHER_BURST`` for
+        anyone else.  The other sources also share one bucket, ``OTHER_TOTAL_RATE_PPS``, so a flood
+        from many addresses is shed as cheaply as one from a single address (a datagram that looks
+        like a HEARTBEAT is not charged to it, so a ground station can still make itself known).
+        The buckets of at most ``MAX_SOURCES`` sources are kept (least recently heard dropped
+        first; a source seen again starts with a full bucket).
+    """
     MAX_LEARNED = 16
+    HOLD_S = 5.0
+    MAX_SOURCES = 256
+    #: a GCS sends 50-200 packets/s, mission uploads and parameter bursts included: ten times that
+    TRUSTED_RATE_PPS = 2000.0
+    TRUSTED_BURST = 2000.0
+    #: sources that have not sent a HEARTBEAT (a client's first packets, scripts without heartbeats)
+    OTHER_RATE_PPS = 200.0
+    OTHER_BURST = 400.0
+    #: all those sources together
+    OTHER_TOTAL_RATE_PPS = 1000.0
+    OTHER_TOTAL_BURST = 1000.0
 
     def __init__(self, sock: socket.socket, label: str, fixed=()):
         self.sock = sock
         self.label = label
         self.fixed = list(fixed)
+        #: address -> [heartbeat peer?, last heard (monotonic s)], least recently heard first
         self.learned: OrderedDict = OrderedDict()
+        self.current = None
+        self._buckets: OrderedDict = OrderedDict()     # address -> [tokens, time of the last refill]
+        self._others = [self.OTHER_TOTAL_BURST, 0.0]     # the shared bucket of the untrusted sources
         self.tx_errors = 0
 
-    def learn(self, addr):
+    def learn(self, addr, heartbeat: bool = False, now: float | None = None):
+        """``addr`` sent a valid packet (``heartbeat``: a HEARTBEAT among them) at ``now`` (monotonic s):
+        make it a peer or refresh it; returns whether it is one."""
         if addr in self.fixed:
-            return
-        self.learned[addr] = True
-        self.learned.move_to_end(addr)
-        while len(self.learned) > self.MAX_LEARNED:
-            self.learned.popitem(last=False)
+            return True
+        now = time.perf_counter() if now is None else now
+        learned = self.learned
+        peer = learned.get(addr)
+        if peer is not None:
+            peer[0] = peer[0] or heartbeat
+            peer[1] = now
+            learned.move_to_end(addr)
+            return True
+        if len(learned) >= self.MAX_LEARNED:
+            victim = next((a for a, p in learned.items() if not p[0]), None)
+            if victim is None and heartbeat:
+                a, p = next(iter(learned.items()))
+                victim = a if now - p[1] > self.HOLD_S else None
+            if victim is None:
+                return False        # heartbeat peers fill the table: answered, not added
+            del learned[victim]
+        learned[addr] = [heartbeat, now]
+        return True
+
+    def trusted(self, addr) -> bool:
+        """A fixed peer or a heartbeat peer."""
+        peer = self.learned.get(addr)
+        return peer[0] if peer is not None else addr in self.fixed
+
+    def take(self, addr, now: float, trusted: bool, shared: bool = True) -> bool:
+        """Take one packet's token from ``addr``'s bucket (``now``: monotonic seconds) and, for an
+        untrusted source (unless not ``shared``), from the others' shared bucket; False when one is empty."""
+        if not trusted and shared:
+            o = self._others
+            tokens = o[0] + (now - o[1]) * self.OTHER_TOTAL_RATE_PPS
+            o[0] = self.OTHER_TOTAL_BURST if tokens > self.OTHER_TOTAL_BURST else tokens
+            o[1] = now
+            if o[0] < 1.0:
+                return False
+            if not self.take(addr, now, False, False):
+                return False
+            o[0] -= 1.0
+            return True
+        b = self._buckets.get(addr)
+        rate, burst = (self.TRUSTED_RATE_PPS, self.TRUSTED_BURST) if trusted else (self.OTHER_RATE_PPS,
+                                                                                  self.OTHER_BURST)
+        if b is None:
+            b = self._buckets[addr] = [burst, now]
+            if len(self._buckets) > self.MAX_SOURCES:
+                self._buckets.popitem(last=False)
+        else:
+            self._buckets.move_to_end(addr)
+            tokens = b[0] + (now - b[1]) * rate
+            b[0] = burst if tokens > burst else tokens
+            b[1] = now
+        if b[0] < 1.0:
+            return False
+        b[0] -= 1.0
+        return True
 
     def peers(self):
         return self.fixed + [a for a in self.learned if a not in self.fixed]
@@ -189,9 +278,20 @@ class _Endpoint:
             self._sendto(buf, addr)
         for addr in self.learned:
             self._sendto(buf, addr)
+        cur = self.current
+        if cur is not None and cur not in self.learned and cur not in self.fixed:
+            self._sendto(buf, cur)
 
     def _sendto(self, buf, addr):
         try:
             self.sock.sendto(buf, addr)
         except OSError:      # buffer full, nobody listening (ICMP), network down: drop, keep going
             self.tx_errors += 1
+
+
+def heartbeat_like(data: bytes) -> bool:
+    """A datagram the size and id of one HEARTBEAT (MAVLink 1 or 2, unsigned): cheap to tell, before parsing."""
+    n = len(data)
+    if 12 < n <= 21 and data[0] == 0xFD:
+        return data[7] == 0 and data[8] == 0 and data[9] == 0
+    return n == 17 and data[0] == 0xFE and data[5] == 0

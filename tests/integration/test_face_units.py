@@ -82,7 +82,7 @@ def test_publish_without_sockets_is_deterministic():
         face = mf.MavlinkFace(ap, vehicle_info(v), outs=())
         face.open(tick_us=10_000, clock=lambda t: 1_700_000_000_000_000 + t)
         sent = []
-        face._send = lambda msg, _s=sent, _f=face: _s.append(wire._frame(msg, _f.mav))
+        face._send = lambda msg, to=None, _s=sent, _f=face: _s.append(wire._frame(msg, _f.mav))
         x = v.resting_state()
         for k in range(300):
             tr = v.truth(k * 0.01, x, np.zeros(v.nu))
