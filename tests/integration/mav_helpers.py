@@ -300,3 +300,84 @@ def rate_of(times) -> float:
 
 def close(a, b, tol):
     return math.isclose(a, b, abs_tol=tol)
+
+
+# ---------------------------------------------------------------------- crafted packets (fuzz tests, bench.flood)
+_INT_RANGE = {"int8_t": (-2 ** 7, 2 ** 7 - 1), "uint8_t": (0, 2 ** 8 - 1), "int16_t": (-2 ** 15, 2 ** 15 - 1),
+              "uint16_t": (0, 2 ** 16 - 1), "int32_t": (-2 ** 31, 2 ** 31 - 1), "uint32_t": (0, 2 ** 32 - 1),
+              "int64_t": (-2 ** 63, 2 ** 63 - 1), "uint64_t": (0, 2 ** 64 - 1)}
+_ODD_FLOATS = (0.0, -0.0, 1.0, -1.0, float("nan"), float("inf"), float("-inf"), 3.4e38, -3.4e38, 1e-45)
+
+
+def random_message(cls, rnd, target=None):
+    """A message of pymavlink class ``cls`` with random values in every field's range (strings of
+    printable characters, floats now and then NaN, infinite or huge); ``target`` (sysid, compid), if
+    given, goes into its ``target_system`` / ``target_component`` fields."""
+    args = []
+    for name, ftype in zip(cls.fieldnames, cls.fieldtypes):
+        n = cls.array_lengths[cls.ordered_fieldnames.index(name)]
+        if ftype == "char":
+            args.append(bytes(rnd.randrange(32, 127) for _ in range(rnd.randrange(max(n, 1) + 1))))
+            continue
+        if ftype in ("float", "double"):
+            def one():
+                return rnd.choice(_ODD_FLOATS) if rnd.random() < 0.2 else rnd.uniform(-1e4, 1e4)
+        else:
+            lo, hi = _INT_RANGE[ftype[:-len("_mavlink_version")] if ftype.endswith("_mavlink_version") else ftype]
+
+            def one(lo=lo, hi=hi):
+                return rnd.choice((lo, hi, 0, 1)) if rnd.random() < 0.2 else rnd.randint(lo, hi)
+        value = [one() for _ in range(n)] if n else one()
+        if target is not None and name == "target_system":
+            value = target[0]
+        elif target is not None and name == "target_component":
+            value = target[1]
+        args.append(value)
+    return cls(*args)
+
+
+def every_message_packets(rnd, copies: int = 1, target=None, sysid: int = 255, compid: int = 190,
+                          skip=()) -> list[bytes]:
+    """``copies`` packets of every message type of the dialect with random fields (see
+    :func:`random_message`), MAVLink 2 with now and then a MAVLink 1 one (for ids below 256); message
+    names in ``skip`` are left out."""
+    mav = encoder(sysid, compid)
+    out = []
+    for _ in range(copies):
+        for mid, cls in sorted(mavlink.mavlink_map.items()):
+            if cls.msgname in skip:
+                continue
+            try:
+                msg = random_message(cls, rnd, target)
+                out.append(bytes(msg.pack(mav, force_mavlink1=mid < 256 and rnd.random() < 0.2)))
+            except Exception:         # a value pymavlink will not pack (rare): this type is covered by its other copies
+                continue
+            mav.seq = (mav.seq + 1) % 256
+    return out
+
+
+def mutate(rnd, packet: bytes) -> bytes:
+    """A packet damaged as a link or an attacker might: bits flipped, cut short, grown, the length or
+    incompatibility byte changed, a bogus signature flag, two packets run together, a header alone."""
+    b = bytearray(packet)
+    kind = rnd.randrange(8)
+    if kind == 0:
+        for _ in range(rnd.randrange(1, 4)):
+            i = rnd.randrange(len(b))
+            b[i] ^= 1 << rnd.randrange(8)
+    elif kind == 1:
+        b = b[:rnd.randrange(len(b))]
+    elif kind == 2:
+        b += bytes(rnd.randrange(256) for _ in range(rnd.randrange(1, 40)))
+    elif kind == 3 and len(b) > 1:
+        b[1] = rnd.randrange(256)                         # payload length
+    elif kind == 4 and len(b) > 2 and b[0] == 0xFD:
+        b[2] = rnd.randrange(1, 256)                      # incompat flags (bit 0: signed, with no signature)
+    elif kind == 5:
+        b = b + b[:rnd.randrange(1, len(b) + 1)]          # a packet and part of another
+    elif kind == 6:
+        b = b[:10 if b[0] == 0xFD else 6]                 # a header alone
+    else:
+        i = rnd.randrange(len(b))
+        b[i] = rnd.randrange(256)
+    return bytes(b)

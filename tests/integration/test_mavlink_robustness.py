@@ -6,7 +6,7 @@ import struct
 import time
 
 from autopilot.api import Mode
-from tests.integration.mav_helpers import encoder, mavlink
+from tests.integration.mav_helpers import encoder, every_message_packets, mavlink, mutate
 
 NAN, INF = float("nan"), float("inf")
 
@@ -183,3 +183,49 @@ def test_a_flood_of_ten_thousand_packets(make_rig):
     ack, _ = c.command_long(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
     assert ack is not None and ack.result == mavlink.MAV_RESULT_ACCEPTED
     assert sent == 10_000 and flood_wall < 10
+
+
+def test_fuzz_random_mutated_and_every_message_type(rig):
+    """Some thousands of datagrams, within a ground station's rate so that every one is parsed:
+    random bytes (half of them after a MAVLink start byte), packets of every message type of the
+    dialect with random fields addressed to the vehicle, and those packets mutated (bits flipped,
+    cut short, grown, bad length and flag bytes, run together, headers alone).  The loop keeps its
+    telemetry (no ATTITUDE gap over 0.5 s, HEARTBEATs go on), no handler raises, and a command is
+    answered afterwards."""
+    rnd = random.Random(11)
+    c = rig.client
+    # REQUEST_DATA_STREAM for us could switch the streams off (a valid request): sent to another system
+    typed = every_message_packets(rnd, copies=3, target=(1, 1), skip=("REQUEST_DATA_STREAM",))
+    typed += every_message_packets(rnd, copies=1, target=(77, 1))
+    mutated = [mutate(rnd, rnd.choice(typed)) for _ in range(2000)]
+    noise = [bytes([rnd.choice((0xFD, 0xFE))] * (k % 2)) + bytes(rnd.randrange(256) for _ in range(rnd.randrange(300)))
+             for k in range(1000)]
+    datagrams = typed + mutated + noise
+    rnd.shuffle(datagrams)
+    assert len(datagrams) > 3500
+    c.drain()
+    st = rig.face.stats
+    before = (st.rx_datagrams, st.rx_packets, st.rx_bad)
+    times, heartbeats = [], 0
+    t0 = time.monotonic()
+    for k in range(0, len(datagrams), 100):            # 1000 a second: within a trusted source's rate
+        for d in datagrams[k:k + 100]:
+            c.send_raw(d)
+        end = time.monotonic() + 0.1
+        while time.monotonic() < end:
+            m = c.recv(0.02)
+            if m is not None and m.get_type() == "ATTITUDE":
+                times.append(time.monotonic())
+            elif m is not None and m.get_type() == "HEARTBEAT" and m.type != mavlink.MAV_TYPE_GCS:
+                heartbeats += 1
+    t1 = time.monotonic()
+    gaps = [b - a for a, b in zip([t0] + times, times + [t1])]
+    assert max(gaps) < 0.5, max(gaps)
+    assert heartbeats >= (t1 - t0) * rig.loop.speedup * 0.5
+    still_alive(rig, 0.2)
+    assert st.rx_handler_errors == 0
+    # every datagram was read and admitted (a tick's time budget may cut a multi-packet one short)
+    assert st.rx_shed_rate == 0 and st.rx_datagrams - before[0] == len(datagrams)
+    assert st.rx_packets - before[1] >= len(typed) and st.rx_bad - before[2] > 1000
+    ack, _ = c.command_long(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, timeout=5.0)
+    assert ack is not None
