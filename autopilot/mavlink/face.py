@@ -114,7 +114,7 @@ class FaceStats:
     rx_shed_rate: int = 0
     #: datagrams whose remaining packets were dropped (their source's rate or the tick's budget ran out)
     rx_shed_cut: int = 0
-    #: ticks whose input budget was used up (what was left waited in the socket buffers)
+    #: ticks whose input budget was used up with input left waiting in the socket buffers
     rx_budget_full: int = 0
     #: answers not sent: a repeat of a request earlier in the same datagram, or the tick's replies were used up
     tx_replies_shed: int = 0
@@ -554,8 +554,15 @@ class MavlinkFace(TelemetryMixin, CommandsMixin, SetpointsMixin, ParamProtocolMi
         self.stats.rx_bad += 1
 
     def _saturate(self):
-        if not self.input_saturated:
-            self.input_saturated = True
+        """The tick's input budget is used: stop reading until the next tick (counted when input is left)."""
+        if self.input_saturated:
+            return
+        self.input_saturated = True
+        try:
+            waiting = self._poll is None or bool(self._poll.poll(0))
+        except (OSError, ValueError):
+            waiting = True
+        if waiting:          # not a tick merely slowed down (the machine busy elsewhere) with nothing left
             self.stats.rx_budget_full += 1
 
     def _report_shedding(self):
