@@ -189,7 +189,7 @@ class MavlinkFace(TelemetryMixin, CommandsMixin, SetpointsMixin, ParamProtocolMi
     #: answers to requests (parameter values read, mission items and counts, requested messages) a tick
     TX_REPLIES_PER_TICK = 20
     #: PARAM_VALUEs of parameter lists a tick (all requesters together), and lists sent at once (a
-    #: trusted requester's list replaces another's, an untrusted one only an untrusted one's)
+    #: newcomer replaces the oldest untrusted requester's list; a trusted one's gives way to trusted ones only)
     PARAM_VALUES_PER_TICK = 10
     PARAM_LISTS_MAX = 4
     #: shedding is reported (STATUSTEXT and stderr) at most this often, wall-clock seconds

@@ -187,7 +187,8 @@ class _Endpoint:
         first; a source seen again starts with a full bucket).
     """
     MAX_LEARNED = 16
-    HOLD_S = 5.0
+    #: a heartbeat peer heard this recently keeps its place (under a flood the kernel drops most of its HEARTBEATs)
+    HOLD_S = 30.0
     MAX_SOURCES = 256
     #: a GCS sends 50-200 packets/s, mission uploads and parameter bursts included: ten times that
     TRUSTED_RATE_PPS = 2000.0
