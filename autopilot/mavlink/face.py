@@ -192,8 +192,10 @@ class MavlinkFace(TelemetryMixin, CommandsMixin, SetpointsMixin, ParamProtocolMi
     #: newcomer replaces the oldest untrusted requester's list; a trusted one's gives way to trusted ones only)
     PARAM_VALUES_PER_TICK = 10
     PARAM_LISTS_MAX = 4
-    #: shedding is reported (STATUSTEXT and stderr) at most this often, wall-clock seconds
+    #: shedding is reported (STATUSTEXT and stderr) at most this often, wall-clock seconds; ticks at the
+    #: input budget alone (input delayed, not dropped by the face) only once this many have added up
     SHED_REPORT_INTERVAL_S = 5.0
+    SHED_REPORT_FULL_TICKS = 10
     #: the GCS failsafe also needs this much wall-clock time without a HEARTBEAT (or FS_GCS_TIMEOUT if less)
     GCS_MIN_WALL_GAP_S = 1.5
 
@@ -566,8 +568,8 @@ class MavlinkFace(TelemetryMixin, CommandsMixin, SetpointsMixin, ParamProtocolMi
             self.stats.rx_budget_full += 1
 
     def _report_shedding(self):
-        """A STATUSTEXT and a line on stderr when input or answers were shed, at most every
-        ``SHED_REPORT_INTERVAL_S`` (wall clock)."""
+        """A STATUSTEXT and a line on stderr when input or answers were shed, or input kept waiting
+        for ``SHED_REPORT_FULL_TICKS`` ticks, at most every ``SHED_REPORT_INTERVAL_S`` (wall clock)."""
         st = self.stats
         seen = (st.rx_shed_rate, st.rx_shed_cut, st.rx_budget_full, st.tx_replies_shed)
         if seen == self._shed_seen:
@@ -576,6 +578,8 @@ class MavlinkFace(TelemetryMixin, CommandsMixin, SetpointsMixin, ParamProtocolMi
         if now - self._shed_report_wall < self.SHED_REPORT_INTERVAL_S:
             return
         counts = [a - b for a, b in zip(seen, self._shed_seen)]
+        if not (counts[0] or counts[1] or counts[3]) and counts[2] < self.SHED_REPORT_FULL_TICKS:
+            return               # a slow tick now and then (the machine busy elsewhere) is not a flood
         self._shed_seen, self._shed_report_wall = seen, now
         what = ("datagrams over their source's rate", "datagrams cut short", "ticks at the input budget",
                 "replies")

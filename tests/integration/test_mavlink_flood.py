@@ -304,3 +304,37 @@ def test_the_input_budget_stops_reading_and_leaves_the_rest_waiting():
     finally:
         tx.close()
         face.close()
+
+
+def test_shedding_is_reported_at_most_every_interval(capsys):
+    """Datagrams dropped by the face give one warning (stderr and STATUSTEXT) per interval; a tick
+    that merely used its budget now and then gives none until SHED_REPORT_FULL_TICKS add up."""
+    from autopilot.embedded import vehicle_info
+    from autopilot.mavlink.face import MavlinkFace
+    from tests.integration.fake_autopilot import FakeAutopilot
+
+    v = vehicle("hybrid_quadrotor")
+    face = MavlinkFace(FakeAutopilot(v), vehicle_info(v), outs=())
+    face.open(tick_us=10_000)
+    texts = []
+    face.statustext = lambda severity, text: texts.append((severity, text))
+    try:
+        st = face.stats
+        st.rx_shed_rate += 5
+        face.receive(10_000)
+        st.rx_shed_rate += 7
+        face.receive(20_000)                                   # within the interval: not again
+        assert texts == [(mavlink.MAV_SEVERITY_WARNING, "MAVLink input shed: 5 datagrams over their source's rate")]
+        assert "autopilot.mavlink: MAVLink input shed: 5 datagrams" in capsys.readouterr().err
+        face._shed_report_wall -= face.SHED_REPORT_INTERVAL_S
+        face.receive(30_000)                                   # the 7 since, once the interval is over
+        assert texts[-1][1] == "MAVLink input shed: 7 datagrams over their source's rate"
+        face._shed_report_wall -= face.SHED_REPORT_INTERVAL_S
+        st.rx_budget_full += 1
+        face.receive(40_000)
+        assert len(texts) == 2                                  # one slow tick is not a flood
+        st.rx_budget_full += face.SHED_REPORT_FULL_TICKS
+        face.receive(50_000)
+        assert texts[-1][1] == f"MAVLink input shed: {face.SHED_REPORT_FULL_TICKS + 1} ticks at the input budget"
+    finally:
+        face.close()
