@@ -41,7 +41,8 @@ the tick's budget runs out.  Output beyond the telemetry streams is bounded
 too: a parameter list is sent ``PARAM_VALUES_PER_TICK`` at a time, a repeated
 request merged into the list being sent, and at most ``TX_REPLIES_PER_TICK``
 other answers leave a tick (a request repeated within one datagram is answered
-once).  What is shed is counted in :class:`FaceStats` and reported (STATUSTEXT
+once); what handlers send is inside the input budget, so a tick's MAVLink work
+is that budget, its telemetry and at most ``PARAM_VALUES_PER_TICK`` values.  What is shed is counted in :class:`FaceStats` and reported (STATUSTEXT
 and stderr) at most every ``SHED_REPORT_INTERVAL_S``.
 
 Time
