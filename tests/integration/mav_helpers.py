@@ -49,6 +49,25 @@ def vehicle(name: str = "hybrid_quadrotor"):
     return load_vehicle(name)
 
 
+class Beats:
+    """5 Hz GCS HEARTBEATs from a pymavlink connection on a thread of their own, until stopped: a
+    ground station that stays connected while the test waits on something else (a script)."""
+
+    def __init__(self, conn):
+        self.conn, self.on = conn, True
+        self.t = threading.Thread(target=self._run, daemon=True)
+        self.t.start()
+
+    def _run(self):
+        while self.on:
+            self.conn.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            time.sleep(0.2)
+
+    def stop(self):
+        self.on = False
+        self.t.join(2.0)
+
+
 class Client:
     """A pymavlink ``udpin`` ground station bound to 127.0.0.1:port (the SITL's --out)."""
 

@@ -12,7 +12,7 @@ import subprocess
 import pytest
 
 from tests.integration.conftest import real_autopilot_factory
-from tests.integration.mav_helpers import (GCS, PY, Client, free_udp_port, mavlink, mavutil, start_sitl, stop_sitl,
+from tests.integration.mav_helpers import (GCS, PY, Beats, Client, free_udp_port, mavlink, mavutil, start_sitl, stop_sitl,
                                            wait_started)
 
 SPEEDUP = "10"
@@ -111,12 +111,16 @@ def test_goto_local_and_goto_global_scripts_in_flight(tmp_path):
         assert client.command_long(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, 8.0)[0].result == 0
         assert client.wait("GLOBAL_POSITION_INT", 60.0, lambda m: m.relative_alt > 7500) is not None
         link = f"udpout:127.0.0.1:{listen_port}"
+        # the test's ground station stays connected while the scripts fly (its HEARTBEATs keep the GCS
+        # failsafe quiet in the second between two scripts, however slowly the next one starts)
+        beats = Beats(client.m)
         r1 = subprocess.run([PY, str(GCS / "goto_local.py"), "--connect", link, "--north", "12", "--east", "-4",
                              "--alt", "9", "--timeout", "90"], capture_output=True, text=True, timeout=150)
         assert r1.returncode == 0, r1.stdout + r1.stderr
         assert "arrived" in r1.stdout
         r2 = subprocess.run([PY, str(GCS / "goto_global.py"), "--connect", link, "--north", "-5", "--east", "6",
                              "--alt", "11", "--timeout", "90"], capture_output=True, text=True, timeout=150)
+        beats.stop()
         assert r2.returncode == 0, r2.stdout + r2.stderr
         client.drain()
         lp = client.wait("LOCAL_POSITION_NED", 5.0)

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import threading
 import time
 from types import SimpleNamespace
 
@@ -19,7 +18,7 @@ from autopilot.api import CommandResult
 from autopilot.mavlink import signing as sg
 from autopilot.mavlink.trust import parse_gcs_sysids
 from tests.integration.fake_autopilot import FakeAutopilot
-from tests.integration.mav_helpers import PY, ROOT, Client, encoder, free_udp_port, mavlink, vehicle
+from tests.integration.mav_helpers import PY, ROOT, Beats, Client, encoder, free_udp_port, mavlink, vehicle
 
 M = mavlink
 ACCEPTED, DENIED = M.MAV_RESULT_ACCEPTED, M.MAV_RESULT_DENIED
@@ -104,24 +103,6 @@ def side_client(port, sysid, key=None):
     if key is not None:
         c.m.setup_signing(key, sign_outgoing=True)
     return c
-
-
-class Beats:
-    """5 Hz GCS HEARTBEATs from a pymavlink connection, until stopped."""
-
-    def __init__(self, conn):
-        self.conn, self.on = conn, True
-        self.t = threading.Thread(target=self._run, daemon=True)
-        self.t.start()
-
-    def _run(self):
-        while self.on:
-            self.conn.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
-            time.sleep(0.2)
-
-    def stop(self):
-        self.on = False
-        self.t.join(2.0)
 
 
 # ---------------------------------------------------------------------- the pieces, without sockets
