@@ -9,8 +9,8 @@ appear only here.
 
 The face is one class, :class:`MavlinkFace`, assembled from one module per concern:
 :mod:`~autopilot.mavlink.telemetry`, :mod:`~autopilot.mavlink.commands`,
-:mod:`~autopilot.mavlink.setpoints`, :mod:`~autopilot.mavlink.param_protocol` and
-:mod:`~autopilot.mavlink.mission_protocol`; this module holds the links, the receive path, the
+:mod:`~autopilot.mavlink.setpoints`, :mod:`~autopilot.mavlink.param_protocol`,
+:mod:`~autopilot.mavlink.mission_protocol` and :mod:`~autopilot.mavlink.ftp` (MAVLink FTP); this module holds the links, the receive path, the
 tlog and the GCS failsafe.
 
 Links
@@ -96,6 +96,7 @@ from sitl.geodesy import DEFAULT_HOME, FlatEarth
 
 from autopilot.api import Mode
 from autopilot.mavlink.commands import FORCE_MAGIC, CommandsMixin
+from autopilot.mavlink.ftp import FtpMixin
 from autopilot.mavlink.mission_protocol import MissionProtocol
 from autopilot.mavlink.param_protocol import ParamProtocolMixin
 from autopilot.mavlink.persona import persona as make_persona
@@ -171,7 +172,8 @@ class _BudgetParser(mavlink.MAVLink):
             self.on_error()
 
 
-class MavlinkFace(TelemetryMixin, CommandsMixin, SetpointsMixin, ParamProtocolMixin, ServicesMixin, TrustMixin):
+class MavlinkFace(TelemetryMixin, CommandsMixin, SetpointsMixin, ParamProtocolMixin, ServicesMixin, TrustMixin,
+                  FtpMixin):
     """MAVLink 2 over UDP for one autopilot (see the module notes).
 
     Parameters
@@ -314,6 +316,7 @@ class MavlinkFace(TelemetryMixin, CommandsMixin, SetpointsMixin, ParamProtocolMi
             "SETUP_SIGNING": self._on_setup_signing,
             "PING": self._on_ping,
             "TIMESYNC": self._on_timesync,
+            "FILE_TRANSFER_PROTOCOL": self._on_file_transfer_protocol,
         }
         self._commands = {
             mavlink.MAV_CMD_COMPONENT_ARM_DISARM: self._cmd_arm_disarm,
@@ -351,6 +354,7 @@ class MavlinkFace(TelemetryMixin, CommandsMixin, SetpointsMixin, ParamProtocolMi
         self._sp_run = 0                 # consecutive setpoints less than a second (wall) apart
         self._sp_stream = False          # a stream is being flown: its loss triggers the failsafe
         self._sp_pending: tuple | None = None   # (ned, wall time) of the last setpoint not flown
+        self._init_ftp()
 
     # ================================================================== lifecycle
     def open(self, tick_us: int = 10_000, clock=None, tick_wall_s: float | None = None):

@@ -418,7 +418,8 @@ class TelemetryMixin:
 
     def _autopilot_version(self):
         name = self.info.name.encode()[:8].ljust(8, b"\0")
-        return self.mav.autopilot_version_encode(_CAPABILITIES | self.persona.param_capability, FLIGHT_SW_VERSION, 0, 0, 0, list(name),
+        caps = _CAPABILITIES | self.persona.param_capability | self._ftp_capability()     # FTP: autopilot.mavlink.ftp
+        return self.mav.autopilot_version_encode(caps, FLIGHT_SW_VERSION, 0, 0, 0, list(name),
                                                  [0] * 8, [0] * 8, 0, 0, 0x5155_4144_0000 + self.sysid)
 
     def _stream_of_id(self, msg_id):
