@@ -288,3 +288,43 @@ def test_two_clients_each_get_telemetry_and_their_own_acks(sitl):
     finally:
         for m in cl.values():
             m.close()
+
+
+#: MAVProxy's wait before it gives up on the parameter file and asks for PARAM_VALUEs: 12 retries of
+#: its open a second apart (measured before the autopilot served MAVLink FTP: ~12.8 s to "Received")
+MAVPROXY_PARAM_FALLBACK_S = 12.0
+
+
+def test_mavproxy_loads_the_parameters_by_ftp_at_connect(sitl, tmp_path):
+    """MAVProxy (its default modules: ftp and param) loads every parameter in one FTP transfer of
+    ``@PARAM/param.pck?withdefaults=1`` at connect, well before its PARAM_REQUEST_LIST fallback
+    would, and has the values the PARAM_VALUE list has."""
+    gcs_port, watch_port = sitl("hybrid_quadrotor", n_outs=2)
+    watch = connect(watch_port, sysid=254)
+    within(30.0, watch.wait_heartbeat)
+    listed, count = {}, None
+    end = time.monotonic() + 20.0
+    while (count is None or len(listed) < count) and time.monotonic() < end:
+        watch.mav.param_request_list_send(1, 1)
+        while True:
+            pv = recv(watch, "PARAM_VALUE", 1.0)
+            if pv is None:
+                break
+            listed[pv.param_id], count = pv.param_value, pv.param_count
+    watch.close()
+    assert count and len(listed) == count, listed
+    t0 = time.monotonic()
+    mp = MavProxy(gcs_port, tmp_path / "mavproxy")
+    try:
+        assert mp.wait_output(f"Received {count} parameters (ftp)", 30.0), mp.text()
+        dt = time.monotonic() - t0
+        assert dt < MAVPROXY_PARAM_FALLBACK_S / 2, f"parameters loaded {dt:.1f} s after MAVProxy started"
+        assert mp.wait_output("Saved", 5.0), mp.text()
+        saved = dict(line.split() for line in (tmp_path / "mavproxy" / "mav.parm").read_text().splitlines()
+                     if line.strip())
+        assert sorted(saved) == sorted(listed)
+        for name, value in listed.items():
+            assert float(saved[name]) == pytest.approx(value, rel=1e-6, abs=1e-6), name
+        assert "ftp open failed" not in mp.text() and "FTP: burst Nack" not in mp.text()
+    finally:
+        mp.close()
