@@ -264,3 +264,16 @@ def test_px4_persona_serves_no_param_file(make_rig):
     assert not capabilities(rig.client) & mavlink.MAV_PROTOCOL_CAPABILITY_FTP
     r = f.one(0, ftp.OP_OPEN_FILE_RO, data=PARAM_FILE.encode())
     assert (r["opcode"], r["data"]) == (ftp.OP_NAK, bytes((ftp.ERR_FILE_NOT_FOUND,))) and r["dt"] < PROMPT_S
+
+
+def test_a_burst_cut_short_is_continued_and_the_file_is_whole(real_rig):
+    """With one packet a burst (as when the tick's reply budget is nearly used), every packet ends
+    its burst and the client's follow-up bursts still get the whole file, in order."""
+    f = Ftp(real_rig.client)
+    whole, bursts, _ = f.fetch(session=1)
+    assert len([r for r in bursts if r["opcode"] == ftp.OP_ACK]) > 1
+    real_rig.face.FTP_BURST_PER_TICK = 1
+    again, bursts, _ = f.fetch(session=2)
+    acks = [r for r in bursts if r["opcode"] == ftp.OP_ACK]
+    assert again == whole and len(acks) == -(-len(whole) // 239)
+    assert all(r["burst_complete"] == 1 for r in acks)
