@@ -14,7 +14,7 @@ import pytest
 from autopilot.mavlink import ftp
 from autopilot.parameters import BY_NAME, INT32
 from tests.integration.conftest import real_autopilot_factory
-from tests.integration.mav_helpers import mavlink, vehicle
+from tests.integration.mav_helpers import Client, free_udp_port, mavlink, vehicle
 
 HEADER = struct.Struct("<HBBBBBxI")
 PARAM_FILE = "@PARAM/param.pck"
@@ -277,3 +277,23 @@ def test_a_burst_cut_short_is_continued_and_the_file_is_whole(real_rig):
     acks = [r for r in bursts if r["opcode"] == ftp.OP_ACK]
     assert again == whole and len(acks) == -(-len(whole) // 239)
     assert all(r["burst_complete"] == 1 for r in acks)
+
+
+def test_answers_go_to_the_requester_only(make_rig):
+    """Another ground station (a heartbeat peer on a --listen port) sees telemetry but none of the
+    FTP answers to the first one."""
+    lport = free_udp_port()
+    rig = make_rig(listens=(("127.0.0.1", lport),))
+    other = Client(lport, sysid=254, connect=f"udpout:127.0.0.1:{lport}")
+    try:
+        other.m.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        assert other.wait("HEARTBEAT", 5.0) is not None
+        f = Ftp(rig.client)
+        r = f.one(0, ftp.OP_OPEN_FILE_RO, data=PARAM_FILE.encode())
+        assert r["opcode"] == ftp.OP_ACK
+        f.send(1, ftp.OP_BURST_READ_FILE, size=239)
+        assert f.replies(1.0, until=lambda r: r["burst_complete"])[-1]["burst_complete"]
+        assert other.wait("FILE_TRANSFER_PROTOCOL", 0.5) is None
+        assert other.wait("ATTITUDE", 1.0) is not None
+    finally:
+        other.close()
