@@ -166,8 +166,8 @@ class FtpMixin:
         return mavlink.MAV_PROTOCOL_CAPABILITY_FTP if self.ftp_params else 0
 
     def _on_file_transfer_protocol(self, m):
-        if m.target_network != 0 or not self._for_us(m.target_system, m.target_component):
-            return
+        if not self._for_us(m.target_system, m.target_component):
+            return               # (target_network is not looked at, as ArduPilot)
         req = bytes(bytearray(m.payload))
         if len(req) < _HEADER.size:
             return

@@ -6,6 +6,7 @@ test uses the fake autopilot), a pymavlink client on 127.0.0.1.
 """
 from __future__ import annotations
 
+import random
 import struct
 import time
 
@@ -297,3 +298,34 @@ def test_answers_go_to_the_requester_only(make_rig):
         assert other.wait("ATTITUDE", 1.0) is not None
     finally:
         other.close()
+
+
+def test_random_requests_raise_nothing_and_the_file_is_served_after(real_rig):
+    """1,000 requests with random opcodes, sizes, offsets, transfer ids and data (within a ground
+    station's rate): no handler raises, every answer is an ACK or NAK, and after a ResetSessions a
+    transfer gets the whole file."""
+    rnd = random.Random(5)
+    c, f = real_rig.client, Ftp(real_rig.client)
+    ops = list(range(17)) + [ftp.OP_ACK, ftp.OP_NAK, 200]
+    for k in range(1000):
+        payload = HEADER.pack(rnd.randrange(65536), rnd.randrange(6), rnd.choice(ops), rnd.randrange(256), 0, 0,
+                              rnd.choice((0, rnd.randrange(2000), rnd.randrange(2 ** 32))))
+        payload += bytes(rnd.randrange(256) for _ in range(rnd.randrange(40)))
+        if rnd.random() < 0.2:
+            payload = payload[:12] + b"@PARAM/param.pck"
+        c.m.mav.file_transfer_protocol_send(0, 1, 1, list(payload.ljust(251, b"\0")))
+        if k % 50 == 49:
+            time.sleep(0.05)
+    answers = f.replies(1.0)
+    assert answers and all(r["opcode"] in (ftp.OP_ACK, ftp.OP_NAK) for r in answers)
+    assert real_rig.face.stats.rx_handler_errors == 0
+    time.sleep(0.2)
+    c.drain()
+    assert f.one(7, ftp.OP_RESET_SESSIONS)["opcode"] == ftp.OP_ACK     # the random opens may hold every place
+    data, _, _ = f.fetch(session=9)
+    assert decode_pck(data)[1] == len(param_list(c))
+    # four transfers open at once; a fifth, while they are active, has no place
+    for sid in range(10, 14):
+        assert f.one(0, ftp.OP_OPEN_FILE_RO, session=sid, data=PARAM_FILE.encode())["opcode"] == ftp.OP_ACK
+    r = f.one(0, ftp.OP_OPEN_FILE_RO, session=14, data=PARAM_FILE.encode())
+    assert (r["opcode"], r["data"]) == (ftp.OP_NAK, bytes((ftp.ERR_NO_SESSIONS_AVAILABLE,)))
