@@ -46,6 +46,13 @@ STREAMS = OrderedDict([
     ("POSITION_TARGET_GLOBAL_INT", (2.0, _DS.MAV_DATA_STREAM_EXTENDED_STATUS)),
     ("MISSION_CURRENT", (1.0, _DS.MAV_DATA_STREAM_EXTENDED_STATUS)),
     ("AUTOPILOT_VERSION", (0.0, None)),
+    # off until a ground station asks (SET_MESSAGE_INTERVAL, REQUEST_MESSAGE): what MAVSDK's and
+    # QGroundControl's telemetry views ask for by name; no stream group, so REQUEST_DATA_STREAM
+    # (MAVProxy's start-up requests) sends what it sent before
+    ("ALTITUDE", (0.0, None)),
+    ("ODOMETRY", (0.0, None)),
+    ("NAV_CONTROLLER_OUTPUT", (0.0, None)),
+    ("WIND", (0.0, None)),
 ])
 
 _MSG_ID = {name: getattr(mavlink, "MAVLINK_MSG_ID_" + name) for name in STREAMS}
@@ -405,6 +412,46 @@ class TelemetryMixin:
         return self._enc.position_target_local_ned(self._snapshot()["ms"], mavlink.MAV_FRAME_LOCAL_NED,
                                                    _TM_POSITION_ONLY, float(tgt[0]), float(tgt[1]),
                                                    float(tgt[2]), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+    def _msg_altitude(self):
+        """ALTITUDE: AMSL, local (up, from home) and above the ground, which is flat at home altitude."""
+        s = self._snapshot()
+        rel = float(s["rel"])
+        return self._enc.altitude(self.t_us, float(s["alt"]), float(s["alt"]), rel, rel, rel, rel)
+
+    def _msg_odometry(self):
+        """ODOMETRY of the true state: position in LOCAL_NED (from home), attitude body->NED, velocity
+        and rates in BODY_FRD; covariances unknown (NaN first element, as the message asks)."""
+        tr = self.truth
+        p, q = tr.position_ned_m.tolist(), tr.quaternion.tolist()
+        vb, w = tr.velocity_body_mps.tolist(), tr.rates_radps.tolist()
+        unknown = (math.nan,) + (0.0,) * 20
+        return self._enc.odometry(self.t_us, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD,
+                                  p[0], p[1], p[2], q, vb[0], vb[1], vb[2], w[0], w[1], w[2], unknown, unknown,
+                                  0, mavlink.MAV_ESTIMATOR_TYPE_UNKNOWN, 100)
+
+    def _msg_nav_controller_output(self):
+        """NAV_CONTROLLER_OUTPUT: the attitude flown (this autopilot has no separate attitude demand
+        to report), the bearing and distance to the target, the altitude error (target above the
+        vehicle positive) and the airspeed error; zeros without a target."""
+        s, st = self._snapshot(), self.status
+        roll, pitch = math.degrees(s["roll"]), math.degrees(s["pitch"])
+        tgt = st.target_ned_m
+        if tgt is None:
+            return self._enc.nav_controller_output(roll, pitch, 0, 0, 0, 0.0, 0.0, 0.0)
+        p = self.truth.position_ned_m.tolist()
+        dn, de, dd = float(tgt[0]) - p[0], float(tgt[1]) - p[1], float(tgt[2]) - p[2]
+        bearing = _clamp_int(math.degrees(math.atan2(de, dn)), -180, 180)
+        speed = float(st.commanded_speed_mps)
+        aspd_err = speed - float(self.truth.airspeed_mps) if math.isfinite(speed) else 0.0
+        return self._enc.nav_controller_output(roll, pitch, bearing, bearing,
+                                               _clamp_int(math.hypot(dn, de), 0, UINT16_MAX), -dd, aspd_err, 0.0)
+
+    def _msg_wind(self):
+        """ArduPilot's WIND: the direction the wind comes from (deg), its horizontal speed and its
+        vertical speed (up positive), from the true wind (the air's velocity, NED)."""
+        wn, we, wd = self.truth.wind_ned_mps.tolist()
+        return self._enc.wind(math.degrees(math.atan2(-we, -wn)) % 360.0, math.hypot(wn, we), -wd)
 
     def _msg_position_target_global_int(self):
         tgt = self.status.target_ned_m

@@ -191,3 +191,34 @@ def test_start_warms_the_core_kernels_on_a_copy(monkeypatch):
         assert not st.armed and st.mode == emb.autopilot.mode and not st.messages
     finally:
         loop.finish()
+
+
+def test_altitude_odometry_nav_controller_output_and_wind_on_request():
+    """Off by default; at a requested rate each reports the truth in its message's own frame and units."""
+    v = vehicle("hybrid_quadrotor")
+    ap = FakeAutopilot(v)
+    plain = mf.MavlinkFace(ap, vehicle_info(v), outs=())
+    assert all(plain._ticks_for_hz(telemetry.STREAMS[n][0]) == 0
+               for n in ("ALTITUDE", "ODOMETRY", "NAV_CONTROLLER_OUTPUT", "WIND"))
+    face = mf.MavlinkFace(ap, vehicle_info(v), outs=(), stream_rates_hz={
+        "ALTITUDE": 10.0, "ODOMETRY": 10.0, "NAV_CONTROLLER_OUTPUT": 10.0, "WIND": 10.0})
+    face.open(tick_us=10_000)
+    sent = {}
+    face._send = lambda msg, to=None: sent.setdefault(getattr(msg, "name", None) or msg.get_type(), msg)
+    try:
+        x = v.resting_state()
+        x[0:3] = (30.0, -40.0, -12.0)                       # 50 m from home, 12 m up
+        tr = v.truth(0.0, x, np.zeros(v.nu))._replace(wind_ned_mps=np.array([0.0, -4.0, 0.5]))
+        ap.update(tr)
+        ap.target = np.array([30.0, 60.0, -20.0])            # 100 m east, 8 m above
+        face.publish(0, tr, None)
+        alt, odo, nav, wind = (sent[n].args for n in ("ALTITUDE", "ODOMETRY", "NAV_CONTROLLER_OUTPUT", "WIND"))
+        assert alt[3] == pytest.approx(12.0) and alt[4] == pytest.approx(12.0) and alt[6] == pytest.approx(12.0)
+        assert alt[2] == pytest.approx(face.home[2] + 12.0, abs=0.01)
+        assert (odo[1], odo[2]) == (mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD)
+        assert odo[3:6] == pytest.approx((30.0, -40.0, -12.0)) and list(odo[6]) == pytest.approx(tr.quaternion.tolist())
+        assert math.isnan(odo[13][0]) and math.isnan(odo[14][0])          # covariances unknown
+        assert nav[3] == 90 and nav[4] == 100 and nav[5] == pytest.approx(8.0)   # east, 100 m, 8 m below it
+        assert wind[0] == pytest.approx(90.0) and wind[1] == pytest.approx(4.0) and wind[2] == pytest.approx(-0.5)
+    finally:
+        face.close()

@@ -219,3 +219,22 @@ def test_minimal_mission_and_parameter_protocol(rig):
     c.m.mav.param_request_list_send(1, 1)
     pv = c.wait("PARAM_VALUE", 2.0)
     assert pv is not None and pv.param_id == "SYSID_THISMAV" and pv.param_value == 1.0 and pv.param_count == 1
+
+
+def test_altitude_odometry_nav_and_wind_come_when_asked_for(make_rig):
+    """Off by default, at the asked rate over UDP once requested (as MAVSDK's set_rate_* does)."""
+    r = make_rig(speedup=4.0)
+    c = r.client
+    c.drain()
+    names = ("ALTITUDE", "ODOMETRY", "NAV_CONTROLLER_OUTPUT", "WIND")
+    assert not [m for m in c.collect(1.0) if m.get_type() in names]
+    for name in names:
+        assert _set_interval(c, name, 100_000)[0].result == ACCEPTED        # 10 Hz
+    c.drain()
+    got = c.collect(1.0)
+    counts = {n: sum(m.get_type() == n for m in got) for n in names + ("ATTITUDE",)}
+    for name in names:                       # at ATTITUDE's default rate, 10 Hz
+        assert abs(counts[name] - counts["ATTITUDE"]) <= 1 and counts[name] >= 10, counts
+    odo = c.wait("ODOMETRY", 2.0)
+    lp = c.wait("LOCAL_POSITION_NED", 2.0)
+    assert abs(odo.z - lp.z) < 0.5 and odo.frame_id == mavlink.MAV_FRAME_LOCAL_NED
