@@ -30,7 +30,9 @@ class CommandsMixin:
 
     def _ack(self, command: int, result: int, src, reason: str = "", label: str = ""):
         self.stats.acks[result] = self.stats.acks.get(result, 0) + 1
-        self._send(self.mav.command_ack_encode(_clamp_int(command, 0, UINT16_MAX), result, 0, 0, src[0], src[1]))
+        # on the link the command came in on, to its sender (as ArduPilot answers on the command's channel)
+        self._send(self.mav.command_ack_encode(_clamp_int(command, 0, UINT16_MAX), result, 0, 0, src[0], src[1]),
+                   self._rx_from)
         if reason and result in (DENIED, FAILED, mavlink.MAV_RESULT_TEMPORARILY_REJECTED):
             self.statustext(mavlink.MAV_SEVERITY_WARNING, f"{label}: {reason}" if label else reason)
         if self.truth is not None:
