@@ -60,6 +60,14 @@ LEAD_MPS = 2.0
 #: time constant of the wind estimate the heading crabs against, s
 WIND_FILTER_S = 5.0
 G = 9.80665
+#: a velocity setpoint is flown this long after it arrives, then the vehicle holds where its
+#: reference is (ArduPilot's GUID_TIMEOUT)
+VELOCITY_TIMEOUT_S = 3.0
+#: a pos+vel setpoint's position is followed with the velocity fed forward when it is at most this
+#: far (m, horizontally) from the vehicle; farther it is a leg (goto)
+FEED_FORWARD_MAX_M = 20.0
+#: heading-reference rate of a yaw setpoint in hover, and the largest yaw-rate setpoint (deg/s)
+YAW_RATE_MAX_DEGPS = ALIGN_RATE_DEGPS
 #: flight regime of a phase (``axial`` otherwise)
 _REGIMES = {DEPART: "transition", FORWARD: "forward"}
 
@@ -133,6 +141,13 @@ class Autopilot:
         self._sim_crash_seen = False     # truth.crashed acted on (the simulator keeps it set)
         self._tipped_s = 0.0             # time tipped over on the ground while armed, s
         self._up_body = self._resting_up_axis()
+        # velocity setpoints (set_velocity): NED velocity of the moving hold point, or None; sim
+        # time it is flown until; yaw / yaw-rate setpoints (rad, rad/s) of the hover heading
+        self._vel: tuple | None = None
+        self._vel_until = 0.0
+        self._yaw_cmd: float | None = None
+        self._yaw_rate_cmd: float | None = None
+        self._said: dict = {}            # warning kind -> sim time last said (_say_limited)
 
     # ------------------------------------------------------------------ commands
     def _say(self, severity: int, text: str):
@@ -207,6 +222,7 @@ class Autopilot:
 
     def _hold_here(self):
         self.target = None
+        self._vel = self._yaw_cmd = self._yaw_rate_cmd = None      # a mode chosen ends velocity and yaw setpoints
         if self._last is not None:
             self.hold = self._last.position_ned_m.copy()
         if self.phase not in (GROUND, TAKEOFF):
@@ -305,6 +321,7 @@ class Autopilot:
         (:meth:`_goto_envelope`) or the thesis' 20 m rule."""
         if speed_mps is not None:
             self.speed_cmd = min(float(speed_mps), self.p.max_speed_mps)
+        self._vel = self._yaw_cmd = self._yaw_rate_cmd = None    # a leg ends velocity and yaw setpoints
         new = np.array([north_m, east_m, down_m], float)
         if (self.target is not None and self.phase in (ALIGN, DEPART, FORWARD, ARRIVE)
                 and float(np.linalg.norm(new - self.target)) < SAME_TARGET_M):
@@ -425,8 +442,155 @@ class Autopilot:
                 self.hold = np.array([pos[0], pos[1], min(float(pos[2]), float(self.target[2]))], float)
                 self._align_s = 0.0
 
-    def set_velocity(self, vn: float, ve: float, vd: float) -> CommandResult:
-        return CommandResult(False, "velocity setpoints are not supported; use position targets")
+    def _say_limited(self, kind: str, severity: int, text: str):
+        """A message at most once a second (sim time) per ``kind``: setpoints stream at 4-50 Hz."""
+        last = self._said.get(kind)
+        if last is None or self.t - last >= 1.0:
+            self._said[kind] = self.t
+            self._say(severity, text)
+
+    def set_velocity(self, vn: float, ve: float, vd: float, yaw_rad: float | None = None,
+                     yaw_rate_radps: float | None = None, position_ned=None) -> CommandResult:
+        """Fly a NED velocity in axial flight (GUIDED): the hold point moves at it.
+
+        The position loop follows the moving hold point (the axial carrot feeds its velocity
+        forward), kept within the carrot distance of the vehicle so that it cannot run away.
+        The command is flown for ``VELOCITY_TIMEOUT_S``; without a new one the hold point stops and
+        the vehicle holds there.  On the wing the vehicle first brakes to a hover (velocity
+        setpoints are not flown wing-borne).
+
+        Parameters
+        ----------
+        vn, ve, vd : float
+            Velocity, m/s (NED).  Clamped to ``axial_max_speed_mps`` horizontally (Q_WP_SPEED),
+            ``climb_rate_mps`` up and ``descent_rate_mps`` down; the hold point does not descend
+            below ``TGT_MIN_ALT``.  Clamping is reported, at most once a second.
+        yaw_rad, yaw_rate_radps : float, optional
+            Heading (rad from north) turned to at ``YAW_RATE_MAX_DEGPS``, or a heading rate
+            (clamped to it); neither: the heading is kept.
+        position_ned : sequence of 3 float, optional
+            A position the velocity is fed forward from (pos+vel setpoints): the hold point is
+            put there, then moves at the velocity; farther than ``FEED_FORWARD_MAX_M`` it is a
+            :meth:`goto` (the velocity unused).
+
+        Returns
+        -------
+        CommandResult
+            Denied for values that are not finite; refused when not flying.
+        """
+        vals = [vn, ve, vd] + [v for v in (yaw_rad, yaw_rate_radps) if v is not None]
+        if position_ned is not None:
+            vals += list(position_ned)
+        if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in vals):
+            return CommandResult(False, "velocity setpoint not finite", denied=True)
+        if not self.armed or self.phase in (GROUND, LANDING):
+            return CommandResult(False, "not flying (arm and take off first)")
+        if self.phase == TAKEOFF:
+            return CommandResult(False, "taking off: velocity setpoints once the climb is over")
+        pos = self._last.position_ned_m if self._last is not None else self.hold
+        if position_ned is not None:
+            res = self.target_allowed(float(position_ned[2]))
+            if not res.accepted:
+                return res
+            if float(np.hypot(position_ned[0] - pos[0], position_ned[1] - pos[1])) > FEED_FORWARD_MAX_M:
+                return self.goto(*[float(v) for v in position_ned])
+        vn, ve, vd = float(vn), float(ve), float(vd)
+        lim_h, why = self.p.axial_max_speed_mps, []
+        vh = math.hypot(vn, ve)
+        if vh > lim_h:
+            vn, ve = vn * lim_h / vh, ve * lim_h / vh
+            why.append(f"horizontal {vh:.1f} to {lim_h:g} m/s (Q_WP_SPEED)")
+        if vd < -self.p.climb_rate_mps:
+            why.append(f"climb {-vd:.1f} to {self.p.climb_rate_mps:g} m/s (Q_WP_SPEED_UP)")
+            vd = -self.p.climb_rate_mps
+        elif vd > self.p.descent_rate_mps:
+            why.append(f"descent {vd:.1f} to {self.p.descent_rate_mps:g} m/s (Q_LAND_SPEED)")
+            vd = self.p.descent_rate_mps
+        rate_max = math.radians(YAW_RATE_MAX_DEGPS)
+        if yaw_rate_radps is not None and abs(yaw_rate_radps) > rate_max:
+            why.append(f"yaw rate {math.degrees(abs(yaw_rate_radps)):.0f} to {YAW_RATE_MAX_DEGPS:g} deg/s")
+            yaw_rate_radps = math.copysign(rate_max, yaw_rate_radps)
+        if why:
+            self._say_limited("velocity clamped", 4, "velocity setpoint clamped: " + ", ".join(why))
+        self.mode = Mode.GUIDED
+        if self._vel is None or position_ned is not None or self.phase not in (HOLD, ARRIVE):
+            if self._on_the_wing():
+                self._say_limited("velocity on the wing", 5, "velocity setpoint: back to axial flight first")
+                self._hold_point(pos)          # brakes as an arrival; flown once slow (_fly_velocity)
+            else:
+                if position_ned is not None:
+                    self.hold = np.array(position_ned, float)
+                elif self._vel is None or self.phase != HOLD:
+                    # from a hold: start at the hold point; from a leg: where the vehicle is
+                    self.hold = np.array(pos if self.target is not None or self.phase != HOLD else self.hold, float)
+                self.phase, self.target, self.forward_trip = HOLD, None, False
+        self._vel = (vn, ve, vd)
+        self._vel_until = self.t + VELOCITY_TIMEOUT_S
+        self._yaw_cmd = None if yaw_rad is None else wrap_pi(float(yaw_rad))
+        self._yaw_rate_cmd = None if yaw_rate_radps is None else float(yaw_rate_radps)
+        return CommandResult(True)
+
+    def set_heading(self, yaw_rad: float | None = None, yaw_rate_radps: float | None = None) -> CommandResult:
+        """The hover heading reference of a position setpoint (rad from north), or a heading rate
+        (rad/s, at most ``YAW_RATE_MAX_DEGPS``); flown while hovering or on an axial leg (on a
+        forward leg the leg sets the heading).  The next goto without one keeps its own heading."""
+        vals = [v for v in (yaw_rad, yaw_rate_radps) if v is not None]
+        if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in vals):
+            return CommandResult(False, "yaw setpoint not finite", denied=True)
+        if not self.armed or self.phase in (GROUND, LANDING):
+            return CommandResult(False, "not flying (arm and take off first)")
+        rate_max = math.radians(YAW_RATE_MAX_DEGPS)
+        if yaw_rate_radps is not None and abs(yaw_rate_radps) > rate_max:
+            self._say_limited("yaw rate clamped", 4, f"yaw rate setpoint clamped: {math.degrees(abs(yaw_rate_radps)):.0f}"
+                                                     f" to {YAW_RATE_MAX_DEGPS:g} deg/s")
+            yaw_rate_radps = math.copysign(rate_max, yaw_rate_radps)
+        self._yaw_cmd = None if yaw_rad is None else wrap_pi(float(yaw_rad))
+        self._yaw_rate_cmd = None if yaw_rate_radps is None else float(yaw_rate_radps)
+        self._vel_until = self.t + VELOCITY_TIMEOUT_S     # a yaw rate times out as a velocity does
+        return CommandResult(True)
+
+    def _fly_velocity(self, pos, dt: float):
+        """Move the hold point at the velocity setpoint (update, phase HOLD; see :meth:`set_velocity`)."""
+        if self.mode != Mode.GUIDED or self.phase not in (HOLD, ARRIVE):
+            self._vel = None               # another mode, a landing, a new leg: the setpoint is over
+            return
+        if self.phase == ARRIVE:
+            # braking from the wing: fly the velocity once slow, from where the vehicle is
+            if self.forward_trip and (self.v_ref > 0.5 or self._last.airspeed_mps > self.p.axial_max_speed_mps):
+                return
+            self.phase, self.target, self.forward_trip = HOLD, None, False
+            self.hold = np.array(pos, float)
+        if self.t > self._vel_until:
+            self._vel = None
+            self._yaw_rate_cmd = None
+            self._say(5, "velocity setpoint timed out: holding")
+            return
+        vn, ve, vd = self._vel
+        h = self.hold
+        h[0] += vn * dt
+        h[1] += ve * dt
+        down = h[2] + vd * dt
+        floor = self.home[2] - self.p.target_min_alt_m
+        if vd > 0.0 and down > floor:
+            down = max(float(h[2]), floor)   # no lower than TGT_MIN_ALT (nor higher than it was)
+        h[2] = down
+        # a leash: the hold point stays within the carrot of the vehicle (a wind it cannot beat)
+        leash = self.p.axial_max_speed_mps / self.p.position_gain_per_s
+        dn, de, dd = float(h[0] - pos[0]), float(h[1] - pos[1]), float(h[2] - pos[2])
+        d = math.sqrt(dn * dn + de * de + dd * dd)
+        if d > leash:
+            f = leash / d
+            h[0], h[1], h[2] = pos[0] + dn * f, pos[1] + de * f, pos[2] + dd * f
+
+    def _fly_heading(self, dt: float):
+        """Turn the heading reference by the yaw or yaw-rate setpoint (hovering)."""
+        if self._yaw_rate_cmd is not None and self.t > self._vel_until:
+            self._yaw_rate_cmd = None          # the stream stopped: keep the heading reached
+        if self._yaw_rate_cmd is not None:
+            self.heading_ref = wrap_pi(self.heading_ref + self._yaw_rate_cmd * dt)
+        elif self._yaw_cmd is not None:
+            step = math.radians(YAW_RATE_MAX_DEGPS) * dt
+            self.heading_ref = wrap_pi(self.heading_ref + min(step, max(-step, wrap_pi(self._yaw_cmd - self.heading_ref))))
 
     def set_speed(self, speed_mps: float) -> CommandResult:
         if not np.isfinite(speed_mps) or speed_mps <= 0:
@@ -789,6 +953,8 @@ class Autopilot:
         # ---------------- outer loop: phase logic, desired velocity and heading
         if self.phase == GROUND:
             return self._zero
+        if self._vel is not None:
+            self._fly_velocity(pos, dt)
         goal = self.hold
         if self.phase == TAKEOFF:
             self.climb_ref_down = approach(self.climb_ref_down, self.hold[2], self.p.climb_rate_mps * dt)
@@ -949,7 +1115,10 @@ class Autopilot:
             if self.heading_ref is None:
                 self.heading_ref = wing_heading(q)
             wv = self.p.weathervane_wind_mps
-            if envelope and wv > 0.0 and (self.phase in (HOLD, ARRIVE)
+            if (self._yaw_cmd is not None or self._yaw_rate_cmd is not None) and self.mode == Mode.GUIDED \
+                    and self.phase in (HOLD, ARRIVE) and not self.forward_trip:
+                self._fly_heading(dt)          # a yaw setpoint: the ground station's heading, not the wind's
+            elif envelope and wv > 0.0 and (self.phase in (HOLD, ARRIVE)
                                            or (self.phase in (TAKEOFF, LANDING) and truth.contacts == 0)):
                 # weathervane: hovering, climbing, descending (off the ground) or braking below the
                 # wind's speed, the nose turns into the wind; the quadplane's fin yawed it round and

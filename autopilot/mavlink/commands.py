@@ -92,7 +92,7 @@ class CommandsMixin:
             if offboard:
                 self._sp_pending = None
                 self._sp_run, self._sp_stream = 3, True
-                res = self._call("goto", *pend[0], None)
+                res = self._setpoint_calls(pend[0])
         return res
 
     # ------------------------------------------------------------------ commands

@@ -350,7 +350,7 @@ class MavlinkFace(TelemetryMixin, CommandsMixin, SetpointsMixin, ParamProtocolMi
         self._sp_last_wall = 0.0
         self._sp_run = 0                 # consecutive setpoints less than a second (wall) apart
         self._sp_stream = False          # a stream is being flown: its loss triggers the failsafe
-        self._sp_pending: tuple | None = None   # (ned, wall time) of the last setpoint not flown
+        self._sp_pending: tuple | None = None   # (autopilot calls, wall time) of the last setpoint not flown
 
     # ================================================================== lifecycle
     def open(self, tick_us: int = 10_000, clock=None, tick_wall_s: float | None = None):

@@ -1,19 +1,28 @@
 """Setpoints: SET_POSITION_TARGET_LOCAL_NED and SET_POSITION_TARGET_GLOBAL_INT.
 
 ``SET_POSITION_TARGET_LOCAL_NED`` (frames ``LOCAL_NED`` = relative to home,
-and ``LOCAL_OFFSET_NED`` = relative to the vehicle) and
-``SET_POSITION_TARGET_GLOBAL_INT`` (``GLOBAL(_INT)`` = AMSL,
-``GLOBAL_RELATIVE_ALT(_INT)`` = above home, ``GLOBAL_TERRAIN_ALT(_INT)`` =
+``LOCAL_OFFSET_NED`` = relative to the vehicle, and for velocities only
+``BODY_NED``, ``BODY_OFFSET_NED``, ``BODY_FRD`` = forward/right/down of the
+vehicle's heading) and ``SET_POSITION_TARGET_GLOBAL_INT`` (``GLOBAL(_INT)`` =
+AMSL, ``GLOBAL_RELATIVE_ALT(_INT)`` = above home, ``GLOBAL_TERRAIN_ALT(_INT)`` =
 above the ground, which is flat at home altitude) are honoured in GUIDED mode
-only (like ArduPilot), as a full 3-D ``goto``.  type_mask: position bits ->
-``goto`` (an ignored axis keeps the current target's, or else the vehicle's,
-coordinate); position all ignored and velocity used -> ``set_velocity``
-(ignored components 0); a velocity given together with a position is ignored
-(no feed-forward); acceleration/force, yaw and yaw-rate are always ignored.
-Setpoints addressed to another system id are ignored; refusals are reported
-by STATUSTEXT (at most once a second per kind of reason, whatever the numbers in
-it: a 10 Hz stream of targets below TGT_MIN_ALT gives one a second) and the
-setpoint is not flown (the vehicle keeps its target).
+only (like ArduPilot; Offboard in the PX4 persona).  type_mask:
+
+* position bits -> ``goto`` (an ignored axis keeps the current target's, or else
+  the vehicle's, coordinate); with a non-zero velocity too -> ``set_velocity``
+  with the position (the velocity fed forward from it, hovering; a position
+  farther than the core's ``FEED_FORWARD_MAX_M`` is a goto);
+* position all ignored, velocity used -> ``set_velocity`` (ignored components 0);
+* yaw / yaw rate used -> the hover heading (with a position: ``set_heading``
+  after the goto; yaw wins when both are used); NaN means unused (as PX4);
+* only yaw or yaw rate -> ``set_velocity`` of zero with it (hover here, turn);
+* acceleration/force are always ignored.
+
+Values that are not finite are refused.  Setpoints addressed to another system
+id are ignored; refusals are reported by STATUSTEXT (at most once a second per
+kind of reason, whatever the numbers in it: a 10 Hz stream of targets below
+TGT_MIN_ALT gives one a second) and the setpoint is not flown (the vehicle keeps
+its target).
 """
 from __future__ import annotations
 
@@ -22,7 +31,10 @@ import time
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+import math
+
 from autopilot.api import Mode
+from autopilot.guidance import wing_heading
 from autopilot.mavlink.wire import ACCEPTED, _FRAMES_AMSL, _FRAMES_REL, _finite
 
 _DIGITS = re.compile(r"[-+]?\d+(\.\d*)?")   # numbers in a reason: one warning key per kind
@@ -30,6 +42,11 @@ _DIGITS = re.compile(r"[-+]?\d+(\.\d*)?")   # numbers in a reason: one warning k
 _TM_POS = 0b000000000111
 
 _TM_VEL = 0b000000111000
+
+_TM_YAW, _TM_YAW_RATE = 1 << 10, 1 << 11
+
+#: frames whose velocity is forward/right/down of the vehicle's heading (no positions in them)
+_FRAMES_BODY = (mavlink.MAV_FRAME_BODY_NED, mavlink.MAV_FRAME_BODY_OFFSET_NED, mavlink.MAV_FRAME_BODY_FRD)
 
 
 class SetpointsMixin:
@@ -46,20 +63,69 @@ class SetpointsMixin:
             return False          # PX4: setpoints stream before Offboard is entered; kept, not flown
         return True
 
-    def _setpoint_goto(self, what: str, ned):
-        """A position setpoint: flown when allowed, else kept (PX4: for entering Offboard)."""
+    def _setpoint_goto(self, what: str, ned, yaw=None, yaw_rate=None):
+        """A position setpoint (and its hover heading, if any): see :meth:`_setpoint_fly`."""
+        calls = [("goto", (float(ned[0]), float(ned[1]), float(ned[2]), None))]
+        if yaw is not None or yaw_rate is not None:
+            calls.append(("set_heading", (yaw, yaw_rate)))
+        self._setpoint_fly(what, calls)
+
+    def _setpoint_fly(self, what: str, calls):
+        """A setpoint, as autopilot calls ``[(method, args), ...]`` (the first one's result counts):
+        flown when allowed, else kept (PX4: for entering Offboard)."""
         now = time.monotonic()
         gap = now - self._sp_last_wall
         self._sp_run = self._sp_run + 1 if gap < 1.0 else 1
         self._sp_last_wall, self._sp_last_us = now, self.t_us
         if not self._setpoint_allowed(what):
-            self._sp_pending = (tuple(float(v) for v in ned), now)
+            self._sp_pending = (tuple(calls), now)
             return
-        res = self._call("goto", ned[0], ned[1], ned[2], None)
+        res = self._setpoint_calls(calls)
         # three setpoints less than a second apart make a stream, whose loss is a failsafe (refused
         # ones are not flown: they make none)
         self._sp_stream = self._sp_stream or (self._sp_run >= 3 and res[0] == ACCEPTED)
         self._setpoint_result(what, res)
+
+    def _setpoint_calls(self, calls):
+        """Make a setpoint's autopilot calls; the later ones only if the first is accepted."""
+        res = self._call(calls[0][0], *calls[0][1])
+        if res[0] == ACCEPTED:
+            for method, args in calls[1:]:
+                more = self._call(method, *args)
+                if more[0] != ACCEPTED:
+                    return more
+        return res
+
+    def _setpoint_yaw(self, what: str, m, mask):
+        """``(ok, yaw, yaw_rate)`` of a setpoint (None: unused; NaN means unused, as PX4); a
+        value that is otherwise not finite refuses the setpoint."""
+        out = []
+        for bit, v in ((_TM_YAW, m.yaw), (_TM_YAW_RATE, m.yaw_rate)):
+            v = None if mask & bit or (isinstance(v, float) and math.isnan(v)) else float(v)
+            if v is not None and not math.isfinite(v):
+                self._warn_once_per_s(f"{what}: yaw not finite")
+                return False, None, None
+            out.append(v)
+        if out[0] is not None:
+            out[1] = None                  # a heading and a rate: the heading is flown
+        return True, out[0], out[1]
+
+    def _setpoint_velocity(self, what: str, vel, yaw, yaw_rate, ned=None, body=False):
+        """A velocity setpoint (NED, or forward/right/down of the heading if ``body``); with a
+        position ``ned`` the velocity is fed forward from it, unless it is all zero (a goto)."""
+        if not _finite(*[v for v in vel if v is not None]):
+            self._warn_once_per_s(f"{what}: velocity not finite")
+            return
+        vn, ve, vd = [0.0 if v is None else float(v) for v in vel]
+        if body:
+            psi = wing_heading(self.truth.quaternion) if self.truth is not None else 0.0
+            c, s_ = math.cos(psi), math.sin(psi)
+            vn, ve = c * vn - s_ * ve, s_ * vn + c * ve
+        if ned is not None and vn == ve == vd == 0.0:
+            self._setpoint_goto(what, ned, yaw, yaw_rate)
+            return
+        args = (vn, ve, vd, yaw, yaw_rate) + (() if ned is None else (tuple(float(v) for v in ned),))
+        self._setpoint_fly(what, [("set_velocity", args)])
 
     def _end_setpoint_stream(self):
         """The ground station took control by a command: the stream being watched, if any, is over."""
@@ -105,14 +171,21 @@ class SetpointsMixin:
             return
         what = "local setpoint"
         frame, mask = m.coordinate_frame, m.type_mask
-        if frame not in (mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_OFFSET_NED):
+        body = frame in _FRAMES_BODY
+        if frame not in (mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_OFFSET_NED) and not body:
             self._warn_once_per_s(f"{what}: frame {frame} not supported")
             return
         if not self.persona.px4 and not self._setpoint_allowed(what):
             return
         pos = [None if mask & (1 << i) else v for i, v in enumerate((m.x, m.y, m.z))]
         vel = [None if mask & (8 << i) else v for i, v in enumerate((m.vx, m.vy, m.vz))]
+        ok, yaw, yaw_rate = self._setpoint_yaw(what, m, mask)
+        if not ok:
+            return
         if any(v is not None for v in pos):
+            if body:
+                self._warn_once_per_s(f"{what}: frame {frame} not supported for a position (velocity only)")
+                return
             if not _finite(*[v for v in pos if v is not None]):
                 self._warn_once_per_s(f"{what}: position not finite")
                 return
@@ -122,15 +195,14 @@ class SetpointsMixin:
             else:
                 cur = self._current_ned()
                 ned = [cur[i] + (0.0 if pos[i] is None else float(pos[i])) for i in range(3)]
-            self._setpoint_goto(what, ned)
-        elif any(v is not None for v in vel):
-            if not _finite(*[v for v in vel if v is not None]):
-                self._warn_once_per_s(f"{what}: velocity not finite")
-                return
-            vned = [0.0 if v is None else float(v) for v in vel]
-            self._setpoint_result(what, self._call("set_velocity", *vned))
+            if any(v is not None for v in vel):
+                self._setpoint_velocity(what, vel, yaw, yaw_rate, ned)
+            else:
+                self._setpoint_goto(what, ned, yaw, yaw_rate)
+        elif any(v is not None for v in vel) or yaw is not None or yaw_rate is not None:
+            self._setpoint_velocity(what, vel, yaw, yaw_rate, body=body)
         else:
-            self._warn_once_per_s(f"{what}: only position and velocity used")
+            self._warn_once_per_s(f"{what}: no position, velocity, yaw or yaw rate used")
 
     def _on_setpoint_global(self, m):
         if not self._for_us(m.target_system, m.target_component):
@@ -141,6 +213,10 @@ class SetpointsMixin:
             self._warn_once_per_s(f"{what}: frame {frame} not supported")
             return
         if not self.persona.px4 and not self._setpoint_allowed(what):
+            return
+        vel = [None if mask & (8 << i) else v for i, v in enumerate((m.vx, m.vy, m.vz))]
+        ok, yaw, yaw_rate = self._setpoint_yaw(what, m, mask)
+        if not ok:
             return
         if mask & _TM_POS != _TM_POS:
             base = self._current_target()
@@ -159,12 +235,11 @@ class SetpointsMixin:
                     self._warn_once_per_s(f"{what}: altitude not finite")
                     return
                 d = self.home[2] - float(m.alt) if frame in _FRAMES_AMSL else -float(m.alt)
-            self._setpoint_goto(what, (n, e, d))
-        elif mask & _TM_VEL != _TM_VEL:
-            vel = [None if mask & (8 << i) else v for i, v in enumerate((m.vx, m.vy, m.vz))]
-            if not _finite(*[v for v in vel if v is not None]):
-                self._warn_once_per_s(f"{what}: velocity not finite")
-                return
-            self._setpoint_result(what, self._call("set_velocity", *[0.0 if v is None else float(v) for v in vel]))
+            if mask & _TM_VEL != _TM_VEL:
+                self._setpoint_velocity(what, vel, yaw, yaw_rate, (n, e, d))
+            else:
+                self._setpoint_goto(what, (n, e, d), yaw, yaw_rate)
+        elif mask & _TM_VEL != _TM_VEL or yaw is not None or yaw_rate is not None:
+            self._setpoint_velocity(what, vel, yaw, yaw_rate)
         else:
-            self._warn_once_per_s(f"{what}: only position and velocity used")
+            self._warn_once_per_s(f"{what}: no position, velocity, yaw or yaw rate used")

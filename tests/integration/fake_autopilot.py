@@ -170,16 +170,25 @@ class FakeAutopilot:
             self.speed = float(speed_mps)
         return CommandResult(True)
 
-    def set_velocity(self, vn, ve, vd) -> CommandResult:
-        self._rec("set_velocity", vn, ve, vd)
+    def set_velocity(self, vn, ve, vd, yaw_rad=None, yaw_rate_radps=None, position_ned=None) -> CommandResult:
+        self._rec("set_velocity", vn, ve, vd, yaw_rad, yaw_rate_radps, position_ned)
         if not self.supports_velocity:
             return CommandResult(False, "velocity setpoints are not supported")
-        if not _finite(vn, ve, vd) or max(abs(vn), abs(ve), abs(vd)) > MAX_SPEED_MPS:
+        extra = [v for v in (yaw_rad, yaw_rate_radps) if v is not None] + list(position_ned or ())
+        if not _finite(vn, ve, vd, *extra) or max(abs(vn), abs(ve), abs(vd)) > MAX_SPEED_MPS:
             return CommandResult(False, "velocity out of range", denied=True)
         if not self.armed or not self.in_air:
             return CommandResult(False, "not flying")
         self.velocity = np.array([vn, ve, vd], float)
         self.target = None
+        return CommandResult(True)
+
+    def set_heading(self, yaw_rad=None, yaw_rate_radps=None) -> CommandResult:
+        self._rec("set_heading", yaw_rad, yaw_rate_radps)
+        if not _finite(*[v for v in (yaw_rad, yaw_rate_radps) if v is not None]):
+            return CommandResult(False, "yaw not finite", denied=True)
+        if not self.armed or not self.in_air:
+            return CommandResult(False, "not flying")
         return CommandResult(True)
 
     def set_speed(self, speed_mps) -> CommandResult:
