@@ -66,6 +66,8 @@ VELOCITY_TIMEOUT_S = 3.0
 #: a pos+vel setpoint's position is followed with the velocity fed forward when it is at most this
 #: far (m, horizontally) from the vehicle; farther it is a leg (goto)
 FEED_FORWARD_MAX_M = 20.0
+#: time constant (s) of the lead that takes out the position loop's lag behind a pos+vel setpoint
+FEED_FORWARD_TRIM_S = 2.0
 #: heading-reference rate of a yaw setpoint in hover, and the largest yaw-rate setpoint (deg/s)
 YAW_RATE_MAX_DEGPS = ALIGN_RATE_DEGPS
 #: flight regime of a phase (``axial`` otherwise)
@@ -145,6 +147,9 @@ class Autopilot:
         # time it is flown until; yaw / yaw-rate setpoints (rad, rad/s) of the hover heading
         self._vel: tuple | None = None
         self._vel_until = 0.0
+        self._vel_stopped = False            # holding where a timed-out velocity setpoint stopped
+        self._ff: np.ndarray | None = None   # a pos+vel setpoint's position, moved at its velocity
+        self._ff_lead = np.zeros(3)          # the hold point's lead on it (integrated tracking error), m
         self._yaw_cmd: float | None = None
         self._yaw_rate_cmd: float | None = None
         self._said: dict = {}            # warning kind -> sim time last said (_say_limited)
@@ -222,8 +227,12 @@ class Autopilot:
 
     def _hold_here(self):
         self.target = None
+        # a velocity being flown stops at its hold point, which the vehicle reaches without overshoot
+        # (held where it is at 2 m/s, it went 3 m on and came back)
+        keep = (self._vel is not None or self._vel_stopped) and self.phase == HOLD
         self._vel = self._yaw_cmd = self._yaw_rate_cmd = None      # a mode chosen ends velocity and yaw setpoints
-        if self._last is not None:
+        self._vel_stopped = False
+        if self._last is not None and not keep:
             self.hold = self._last.position_ned_m.copy()
         if self.phase not in (GROUND, TAKEOFF):
             self.phase = ARRIVE if self.forward_trip and self.phase in (DEPART, FORWARD) else HOLD
@@ -322,6 +331,7 @@ class Autopilot:
         if speed_mps is not None:
             self.speed_cmd = min(float(speed_mps), self.p.max_speed_mps)
         self._vel = self._yaw_cmd = self._yaw_rate_cmd = None    # a leg ends velocity and yaw setpoints
+        self._vel_stopped = False
         new = np.array([north_m, east_m, down_m], float)
         if (self.target is not None and self.phase in (ALIGN, DEPART, FORWARD, ARRIVE)
                 and float(np.linalg.norm(new - self.target)) < SAME_TARGET_M):
@@ -519,11 +529,17 @@ class Autopilot:
                 self._hold_point(pos)          # brakes as an arrival; flown once slow (_fly_velocity)
             else:
                 if position_ned is not None:
-                    self.hold = np.array(position_ned, float)
+                    if self._ff is None or self._vel is None:
+                        self._ff_lead = np.zeros(3)
+                    self._ff = np.array(position_ned, float)
+                    self.hold = self._ff + self._ff_lead
                 elif self._vel is None or self.phase != HOLD:
                     # from a hold: start at the hold point; from a leg: where the vehicle is
                     self.hold = np.array(pos if self.target is not None or self.phase != HOLD else self.hold, float)
                 self.phase, self.target, self.forward_trip = HOLD, None, False
+        if position_ned is None:
+            self._ff = None
+        self._vel_stopped = False
         self._vel = (vn, ve, vd)
         self._vel_until = self.t + VELOCITY_TIMEOUT_S
         self._yaw_cmd = None if yaw_rad is None else wrap_pi(float(yaw_rad))
@@ -562,11 +578,12 @@ class Autopilot:
             self.hold = np.array(pos, float)
         if self.t > self._vel_until:
             self._vel = None
+            self._vel_stopped = True
             self._yaw_rate_cmd = None
             self._say(5, "velocity setpoint timed out: holding")
             return
         vn, ve, vd = self._vel
-        h = self.hold
+        h = self.hold if self._ff is None else self._ff
         h[0] += vn * dt
         h[1] += ve * dt
         down = h[2] + vd * dt
@@ -574,6 +591,16 @@ class Autopilot:
         if vd > 0.0 and down > floor:
             down = max(float(h[2]), floor)   # no lower than TGT_MIN_ALT (nor higher than it was)
         h[2] = down
+        if self._ff is not None:
+            # pos+vel: the hold point leads the moving position by the integrated tracking error, so
+            # that the vehicle is on it, not a velocity's lag behind it
+            lead, k = self._ff_lead, dt / FEED_FORWARD_TRIM_S
+            lead += k * (h - pos)
+            n = float(np.linalg.norm(lead))
+            cap = self.p.axial_max_speed_mps / self.p.position_gain_per_s
+            if n > cap:
+                lead *= cap / n
+            self.hold = h = h + lead
         # a leash: the hold point stays within the carrot of the vehicle (a wind it cannot beat)
         leash = self.p.axial_max_speed_mps / self.p.position_gain_per_s
         dn, de, dd = float(h[0] - pos[0]), float(h[1] - pos[1]), float(h[2] - pos[2])

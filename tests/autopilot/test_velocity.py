@@ -127,3 +127,19 @@ def test_velocity_refused_on_the_ground():
         return True
     fly("hybrid_quadrotor", [0.0, 0.0, 0.0], [], duration_s=1.0, on_ground=True, script=script)
     assert not got["r"].accepted and "not flying" in got["r"].reason
+
+
+@pytest.mark.parametrize("name", ["hybrid_quadrotor", "hybrid_plane"])
+def test_position_with_velocity_is_tracked_without_lag(name):
+    # a target moving east at 1.5 m/s from the start, sent with its velocity (10 Hz, as a follow-me)
+    def target(t):
+        return [START[0], START[1] + 1.5 * max(t - 1.0, 0.0), START[2]]
+    script, rec = _stream(lambda ap: ap.set_velocity(0.0, 1.5, 0.0, position_ned=target(ap.t)), 1.0, 16.0)
+    f = fly(name, START, [], duration_s=16.0, script=script)
+    t, pos, vel, _ = _arrays(rec)
+    late = t >= 10.0
+    err = np.array([np.linalg.norm(np.array(target(tt)) - p) for tt, p in zip(t[late], pos[late])])
+    print(f"\n{name}: pos+vel 1.5 m/s east: east speed {vel[late, 1].mean():.3f} m/s, off the target "
+          f"{err.min():.2f}..{err.max():.2f} m after 10 s")
+    assert f.crashed is None and all(r.accepted for r in rec["results"])
+    assert vel[late, 1].mean() == pytest.approx(1.5, abs=0.1) and err.max() < 0.5
