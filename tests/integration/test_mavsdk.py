@@ -1,6 +1,7 @@
 """MAVSDK-Python (the classic gRPC API of ``mavsdk<4``, whose wheel carries ``mavsdk_server``) flies
 ``python -m sitl --persona px4`` over UDP on 127.0.0.1, unmodified: connect, health all ok and
-armable, arm, takeoff, goto_location, offboard set_position_ned, mission upload and run (progress
+armable, arm, takeoff, goto_location, offboard set_position_ned (and, in a flight of its own,
+set_velocity_ned and set_velocity_body), mission upload and run (progress
 and is_mission_finished), return_to_launch (tail-sitter) or land (quadplane), and the position,
 attitude, flight-mode and in-air telemetry.  MAVSDK expects PX4's mode encoding, hence the PX4 persona (docs/personas.md).
 
@@ -25,7 +26,7 @@ try:
         warnings.simplefilter("ignore")           # 3.x warns that the name moves to mavsdk-grpc
         from mavsdk import System
         from mavsdk.mission import MissionItem, MissionPlan
-        from mavsdk.offboard import PositionNedYaw
+        from mavsdk.offboard import PositionNedYaw, VelocityBodyYawspeed, VelocityNedYaw
         from mavsdk.telemetry import FlightMode
     HAVE_MAVSDK = True
 except ImportError:                               # pragma: no cover - installed in CI
@@ -218,3 +219,116 @@ def test_mavsdk_reads_and_writes_integer_and_float_parameters(make_rig):
     assert rig.autopilot.p.fs_gcs_action == 2
     assert got["FS_GCS_TIMEOUT"] == pytest.approx(5.0) and got["FS_GCS_TIMEOUT set"] == pytest.approx(7.5)
     assert rig.autopilot.p.fs_gcs_timeout_s == pytest.approx(7.5)
+
+
+async def offboard_velocity_with_mavsdk(udp_port: int, grpc_port: int, log: list):
+    """Take off, then Offboard by velocity: ``set_velocity_ned`` 2 m/s north, a yaw to 90 deg, then
+    ``set_velocity_body`` 1.5 m/s forward (east, the heading), zero, and ``offboard.stop()`` (Hold).
+    Returns what was measured."""
+    drone = System(port=grpc_port)
+    out = {}
+    try:
+        await drone.connect(system_address=f"udpin://127.0.0.1:{udp_port}")
+        await first(drone.core.connection_state(), lambda s: s.is_connected, 30.0)
+        await first(drone.telemetry.health(), lambda h: h.is_armable and h.is_local_position_ok, 30.0)
+        texts: list = []
+
+        async def watch_texts():
+            async for t in drone.telemetry.status_text():
+                texts.append(t.text)
+        watcher = asyncio.ensure_future(watch_texts())
+        await drone.action.set_takeoff_altitude(10.0)
+        await drone.action.arm()
+        await drone.action.takeoff()
+        await first(drone.telemetry.position(), lambda p: p.relative_altitude_m > 9.4, 60.0)
+        await first(drone.telemetry.flight_mode(), lambda m: m == FlightMode.HOLD, 30.0)
+        log.append("takeoff")
+
+        # PX4's order: a setpoint first, then Offboard
+        await drone.offboard.set_velocity_ned(VelocityNedYaw(0.0, 0.0, 0.0, 0.0))
+        await drone.offboard.start()
+        assert await first(drone.telemetry.flight_mode(), lambda m: m == FlightMode.OFFBOARD, 10.0)
+        start = (await first(drone.telemetry.position_velocity_ned())).position
+        await drone.offboard.set_velocity_ned(VelocityNedYaw(2.0, 0.0, 0.0, 0.0))
+        # settled once 4 m north; then sampled over the next 8 m
+        await first(drone.telemetry.position_velocity_ned(), lambda p: p.position.north_m - start.north_m > 4.0, 60.0)
+        samples = []
+        async for pv in drone.telemetry.position_velocity_ned():
+            samples.append(pv)
+            if pv.position.north_m - start.north_m > 12.0:
+                break
+        out["ned_vn"] = [p.velocity.north_m_s for p in samples]
+        out["ned_drift"] = max(max(abs(p.position.east_m - start.east_m), abs(p.position.down_m - start.down_m))
+                               for p in samples)
+        out["ned_moved"] = samples[-1].position.north_m - start.north_m
+        assert await first(drone.telemetry.flight_mode()) == FlightMode.OFFBOARD
+        log.append("velocity_ned")
+
+        # stop and face east (yaw 90 deg), then fly forward in the body frame: east
+        await drone.offboard.set_velocity_ned(VelocityNedYaw(0.0, 0.0, 0.0, 90.0))
+        await first(drone.telemetry.heading(), lambda h: abs(h.heading_deg - 90.0) < 3.0, 60.0)
+        await first(drone.telemetry.position_velocity_ned(), lambda p: math.hypot(p.velocity.north_m_s,
+                                                                                   p.velocity.east_m_s) < 0.2, 60.0)
+        here = (await first(drone.telemetry.position_velocity_ned())).position
+        await drone.offboard.set_velocity_body(VelocityBodyYawspeed(1.5, 0.0, 0.0, 0.0))
+        await first(drone.telemetry.position_velocity_ned(), lambda p: p.position.east_m - here.east_m > 3.0, 60.0)
+        samples = []
+        async for pv in drone.telemetry.position_velocity_ned():
+            samples.append(pv)
+            if pv.position.east_m - here.east_m > 7.0:
+                break
+        out["body_ve"] = [p.velocity.east_m_s for p in samples]
+        out["body_vn"] = [p.velocity.north_m_s for p in samples]
+        assert await first(drone.telemetry.flight_mode()) == FlightMode.OFFBOARD
+        log.append("velocity_body")
+
+        # stop, leave Offboard: Hold, hovering where it stopped
+        await drone.offboard.set_velocity_ned(VelocityNedYaw(0.0, 0.0, 0.0, 90.0))
+        await first(drone.telemetry.position_velocity_ned(), lambda p: math.hypot(p.velocity.north_m_s,
+                                                                                   p.velocity.east_m_s) < 0.2, 60.0)
+        await drone.offboard.stop()
+        assert await first(drone.telemetry.flight_mode(), lambda m: m == FlightMode.HOLD, 10.0)
+        stopped = (await first(drone.telemetry.position_velocity_ned())).position
+        await asyncio.sleep(3.0)
+        held = await first(drone.telemetry.position_velocity_ned())
+        out["hold_drift"] = math.hypot(held.position.north_m - stopped.north_m, held.position.east_m - stopped.east_m)
+        out["hold_speed"] = math.hypot(held.velocity.north_m_s, held.velocity.east_m_s)
+        assert await first(drone.telemetry.flight_mode()) == FlightMode.HOLD
+        log.append("stop")
+        watcher.cancel()
+        out["texts"] = list(texts)
+        return out
+    finally:
+        drone._stop_mavsdk_server()
+
+
+def test_mavsdk_offboard_velocity(tmp_path):
+    """MAVSDK's ``set_velocity_ned`` and ``set_velocity_body`` fly in Offboard (PX4 persona): the stream is
+    accepted, Offboard starts and holds, the tail-sitter flies 2 m/s north and 1.5 m/s forward (east,
+    after a yaw setpoint of 90 deg), and ``offboard.stop()`` holds it there with no failsafe."""
+    need_client(HAVE_MAVSDK, "MAVSDK-Python", 'pip install "mavsdk<4"')
+    real_autopilot_factory()
+    port = free_udp_port()
+    proc = start_sitl("--vehicle", "hybrid_quadrotor", "--persona", "px4", "--speedup", SPEEDUP, "--log-dir",
+                      tmp_path, "--duration", "600", "--out", f"udp:127.0.0.1:{port}", controller=None)
+    log: list = []
+    grpc_port = free_tcp_port()
+    try:
+        wait_started(proc)
+        t0 = time.monotonic()
+        got = run_guarded(offboard_velocity_with_mavsdk(port, grpc_port, log), 300.0, log)
+    finally:
+        subprocess.run(["pkill", "-f", f"mavsdk_server -p {grpc_port}"], check=False)
+        code, out, err = stop_sitl(proc)
+    vn, ve, vnb = got["ned_vn"], got["body_ve"], got["body_vn"]
+    print(f"\nMAVSDK offboard velocity: {', '.join(log)} in {time.monotonic() - t0:.0f} s wall at {SPEEDUP}x; "
+          f"set_velocity_ned 2 m/s north: vn {min(vn):.2f}..{max(vn):.2f} (mean {sum(vn) / len(vn):.2f}) m/s over "
+          f"{len(vn)} samples, {got['ned_moved']:.1f} m north, drift {got['ned_drift']:.2f} m; set_velocity_body "
+          f"1.5 m/s forward at heading 90: ve {min(ve):.2f}..{max(ve):.2f}, vn within {max(map(abs, vnb)):.2f} m/s; "
+          f"held {got['hold_drift']:.2f} m, {got['hold_speed']:.2f} m/s")
+    assert code == 0, err
+    assert len(vn) >= 5 and all(abs(v - 2.0) < 0.2 for v in vn) and got["ned_moved"] > 12.0
+    assert got["ned_drift"] < 1.0
+    assert len(ve) >= 3 and all(abs(v - 1.5) < 0.2 for v in ve) and max(map(abs, vnb)) < 0.3
+    assert got["hold_drift"] < 0.5 and got["hold_speed"] < 0.2
+    assert not any("failsafe" in t.lower() for t in got["texts"]), got["texts"]
