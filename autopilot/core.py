@@ -68,6 +68,11 @@ VELOCITY_TIMEOUT_S = 3.0
 FEED_FORWARD_MAX_M = 20.0
 #: time constant (s) of the lead that takes out the position loop's lag behind a pos+vel setpoint
 FEED_FORWARD_TRIM_S = 2.0
+#: a velocity setpoint at least this fraction of WPNAV_SPEED (horizontally) is flown on the wing, as
+#: a course, speed and climb rate; slower ones are flown hovering (at most Q_WP_SPEED).  0.8: a
+#: departure is wing-borne (DEPART -> FORWARD) above 0.8 of its speed, and the tail-sitter's
+#: reference trims reach down to 10 m/s only
+WING_MIN_FRACTION = 0.8
 #: heading-reference rate of a yaw setpoint in hover, and the largest yaw-rate setpoint (deg/s)
 YAW_RATE_MAX_DEGPS = ALIGN_RATE_DEGPS
 #: flight regime of a phase (``axial`` otherwise)
@@ -148,6 +153,11 @@ class Autopilot:
         self._vel: tuple | None = None
         self._vel_until = 0.0
         self._vel_stopped = False            # holding where a timed-out velocity setpoint stopped
+        # a velocity flown on the wing: (course rad, speed m/s, down rate m/s), the moving height
+        # reference (down, m) and the commanded speed it replaced (restored when it ends)
+        self._wing: tuple | None = None
+        self._wing_down = 0.0
+        self._speed_saved: float | None = None
         self._ff: np.ndarray | None = None   # a pos+vel setpoint's position, moved at its velocity
         self._ff_lead = np.zeros(3)          # the hold point's lead on it (integrated tracking error), m
         self._yaw_cmd: float | None = None
@@ -232,6 +242,7 @@ class Autopilot:
         keep = (self._vel is not None or self._vel_stopped) and self.phase == HOLD
         self._vel = self._yaw_cmd = self._yaw_rate_cmd = None      # a mode chosen ends velocity and yaw setpoints
         self._vel_stopped = False
+        self._end_wing()
         if self._last is not None and not keep:
             self.hold = self._last.position_ned_m.copy()
         if self.phase not in (GROUND, TAKEOFF):
@@ -332,6 +343,7 @@ class Autopilot:
             self.speed_cmd = min(float(speed_mps), self.p.max_speed_mps)
         self._vel = self._yaw_cmd = self._yaw_rate_cmd = None    # a leg ends velocity and yaw setpoints
         self._vel_stopped = False
+        self._end_wing()
         new = np.array([north_m, east_m, down_m], float)
         if (self.target is not None and self.phase in (ALIGN, DEPART, FORWARD, ARRIVE)
                 and float(np.linalg.norm(new - self.target)) < SAME_TARGET_M):
@@ -466,13 +478,15 @@ class Autopilot:
         The position loop follows the moving hold point (the axial carrot feeds its velocity
         forward), kept within the carrot distance of the vehicle so that it cannot run away.
         The command is flown for ``VELOCITY_TIMEOUT_S``; without a new one the hold point stops and
-        the vehicle holds there.  On the wing the vehicle first brakes to a hover (velocity
-        setpoints are not flown wing-borne).
+        the vehicle holds there.  A horizontal speed of at least ``WING_MIN_FRACTION`` of
+        ``max_speed_mps`` (WPNAV_SPEED) is flown on the wing instead, as a course, speed and climb
+        rate (:meth:`_set_wing_velocity`; not with a position, nor after a transition to MC); a
+        slower one that arrives on the wing first brakes the vehicle to a hover.
 
         Parameters
         ----------
         vn, ve, vd : float
-            Velocity, m/s (NED).  Clamped to ``axial_max_speed_mps`` horizontally (Q_WP_SPEED),
+            Velocity, m/s (NED).  Hovering, clamped to ``axial_max_speed_mps`` horizontally (Q_WP_SPEED),
             ``climb_rate_mps`` up and ``descent_rate_mps`` down; the hold point does not descend
             below ``TGT_MIN_ALT``.  Clamping is reported, at most once a second.
         yaw_rad, yaw_rate_radps : float, optional
@@ -507,6 +521,9 @@ class Autopilot:
         vn, ve, vd = float(vn), float(ve), float(vd)
         lim_h, why = self.p.axial_max_speed_mps, []
         vh = math.hypot(vn, ve)
+        if position_ned is None and self.forward_allowed and vh >= WING_MIN_FRACTION * self.p.max_speed_mps:
+            return self._set_wing_velocity(vn, ve, vd, pos)
+        self._end_wing()
         if vh > lim_h:
             vn, ve = vn * lim_h / vh, ve * lim_h / vh
             why.append(f"horizontal {vh:.1f} to {lim_h:g} m/s (Q_WP_SPEED)")
@@ -526,7 +543,7 @@ class Autopilot:
         if self._vel is None or position_ned is not None or self.phase not in (HOLD, ARRIVE):
             if self._on_the_wing():
                 self._say_limited("velocity on the wing", 5, "velocity setpoint: back to axial flight first")
-                self._hold_point(pos)          # brakes as an arrival; flown once slow (_fly_velocity)
+                self._hold_point(self._stop_point(pos))   # brakes as an arrival; flown once slow (_fly_velocity)
             else:
                 if position_ned is not None:
                     if self._ff is None or self._vel is None:
@@ -545,6 +562,84 @@ class Autopilot:
         self._yaw_cmd = None if yaw_rad is None else wrap_pi(float(yaw_rad))
         self._yaw_rate_cmd = None if yaw_rate_radps is None else float(yaw_rate_radps)
         return CommandResult(True)
+
+    def _set_wing_velocity(self, vn: float, ve: float, vd: float, pos) -> CommandResult:
+        """A velocity flown on the wing (:meth:`set_velocity` at ``WING_MIN_FRACTION`` of
+        ``max_speed_mps`` or more): a leg towards a target kept far ahead along the course
+        (planned as any leg: faced hovering, departed, turned at the bank limit, crabbed), at the
+        speed (clamped to WPNAV_SPEED), the target's height moving at the climb rate.  The heading
+        is the course's (yaw setpoints are not flown on the wing).  Without a new setpoint for
+        ``VELOCITY_TIMEOUT_S`` the vehicle stops (braking to a hover) and holds."""
+        why = []
+        vh = math.hypot(vn, ve)
+        speed = min(vh, self.p.max_speed_mps)
+        if vh > speed:
+            why.append(f"speed {vh:.1f} to {speed:g} m/s (WPNAV_SPEED)")
+        if vd < -self.p.climb_rate_mps:
+            why.append(f"climb {-vd:.1f} to {self.p.climb_rate_mps:g} m/s (Q_WP_SPEED_UP)")
+            vd = -self.p.climb_rate_mps
+        elif vd > self.p.descent_rate_mps:
+            why.append(f"descent {vd:.1f} to {self.p.descent_rate_mps:g} m/s (Q_LAND_SPEED)")
+            vd = self.p.descent_rate_mps
+        if why:
+            self._say_limited("velocity clamped", 4, "velocity setpoint clamped: " + ", ".join(why))
+        course = math.atan2(ve, vn)
+        self.mode = Mode.GUIDED
+        if self._wing is None:
+            self._wing_down = float(pos[2])
+            self._goto(*self._wing_target(pos, course, speed), None)   # (ends hover velocity and yaw setpoints)
+            self._speed_saved = self.speed_cmd
+        self.speed_cmd = speed
+        self._wing = (course, speed, vd)
+        self._vel, self._ff, self._vel_stopped = None, None, False
+        self._vel_until = self.t + VELOCITY_TIMEOUT_S
+        return CommandResult(True)
+
+    def _wing_target(self, pos, course: float, speed: float) -> tuple:
+        """The target a wing-borne velocity steers for: twice the stopping distance (at least
+        150 m) ahead along the course, so that no arrival starts, at the moving height reference."""
+        far = max(2.0 * self.stopping_distance_m(speed), 150.0)
+        return (float(pos[0]) + far * math.cos(course), float(pos[1]) + far * math.sin(course), self._wing_down)
+
+    def _stop_point(self, pos) -> np.ndarray:
+        """Where a vehicle on the wing comes to a hover braking from now: the envelope's stopping
+        distance ahead along its track (a stop where it is would be flown back to hovering)."""
+        tr = self._last
+        vn, ve = (float(tr.velocity_ned_mps[0]), float(tr.velocity_ned_mps[1])) if tr is not None else (0.0, 0.0)
+        vg = math.hypot(vn, ve)
+        if vg < 1.0:
+            return np.array(pos, float)
+        d = self.stopping_distance_m(vg)
+        return np.array([pos[0] + d * vn / vg, pos[1] + d * ve / vg, pos[2]], float)
+
+    def _end_wing(self):
+        """A wing-borne velocity is over: the commanded speed it replaced is back."""
+        if self._wing is not None:
+            self._wing = None
+            if self._speed_saved is not None:
+                self.speed_cmd = self._speed_saved
+            self._speed_saved = None
+
+    def _fly_wing(self, pos, dt: float):
+        """Keep a wing-borne velocity's target ahead on its course (update; see :meth:`_set_wing_velocity`)."""
+        if self.mode != Mode.GUIDED or self.phase not in (ALIGN, DEPART, FORWARD):
+            if self.mode == Mode.GUIDED and self.phase == ARRIVE:
+                self._replan = False
+                self._hold_point(pos)      # (a full circle flown: brake here, not at the far target)
+            self._end_wing()
+            return
+        if self.t > self._vel_until:
+            self._end_wing()
+            self._hold_point(self._stop_point(pos))
+            self._say(5, "velocity setpoint timed out: stopping")
+            return
+        course, speed, vd = self._wing
+        down = self._wing_down + vd * dt
+        floor = self.home[2] - self.p.target_min_alt_m
+        if vd > 0.0 and down > floor:
+            down = max(self._wing_down, floor)
+        self._wing_down = down
+        self.target = np.array(self._wing_target(pos, course, speed))
 
     def set_heading(self, yaw_rad: float | None = None, yaw_rate_radps: float | None = None) -> CommandResult:
         """The hover heading reference of a position setpoint (rad from north), or a heading rate
@@ -982,6 +1077,8 @@ class Autopilot:
             return self._zero
         if self._vel is not None:
             self._fly_velocity(pos, dt)
+        elif self._wing is not None:
+            self._fly_wing(pos, dt)
         goal = self.hold
         if self.phase == TAKEOFF:
             self.climb_ref_down = approach(self.climb_ref_down, self.hold[2], self.p.climb_rate_mps * dt)

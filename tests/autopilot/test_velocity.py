@@ -143,3 +143,57 @@ def test_position_with_velocity_is_tracked_without_lag(name):
           f"{err.min():.2f}..{err.max():.2f} m after 10 s")
     assert f.crashed is None and all(r.accepted for r in rec["results"])
     assert vel[late, 1].mean() == pytest.approx(1.5, abs=0.1) and err.max() < 0.5
+
+
+def _course_deg(vel):
+    return np.degrees(np.arctan2(vel[:, 1], vel[:, 0]))
+
+
+@pytest.mark.parametrize("name", ["hybrid_quadrotor", "hybrid_plane"])
+def test_wing_borne_velocity_flies_a_course_speed_and_climb(name):
+    # 12 m/s north (on the wing: at least WING_MIN_FRACTION of WPNAV_SPEED), then east climbing at
+    # 1 m/s; then the stream stops: the vehicle brakes to a hover and holds
+    def command(ap):
+        return ap.set_velocity(12.0, 0.0, 0.0) if ap.t < 30.0 else ap.set_velocity(0.0, 12.0, -1.0)
+    script, rec = _stream(command, 2.0, 60.0)
+    f = fly(name, [0.0, 0.0, -30.0], [], duration_s=85.0, script=script)
+    t, pos, vel, _ = _arrays(rec)
+    assert f.crashed is None and all(r.accepted for r in rec["results"])
+    north = (t >= 22.0) & (t < 30.0)
+    east = (t >= 52.0) & (t < 60.0)             # (the quadplane turns on a 135 m radius)
+    gs = np.hypot(vel[:, 0], vel[:, 1])
+    print(f"\n{name}: north leg {gs[north].mean():.2f} m/s, course {_course_deg(vel[north]).mean():.1f} deg; east leg "
+          f"{gs[east].mean():.2f} m/s, course {_course_deg(vel[east]).mean():.1f} deg, climb {-vel[east, 2].mean():.2f} "
+          f"m/s; stopped {np.hypot(*vel[-1, :2]):.2f} m/s, regimes {sorted(set(f.regimes))}")
+    assert "forward" in f.regimes
+    assert gs[north].mean() == pytest.approx(12.0, abs=0.5) and np.abs(_course_deg(vel[north])).max() < 3.0
+    assert gs[east].mean() == pytest.approx(12.0, abs=0.5) and np.abs(_course_deg(vel[east]) - 90.0).max() < 3.0
+    assert -vel[east, 2].mean() == pytest.approx(1.0, abs=0.2)
+    assert any("velocity setpoint timed out: stopping" in m for m in rec["msgs"])
+    assert f.regimes[-1] == "axial" and np.abs(vel[-100:]).max() < 0.2
+    assert f.phases[-1] in ("hold", "arrive") and f.modes[-1] == "GUIDED"
+
+
+def test_below_the_wing_borne_range_a_velocity_is_flown_hovering():
+    # 6 m/s: above Q_WP_SPEED (3 m/s), below the wing-borne range (10.4 m/s): hovering at 3 m/s
+    script, rec = _stream(lambda ap: ap.set_velocity(6.0, 0.0, 0.0), 1.0, 12.0)
+    f = fly("hybrid_quadrotor", START, [], duration_s=12.0, script=script)
+    t, pos, vel, _ = _arrays(rec)
+    print(f"\n6 m/s asked: {vel[t > 7.0, 0].mean():.2f} m/s hovering, regimes {sorted(set(f.regimes))}")
+    assert set(f.regimes) == {"axial"} and vel[t > 7.0, 0].mean() == pytest.approx(3.0, abs=0.15)
+    assert any("horizontal 6.0 to 3 m/s (Q_WP_SPEED)" in m for m in rec["msgs"])
+
+
+def test_a_hover_velocity_on_the_wing_brakes_to_a_hover_first():
+    def command(ap):
+        return ap.set_velocity(12.0, 0.0, 0.0) if ap.t < 25.0 else ap.set_velocity(0.0, 1.0, 0.0)
+    script, rec = _stream(command, 2.0, 60.0)
+    f = fly("hybrid_quadrotor", [0.0, 0.0, -30.0], [], duration_s=60.0, script=script)
+    t, pos, vel, _ = _arrays(rec)
+    late = t >= 52.0
+    print(f"\n12 m/s north, then 1 m/s east: {sorted(set(f.regimes))}; at the end {vel[late, 0].mean():.2f} / "
+          f"{vel[late, 1].mean():.2f} m/s north / east, {f.regimes[-1]}")
+    assert f.crashed is None and "forward" in f.regimes and f.regimes[-1] == "axial"
+    assert any("back to axial flight first" in m for m in rec["msgs"])
+    assert vel[late, 1].mean() == pytest.approx(1.0, abs=0.1) and abs(vel[late, 0].mean()) < 0.1
+    assert f.phases[-1] == "hold"
