@@ -118,3 +118,20 @@ def test_position_with_velocity_feed_forward_is_followed(flying):
           f"{min(lag):.2f}..{max(lag):.2f} m")
     assert (steady[-1].y - steady[0].y) / dt == pytest.approx(1.5, abs=0.15)
     assert max(abs(v) for v in lag) < 0.6 and max(abs(m.x - p0[0]) for m in steady) < 0.7
+
+
+def test_clamped_velocity_is_said_once_a_second(flying):
+    r = flying
+    c = r.client
+    c.drain()
+    n0 = len(c.seen)
+    # 10 Hz of 8 m/s east: hovering (below the wing-borne 10.4 m/s), clamped to Q_WP_SPEED (3 m/s)
+    seen = stream_for(c, 6.0, lambda _: c.m.mav.set_position_target_local_ned_send(
+        0, 1, 1, M.MAV_FRAME_LOCAL_NED, VEL_ONLY, 0, 0, 0, 0, 8.0, 0, 0, 0, 0, 0, 0))
+    said = [t for t in c.texts(c.seen[n0:]) if "velocity setpoint clamped" in t]
+    late = window(seen, 4.0, 6.0)
+    print(f"\n8 m/s east asked: {len(said)} STATUSTEXTs in 6 s ({said[0]!r}), flown at "
+          f"{sum(m.vy for m in late) / len(late):.2f} m/s")
+    assert 4 <= len(said) <= 7 and "horizontal 8.0 to 3 m/s (Q_WP_SPEED)" in said[0]
+    assert sum(m.vy for m in late) / len(late) == pytest.approx(3.0, abs=0.2)
+    assert r.autopilot.flight_regime() == "axial"
