@@ -643,8 +643,9 @@ class Autopilot:
 
     def set_heading(self, yaw_rad: float | None = None, yaw_rate_radps: float | None = None) -> CommandResult:
         """The hover heading reference of a position setpoint (rad from north), or a heading rate
-        (rad/s, at most ``YAW_RATE_MAX_DEGPS``); flown while hovering or on an axial leg (on a
-        forward leg the leg sets the heading).  The next goto without one keeps its own heading."""
+        (rad/s, at most ``YAW_RATE_MAX_DEGPS``); flown while hovering, on an axial leg and once an
+        arrival from the wing has braked to the axial speed (on a forward leg the leg sets the
+        heading).  The next goto without one keeps its own heading."""
         vals = [v for v in (yaw_rad, yaw_rate_radps) if v is not None]
         if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in vals):
             return CommandResult(False, "yaw setpoint not finite", denied=True)
@@ -1240,7 +1241,9 @@ class Autopilot:
                 self.heading_ref = wing_heading(q)
             wv = self.p.weathervane_wind_mps
             if (self._yaw_cmd is not None or self._yaw_rate_cmd is not None) and self.mode == Mode.GUIDED \
-                    and self.phase in (HOLD, ARRIVE) and not self.forward_trip:
+                    and self.phase in (HOLD, ARRIVE) \
+                    and (not self.forward_trip or self.v_ref <= self.p.axial_max_speed_mps):
+                # (hovering, or braked from the wing to the axial speed: the leg's heading until then)
                 self._fly_heading(dt)          # a yaw setpoint: the ground station's heading, not the wind's
             elif envelope and wv > 0.0 and (self.phase in (HOLD, ARRIVE)
                                            or (self.phase in (TAKEOFF, LANDING) and truth.contacts == 0)):

@@ -26,12 +26,11 @@ its target).
 """
 from __future__ import annotations
 
+import math
 import re
 import time
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
-
-import math
 
 from autopilot.api import Mode
 from autopilot.guidance import wing_heading

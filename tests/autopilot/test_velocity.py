@@ -197,3 +197,24 @@ def test_a_hover_velocity_on_the_wing_brakes_to_a_hover_first():
     assert any("back to axial flight first" in m for m in rec["msgs"])
     assert vel[late, 1].mean() == pytest.approx(1.0, abs=0.1) and abs(vel[late, 0].mean()) < 0.1
     assert f.phases[-1] == "hold"
+
+
+def test_a_position_setpoints_yaw_is_flown_once_hovering():
+    # a forward leg 100 m east with a yaw of 180 deg (as SET_POSITION_TARGET with position and yaw):
+    # the leg's heading on the wing, then the yaw once the arrival has braked
+    rec = {"psi": [], "phase": []}
+
+    def script(t, ap, tr):
+        if 0.05 < t < 0.1:
+            assert ap.set_heading(yaw_rad=math.pi).accepted
+        rec["psi"].append(math.degrees(wing_heading(tr.quaternion)))
+        rec["phase"].append(ap.phase)
+        return False
+    f = fly("hybrid_quadrotor", [0.0, 0.0, -30.0], [[0.0, 100.0, -30.0]], duration_s=70.0, script=script)
+    psi = np.array(rec["psi"])
+    fwd = np.array([p == "forward" for p in rec["phase"]])
+    print(f"\nheading on the wing {psi[fwd].min():.0f}..{psi[fwd].max():.0f} deg, at the end {psi[-1]:.0f} deg, "
+          f"{np.linalg.norm(f.position[-1] - [0.0, 100.0, -30.0]):.2f} m from the target")
+    assert f.crashed is None and fwd.any() and np.abs(psi[fwd] - 90.0).max() < 15.0
+    assert abs(wrap_pi(math.radians(psi[-1]) - math.pi)) < math.radians(3.0)
+    assert np.linalg.norm(f.position[-1] - [0.0, 100.0, -30.0]) < 1.0
