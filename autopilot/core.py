@@ -60,6 +60,21 @@ LEAD_MPS = 2.0
 #: time constant of the wind estimate the heading crabs against, s
 WIND_FILTER_S = 5.0
 G = 9.80665
+#: a velocity setpoint is flown this long after it arrives, then the vehicle holds where its
+#: reference is (ArduPilot's GUID_TIMEOUT)
+VELOCITY_TIMEOUT_S = 3.0
+#: a pos+vel setpoint's position is followed with the velocity fed forward when it is at most this
+#: far (m, horizontally) from the vehicle; farther it is a leg (goto)
+FEED_FORWARD_MAX_M = 20.0
+#: time constant (s) of the lead that takes out the position loop's lag behind a pos+vel setpoint
+FEED_FORWARD_TRIM_S = 2.0
+#: a velocity setpoint at least this fraction of WPNAV_SPEED (horizontally) is flown on the wing, as
+#: a course, speed and climb rate; slower ones are flown hovering (at most Q_WP_SPEED).  0.8: a
+#: departure is wing-borne (DEPART -> FORWARD) above 0.8 of its speed, and the tail-sitter's
+#: reference trims reach down to 10 m/s only
+WING_MIN_FRACTION = 0.8
+#: heading-reference rate of a yaw setpoint in hover, and the largest yaw-rate setpoint (deg/s)
+YAW_RATE_MAX_DEGPS = ALIGN_RATE_DEGPS
 #: flight regime of a phase (``axial`` otherwise)
 _REGIMES = {DEPART: "transition", FORWARD: "forward"}
 
@@ -133,6 +148,21 @@ class Autopilot:
         self._sim_crash_seen = False     # truth.crashed acted on (the simulator keeps it set)
         self._tipped_s = 0.0             # time tipped over on the ground while armed, s
         self._up_body = self._resting_up_axis()
+        # velocity setpoints (set_velocity): NED velocity of the moving hold point, or None; sim
+        # time it is flown until; yaw / yaw-rate setpoints (rad, rad/s) of the hover heading
+        self._vel: tuple | None = None
+        self._vel_until = 0.0
+        self._vel_stopped = False            # holding where a timed-out velocity setpoint stopped
+        # a velocity flown on the wing: (course rad, speed m/s, down rate m/s), the moving height
+        # reference (down, m) and the commanded speed it replaced (restored when it ends)
+        self._wing: tuple | None = None
+        self._wing_down = 0.0
+        self._speed_saved: float | None = None
+        self._ff: np.ndarray | None = None   # a pos+vel setpoint's position, moved at its velocity
+        self._ff_lead = np.zeros(3)          # the hold point's lead on it (integrated tracking error), m
+        self._yaw_cmd: float | None = None
+        self._yaw_rate_cmd: float | None = None
+        self._said: dict = {}            # warning kind -> sim time last said (_say_limited)
 
     # ------------------------------------------------------------------ commands
     def _say(self, severity: int, text: str):
@@ -207,7 +237,13 @@ class Autopilot:
 
     def _hold_here(self):
         self.target = None
-        if self._last is not None:
+        # a velocity being flown stops at its hold point, which the vehicle reaches without overshoot
+        # (held where it is at 2 m/s, it went 3 m on and came back)
+        keep = (self._vel is not None or self._vel_stopped) and self.phase == HOLD
+        self._vel = self._yaw_cmd = self._yaw_rate_cmd = None      # a mode chosen ends velocity and yaw setpoints
+        self._vel_stopped = False
+        self._end_wing()
+        if self._last is not None and not keep:
             self.hold = self._last.position_ned_m.copy()
         if self.phase not in (GROUND, TAKEOFF):
             self.phase = ARRIVE if self.forward_trip and self.phase in (DEPART, FORWARD) else HOLD
@@ -305,6 +341,9 @@ class Autopilot:
         (:meth:`_goto_envelope`) or the thesis' 20 m rule."""
         if speed_mps is not None:
             self.speed_cmd = min(float(speed_mps), self.p.max_speed_mps)
+        self._vel = self._yaw_cmd = self._yaw_rate_cmd = None    # a leg ends velocity and yaw setpoints
+        self._vel_stopped = False
+        self._end_wing()
         new = np.array([north_m, east_m, down_m], float)
         if (self.target is not None and self.phase in (ALIGN, DEPART, FORWARD, ARRIVE)
                 and float(np.linalg.norm(new - self.target)) < SAME_TARGET_M):
@@ -425,8 +464,256 @@ class Autopilot:
                 self.hold = np.array([pos[0], pos[1], min(float(pos[2]), float(self.target[2]))], float)
                 self._align_s = 0.0
 
-    def set_velocity(self, vn: float, ve: float, vd: float) -> CommandResult:
-        return CommandResult(False, "velocity setpoints are not supported; use position targets")
+    def _say_limited(self, kind: str, severity: int, text: str):
+        """A message at most once a second (sim time) per ``kind``: setpoints stream at 4-50 Hz."""
+        last = self._said.get(kind)
+        if last is None or self.t - last >= 1.0:
+            self._said[kind] = self.t
+            self._say(severity, text)
+
+    def set_velocity(self, vn: float, ve: float, vd: float, yaw_rad: float | None = None,
+                     yaw_rate_radps: float | None = None, position_ned=None) -> CommandResult:
+        """Fly a NED velocity in axial flight (GUIDED): the hold point moves at it.
+
+        The position loop follows the moving hold point (the axial carrot feeds its velocity
+        forward), kept within the carrot distance of the vehicle so that it cannot run away.
+        The command is flown for ``VELOCITY_TIMEOUT_S``; without a new one the hold point stops and
+        the vehicle holds there.  A horizontal speed of at least ``WING_MIN_FRACTION`` of
+        ``max_speed_mps`` (WPNAV_SPEED) is flown on the wing instead, as a course, speed and climb
+        rate (:meth:`_set_wing_velocity`; not with a position, nor after a transition to MC); a
+        slower one that arrives on the wing first brakes the vehicle to a hover.
+
+        Parameters
+        ----------
+        vn, ve, vd : float
+            Velocity, m/s (NED).  Hovering, clamped to ``axial_max_speed_mps`` horizontally (Q_WP_SPEED),
+            ``climb_rate_mps`` up and ``descent_rate_mps`` down; the hold point does not descend
+            below ``TGT_MIN_ALT``.  Clamping is reported, at most once a second.
+        yaw_rad, yaw_rate_radps : float, optional
+            Heading (rad from north) turned to at ``YAW_RATE_MAX_DEGPS``, or a heading rate
+            (clamped to it); neither: the heading is kept.
+        position_ned : sequence of 3 float, optional
+            A position the velocity is fed forward from (pos+vel setpoints): the hold point is
+            put there, then moves at the velocity; farther than ``FEED_FORWARD_MAX_M`` it is a
+            :meth:`goto` (the velocity unused).
+
+        Returns
+        -------
+        CommandResult
+            Denied for values that are not finite; refused when not flying.
+        """
+        vals = [vn, ve, vd] + [v for v in (yaw_rad, yaw_rate_radps) if v is not None]
+        if position_ned is not None:
+            vals += list(position_ned)
+        if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in vals):
+            return CommandResult(False, "velocity setpoint not finite", denied=True)
+        if not self.armed or self.phase in (GROUND, LANDING):
+            return CommandResult(False, "not flying (arm and take off first)")
+        if self.phase == TAKEOFF:
+            return CommandResult(False, "taking off: velocity setpoints once the climb is over")
+        pos = self._last.position_ned_m if self._last is not None else self.hold
+        if position_ned is not None:
+            res = self.target_allowed(float(position_ned[2]))
+            if not res.accepted:
+                return res
+            if float(np.hypot(position_ned[0] - pos[0], position_ned[1] - pos[1])) > FEED_FORWARD_MAX_M:
+                return self.goto(*[float(v) for v in position_ned])
+        vn, ve, vd = float(vn), float(ve), float(vd)
+        lim_h, why = self.p.axial_max_speed_mps, []
+        vh = math.hypot(vn, ve)
+        if position_ned is None and self.forward_allowed and vh >= WING_MIN_FRACTION * self.p.max_speed_mps:
+            return self._set_wing_velocity(vn, ve, vd, pos)
+        self._end_wing()
+        if vh > lim_h:
+            vn, ve = vn * lim_h / vh, ve * lim_h / vh
+            why.append(f"horizontal {vh:.1f} to {lim_h:g} m/s (Q_WP_SPEED)")
+        if vd < -self.p.climb_rate_mps:
+            why.append(f"climb {-vd:.1f} to {self.p.climb_rate_mps:g} m/s (Q_WP_SPEED_UP)")
+            vd = -self.p.climb_rate_mps
+        elif vd > self.p.descent_rate_mps:
+            why.append(f"descent {vd:.1f} to {self.p.descent_rate_mps:g} m/s (Q_LAND_SPEED)")
+            vd = self.p.descent_rate_mps
+        rate_max = math.radians(YAW_RATE_MAX_DEGPS)
+        if yaw_rate_radps is not None and abs(yaw_rate_radps) > rate_max:
+            why.append(f"yaw rate {math.degrees(abs(yaw_rate_radps)):.0f} to {YAW_RATE_MAX_DEGPS:g} deg/s")
+            yaw_rate_radps = math.copysign(rate_max, yaw_rate_radps)
+        if why:
+            self._say_limited("velocity clamped", 4, "velocity setpoint clamped: " + ", ".join(why))
+        self.mode = Mode.GUIDED
+        if self._vel is None or position_ned is not None or self.phase not in (HOLD, ARRIVE):
+            if self._on_the_wing():
+                self._say_limited("velocity on the wing", 5, "velocity setpoint: back to axial flight first")
+                self._hold_point(self._stop_point(pos))   # brakes as an arrival; flown once slow (_fly_velocity)
+            else:
+                if position_ned is not None:
+                    if self._ff is None or self._vel is None:
+                        self._ff_lead = np.zeros(3)
+                    self._ff = np.array(position_ned, float)
+                    self.hold = self._ff + self._ff_lead
+                elif self._vel is None or self.phase != HOLD:
+                    # from a hold: start at the hold point; from a leg: where the vehicle is
+                    self.hold = np.array(pos if self.target is not None or self.phase != HOLD else self.hold, float)
+                self.phase, self.target, self.forward_trip = HOLD, None, False
+        if position_ned is None:
+            self._ff = None
+        self._vel_stopped = False
+        self._vel = (vn, ve, vd)
+        self._vel_until = self.t + VELOCITY_TIMEOUT_S
+        self._yaw_cmd = None if yaw_rad is None else wrap_pi(float(yaw_rad))
+        self._yaw_rate_cmd = None if yaw_rate_radps is None else float(yaw_rate_radps)
+        return CommandResult(True)
+
+    def _set_wing_velocity(self, vn: float, ve: float, vd: float, pos) -> CommandResult:
+        """A velocity flown on the wing (:meth:`set_velocity` at ``WING_MIN_FRACTION`` of
+        ``max_speed_mps`` or more): a leg towards a target kept far ahead along the course
+        (planned as any leg: faced hovering, departed, turned at the bank limit, crabbed), at the
+        speed (clamped to WPNAV_SPEED), the target's height moving at the climb rate.  The heading
+        is the course's (yaw setpoints are not flown on the wing).  Without a new setpoint for
+        ``VELOCITY_TIMEOUT_S`` the vehicle stops (braking to a hover) and holds."""
+        why = []
+        vh = math.hypot(vn, ve)
+        speed = min(vh, self.p.max_speed_mps)
+        if vh > speed:
+            why.append(f"speed {vh:.1f} to {speed:g} m/s (WPNAV_SPEED)")
+        if vd < -self.p.climb_rate_mps:
+            why.append(f"climb {-vd:.1f} to {self.p.climb_rate_mps:g} m/s (Q_WP_SPEED_UP)")
+            vd = -self.p.climb_rate_mps
+        elif vd > self.p.descent_rate_mps:
+            why.append(f"descent {vd:.1f} to {self.p.descent_rate_mps:g} m/s (Q_LAND_SPEED)")
+            vd = self.p.descent_rate_mps
+        if why:
+            self._say_limited("velocity clamped", 4, "velocity setpoint clamped: " + ", ".join(why))
+        course = math.atan2(ve, vn)
+        self.mode = Mode.GUIDED
+        if self._wing is None:
+            self._wing_down = float(pos[2])
+            self._goto(*self._wing_target(pos, course, speed), None)   # (ends hover velocity and yaw setpoints)
+            self._speed_saved = self.speed_cmd
+        self.speed_cmd = speed
+        self._wing = (course, speed, vd)
+        self._vel, self._ff, self._vel_stopped = None, None, False
+        self._vel_until = self.t + VELOCITY_TIMEOUT_S
+        return CommandResult(True)
+
+    def _wing_target(self, pos, course: float, speed: float) -> tuple:
+        """The target a wing-borne velocity steers for: twice the stopping distance (at least
+        150 m) ahead along the course, so that no arrival starts, at the moving height reference."""
+        far = max(2.0 * self.stopping_distance_m(speed), 150.0)
+        return (float(pos[0]) + far * math.cos(course), float(pos[1]) + far * math.sin(course), self._wing_down)
+
+    def _stop_point(self, pos) -> np.ndarray:
+        """Where a vehicle on the wing comes to a hover braking from now: the envelope's stopping
+        distance ahead along its track (a stop where it is would be flown back to hovering)."""
+        tr = self._last
+        vn, ve = (float(tr.velocity_ned_mps[0]), float(tr.velocity_ned_mps[1])) if tr is not None else (0.0, 0.0)
+        vg = math.hypot(vn, ve)
+        if vg < 1.0:
+            return np.array(pos, float)
+        d = self.stopping_distance_m(vg)
+        return np.array([pos[0] + d * vn / vg, pos[1] + d * ve / vg, pos[2]], float)
+
+    def _end_wing(self):
+        """A wing-borne velocity is over: the commanded speed it replaced is back."""
+        if self._wing is not None:
+            self._wing = None
+            if self._speed_saved is not None:
+                self.speed_cmd = self._speed_saved
+            self._speed_saved = None
+
+    def _fly_wing(self, pos, dt: float):
+        """Keep a wing-borne velocity's target ahead on its course (update; see :meth:`_set_wing_velocity`)."""
+        if self.mode != Mode.GUIDED or self.phase not in (ALIGN, DEPART, FORWARD):
+            if self.mode == Mode.GUIDED and self.phase == ARRIVE:
+                self._replan = False
+                self._hold_point(pos)      # (a full circle flown: brake here, not at the far target)
+            self._end_wing()
+            return
+        if self.t > self._vel_until:
+            self._end_wing()
+            self._hold_point(self._stop_point(pos))
+            self._say(5, "velocity setpoint timed out: stopping")
+            return
+        course, speed, vd = self._wing
+        down = self._wing_down + vd * dt
+        floor = self.home[2] - self.p.target_min_alt_m
+        if vd > 0.0 and down > floor:
+            down = max(self._wing_down, floor)
+        self._wing_down = down
+        self.target = np.array(self._wing_target(pos, course, speed))
+
+    def set_heading(self, yaw_rad: float | None = None, yaw_rate_radps: float | None = None) -> CommandResult:
+        """The hover heading reference of a position setpoint (rad from north), or a heading rate
+        (rad/s, at most ``YAW_RATE_MAX_DEGPS``); flown while hovering, on an axial leg and once an
+        arrival from the wing has braked to the axial speed (on a forward leg the leg sets the
+        heading).  The next goto without one keeps its own heading."""
+        vals = [v for v in (yaw_rad, yaw_rate_radps) if v is not None]
+        if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in vals):
+            return CommandResult(False, "yaw setpoint not finite", denied=True)
+        if not self.armed or self.phase in (GROUND, LANDING):
+            return CommandResult(False, "not flying (arm and take off first)")
+        rate_max = math.radians(YAW_RATE_MAX_DEGPS)
+        if yaw_rate_radps is not None and abs(yaw_rate_radps) > rate_max:
+            self._say_limited("yaw rate clamped", 4, f"yaw rate setpoint clamped: {math.degrees(abs(yaw_rate_radps)):.0f}"
+                                                     f" to {YAW_RATE_MAX_DEGPS:g} deg/s")
+            yaw_rate_radps = math.copysign(rate_max, yaw_rate_radps)
+        self._yaw_cmd = None if yaw_rad is None else wrap_pi(float(yaw_rad))
+        self._yaw_rate_cmd = None if yaw_rate_radps is None else float(yaw_rate_radps)
+        self._vel_until = self.t + VELOCITY_TIMEOUT_S     # a yaw rate times out as a velocity does
+        return CommandResult(True)
+
+    def _fly_velocity(self, pos, dt: float):
+        """Move the hold point at the velocity setpoint (update, phase HOLD; see :meth:`set_velocity`)."""
+        if self.mode != Mode.GUIDED or self.phase not in (HOLD, ARRIVE):
+            self._vel = None               # another mode, a landing, a new leg: the setpoint is over
+            return
+        if self.phase == ARRIVE:
+            # braking from the wing: fly the velocity once slow, from where the vehicle is
+            if self.forward_trip and (self.v_ref > 0.5 or self._last.airspeed_mps > self.p.axial_max_speed_mps):
+                return
+            self.phase, self.target, self.forward_trip = HOLD, None, False
+            self.hold = np.array(pos, float)
+        if self.t > self._vel_until:
+            self._vel = None
+            self._vel_stopped = True
+            self._yaw_rate_cmd = None
+            self._say(5, "velocity setpoint timed out: holding")
+            return
+        vn, ve, vd = self._vel
+        h = self.hold if self._ff is None else self._ff
+        h[0] += vn * dt
+        h[1] += ve * dt
+        down = h[2] + vd * dt
+        floor = self.home[2] - self.p.target_min_alt_m
+        if vd > 0.0 and down > floor:
+            down = max(float(h[2]), floor)   # no lower than TGT_MIN_ALT (nor higher than it was)
+        h[2] = down
+        if self._ff is not None:
+            # pos+vel: the hold point leads the moving position by the integrated tracking error, so
+            # that the vehicle is on it, not a velocity's lag behind it
+            lead, k = self._ff_lead, dt / FEED_FORWARD_TRIM_S
+            lead += k * (h - pos)
+            n = float(np.linalg.norm(lead))
+            cap = self.p.axial_max_speed_mps / self.p.position_gain_per_s
+            if n > cap:
+                lead *= cap / n
+            self.hold = h = h + lead
+        # a leash: the hold point stays within the carrot of the vehicle (a wind it cannot beat)
+        leash = self.p.axial_max_speed_mps / self.p.position_gain_per_s
+        dn, de, dd = float(h[0] - pos[0]), float(h[1] - pos[1]), float(h[2] - pos[2])
+        d = math.sqrt(dn * dn + de * de + dd * dd)
+        if d > leash:
+            f = leash / d
+            h[0], h[1], h[2] = pos[0] + dn * f, pos[1] + de * f, pos[2] + dd * f
+
+    def _fly_heading(self, dt: float):
+        """Turn the heading reference by the yaw or yaw-rate setpoint (hovering)."""
+        if self._yaw_rate_cmd is not None and self.t > self._vel_until:
+            self._yaw_rate_cmd = None          # the stream stopped: keep the heading reached
+        if self._yaw_rate_cmd is not None:
+            self.heading_ref = wrap_pi(self.heading_ref + self._yaw_rate_cmd * dt)
+        elif self._yaw_cmd is not None:
+            step = math.radians(YAW_RATE_MAX_DEGPS) * dt
+            self.heading_ref = wrap_pi(self.heading_ref + min(step, max(-step, wrap_pi(self._yaw_cmd - self.heading_ref))))
 
     def set_speed(self, speed_mps: float) -> CommandResult:
         if not np.isfinite(speed_mps) or speed_mps <= 0:
@@ -789,6 +1076,10 @@ class Autopilot:
         # ---------------- outer loop: phase logic, desired velocity and heading
         if self.phase == GROUND:
             return self._zero
+        if self._vel is not None:
+            self._fly_velocity(pos, dt)
+        elif self._wing is not None:
+            self._fly_wing(pos, dt)
         goal = self.hold
         if self.phase == TAKEOFF:
             self.climb_ref_down = approach(self.climb_ref_down, self.hold[2], self.p.climb_rate_mps * dt)
@@ -949,7 +1240,12 @@ class Autopilot:
             if self.heading_ref is None:
                 self.heading_ref = wing_heading(q)
             wv = self.p.weathervane_wind_mps
-            if envelope and wv > 0.0 and (self.phase in (HOLD, ARRIVE)
+            if (self._yaw_cmd is not None or self._yaw_rate_cmd is not None) and self.mode == Mode.GUIDED \
+                    and self.phase in (HOLD, ARRIVE) \
+                    and (not self.forward_trip or self.v_ref <= self.p.axial_max_speed_mps):
+                # (hovering, or braked from the wing to the axial speed: the leg's heading until then)
+                self._fly_heading(dt)          # a yaw setpoint: the ground station's heading, not the wind's
+            elif envelope and wv > 0.0 and (self.phase in (HOLD, ARRIVE)
                                            or (self.phase in (TAKEOFF, LANDING) and truth.contacts == 0)):
                 # weathervane: hovering, climbing, descending (off the ground) or braking below the
                 # wind's speed, the nose turns into the wind; the quadplane's fin yawed it round and
