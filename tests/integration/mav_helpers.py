@@ -155,6 +155,17 @@ class Client:
         self.m.target_system, self.m.target_component = hb.get_srcSystem(), hb.get_srcComponent()
         return hb
 
+    def param_list(self, count: int, timeout: float = 5.0) -> dict:
+        """PARAM_REQUEST_LIST, then the PARAM_VALUEs by name until ``count`` came or ``timeout`` (s)."""
+        self.m.mav.param_request_list_send(1, 1)
+        got = {}
+        end = time.monotonic() + timeout
+        while len(got) < count and time.monotonic() < end:
+            m = self.wait("PARAM_VALUE", 1.0)
+            if m is not None:
+                got[m.param_id] = m
+        return got
+
     def collect(self, seconds: float) -> list:
         out = []
         end = time.monotonic() + seconds

@@ -203,13 +203,7 @@ def real_ardupilot(make_rig):
 
 def test_px4_persona_parameters_are_bytewise(real_px4):
     c, ap = real_px4.client, real_px4.autopilot
-    c.m.mav.param_request_list_send(1, 1)
-    got = {}
-    end = time.monotonic() + 5.0
-    while len(got) < len(PARAMS) and time.monotonic() < end:
-        m = c.wait("PARAM_VALUE", 1.0)
-        if m is not None:
-            got[m.param_id] = m
+    got = c.param_list(len(PARAMS))
     assert set(got) == set(BY_NAME)
     assert int_of_f32(got["FS_GCS_ACTION"].param_value) == ap.p.fs_gcs_action == 1
     assert got["FS_GCS_ACTION"].param_type == mavlink.MAV_PARAM_TYPE_INT32

@@ -52,13 +52,7 @@ def set_param(c, name, value, timeout=2.0):
 
 def test_list_read_and_set_round_trip(real_rig):
     c, ap = real_rig.client, real_rig.autopilot
-    c.m.mav.param_request_list_send(1, 1)
-    got = {}
-    end = time.monotonic() + 5.0
-    while len(got) < len(PARAMS) and time.monotonic() < end:
-        m = c.wait("PARAM_VALUE", 1.0)
-        if m is not None:
-            got[m.param_id] = m
+    got = c.param_list(len(PARAMS))
     assert set(got) == set(BY_NAME)
     assert sorted(m.param_index for m in got.values()) == list(range(len(PARAMS)))
     assert all(m.param_count == len(PARAMS) for m in got.values())
