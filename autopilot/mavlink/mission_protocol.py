@@ -15,7 +15,8 @@ Protocol, as in https://mavlink.io/en/services/mission.html:
   it.  The upload belongs to its uploader (system and component id), as ArduPilot's: while it is
   in progress a MISSION_COUNT, MISSION_ITEM(_INT) or MISSION_CLEAR_ALL from anyone else is
   answered MISSION_ACK MAV_MISSION_DENIED and changes nothing.
-* download: MISSION_REQUEST_LIST -> MISSION_COUNT; MISSION_REQUEST_INT(seq) ->
+* download: MISSION_REQUEST_LIST -> MISSION_COUNT (MISSION_ACK DENIED while an upload is in
+  progress, as ArduPilot); MISSION_REQUEST_INT(seq) ->
   MISSION_ITEM_INT; MISSION_REQUEST(seq) -> MISSION_ITEM.
 * MISSION_CLEAR_ALL -> MISSION_ACK; MISSION_SET_CURRENT and MAV_CMD_DO_SET_MISSION_CURRENT
   -> MISSION_CURRENT; progress: MISSION_CURRENT (1 Hz and on change) and MISSION_ITEM_REACHED.
@@ -369,6 +370,10 @@ class MissionProtocol:
         f = self.face
         mt = self._type(m)
         if not f._reply_allowed(("MISSION_COUNT", mt)):
+            return
+        if self._up is not None:
+            # someone is uploading: no download until it is done (ArduPilot denies it the same way)
+            self._ack(m, M.MAV_MISSION_DENIED, mt)
             return
         n = len(self._download_items()) if mt == M.MAV_MISSION_TYPE_MISSION else 0
         f._send(f.mav.mission_count_encode(m.get_srcSystem(), m.get_srcComponent(), n, mt), f._rx_from)

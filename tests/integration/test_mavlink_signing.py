@@ -352,6 +352,8 @@ def test_a_second_uploader_cannot_corrupt_an_upload(make_rig):
     assert from_intruder(M.MAVLink_mission_count_message(1, 1, 1, 0)).type == M.MAV_MISSION_DENIED
     assert from_intruder(wp(0, 9000, 99.0)).type == M.MAV_MISSION_DENIED
     assert from_intruder(M.MAVLink_mission_clear_all_message(1, 1, 0)).type == M.MAV_MISSION_DENIED
+    # nor may anyone download while the upload runs (ArduPilot denies it too)
+    assert from_intruder(M.MAVLink_mission_request_list_message(1, 1, 0)).type == M.MAV_MISSION_DENIED
     assert ap.mission is None
     acked = None
     end = time.monotonic() + 5.0
@@ -367,6 +369,9 @@ def test_a_second_uploader_cannot_corrupt_an_upload(make_rig):
     assert acked == M.MAV_MISSION_ACCEPTED
     assert [(it.seq, round(it.z)) for it in face.missions.raw] == [(0, 20), (1, 25), (2, 30)]
     assert len(ap.mission) == 3
+    c.send_raw(bytes(M.MAVLink_mission_request_list_message(1, 1, 0).pack(intruder)))   # done: downloads again
+    count = c.wait("MISSION_COUNT", 2.0, lambda m: m.target_system == 250)
+    assert count is not None and count.count == 3
     # after the upload, a clear from anyone is a clear again (no filter set)
     assert from_intruder(M.MAVLink_mission_clear_all_message(1, 1, 0)).type == M.MAV_MISSION_ACCEPTED
     assert ap.mission == []
