@@ -527,12 +527,7 @@ class Autopilot:
         if vh > lim_h:
             vn, ve = vn * lim_h / vh, ve * lim_h / vh
             why.append(f"horizontal {vh:.1f} to {lim_h:g} m/s (Q_WP_SPEED)")
-        if vd < -self.p.climb_rate_mps:
-            why.append(f"climb {-vd:.1f} to {self.p.climb_rate_mps:g} m/s (Q_WP_SPEED_UP)")
-            vd = -self.p.climb_rate_mps
-        elif vd > self.p.descent_rate_mps:
-            why.append(f"descent {vd:.1f} to {self.p.descent_rate_mps:g} m/s (Q_LAND_SPEED)")
-            vd = self.p.descent_rate_mps
+        vd = self._clamp_vertical_mps(vd, why)
         rate_max = math.radians(YAW_RATE_MAX_DEGPS)
         if yaw_rate_radps is not None and abs(yaw_rate_radps) > rate_max:
             why.append(f"yaw rate {math.degrees(abs(yaw_rate_radps)):.0f} to {YAW_RATE_MAX_DEGPS:g} deg/s")
@@ -563,6 +558,16 @@ class Autopilot:
         self._yaw_rate_cmd = None if yaw_rate_radps is None else float(yaw_rate_radps)
         return CommandResult(True)
 
+    def _clamp_vertical_mps(self, vd: float, why: list) -> float:
+        """A commanded down velocity (m/s) within the climb and descent rates; a clamp is noted in ``why``."""
+        if vd < -self.p.climb_rate_mps:
+            why.append(f"climb {-vd:.1f} to {self.p.climb_rate_mps:g} m/s (Q_WP_SPEED_UP)")
+            return -self.p.climb_rate_mps
+        if vd > self.p.descent_rate_mps:
+            why.append(f"descent {vd:.1f} to {self.p.descent_rate_mps:g} m/s (Q_LAND_SPEED)")
+            return self.p.descent_rate_mps
+        return vd
+
     def _set_wing_velocity(self, vn: float, ve: float, vd: float, pos) -> CommandResult:
         """A velocity flown on the wing (:meth:`set_velocity` at ``WING_MIN_FRACTION`` of
         ``max_speed_mps`` or more): a leg towards a target kept far ahead along the course
@@ -575,12 +580,7 @@ class Autopilot:
         speed = min(vh, self.p.max_speed_mps)
         if vh > speed:
             why.append(f"speed {vh:.1f} to {speed:g} m/s (WPNAV_SPEED)")
-        if vd < -self.p.climb_rate_mps:
-            why.append(f"climb {-vd:.1f} to {self.p.climb_rate_mps:g} m/s (Q_WP_SPEED_UP)")
-            vd = -self.p.climb_rate_mps
-        elif vd > self.p.descent_rate_mps:
-            why.append(f"descent {vd:.1f} to {self.p.descent_rate_mps:g} m/s (Q_LAND_SPEED)")
-            vd = self.p.descent_rate_mps
+        vd = self._clamp_vertical_mps(vd, why)
         if why:
             self._say_limited("velocity clamped", 4, "velocity setpoint clamped: " + ", ".join(why))
         course = math.atan2(ve, vn)
