@@ -3,13 +3,14 @@ line naming the option (or the file and key), exit status 2; the options they sh
 ``python -m sitl`` read the same way."""
 from __future__ import annotations
 
-import os
-import subprocess
 import sys
 from importlib.metadata import version
 from pathlib import Path
 
 import pytest
+
+from tests.cli_checks import one_line
+from tests.cli_checks import run as cli_run
 
 ROOT = Path(__file__).resolve().parents[2]
 PY = sys.executable
@@ -17,19 +18,7 @@ QUAD = ROOT / "params" / "vehicles" / "hybrid_quadrotor.toml"
 
 
 def run(module: str, *args, timeout: float = 300.0):
-    env = dict(os.environ)
-    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
-    return subprocess.run([PY, "-m", module, *map(str, args)], cwd=ROOT, env=env, capture_output=True, text=True,
-                          timeout=timeout)
-
-
-def one_line(out, *parts) -> str:
-    lines = out.stderr.strip().splitlines()
-    assert out.returncode == 2, (out.returncode, out.stderr)
-    assert len(lines) == 1 and "Traceback" not in out.stderr, out.stderr
-    for part in parts:
-        assert part in lines[0], lines[0]
-    return lines[0]
+    return cli_run(*args, module=module, timeout=timeout)
 
 
 @pytest.mark.parametrize("module", ["autopilot.fly", "autopilot.campaign", "autopilot.design.trim"])

@@ -6,38 +6,19 @@ fail before any kernel is compiled or gain designed), and the shared parser (``s
 from __future__ import annotations
 
 import argparse
-import os
-import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 
 from sitl import cli
+from tests.cli_checks import one_line, run
 
 ROOT = Path(__file__).resolve().parents[2]
 PY = sys.executable
 FAKE = "tests.integration.fake_autopilot:FakeEmbedded"
 QUAD = ROOT / "params" / "vehicles" / "hybrid_quadrotor.toml"
 GCS = ROOT / "gcs_scripts"
-
-
-def run(*args, module: str | None = "sitl", script: Path | None = None, timeout: float = 180.0):
-    env = dict(os.environ)
-    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
-    cmd = [PY, str(script)] if script is not None else [PY, "-m", module]
-    return subprocess.run(cmd + [str(a) for a in args], cwd=ROOT, env=env, capture_output=True, text=True,
-                          timeout=timeout)
-
-
-def one_line(out, *parts) -> str:
-    """The process exited 2 with one stderr line (no traceback) holding every part."""
-    lines = out.stderr.strip().splitlines()
-    assert out.returncode == 2, (out.returncode, out.stderr)
-    assert len(lines) == 1 and "Traceback" not in out.stderr, out.stderr
-    for part in parts:
-        assert part in lines[0], lines[0]
-    return lines[0]
 
 
 def sitl(*args):
