@@ -32,7 +32,7 @@ from sitl import cli  # noqa: E402
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
-from gcs_link import TwinWatch, wait_vehicle  # noqa: E402
+from gcs_link import TwinWatch, send_gcs_heartbeat, wait_vehicle  # noqa: E402
 
 mavlink = mavutil.mavlink
 POSITION_ONLY = 0b110111111000
@@ -113,7 +113,7 @@ def main(argv=None) -> int:
         print(f"GUIDED: {'accepted' if res == mavlink.MAV_RESULT_ACCEPTED else res}", flush=True)
 
     period = 1.0 / max(args.rate, 0.1)
-    t_last, last_hb = -1e9, 0.0
+    t_last = -1e9
     t0_ms = None
     settled = None
     wall_end = time.monotonic() + 1.5 * args.timeout + 10.0
@@ -124,9 +124,7 @@ def main(argv=None) -> int:
             t_last = now
             m.mav.set_position_target_global_int_send(0, m.target_system, m.target_component, frame, POSITION_ONLY,
                                                       lat_i, lon_i, args.alt, 0, 0, 0, 0, 0, 0, 0, 0)
-        if now - last_hb > 1.0:
-            last_hb = now
-            m.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        send_gcs_heartbeat(m)
         if now > wall_end:
             print("error: timed out (wall clock)", file=sys.stderr)
             return 1

@@ -33,7 +33,7 @@ from sitl import cli  # noqa: E402
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
-from gcs_link import TwinWatch, wait_vehicle  # noqa: E402
+from gcs_link import TwinWatch, send_gcs_heartbeat, wait_vehicle  # noqa: E402
 
 mavlink = mavutil.mavlink
 POSITION_ONLY = 0b110111111000
@@ -105,7 +105,6 @@ def main(argv=None) -> int:
     wall_end = time.monotonic() + 1.5 * args.timeout + 10.0
     settled = None
     echo_ok = False
-    last_hb = 0.0
     while True:
         now = time.monotonic()
         if now - t_last >= period:
@@ -119,9 +118,7 @@ def main(argv=None) -> int:
                                                          POSITION_ONLY, *target, 0, 0, 0, 0, 0, 0, 0, 0)
                 if args.offset:       # an offset is sent once, then held as an absolute target
                     frame, target = mavlink.MAV_FRAME_LOCAL_NED, target_abs
-        if now - last_hb > 1.0:
-            last_hb = now
-            m.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        send_gcs_heartbeat(m)
         msg = m.recv_match(blocking=True, timeout=0.1)
         if now > wall_end:
             print("error: timed out (wall clock)", file=sys.stderr)
