@@ -384,9 +384,12 @@ class Autopilot:
         """Flying a forward leg at speed: departing, forward, or still braking from it."""
         if self.phase in (DEPART, FORWARD):
             return True
+        # (the reference speed too, as the arrival's gain blend: a gust gave a tail-sitter braked to
+        # a hover 7 m/s of airspeed, its new leg was "turned to on the wing" from a hover, and the
+        # forward sets at 0.5 m/s of reference speed dived it in)
         tr = self._last
         return (self.phase == ARRIVE and self.forward_trip and tr is not None
-                and tr.airspeed_mps > WING_SPEED_FRACTION * self.p.max_speed_mps)
+                and min(tr.airspeed_mps, self.v_ref) > WING_SPEED_FRACTION * self.p.max_speed_mps)
 
     def turn_radius_m(self, airspeed_mps: float, ground_speed_mps: float | None = None) -> float:
         """Radius (m) of the turn the envelope profile flies on the wing at ``airspeed_mps``.

@@ -80,6 +80,29 @@ def test_a_target_inside_the_turning_circle_is_reached_by_stopping_and_facing_it
     assert f.crashed is None and math.dist(f.x[-1, 0:3], target) < 1.0
 
 
+def test_a_gust_on_a_vehicle_braked_to_a_hover_is_no_wing_borne_flight():
+    """Braked from the wing (reference speed near 0), a gust's 9 m/s of airspeed must not make the
+    vehicle "on the wing": its re-planned leg was turned to on the wing from a hover, and the
+    forward sets at 0.5 m/s of reference speed dived the tail-sitter in."""
+    seen = {}
+
+    def script(t, ap, truth):
+        if ap.phase == ARRIVE and ap.forward_trip and ap.v_ref < 0.5 and "hover" not in seen:
+            gusty = truth._replace(airspeed_mps=9.0)
+            ap._last = gusty
+            seen["hover"] = ap._on_the_wing()
+            # a new far target now is planned from the hover: faced first, not flown as a turn
+            p = truth.position_ned_m
+            assert ap.goto(p[0] - 200.0, p[1], p[2]).accepted
+            seen["phase"] = ap.phase
+        if ap.phase == FORWARD and "cruise" not in seen:
+            seen["cruise"] = ap._on_the_wing()
+        return "phase" in seen
+
+    fly("hybrid_quadrotor", [0, 0, -30], [[250, 0, -30]], duration_s=120, script=script)
+    assert seen == {"cruise": True, "hover": False, "phase": ALIGN}
+
+
 def test_desaturation_gives_up_yaw_before_collective_where_the_axis_is_vertical():
     """Four rotors of one group, spins + + - -: a yaw demand that drives two of them below 0 V.
     Yaw-first, the mean (collective) and the roll/pitch parts are kept and just enough yaw is
