@@ -72,3 +72,13 @@ class AutopilotStatus(NamedTuple):
     mission_count: int = 0                   #: items in the mission
     mission_complete: bool = False
     mission_reached: tuple = ()              #: sequence numbers of the items done since last read
+
+
+class FenceStatus(NamedTuple):
+    """The geofence as telemetry shows it (SYS_STATUS geofence bits, FENCE_STATUS)."""
+    present: bool                  #: zones are uploaded, or the fence is enabled (its altitude limits)
+    enabled: bool                  #: FENCE_ENABLE
+    breached: bool                 #: the vehicle is past a limit now
+    breach_count: int = 0          #: breaches since start
+    breach_type: int = 0           #: the last breach, MAVLink FENCE_BREACH numbers (0 none)
+    breach_time_s: float = 0.0     #: sim time of the last breach, s

@@ -137,6 +137,18 @@ class AutopilotParams:
     target_min_alt_m : float
         Targets (gotos, setpoints, repositions, take-offs, mission items; landing excepted) lower
         than this above home are refused; RTL flies home no lower than this (m).
+    fence_enable : int
+        Geofence (:mod:`autopilot.fence`): 1 enforces the uploaded zones and the altitude limits, 0
+        ignores them (default).
+    fence_action : int
+        What a breach does, numbered as ArduPilot's FENCE_ACTION: 0 report only, 1 RTL (land if
+        RTL cannot be flown), 2 land, 3 RTL (ArduPilot's SmartRTL, flown as RTL), 4 hold (brake).
+    fence_margin_m : float
+        Targets (gotos, setpoints, repositions, mission items) must lie at least this far (m)
+        inside the fence.
+    fence_alt_max_m, fence_alt_min_m : float
+        Ceiling and floor of the fence, m above home (floor 0: none).  The floor counts once the
+        vehicle has climbed above it since arming.
     guidance_profile : int
         How legs are flown: 0 *envelope* (default: a leg from hover whose target is more than
         ``align_heading_deg`` off the heading first faces it hovering; the arrival starts at the
@@ -185,6 +197,11 @@ class AutopilotParams:
     max_bank_deg: float = field(default=30.0, metadata={"check": in_range(5.0, 60.0)})
     weathervane_wind_mps: float = field(default=0.0, metadata={"check": in_range(0.0, 30.0)})
     target_min_alt_m: float = field(default=5.0, metadata={"check": in_range(0.0, 100.0)})
+    fence_enable: int = field(default=0, metadata={"check": in_range(0, 1)})
+    fence_action: int = field(default=1, metadata={"check": in_range(0, 4)})
+    fence_margin_m: float = field(default=2.0, metadata={"check": in_range(0.0, 100.0)})
+    fence_alt_max_m: float = field(default=100.0, metadata={"check": in_range(1.0, 1000.0)})
+    fence_alt_min_m: float = field(default=0.0, metadata={"check": in_range(0.0, 500.0)})
 
     def validate(self):
         names = [g.name for g in self.gain_sets]

@@ -30,10 +30,11 @@ import numpy as np
 from sitl.controller import ActuatorCommand, TruthSample
 from sitl.physics.rigid_body import quat_multiply
 
-from autopilot.api import AutopilotStatus, CommandResult, LandedState, Mode, VtolState
+from autopilot.api import AutopilotStatus, CommandResult, FenceStatus, LandedState, Mode, VtolState
 from autopilot.config import PROFILE_NAMES, AutopilotParams, autopilot_params
 from autopilot.control_law import _control_law, _pack_tables, blend_weights, rotor_groups  # noqa: F401 (re-exported)
 from autopilot.guidance import approach, wrap_pi, quat_conj, quat_log, wing_heading
+from autopilot.fence import BREACH_NONE, Fence, nearest_rally
 from autopilot.mission import MissionRunner
 from autopilot import parameters as _params
 from autopilot.design.schedule import GainSet, design_schedule, reference_trims
@@ -75,6 +76,10 @@ FEED_FORWARD_TRIM_S = 2.0
 WING_MIN_FRACTION = 0.8
 #: heading-reference rate of a yaw setpoint in hover, and the largest yaw-rate setpoint (deg/s)
 YAW_RATE_MAX_DEGPS = ALIGN_RATE_DEGPS
+#: a fence breach is over once the vehicle is this far (m) back inside (no breach-clear-breach chatter at the edge)
+FENCE_CLEAR_M = 1.0
+#: FENCE_ACTION (ArduPilot's numbers) -> the failsafe action of _failsafe (0 none, 1 RTL, 2 land, 3 hold)
+_FENCE_FAILSAFE = {0: 0, 1: 1, 2: 2, 3: 1, 4: 3}
 #: flight regime of a phase (``axial`` otherwise)
 _REGIMES = {DEPART: "transition", FORWARD: "forward"}
 
@@ -163,6 +168,16 @@ class Autopilot:
         self._yaw_cmd: float | None = None
         self._yaw_rate_cmd: float | None = None
         self._said: dict = {}            # warning kind -> sim time last said (_say_limited)
+        # geofence (autopilot.fence): the uploaded zones, rally points, the breach being acted on
+        self.fence = Fence()
+        self.rally: tuple = ()
+        self._fence_cache = None         # (params, zones) the limits below were built for
+        self._fence_lim = self.fence
+        self._fence_breach = None        # (FENCE_BREACH kind, what) while breached
+        self._fence_breaches = 0
+        self._fence_breach_type = BREACH_NONE
+        self._fence_breach_t = 0.0
+        self._fence_floor = False        # the floor counts: climbed above it since arming
 
     # ------------------------------------------------------------------ commands
     def _say(self, severity: int, text: str):
@@ -188,6 +203,7 @@ class Autopilot:
                 if tr.contacts == 0:
                     return CommandResult(False, "pre-arm: not on the ground (use force to arm in the air)")
         self.armed = True
+        self._fence_floor = False
         if self._last is not None and self._last.contacts == 0:
             self.phase = HOLD
             self.hold = self._last.position_ned_m.copy()
@@ -314,12 +330,34 @@ class Autopilot:
             self.phase, self.forward_trip = ARRIVE, False
 
     def return_to_launch(self) -> CommandResult:
+        """Fly to the nearest rally point (home without any) and land there (mode RTL).
+
+        The altitude: the rally point's if it has one, else the current one; at least
+        ``TGT_MIN_ALT`` above home and, with the fence enabled, no higher than its ceiling less
+        ``FENCE_MARGIN``.  The fence does not refuse it (it is the way back from a breach).
+        """
         if not self.armed:
             return CommandResult(False, "not armed")
-        res = self.goto(self.home[0], self.home[1], self.rtl_down_m())
+        n, e, down, rally = self.rtl_target()
+        res = self._goto_unfenced(n, e, down, None)
         if res.accepted:
             self.mode = Mode.RTL
+            if rally:
+                pos = self._last.position_ned_m if self._last is not None else self.hold
+                self._say(6, f"RTL to the rally point {math.hypot(n - pos[0], e - pos[1]):.0f} m away")
         return res
+
+    def rtl_target(self) -> tuple:
+        """``(north, east, down, rally)``: where an RTL flies (m, local NED; see :meth:`return_to_launch`)
+        and whether it is a rally point."""
+        pos = self._last.position_ned_m if self._last is not None else self.hold
+        r = nearest_rally(self.rally, pos)
+        n, e = (float(self.home[0]), float(self.home[1])) if r is None else (r.north, r.east)
+        down = self.rtl_down_m() if r is None or r.altitude_m is None else float(self.home[2] - r.altitude_m)
+        if self.p.fence_enable:
+            down = max(down, float(self.home[2] - self.p.fence_alt_max_m + self.p.fence_margin_m))
+        down = min(down, float(self.home[2] - self.p.target_min_alt_m))
+        return n, e, down, r is not None
 
     def goto(self, north_m: float, east_m: float, down_m: float, speed_mps: float | None = None) -> CommandResult:
         vals = (north_m, east_m, down_m)
@@ -327,6 +365,13 @@ class Autopilot:
             return CommandResult(False, "goto target not finite or out of range", denied=True)
         if speed_mps is not None and (not np.isfinite(speed_mps) or speed_mps <= 0):
             return CommandResult(False, "speed must be positive", denied=True)
+        res = self.fence_allows(north_m, east_m, down_m)
+        if not res.accepted:
+            return res
+        return self._goto_unfenced(north_m, east_m, down_m, speed_mps)
+
+    def _goto_unfenced(self, north_m: float, east_m: float, down_m: float, speed_mps: float | None) -> CommandResult:
+        """:meth:`goto` of a finite target without the fence's check (RTL's way back)."""
         res = self.target_allowed(down_m)
         if not res.accepted:
             return res
@@ -517,6 +562,8 @@ class Autopilot:
         pos = self._last.position_ned_m if self._last is not None else self.hold
         if position_ned is not None:
             res = self.target_allowed(float(position_ned[2]))
+            if res.accepted:
+                res = self.fence_allows(*[float(v) for v in position_ned])
             if not res.accepted:
                 return res
             if float(np.hypot(position_ned[0] - pos[0], position_ned[1] - pos[1])) > FEED_FORWARD_MAX_M:
@@ -956,8 +1003,10 @@ class Autopilot:
             return CommandResult(False, "reboot at rest on the ground only")
         was = self.crash_reason
         items, msgs = list(self.mission.items), self._messages
+        fence, rally = self.fence, self.rally
         self.__init__(self.vehicle, self.home, self.p, self.sets)
         self._messages = msgs
+        self.fence, self.rally = fence, rally
         self.mission.load(items)
         if not plant_reset and tr is not None:
             self._last = tr
@@ -1019,6 +1068,106 @@ class Autopilot:
         self._tipped_s = 0.0
         self._say(0, f"Crash detected: {reason}" + (", disarmed" if was_armed else ""))
 
+    # ------------------------------------------------------------------ geofence and rally points (autopilot.fence)
+    def set_fence(self, fence: Fence) -> CommandResult:
+        """Replace the fence's zones (and return point) with ``fence``'s; its altitude limits are the
+        parameters' (FENCE_ALT_MAX, FENCE_ALT_MIN)."""
+        if not isinstance(fence, Fence):
+            return CommandResult(False, "not a Fence", denied=True)
+        self.fence = Fence(tuple(fence.zones), fence.return_point)
+        self._fence_cache = None
+        return CommandResult(True)
+
+    def clear_fence(self) -> CommandResult:
+        return self.set_fence(Fence())
+
+    def set_rally(self, points) -> CommandResult:
+        """Replace the rally points (:class:`autopilot.fence.RallyPoint`); RTL flies to the nearest."""
+        pts = tuple(points)
+        for r in pts:
+            if not all(math.isfinite(v) and abs(v) <= 1e5 for v in (r.north, r.east)):
+                return CommandResult(False, "rally point not finite or more than 100 km from home", denied=True)
+        self.rally = pts
+        return CommandResult(True)
+
+    def clear_rally(self) -> CommandResult:
+        return self.set_rally(())
+
+    def fence_limits(self) -> Fence:
+        """The fence in force: the uploaded zones with the parameters' ceiling and floor (cached)."""
+        c = self._fence_cache       # by identity: comparing the parameters by value each update costs
+        if c is None or c[0] is not self.p or c[1] is not self.fence or c[2] != self._fence_floor:
+            p = self.p
+            floor = p.fence_alt_min_m if p.fence_alt_min_m > 0.0 and self._fence_floor else None
+            self._fence_lim = self.fence.with_limits(p.fence_alt_max_m, floor, float(self.home[2]))
+            self._fence_cache = (self.p, self.fence, self._fence_floor)
+        return self._fence_lim
+
+    def fence_allows(self, north_m: float, east_m: float, down_m: float | None, what: str = "target") -> CommandResult:
+        """Whether a target lies at least ``FENCE_MARGIN`` inside the fence (always, with FENCE_ENABLE 0).
+
+        Parameters
+        ----------
+        north_m, east_m : float
+            The target, m (local NED).
+        down_m : float or None
+            Its down coordinate, m; None: the altitude limits are not checked (the current altitude).
+        what : str
+            What asks, for the reason.
+
+        Returns
+        -------
+        CommandResult
+            Accepted, or refused (``denied``) naming the limit.
+        """
+        if not self.p.fence_enable:
+            return CommandResult(True)
+        f = self.fence_limits()
+        if down_m is None:
+            f = f.with_limits(None, None, f.home_down_m)
+            down_m = f.home_down_m
+        hits = f.breaches((north_m, east_m, down_m), self.p.fence_margin_m)
+        if not hits:
+            return CommandResult(True)
+        return CommandResult(False, f"{what} outside the fence: {hits[0][1]} "
+                                    f"(or within FENCE_MARGIN {self.p.fence_margin_m:g} m of it)", denied=True)
+
+    def fence_status(self) -> FenceStatus:
+        """The fence for telemetry (:class:`autopilot.api.FenceStatus`)."""
+        enabled = bool(self.p.fence_enable)
+        return FenceStatus(enabled or bool(self.fence.zones), enabled, enabled and self._fence_breach is not None,
+                           self._fence_breaches, self._fence_breach_type, self._fence_breach_t)
+
+    def _check_fence(self, truth):
+        """The breach check (FENCE_ENABLE 1, armed, every update): one message and FENCE_ACTION on a
+        breach; the breach ends ``FENCE_CLEAR_M`` back inside."""
+        pos = truth.position_ned_m
+        p = self.p
+        if not self._fence_floor and p.fence_alt_min_m > 0.0 and self.home[2] - pos[2] > p.fence_alt_min_m:
+            self._fence_floor = True
+        f = self.fence_limits()
+        if self._fence_breach is not None:
+            if f.distance_to_breach(pos) >= FENCE_CLEAR_M:
+                self._fence_breach = None
+                self._say(5, "Fence breach cleared")
+            return
+        if self.phase in (GROUND, TAKEOFF) and truth.contacts > 0:
+            return
+        hits = f.breaches(pos)
+        if not hits:
+            return
+        kind, what = hits[0]
+        self._fence_breach = (kind, what)
+        self._fence_breaches += 1
+        self._fence_breach_type = kind
+        self._fence_breach_t = self.t
+        action = _FENCE_FAILSAFE.get(int(p.fence_action), 0)
+        if action and self.mode in (Mode.RTL, Mode.QLAND) or self.phase == LANDING:
+            # already on the way back or down: that is what the breach would do
+            self._say(2, f"Fence breached: {what} ({self.mode.name} continues)")
+            return
+        self._failsafe(action, "Fence", f"breached, {what}", "FENCE_ACTION")
+
     # ------------------------------------------------------------------ status
     def _vtol_state(self) -> VtolState:
         if self.phase == DEPART:
@@ -1070,6 +1219,8 @@ class Autopilot:
         if not self.armed:
             return self._zero
         self._check_battery(truth)
+        if self.p.fence_enable:
+            self._check_fence(truth)
         x = truth.x
         pos = truth.position_ned_m
         q = truth.quaternion

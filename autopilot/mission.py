@@ -27,8 +27,8 @@ re-entering it restarts the current item):
     Fly to the point (if given), then land vertically; done at touchdown, when
     the autopilot disarms.
 ``rtl``
-    Fly home at the current altitude (at least TGT_MIN_ALT above home) and land there; done at
-    touchdown.
+    Fly home (or to the nearest rally point) at the current altitude (at least TGT_MIN_ALT above
+    home; a rally point's own altitude if it has one) and land there; done at touchdown.
 ``transition``
     ``value`` 4 (MAV_VTOL_STATE_FW): later legs may be flown in forward flight
     (the default); 3 (MC): later legs are flown in axial flight whatever their
@@ -38,8 +38,10 @@ re-entering it restarts the current item):
 
 A mission started on the ground whose first flying item is not a take-off
 takes off vertically first, to the altitude of that item (as PX4 does).
-Items whose target lies lower than TGT_MIN_ALT above home (landing excepted) refuse the
-whole mission at :meth:`MissionRunner.load`.
+Items whose target lies lower than TGT_MIN_ALT above home (landing excepted), or, with the
+fence enabled, less than FENCE_MARGIN inside it, refuse the whole mission at
+:meth:`MissionRunner.load`.  ``rtl`` flies to the nearest rally point when there are any
+(:meth:`Autopilot.rtl_target`).
 Every item is reported *reached* once, when it is done (DO items at once), so a
 ground station can follow the progress with MISSION_ITEM_REACHED.
 """
@@ -160,6 +162,11 @@ class MissionRunner:
                 res = allowed(down, f"item {it.seq}")
                 if not res.accepted:
                     return res.reason
+            fenced = getattr(self.ap, "fence_allows", None)
+            if fenced is not None and it.north_m is not None and it.kind != "land":
+                res = fenced(it.north_m, it.east_m, down, f"item {it.seq}")
+                if not res.accepted:
+                    return res.reason
         self.items = items
         self.index = 0
         self.complete = False
@@ -252,7 +259,8 @@ class MissionRunner:
             pos = truth.position_ned_m
             ap._goto(float(pos[0]), float(pos[1]), float(ap.home[2] - it.altitude_m), None)
         elif it.kind == "rtl":
-            ap._goto(float(ap.home[0]), float(ap.home[1]), ap.rtl_down_m(), None)
+            n, e, d, _ = ap.rtl_target()
+            ap._goto(n, e, d, None)
         elif it.kind == "delay":
             ap._hold_point(truth.position_ned_m)
         else:

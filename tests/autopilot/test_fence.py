@@ -77,3 +77,91 @@ def test_nearest_rally():
     assert nearest_rally(pts, (60, 0, -10)) is pts[0]
     assert nearest_rally(pts, (0, 10, -10)) is pts[1]
     assert nearest_rally([], (0, 0, 0)) is None
+
+
+# ---------------------------------------------------------------------- the core's enforcement
+import numpy as np  # noqa: E402
+
+from autopilot.api import Mode  # noqa: E402
+from autopilot.core import Autopilot  # noqa: E402
+from autopilot.fly import fly  # noqa: E402
+from autopilot.mission import MissionItem as MI  # noqa: E402
+from sitl.physics.vehicle import load_vehicle  # noqa: E402
+
+BOX = Polygon(((-15, -15), (-15, 15), (15, 15), (15, -15)))
+
+
+def _resting(name="hybrid_quadrotor"):
+    v = load_vehicle(name)
+    ap = Autopilot(v)
+    ap.update(v.truth(0.0, v.resting_state(), np.zeros(v.nu)))
+    return ap
+
+
+def test_targets_outside_the_fence_are_denied_while_it_is_enabled():
+    ap = _resting()
+    assert ap.set_fence(Fence((BOX,))).accepted
+    assert ap.arm().accepted and ap.takeoff(10.0).accepted
+    assert ap.goto(40.0, 0.0, -10.0).accepted            # FENCE_ENABLE 0: not checked
+    assert ap.set_parameter("FENCE_ENABLE", 1).accepted
+    st = ap.fence_status()
+    assert st.present and st.enabled and not st.breached
+    r = ap.goto(40.0, 0.0, -10.0)
+    assert r.denied and "outside the inclusion polygon" in r.reason
+    r = ap.goto(14.0, 0.0, -10.0)                        # inside, but within FENCE_MARGIN (2 m)
+    assert r.denied and "FENCE_MARGIN" in r.reason
+    assert ap.goto(12.0, 0.0, -10.0).accepted
+    assert ap.set_parameter("FENCE_MARGIN", 0.5).accepted and ap.goto(14.0, 0.0, -10.0).accepted
+    r = ap.goto(0.0, 0.0, -120.0)                        # above FENCE_ALT_MAX (100 m)
+    assert r.denied and "ceiling" in r.reason
+    # pos+vel setpoints and mission items too; a mission RTL or land is not checked
+    assert ap.set_velocity(0.0, 1.0, 0.0, position_ned=(0.0, 16.0, -10.0)).denied
+    assert ap.set_mission([MI(1, "waypoint", 30.0, 0.0, -10.0)]).denied
+    assert ap.set_mission([MI(1, "waypoint", 5.0, 0.0, -10.0), MI(2, "rtl")]).accepted
+    # an exclusion zone inside
+    assert ap.set_fence(Fence((BOX, Circle(5.0, 5.0, 3.0, inclusion=False)))).accepted
+    assert ap.goto(5.0, 6.0, -10.0).denied and ap.goto(-5.0, -5.0, -10.0).accepted
+
+
+def test_rtl_goes_to_the_nearest_rally_point_below_the_ceiling():
+    ap = _resting()
+    assert ap.rtl_target()[3] is False
+    assert ap.set_rally([RallyPoint(100.0, 0.0, 20.0), RallyPoint(-8.0, 6.0)]).accepted
+    n, e, d, rally = ap.rtl_target()
+    assert rally and (n, e) == (-8.0, 6.0) and d == pytest.approx(-5.0)    # its own altitude: none, TGT_MIN_ALT
+    assert ap.set_rally([RallyPoint(10.0, 0.0, 150.0)]).accepted
+    assert ap.rtl_target()[2] == pytest.approx(-150.0)
+    assert ap.set_parameter("FENCE_ENABLE", 1).accepted
+    assert ap.rtl_target()[2] == pytest.approx(-98.0)      # FENCE_ALT_MAX 100 less FENCE_MARGIN 2
+    assert not ap.set_rally([RallyPoint(float("nan"), 0.0)]).accepted
+
+
+def test_a_breach_is_reported_once_and_rtl_flies_to_the_rally_point():
+    """A velocity setpoint pushes the tail-sitter across the fence: one message, RTL to the rally
+    point (not home) and a landing there."""
+    v = load_vehicle("hybrid_quadrotor")
+    ap = Autopilot(v, home_ned_m=(0.0, 0.0, 0.0))
+    ap.set_fence(Fence((BOX,)))
+    ap.set_rally([RallyPoint(6.0, 6.0, 12.0)])
+    ap.set_parameter("FENCE_ENABLE", 1)
+    texts, seen = [], {}
+
+    def script(t, ap, truth):
+        texts.extend(txt for _, txt in ap.status().messages)
+        if ap.mode in (Mode.GUIDED, Mode.QHOVER) and not ap.fence_status().breach_count:
+            ap.set_velocity(2.5, 0.0, 0.0)
+        if ap.fence_status().breached and "pos" not in seen:
+            seen["pos"] = truth.position_ned_m.copy()
+            seen["mode"] = ap.mode
+        return not ap.armed
+
+    f = fly("hybrid_quadrotor", [0.0, 0.0, -12.0], [], duration_s=60.0, autopilot=ap, script=script)
+    assert f.crashed is None
+    assert seen["mode"] == Mode.RTL and 15.0 <= seen["pos"][0] < 16.5
+    breach = [t for t in texts if "Fence" in t and "breached" in t]
+    assert breach == ["Fence failsafe: breached, outside the inclusion polygon, RTL"], texts
+    assert any("rally point" in t for t in texts) and any("Fence breach cleared" in t for t in texts)
+    st = ap.fence_status()
+    assert st.breach_count == 1 and st.breach_type == BREACH_BOUNDARY and not st.breached
+    end = f.x[-1]
+    assert not ap.armed and math.hypot(end[0] - 6.0, end[1] - 6.0) < 1.5
