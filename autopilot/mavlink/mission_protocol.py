@@ -22,8 +22,18 @@ Protocol, as in https://mavlink.io/en/services/mission.html:
   -> MISSION_CURRENT; progress: MISSION_CURRENT (1 Hz and on change) and MISSION_ITEM_REACHED.
 * a MISSION_ITEM(_INT) with current=2 (3: altitude only) outside an upload is ArduPilot's
   guided goto, flown in GUIDED and answered by MISSION_ACK.
-* only the MISSION type holds items; FENCE and RALLY are empty (uploads refused
-  with MAV_MISSION_UNSUPPORTED).
+* three item lists, by ``mission_type``: MISSION, FENCE and RALLY, each uploaded, downloaded and
+  cleared on its own (MISSION_CLEAR_ALL with MAV_MISSION_TYPE_ALL clears all three); the
+  requests, items and acks of an upload carry its type.  An autopilot without ``set_fence``
+  refuses FENCE and RALLY uploads (MAV_MISSION_UNSUPPORTED).
+
+FENCE items (frames GLOBAL*, as MISSION items; see :mod:`autopilot.fence`):
+NAV_FENCE_POLYGON_VERTEX_INCLUSION / _EXCLUSION (param1 the polygon's vertex count, the same in
+each of its consecutive vertices, at least 3), NAV_FENCE_CIRCLE_INCLUSION / _EXCLUSION (param1
+the radius, m, > 0) and NAV_FENCE_RETURN_POINT (at most one; kept, not flown).  RALLY items:
+NAV_RALLY_POINT (its altitude in the frame).  A malformed fence (a polygon of fewer than three
+vertices, counts that disagree, a radius <= 0) is refused with MAV_MISSION_INVALID_PARAM1 and a
+STATUSTEXT naming the item; the fence or rally points loaded before stay.
 
 Sequence 0: with ``home_item`` (the ArduPilot persona) item 0 is the home position,
 as ArduPilot and MAVProxy's waypoint files have it: an uploaded item 0 is not flown
@@ -51,9 +61,10 @@ from dataclasses import dataclass
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from autopilot.api import Mode
+from autopilot.fence import Circle, Fence, Polygon, RallyPoint
 from autopilot.mission import MissionItem
 
-__all__ = ["MissionProtocol", "RawItem", "translate_item"]
+__all__ = ["MissionProtocol", "RawItem", "translate_item", "translate_fence", "translate_rally"]
 
 M = mavlink
 _GLOBAL_AMSL = (M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT)
@@ -63,6 +74,12 @@ _GLOBAL = _GLOBAL_AMSL + _GLOBAL_REL
 _NO_POSITION_FRAMES = _GLOBAL + (M.MAV_FRAME_MISSION,)
 
 MAX_ITEMS = 700
+
+_MISSION, _FENCE, _RALLY = M.MAV_MISSION_TYPE_MISSION, M.MAV_MISSION_TYPE_FENCE, M.MAV_MISSION_TYPE_RALLY
+_TYPES = (_MISSION, _FENCE, _RALLY)
+_TYPE_NAME = {_MISSION: "Mission", _FENCE: "Fence", _RALLY: "Rally"}
+_VERTEX = {M.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION: True, M.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION: False}
+_CIRCLE = {M.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION: True, M.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION: False}
 
 
 @dataclass(frozen=True)
@@ -98,26 +115,31 @@ def _finite(v) -> bool:
     return isinstance(v, (int, float)) and math.isfinite(v)
 
 
+def _north_east(raw: RawItem, geo, home) -> tuple:
+    """(north, east) m from home of a global-frame item; raises ``_Refused``."""
+    if raw.frame not in _GLOBAL:
+        raise _Refused(M.MAV_MISSION_UNSUPPORTED_FRAME, f"frame {raw.frame} not supported (use a global frame)")
+    lat, lon = raw.x, raw.y
+    if not (_finite(lat) and -90.0 <= lat <= 90.0):
+        raise _Refused(M.MAV_MISSION_INVALID_PARAM5_X, "latitude out of range")
+    if not (_finite(lon) and -180.0 <= lon <= 180.0):
+        raise _Refused(M.MAV_MISSION_INVALID_PARAM6_Y, "longitude out of range")
+    n, e, _ = geo.to_ned(lat, lon, home[2])
+    if max(abs(n), abs(e)) > 1e5:
+        raise _Refused(M.MAV_MISSION_INVALID_PARAM5_X, "more than 100 km from home")
+    return float(n), float(e)
+
+
 def translate_item(raw: RawItem, geo, home) -> MissionItem:
     """The core's item for ``raw``; raises ``_Refused(code, why)``."""
     cmd, fr, p = raw.command, raw.frame, raw.params
 
     def position(optional: bool):
-        if fr not in _GLOBAL:
-            if optional and fr == M.MAV_FRAME_MISSION:
-                return None, None
-            raise _Refused(M.MAV_MISSION_UNSUPPORTED_FRAME, f"frame {fr} not supported (use a global frame)")
-        lat, lon = raw.x, raw.y
-        if optional and lat == 0.0 and lon == 0.0:
+        if optional and fr == M.MAV_FRAME_MISSION:
             return None, None
-        if not (_finite(lat) and -90.0 <= lat <= 90.0):
-            raise _Refused(M.MAV_MISSION_INVALID_PARAM5_X, "latitude out of range")
-        if not (_finite(lon) and -180.0 <= lon <= 180.0):
-            raise _Refused(M.MAV_MISSION_INVALID_PARAM6_Y, "longitude out of range")
-        n, e, _ = geo.to_ned(lat, lon, home[2])
-        if max(abs(n), abs(e)) > 1e5:
-            raise _Refused(M.MAV_MISSION_INVALID_PARAM5_X, "more than 100 km from home")
-        return float(n), float(e)
+        if optional and fr in _GLOBAL and raw.x == 0.0 and raw.y == 0.0:
+            return None, None
+        return _north_east(raw, geo, home)
 
     def down():
         z = raw.z
@@ -177,9 +199,74 @@ def translate_item(raw: RawItem, geo, home) -> MissionItem:
         if speed <= 0.0:
             raise _Refused(M.MAV_MISSION_INVALID_PARAM2, "speed must be > 0 m/s (or -1: no change)")
         return MissionItem(seq, "change_speed", value=float(speed))
+    raise _Refused(M.MAV_MISSION_UNSUPPORTED, f"{_cmd_name(cmd)} not supported")
+
+
+def _cmd_name(cmd: int) -> str:
     e = M.enums["MAV_CMD"].get(cmd)
-    name = e.name if e is not None else str(cmd)
-    raise _Refused(M.MAV_MISSION_UNSUPPORTED, f"{name} not supported")
+    return e.name if e is not None else str(cmd)
+
+
+def translate_fence(raw_items, geo, home) -> Fence:
+    """The core's :class:`autopilot.fence.Fence` (zones, return point) of uploaded FENCE items;
+    raises ``_Refused(code, "item N: why")``."""
+    zones, ret = [], None
+    k, n_items = 0, len(raw_items)
+    while k < n_items:
+        r = raw_items[k]
+        cmd, p1 = r.command, r.params[0]
+        try:
+            if cmd in _VERTEX:
+                if not (_finite(p1) and p1 == int(p1) and p1 >= 3):
+                    raise _Refused(M.MAV_MISSION_INVALID_PARAM1,
+                                   f"polygon vertex count {p1:g}: a polygon needs at least 3 vertices")
+                count = int(p1)
+                if k + count > n_items:
+                    raise _Refused(M.MAV_MISSION_INVALID_PARAM1,
+                                   f"polygon of {count} vertices, but only {n_items - k} items left")
+                vertices = []
+                for j in range(k, k + count):
+                    r = raw_items[j]
+                    if r.command != cmd or r.params[0] != p1:
+                        raise _Refused(M.MAV_MISSION_INVALID_PARAM1,
+                                       f"vertex {j - k + 1} of a {count}-vertex polygon is {_cmd_name(r.command)} "
+                                       f"with param1 {r.params[0]:g}")
+                    vertices.append(_north_east(r, geo, home))
+                zones.append(Polygon(tuple(vertices), inclusion=_VERTEX[cmd]))
+                k += count
+                continue
+            if cmd in _CIRCLE:
+                if not (_finite(p1) and 0.0 < p1 <= 1e5):
+                    raise _Refused(M.MAV_MISSION_INVALID_PARAM1, f"circle radius {p1:g} m: must be > 0")
+                n, e = _north_east(r, geo, home)
+                zones.append(Circle(n, e, float(p1), inclusion=_CIRCLE[cmd]))
+            elif cmd == M.MAV_CMD_NAV_FENCE_RETURN_POINT:
+                if ret is not None:
+                    raise _Refused(M.MAV_MISSION_INVALID, "a second return point")
+                ret = _north_east(r, geo, home)
+            else:
+                raise _Refused(M.MAV_MISSION_UNSUPPORTED, f"{_cmd_name(cmd)} is no fence item")
+        except _Refused as exc:
+            raise _Refused(exc.code, f"item {r.seq}: {exc}") from None
+        k += 1
+    return Fence(tuple(zones), ret)
+
+
+def translate_rally(raw_items, geo, home) -> list:
+    """The core's :class:`autopilot.fence.RallyPoint` list of uploaded RALLY items; raises ``_Refused``."""
+    out = []
+    for r in raw_items:
+        try:
+            if r.command != M.MAV_CMD_NAV_RALLY_POINT:
+                raise _Refused(M.MAV_MISSION_UNSUPPORTED, f"{_cmd_name(r.command)} is no rally point")
+            n, e = _north_east(r, geo, home)
+            if not _finite(r.z):
+                raise _Refused(M.MAV_MISSION_INVALID_PARAM7, "altitude must be finite")
+            alt = r.z - home[2] if r.frame in _GLOBAL_AMSL else r.z
+        except _Refused as exc:
+            raise _Refused(exc.code, f"item {r.seq}: {exc}") from None
+        out.append(RallyPoint(n, e, float(alt)))
+    return out
 
 
 def _no_change(seq: int) -> MissionItem:
@@ -197,6 +284,7 @@ class MissionProtocol:
         self.face = face
         self.home_item = bool(home_item)
         self.raw: list[RawItem] = []          # the mission as uploaded (download returns it)
+        self.stored: dict = {_FENCE: [], _RALLY: []}   # the fence and rally items as uploaded
         self._up = None                       # upload in progress: dict
         self._last_key = None
 
@@ -223,40 +311,44 @@ class MissionProtocol:
         mt = self._type(m)
         if self._someone_elses_upload(m):
             return
-        if mt != M.MAV_MISSION_TYPE_MISSION:
+        if mt not in _TYPES or (mt != _MISSION and not hasattr(f.ap, "set_fence")):
             if m.count:
                 f._warn_once_per_s("only missions are supported (no fence or rally points)")
             self._ack(m, M.MAV_MISSION_ACCEPTED if m.count == 0 else M.MAV_MISSION_UNSUPPORTED, mt)
             return
         if m.count > MAX_ITEMS:
-            f._warn_once_per_s(f"mission too long ({m.count} > {MAX_ITEMS} items)")
-            self._ack(m, M.MAV_MISSION_NO_SPACE)
+            f._warn_once_per_s(f"{_TYPE_NAME[mt].lower()} too long ({m.count} > {MAX_ITEMS} items)")
+            self._ack(m, M.MAV_MISSION_NO_SPACE, mt)
             return
         src = (m.get_srcSystem(), m.get_srcComponent())
         if m.count == 0:
             self._up = None
-            self._install([], m)
+            self._install([], m, mt)
             return
-        self._up = dict(src=src, count=int(m.count), items=[], next=0, t_req=0.0, t_progress=time.monotonic())
+        self._up = dict(src=src, type=mt, count=int(m.count), items=[], next=0, t_req=0.0,
+                        t_progress=time.monotonic())
         self._request()
 
     def _request(self):
         up = self._up
         f = self.face
-        f._send(f.mav.mission_request_int_encode(up["src"][0], up["src"][1], up["next"], M.MAV_MISSION_TYPE_MISSION))
+        f._send(f.mav.mission_request_int_encode(up["src"][0], up["src"][1], up["next"], up["type"]))
         up["t_req"] = time.monotonic()
 
     def on_item(self, m):
         up = self._up
-        if self._type(m) != M.MAV_MISSION_TYPE_MISSION:
+        mt = self._type(m)
+        if mt not in _TYPES:
             return
-        if m.current in (2, 3) and up is None:
+        if mt == _MISSION and m.current in (2, 3) and up is None:
             self._guided_item(m)
             return
         if up is None or (m.get_srcSystem(), m.get_srcComponent()) != up["src"]:
             # not uploading, or someone else's: say so (MAVLink: MISSION_ACK with an error)
-            self._ack(m, M.MAV_MISSION_DENIED if up is not None else M.MAV_MISSION_ERROR)
+            self._ack(m, M.MAV_MISSION_DENIED if up is not None else M.MAV_MISSION_ERROR, mt)
             return
+        if mt != up["type"]:
+            return                # an item of another list: not the one being uploaded
         if m.seq != up["next"]:
             if m.seq < up["next"]:
                 return            # a duplicate of an item we have: ignore, our request is on its way
@@ -269,7 +361,7 @@ class MissionProtocol:
             self._request()
             return
         items, self._up = up["items"], None
-        self._install(items, m)
+        self._install(items, m, mt)
 
     def _guided_item(self, m):
         """ArduPilot's guided goto: a MISSION_ITEM(_INT) with current=2 (go there) or 3 (change altitude
@@ -303,8 +395,11 @@ class MissionProtocol:
         self._ack(m, M.MAV_MISSION_ACCEPTED if code == M.MAV_RESULT_ACCEPTED else
                   M.MAV_MISSION_INVALID if code == M.MAV_RESULT_DENIED else M.MAV_MISSION_ERROR)
 
-    def _install(self, raw_items, m):
+    def _install(self, raw_items, m, mt: int = _MISSION):
         """Translate and hand over a complete upload (all or nothing)."""
+        if mt != _MISSION:
+            self._install_fence_or_rally(raw_items, m, mt)
+            return
         f = self.face
         core = []
         try:
@@ -340,6 +435,33 @@ class MissionProtocol:
         f.statustext(M.MAV_SEVERITY_INFO, f"Mission: {n} item{'s' if n != 1 else ''} received")
         self._fresh_current()
 
+    def _install_fence_or_rally(self, raw_items, m, mt: int):
+        f = self.face
+        name = _TYPE_NAME[mt]
+        try:
+            if mt == _FENCE:
+                what = translate_fence(raw_items, f.geo, f.home)
+                zones = what.zones
+                n_poly = sum(isinstance(z, Polygon) for z in zones)
+                said = f"{n_poly} polygon{'s' if n_poly != 1 else ''}, {len(zones) - n_poly} circle" \
+                       f"{'s' if len(zones) - n_poly != 1 else ''}"
+                code, reason = f._call("set_fence", what)
+            else:
+                what = translate_rally(raw_items, f.geo, f.home)
+                said = f"{len(what)} point{'s' if len(what) != 1 else ''}"
+                code, reason = f._call("set_rally", what)
+        except _Refused as exc:           # the reason first, so a client has it when the ACK arrives
+            f.statustext(M.MAV_SEVERITY_WARNING, f"{name} refused: {exc}")
+            self._ack(m, exc.code, mt)
+            return
+        if code != M.MAV_RESULT_ACCEPTED:
+            f.statustext(M.MAV_SEVERITY_WARNING, f"{name} refused: {reason}")
+            self._ack(m, M.MAV_MISSION_INVALID if code == M.MAV_RESULT_DENIED else M.MAV_MISSION_ERROR, mt)
+            return
+        self.stored[mt] = list(raw_items)
+        self._ack(m, M.MAV_MISSION_ACCEPTED, mt)
+        f.statustext(M.MAV_SEVERITY_INFO, f"{name}: {said} received")
+
     def poll(self):
         """Re-request a lost item; abandon a stalled upload (called every controller step)."""
         up = self._up
@@ -350,13 +472,16 @@ class MissionProtocol:
             self._up = None
             f = self.face
             f._send(f.mav.mission_ack_encode(up["src"][0], up["src"][1], M.MAV_MISSION_OPERATION_CANCELLED,
-                                             M.MAV_MISSION_TYPE_MISSION))
-            f.statustext(M.MAV_SEVERITY_WARNING, "Mission upload timed out: mission unchanged")
+                                             up["type"]))
+            name = _TYPE_NAME[up["type"]]
+            f.statustext(M.MAV_SEVERITY_WARNING, f"{name} upload timed out: {name.lower()} unchanged")
         elif now - up["t_req"] > self.RETRY_S:
             self._request()
 
     # ------------------------------------------------------------------ download
-    def _download_items(self) -> list[RawItem]:
+    def _download_items(self, mt: int = _MISSION) -> list[RawItem]:
+        if mt != _MISSION:
+            return list(self.stored.get(mt, ()))
         items = list(self.raw)
         if self.home_item:
             lat, lon, alt = self.face.home
@@ -375,22 +500,23 @@ class MissionProtocol:
             # someone is uploading: no download until it is done (ArduPilot denies it the same way)
             self._ack(m, M.MAV_MISSION_DENIED, mt)
             return
-        n = len(self._download_items()) if mt == M.MAV_MISSION_TYPE_MISSION else 0
+        n = len(self._download_items(mt)) if mt in _TYPES else 0
         f._send(f.mav.mission_count_encode(m.get_srcSystem(), m.get_srcComponent(), n, mt), f._rx_from)
 
     def on_request(self, m):
         f = self.face
         if not f._reply_allowed(("MISSION_ITEM", self._type(m), m.seq, m.get_type())):
             return
-        if self._type(m) != M.MAV_MISSION_TYPE_MISSION:
-            self._ack(m, M.MAV_MISSION_INVALID_SEQUENCE, self._type(m))
+        mt = self._type(m)
+        if mt not in _TYPES:
+            self._ack(m, M.MAV_MISSION_INVALID_SEQUENCE, mt)
             return
-        items = self._download_items()
+        items = self._download_items(mt)
         if not 0 <= m.seq < len(items):
-            self._ack(m, M.MAV_MISSION_INVALID_SEQUENCE)
+            self._ack(m, M.MAV_MISSION_INVALID_SEQUENCE, mt)
             return
         r = items[m.seq]
-        cur = 1 if r.seq == self._current_seq() else 0
+        cur = 1 if mt == _MISSION and r.seq == self._current_seq() else 0
         dst = (m.get_srcSystem(), m.get_srcComponent())
         if m.get_type() == "MISSION_REQUEST_INT":
             x, y = r.x, r.y
@@ -399,21 +525,25 @@ class MissionProtocol:
             else:
                 x, y = int(round(x)), int(round(y))
             f._send(f.mav.mission_item_int_encode(dst[0], dst[1], r.seq, r.frame, r.command, cur, r.autocontinue,
-                                                  *[float(v) for v in r.params], x, y, r.z,
-                                                  M.MAV_MISSION_TYPE_MISSION), f._rx_from)
+                                                  *[float(v) for v in r.params], x, y, r.z, mt), f._rx_from)
         else:
             f._send(f.mav.mission_item_encode(dst[0], dst[1], r.seq, r.frame, r.command, cur, r.autocontinue,
-                                              *[float(v) for v in r.params], r.x, r.y, r.z,
-                                              M.MAV_MISSION_TYPE_MISSION), f._rx_from)
+                                              *[float(v) for v in r.params], r.x, r.y, r.z, mt), f._rx_from)
 
     # ------------------------------------------------------------------ clear, current, progress
     def on_clear_all(self, m):
         mt = self._type(m)
         if self._someone_elses_upload(m):
             return
-        if mt in (M.MAV_MISSION_TYPE_MISSION, M.MAV_MISSION_TYPE_ALL):
+        everything = mt == M.MAV_MISSION_TYPE_ALL
+        if mt == _MISSION or everything:
             self.face._call("clear_mission")
             self.raw = []
+        for kind, method in ((_FENCE, "clear_fence"), (_RALLY, "clear_rally")):
+            if (mt == kind or everything) and hasattr(self.face.ap, method):
+                self.face._call(method)
+                self.stored[kind] = []
+        if self._up is not None and (everything or self._up["type"] == mt):
             self._up = None
         self._ack(m, M.MAV_MISSION_ACCEPTED, mt)
         self._fresh_current()

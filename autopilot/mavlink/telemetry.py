@@ -8,6 +8,13 @@ Rates change with ``MAV_CMD_SET_MESSAGE_INTERVAL`` (param2 in us, 0 = default,
 -1 = off), ``REQUEST_DATA_STREAM`` (ArduPilot's stream groups) and one-shot
 ``MAV_CMD_REQUEST_MESSAGE``.  HEARTBEAT is also sent at once on every mode or
 arming change, EXTENDED_SYS_STATE on every VTOL or landed-state change.
+
+Geofence
+--------
+SYS_STATUS carries ``MAV_SYS_STATUS_GEOFENCE``: present with zones uploaded or FENCE_ENABLE 1,
+enabled with FENCE_ENABLE 1, healthy unless breached (healthy without a fence too: MAVProxy
+reads a missing health bit as a breach).  FENCE_STATUS is streamed at 1 Hz by the ArduPilot
+persona while the fence is enabled.
 """
 from __future__ import annotations
 
@@ -45,6 +52,8 @@ STREAMS = OrderedDict([
     ("POSITION_TARGET_LOCAL_NED", (2.0, _DS.MAV_DATA_STREAM_EXTENDED_STATUS)),
     ("POSITION_TARGET_GLOBAL_INT", (2.0, _DS.MAV_DATA_STREAM_EXTENDED_STATUS)),
     ("MISSION_CURRENT", (1.0, _DS.MAV_DATA_STREAM_EXTENDED_STATUS)),
+    # streamed only by the ArduPilot persona with the fence enabled (as ArduPilot); REQUEST_MESSAGE any time
+    ("FENCE_STATUS", (1.0, _DS.MAV_DATA_STREAM_EXTENDED_STATUS)),
     ("AUTOPILOT_VERSION", (0.0, None)),
     # off until a ground station asks (SET_MESSAGE_INTERVAL, REQUEST_MESSAGE): what MAVSDK's and
     # QGroundControl's telemetry views ask for by name; no stream group, so REQUEST_DATA_STREAM
@@ -63,6 +72,8 @@ _CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL
                  | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
                  | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
                  | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT)
+#: with an autopilot that keeps a geofence and rally points (``set_fence``)
+_FENCE_CAPABILITIES = mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
 
 _SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
             | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
@@ -168,6 +179,8 @@ class TelemetryMixin:
             for s in self._streams.values():
                 if s.ticks and tick >= s.next_tick:
                     s.next_tick = tick + s.ticks
+                    if s.name == "FENCE_STATUS" and not self._fence_streamed():
+                        continue
                     self._send_named(s.name)
             self._next_due = min((s.next_tick for s in self._streams.values() if s.ticks), default=tick + 1)
         if self._pending:
@@ -332,7 +345,14 @@ class TelemetryMixin:
         mv, ca, pct = self._battery_fields()
         present = _SENSORS | _CONTROL | mavlink.MAV_SYS_STATUS_PREARM_CHECK
         enabled = _SENSORS | (_CONTROL if st.armed else 0) | mavlink.MAV_SYS_STATUS_PREARM_CHECK
-        health = present
+        fence = self._fence_status()
+        if fence is not None and fence.present:
+            present |= mavlink.MAV_SYS_STATUS_GEOFENCE
+            if fence.enabled:
+                enabled |= mavlink.MAV_SYS_STATUS_GEOFENCE
+        health = present | mavlink.MAV_SYS_STATUS_GEOFENCE
+        if fence is not None and fence.breached:
+            health &= ~mavlink.MAV_SYS_STATUS_GEOFENCE
         if not self._prearm_ok():
             health &= ~mavlink.MAV_SYS_STATUS_PREARM_CHECK
         if tr.battery_V < info.battery_min_cell_V * info.battery_cells:
@@ -342,6 +362,32 @@ class TelemetryMixin:
         load = int(getattr(self, "load_permille", 0) or 0)
         return self._enc.sys_status(present, enabled, health, _clamp_int(load, 0, 1000), mv, ca, pct,
                                     0, 0, self.stats.rx_bad % 65536, 0, 0, 0)
+
+    def _fence_status(self):
+        """The autopilot's :class:`autopilot.api.FenceStatus`, or None (an autopilot without a fence)."""
+        fn = getattr(self.ap, "fence_status", None)
+        if fn is None:
+            return None
+        try:
+            return fn()
+        except Exception:
+            self._internal_error("fence_status()")
+            return None
+
+    def _fence_streamed(self) -> bool:
+        """FENCE_STATUS is due by its stream: the ArduPilot persona with the fence enabled."""
+        if self.persona.px4:
+            return False
+        fence = self._fence_status()
+        return fence is not None and fence.enabled
+
+    def _msg_fence_status(self):
+        fence = self._fence_status()
+        if fence is None:
+            return self._enc.fence_status(0, 0, mavlink.FENCE_BREACH_NONE, 0, mavlink.FENCE_MITIGATE_NONE)
+        return self._enc.fence_status(1 if fence.breached else 0, _clamp_int(fence.breach_count, 0, UINT16_MAX),
+                                      int(fence.breach_type), _clamp_int(fence.breach_time_s * 1000.0, 0, 2**32 - 1),
+                                      mavlink.FENCE_MITIGATE_NONE)
 
     def _prearm_ok(self) -> bool:
         """The pre-arm checks the core makes (MAVSDK's ``is_armable``): not crashed, battery above BATT_LOW_PCT."""
@@ -466,6 +512,8 @@ class TelemetryMixin:
     def _autopilot_version(self):
         name = self.info.name.encode()[:8].ljust(8, b"\0")
         caps = _CAPABILITIES | self.persona.param_capability | self._ftp_capability()     # FTP: autopilot.mavlink.ftp
+        if hasattr(self.ap, "set_fence"):
+            caps |= _FENCE_CAPABILITIES
         return self.mav.autopilot_version_encode(caps, FLIGHT_SW_VERSION, 0, 0, 0, list(name),
                                                  [0] * 8, [0] * 8, 0, 0, 0x5155_4144_0000 + self.sysid)
 

@@ -26,13 +26,13 @@ def ap_rig(make_rig):
     return make
 
 
-def item(rig, seq, command, north=0.0, east=0.0, alt=0.0, p1=0.0, p2=0.0, frame=REL, current=0):
-    """A MISSION_ITEM_INT at local (north, east) and ``alt`` m above home."""
+def item(rig, seq, command, north=0.0, east=0.0, alt=0.0, p1=0.0, p2=0.0, frame=REL, current=0, mission_type=0):
+    """A MISSION_ITEM_INT at local (north, east) and ``alt`` m above home (of ``mission_type``'s list)."""
     lat, lon, _ = FlatEarth(*rig.config.home).to_geodetic(north, east, 0.0)
     if frame == M.MAV_FRAME_MISSION:
         lat = lon = 0.0
     return M.MAVLink_mission_item_int_message(1, 1, seq, frame, command, current, 1, p1, p2, 0.0, float("nan"),
-                                              int(round(lat * 1e7)), int(round(lon * 1e7)), alt, 0)
+                                              int(round(lat * 1e7)), int(round(lon * 1e7)), alt, mission_type)
 
 
 def upload(c, items, mission_type=0, drop_first_request=False, timeout=5.0):
@@ -99,9 +99,10 @@ def test_upload_download_clear_and_refusals(ap_rig):
     # a local frame for a waypoint: UNSUPPORTED_FRAME
     ack, _ = upload(c, items[:2] + [item(r, 2, M.MAV_CMD_NAV_WAYPOINT, frame=M.MAV_FRAME_LOCAL_NED)])
     assert ack == M.MAV_MISSION_UNSUPPORTED_FRAME and len(ap.mission.items) == 4
-    # fences and rally points are not kept
-    ack, _ = upload(c, items[:2], mission_type=M.MAV_MISSION_TYPE_FENCE)
-    assert ack == M.MAV_MISSION_UNSUPPORTED
+    # a waypoint is no fence item (fences: tests/integration/test_mavlink_fence.py)
+    fence = [item(r, k, M.MAV_CMD_NAV_WAYPOINT, mission_type=M.MAV_MISSION_TYPE_FENCE) for k in range(2)]
+    ack, _ = upload(c, fence, mission_type=M.MAV_MISSION_TYPE_FENCE)
+    assert ack == M.MAV_MISSION_UNSUPPORTED and len(ap.mission.items) == 4 and not ap.fence.zones
 
     # set current (MISSION_SET_CURRENT and the command), then clear
     c.m.mav.mission_set_current_send(1, 1, 3)
