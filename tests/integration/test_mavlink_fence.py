@@ -1,0 +1,179 @@
+"""Geofence and rally points over MAVLink against the real autopilot (in-process SITL, pymavlink on
+127.0.0.1): FENCE and RALLY lists uploaded, downloaded, refused when malformed (the old ones kept)
+and cleared by type; the capability bits, the SYS_STATUS geofence bits and FENCE_STATUS; a goto
+beyond the enabled fence DENIED; a velocity stream pushed across it: one breach STATUSTEXT, RTL to
+the rally point and a landing there."""
+from __future__ import annotations
+
+import math
+import time
+
+import pytest
+
+from autopilot.api import Mode
+from autopilot.fence import Circle, Polygon
+from sitl.geodesy import FlatEarth
+from tests.integration.conftest import real_autopilot_factory
+from tests.integration.mav_helpers import mavlink, vehicle
+from tests.integration.test_mavlink_mission import item, upload
+
+M = mavlink
+FENCE, RALLY, MISSION = M.MAV_MISSION_TYPE_FENCE, M.MAV_MISSION_TYPE_RALLY, M.MAV_MISSION_TYPE_MISSION
+INCL = M.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION
+GEOFENCE = M.MAV_SYS_STATUS_GEOFENCE
+VEL_ONLY = 0b110111000111
+SQUARE = ((-15.0, -15.0), (-15.0, 15.0), (15.0, 15.0), (15.0, -15.0))
+
+
+@pytest.fixture
+def ap_rig(make_rig):
+    Autopilot = real_autopilot_factory()
+
+    def make(speedup=4.0):
+        return make_rig(autopilot=Autopilot(vehicle("hybrid_quadrotor")), speedup=speedup)
+    return make
+
+
+def polygon(r, vertices, command=INCL, count=None, start=0):
+    n = len(vertices) if count is None else count
+    return [item(r, start + k, command, north, east, p1=float(n), mission_type=FENCE)
+            for k, (north, east) in enumerate(vertices)]
+
+
+def download(c, mission_type):
+    c.m.mav.mission_request_list_send(1, 1, mission_type)
+    mc = c.wait("MISSION_COUNT", 2.0, lambda m: m.mission_type == mission_type)
+    assert mc is not None
+    got = []
+    for seq in range(mc.count):
+        c.m.mav.mission_request_int_send(1, 1, seq, mission_type)
+        it = c.wait("MISSION_ITEM_INT", 2.0, lambda m, s=seq: m.seq == s)
+        assert it is not None and it.mission_type == mission_type, f"no item {seq}"
+        got.append(it)
+    c.m.mav.mission_ack_send(1, 1, M.MAV_MISSION_ACCEPTED, mission_type)
+    return got
+
+
+def set_param(c, name, value):
+    c.m.mav.param_set_send(1, 1, name.encode(), float(value), M.MAV_PARAM_TYPE_REAL32)
+    pv = c.wait("PARAM_VALUE", 2.0, lambda m: m.param_id == name)
+    assert pv is not None and pv.param_value == pytest.approx(value), name
+
+
+def sys_status_bits(c):
+    ss = c.wait("SYS_STATUS", 3.0)
+    assert ss is not None
+    return tuple(bool(getattr(ss, f"onboard_control_sensors_{k}") & GEOFENCE) for k in ("present", "enabled", "health"))
+
+
+def test_fence_and_rally_lists_capabilities_and_status(ap_rig):
+    r = ap_rig(speedup=2.0)
+    c, ap = r.client, r.autopilot
+    ack, _ = c.command_long(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+    av = c.wait("AUTOPILOT_VERSION", 2.0)
+    assert av is not None and av.capabilities & M.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE \
+        and av.capabilities & M.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
+    # no fence: not present, but healthy (MAVProxy reads a missing health bit as a breach)
+    assert sys_status_bits(c) == (False, False, True)
+
+    fence = polygon(r, SQUARE) + [
+        item(r, 4, M.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION, 5.0, 5.0, p1=3.0, mission_type=FENCE),
+        item(r, 5, M.MAV_CMD_NAV_FENCE_RETURN_POINT, -5.0, 0.0, mission_type=FENCE)]
+    ack, _ = upload(c, fence, mission_type=FENCE)
+    assert ack == M.MAV_MISSION_ACCEPTED
+    assert c.wait_text("Fence: 1 polygon, 1 circle received", 2.0) is not None
+    poly, circle = ap.fence.zones
+    assert isinstance(poly, Polygon) and poly.inclusion and isinstance(circle, Circle) and not circle.inclusion
+    assert [(round(n, 1), round(e, 1)) for n, e in poly.vertices] == list(SQUARE)
+    assert circle.radius == 3.0 and ap.fence.return_point == pytest.approx((-5.0, 0.0), abs=0.05)
+    rally = [item(r, k, M.MAV_CMD_NAV_RALLY_POINT, n, e, 12.0, mission_type=RALLY)
+             for k, (n, e) in enumerate(((6.0, 6.0), (-40.0, 0.0)))]
+    assert upload(c, rally, mission_type=RALLY)[0] == M.MAV_MISSION_ACCEPTED
+    assert [(round(p.north), round(p.east), p.altitude_m) for p in ap.rally] == [(6, 6, 12.0), (-40, 0, 12.0)]
+    # downloads: the items as uploaded, in their own lists (the mission has only home)
+    got = download(c, FENCE)
+    assert [(g.command, g.x, g.y, g.param1) for g in got] == [(f.command, f.x, f.y, f.param1) for f in fence]
+    assert [(g.x, g.y, g.z) for g in download(c, RALLY)] == [(p.x, p.y, p.z) for p in rally]
+    assert len(download(c, MISSION)) == 1
+
+    # malformed fences are refused, naming the item; the fence before stays
+    ack, _ = upload(c, polygon(r, SQUARE[:2]), mission_type=FENCE)
+    assert ack == M.MAV_MISSION_INVALID_PARAM1 and len(ap.fence.zones) == 2
+    assert any("Fence refused: item 0" in t and "at least 3 vertices" in t for t in c.texts(c.seen))
+    ack, _ = upload(c, polygon(r, SQUARE[:3], count=4), mission_type=FENCE)      # says 4, has 3
+    assert ack == M.MAV_MISSION_INVALID_PARAM1 and len(ap.fence.zones) == 2
+    bad = polygon(r, SQUARE[:3]) + polygon(r, SQUARE, count=4, start=3)[:1] \
+        + polygon(r, SQUARE[:3], count=3, start=4)                               # 4-vertex polygon, 1 vertex
+    ack, _ = upload(c, bad, mission_type=FENCE)
+    assert ack == M.MAV_MISSION_INVALID_PARAM1 and len(ap.fence.zones) == 2
+    ack, _ = upload(c, [item(r, 0, M.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION, p1=0.0, mission_type=FENCE)],
+                    mission_type=FENCE)
+    assert ack == M.MAV_MISSION_INVALID_PARAM1 and len(ap.fence.zones) == 2
+
+    # enabled: present, enabled, healthy; FENCE_STATUS at 1 Hz
+    set_param(c, "FENCE_ENABLE", 1)
+    assert c.wait("SYS_STATUS", 3.0, lambda m: m.onboard_control_sensors_enabled & GEOFENCE) is not None
+    assert sys_status_bits(c) == (True, True, True)
+    fs = c.wait("FENCE_STATUS", 3.0)
+    assert fs is not None and fs.breach_status == 0 and fs.breach_count == 0
+
+    # cleared by type; MAV_MISSION_TYPE_ALL clears all three lists
+    c.m.mav.mission_clear_all_send(1, 1, FENCE)
+    assert c.wait("MISSION_ACK", 2.0, lambda m: m.mission_type == FENCE) is not None
+    assert not ap.fence.zones and len(ap.rally) == 2 and not download(c, FENCE)
+    c.m.mav.mission_clear_all_send(1, 1, M.MAV_MISSION_TYPE_ALL)
+    assert c.wait("MISSION_ACK", 2.0, lambda m: m.mission_type == M.MAV_MISSION_TYPE_ALL) is not None
+    assert not ap.rally and not download(c, RALLY)
+
+
+def test_goto_beyond_the_fence_is_denied_and_a_breach_returns_to_the_rally_point(ap_rig):
+    r = ap_rig(speedup=4.0)
+    c, ap = r.client, r.autopilot
+    geo = FlatEarth(*r.config.home)
+    assert upload(c, polygon(r, SQUARE), mission_type=FENCE)[0] == M.MAV_MISSION_ACCEPTED
+    rally = [item(r, 0, M.MAV_CMD_NAV_RALLY_POINT, 6.0, 6.0, 12.0, mission_type=RALLY)]
+    assert upload(c, rally, mission_type=RALLY)[0] == M.MAV_MISSION_ACCEPTED
+    set_param(c, "FENCE_ENABLE", 1)
+    assert c.command_long(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)[0].result == M.MAV_RESULT_ACCEPTED
+    assert c.command_long(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 10)[0].result == M.MAV_RESULT_ACCEPTED
+    assert c.wait("GLOBAL_POSITION_INT", 30.0, lambda g: g.relative_alt > 9500) is not None
+    assert c.set_mode(int(Mode.GUIDED))[0].result == M.MAV_RESULT_ACCEPTED
+
+    # a reposition 40 m north, beyond the fence: DENIED, saying why; the hold point is kept
+    lat, lon, _ = geo.to_geodetic(40.0, 0.0, 0.0)
+    ack, texts = c.command_int(M.MAV_CMD_DO_REPOSITION, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, -1, 0, 0, float("nan"),
+                               int(round(lat * 1e7)), int(round(lon * 1e7)), 10.0)
+    assert ack.result == M.MAV_RESULT_DENIED and any("outside the fence" in t for t in texts), texts
+    assert ap.target is None or ap.target[0] < 15.0
+
+    # a velocity stream north pushes it across: one breach message, RTL to the rally point
+    breach = rtl = None
+    end = time.monotonic() + 40.0
+    last = 0.0
+    while time.monotonic() < end and rtl is None:
+        now = time.monotonic()
+        if now - last >= 0.1:
+            last = now
+            if breach is None:
+                c.m.mav.set_position_target_local_ned_send(0, 1, 1, M.MAV_FRAME_LOCAL_NED, VEL_ONLY, 0, 0, 0,
+                                                           2.5, 0, 0, 0, 0, 0, 0, 0)
+            c.m.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        m = c.recv(0.02)
+        if m is None:
+            continue
+        text = c.statustext(m) if m.get_type() == "STATUSTEXT" else None
+        if text and "Fence failsafe: breached" in text:
+            breach = text
+        elif breach and m.get_type() == "HEARTBEAT" and m.custom_mode == int(Mode.RTL):
+            rtl = m
+    assert breach == "Fence failsafe: breached, outside the inclusion polygon, RTL" and rtl is not None
+    fs = c.wait("FENCE_STATUS", 3.0)
+    assert fs is not None and fs.breach_count == 1 and fs.breach_type == M.FENCE_BREACH_BOUNDARY
+    assert ap.target is not None and ap.target[:2].tolist() == pytest.approx([6.0, 6.0], abs=0.1)
+    # back inside: healthy again; it lands on the rally point
+    assert c.wait("SYS_STATUS", 30.0, lambda m: m.onboard_control_sensors_health & GEOFENCE) is not None
+    hb = c.wait("HEARTBEAT", 60.0, lambda m: not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
+    assert hb is not None
+    lp = c.wait("LOCAL_POSITION_NED", 2.0)
+    assert math.hypot(lp.x - 6.0, lp.y - 6.0) < 1.5
+    assert sum("Fence failsafe" in t for t in c.texts(c.seen)) <= 1
