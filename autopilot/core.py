@@ -171,7 +171,7 @@ class Autopilot:
         # geofence (autopilot.fence): the uploaded zones, rally points, the breach being acted on
         self.fence = Fence()
         self.rally: tuple = ()
-        self._fence_cache = None         # (params, zones) the limits below were built for
+        self._fence_cache = None         # (params, zones, floor counts) the limits below were built for
         self._fence_lim = self.fence
         self._fence_breach = None        # (FENCE_BREACH kind, what) while breached
         self._fence_breaches = 0
@@ -202,8 +202,13 @@ class Autopilot:
                                                 f"(BATT_LOW_PCT {self.p.batt_low_pct:.0f})")
                 if tr.contacts == 0:
                     return CommandResult(False, "pre-arm: not on the ground (use force to arm in the air)")
+                if self.p.fence_enable:
+                    hits = self.fence_limits().breaches(tr.position_ned_m)
+                    if hits:
+                        return CommandResult(False, f"pre-arm: {hits[0][1]} of the fence (FENCE_ENABLE 1)")
         self.armed = True
         self._fence_floor = False
+        self._fence_breach = None            # a breach left from the last flight acts again in this one
         if self._last is not None and self._last.contacts == 0:
             self.phase = HOLD
             self.hold = self._last.position_ned_m.copy()

@@ -165,3 +165,12 @@ def test_a_breach_is_reported_once_and_rtl_flies_to_the_rally_point():
     assert st.breach_count == 1 and st.breach_type == BREACH_BOUNDARY and not st.breached
     end = f.x[-1]
     assert not ap.armed and math.hypot(end[0] - 6.0, end[1] - 6.0) < 1.5
+
+
+def test_arming_outside_the_enabled_fence_is_refused():
+    ap = _resting()
+    assert ap.set_fence(Fence((Polygon(((10, 10), (10, 20), (20, 20), (20, 10))),))).accepted
+    assert ap.set_parameter("FENCE_ENABLE", 1).accepted
+    r = ap.arm()
+    assert not r.accepted and "outside the inclusion polygon" in r.reason
+    assert ap.set_parameter("FENCE_ENABLE", 0).accepted and ap.arm().accepted
