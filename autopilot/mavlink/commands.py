@@ -222,6 +222,15 @@ class CommandsMixin:
             return DENIED, "speed must be finite"
         return self._call("set_speed", float(speed))
 
+    def _cmd_fence_enable(self, p, frame, is_int):
+        """DO_FENCE_ENABLE (MAVProxy's ``fence enable``): param1 1 / 0 sets FENCE_ENABLE; 2 (ArduPilot:
+        disable the floor only) is DENIED."""
+        if not hasattr(self.ap, "set_fence"):
+            return UNSUPPORTED, "no geofence"
+        if not (_finite(p[0]) and p[0] in (0.0, 1.0)):
+            return DENIED, "param1 must be 0 (disable) or 1 (enable)"
+        return self._call("set_parameter", "FENCE_ENABLE", int(p[0]))
+
     def _cmd_reboot(self, p, frame, is_int):
         """PREFLIGHT_REBOOT_SHUTDOWN: param1 1 reboots the autopilot (clearing a crash) and, in the
         SITL, puts the vehicle back at rest at home; anything else is UNSUPPORTED (as ArduPilot answers
@@ -249,7 +258,7 @@ _SHORT = {mavlink.MAV_CMD_COMPONENT_ARM_DISARM: "Arm/disarm", mavlink.MAV_CMD_NA
           mavlink.MAV_CMD_SET_MESSAGE_INTERVAL: "Interval", mavlink.MAV_CMD_GET_MESSAGE_INTERVAL: "Interval",
           mavlink.MAV_CMD_REQUEST_MESSAGE: "Request", mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: "Request",
           mavlink.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN: "Reboot", mavlink.MAV_CMD_GET_HOME_POSITION: "Home",
-          mavlink.MAV_CMD_REQUEST_PROTOCOL_VERSION: "Request"}
+          mavlink.MAV_CMD_REQUEST_PROTOCOL_VERSION: "Request", mavlink.MAV_CMD_DO_FENCE_ENABLE: "Fence"}
 
 
 def _cmd_name(command: int) -> str:

@@ -328,3 +328,45 @@ def test_mavproxy_loads_the_parameters_by_ftp_at_connect(sitl, tmp_path):
         assert "ftp open failed" not in mp.text() and "FTP: burst Nack" not in mp.text()
     finally:
         mp.close()
+
+
+def _wpl(path, items):
+    """A QGC WPL 110 file of ``(frame, command, param1, lat, lon, alt)`` items."""
+    lines = ["QGC WPL 110"] + [f"{k}\t0\t{fr}\t{cmd}\t{p1}\t0\t0\t0\t{lat:.7f}\t{lon:.7f}\t{alt}\t1"
+                               for k, (fr, cmd, p1, lat, lon, alt) in enumerate(items)]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def test_mavproxy_loads_a_fence_and_rally_points_and_enables_the_fence(sitl, tmp_path):
+    """MAVProxy's fence and rally modules (loaded by default) upload and list their items by the
+    mission protocol (the MISSION_FENCE/RALLY capabilities), ``fence enable`` enables it
+    (DO_FENCE_ENABLE), and the SYS_STATUS geofence bits never read as a breach."""
+    gcs_port, watch_port = sitl("hybrid_quadrotor", n_outs=2)
+    watch = connect(watch_port, sysid=254)
+    mp = MavProxy(gcs_port, tmp_path / "mavproxy")
+    lat0, lon0, d = -35.363261, 149.165230, 20.0 / 111_000.0
+    square = [(lat0 - d, lon0 - d), (lat0 - d, lon0 + d), (lat0 + d, lon0 + d), (lat0 + d, lon0 - d)]
+    fence = _wpl(tmp_path / "fence.txt", [(0, mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION, 4, la, lo, 0)
+                                          for la, lo in square])
+    rally = _wpl(tmp_path / "rally.txt", [(3, mavlink.MAV_CMD_NAV_RALLY_POINT, 0, lat0 + d / 2, lon0, 15)])
+    try:
+        within(30.0, watch.wait_heartbeat)
+        assert mp.wait_output("Detected vehicle 1:1"), mp.text()
+        mp.type(f"fence load {fence}")
+        assert mp.wait_output("Loaded 4 fence items from", 10.0), mp.text()
+        mp.type(f"rally load {rally}")
+        assert mp.wait_output("Loaded 1 rally items from", 10.0) or mp.wait_output("Loaded 1 rally", 1.0), mp.text()
+        assert mp.wait_output("fence present", 10.0), mp.text()
+        mp.type("fence list")
+        assert mp.wait_output("Loaded 4 fence items in", 10.0), mp.text()
+        mp.type("fence enable")
+        assert mp.wait_output("fence enabled", 10.0), mp.text()
+        ss = recv(watch, "SYS_STATUS", 5.0, lambda m: m.onboard_control_sensors_enabled & mavlink.MAV_SYS_STATUS_GEOFENCE)
+        assert ss is not None and ss.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_GEOFENCE
+        assert recv(watch, "FENCE_STATUS", 5.0) is not None
+        time.sleep(1.0)
+        assert "fence breach" not in mp.text(), mp.text()
+    finally:
+        mp.close()
+        watch.close()
