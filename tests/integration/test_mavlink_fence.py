@@ -116,6 +116,11 @@ def test_fence_and_rally_lists_capabilities_and_status(ap_rig):
     assert sys_status_bits(c) == (True, True, True)
     fs = c.wait("FENCE_STATUS", 3.0)
     assert fs is not None and fs.breach_status == 0 and fs.breach_count == 0
+    # a mission with a waypoint beyond the enabled fence is refused, naming it
+    mission = [item(r, 0, M.MAV_CMD_NAV_WAYPOINT, frame=M.MAV_FRAME_GLOBAL),
+               item(r, 1, M.MAV_CMD_NAV_WAYPOINT, 40.0, 0.0, 10.0)]
+    assert upload(c, mission)[0] == M.MAV_MISSION_INVALID and not ap.mission.items
+    assert any("item 1 outside the fence" in t for t in c.texts(c.seen))
 
     # cleared by type; MAV_MISSION_TYPE_ALL clears all three lists
     c.m.mav.mission_clear_all_send(1, 1, FENCE)
