@@ -281,15 +281,21 @@ def replay_qgc(c, persona):
             if len(got) == m.param_count:
                 break
     assert got and len(got) == max(got) + 1
-    # mission download (geofence and rally are not asked for: no MISSION_FENCE/RALLY capability)
-    c.m.mav.mission_request_list_send(1, 1, mavlink.MAV_MISSION_TYPE_MISSION)
-    mc = c.wait("MISSION_COUNT", 2.0)
-    assert mc is not None
-    for seq in range(mc.count):
-        c.m.mav.mission_request_int_send(1, 1, seq, mavlink.MAV_MISSION_TYPE_MISSION)
-        assert c.wait("MISSION_ITEM_INT", 2.0, lambda m, s=seq: m.seq == s) is not None
-    if mc.count:
-        c.m.mav.mission_ack_send(1, 1, mavlink.MAV_MISSION_ACCEPTED, mavlink.MAV_MISSION_TYPE_MISSION)
+    # mission download, then the geofence and the rally points when AUTOPILOT_VERSION says they are kept
+    lists = [mavlink.MAV_MISSION_TYPE_MISSION]
+    if av.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE:
+        lists.append(mavlink.MAV_MISSION_TYPE_FENCE)
+    if av.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY:
+        lists.append(mavlink.MAV_MISSION_TYPE_RALLY)
+    for mt in lists:
+        c.m.mav.mission_request_list_send(1, 1, mt)
+        mc = c.wait("MISSION_COUNT", 2.0, lambda m, mt=mt: m.mission_type == mt)
+        assert mc is not None, mt
+        for seq in range(mc.count):
+            c.m.mav.mission_request_int_send(1, 1, seq, mt)
+            assert c.wait("MISSION_ITEM_INT", 2.0, lambda m, s=seq: m.seq == s) is not None
+        if mc.count:
+            c.m.mav.mission_ack_send(1, 1, mavlink.MAV_MISSION_ACCEPTED, mt)
     # home, the vehicle state, message rates
     ack, home = ask(mavlink.MAVLINK_MSG_ID_HOME_POSITION)
     assert ack.result == ACCEPTED and home is not None
@@ -309,3 +315,14 @@ def test_qgroundcontrol_connection_sequence(make_rig, persona):
     replay_qgc(c, persona)
     c.collect(0.5)
     assert c.seen and all(m.get_msgbuf()[0] == mavlink.PROTOCOL_MARKER_V2 for m in c.seen)
+
+
+def test_qgroundcontrol_connection_sequence_with_a_geofence(real_ardupilot):
+    """The real autopilot keeps a geofence and rally points: QGroundControl's connection downloads
+    those lists too (MISSION_FENCE and MISSION_RALLY in AUTOPILOT_VERSION), each answered."""
+    c = real_ardupilot.client
+    c.seen.clear()
+    replay_qgc(c, "ardupilot")
+    counts = {m.mission_type: m.count for m in c.seen if m.get_type() == "MISSION_COUNT"}
+    assert set(counts) == {mavlink.MAV_MISSION_TYPE_MISSION, mavlink.MAV_MISSION_TYPE_FENCE,
+                           mavlink.MAV_MISSION_TYPE_RALLY}, counts
