@@ -153,6 +153,12 @@ class AutopilotParams:
     weathervane_wind_mps : float
         Envelope profile: hovering, or braking below the wind's speed, in a wind stronger than
         this the heading turns into the wind (0: never; ArduPilot's Q_WVANE).
+    pilot_speed_mps : float
+        Manual input (:meth:`autopilot.core.Autopilot.set_sticks`): horizontal speed at full
+        roll or pitch stick, m/s (at most ``axial_max_speed_mps``; ArduPilot's Q_LOIT_SPEED).
+    pilot_climb_mps, pilot_descent_mps : float
+        Manual input: climb and descent rates at full throttle up and down, m/s (ArduPilot's
+        Q_VELZ_MAX and Q_VELZ_MAX_DN).
     gain_sets : tuple of GainSetParams
     """
     gain_sets: tuple[GainSetParams, ...]
@@ -185,6 +191,9 @@ class AutopilotParams:
     max_bank_deg: float = field(default=30.0, metadata={"check": in_range(5.0, 60.0)})
     weathervane_wind_mps: float = field(default=0.0, metadata={"check": in_range(0.0, 30.0)})
     target_min_alt_m: float = field(default=5.0, metadata={"check": in_range(0.0, 100.0)})
+    pilot_speed_mps: float = field(default=3.0, metadata={"check": in_range(0.2, 10.0)})
+    pilot_climb_mps: float = field(default=2.0, metadata={"check": in_range(0.1, 10.0)})
+    pilot_descent_mps: float = field(default=1.0, metadata={"check": in_range(0.1, 5.0)})
 
     def validate(self):
         names = [g.name for g in self.gain_sets]

@@ -75,8 +75,22 @@ FEED_FORWARD_TRIM_S = 2.0
 WING_MIN_FRACTION = 0.8
 #: heading-reference rate of a yaw setpoint in hover, and the largest yaw-rate setpoint (deg/s)
 YAW_RATE_MAX_DEGPS = ALIGN_RATE_DEGPS
+#: manual input (set_sticks): a stick axis not set for this long (sim s) reads centred
+STICK_TIMEOUT_S = 1.0
+#: manual input: a deflection within this fraction of full travel of centre commands nothing
+STICK_DEADBAND = 0.1
+#: the modes the sticks fly (the PX4 persona's Position mode is QHOVER in the core)
+MANUAL_MODES = (Mode.QHOVER, Mode.LOITER)
 #: flight regime of a phase (``axial`` otherwise)
 _REGIMES = {DEPART: "transition", FORWARD: "forward"}
+
+
+def _deadband(v: float) -> float:
+    """A stick deflection (-1..1) with ``STICK_DEADBAND`` about centre taken out, rescaled to -1..1."""
+    a = abs(v)
+    if a <= STICK_DEADBAND:
+        return 0.0
+    return math.copysign((a - STICK_DEADBAND) / (1.0 - STICK_DEADBAND), v)
 
 
 class Autopilot:
@@ -163,6 +177,12 @@ class Autopilot:
         self._yaw_cmd: float | None = None
         self._yaw_rate_cmd: float | None = None
         self._said: dict = {}            # warning kind -> sim time last said (_say_limited)
+        # manual input (set_sticks): roll, pitch, throttle, yaw (-1..1) and the sim time each was set
+        self._sticks = [0.0, 0.0, 0.0, 0.0]
+        self._stick_t = [-math.inf] * 4
+        self._stick_flying = False       # the sticks moved the hold point this step (no weathervane)
+        self._stick_moved = False        # ...and in the step before (centred now: brake)
+        self._stick_yaw_rate = 0.0       # the yaw stick's heading rate this step, rad/s
 
     # ------------------------------------------------------------------ commands
     def _say(self, severity: int, text: str):
@@ -683,13 +703,7 @@ class Autopilot:
             return
         vn, ve, vd = self._vel
         h = self.hold if self._ff is None else self._ff
-        h[0] += vn * dt
-        h[1] += ve * dt
-        down = h[2] + vd * dt
-        floor = self.home[2] - self.p.target_min_alt_m
-        if vd > 0.0 and down > floor:
-            down = max(float(h[2]), floor)   # no lower than TGT_MIN_ALT (nor higher than it was)
-        h[2] = down
+        self._move_hold(h, vn, ve, vd, dt)
         if self._ff is not None:
             # pos+vel: the hold point leads the moving position by the integrated tracking error, so
             # that the vehicle is on it, not a velocity's lag behind it
@@ -700,13 +714,116 @@ class Autopilot:
             if n > cap:
                 lead *= cap / n
             self.hold = h = h + lead
-        # a leash: the hold point stays within the carrot of the vehicle (a wind it cannot beat)
+        self._leash(h, pos)
+
+    def _move_hold(self, h, vn: float, ve: float, vd: float, dt: float) -> bool:
+        """Move the hold point ``h`` (in place) at a NED velocity (m/s) for ``dt`` (s); it descends
+        no lower than ``TGT_MIN_ALT``.  Returns False when that floor stopped a descent."""
+        h[0] += vn * dt
+        h[1] += ve * dt
+        down = h[2] + vd * dt
+        floor = self.home[2] - self.p.target_min_alt_m
+        stopped = vd > 0.0 and down > floor
+        if stopped:
+            down = max(float(h[2]), floor)   # no lower than TGT_MIN_ALT (nor higher than it was)
+        h[2] = down
+        return not stopped
+
+    def _leash(self, h, pos):
+        """Keep the hold point ``h`` (in place) within the carrot of the vehicle at ``pos``: a
+        moving hold point cannot run away in a wind the vehicle cannot beat."""
         leash = self.p.axial_max_speed_mps / self.p.position_gain_per_s
         dn, de, dd = float(h[0] - pos[0]), float(h[1] - pos[1]), float(h[2] - pos[2])
         d = math.sqrt(dn * dn + de * de + dd * dd)
         if d > leash:
             f = leash / d
             h[0], h[1], h[2] = pos[0] + dn * f, pos[1] + de * f, pos[2] + dd * f
+
+    # ------------------------------------------------------------------ manual input
+    def set_sticks(self, roll: float | None = None, pitch: float | None = None, throttle: float | None = None,
+                   yaw: float | None = None) -> CommandResult:
+        """Manual input: a virtual joystick, flown in ``MANUAL_MODES`` (QHOVER, LOITER) while hovering.
+
+        Hovering in those modes the sticks move the hold point: roll and pitch at up to
+        ``pilot_speed_mps`` (Q_LOIT_SPEED, at most Q_WP_SPEED) along the heading's right and forward
+        axes, throttle at up to ``pilot_climb_mps`` up (Q_VELZ_MAX) or ``pilot_descent_mps`` down
+        (Q_VELZ_MAX_DN; no lower than TGT_MIN_ALT), and yaw turns the heading at up to
+        ``YAW_RATE_MAX_DEGPS``; within ``STICK_DEADBAND`` of centre an axis commands nothing, and
+        with every stick centred the vehicle holds where the hold point stopped.  Taking off,
+        landing, in other modes and on the wing the sticks are ignored (a mode change on the wing
+        brakes to a hover first; the sticks fly once it is hovering).
+
+        Parameters
+        ----------
+        roll, pitch, throttle, yaw : float, optional
+            Deflections from centre, -1..1 (clamped): roll right, pitch forward, throttle up
+            (0 holds the height) and yaw right (clockwise seen from above) positive.  None leaves
+            the axis as it is; an axis not set for ``STICK_TIMEOUT_S`` of sim time reads centred.
+
+        Returns
+        -------
+        CommandResult
+            Denied for a value that is not a finite number (nothing changes), else accepted in
+            any mode.
+        """
+        vals = (roll, pitch, throttle, yaw)
+        for v in vals:
+            if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v)):
+                return CommandResult(False, "stick input not finite", denied=True)
+        for k, v in enumerate(vals):
+            if v is not None:
+                self._sticks[k] = min(1.0, max(-1.0, float(v)))
+                self._stick_t[k] = self.t
+        return CommandResult(True)
+
+    def sticks(self) -> tuple:
+        """The stick deflections in force, ``(roll, pitch, throttle, yaw)`` in -1..1 (see
+        :meth:`set_sticks`); an axis not set for ``STICK_TIMEOUT_S`` of sim time reads 0 (centred)."""
+        t = self.t
+        return tuple(v if t - ts <= STICK_TIMEOUT_S else 0.0 for v, ts in zip(self._sticks, self._stick_t))
+
+    def _stick_brake(self, pos):
+        """The sticks are centred: hold where braking at ``acceleration_mps2`` stops the vehicle, when
+        that is nearer than the hold point (the moving hold point leads the vehicle by up to the
+        carrot, 6 m at 3 m/s, which it would fly on to)."""
+        v = self._last.velocity_ned_mps.tolist()
+        speed = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+        k = speed / (2.0 * self.p.acceleration_mps2)           # stopping distance over speed, s
+        stop = [float(pos[i]) + k * v[i] for i in range(3)]
+        floor = self.home[2] - self.p.target_min_alt_m
+        stop[2] = min(stop[2], max(floor, float(pos[2])))
+        if math.dist(stop, pos.tolist()) < math.dist(self.hold.tolist(), pos.tolist()):
+            self.hold = np.array(stop)
+
+    def _fly_sticks(self, pos, dt: float):
+        """Move the hold point and set the heading rate by the sticks (update, in ``MANUAL_MODES``)."""
+        s, t = self._sticks, self.t
+        for k in range(4):
+            if s[k] != 0.0 and t - self._stick_t[k] > STICK_TIMEOUT_S:
+                s[k] = 0.0                 # a stale joystick is a centred one
+                self._say_limited("sticks lost", 4, "manual input lost: sticks centred")
+        if self.phase != HOLD or self._vel is not None or self._wing is not None:
+            return                         # taking off, landing, braking from the wing: not yet
+        roll, pitch, thr, yaw = (_deadband(v) for v in s)
+        if roll == 0.0 and pitch == 0.0 and thr == 0.0 and yaw == 0.0:
+            if self._stick_moved:
+                self._stick_moved = False
+                self._stick_brake(pos)
+            return
+        self._stick_flying = self._stick_moved = True
+        psi = self.heading_ref if self.heading_ref is not None else wing_heading(self._last.quaternion)
+        n = math.hypot(roll, pitch)
+        if n > 1.0:                        # a diagonal stick is no faster than a straight one
+            roll, pitch = roll / n, pitch / n
+        vmax = min(self.p.pilot_speed_mps, self.p.axial_max_speed_mps)
+        c, sn = math.cos(psi), math.sin(psi)
+        vn, ve = vmax * (pitch * c - roll * sn), vmax * (pitch * sn + roll * c)
+        vd = -thr * (self.p.pilot_climb_mps if thr > 0.0 else self.p.pilot_descent_mps)
+        if not self._move_hold(self.hold, vn, ve, vd, dt):
+            self._say_limited("sticks floor", 4, f"manual descent stopped at {self.p.target_min_alt_m:g} m "
+                                                 f"(TGT_MIN_ALT): land with QLAND")
+        self._leash(self.hold, pos)
+        self._stick_yaw_rate = yaw * math.radians(YAW_RATE_MAX_DEGPS)
 
     def _fly_heading(self, dt: float):
         """Turn the heading reference by the yaw or yaw-rate setpoint (hovering)."""
@@ -1079,6 +1196,9 @@ class Autopilot:
         # ---------------- outer loop: phase logic, desired velocity and heading
         if self.phase == GROUND:
             return self._zero
+        self._stick_flying, self._stick_yaw_rate = False, 0.0
+        if self.mode in MANUAL_MODES:
+            self._fly_sticks(pos, dt)
         if self._vel is not None:
             self._fly_velocity(pos, dt)
         elif self._wing is not None:
@@ -1243,13 +1363,17 @@ class Autopilot:
             if self.heading_ref is None:
                 self.heading_ref = wing_heading(q)
             wv = self.p.weathervane_wind_mps
-            if (self._yaw_cmd is not None or self._yaw_rate_cmd is not None) and self.mode == Mode.GUIDED \
+            if self._stick_yaw_rate != 0.0 and self.phase == HOLD:
+                self.heading_ref = wrap_pi(self.heading_ref + self._stick_yaw_rate * dt)    # the yaw stick
+            elif (self._yaw_cmd is not None or self._yaw_rate_cmd is not None) and self.mode == Mode.GUIDED \
                     and self.phase in (HOLD, ARRIVE) \
                     and (not self.forward_trip or self.v_ref <= self.p.axial_max_speed_mps):
                 # (hovering, or braked from the wing to the axial speed: the leg's heading until then)
                 self._fly_heading(dt)          # a yaw setpoint: the ground station's heading, not the wind's
-            elif envelope and wv > 0.0 and (self.phase in (HOLD, ARRIVE)
+            elif envelope and wv > 0.0 and not self._stick_flying and (self.phase in (HOLD, ARRIVE)
                                            or (self.phase in (TAKEOFF, LANDING) and truth.contacts == 0)):
+                # (not while the sticks fly it: turning to the velocity through the air would swing the
+                # sticks' axes round with it, and a sideways stick would fly a circle)
                 # weathervane: hovering, climbing, descending (off the ground) or braking below the
                 # wind's speed, the nose turns into the wind; the quadplane's fin yawed it round and
                 # out of control in an 8 m/s tail wind, and in take-offs across a 4-7 m/s wind
