@@ -9,7 +9,8 @@ appear only here.
 
 The face is one class, :class:`MavlinkFace`, assembled from one module per concern:
 :mod:`~autopilot.mavlink.telemetry`, :mod:`~autopilot.mavlink.commands`,
-:mod:`~autopilot.mavlink.setpoints`, :mod:`~autopilot.mavlink.param_protocol`,
+:mod:`~autopilot.mavlink.setpoints`, :mod:`~autopilot.mavlink.manual` (joystick input),
+:mod:`~autopilot.mavlink.param_protocol`,
 :mod:`~autopilot.mavlink.mission_protocol` and :mod:`~autopilot.mavlink.ftp` (MAVLink FTP); this module holds the links, the receive path, the
 tlog and the GCS failsafe.
 
@@ -97,6 +98,7 @@ from sitl.geodesy import DEFAULT_HOME, FlatEarth
 from autopilot.api import Mode
 from autopilot.mavlink.commands import FORCE_MAGIC, CommandsMixin
 from autopilot.mavlink.ftp import FtpMixin
+from autopilot.mavlink.manual import ManualMixin
 from autopilot.mavlink.mission_protocol import MissionProtocol
 from autopilot.mavlink.param_protocol import ParamProtocolMixin
 from autopilot.mavlink.persona import persona as make_persona
@@ -172,8 +174,8 @@ class _BudgetParser(mavlink.MAVLink):
             self.on_error()
 
 
-class MavlinkFace(TelemetryMixin, CommandsMixin, SetpointsMixin, ParamProtocolMixin, ServicesMixin, TrustMixin,
-                  FtpMixin):
+class MavlinkFace(TelemetryMixin, CommandsMixin, SetpointsMixin, ManualMixin, ParamProtocolMixin, ServicesMixin,
+                  TrustMixin, FtpMixin):
     """MAVLink 2 over UDP for one autopilot (see the module notes).
 
     Parameters
@@ -301,6 +303,8 @@ class MavlinkFace(TelemetryMixin, CommandsMixin, SetpointsMixin, ParamProtocolMi
             "SET_MODE": self._on_set_mode,
             "SET_POSITION_TARGET_LOCAL_NED": self._on_setpoint_local,
             "SET_POSITION_TARGET_GLOBAL_INT": self._on_setpoint_global,
+            "MANUAL_CONTROL": self._on_manual_control,
+            "RC_CHANNELS_OVERRIDE": self._on_rc_channels_override,
             "REQUEST_DATA_STREAM": self._on_request_data_stream,
             "MISSION_REQUEST_LIST": self._mission_handler("on_request_list"),
             "MISSION_COUNT": self._mission_handler("on_count"),

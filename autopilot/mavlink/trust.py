@@ -42,7 +42,7 @@ UNSIGNED_ACCEPTED = frozenset({mavlink.MAVLINK_MSG_ID_RADIO_STATUS, mavlink.MAVL
 _CONTROL = frozenset({"COMMAND_LONG", "COMMAND_INT", "SET_MODE", "SET_POSITION_TARGET_LOCAL_NED",
                       "SET_POSITION_TARGET_GLOBAL_INT", "PARAM_SET", "MISSION_COUNT", "MISSION_ITEM",
                       "MISSION_ITEM_INT", "MISSION_CLEAR_ALL", "MISSION_SET_CURRENT", "REQUEST_DATA_STREAM",
-                      "SETUP_SIGNING"})
+                      "SETUP_SIGNING", "MANUAL_CONTROL", "RC_CHANNELS_OVERRIDE"})
 _MISSION_ACKED = frozenset({"MISSION_COUNT", "MISSION_ITEM", "MISSION_ITEM_INT", "MISSION_CLEAR_ALL"})
 
 _REFUSED = {_sg.UNSIGNED: ("rx_unsigned", "unsigned"), _sg.BAD_SIGNATURE: ("rx_bad_signature", "badly signed"),
@@ -158,7 +158,7 @@ class TrustMixin:
             return False          # not a ground station of ours: its heartbeats keep no failsafe quiet
         if mtype not in _CONTROL:
             return True
-        if getattr(m, "target_system", 0) not in (0, self.sysid) or \
+        if getattr(m, "target_system", getattr(m, "target", 0)) not in (0, self.sysid) or \
                 getattr(m, "target_component", 0) not in (0, self.compid):
             return True           # not for us: the handler ignores it (and counts it)
         self.stats.rx_untrusted += 1

@@ -1,0 +1,101 @@
+"""Manual input: MANUAL_CONTROL and RC_CHANNELS_OVERRIDE as a virtual joystick, RC_CHANNELS back.
+
+Both messages become the core's stick deflections (:meth:`autopilot.core.Autopilot.set_sticks`,
+-1..1 from centre: roll right, pitch forward, throttle up, yaw right), flown in QHOVER and LOITER
+(the PX4 persona's Position) while hovering.  Each axis a packet sets is fresh for the core's
+``STICK_TIMEOUT_S`` (1 s of sim time); without a new value it reads centred.
+
+``MANUAL_CONTROL`` (``target`` must be this system id, as ArduPilot has it)
+    ``x`` pitch (forward 1000, back -1000), ``y`` roll (right 1000), ``r`` yaw (right 1000),
+    each -1000..1000; ``z`` throttle 0..1000 with 500 the centre (hold the height), as ArduPilot
+    and PX4 read a joystick's thrust axis.  INT16_MAX marks an axis unused (left as it is).
+``RC_CHANNELS_OVERRIDE`` (``target_system``/``target_component``: ours or 0)
+    Channels 1-4 are roll, pitch, throttle and yaw (ArduPilot's RCMAP defaults), 1000-2000 us
+    with 1500 the centre; a low pitch channel is the stick forward (nose down), as on an
+    ArduPilot transmitter.  0 releases a channel (there is no RC receiver behind it: centred);
+    UINT16_MAX leaves it as it is.  Channels 5-18 are ignored.
+
+Values out of range are clamped (a pulse of 3000 us is full stick); a packet for another system
+is ignored and counted (``rx_other_target``).  ``RC_CHANNELS`` (a stream, 4 Hz by default, in
+REQUEST_DATA_STREAM's RC_CHANNELS group; REQUEST_MESSAGE and SET_MESSAGE_INTERVAL as any stream)
+reports the sticks in force as pulses on channels 1-4, the others unused (UINT16_MAX), RSSI
+unknown (255).
+"""
+from __future__ import annotations
+
+from autopilot.mavlink.wire import ACCEPTED, UINT16_MAX, _clamp_int
+
+INT16_MAX = 32767
+#: RC_CHANNELS_OVERRIDE: a channel's pulse range and centre, us
+PWM_MIN, PWM_MID, PWM_MAX = 1000, 1500, 2000
+#: the sticks' channels (ArduPilot's RCMAP defaults): roll, pitch, throttle, yaw
+RC_CHANNELS_USED = 4
+
+
+def _clamp(v: float, lo: float = -1.0, hi: float = 1.0) -> float:
+    return lo if v < lo else hi if v > hi else v
+
+
+def manual_control_sticks(x: int, y: int, z: int, r: int) -> tuple:
+    """MANUAL_CONTROL axes -> ``(roll, pitch, throttle, yaw)`` deflections (-1..1; None: axis unused)."""
+    def axis(v, scale=1000.0, offset=0.0):
+        return None if v == INT16_MAX else _clamp((float(v) - offset) / scale)
+    return axis(y), axis(x), axis(z, 500.0, 500.0), axis(r)
+
+
+def rc_override_sticks(raw) -> tuple:
+    """Channels 1-4 of an RC_CHANNELS_OVERRIDE -> ``(roll, pitch, throttle, yaw)`` (None: ignore)."""
+    out = []
+    for k, v in enumerate(raw[:RC_CHANNELS_USED]):
+        if v == UINT16_MAX:
+            out.append(None)                # "ignore this field"
+        elif v == 0:
+            out.append(0.0)                 # released to the RC radio: there is none, the stick is centred
+        else:
+            d = _clamp((float(v) - PWM_MID) / (PWM_MAX - PWM_MID))
+            out.append(-d if k == 1 else d)     # pitch: a low pulse is the stick forward
+    return tuple(out)
+
+
+def sticks_pwm(sticks) -> list:
+    """``(roll, pitch, throttle, yaw)`` deflections -> channel 1-4 pulses, us (the override's encoding)."""
+    half = PWM_MAX - PWM_MID
+    return [_clamp_int(PWM_MID + half * (-v if k == 1 else v), PWM_MIN, PWM_MAX, PWM_MID)
+            for k, v in enumerate(sticks)]
+
+
+class ManualMixin:
+    """The face's manual-input handlers and its RC_CHANNELS builder."""
+
+    def _stick_input(self, what: str, sticks):
+        if all(v is None for v in sticks):
+            return
+        code, reason = self._call("set_sticks", *sticks)
+        if code != ACCEPTED:
+            self._warn_once_per_s(f"{what}: {reason}", key=f"{what} refused")
+
+    def _on_manual_control(self, m):
+        if m.target != self.sysid:
+            self.stats.rx_other_target += 1
+            return
+        self._stick_input("MANUAL_CONTROL", manual_control_sticks(m.x, m.y, m.z, m.r))
+
+    def _on_rc_channels_override(self, m):
+        if not self._for_us(m.target_system, m.target_component):
+            return
+        raw = (m.chan1_raw, m.chan2_raw, m.chan3_raw, m.chan4_raw)
+        self._stick_input("RC_CHANNELS_OVERRIDE", rc_override_sticks(raw))
+
+    def _msg_rc_channels(self):
+        read = getattr(self.ap, "sticks", None)
+        sticks = (0.0, 0.0, 0.0, 0.0)
+        if read is not None:
+            try:
+                sticks = tuple(read())
+            except Exception:
+                self._internal_error("sticks()")
+        pwm = sticks_pwm(sticks) + [UINT16_MAX] * (18 - RC_CHANNELS_USED)
+        return self._enc.rc_channels(self._snapshot()["ms"], RC_CHANNELS_USED, *pwm, 255)
+
+
+__all__ = ["ManualMixin", "manual_control_sticks", "rc_override_sticks", "sticks_pwm"]

@@ -1,0 +1,134 @@
+"""Manual input of the core (``Autopilot.set_sticks``), flown headless on the plant: in QHOVER and
+LOITER the sticks fly velocities in the heading's axes (Q_LOIT_SPEED), a climb rate (Q_VELZ_MAX) and a
+heading rate; centred, the vehicle brakes and holds; a stale joystick reads centred; sticks are ignored
+in other modes and refused when not finite."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from autopilot.api import Mode
+from autopilot.core import STICK_TIMEOUT_S, YAW_RATE_MAX_DEGPS, _deadband
+from autopilot.fly import fly
+from autopilot.guidance import wing_heading, wrap_pi
+
+START = [0.0, 0.0, -10.0]
+
+
+def _sticks(schedule, mode=None, rate_hz=20.0):
+    """A flight script sending ``set_sticks(**kw)`` at ``rate_hz`` for each ``(t_on, t_off, kw)`` of
+    ``schedule``, after choosing ``mode``; it records time, position, velocity, heading and messages."""
+    rec = {"t": [], "pos": [], "vel": [], "psi": [], "msgs": [], "results": []}
+    every = int(round(100.0 / rate_hz))
+    step = [0]
+
+    def script(t, ap, tr):
+        k = step[0]
+        step[0] += 1
+        if k == 0 and mode is not None:
+            assert ap.set_mode(mode).accepted
+        for t_on, t_off, kw in schedule:
+            if t_on <= t < t_off and k % every == 0:
+                rec["results"].append(ap.set_sticks(**kw))
+        rec["t"].append(t)
+        rec["pos"].append(tr.position_ned_m.copy())
+        rec["vel"].append(tr.velocity_ned_mps.copy())
+        rec["psi"].append(wing_heading(tr.quaternion))
+        rec["msgs"] += [m[1] for m in ap._messages]
+        ap._messages.clear()
+        return False
+    return script, rec
+
+
+def _arrays(rec):
+    return np.array(rec["t"]), np.array(rec["pos"]), np.array(rec["vel"]), np.array(rec["psi"])
+
+
+@pytest.mark.parametrize("name, mode", [("hybrid_quadrotor", Mode.LOITER), ("hybrid_plane", Mode.QHOVER)])
+def test_pitch_stick_flies_forward_at_the_pilot_speed_then_centred_holds(name, mode):
+    script, rec = _sticks([(1.0, 9.0, {"pitch": 1.0, "roll": 0.0, "throttle": 0.0, "yaw": 0.0}),
+                           (9.0, 10.0, {"pitch": 0.0})], mode=mode)
+    f = fly(name, START, [], duration_s=18.0, script=script)
+    t, pos, vel, psi = _arrays(rec)
+    assert f.crashed is None and all(r.accepted for r in rec["results"])
+    psi0 = psi[0]
+    fwd = np.array([math.cos(psi0), math.sin(psi0)])
+    steady = (t >= 5.0) & (t < 9.0)
+    along = vel[steady, :2] @ fwd
+    across = vel[steady, :2] @ np.array([-fwd[1], fwd[0]])
+    print(f"\n{name} {mode.name}: forward {along.mean():.2f} m/s ({along.min():.2f}..{along.max():.2f}), "
+          f"across {np.abs(across).max():.2f} m/s, height {np.abs(pos[steady, 2] + 10).max():.2f} m off")
+    assert along.mean() == pytest.approx(3.0, abs=0.2) and np.abs(across).max() < 0.5
+    assert np.abs(pos[steady, 2] + 10.0).max() < 0.7
+    # centred at 9 s: it brakes (a few metres) and holds there
+    at9 = pos[np.searchsorted(t, 9.0)]
+    late = t >= 14.0
+    overshoot = float(np.linalg.norm(pos[late][-1, :2] - at9[:2]))
+    print(f"  centred: stopped {overshoot:.2f} m on, then within {np.ptp(pos[late, :2], axis=0).max():.2f} m")
+    assert overshoot < 6.0 and np.ptp(pos[late, :2], axis=0).max() < 0.3
+    assert np.abs(vel[late]).max() < 0.3 and f.modes[-1] == mode.name and f.phases[-1] == "hold"
+
+
+def test_throttle_climbs_at_the_pilot_rate_and_yaw_turns_the_heading():
+    script, rec = _sticks([(1.0, 6.0, {"throttle": 1.0}), (6.0, 7.0, {"throttle": 0.0}),
+                           (7.0, 12.0, {"yaw": 1.0}), (12.0, 13.0, {"yaw": 0.0})])
+    f = fly("hybrid_quadrotor", START, [], duration_s=16.0, script=script)
+    t, pos, vel, psi = _arrays(rec)
+    assert f.crashed is None and f.modes[-1] == "QHOVER"
+    climb = -vel[(t >= 3.0) & (t < 6.0), 2]
+    print(f"\nclimb {climb.mean():.2f} m/s; height after {-pos[t >= 7.0][0, 2]:.1f} m")
+    assert climb.mean() == pytest.approx(2.0, abs=0.15)          # Q_VELZ_MAX
+    # (centred at 6 s: the climb stops near where it was)
+    assert -pos[-1, 2] == pytest.approx(10.0 + 2.0 * 5.0, abs=2.0)
+    turned = math.degrees(wrap_pi(psi[-1] - psi[np.searchsorted(t, 7.0)]))
+    print(f"yaw stick 5 s: turned {turned:.1f} deg; held within {np.ptp(pos[t >= 7.0, :2], axis=0).max():.2f} m")
+    assert turned == pytest.approx(YAW_RATE_MAX_DEGPS * 5.0, abs=6.0)
+    assert np.ptp(pos[t >= 7.0, :2], axis=0).max() < 0.6
+
+
+def test_a_stale_joystick_reads_centred_and_the_vehicle_holds():
+    # a roll stick sent until 4 s, then nothing: it reads centred STICK_TIMEOUT_S later
+    script, rec = _sticks([(1.0, 4.0, {"roll": 1.0})])
+    seen = {}
+
+    def record(t, ap, tr):
+        if abs(t - 4.5) < 1e-6 or abs(t - (4.0 + STICK_TIMEOUT_S + 0.2)) < 1e-6:
+            seen[round(t, 2)] = ap.sticks()
+        return script(t, ap, tr)
+    f = fly("hybrid_quadrotor", START, [], duration_s=12.0, script=record)
+    t, pos, vel, psi = _arrays(rec)
+    assert f.crashed is None
+    assert seen[4.5][0] == 1.0 and seen[round(4.0 + STICK_TIMEOUT_S + 0.2, 2)] == (0.0, 0.0, 0.0, 0.0)
+    assert any("manual input lost" in m for m in rec["msgs"])
+    right = np.array([-math.sin(psi[0]), math.cos(psi[0])])
+    late = t >= 9.0
+    print(f"\nstale: moved {float(pos[late][0, :2] @ right):.1f} m right, then within "
+          f"{np.ptp(pos[late, :2], axis=0).max():.2f} m")
+    assert float(pos[late][0, :2] @ right) > 5.0
+    assert np.ptp(pos[late, :2], axis=0).max() < 0.3 and np.abs(vel[late]).max() < 0.3
+
+
+def test_sticks_are_ignored_in_guided_and_not_finite_ones_refused():
+    seen = {}
+
+    def script(t, ap, tr):
+        if "first" not in seen:
+            seen["first"] = [ap.set_sticks(roll=float("nan")), ap.set_sticks(pitch=math.inf),
+                             ap.set_sticks(throttle="up")]
+            seen["after"] = ap.sticks()
+            ap.set_mode(Mode.GUIDED)
+        seen["ok"] = ap.set_sticks(pitch=5.0, throttle=-7.0)       # clamped to full travel
+        seen["sticks"] = ap.sticks()
+        return False
+    f = fly("hybrid_quadrotor", START, [], duration_s=5.0, script=script)
+    assert all(not r.accepted and r.denied for r in seen["first"]) and seen["after"] == (0.0, 0.0, 0.0, 0.0)
+    assert seen["ok"].accepted and seen["sticks"] == (0.0, 1.0, -1.0, 0.0)
+    assert f.modes[-1] == "GUIDED" and np.abs(f.position[-1] - np.array(START)).max() < 0.3
+
+
+def test_the_deadband_is_continuous():
+    assert _deadband(0.05) == 0.0 and _deadband(-0.1) == 0.0
+    assert _deadband(1.0) == 1.0 and _deadband(-1.0) == -1.0
+    assert 0.0 < _deadband(0.11) < 0.02
