@@ -1,0 +1,159 @@
+"""Manual input over MAVLink (autopilot.mavlink.manual): MANUAL_CONTROL and RC_CHANNELS_OVERRIDE fly
+the real tail-sitter autopilot in QHOVER / LOITER (in-process SITL at 4x, pymavlink on 127.0.0.1),
+RC_CHANNELS reports the sticks in force, and packets for another system, out of range or random
+are ignored or clamped without stopping the loop.  The encodings are checked without a simulation."""
+from __future__ import annotations
+
+import math
+import random
+import time
+
+import pytest
+
+from autopilot.api import Mode
+from autopilot.mavlink.manual import manual_control_sticks, rc_override_sticks, sticks_pwm
+from tests.integration.conftest import real_autopilot_factory
+from tests.integration.mav_helpers import mavlink, random_message, vehicle
+
+M = mavlink
+NO = 65535                      # RC_CHANNELS_OVERRIDE: ignore this channel
+
+
+# ---------------------------------------------------------------------- encodings (no simulation)
+def test_manual_control_axes_map_to_the_sticks():
+    assert manual_control_sticks(1000, 0, 500, 0) == (0.0, 1.0, 0.0, 0.0)           # x: pitch forward
+    assert manual_control_sticks(0, -1000, 1000, 1000) == (-1.0, 0.0, 1.0, 1.0)     # y left, z full, r right
+    assert manual_control_sticks(0, 0, 0, 0)[2] == -1.0                              # z 0: full down
+    # out of range: clamped; INT16_MAX: the axis is unused
+    assert manual_control_sticks(-32768, 32000, -5000, 32767) == (1.0, -1.0, -1.0, None)
+
+
+def test_rc_override_channels_map_to_the_sticks_and_back():
+    assert rc_override_sticks((2000, 1000, 1500, 1250)) == (1.0, 1.0, 0.0, -0.5)    # ch2 low: pitch forward
+    assert rc_override_sticks((NO, 0, NO, 3000)) == (None, 0.0, None, 1.0)          # ignore, release, clamp
+    assert rc_override_sticks((1, 999, 65534, 1500)) == (-1.0, 1.0, 1.0, 0.0)
+    assert sticks_pwm((1.0, 1.0, 0.0, -0.5)) == [2000, 1000, 1500, 1250]
+    assert sticks_pwm((float("nan"), 0.0, 0.0, 0.0))[0] == 1500
+
+
+# ---------------------------------------------------------------------- flown
+@pytest.fixture
+def hovering(make_rig):
+    """A rig whose real tail-sitter autopilot is armed and hovering at 10 m in QHOVER."""
+    Autopilot = real_autopilot_factory()
+    r = make_rig(autopilot=Autopilot(vehicle("hybrid_quadrotor")), speedup=4.0)
+    c = r.client
+    assert c.command_long(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)[0].result == M.MAV_RESULT_ACCEPTED
+    assert c.command_long(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 10)[0].result == M.MAV_RESULT_ACCEPTED
+    assert c.wait("GLOBAL_POSITION_INT", 30.0, lambda g: g.relative_alt > 9500) is not None
+    assert c.wait("HEARTBEAT", 10.0, lambda h: h.custom_mode == Mode.QHOVER) is not None
+    return r
+
+
+def stream_for(c, sim_s, send, rate_hz=10.0, timeout_s=60.0, keep=("LOCAL_POSITION_NED",)):
+    """Call ``send()`` at ``rate_hz`` (wall) until ``sim_s`` of sim time have passed (by
+    LOCAL_POSITION_NED); the messages of the types in ``keep`` seen meanwhile."""
+    seen, t0, last = [], None, 0.0
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        now = time.monotonic()
+        if now - last >= 1.0 / rate_hz:
+            last = now
+            send()
+            c.m.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        m = c.recv(0.02)
+        if m is None:
+            continue
+        if m.get_type() in keep:
+            seen.append(m)
+        if m.get_type() == "LOCAL_POSITION_NED":
+            t0 = m.time_boot_ms if t0 is None else t0
+            if m.time_boot_ms - t0 >= sim_s * 1000:
+                return seen
+    raise AssertionError(f"{sim_s} s of sim time did not pass in {timeout_s} s")
+
+
+def _pos(seen):
+    return [m for m in seen if m.get_type() == "LOCAL_POSITION_NED"]
+
+
+def test_manual_control_flies_forward_and_rc_channels_report_it(hovering):
+    r = hovering
+    c, ap = r.client, r.autopilot
+    psi = ap.heading_ref
+    seen = stream_for(c, 8.0, lambda: c.m.mav.manual_control_send(1, 1000, 0, 500, 0, 0),
+                      keep=("LOCAL_POSITION_NED", "RC_CHANNELS"))
+    pos = _pos(seen)
+    t0 = pos[0].time_boot_ms
+    steady = [m for m in pos if m.time_boot_ms - t0 >= 4000]
+    dt = (steady[-1].time_boot_ms - steady[0].time_boot_ms) / 1000.0
+    along = ((steady[-1].x - steady[0].x) * math.cos(psi) + (steady[-1].y - steady[0].y) * math.sin(psi)) / dt
+    print(f"\nMANUAL_CONTROL x=1000 in QHOVER: {along:.2f} m/s along the heading "
+          f"{math.degrees(psi):.0f} deg; height {-steady[-1].z:.1f} m")
+    assert ap.mode == Mode.QHOVER and along == pytest.approx(3.0, abs=0.3)
+    assert abs(steady[-1].z + 10.0) < 1.0
+    rc = [m for m in seen if m.get_type() == "RC_CHANNELS"]
+    assert len(rc) >= 4 and rc[-1].chancount == 4
+    assert (rc[-1].chan1_raw, rc[-1].chan2_raw, rc[-1].chan3_raw, rc[-1].chan4_raw) == (1500, 1000, 1500, 1500)
+    assert rc[-1].chan5_raw == NO
+    # the joystick stops: it reads centred after 1 s of sim time, and the vehicle brakes and holds
+    after = _pos(stream_for(c, 8.0, lambda: None))
+    late = [m for m in after if m.time_boot_ms - after[0].time_boot_ms >= 5000]
+    print(f"joystick gone: {math.hypot(after[-1].x - after[0].x, after[-1].y - after[0].y):.1f} m more, then "
+          f"{max(math.hypot(m.vx, m.vy) for m in late):.2f} m/s at most")
+    assert ap.sticks() == (0.0, 0.0, 0.0, 0.0) and max(math.hypot(m.vx, m.vy) for m in late) < 0.3
+    ack, _ = c.command_long(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_RC_CHANNELS, linger=0.0)
+    assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
+    got = c.wait("RC_CHANNELS", 2.0)
+    assert got is not None and got.chan2_raw == 1500
+
+
+def test_rc_override_climbs_and_yaws_in_loiter(hovering):
+    r = hovering
+    c, ap = r.client, r.autopilot
+    assert c.set_mode(int(Mode.LOITER))[0].result == M.MAV_RESULT_ACCEPTED
+    psi0 = ap.heading_ref
+    seen = _pos(stream_for(c, 6.0, lambda: c.m.mav.rc_channels_override_send(
+        1, 1, 1500, 1500, 2000, 2000, NO, NO, NO, NO)))
+    t0 = seen[0].time_boot_ms
+    steady = [m for m in seen if m.time_boot_ms - t0 >= 2000]
+    dt = (steady[-1].time_boot_ms - steady[0].time_boot_ms) / 1000.0
+    climb = (steady[0].z - steady[-1].z) / dt
+    turned = math.degrees((ap.heading_ref - psi0) % (2 * math.pi))
+    print(f"\nRC override throttle and yaw high in LOITER: climb {climb:.2f} m/s, turned {turned:.0f} deg, "
+          f"drift {max(math.hypot(m.x - seen[0].x, m.y - seen[0].y) for m in seen):.2f} m")
+    assert ap.mode == Mode.LOITER and climb == pytest.approx(2.0, abs=0.3)
+    assert turned == pytest.approx(20.0 * 6.0, abs=25.0)
+    assert max(math.hypot(m.x - seen[0].x, m.y - seen[0].y) for m in seen) < 1.5
+    # released (0) and ignored (UINT16_MAX) channels: centred, or as they were
+    c.m.mav.rc_channels_override_send(1, 1, NO, 0, 0, NO, NO, NO, NO, NO)
+    assert c.wait("RC_CHANNELS", 3.0, lambda m: m.chan3_raw == 1500 and m.chan4_raw == 2000) is not None
+
+
+def test_packets_for_another_system_out_of_range_or_random_are_harmless(hovering):
+    r = hovering
+    c, ap, face = r.client, r.autopilot, r.face
+    other = face.stats.rx_other_target
+    # for system 2: not flown
+    seen = _pos(stream_for(c, 3.0, lambda: (c.m.mav.manual_control_send(2, 1000, 1000, 1000, 1000, 0),
+                                            c.m.mav.rc_channels_override_send(2, 1, 2000, 2000, 2000, 2000,
+                                                                              NO, NO, NO, NO))))
+    assert face.stats.rx_other_target - other >= 10 and ap.sticks() == (0.0, 0.0, 0.0, 0.0)
+    assert max(math.hypot(m.x - seen[0].x, m.y - seen[0].y) for m in seen) < 0.5
+    # out of range: clamped to full travel (and still flown within the limits)
+    c.m.mav.manual_control_send(1, -32768, 32000, -30000, 0, 0)
+    assert c.wait("RC_CHANNELS", 3.0, lambda m: (m.chan1_raw, m.chan2_raw, m.chan3_raw) == (2000, 2000, 1000))
+    # random MANUAL_CONTROL and RC_CHANNELS_OVERRIDE packets (every field anywhere in its range)
+    rnd = random.Random(7)
+    for k in range(200):
+        cls = (M.MAVLink_manual_control_message, M.MAVLink_rc_channels_override_message)[k % 2]
+        msg = random_message(cls, rnd, target=(1, 1))
+        if k % 2 == 0:
+            msg.target = 1
+        c.m.mav.send(msg)
+    stream_for(c, 1.0, lambda: None)          # (GCS heartbeats go on: no GCS failsafe)
+    assert face.stats.rx_handler_errors == 0 and r.loop.t_us > 0 and r.error is None
+    assert all(-1.0 <= v <= 1.0 for v in ap.sticks())
+    # centred again: the vehicle hovers on
+    stream_for(c, 4.0, lambda: c.m.mav.manual_control_send(1, 0, 0, 500, 0, 0))
+    assert ap.armed and ap.mode == Mode.QHOVER and ap.phase == "hold" and ap.crash_reason is None
