@@ -2,7 +2,8 @@
 
 Both messages become the core's stick deflections (:meth:`autopilot.core.Autopilot.set_sticks`,
 -1..1 from centre: roll right, pitch forward, throttle up, yaw right), flown in QHOVER and LOITER
-(the PX4 persona's Position) while hovering.  Each axis a packet sets is fresh for the core's
+while hovering.  The PX4 persona passes them on in Position only (its Hold, which a take-off ends
+in, ignores them, as PX4's does).  Each axis a packet sets is fresh for the core's
 ``STICK_TIMEOUT_S`` (1 s of sim time); without a new value it reads centred.
 
 ``MANUAL_CONTROL`` (``target`` must be this system id, as ArduPilot has it)
@@ -23,6 +24,7 @@ unknown (255).
 """
 from __future__ import annotations
 
+from autopilot.mavlink.persona import PX4, px4_custom_mode
 from autopilot.mavlink.wire import ACCEPTED, UINT16_MAX, _clamp_int
 
 INT16_MAX = 32767
@@ -30,6 +32,7 @@ INT16_MAX = 32767
 PWM_MIN, PWM_MID, PWM_MAX = 1000, 1500, 2000
 #: the sticks' channels (ArduPilot's RCMAP defaults): roll, pitch, throttle, yaw
 RC_CHANNELS_USED = 4
+_PX4_POSITION = px4_custom_mode(PX4.POSCTL)
 
 
 def _clamp(v: float, lo: float = -1.0, hi: float = 1.0) -> float:
@@ -70,6 +73,9 @@ class ManualMixin:
     def _stick_input(self, what: str, sticks):
         if all(v is None for v in sticks):
             return
+        st = self.status
+        if self.persona.px4 and (st is None or self.persona.custom_mode(st.mode) != _PX4_POSITION):
+            return          # PX4: Position takes the sticks; Hold (QHOVER after a take-off too) does not
         code, reason = self._call("set_sticks", *sticks)
         if code != ACCEPTED:
             self._warn_once_per_s(f"{what}: {reason}", key=f"{what} refused")

@@ -155,7 +155,8 @@ class Persona:
             key = (key[0], 0)
         mode = _PX4_TO_CORE.get(key)
         if mode is None:
-            return None, None, f"PX4 mode {key[0]}/{key[1]} not available (no RC: manual modes are not flown)"
+            return None, None, (f"PX4 mode {key[0]}/{key[1]} not available (manual modes are not flown; "
+                                f"Position takes a joystick)")
         return mode, key, ""
 
     def decode_custom_mode(self, custom_mode: int):

@@ -12,11 +12,13 @@ import pytest
 
 from autopilot.api import Mode
 from autopilot.mavlink.manual import manual_control_sticks, rc_override_sticks, sticks_pwm
+from autopilot.mavlink.persona import PX4, px4_custom_mode
 from tests.integration.conftest import real_autopilot_factory
 from tests.integration.mav_helpers import mavlink, random_message, vehicle
 
 M = mavlink
 NO = 65535                      # RC_CHANNELS_OVERRIDE: ignore this channel
+HOLD, POSITION = px4_custom_mode(PX4.AUTO, PX4.LOITER), px4_custom_mode(PX4.POSCTL)
 
 
 # ---------------------------------------------------------------------- encodings (no simulation)
@@ -37,17 +39,21 @@ def test_rc_override_channels_map_to_the_sticks_and_back():
 
 
 # ---------------------------------------------------------------------- flown
-@pytest.fixture
-def hovering(make_rig):
-    """A rig whose real tail-sitter autopilot is armed and hovering at 10 m in QHOVER."""
+def hover(make_rig, persona="ardupilot"):
+    """A rig whose real tail-sitter autopilot is armed and hovering at 10 m in QHOVER (PX4: shown as Hold)."""
     Autopilot = real_autopilot_factory()
-    r = make_rig(autopilot=Autopilot(vehicle("hybrid_quadrotor")), speedup=4.0)
+    r = make_rig(autopilot=Autopilot(vehicle("hybrid_quadrotor")), speedup=4.0, persona=persona)
     c = r.client
     assert c.command_long(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)[0].result == M.MAV_RESULT_ACCEPTED
     assert c.command_long(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 10)[0].result == M.MAV_RESULT_ACCEPTED
     assert c.wait("GLOBAL_POSITION_INT", 30.0, lambda g: g.relative_alt > 9500) is not None
-    assert c.wait("HEARTBEAT", 10.0, lambda h: h.custom_mode == Mode.QHOVER) is not None
+    assert c.wait("HEARTBEAT", 10.0, lambda h: h.custom_mode == (HOLD if persona == "px4" else Mode.QHOVER))
     return r
+
+
+@pytest.fixture
+def hovering(make_rig):
+    return hover(make_rig)
 
 
 def stream_for(c, sim_s, send, rate_hz=10.0, timeout_s=60.0, keep=("LOCAL_POSITION_NED",)):
@@ -157,3 +163,22 @@ def test_packets_for_another_system_out_of_range_or_random_are_harmless(hovering
     # centred again: the vehicle hovers on
     stream_for(c, 4.0, lambda: c.m.mav.manual_control_send(1, 0, 0, 500, 0, 0))
     assert ap.armed and ap.mode == Mode.QHOVER and ap.phase == "hold" and ap.crash_reason is None
+
+
+def test_px4_persona_flies_the_joystick_in_position_only(make_rig):
+    r = hover(make_rig, "px4")
+    c, ap = r.client, r.autopilot
+    # Hold (where the take-off ends): the joystick is not flown
+    seen = _pos(stream_for(c, 2.0, lambda: c.m.mav.manual_control_send(1, 0, 1000, 500, 0, 0)))
+    assert ap.sticks() == (0.0, 0.0, 0.0, 0.0)
+    assert max(math.hypot(m.x - seen[0].x, m.y - seen[0].y) for m in seen) < 0.5
+    ack, _ = c.command_long(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4.POSCTL)
+    assert ack.result == M.MAV_RESULT_ACCEPTED
+    assert c.wait("HEARTBEAT", 3.0, lambda h: h.custom_mode == POSITION) is not None
+    psi = ap.heading_ref
+    seen = _pos(stream_for(c, 6.0, lambda: c.m.mav.manual_control_send(1, 0, 1000, 500, 0, 0)))
+    steady = [m for m in seen if m.time_boot_ms - seen[0].time_boot_ms >= 3000]
+    dt = (steady[-1].time_boot_ms - steady[0].time_boot_ms) / 1000.0
+    right = ((steady[-1].y - steady[0].y) * math.cos(psi) - (steady[-1].x - steady[0].x) * math.sin(psi)) / dt
+    print(f"\nPX4 Position, MANUAL_CONTROL y=1000: {right:.2f} m/s to the right of the heading")
+    assert ap.mode == Mode.QHOVER and right == pytest.approx(3.0, abs=0.3)
