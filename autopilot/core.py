@@ -751,7 +751,8 @@ class Autopilot:
         ``YAW_RATE_MAX_DEGPS``; within ``STICK_DEADBAND`` of centre an axis commands nothing, and
         with every stick centred the vehicle holds where the hold point stopped.  Taking off,
         landing, in other modes and on the wing the sticks are ignored (a mode change on the wing
-        brakes to a hover first; the sticks fly once it is hovering).
+        brakes to a hover first, as an arrival; the sticks fly, from where the vehicle is, once
+        its reference speed is down).
 
         Parameters
         ----------
@@ -802,10 +803,16 @@ class Autopilot:
             if s[k] != 0.0 and t - self._stick_t[k] > STICK_TIMEOUT_S:
                 s[k] = 0.0                 # a stale joystick is a centred one
                 self._say_limited("sticks lost", 4, "manual input lost: sticks centred")
+        roll, pitch, thr, yaw = (_deadband(v) for v in s)
+        centred = roll == 0.0 and pitch == 0.0 and thr == 0.0 and yaw == 0.0
+        if self.phase == ARRIVE and not centred and self.target is not None and not (
+                self.forward_trip and self.v_ref > 0.5):
+            # a hold chosen on the wing has braked to a hover (the reference speed down, the hover
+            # sets flying it; HOLD flies the axial sets only): the sticks fly from where it is
+            self.phase, self.hold, self.target, self.forward_trip = HOLD, np.array(pos, float), None, False
         if self.phase != HOLD or self._vel is not None or self._wing is not None:
             return                         # taking off, landing, braking from the wing: not yet
-        roll, pitch, thr, yaw = (_deadband(v) for v in s)
-        if roll == 0.0 and pitch == 0.0 and thr == 0.0 and yaw == 0.0:
+        if centred:
             if self._stick_moved:
                 self._stick_moved = False
                 self._stick_brake(pos)

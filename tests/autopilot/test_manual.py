@@ -132,3 +132,34 @@ def test_the_deadband_is_continuous():
     assert _deadband(0.05) == 0.0 and _deadband(-0.1) == 0.0
     assert _deadband(1.0) == 1.0 and _deadband(-1.0) == -1.0
     assert 0.0 < _deadband(0.11) < 0.02
+
+
+@pytest.mark.parametrize("name", ["hybrid_quadrotor", "hybrid_plane"])
+def test_on_the_wing_the_sticks_wait_for_the_hover(name):
+    """QHOVER chosen on a forward leg brakes to a hover (an arrival); the pitch stick, held all the
+    while, is flown once the reference speed is down, along the heading at Q_LOIT_SPEED."""
+    seen = {"t_qhover": None, "phase_at_stick": None}
+    rec = {"t": [], "vel": [], "phase": []}
+
+    def script(t, ap, tr):
+        if t == 0.0:
+            assert ap.goto(400.0, 0.0, -30.0).accepted
+        if ap.phase == "forward" and seen["t_qhover"] is None:
+            seen["t_qhover"] = t
+            assert ap.set_mode(Mode.QHOVER).accepted
+        if seen["t_qhover"] is not None:
+            ap.set_sticks(pitch=1.0, roll=0.0, throttle=0.0, yaw=0.0)
+        rec["t"].append(t)
+        rec["vel"].append(tr.velocity_ned_mps.copy())
+        rec["phase"].append(ap.phase)
+        return False
+    f = fly(name, [0.0, 0.0, -30.0], [], duration_s=60.0, script=script)
+    t, vel, phase = np.array(rec["t"]), np.array(rec["vel"]), rec["phase"]
+    assert f.crashed is None and seen["t_qhover"] is not None and f.modes[-1] == "QHOVER"
+    k0 = int(np.searchsorted(t, seen["t_qhover"])) + 1
+    t_hold = t[k0 + phase[k0:].index("hold")]
+    print(f"\n{name}: QHOVER on the wing at {seen['t_qhover']:.1f} s, braked and flying the stick at {t_hold:.1f} s; "
+          f"north {vel[t >= t_hold + 10.0, 0].mean():.2f} m/s after")
+    assert phase[k0] == "arrive" and t_hold - seen["t_qhover"] > 3.0
+    assert all(p == "hold" for p in phase[k0 + phase[k0:].index("hold"):])
+    assert vel[t >= t_hold + 10.0, 0].mean() == pytest.approx(3.0, abs=0.2)
