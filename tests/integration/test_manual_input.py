@@ -38,6 +38,37 @@ def test_rc_override_channels_map_to_the_sticks_and_back():
     assert sticks_pwm((float("nan"), 0.0, 0.0, 0.0))[0] == 1500
 
 
+def test_rc_channels_stream_and_an_autopilot_without_sticks(rig):
+    """RC_CHANNELS at its default 4 Hz of sim time, centred; sticks sent to an autopilot that takes
+    none are refused with a STATUSTEXT at most once a second, and the loop runs on."""
+    c = rig.client
+    got, texts, last = [], [], 0.0
+    end = time.monotonic() + 4.0
+    while time.monotonic() < end:
+        if time.monotonic() - last > 0.1:
+            last = time.monotonic()
+            c.m.mav.manual_control_send(1, 1000, 0, 500, 0, 0)
+        m = c.recv(0.05)
+        if m is not None and m.get_type() == "RC_CHANNELS":
+            got.append(m)
+        elif m is not None and m.get_type() == "STATUSTEXT":
+            texts.append(m.text)
+    span = (got[-1].time_boot_ms - got[0].time_boot_ms) / 1000.0
+    print(f"\nRC_CHANNELS: {len(got)} in {span:.2f} s of sim time")
+    assert (len(got) - 1) / span == pytest.approx(4.0, abs=0.5)
+    assert all((m.chan1_raw, m.chan2_raw, m.chan3_raw, m.chan4_raw) == (1500,) * 4 for m in got)
+    refused = [t for t in texts if t.startswith("MANUAL_CONTROL")]
+    print(f"refusals: {refused[:1]} x{len(refused)}")
+    assert 1 <= len(refused) <= 10                # 4 s of wall time at 2x: one a second of sim time
+    assert rig.face.stats.rx_handler_errors == 0 and rig.error is None
+    ack, _ = c.command_long(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_RC_CHANNELS, 100_000)
+    assert ack.result == M.MAV_RESULT_ACCEPTED
+    c.drain()
+    fast = [m for m in c.collect(1.0) if m.get_type() == "RC_CHANNELS"]
+    span = (fast[-1].time_boot_ms - fast[0].time_boot_ms) / 1000.0
+    assert (len(fast) - 1) / span == pytest.approx(10.0, abs=1.0)
+
+
 # ---------------------------------------------------------------------- flown
 def hover(make_rig, persona="ardupilot"):
     """A rig whose real tail-sitter autopilot is armed and hovering at 10 m in QHOVER (PX4: shown as Hold)."""
