@@ -1,7 +1,7 @@
 """MAVSDK-Python (the classic gRPC API of ``mavsdk<4``, whose wheel carries ``mavsdk_server``) flies
 ``python -m sitl --persona px4`` over UDP on 127.0.0.1, unmodified: connect, health all ok and
 armable, arm, takeoff, goto_location, offboard set_position_ned (and, in a flight of its own,
-set_velocity_ned and set_velocity_body), mission upload and run (progress
+set_velocity_ned and set_velocity_body; in another, ManualControl in Position), mission upload and run (progress
 and is_mission_finished), return_to_launch (tail-sitter) or land (quadplane), and the position,
 attitude, flight-mode and in-air telemetry.  MAVSDK expects PX4's mode encoding, hence the PX4 persona (docs/personas.md).
 
@@ -332,3 +332,69 @@ def test_mavsdk_offboard_velocity(tmp_path):
     assert len(ve) >= 3 and all(abs(v - 1.5) < 0.2 for v in ve) and max(map(abs, vnb)) < 0.3
     assert got["hold_drift"] < 0.5 and got["hold_speed"] < 0.2
     assert not any("failsafe" in t.lower() for t in got["texts"]), got["texts"]
+
+
+async def manual_control_with_mavsdk(address: str, grpc_port: int, log: list):
+    """Take off, then MAVSDK's ManualControl: inputs first, ``start_position_control()`` (PX4's Position),
+    full forward stick, then centred.  Returns what was measured."""
+    drone = System(port=grpc_port)
+    out = {}
+    try:
+        await drone.connect(system_address=address)
+        await first(drone.core.connection_state(), lambda s: s.is_connected, 30.0)
+        await first(drone.telemetry.health(), lambda h: h.is_armable and h.is_local_position_ok, 30.0)
+        await drone.action.set_takeoff_altitude(10.0)
+        await drone.action.arm()
+        await drone.action.takeoff()
+        await first(drone.telemetry.position(), lambda p: p.relative_altitude_m > 9.4, 60.0)
+        await first(drone.telemetry.flight_mode(), lambda m: m == FlightMode.HOLD, 30.0)
+        log.append("takeoff")
+        stick = [0.0, 0.0, 0.5, 0.0]           # x forward, y right, z throttle 0..1 (0.5 centre), r yaw
+
+        async def joystick():
+            while True:
+                await drone.manual_control.set_manual_control_input(*stick)
+                await asyncio.sleep(0.05)
+        feeder = asyncio.ensure_future(joystick())
+        await asyncio.sleep(0.5)
+        await drone.manual_control.start_position_control()
+        assert await first(drone.telemetry.flight_mode(), lambda m: m == FlightMode.POSCTL, 10.0)
+        start = (await first(drone.telemetry.position_velocity_ned())).position
+        stick[0] = 1.0
+        await first(drone.telemetry.position_velocity_ned(), lambda p: p.position.north_m - start.north_m > 6.0, 60.0)
+        samples = []
+        async for pv in drone.telemetry.position_velocity_ned():
+            samples.append(pv)
+            if pv.position.north_m - start.north_m > 14.0:
+                break
+        out["vn"] = [p.velocity.north_m_s for p in samples]
+        out["drift"] = max(max(abs(p.position.east_m - start.east_m), abs(p.position.down_m - start.down_m))
+                           for p in samples)
+        log.append("forward")
+        stick[0] = 0.0
+        await first(drone.telemetry.position_velocity_ned(), lambda p: math.hypot(p.velocity.north_m_s,
+                                                                                   p.velocity.east_m_s) < 0.2, 60.0)
+        out["mode"] = await first(drone.telemetry.flight_mode())
+        log.append("centred")
+        feeder.cancel()
+        return out
+    finally:
+        drone._stop_mavsdk_server()
+
+
+def test_mavsdk_manual_control_flies_position_mode(make_rig):
+    """MAVSDK's ManualControl plugin (MANUAL_CONTROL at 20 Hz, ``start_position_control``) flies the
+    tail-sitter in the PX4 persona's Position: full forward stick at 3 m/s (Q_LOIT_SPEED) north, the
+    heading, and centred it stops and holds, in Position."""
+    need_client(HAVE_MAVSDK, "MAVSDK-Python", 'pip install "mavsdk<4"')
+    from tests.integration.mav_helpers import vehicle
+    Autopilot = real_autopilot_factory()
+    port = free_udp_port()
+    make_rig(autopilot=Autopilot(vehicle("hybrid_quadrotor")), persona="px4", listens=(("127.0.0.1", port),))
+    log: list = []
+    got = run_guarded(manual_control_with_mavsdk(f"udpout://127.0.0.1:{port}", free_tcp_port(), log), 180.0, log)
+    vn = got["vn"]
+    print(f"\nMAVSDK manual control: {', '.join(log)}; full forward stick: vn {min(vn):.2f}..{max(vn):.2f} m/s "
+          f"over {len(vn)} samples, drift {got['drift']:.2f} m")
+    assert len(vn) >= 5 and all(abs(v - 3.0) < 0.3 for v in vn) and got["drift"] < 1.0
+    assert got["mode"] == FlightMode.POSCTL
