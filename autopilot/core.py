@@ -181,7 +181,7 @@ class Autopilot:
         self._sticks = [0.0, 0.0, 0.0, 0.0]
         self._stick_t = [-math.inf] * 4
         self._stick_flying = False       # the sticks moved the hold point this step (no weathervane)
-        self._stick_moved = False        # ...and in the step before (centred now: brake)
+        self._stick_moved = False        # roll, pitch or throttle moved it since last centred (then: brake)
         self._stick_yaw_rate = 0.0       # the yaw stick's heading rate this step, rad/s
 
     # ------------------------------------------------------------------ commands
@@ -817,7 +817,9 @@ class Autopilot:
                 self._stick_moved = False
                 self._stick_brake(pos)
             return
-        self._stick_flying = self._stick_moved = True
+        self._stick_flying = True
+        # (a yaw stick alone leaves the hold point: centred after it, there is no braking to do)
+        self._stick_moved = self._stick_moved or roll != 0.0 or pitch != 0.0 or thr != 0.0
         psi = self.heading_ref if self.heading_ref is not None else wing_heading(self._last.quaternion)
         n = math.hypot(roll, pitch)
         if n > 1.0:                        # a diagonal stick is no faster than a straight one
