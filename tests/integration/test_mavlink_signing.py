@@ -316,7 +316,9 @@ def test_gcs_sysid_filter(make_rig):
                                                        50, 0, -20, 0, 0, 0, 0, 0, 0, 0, 0)
         other.m.mav.setup_signing_send(1, 1, list(KEY), 0)
         other.m.mav.param_set_send(1, 1, b"SYSID_THISMAV", 42.0, M.MAV_PARAM_TYPE_INT32)
-        assert until(lambda: face.stats.rx_untrusted >= 6)
+        other.m.mav.manual_control_send(1, 1000, 0, 500, 0, 0)          # nor its joystick
+        other.m.mav.rc_channels_override_send(1, 1, 2000, 2000, 2000, 2000, 0, 0, 0, 0)
+        assert until(lambda: face.stats.rx_untrusted >= 8)
         assert not any(call[0] == "goto" for call in ap.calls) and not face.signing
         # only 255's heartbeats keep the GCS failsafe quiet
         assert ap.lost == 0
