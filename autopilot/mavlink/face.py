@@ -359,6 +359,7 @@ class MavlinkFace(TelemetryMixin, CommandsMixin, SetpointsMixin, ManualMixin, Pa
         self._sp_stream = False          # a stream is being flown: its loss triggers the failsafe
         self._sp_pending: tuple | None = None   # (autopilot calls, wall time) of the last setpoint not flown
         self._init_ftp()
+        self._init_manual()
 
     # ================================================================== lifecycle
     def open(self, tick_us: int = 10_000, clock=None, tick_wall_s: float | None = None):
@@ -370,6 +371,7 @@ class MavlinkFace(TelemetryMixin, CommandsMixin, SetpointsMixin, ManualMixin, Pa
         self.tick_us = int(tick_us)
         wall = self.tick_us * 1e-6 if tick_wall_s is None or not tick_wall_s > 0 else float(tick_wall_s)
         self._rx_budget_s = max(self.RX_BUDGET_MIN_S, self.RX_BUDGET_SHARE * wall)
+        self._tick_wall_s = wall
         self._clock = clock
         if self._clock is None:
             epoch = int(time.time() * 1e6)

@@ -4,7 +4,9 @@ Both messages become the core's stick deflections (:meth:`autopilot.core.Autopil
 -1..1 from centre: roll right, pitch forward, throttle up, yaw right), flown in QHOVER and LOITER
 while hovering.  The PX4 persona passes them on in Position only (its Hold, which a take-off ends
 in, ignores them, as PX4's does).  Each axis a packet sets is fresh for the core's
-``STICK_TIMEOUT_S`` (1 s of sim time); without a new value it reads centred.
+``STICK_TIMEOUT_S`` (1 s of sim time) and, at a speed-up, for ``STICK_WALL_S`` of wall time (the
+face sets it again every tick meanwhile: a joystick sends at its wall-clock rate); then it reads
+centred.
 
 ``MANUAL_CONTROL`` (``target`` must be this system id, as ArduPilot has it)
     ``x`` pitch (forward 1000, back -1000), ``y`` roll (right 1000), ``r`` yaw (right 1000),
@@ -24,6 +26,8 @@ unknown (255).
 """
 from __future__ import annotations
 
+import time
+
 from autopilot.mavlink.persona import PX4, px4_custom_mode
 from autopilot.mavlink.wire import ACCEPTED, UINT16_MAX, _clamp_int
 
@@ -32,6 +36,9 @@ INT16_MAX = 32767
 PWM_MIN, PWM_MID, PWM_MAX = 1000, 1500, 2000
 #: the sticks' channels (ArduPilot's RCMAP defaults): roll, pitch, throttle, yaw
 RC_CHANNELS_USED = 4
+#: a joystick axis reads centred this long after its last packet, in wall-clock seconds too (the
+#: core's STICK_TIMEOUT_S counts sim time; at a speed-up a joystick sends at its wall-clock rate)
+STICK_WALL_S = 1.0
 _PX4_POSITION = px4_custom_mode(PX4.POSCTL)
 
 
@@ -68,17 +75,54 @@ def sticks_pwm(sticks) -> list:
 
 
 class ManualMixin:
-    """The face's manual-input handlers and its RC_CHANNELS builder."""
+    """The face's manual-input handlers, the wall-clock hold of the sticks and its RC_CHANNELS builder."""
+
+    def _init_manual(self):
+        #: per axis (roll, pitch, throttle, yaw): (value, wall time of its packet), or None
+        self._stick_held: list = [None] * RC_CHANNELS_USED
+
+    def _sticks_taken(self) -> bool:
+        """The PX4 persona takes the sticks in Position only; Hold (where a take-off ends, QHOVER in
+        the core too) ignores them, as PX4's does."""
+        st = self.status
+        return not self.persona.px4 or (st is not None and self.persona.custom_mode(st.mode) == _PX4_POSITION)
 
     def _stick_input(self, what: str, sticks):
-        if all(v is None for v in sticks):
+        if all(v is None for v in sticks) or not self._sticks_taken():
             return
-        st = self.status
-        if self.persona.px4 and (st is None or self.persona.custom_mode(st.mode) != _PX4_POSITION):
-            return          # PX4: Position takes the sticks; Hold (QHOVER after a take-off too) does not
         code, reason = self._call("set_sticks", *sticks)
         if code != ACCEPTED:
             self._warn_once_per_s(f"{what}: {reason}", key=f"{what} refused")
+            return
+        now = time.monotonic()
+        for k, v in enumerate(sticks):
+            if v is not None:
+                self._stick_held[k] = (v, now)
+
+    def _hold_sticks(self):
+        """Every tick: the axes whose last packet is younger than the wall-clock window are set again,
+        so that a joystick reads centred ``STICK_WALL_S`` of wall time (and at least the core's
+        ``STICK_TIMEOUT_S`` of sim time) after its last packet at any speed-up.  The window is what
+        the core's own sim-time timeout leaves of it: nothing at real time."""
+        held = self._stick_held
+        if held[0] is None and held[1] is None and held[2] is None and held[3] is None:
+            return
+        now = time.monotonic()
+        sim_s = max(self.tick_us * 1e-6, 1e-9)
+        window = STICK_WALL_S * (1.0 - getattr(self, "_tick_wall_s", sim_s) / sim_s)
+        vals = []
+        for k, e in enumerate(held):
+            if e is not None and now - e[1] >= window:
+                held[k] = e = None
+            vals.append(None if e is None else e[0])
+        fn = getattr(self.ap, "set_sticks", None)
+        if fn is None or all(v is None for v in vals) or not self._sticks_taken() \
+                or getattr(self.ap, "gcs_failsafe", False) is True:
+            return
+        try:
+            fn(*vals)
+        except Exception:
+            self._internal_error("set_sticks")
 
     def _on_manual_control(self, m):
         if m.target != self.sysid:

@@ -163,6 +163,7 @@ class TelemetryMixin:
         self._refresh_status()
         self._check_gcs_link()
         self._check_setpoint_stream()
+        self._hold_sticks()
         self.missions.poll()
         tick = self.t_us // self.tick_us
         if tick >= self._next_due:          # most ticks nothing is due: skip the walk over the streams

@@ -133,9 +133,10 @@ def test_manual_control_flies_forward_and_rc_channels_report_it(hovering):
     assert len(rc) >= 4 and rc[-1].chancount == 4
     assert (rc[-1].chan1_raw, rc[-1].chan2_raw, rc[-1].chan3_raw, rc[-1].chan4_raw) == (1500, 1000, 1500, 1500)
     assert rc[-1].chan5_raw == NO
-    # the joystick stops: it reads centred after 1 s of sim time, and the vehicle brakes and holds
-    after = _pos(stream_for(c, 8.0, lambda: None))
-    late = [m for m in after if m.time_boot_ms - after[0].time_boot_ms >= 5000]
+    # the joystick stops: it reads centred 1 s (wall) later, 4 s of sim time at 4x, and the vehicle
+    # brakes and holds
+    after = _pos(stream_for(c, 12.0, lambda: None))
+    late = [m for m in after if m.time_boot_ms - after[0].time_boot_ms >= 9000]
     print(f"joystick gone: {math.hypot(after[-1].x - after[0].x, after[-1].y - after[0].y):.1f} m more, then "
           f"{max(math.hypot(m.vx, m.vy) for m in late):.2f} m/s at most")
     assert ap.sticks() == (0.0, 0.0, 0.0, 0.0) and max(math.hypot(m.vx, m.vy) for m in late) < 0.3
@@ -213,3 +214,29 @@ def test_px4_persona_flies_the_joystick_in_position_only(make_rig):
     right = ((steady[-1].y - steady[0].y) * math.cos(psi) - (steady[-1].x - steady[0].x) * math.sin(psi)) / dt
     print(f"\nPX4 Position, MANUAL_CONTROL y=1000: {right:.2f} m/s to the right of the heading")
     assert ap.mode == Mode.QHOVER and right == pytest.approx(3.0, abs=0.3)
+
+
+def test_a_joystick_at_its_wall_clock_rate_is_held_at_a_speed_up(hovering):
+    """At 4x a joystick sending at 2 Hz of wall time is 2 s of sim time between packets, more than the
+    core's 1 s: the face holds each axis for 1 s of wall time, so it never reads centred between
+    packets, and reads centred about 1 s (wall) after the last one."""
+    r = hovering
+    c, ap = r.client, r.autopilot
+    readings, last = [], 0.0
+    end = time.monotonic() + 3.0
+    while time.monotonic() < end:
+        if time.monotonic() - last >= 0.5:
+            last = time.monotonic()
+            c.m.mav.manual_control_send(1, 1000, 0, 500, 0, 0)
+            c.m.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        time.sleep(0.02)
+        readings.append(ap.sticks()[1])
+    held = readings[10:]                               # (after the first packet arrived)
+    print(f"\n2 Hz (wall) joystick at 4x: pitch read full in {sum(v == 1.0 for v in held)} of {len(held)} samples")
+    assert all(v == 1.0 for v in held)
+    t_last = last
+    while ap.sticks()[1] != 0.0 and time.monotonic() - t_last < 5.0:
+        time.sleep(0.02)
+    gone = time.monotonic() - t_last
+    print(f"centred {gone:.2f} s (wall) after the last packet")
+    assert 0.7 < gone < 1.6
