@@ -163,3 +163,28 @@ def test_on_the_wing_the_sticks_wait_for_the_hover(name):
     assert phase[k0] == "arrive" and t_hold - seen["t_qhover"] > 3.0
     assert all(p == "hold" for p in phase[k0 + phase[k0:].index("hold"):])
     assert vel[t >= t_hold + 10.0, 0].mean() == pytest.approx(3.0, abs=0.2)
+
+
+def test_q_loit_speed_sets_the_stick_speed_and_the_descent_stops_at_tgt_min_alt():
+    seen = {}
+
+    def first(t, ap, tr):
+        if "set" not in seen:
+            seen["set"] = (ap.set_parameter("Q_LOIT_SPEED", 1.5), ap.set_parameter("Q_VELZ_MAX_DN", 0.5))
+    script, rec = _sticks([(1.0, 7.0, {"pitch": 1.0}), (7.0, 8.0, {"pitch": 0.0}), (8.0, 16.0, {"throttle": -1.0})])
+
+    def both(t, ap, tr):
+        first(t, ap, tr)
+        return script(t, ap, tr)
+    f = fly("hybrid_quadrotor", [0.0, 0.0, -7.0], [], duration_s=17.0, script=both)
+    t, pos, vel, psi = _arrays(rec)
+    assert f.crashed is None and all(r.accepted for r in seen["set"])
+    fwd = vel[(t >= 4.0) & (t < 7.0), :2] @ np.array([math.cos(psi[0]), math.sin(psi[0])])
+    sink = vel[(t >= 9.0) & (t < 11.0), 2]
+    print(f"\nQ_LOIT_SPEED 1.5: forward {fwd.mean():.2f} m/s; Q_VELZ_MAX_DN 0.5: sink {sink.mean():.2f} m/s; "
+          f"lowest {-pos[:, 2].max():.2f} m")
+    assert fwd.mean() == pytest.approx(1.5, abs=0.1) and sink.mean() == pytest.approx(0.5, abs=0.08)
+    # from 7 m the descent stops at TGT_MIN_ALT (5 m above home), said once a second at most
+    assert -pos[t >= 14.0, 2].min() == pytest.approx(5.0, abs=0.3)
+    said = [m for m in rec["msgs"] if "manual descent stopped" in m]
+    assert 1 <= len(said) <= 8 and "TGT_MIN_ALT" in said[0]
