@@ -1,6 +1,6 @@
 """Client compatibility over UDP on 127.0.0.1: ``python -m sitl`` (the real autopilot) driven by
 pymavlink's ``mavutil`` as a user script would, by MAVProxy as a user would (commands typed on its
-stdin), and by several clients at once.
+stdin, its ``rc`` overrides too), and by several clients at once.
 
 The MAVProxy test is skipped when ``mavproxy.py`` is not installed (``pip install --no-deps MAVProxy
 pyserial``: nothing else is imported by a headless session).
@@ -328,3 +328,39 @@ def test_mavproxy_loads_the_parameters_by_ftp_at_connect(sitl, tmp_path):
         assert "ftp open failed" not in mp.text() and "FTP: burst Nack" not in mp.text()
     finally:
         mp.close()
+
+
+def test_mavproxy_rc_override_flies_loiter(sitl, tmp_path):
+    """MAVProxy's ``rc`` command (RC_CHANNELS_OVERRIDE at its 10 Hz) flies the tail-sitter in LOITER:
+    channel 2 low is the pitch stick forward, north along its heading; released (``rc 2 0``) it stops
+    and holds.  RC_CHANNELS shows the override meanwhile."""
+    gcs_port, watch_port = sitl("hybrid_quadrotor", n_outs=2)
+    watch = connect(watch_port, sysid=254)
+    mp = MavProxy(gcs_port, tmp_path / "mavproxy")
+    try:
+        within(30.0, watch.wait_heartbeat)
+        assert mp.wait_output("Detected vehicle 1:1"), mp.text()
+        mp.type("mode GUIDED")
+        assert recv(watch, "HEARTBEAT", 10.0, lambda h: mavutil.mode_string_v10(h) == "GUIDED") is not None
+        mp.type("arm throttle")
+        assert recv(watch, "HEARTBEAT", 10.0, lambda h: h.base_mode & ARMED) is not None, mp.text()
+        mp.type("takeoff 8")
+        assert recv(watch, "GLOBAL_POSITION_INT", 40.0, lambda g: g.relative_alt > 7000) is not None, mp.text()
+        mp.type("mode LOITER")
+        assert recv(watch, "HEARTBEAT", 10.0, lambda h: mavutil.mode_string_v10(h) == "LOITER") is not None
+        start = recv(watch, "LOCAL_POSITION_NED")
+        mp.type("rc 2 1000")
+        assert recv(watch, "RC_CHANNELS", 10.0, lambda m: m.chan2_raw == 1000) is not None, mp.text()
+        moving = recv(watch, "LOCAL_POSITION_NED", 40.0, lambda p: p.x - start.x > 15.0)
+        assert moving is not None and abs(moving.vx - 3.0) < 0.4 and abs(moving.y - start.y) < 1.5, moving
+        mp.type("rc 2 0")
+        assert recv(watch, "RC_CHANNELS", 10.0, lambda m: m.chan2_raw == 1500) is not None, mp.text()
+        held = recv(watch, "LOCAL_POSITION_NED", 40.0, lambda p: math.hypot(p.vx, p.vy) < 0.1)
+        assert held is not None
+        later = recv(watch, "LOCAL_POSITION_NED", 10.0, lambda p: p.time_boot_ms > held.time_boot_ms + 5000)
+        print(f"\nMAVProxy rc 2 1000 in LOITER: {moving.vx:.2f} m/s north; released, held "
+              f"{math.hypot(later.x - held.x, later.y - held.y):.2f} m over 5 s")
+        assert math.hypot(later.x - held.x, later.y - held.y) < 0.5
+    finally:
+        mp.close()
+        watch.close()
