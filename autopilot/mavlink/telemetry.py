@@ -49,6 +49,7 @@ STREAMS = OrderedDict([
     ("HOME_POSITION", (0.2, None)),
     ("EXTENDED_SYS_STATE", (1.0, _DS.MAV_DATA_STREAM_EXTRA3)),
     ("SERVO_OUTPUT_RAW", (2.0, _DS.MAV_DATA_STREAM_RC_CHANNELS)),
+    ("RC_CHANNELS", (4.0, _DS.MAV_DATA_STREAM_RC_CHANNELS)),     # the sticks in force (autopilot.mavlink.manual)
     ("POSITION_TARGET_LOCAL_NED", (2.0, _DS.MAV_DATA_STREAM_EXTENDED_STATUS)),
     ("POSITION_TARGET_GLOBAL_INT", (2.0, _DS.MAV_DATA_STREAM_EXTENDED_STATUS)),
     ("MISSION_CURRENT", (1.0, _DS.MAV_DATA_STREAM_EXTENDED_STATUS)),
@@ -173,6 +174,7 @@ class TelemetryMixin:
         self._refresh_status()
         self._check_gcs_link()
         self._check_setpoint_stream()
+        self._hold_sticks()
         self.missions.poll()
         tick = self.t_us // self.tick_us
         if tick >= self._next_due:          # most ticks nothing is due: skip the walk over the streams
