@@ -165,6 +165,9 @@ class AutopilotParams:
     weathervane_wind_mps : float
         Envelope profile: hovering, or braking below the wind's speed, in a wind stronger than
         this the heading turns into the wind (0: never; ArduPilot's Q_WVANE).
+    envelope_attitude_limit_deg : float
+        Envelope profile: the attitude reference moves at most this far from the current
+        attitude (the thesis profile: ``attitude_ref_limit_deg``).
     pilot_speed_mps : float
         Manual input (:meth:`autopilot.core.Autopilot.set_sticks`): horizontal speed at full
         roll or pitch stick, m/s (at most ``axial_max_speed_mps``; ArduPilot's Q_LOIT_SPEED).
@@ -202,6 +205,7 @@ class AutopilotParams:
     align_heading_deg: float = field(default=10.0, metadata={"check": in_range(1.0, 180.0)})
     max_bank_deg: float = field(default=30.0, metadata={"check": in_range(5.0, 60.0)})
     weathervane_wind_mps: float = field(default=0.0, metadata={"check": in_range(0.0, 30.0)})
+    envelope_attitude_limit_deg: float = field(default=22.5, metadata={"check": in_range(0.5, 90.0)})
     target_min_alt_m: float = field(default=5.0, metadata={"check": in_range(0.0, 100.0)})
     fence_enable: int = field(default=0, metadata={"check": in_range(0, 1)})
     fence_action: int = field(default=1, metadata={"check": in_range(0, 4)})

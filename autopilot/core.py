@@ -60,6 +60,11 @@ CLIMB_FIRST_M = 2.0
 LEAD_MPS = 2.0
 #: time constant of the wind estimate the heading crabs against, s
 WIND_FILTER_S = 5.0
+#: envelope profile, holding a point hovering: the integral time of the position error (s), the
+#: largest offset the integral adds to the goal (m), and the distance within which it integrates (m)
+HOLD_I_TIME_S = 10.0
+HOLD_I_MAX_M = 3.0
+HOLD_I_RADIUS_M = 3.0
 G = 9.80665
 #: a velocity setpoint is flown this long after it arrives, then the vehicle holds where its
 #: reference is (ArduPilot's GUID_TIMEOUT)
@@ -137,6 +142,7 @@ class Autopilot:
         self._turned = 0.0               # heading-reference turn since entering FORWARD, rad
         self._replan = False             # braking from the wing for a target it cannot turn to
         self._wind = None                # low-passed wind (N, E), m/s: the crab's estimate
+        self._hold_i = [0.0, 0.0, 0.0]   # integral of the hover position error (N, E, D), m s
         self._level_phase, self._level_down = None, 0.0   # the transition being flown and its height
         self._last: TruthSample | None = None
         self._messages: list = []
@@ -1568,6 +1574,13 @@ class Autopilot:
         # attitude by slerp), turned to the reference heading and limited to pi/16 from the
         # current attitude; each LQR measures its own error from it, and the LQRs that apply at
         # the measured airspeed act on it.
+        if envelope:
+            # the envelope profile's attitude reference steps up to GUID_ATT_LIM from the current
+            # attitude (the thesis' pi/16 capped the LQRs' attitude error at 11 deg, and in moderate
+            # turbulence their velocity and height terms outweighed it: a gust pitched the
+            # tail-sitter's wing down and it dived in, in 26 of 500 runs; none at 22.5 deg)
+            lim = math.radians(self.p.envelope_attitude_limit_deg)
+            self._integrate_hold(to_goal, forward, dist_h, dt)
         stop = self.phase in (ARRIVE, LANDING)
         axial_only = not forward and not (self.phase == ARRIVE and self.forward_trip)
         # (envelope: departing too; in calm air the airspeed lags the reference, but a gust or a tail
@@ -1582,6 +1595,30 @@ class Autopilot:
                          self.p.axial_max_speed_mps / kp, max(truth.battery_V, 0.0))
         nr = self.vehicle.n_rotors
         return ActuatorCommand(u[:nr], u[nr:])
+
+    def _integrate_hold(self, to_goal: list, forward: bool, dist_h: float, dt: float):
+        """Envelope profile: integral action on the position error while hovering at a point
+        (added to ``to_goal`` in place, m).
+
+        The LQRs have no integrator: in a steady wind a hovering vehicle leans into it against
+        their attitude term and holds a standing offset (the tail-sitter 1.6 m in 6 m/s, 2.6 m in
+        8 m/s with the envelope's attitude step), which the 1 m arrival never closes.  Within
+        ``HOLD_I_RADIUS_M`` of the goal the error is integrated (integral time ``HOLD_I_TIME_S``,
+        the offset it adds at most ``HOLD_I_MAX_M`` per axis; the height only while not climbing or
+        descending to it); on the wing the integral is reset.
+        """
+        acc = self._hold_i
+        if forward or (self.phase == ARRIVE and self.forward_trip and self.v_ref > self.p.axial_max_speed_mps):
+            acc[0] = acc[1] = acc[2] = 0.0
+            return
+        cap = HOLD_I_MAX_M * HOLD_I_TIME_S
+        axes = (0, 1) if self.phase in (TAKEOFF, LANDING) or abs(to_goal[2]) > 2.0 else (0, 1, 2)
+        if dist_h < HOLD_I_RADIUS_M and self._vel is None and not self._stick_flying:
+            # (not while a velocity or the sticks move the point: that lag is no standing offset)
+            for a in axes:
+                acc[a] = min(cap, max(-cap, acc[a] + to_goal[a] * dt))
+        for a in axes:
+            to_goal[a] += acc[a] / HOLD_I_TIME_S
 
     def active_sets(self) -> list:
         """The gain sets the control law blends: those of the current guidance profile and "any"."""

@@ -78,6 +78,8 @@ PARAMS: tuple[ParamDef, ...] = (
              "a setpoint stream missing this long (sim s) triggers the setpoint failsafe"),
     ParamDef("GUID_ALIGN_DEG", "align_heading_deg", None, None, REAL32,
              "envelope profile: a leg from hover more than this off the heading faces its target first, deg"),
+    ParamDef("GUID_ATT_LIM", "envelope_attitude_limit_deg", None, None, REAL32,
+             "envelope profile: largest step of the attitude reference from the current attitude, deg"),
     ParamDef("GUID_BANK_MAX", "max_bank_deg", None, None, REAL32,
              "envelope profile: bank the turns on the wing are planned with, deg"),
     ParamDef("GUID_PROFILE", "guidance_profile", None, None, INT32,

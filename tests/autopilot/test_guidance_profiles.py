@@ -15,6 +15,7 @@ from autopilot.control_law import _desaturate
 from autopilot.core import ALIGN, ARRIVE, DEPART, FORWARD, Autopilot
 from autopilot.fly import fly
 from sitl.physics.vehicle import load_vehicle
+from sitl.physics.wind import Wind, WindParams
 
 
 def test_each_profile_blends_its_own_gain_sets():
@@ -101,6 +102,32 @@ def test_a_gust_on_a_vehicle_braked_to_a_hover_is_no_wing_borne_flight():
 
     fly("hybrid_quadrotor", [0, 0, -30], [[250, 0, -30]], duration_s=120, script=script)
     assert seen == {"cruise": True, "hover": False, "phase": ALIGN}
+
+
+@pytest.mark.parametrize("name", ["hybrid_quadrotor", "hybrid_plane"])
+def test_hovering_in_a_steady_wind_holds_its_point_within_the_arrival_radius(name):
+    """The LQRs have no integrator: leaning into an 8 m/s wind, the tail-sitter held 2.6 m off its
+    point with the envelope's 22.5 deg attitude step, and the 1 m arrival never came; the hold's
+    integral of the position error closes the offset."""
+    w = Wind.from_params(WindParams(steady_ned_mps=(-8.0, 0.0, 0.0)), duration_s=100)
+    f = fly(name, [0, 0, -30], [[10, 0, -30]], wind=w, duration_s=60)
+    assert f.crashed is None and f.metrics["final_error_m"] < 0.8
+
+
+@pytest.mark.parametrize("profile, limit_deg", [(None, 22.5), ("thesis", 11.25)])
+def test_each_profile_steps_its_attitude_reference_by_its_own_limit(profile, limit_deg, monkeypatch):
+    """GUID_ATT_LIM (22.5 deg) for the envelope profile, ATT_REF_LIM (the thesis' pi/16) for the
+    thesis profile: with the thesis' step the LQRs' attitude error was capped at 11 deg and a gust
+    that pitched the tail-sitter's wing down dived it in (26 of 500 turbulent envelope runs)."""
+    import autopilot.core as core
+    steps, law = [], core._control_law
+
+    def spy(*args):
+        steps.append(args[11])          # att_lim, rad
+        return law(*args)
+    monkeypatch.setattr(core, "_control_law", spy)
+    fly("hybrid_quadrotor", [0, 0, -30], [[0, 0, -30]], duration_s=1.0, profile=profile)
+    assert steps and all(a == pytest.approx(math.radians(limit_deg)) for a in steps)
 
 
 def test_desaturation_gives_up_yaw_before_collective_where_the_axis_is_vertical():
