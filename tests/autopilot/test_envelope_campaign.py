@@ -1,13 +1,13 @@
-"""The envelope, statistically: a 50-leg slice of each vehicle's steady-wind envelope campaign.
+"""The envelope, statistically: a 50-leg slice of each vehicle's envelope campaigns.
 
-``params/campaigns/envelope_steady_<vehicle>.toml`` is the envelope users fly (a real take-off
-from the ground to 10-120 m, chained gotos of 5-500 m at any bearing with climbs and descents of
-up to 30 m, steady wind up to 8 m/s (quadplane) or 6 m/s (tail-sitter) from any direction, the
-battery from full towards the low threshold) without its turbulence: the part the autopilot
-meets today.  Its first 25 runs (25 take-offs, 50 legs, seeded) fly here on a 2-worker local
-cluster.  No run may crash or raise, and every goto leg must arrive; the other envelope criteria
-are reported.  The campaigns with moderate turbulence, which still crash a few percent of the
-runs, and all the figures are in docs/guidance.md.
+``params/campaigns/envelope_<vehicle>.toml`` is the envelope users fly (a real take-off from the
+ground to 10-120 m, chained gotos of 5-500 m at any bearing with climbs and descents of up to
+30 m, steady wind up to 8 m/s (quadplane) or 6 m/s (tail-sitter) from any direction with moderate
+Dryden turbulence, the battery from full towards the low threshold);
+``envelope_steady_<vehicle>.toml`` the same without the turbulence.  The first 25 runs of each
+(25 take-offs, 50 legs, seeded) fly here on a 2-worker local cluster.  No run may crash or raise,
+and every goto leg must arrive; the other envelope criteria are reported.  The whole campaigns
+(500 runs, 1000 legs per vehicle) and their figures are in docs/guidance.md.
 """
 import pyarrow.parquet as pq
 import pytest
@@ -20,9 +20,10 @@ RUNS = 25
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("wind", ["steady", "turbulent"])
 @pytest.mark.parametrize("vehicle", ["hybrid_quadrotor", "hybrid_plane"])
-def test_fifty_envelope_legs_without_a_crash(vehicle, tmp_path):
-    path = find_spec(f"envelope_steady_{vehicle}")
+def test_fifty_envelope_legs_without_a_crash(vehicle, wind, tmp_path):
+    path = find_spec(f"envelope_steady_{vehicle}" if wind == "steady" else f"envelope_{vehicle}")
     spec = load_spec(path, runs=RUNS)
     res = run_campaign(spec, tmp_path, workers=2, spec_text=path.read_text(), progress=False, say=lambda *a: None)
     assert res["flown"] == RUNS
