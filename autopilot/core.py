@@ -1579,7 +1579,11 @@ class Autopilot:
             # attitude (the thesis' pi/16 capped the LQRs' attitude error at 11 deg, and in moderate
             # turbulence their velocity and height terms outweighed it: a gust pitched the
             # tail-sitter's wing down and it dived in, in 26 of 500 runs; none at 22.5 deg)
-            lim = math.radians(self.p.envelope_attitude_limit_deg)
+            # (a wing-borne velocity setpoint keeps ATT_REF_LIM: the reference is the level trim, and
+            # with the larger step the quadplane's LQRs held its pitch against a commanded 1 m/s
+            # climb (0.02 m/s flown) and flew 10.8 of 12 m/s)
+            if self._wing is None:
+                lim = math.radians(self.p.envelope_attitude_limit_deg)
             self._integrate_hold(to_goal, forward, dist_h, dt)
         stop = self.phase in (ARRIVE, LANDING)
         axial_only = not forward and not (self.phase == ARRIVE and self.forward_trip)
