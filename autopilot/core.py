@@ -233,6 +233,7 @@ class Autopilot:
                     if hits:
                         return CommandResult(False, f"pre-arm: {hits[0][1]} of the fence (FENCE_ENABLE 1)")
         self.armed = True
+        self._hold_i = [0.0, 0.0, 0.0]      # (the last flight's hover offsets belong to its wind and place)
         self._fence_floor = False
         self._fence_breach = None            # a breach left from the last flight acts again in this one
         if self._last is not None and self._last.contacts == 0:
