@@ -12,7 +12,8 @@ import pytest
 from autopilot.api import Mode
 from autopilot.core import STICK_TIMEOUT_S, YAW_RATE_MAX_DEGPS, _deadband
 from autopilot.fly import fly
-from autopilot.guidance import wing_heading, wrap_pi
+from autopilot.guidance import wrap_pi
+from tests.autopilot.flight_record import arrays, recorded_script
 
 START = [0.0, 0.0, -10.0]
 
@@ -20,30 +21,11 @@ START = [0.0, 0.0, -10.0]
 def _sticks(schedule, mode=None, rate_hz=20.0):
     """A flight script sending ``set_sticks(**kw)`` at ``rate_hz`` for each ``(t_on, t_off, kw)`` of
     ``schedule``, after choosing ``mode``; it records time, position, velocity, heading and messages."""
-    rec = {"t": [], "pos": [], "vel": [], "psi": [], "msgs": [], "results": []}
-    every = int(round(100.0 / rate_hz))
-    step = [0]
+    def choose(ap):
+        assert ap.set_mode(mode).accepted
+    return recorded_script([(t_on, t_off, lambda ap, kw=kw: ap.set_sticks(**kw)) for t_on, t_off, kw in schedule],
+                           rate_hz, first=None if mode is None else choose)
 
-    def script(t, ap, tr):
-        k = step[0]
-        step[0] += 1
-        if k == 0 and mode is not None:
-            assert ap.set_mode(mode).accepted
-        for t_on, t_off, kw in schedule:
-            if t_on <= t < t_off and k % every == 0:
-                rec["results"].append(ap.set_sticks(**kw))
-        rec["t"].append(t)
-        rec["pos"].append(tr.position_ned_m.copy())
-        rec["vel"].append(tr.velocity_ned_mps.copy())
-        rec["psi"].append(wing_heading(tr.quaternion))
-        rec["msgs"] += [m[1] for m in ap._messages]
-        ap._messages.clear()
-        return False
-    return script, rec
-
-
-def _arrays(rec):
-    return np.array(rec["t"]), np.array(rec["pos"]), np.array(rec["vel"]), np.array(rec["psi"])
 
 
 @pytest.mark.parametrize("name, mode", [("hybrid_quadrotor", Mode.LOITER), ("hybrid_plane", Mode.QHOVER)])
@@ -51,7 +33,7 @@ def test_pitch_stick_flies_forward_at_the_pilot_speed_then_centred_holds(name, m
     script, rec = _sticks([(1.0, 9.0, {"pitch": 1.0, "roll": 0.0, "throttle": 0.0, "yaw": 0.0}),
                            (9.0, 10.0, {"pitch": 0.0})], mode=mode)
     f = fly(name, START, [], duration_s=18.0, script=script)
-    t, pos, vel, psi = _arrays(rec)
+    t, pos, vel, psi = arrays(rec)
     assert f.crashed is None and all(r.accepted for r in rec["results"])
     psi0 = psi[0]
     fwd = np.array([math.cos(psi0), math.sin(psi0)])
@@ -75,7 +57,7 @@ def test_throttle_climbs_at_the_pilot_rate_and_yaw_turns_the_heading():
     script, rec = _sticks([(1.0, 6.0, {"throttle": 1.0}), (6.0, 7.0, {"throttle": 0.0}),
                            (7.0, 12.0, {"yaw": 1.0}), (12.0, 13.0, {"yaw": 0.0})])
     f = fly("hybrid_quadrotor", START, [], duration_s=16.0, script=script)
-    t, pos, vel, psi = _arrays(rec)
+    t, pos, vel, psi = arrays(rec)
     assert f.crashed is None and f.modes[-1] == "QHOVER"
     climb = -vel[(t >= 3.0) & (t < 6.0), 2]
     print(f"\nclimb {climb.mean():.2f} m/s; height after {-pos[t >= 7.0][0, 2]:.1f} m")
@@ -98,7 +80,7 @@ def test_a_stale_joystick_reads_centred_and_the_vehicle_holds():
             seen[round(t, 2)] = ap.sticks()
         return script(t, ap, tr)
     f = fly("hybrid_quadrotor", START, [], duration_s=12.0, script=record)
-    t, pos, vel, psi = _arrays(rec)
+    t, pos, vel, psi = arrays(rec)
     assert f.crashed is None
     assert seen[4.5][0] == 1.0 and seen[round(4.0 + STICK_TIMEOUT_S + 0.2, 2)] == (0.0, 0.0, 0.0, 0.0)
     assert any("manual input lost" in m for m in rec["msgs"])
@@ -177,7 +159,7 @@ def test_q_loit_speed_sets_the_stick_speed_and_the_descent_stops_at_tgt_min_alt(
         first(t, ap, tr)
         return script(t, ap, tr)
     f = fly("hybrid_quadrotor", [0.0, 0.0, -7.0], [], duration_s=17.0, script=both)
-    t, pos, vel, psi = _arrays(rec)
+    t, pos, vel, psi = arrays(rec)
     assert f.crashed is None and all(r.accepted for r in seen["set"])
     fwd = vel[(t >= 4.0) & (t < 7.0), :2] @ np.array([math.cos(psi[0]), math.sin(psi[0])])
     sink = vel[(t >= 9.0) & (t < 11.0), 2]

@@ -12,6 +12,7 @@ import pytest
 from autopilot.core import VELOCITY_TIMEOUT_S, YAW_RATE_MAX_DEGPS
 from autopilot.fly import fly
 from autopilot.guidance import wing_heading, wrap_pi
+from tests.autopilot.flight_record import arrays, recorded_script
 
 START = [0.0, 0.0, -10.0]
 
@@ -19,34 +20,15 @@ START = [0.0, 0.0, -10.0]
 def _stream(command, t_on, t_off, rate_hz=10.0):
     """A flight script sending ``command(ap)`` at ``rate_hz`` from ``t_on`` to ``t_off`` (s), recording
     the autopilot's messages and every step's time, position, velocity and heading."""
-    rec = {"t": [], "pos": [], "vel": [], "psi": [], "msgs": [], "results": []}
-    every = int(round(100.0 / rate_hz))
-    step = [0]
+    return recorded_script([(t_on, t_off, command)], rate_hz)
 
-    def script(t, ap, tr):
-        k = step[0]
-        step[0] += 1
-        if t_on <= t < t_off and k % every == 0:
-            rec["results"].append(command(ap))
-        rec["t"].append(t)
-        rec["pos"].append(tr.position_ned_m.copy())
-        rec["vel"].append(tr.velocity_ned_mps.copy())
-        rec["psi"].append(wing_heading(tr.quaternion))
-        rec["msgs"] += [m[1] for m in ap._messages]
-        ap._messages.clear()               # (the MAVLink face reads them with status())
-        return False
-    return script, rec
-
-
-def _arrays(rec):
-    return np.array(rec["t"]), np.array(rec["pos"]), np.array(rec["vel"]), np.array(rec["psi"])
 
 
 @pytest.mark.parametrize("name", ["hybrid_quadrotor", "hybrid_plane"])
 def test_velocity_setpoint_flies_north_then_holds(name):
     script, rec = _stream(lambda ap: ap.set_velocity(2.0, 0.0, 0.0), 2.0, 12.0)
     f = fly(name, START, [], duration_s=22.0, script=script)
-    t, pos, vel, _ = _arrays(rec)
+    t, pos, vel, _ = arrays(rec)
     assert f.crashed is None and all(r.accepted for r in rec["results"])
     steady = (t >= 7.0) & (t < 12.0)
     vn = vel[steady, 0]
@@ -69,7 +51,7 @@ def test_yaw_and_yaw_rate_turn_the_hover_heading():
     # a heading of 60 deg while flying north at 1 m/s
     script, rec = _stream(lambda ap: ap.set_velocity(1.0, 0.0, 0.0, yaw_rad=math.radians(60.0)), 1.0, 8.0)
     fly("hybrid_quadrotor", START, [], duration_s=10.0, script=script)
-    t, pos, vel, psi = _arrays(rec)
+    t, pos, vel, psi = arrays(rec)
     print(f"\nyaw 60 deg: heading {math.degrees(psi[-1]):.1f} deg at {t[-1]:.0f} s")
     assert abs(math.degrees(wrap_pi(psi[-1] - math.radians(60.0)))) < 3.0
     assert vel[t > 6.0, 0].mean() == pytest.approx(1.0, abs=0.1)
@@ -77,7 +59,7 @@ def test_yaw_and_yaw_rate_turn_the_hover_heading():
     # the last one (as ArduPilot's GUID_TIMEOUT), 49 deg in all, then the heading is kept
     script, rec = _stream(lambda ap: ap.set_velocity(0.0, 0.0, 0.0, yaw_rate_radps=math.radians(10.0)), 1.0, 3.0)
     fly("hybrid_quadrotor", START, [], duration_s=12.0, script=script)
-    t, pos, vel, psi = _arrays(rec)
+    t, pos, vel, psi = arrays(rec)
     turned = math.degrees(wrap_pi(psi[-1] - psi[0]))
     print(f"yaw rate 10 deg/s: turned {turned:.1f} deg, held within {np.abs(pos[:, :2]).max():.2f} m")
     assert turned == pytest.approx(10.0 * (1.9 + VELOCITY_TIMEOUT_S), abs=3.0)
@@ -88,7 +70,7 @@ def test_yaw_and_yaw_rate_turn_the_hover_heading():
 def test_limits_are_clamped_and_said_once_a_second():
     script, rec = _stream(lambda ap: ap.set_velocity(10.0, 0.0, -5.0, yaw_rate_radps=2.0), 1.0, 9.0)
     f = fly("hybrid_quadrotor", START, [], duration_s=9.0, script=script)
-    t, pos, vel, _ = _arrays(rec)
+    t, pos, vel, _ = arrays(rec)
     said = [m for m in rec["msgs"] if "clamped" in m]
     late = t > 6.0
     print(f"\nclamped: {said[0]!r} x{len(said)}; horizontal / climb speed after 6 s "
@@ -137,7 +119,7 @@ def test_position_with_velocity_is_tracked_without_lag(name):
         return [START[0], START[1] + 1.5 * max(t - 1.0, 0.0), START[2]]
     script, rec = _stream(lambda ap: ap.set_velocity(0.0, 1.5, 0.0, position_ned=target(ap.t)), 1.0, 16.0)
     f = fly(name, START, [], duration_s=16.0, script=script)
-    t, pos, vel, _ = _arrays(rec)
+    t, pos, vel, _ = arrays(rec)
     late = t >= 10.0
     err = np.array([np.linalg.norm(np.array(target(tt)) - p) for tt, p in zip(t[late], pos[late])])
     print(f"\n{name}: pos+vel 1.5 m/s east: east speed {vel[late, 1].mean():.3f} m/s, off the target "
@@ -158,7 +140,7 @@ def test_wing_borne_velocity_flies_a_course_speed_and_climb(name):
         return ap.set_velocity(12.0, 0.0, 0.0) if ap.t < 30.0 else ap.set_velocity(0.0, 12.0, -1.0)
     script, rec = _stream(command, 2.0, 60.0)
     f = fly(name, [0.0, 0.0, -30.0], [], duration_s=85.0, script=script)
-    t, pos, vel, _ = _arrays(rec)
+    t, pos, vel, _ = arrays(rec)
     assert f.crashed is None and all(r.accepted for r in rec["results"])
     north = (t >= 22.0) & (t < 30.0)
     east = (t >= 52.0) & (t < 60.0)             # (the quadplane turns on a 135 m radius)
@@ -179,7 +161,7 @@ def test_below_the_wing_borne_range_a_velocity_is_flown_hovering():
     # 6 m/s: above Q_WP_SPEED (3 m/s), below the wing-borne range (10.4 m/s): hovering at 3 m/s
     script, rec = _stream(lambda ap: ap.set_velocity(6.0, 0.0, 0.0), 1.0, 12.0)
     f = fly("hybrid_quadrotor", START, [], duration_s=12.0, script=script)
-    t, pos, vel, _ = _arrays(rec)
+    t, pos, vel, _ = arrays(rec)
     print(f"\n6 m/s asked: {vel[t > 7.0, 0].mean():.2f} m/s hovering, regimes {sorted(set(f.regimes))}")
     assert set(f.regimes) == {"axial"} and vel[t > 7.0, 0].mean() == pytest.approx(3.0, abs=0.15)
     assert any("horizontal 6.0 to 3 m/s (Q_WP_SPEED)" in m for m in rec["msgs"])
@@ -190,7 +172,7 @@ def test_a_hover_velocity_on_the_wing_brakes_to_a_hover_first():
         return ap.set_velocity(12.0, 0.0, 0.0) if ap.t < 25.0 else ap.set_velocity(0.0, 1.0, 0.0)
     script, rec = _stream(command, 2.0, 60.0)
     f = fly("hybrid_quadrotor", [0.0, 0.0, -30.0], [], duration_s=60.0, script=script)
-    t, pos, vel, _ = _arrays(rec)
+    t, pos, vel, _ = arrays(rec)
     late = t >= 52.0
     print(f"\n12 m/s north, then 1 m/s east: {sorted(set(f.regimes))}; at the end {vel[late, 0].mean():.2f} / "
           f"{vel[late, 1].mean():.2f} m/s north / east, {f.regimes[-1]}")

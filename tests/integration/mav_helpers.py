@@ -411,3 +411,28 @@ def mutate(rnd, packet: bytes) -> bytes:
         i = rnd.randrange(len(b))
         b[i] = rnd.randrange(256)
     return bytes(b)
+
+
+def stream_for(c, sim_s, send, rate_hz=10.0, timeout_s=60.0, keep=("LOCAL_POSITION_NED",)):
+    """Call ``send(local)`` at ``rate_hz`` (wall), ``local`` the last LOCAL_POSITION_NED seen (None
+    before the first), with a GCS heartbeat each time, until ``sim_s`` of sim time have passed (by
+    LOCAL_POSITION_NED); the messages of the types in ``keep`` seen meanwhile."""
+    seen, t0, last, local = [], None, 0.0, None
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        now = time.monotonic()
+        if now - last >= 1.0 / rate_hz:
+            last = now
+            send(local)
+            c.m.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        m = c.recv(0.02)
+        if m is None:
+            continue
+        if m.get_type() in keep:
+            seen.append(m)
+        if m.get_type() == "LOCAL_POSITION_NED":
+            local = m
+            t0 = m.time_boot_ms if t0 is None else t0
+            if m.time_boot_ms - t0 >= sim_s * 1000:
+                return seen
+    raise AssertionError(f"{sim_s} s of sim time did not pass in {timeout_s} s")

@@ -14,7 +14,7 @@ from autopilot.api import Mode
 from autopilot.mavlink.manual import manual_control_sticks, rc_override_sticks, sticks_pwm
 from autopilot.mavlink.persona import PX4, px4_custom_mode
 from tests.integration.conftest import real_autopilot_factory
-from tests.integration.mav_helpers import mavlink, random_message, vehicle
+from tests.integration.mav_helpers import mavlink, stream_for, random_message, vehicle
 
 M = mavlink
 NO = 65535                      # RC_CHANNELS_OVERRIDE: ignore this channel
@@ -87,29 +87,6 @@ def hovering(make_rig):
     return hover(make_rig)
 
 
-def stream_for(c, sim_s, send, rate_hz=10.0, timeout_s=60.0, keep=("LOCAL_POSITION_NED",)):
-    """Call ``send()`` at ``rate_hz`` (wall) until ``sim_s`` of sim time have passed (by
-    LOCAL_POSITION_NED); the messages of the types in ``keep`` seen meanwhile."""
-    seen, t0, last = [], None, 0.0
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        now = time.monotonic()
-        if now - last >= 1.0 / rate_hz:
-            last = now
-            send()
-            c.m.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
-        m = c.recv(0.02)
-        if m is None:
-            continue
-        if m.get_type() in keep:
-            seen.append(m)
-        if m.get_type() == "LOCAL_POSITION_NED":
-            t0 = m.time_boot_ms if t0 is None else t0
-            if m.time_boot_ms - t0 >= sim_s * 1000:
-                return seen
-    raise AssertionError(f"{sim_s} s of sim time did not pass in {timeout_s} s")
-
-
 def _pos(seen):
     return [m for m in seen if m.get_type() == "LOCAL_POSITION_NED"]
 
@@ -118,7 +95,7 @@ def test_manual_control_flies_forward_and_rc_channels_report_it(hovering):
     r = hovering
     c, ap = r.client, r.autopilot
     psi = ap.heading_ref
-    seen = stream_for(c, 8.0, lambda: c.m.mav.manual_control_send(1, 1000, 0, 500, 0, 0),
+    seen = stream_for(c, 8.0, lambda _: c.m.mav.manual_control_send(1, 1000, 0, 500, 0, 0),
                       keep=("LOCAL_POSITION_NED", "RC_CHANNELS"))
     pos = _pos(seen)
     t0 = pos[0].time_boot_ms
@@ -135,7 +112,7 @@ def test_manual_control_flies_forward_and_rc_channels_report_it(hovering):
     assert rc[-1].chan5_raw == NO
     # the joystick stops: it reads centred 1 s (wall) later, 4 s of sim time at 4x, and the vehicle
     # brakes and holds
-    after = _pos(stream_for(c, 12.0, lambda: None))
+    after = _pos(stream_for(c, 12.0, lambda _: None))
     late = [m for m in after if m.time_boot_ms - after[0].time_boot_ms >= 9000]
     print(f"joystick gone: {math.hypot(after[-1].x - after[0].x, after[-1].y - after[0].y):.1f} m more, then "
           f"{max(math.hypot(m.vx, m.vy) for m in late):.2f} m/s at most")
@@ -151,7 +128,7 @@ def test_rc_override_climbs_and_yaws_in_loiter(hovering):
     c, ap = r.client, r.autopilot
     assert c.set_mode(int(Mode.LOITER))[0].result == M.MAV_RESULT_ACCEPTED
     psi0 = ap.heading_ref
-    seen = _pos(stream_for(c, 6.0, lambda: c.m.mav.rc_channels_override_send(
+    seen = _pos(stream_for(c, 6.0, lambda _: c.m.mav.rc_channels_override_send(
         1, 1, 1500, 1500, 2000, 2000, NO, NO, NO, NO)))
     t0 = seen[0].time_boot_ms
     steady = [m for m in seen if m.time_boot_ms - t0 >= 2000]
@@ -173,7 +150,7 @@ def test_packets_for_another_system_out_of_range_or_random_are_harmless(hovering
     c, ap, face = r.client, r.autopilot, r.face
     other = face.stats.rx_other_target
     # for system 2: not flown
-    seen = _pos(stream_for(c, 3.0, lambda: (c.m.mav.manual_control_send(2, 1000, 1000, 1000, 1000, 0),
+    seen = _pos(stream_for(c, 3.0, lambda _: (c.m.mav.manual_control_send(2, 1000, 1000, 1000, 1000, 0),
                                             c.m.mav.rc_channels_override_send(2, 1, 2000, 2000, 2000, 2000,
                                                                               NO, NO, NO, NO))))
     assert face.stats.rx_other_target - other >= 10 and ap.sticks() == (0.0, 0.0, 0.0, 0.0)
@@ -189,11 +166,11 @@ def test_packets_for_another_system_out_of_range_or_random_are_harmless(hovering
         if k % 2 == 0:
             msg.target = 1
         c.m.mav.send(msg)
-    stream_for(c, 1.0, lambda: None)          # (GCS heartbeats go on: no GCS failsafe)
+    stream_for(c, 1.0, lambda _: None)          # (GCS heartbeats go on: no GCS failsafe)
     assert face.stats.rx_handler_errors == 0 and r.loop.t_us > 0 and r.error is None
     assert all(-1.0 <= v <= 1.0 for v in ap.sticks())
     # centred again: the vehicle hovers on
-    stream_for(c, 4.0, lambda: c.m.mav.manual_control_send(1, 0, 0, 500, 0, 0))
+    stream_for(c, 4.0, lambda _: c.m.mav.manual_control_send(1, 0, 0, 500, 0, 0))
     assert ap.armed and ap.mode == Mode.QHOVER and ap.phase == "hold" and ap.crash_reason is None
 
 
@@ -201,14 +178,14 @@ def test_px4_persona_flies_the_joystick_in_position_only(make_rig):
     r = hover(make_rig, "px4")
     c, ap = r.client, r.autopilot
     # Hold (where the take-off ends): the joystick is not flown
-    seen = _pos(stream_for(c, 2.0, lambda: c.m.mav.manual_control_send(1, 0, 1000, 500, 0, 0)))
+    seen = _pos(stream_for(c, 2.0, lambda _: c.m.mav.manual_control_send(1, 0, 1000, 500, 0, 0)))
     assert ap.sticks() == (0.0, 0.0, 0.0, 0.0)
     assert max(math.hypot(m.x - seen[0].x, m.y - seen[0].y) for m in seen) < 0.5
     ack, _ = c.command_long(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4.POSCTL)
     assert ack.result == M.MAV_RESULT_ACCEPTED
     assert c.wait("HEARTBEAT", 3.0, lambda h: h.custom_mode == POSITION) is not None
     psi = ap.heading_ref
-    seen = _pos(stream_for(c, 6.0, lambda: c.m.mav.manual_control_send(1, 0, 1000, 500, 0, 0)))
+    seen = _pos(stream_for(c, 6.0, lambda _: c.m.mav.manual_control_send(1, 0, 1000, 500, 0, 0)))
     steady = [m for m in seen if m.time_boot_ms - seen[0].time_boot_ms >= 3000]
     dt = (steady[-1].time_boot_ms - steady[0].time_boot_ms) / 1000.0
     right = ((steady[-1].y - steady[0].y) * math.cos(psi) - (steady[-1].x - steady[0].x) * math.sin(psi)) / dt

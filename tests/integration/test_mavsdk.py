@@ -55,6 +55,16 @@ async def first(gen, cond=lambda v: True, timeout=60.0, what="a value"):
             return v
 
 
+async def samples_until(gen, done):
+    """Every value of the async generator ``gen`` up to and including the first for which ``done``."""
+    out = []
+    async for v in gen:
+        out.append(v)
+        if done(v):
+            break
+    return out
+
+
 async def fly_with_mavsdk(udp_port: int, grpc_port: int, log: list, finish: str):
     drone = System(port=grpc_port)
     await drone.connect(system_address=f"udpin://127.0.0.1:{udp_port}")
@@ -252,11 +262,8 @@ async def offboard_velocity_with_mavsdk(udp_port: int, grpc_port: int, log: list
         await drone.offboard.set_velocity_ned(VelocityNedYaw(2.0, 0.0, 0.0, 0.0))
         # settled once 4 m north; then sampled over the next 8 m
         await first(drone.telemetry.position_velocity_ned(), lambda p: p.position.north_m - start.north_m > 4.0, 60.0)
-        samples = []
-        async for pv in drone.telemetry.position_velocity_ned():
-            samples.append(pv)
-            if pv.position.north_m - start.north_m > 12.0:
-                break
+        samples = await samples_until(drone.telemetry.position_velocity_ned(),
+                                      lambda pv: pv.position.north_m - start.north_m > 12.0)
         out["ned_vn"] = [p.velocity.north_m_s for p in samples]
         out["ned_drift"] = max(max(abs(p.position.east_m - start.east_m), abs(p.position.down_m - start.down_m))
                                for p in samples)
@@ -272,11 +279,8 @@ async def offboard_velocity_with_mavsdk(udp_port: int, grpc_port: int, log: list
         here = (await first(drone.telemetry.position_velocity_ned())).position
         await drone.offboard.set_velocity_body(VelocityBodyYawspeed(1.5, 0.0, 0.0, 0.0))
         await first(drone.telemetry.position_velocity_ned(), lambda p: p.position.east_m - here.east_m > 3.0, 60.0)
-        samples = []
-        async for pv in drone.telemetry.position_velocity_ned():
-            samples.append(pv)
-            if pv.position.east_m - here.east_m > 7.0:
-                break
+        samples = await samples_until(drone.telemetry.position_velocity_ned(),
+                                      lambda pv: pv.position.east_m - here.east_m > 7.0)
         out["body_ve"] = [p.velocity.east_m_s for p in samples]
         out["body_vn"] = [p.velocity.north_m_s for p in samples]
         assert await first(drone.telemetry.flight_mode()) == FlightMode.OFFBOARD
@@ -362,11 +366,8 @@ async def manual_control_with_mavsdk(address: str, grpc_port: int, log: list):
         start = (await first(drone.telemetry.position_velocity_ned())).position
         stick[0] = 1.0
         await first(drone.telemetry.position_velocity_ned(), lambda p: p.position.north_m - start.north_m > 6.0, 60.0)
-        samples = []
-        async for pv in drone.telemetry.position_velocity_ned():
-            samples.append(pv)
-            if pv.position.north_m - start.north_m > 14.0:
-                break
+        samples = await samples_until(drone.telemetry.position_velocity_ned(),
+                                      lambda pv: pv.position.north_m - start.north_m > 14.0)
         out["vn"] = [p.velocity.north_m_s for p in samples]
         out["drift"] = max(max(abs(p.position.east_m - start.east_m), abs(p.position.down_m - start.down_m))
                            for p in samples)

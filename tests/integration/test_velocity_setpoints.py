@@ -6,13 +6,12 @@ sim time (LOCAL_POSITION_NED), so a loaded machine only makes the test slower.""
 from __future__ import annotations
 
 import math
-import time
 
 import pytest
 
 from autopilot.api import Mode
 from tests.integration.conftest import real_autopilot_factory
-from tests.integration.mav_helpers import mavlink, vehicle
+from tests.integration.mav_helpers import mavlink, stream_for, vehicle
 
 M = mavlink
 VEL_ONLY = 0b110111000111
@@ -31,26 +30,6 @@ def flying(make_rig):
     assert c.wait("GLOBAL_POSITION_INT", 30.0, lambda g: g.relative_alt > 9500) is not None
     assert c.set_mode(int(Mode.GUIDED))[0].result == M.MAV_RESULT_ACCEPTED
     return r
-
-
-def stream_for(c, sim_s, send, rate_hz=10.0, timeout_s=60.0):
-    """Call ``send(local)`` at ``rate_hz`` (wall) until ``sim_s`` of sim time have passed; the
-    LOCAL_POSITION_NED messages seen meanwhile."""
-    seen, t0, last = [], None, 0.0
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        now = time.monotonic()
-        if now - last >= 1.0 / rate_hz:
-            last = now
-            send(seen[-1] if seen else None)
-            c.m.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
-        m = c.recv(0.02)
-        if m is not None and m.get_type() == "LOCAL_POSITION_NED":
-            seen.append(m)
-            t0 = m.time_boot_ms if t0 is None else t0
-            if m.time_boot_ms - t0 >= sim_s * 1000:
-                return seen
-    raise AssertionError(f"{sim_s} s of sim time did not pass in {timeout_s} s")
 
 
 def window(seen, first_s, last_s):
