@@ -124,9 +124,11 @@ class EmbeddedAutopilot:
             self.face.plant_reset = host.reset_vehicle
         self._warm_up(host)
         speedup = float(getattr(host, "speedup", 1.0) or 0.0)
-        # the input budget is a share of a tick's wall-clock period (as fast as possible: as at real time)
+        # the input budget is a share of a tick's wall-clock period (as fast as possible: as at real time);
+        # a stepped clock (sitl.stepping) reads input between steps only, the face's timers on sim time
         self.face.open(tick_us=host.tick_us, clock=host.unix_time_us,
-                       tick_wall_s=host.tick_us * 1e-6 / speedup if speedup > 0 else None)
+                       tick_wall_s=host.tick_us * 1e-6 / speedup if speedup > 0 else None,
+                       stepped=bool(getattr(host, "stepped", False)))
 
     def _warm_up(self, host):
         """Fly one controller step on a copy of the core (armed, taking off), so that its compiled

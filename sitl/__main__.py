@@ -31,6 +31,7 @@ examples:
   python -m sitl --listen udp:127.0.0.1:5760 --out none     # clients connect with udpout:127.0.0.1:5760
   python -m sitl --param body.mass_kg=2.8 --param battery.capacity_Ah=4.0 --duration 60 --speedup 0
   python -m sitl --signing-key-file ~/.mavlink-key --gcs-sysid 255     # signed MAVLink, one ground station
+  python -m sitl --clock stepped --control 127.0.0.1:5799    # a test steps the clock: 'advance 2' -> 'ok 2000000'
 
 logs (in --log-dir, default runs/sitl/<date-time>): flight.tlog (every MAVLink packet both ways, 8-byte
 big-endian unix-us timestamp + packet, readable by mavutil/mavlogdump.py), truth.csv (true state, mode and
@@ -158,6 +159,14 @@ def build_parser() -> argparse.ArgumentParser:
     g = ap.add_argument_group("time")
     g.add_argument("--speedup", type=_speedup, default=1.0, metavar="K",
                    help="1 = real time (default), K > 0 = K times real time, 0 = as fast as possible")
+    g.add_argument("--clock", choices=("paced", "stepped"), default="paced",
+                   help="paced (default): sim time runs by itself at --speedup; stepped: it advances only when a test "
+                        "asks over --control (ticks as fast as possible, MAVLink served between steps; --speedup "
+                        "ignored; docs/testing-your-ground-station.md)")
+    g.add_argument("--control", default="127.0.0.1:0", metavar="HOST:PORT",
+                   help="with --clock stepped: the TCP address of the step control (one line each way: advance S, "
+                        "time, truth, stop; default 127.0.0.1:0, a free port, printed at start); the emulator "
+                        "stops when the connection closes")
     g.add_argument("--physics-hz", type=_physics_hz, default=1000.0, metavar="HZ",
                    help=f"physics rate (default 1000; {PHYSICS_HZ[0]:g}..{PHYSICS_HZ[1]:g} Hz with a whole-microsecond "
                         "period); the controller rate must divide it")
@@ -388,10 +397,17 @@ def run(argv=None) -> int:
         loop = SimLoop(vehicle, controller, physics_hz=args.physics_hz, speedup=args.speedup, config=config,
                        truth_csv=None if log_dir is None or args.no_truth_log else log_dir / "truth.csv",
                        truth_every=args.truth_every,
-                       physics_thread={"auto": None, "on": True, "off": False}[args.physics_thread])
+                       physics_thread={"auto": None, "on": True, "off": False}[args.physics_thread],
+                       clock=args.clock)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    control = None
+    if args.clock == "stepped":
+        control = _control_listener(args.control)
+        if isinstance(control, str):
+            print(f"error: --control {args.control}: {control}", file=sys.stderr)
+            return 2
 
     progress.cancel()
 
@@ -416,6 +432,8 @@ def run(argv=None) -> int:
             return 2
         pace = "as fast as possible" if args.speedup == 0 else (
             "real time" if args.speedup == 1 else f"{args.speedup:g}x real time")
+        if control is not None:
+            pace = "stepped clock"
         say(f"hybrid-sitl: {vehicle.params.name} at {args.home[0]:.7f},{args.home[1]:.7f},{args.home[2]:g} m, "
             f"sysid {args.sysid}, physics {loop.physics_hz:g} Hz, controller {loop.physics_hz / loop.divider:g} Hz, "
             f"{pace}{', physics on a second core' if loop.physics_on_thread else ''}; "
@@ -428,10 +446,15 @@ def run(argv=None) -> int:
             say(f"  MAVLink 2 signing on (key from {args.signing_key_file}): unsigned packets refused")
         if args.gcs_sysid is not None:
             say(f"  commands obeyed from GCS system ids {args.gcs_sysid} only")
+        if control is not None:
+            h, p = control.getsockname()[:2]
+            say(f"  step control   tcp:{h}:{p}")
         if log_dir is not None:
             say(f"  logs in {log_dir}")
-        stats = loop.run(args.duration)
+        stats = loop.run(args.duration) if control is None else loop.run_stepped(control, args.duration)
     finally:
+        if control is not None:
+            control.close()
         loop.finish()
         if claim is not None:
             claim.release()
@@ -446,7 +469,7 @@ def run(argv=None) -> int:
             "sysid": args.sysid, "outs": outs, "listens": listens, "controller": args.controller,
             "signing": args.signing_key_file is not None, "gcs_sysids": args.gcs_sysid,
             "physics_hz": loop.physics_hz, "controller_hz": loop.physics_hz / loop.divider,
-            "speedup": args.speedup, "physics_thread": loop.physics_on_thread,
+            "speedup": args.speedup, "clock": args.clock, "physics_thread": loop.physics_on_thread,
             "truth_log": loop.truth_log is not None, "log_errors": loop.log_errors(), "stats": stats.as_dict()}
         extra = getattr(controller, "run_info", None)       # the controller's own figures (MAVLink counters)
         if callable(extra):
@@ -459,6 +482,30 @@ def run(argv=None) -> int:
         except OSError as exc:
             print(f"hybrid-sitl: run.json not written: {exc}", file=sys.stderr)
     return 1 if stats.stop_reason == "physics diverged" else 0
+
+
+def _control_listener(text: str):
+    """The listening TCP socket of ``--control``, or why not (a str)."""
+    import socket
+
+    from sitl.stepping import parse_control
+    try:
+        host, port = parse_control(text)
+        host = _resolve_host(host)
+    except (ValueError, argparse.ArgumentTypeError) as exc:
+        return str(exc)
+    s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    try:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        s.bind((host, port))
+        s.listen(1)
+    except OSError as exc:
+        s.close()
+        return f"cannot listen on tcp:{host}:{port}: {exc.strerror or exc}"
+    if not host.startswith("127."):
+        print(f"warning: --control {text}: the step control is not on loopback (whoever reaches it can stop "
+              "the emulator)", file=sys.stderr)
+    return s
 
 
 #: start-progress reporters of the runs in progress (stopped however a run ends)

@@ -24,7 +24,9 @@ Pacing
 ``wall0 + t_us(k) / speedup`` measured from a fixed origin (the loop sleeps,
 or waits on its participants' sockets, until each absolute deadline), so sleep
 errors never accumulate and sim time does not drift from wall time.
-``speedup = 1`` is real time; ``speedup = 0`` runs as fast as possible.  If the
+``speedup = 1`` is real time; ``speedup = 0`` runs as fast as possible.  ``clock="stepped"`` runs
+no tick on its own: :meth:`SimLoop.run_stepped` advances sim time only when a test asks, serving
+the participants' input between steps (:mod:`sitl.stepping`).  If the
 loop falls more than ``max_lag_s`` behind (the process was suspended, the
 machine is overloaded) it re-bases its origin instead of racing to catch up
 and counts a *slip*.  The physics never depends on the pacing: the chunking of
@@ -425,6 +427,10 @@ class SimLoop:
         Re-base the pacing origin when further than this behind.
     epoch_s : float, optional
         Unix time of sim time 0 (default: wall clock at start).
+    clock : {"paced", "stepped"}
+        ``"paced"`` (default): ``speedup`` says how fast; ``"stepped"``: sim time advances only
+        when asked (:meth:`run_stepped`, :mod:`sitl.stepping`), the ticks of a step as fast as
+        possible (``speedup`` is then 0).  Participants see it as ``host.stepped``.
     physics_thread : bool or None
         Run the physics on a second core (:mod:`sitl.physics_thread`) while this thread does the
         tick's outputs; the flight is the same, bit for bit.  None (default): only as fast as
@@ -435,7 +441,7 @@ class SimLoop:
     def __init__(self, vehicle, controller, *, physics_hz: float = 1000.0, speedup: float = 1.0,
                  participants=(), x0=None, config: SitlConfig | None = None, truth_csv=None,
                  truth_every: int = 1, max_lag_s: float = 0.5, epoch_s: float | None = None,
-                 physics_thread: bool | None = None):
+                 physics_thread: bool | None = None, clock: str = "paced"):
         self.vehicle = vehicle
         self.controller = controller
         self.config = config or SitlConfig()
@@ -453,7 +459,11 @@ class SimLoop:
         self.tick_us = self.divider * self.physics_dt_us
         if not (math.isfinite(speedup) and speedup >= 0):
             raise ValueError(f"speedup must be >= 0 (0 = as fast as possible), got {speedup}")
-        self.speedup = float(speedup)
+        if clock not in ("paced", "stepped"):
+            raise ValueError(f"clock must be 'paced' or 'stepped', got {clock!r}")
+        #: sim time advances only when asked (run_stepped); the ticks of a step run as fast as possible
+        self.stepped = clock == "stepped"
+        self.speedup = 0.0 if self.stepped else float(speedup)
         if physics_thread is None:
             # auto: where the loop never waits for the clock and a core is free.  Not beside a truth
             # log: its writer process needs that core, and measured (bench.sitl) the two only took turns
@@ -758,6 +768,16 @@ class SimLoop:
         finally:
             self.finish()
         return self.stats()
+
+    def run_stepped(self, control, duration_s: float | None = None) -> LoopStats:
+        """Run on the stepped clock (``clock="stepped"``): ticks only when the ``control`` socket (a
+        listening or a connected stream socket) asks, input served between them; see
+        :mod:`sitl.stepping`.  Returns when stopped (``stop``, the connection closed,
+        :meth:`request_stop`, or ``duration_s`` of sim time)."""
+        if not self.stepped:
+            raise ValueError("run_stepped needs a loop built with clock='stepped'")
+        from sitl.stepping import SteppedClock
+        return SteppedClock(self, control).run(duration_s)
 
     def stats(self) -> LoopStats:
         wall = time.perf_counter() - self._wall_start if self._started else 0.0

@@ -6,7 +6,6 @@ sent as STATUSTEXT); the autopilot's command methods are called through the face
 from __future__ import annotations
 
 import math
-import time
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
@@ -84,7 +83,7 @@ class CommandsMixin:
         offboard = key == (PX4.OFFBOARD, 0)
         if offboard:
             pend = self._sp_pending
-            if pend is None or time.monotonic() - pend[1] > 1.0:
+            if pend is None or self._now() - pend[1] > 1.0:
                 return DENIED, "Offboard needs a setpoint stream first"
         res = self._call("set_mode", mode)
         if res[0] == ACCEPTED:

@@ -280,6 +280,11 @@ class MavlinkFace(TelemetryMixin, CommandsMixin, SetpointsMixin, ManualMixin, Pa
         self._shed_seen = (0, 0, 0, 0)
         self._shed_report_wall = -math.inf
         self._clock = None
+        #: the clock (s) of the face's own timers (GCS and setpoint failsafes' wall-clock gap, Offboard
+        #: entry, held sticks, mission uploads): monotonic wall time, or sim time on a stepped clock
+        self._now = time.monotonic
+        #: stepped clock: input is read only between steps, without a time budget (see open)
+        self.stepped = False
         self._tlog: TlogWriter | None = None
         self.t_us = 0
         self.truth = None
@@ -363,15 +368,25 @@ class MavlinkFace(TelemetryMixin, CommandsMixin, SetpointsMixin, ManualMixin, Pa
         self._init_manual()
 
     # ================================================================== lifecycle
-    def open(self, tick_us: int = 10_000, clock=None, tick_wall_s: float | None = None):
+    def open(self, tick_us: int = 10_000, clock=None, tick_wall_s: float | None = None, stepped: bool = False):
         """Create the sockets and the tlog; ``clock(t_us)`` gives the unix time (us) of a sim time;
         ``tick_wall_s``: the wall-clock period of a tick (default: the tick, i.e. real time), which
-        the input budget is a share of."""
+        the input budget is a share of.
+
+        ``stepped``: the host's clock advances only when a test asks (``--clock stepped``) and reads
+        input only between steps.  The face's timers then run on sim time, not wall time, and a
+        read has no time budget (each call is a budget window of its own, bounded by the datagram
+        and packet counts), so the same packets between the same steps do the same thing, whatever
+        the machine's speed."""
         if self._opened:
             return
         self.tick_us = int(tick_us)
+        self.stepped = bool(stepped)
+        if self.stepped:
+            tick_wall_s = None
+            self._now = lambda: self.t_us * 1e-6
         wall = self.tick_us * 1e-6 if tick_wall_s is None or not tick_wall_s > 0 else float(tick_wall_s)
-        self._rx_budget_s = max(self.RX_BUDGET_MIN_S, self.RX_BUDGET_SHARE * wall)
+        self._rx_budget_s = math.inf if self.stepped else max(self.RX_BUDGET_MIN_S, self.RX_BUDGET_SHARE * wall)
         self._tick_wall_s = wall
         self._clock = clock
         if self._clock is None:
@@ -516,7 +531,7 @@ class MavlinkFace(TelemetryMixin, CommandsMixin, SetpointsMixin, ManualMixin, Pa
         if t_us is not None:
             self.t_us = max(self.t_us, int(t_us))
         tick = self.t_us // self.tick_us
-        if tick != self._rx_tick:
+        if tick != self._rx_tick or self.stepped:
             self._rx_tick = tick
             self._rx_spent_s = 0.0
             self._rx_reads = self._rx_packets = 0
@@ -753,7 +768,7 @@ class MavlinkFace(TelemetryMixin, CommandsMixin, SetpointsMixin, ManualMixin, Pa
         if m.autopilot != mavlink.MAV_AUTOPILOT_INVALID:
             return
         self._gcs_hb_us = self.t_us
-        self._gcs_hb_wall = time.monotonic()
+        self._gcs_hb_wall = self._now()
         if self._gcs_lost:
             self._gcs_lost = False
             self._failsafe_call("gcs_link_restored")
@@ -776,7 +791,7 @@ class MavlinkFace(TelemetryMixin, CommandsMixin, SetpointsMixin, ManualMixin, Pa
         timeout = float(getattr(getattr(self.ap, "p", None), "fs_gcs_timeout_s", 5.0))
         if self.t_us - self._gcs_hb_us < timeout * 1e6:
             return
-        if time.monotonic() - self._gcs_hb_wall < min(timeout, self.GCS_MIN_WALL_GAP_S):
+        if self._now() - self._gcs_hb_wall < min(timeout, self.GCS_MIN_WALL_GAP_S):
             return           # a 1 Hz (wall-clock) ground station is not lost because the sim runs fast
         self._gcs_lost = True
         self._failsafe_call("gcs_link_lost")

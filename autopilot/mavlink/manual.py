@@ -26,7 +26,6 @@ unknown (255).
 """
 from __future__ import annotations
 
-import time
 
 from autopilot.mavlink.persona import PX4, px4_custom_mode
 from autopilot.mavlink.wire import ACCEPTED, UINT16_MAX, _clamp_int
@@ -94,7 +93,7 @@ class ManualMixin:
         if code != ACCEPTED:
             self._warn_once_per_s(f"{what}: {reason}", key=f"{what} refused")
             return
-        now = time.monotonic()
+        now = self._now()
         for k, v in enumerate(sticks):
             if v is not None:
                 self._stick_held[k] = (v, now)
@@ -107,7 +106,7 @@ class ManualMixin:
         held = self._stick_held
         if held[0] is None and held[1] is None and held[2] is None and held[3] is None:
             return
-        now = time.monotonic()
+        now = self._now()
         sim_s = max(self.tick_us * 1e-6, 1e-9)
         window = STICK_WALL_S * (1.0 - getattr(self, "_tick_wall_s", sim_s) / sim_s)
         vals = []

@@ -55,7 +55,6 @@ altitudes; the mission loaded before stays.
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -326,14 +325,14 @@ class MissionProtocol:
             self._install([], m, mt)
             return
         self._up = dict(src=src, type=mt, count=int(m.count), items=[], next=0, t_req=0.0,
-                        t_progress=time.monotonic())
+                        t_progress=self.face._now())
         self._request()
 
     def _request(self):
         up = self._up
         f = self.face
         f._send(f.mav.mission_request_int_encode(up["src"][0], up["src"][1], up["next"], up["type"]))
-        up["t_req"] = time.monotonic()
+        up["t_req"] = self.face._now()
 
     def on_item(self, m):
         up = self._up
@@ -356,7 +355,7 @@ class MissionProtocol:
             return
         up["items"].append(RawItem.from_message(m))
         up["next"] += 1
-        up["t_progress"] = time.monotonic()
+        up["t_progress"] = self.face._now()
         if up["next"] < up["count"]:
             self._request()
             return
@@ -467,7 +466,7 @@ class MissionProtocol:
         up = self._up
         if up is None:
             return
-        now = time.monotonic()
+        now = self.face._now()
         if now - up["t_progress"] > self.TIMEOUT_S:
             self._up = None
             f = self.face

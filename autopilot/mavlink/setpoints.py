@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import math
 import re
-import time
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
@@ -72,7 +71,7 @@ class SetpointsMixin:
     def _setpoint_fly(self, what: str, calls):
         """A setpoint, as autopilot calls ``[(method, args), ...]`` (the first one's result counts):
         flown when allowed, else kept (PX4: for entering Offboard)."""
-        now = time.monotonic()
+        now = self._now()
         gap = now - self._sp_last_wall
         self._sp_run = self._sp_run + 1 if gap < 1.0 else 1
         self._sp_last_wall, self._sp_last_us = now, self.t_us
@@ -143,7 +142,7 @@ class SetpointsMixin:
         timeout = float(getattr(getattr(self.ap, "p", None), "fs_sp_timeout_s", 1.0))
         if self.t_us - (self._sp_last_us or 0) < timeout * 1e6:
             return
-        if time.monotonic() - self._sp_last_wall < min(timeout, self.GCS_MIN_WALL_GAP_S):
+        if self._now() - self._sp_last_wall < min(timeout, self.GCS_MIN_WALL_GAP_S):
             return
         self._sp_stream = False
         self._sp_run = 0
