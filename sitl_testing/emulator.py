@@ -236,11 +236,7 @@ class Sitl:
                 self._request("stop")
             except (OSError, SitlError):
                 pass
-            try:
-                self._ctl.close()
-            except OSError:
-                pass
-            self._ctl = None
+            self._close_control()
         if self.in_process:
             if self.clock == "paced":
                 self._loop.request_stop("test done")
@@ -259,6 +255,16 @@ class Sitl:
             self._kill()
             raise SitlError(f"python -m sitl did not stop within {timeout_s:g} s (killed):\n{self.console_tail()}")
         return self.returncode
+
+    def _close_control(self):
+        """Close the control connection (a stepped emulator then stops by itself)."""
+        for f in (self._ctl_file, self._ctl):
+            try:
+                if f is not None:
+                    f.close()
+            except OSError:
+                pass
+        self._ctl = self._ctl_file = None
 
     def _kill(self):
         if self.proc is not None and self.proc.poll() is None:

@@ -5,15 +5,6 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 
-def _kit_plugin_installed() -> bool:
-    """Whether pytest loads the test kit's plugin by itself (the package installed with its pytest11
-    entry point, plugin autoloading on); otherwise this conftest loads it for the project's tests."""
-    import os
-    from importlib.metadata import entry_points
-    if os.environ.get("PYTEST_DISABLE_PLUGIN_AUTOLOAD"):
-        return False
-    return any(ep.value == "sitl_testing.plugin" for ep in entry_points(group="pytest11"))
-
-
-if not _kit_plugin_installed():
-    pytest_plugins = ["sitl_testing.plugin"]
+# pytester (tests/kit/) and the test kit's fixtures (sitl, gcs, sitl_factory), the latter also when the
+# package is not installed with its pytest11 entry point (which has this name: not loaded twice)
+pytest_plugins = ["sitl_testing.plugin", "pytester"]
