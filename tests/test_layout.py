@@ -2,7 +2,9 @@
 
 The rooms (README, *The house*): ``sitl.physics`` (the plant), ``sitl`` (the run-time loop and its
 tools), ``autopilot`` (the flight controller), ``autopilot.design`` (offline design from the
-plant), ``autopilot.mavlink`` (the MAVLink edge), ``autopilot.campaign`` (Monte Carlo flights).
+plant), ``autopilot.mavlink`` (the MAVLink edge), ``autopilot.campaign`` (Monte Carlo flights),
+``sitl_testing`` (the test kit for users' integration tests: a client of the emulator, on the
+MAVLink edge too).
 """
 from __future__ import annotations
 
@@ -47,14 +49,14 @@ def _imports(path: Path, skip_main: bool = False) -> set[str]:
                 out.update(f"{base}.{a.name}" for a in child.names)
             visit(child)
     visit(tree)
-    return {m for m in out if m.split(".")[0] in ("sitl", "autopilot", "pymavlink")}
+    return {m for m in out if m.split(".")[0] in ("sitl", "autopilot", "sitl_testing", "pymavlink")}
 
 
 def _modules(*pkgs) -> dict[str, Path]:
     return {_module_name(p): p for pkg in pkgs for p in sorted((ROOT / pkg).rglob("*.py"))}
 
 
-MODULES = _modules("sitl", "autopilot")
+MODULES = _modules("sitl", "autopilot", "sitl_testing")
 KNOWN = set(MODULES)
 
 
@@ -64,7 +66,8 @@ def _project_imports(name: str, skip_main: bool = False) -> set[str]:
 
 
 def test_the_layout_has_its_rooms():
-    for room in ("sitl/physics", "sitl/tools", "autopilot/design", "autopilot/mavlink", "autopilot/campaign"):
+    for room in ("sitl/physics", "sitl/tools", "autopilot/design", "autopilot/mavlink", "autopilot/campaign",
+                 "sitl_testing"):
         assert (ROOT / room / "__init__.py").is_file(), room
 
 
@@ -87,13 +90,30 @@ def test_the_plant_does_not_know_the_loop(name):
 @pytest.mark.parametrize("name", sorted(MODULES))
 def test_pymavlink_lives_at_the_mavlink_edge(name):
     uses = any(m.split(".")[0] == "pymavlink" for m in _imports(MODULES[name]))
-    edge = name.startswith("autopilot.mavlink") or name == "sitl.__main__"
+    edge = name.startswith(("autopilot.mavlink", "sitl_testing")) or name == "sitl.__main__"
     assert edge or not uses, f"{name} imports pymavlink"
 
 
 @pytest.mark.parametrize("name", sorted(m for m in MODULES if m.startswith("autopilot.design")))
 def test_the_design_tools_do_not_know_the_mavlink_edge(name):
     bad = [m for m in _project_imports(name) if m.startswith(("autopilot.mavlink", "autopilot.campaign"))]
+    assert not bad, f"{name} imports {bad}"
+
+
+@pytest.mark.parametrize("name", sorted(m for m in MODULES if m.split(".")[0] in ("sitl", "autopilot")))
+def test_the_emulator_does_not_know_the_test_kit(name):
+    """The kit drives the emulator from outside (a subprocess, or the same loop in process); nothing
+    of the emulator or the autopilot imports it."""
+    bad = [m for m in _imports(MODULES[name]) if m.split(".")[0] == "sitl_testing"]
+    assert not bad, f"{name} imports {bad}"
+
+
+@pytest.mark.parametrize("name", sorted(m for m in MODULES if m.startswith("sitl_testing")))
+def test_the_test_kit_talks_to_the_emulator_only_through_its_command_line_and_loop(name):
+    """The kit reaches the emulator by its command line and control protocol; in process, by what
+    ``python -m sitl`` itself builds (sitl.__main__, sitl.loop, sitl.cli): not the autopilot's insides."""
+    allowed = ("sitl.__main__", "sitl.loop", "sitl.cli", "sitl_testing")
+    bad = [m for m in _project_imports(name) if m != "sitl" and not m.startswith(allowed)]
     assert not bad, f"{name} imports {bad}"
 
 

@@ -8,7 +8,6 @@ import collections
 import math
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -19,28 +18,14 @@ from pathlib import Path
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
+from sitl_testing import free_tcp_port, free_udp_port  # noqa: E402,F401  (the test kit's: one copy)
+
 mavutil.set_dialect("ardupilotmega")
 mavlink = mavutil.mavlink
 
 ROOT = Path(__file__).resolve().parents[2]
 GCS = ROOT / "gcs_scripts"
 PY = sys.executable
-
-
-def free_udp_port() -> int:
-    return _free_port(socket.SOCK_DGRAM)
-
-
-def free_tcp_port() -> int:
-    return _free_port(socket.SOCK_STREAM)
-
-
-def _free_port(kind) -> int:
-    s = socket.socket(socket.AF_INET, kind)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
 
 
 @lru_cache(maxsize=None)
