@@ -63,6 +63,13 @@ def test_goto(gcs):
     gcs.wait_altitude(12.0, tolerance_m=0.5)
 
 
+def test_goto_by_local_setpoint(gcs):
+    take_off(gcs, 10.0)
+    gcs.set_mode("GUIDED")
+    gcs.goto_ned(-15.0, 8.0, 10.0)                 # SET_POSITION_TARGET_LOCAL_NED, metres from home
+    gcs.wait_arrival(-15.0, 8.0, radius_m=1.0, sim_timeout_s=60)
+
+
 def test_mission(gcs):
     lat0, lon0 = home(gcs)
     wp1, wp2 = offset(lat0, lon0, 20.0, 0.0), offset(lat0, lon0, 20.0, 15.0)
@@ -80,6 +87,23 @@ def test_mission(gcs):
     g = gcs.last["GLOBAL_POSITION_INT"]
     assert math.hypot((g.lat / 1e7 - wp2[0]) * M_PER_DEG, (g.lon / 1e7 - wp2[1]) * M_PER_DEG
                       * math.cos(math.radians(wp2[0]))) < 2.0
+
+
+def test_return_to_launch(gcs, sitl):
+    take_off(gcs, 10.0)
+    lat, lon = offset(*home(gcs), -20.0, 20.0)
+    gcs.goto(lat, lon, 10.0)
+    gcs.wait_arrival(lat=lat, lon=lon, radius_m=2.0, sim_timeout_s=60)
+    gcs.rtl()
+    gcs.wait_for_mode("RTL")
+    gcs.wait_landed(sim_timeout_s=120)
+    truth = sitl.truth()
+    assert math.hypot(truth["north_m"], truth["east_m"]) < 2.0
+
+
+def test_parameters(gcs):
+    assert gcs.set_param("WPNAV_SPEED", 6.0).param_value == pytest.approx(6.0)
+    take_off(gcs, 6.0)                             # and it still flies
 
 
 @pytest.mark.sitl(params={"FS_GCS_TIMEOUT": 3, "FS_GCS_ACTION": 1})

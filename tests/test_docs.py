@@ -249,3 +249,12 @@ def test_user_docs_hold_no_development_history(doc):
     hits = [f"line {text.count(chr(10), 0, m.start()) + 1}: {m.group(0)!r} ({why})"
             for rx, why in FORBIDDEN for m in rx.finditer(text)]
     assert not hits, f"{_rel(doc)}: " + "; ".join(hits)
+
+
+def test_the_test_kit_page_holds_the_example_file_as_it_is():
+    """docs/testing-your-ground-station.md shows examples/test_my_gcs.py whole; the copy is the file."""
+    page = (ROOT / "docs" / "testing-your-ground-station.md").read_text(encoding="utf-8")
+    blocks = re.findall(r"^```python\n(.*?)^```", _section(page, "A complete example"), re.S | re.M)
+    assert blocks, "no python block in 'A complete example'"
+    assert blocks[-1] == (ROOT / "examples" / "test_my_gcs.py").read_text(encoding="utf-8"), \
+        "the example on docs/testing-your-ground-station.md differs from examples/test_my_gcs.py"
