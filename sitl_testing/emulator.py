@@ -52,6 +52,26 @@ def _wind_args(wind, gust, turbulence, wind_seed) -> list:
     return out
 
 
+def _die_with_parent():
+    """On Linux, a ``preexec_fn`` that has the kernel send the emulator SIGTERM (a clean stop, logs
+    closed) when the thread that started it ends: a paced emulator has no control connection whose
+    closing would stop it, and a test process that is killed must leave none behind.  None elsewhere."""
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        import ctypes
+        libc = ctypes.CDLL(None, use_errno=True)
+    except (OSError, AttributeError):
+        return None
+    parent = os.getpid()
+
+    def prctl():
+        libc.prctl(1, signal.SIGTERM)         # PR_SET_PDEATHSIG
+        if os.getppid() != parent:            # the parent died before this ran
+            os.kill(os.getpid(), signal.SIGTERM)
+    return prctl
+
+
 class Sitl:
     """One emulator for a test: ``with Sitl("hybrid_plane") as sim: ...``.
 
@@ -175,7 +195,7 @@ class Sitl:
         out, err = open(self.stdout_path, "w"), open(self.stderr_path, "w")
         try:
             self.proc = subprocess.Popen([self.python, "-m", "sitl"] + self.argv, stdout=out, stderr=err,
-                                         stdin=subprocess.DEVNULL, env=env)
+                                         stdin=subprocess.DEVNULL, env=env, preexec_fn=_die_with_parent())
         finally:
             out.close()
             err.close()

@@ -123,6 +123,26 @@ def test_the_emulator_stops_when_its_control_connection_closes(tmp_path):
         sim._kill()
 
 
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux's")
+def test_a_paced_emulator_stops_when_the_test_process_is_killed(tmp_path):
+    """A paced emulator has no control connection: the kernel tells it when its parent dies."""
+    script = textwrap.dedent(f"""
+        import os, signal, sys
+        sys.path.insert(0, {str(ROOT)!r})
+        from sitl_testing import Sitl
+        sim = Sitl(clock="paced", speedup=1, log_dir={str(tmp_path)!r}).start()
+        print(sim.proc.pid, flush=True)
+        os.kill(os.getpid(), signal.SIGKILL)
+        """)
+    p = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    pid = int(p.stdout.split()[0])
+    end = time.monotonic() + 20.0
+    while _alive(pid) and time.monotonic() < end:
+        time.sleep(0.1)
+    assert not _alive(pid), "the emulator outlived the killed test process"
+    assert "signal SIGTERM" in (tmp_path / "emulator.out").read_text()
+
+
 def test_a_start_that_fails_says_why(tmp_path):
     with pytest.raises(SitlError, match="exited with status 2"):
         Sitl(vehicle_params={"body.mass_kg": -1}, log_dir=tmp_path).start()
