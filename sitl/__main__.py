@@ -547,5 +547,22 @@ def main(argv=None) -> int:
             _PROGRESS.pop().cancel()
 
 
+def _exit_now(code: int):
+    """Exit without the interpreter's teardown of its modules (about half a second with the compiled
+    kernels loaded, paid by every test that starts an emulator): the logs and sockets are closed by
+    then; the exit handlers still run (coverage, say) and the console is flushed."""
+    import atexit
+    import os
+    try:
+        atexit._run_exitfuncs()
+    finally:
+        for f in (sys.stdout, sys.stderr):
+            try:
+                f.flush()
+            except (OSError, ValueError):
+                pass
+        os._exit(code if isinstance(code, int) else 1)
+
+
 if __name__ == "__main__":
-    raise SystemExit(main())
+    _exit_now(main())
