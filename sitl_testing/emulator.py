@@ -118,6 +118,8 @@ class Sitl:
     connect_url : str
         Where a ground station that connects to the vehicle sends (``udpout:127.0.0.1:PORT``;
         the emulator's ``--listen``).
+    mavsdk_url : str
+        ``gcs_url`` as MAVSDK spells it (``udpin://127.0.0.1:PORT``; with ``persona="px4"``).
     log_dir, tlog, truth_csv, run_json : Path
     """
 
@@ -141,6 +143,7 @@ class Sitl:
         self.out_port, self.listen_port = free_udp_port(), free_udp_port()
         self.gcs_url = f"udpin:127.0.0.1:{self.out_port}"
         self.connect_url = f"udpout:127.0.0.1:{self.listen_port}"
+        self.mavsdk_url = f"udpin://127.0.0.1:{self.out_port}"
         self.tlog, self.truth_csv = self.log_dir / "flight.tlog", self.log_dir / "truth.csv"
         self.run_json = self.log_dir / "run.json"
         self.stdout_path, self.stderr_path = self.log_dir / "emulator.out", self.log_dir / "emulator.err"
