@@ -6,6 +6,7 @@ import os
 import socket
 import threading
 import time
+from contextlib import contextmanager
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
@@ -68,7 +69,7 @@ class Gcs:
         self.keep = set(keep)
         self.kept: list = []
         self._chunks: dict = {}
-        self._inbox = None               # the mission protocol's replies while uploading
+        self._collectors: list = []      # (types, list): every message of those types read meanwhile
         self._t_ms = None
         self._lock = threading.Lock()
         self.heartbeat_hz = float(heartbeat_hz)
@@ -160,8 +161,9 @@ class Gcs:
         self.last[t] = m
         if t in self.keep:
             self.kept.append(m)
-        if self._inbox is not None and t in _MISSION_REPLIES and getattr(m, "mission_type", 0) == 0:
-            self._inbox.append(m)
+        for types, box in self._collectors:
+            if t in types:
+                box.append(m)
         if t in _TIMED:
             ms = getattr(m, "time_boot_ms", None)
             if ms is not None and (self._t_ms is None or ms > self._t_ms):
@@ -233,22 +235,23 @@ class Gcs:
                                  f"{now if now is not None else 'none seen'} s for {self.wall_timeout_s:g} s of wall "
                                  f"time (is the emulator running?); {self.describe()}")
 
+    @contextmanager
+    def collecting(self, *types):
+        """``with gcs.collecting("PARAM_VALUE") as got:``: every message of those types read inside
+        the block is appended to ``got`` (:attr:`last` keeps only the latest of each type)."""
+        entry = (frozenset(types), [])
+        self._collectors.append(entry)
+        try:
+            yield entry[1]
+        finally:
+            self._collectors.remove(entry)
+
     def wait_message(self, mtype: str, cond=None, sim_timeout_s: float = 5.0):
-        """The next ``mtype`` message (satisfying ``cond(msg)``) that arrives from now on."""
-        seen = self.last.get(mtype)
-
-        def fresh(g):
-            m = g.last.get(mtype)
-            return m if m is not None and m is not seen and (cond is None or cond(m)) else None
-        got = []
-
-        def pred(g):
-            # every message read counts, not only the last of its type
-            m = fresh(g)
-            if m is not None:
-                got.append(m)
-            return m
-        return self.wait_until(pred, sim_timeout_s, f"a {mtype}" + (" satisfying the condition" if cond else ""))
+        """The first ``mtype`` message (satisfying ``cond(msg)``) read from now on."""
+        self.poll(0.0)
+        with self.collecting(mtype) as got:
+            return self.wait_until(lambda g: next((m for m in got if cond is None or cond(m)), None), sim_timeout_s,
+                                   f"a {mtype}" + (" satisfying the condition" if cond else ""))
 
     def connect(self, sim_timeout_s: float = 30.0):
         """Send a HEARTBEAT and wait for the vehicle's; sets the command target."""
@@ -364,22 +367,22 @@ class Gcs:
 
     def _acked(self, command, send, sim_timeout_s):
         self.poll(0.0)
-        before = self.last.get("COMMAND_ACK")
-        with self._lock:
-            send()
         name = mavlink.enums["MAV_CMD"][command].name if command in mavlink.enums["MAV_CMD"] else str(command)
-        # the emulator answers between steps: wait a moment of wall time before stepping
-        end = time.monotonic() + 1.0
-        while time.monotonic() < end:
-            self.poll(0.02)
-            a = self.last.get("COMMAND_ACK")
-            if a is not None and a is not before and a.command == command:
-                return a
-            if not self.stepped and self.sim_time_s is None:
-                break
-        return self.wait_until(lambda g: (lambda a: a if a is not None and a is not before and a.command == command
-                                          else None)(g.last.get("COMMAND_ACK")), sim_timeout_s,
-                               f"a COMMAND_ACK of {name}")
+
+        def ack(g):
+            return next((a for a in got if a.command == command), None)
+        with self.collecting("COMMAND_ACK") as got:
+            with self._lock:
+                send()
+            # the emulator answers at once (between steps, on the stepped clock): a moment of wall
+            # time before stepping, so that the answer comes at the sim time the command was sent
+            end = time.monotonic() + 1.0
+            while time.monotonic() < end and (self.stepped or self.sim_time_s is not None):
+                self.poll(0.02)
+                a = ack(self)
+                if a is not None:
+                    return a
+            return self.wait_until(ack, sim_timeout_s, f"a COMMAND_ACK of {name}")
 
     def _ok(self, ack, what):
         if ack.result != mavlink.MAV_RESULT_ACCEPTED:
@@ -454,15 +457,16 @@ class Gcs:
             int(round(lat * 1e7)), int(round(lon * 1e7)), float(alt), mavlink.MAV_MISSION_TYPE_MISSION)
             for seq, (cmd, lat, lon, alt, p1) in enumerate(rows)]
         self.poll(0.0)
-        self._inbox = []
         pos = [0]
 
         def next_reply(g):
-            if len(g._inbox) > pos[0]:
+            while len(got) > pos[0]:
                 pos[0] += 1
-                return g._inbox[pos[0] - 1]
+                m = got[pos[0] - 1]
+                if getattr(m, "mission_type", 0) == mavlink.MAV_MISSION_TYPE_MISSION:
+                    return m
             return None
-        try:
+        with self.collecting(*_MISSION_REPLIES) as got:
             with self._lock:
                 self.mav.mission_count_send(ts, tc, len(msgs), mavlink.MAV_MISSION_TYPE_MISSION)
             while True:
@@ -474,8 +478,6 @@ class Gcs:
                     return m
                 if 0 <= m.seq < len(msgs):
                     self.send(msgs[m.seq])
-        finally:
-            self._inbox = None
 
     def start_mission(self):
         """MISSION_START (the vehicle flies its mission in AUTO)."""
