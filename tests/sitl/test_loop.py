@@ -545,3 +545,95 @@ def test_run_info_is_strict_json(tmp_path):
     data = json.loads(text, parse_constant=refuse)
     assert data["stats"] == {"lateness_p50_ms": None, "rtf": None, "n": 2.5, "a": [1.0, None]}
     assert data["log_dir"] == str(tmp_path) and data["home"] == [1.0, -2.0, 3.0]
+
+
+# ---------------------------------------------------------------------- the stepped clock (sitl.stepping)
+def _stepped(quad, hover, participants=(), **kw):
+    """A stepped loop on a thread, its control as a line-file of a socketpair."""
+    x0, u0 = hover
+    c = Scripted(quad, u0)
+    loop = SimLoop(quad, c, clock="stepped", participants=[Commands(c, SCRIPT), *participants], x0=x0, **kw)
+    ours, theirs = socket.socketpair()
+    th = threading.Thread(target=loop.run_stepped, args=(ours,), daemon=True)
+    th.start()
+    f = theirs.makefile("rwb", buffering=0)
+
+    def ask(line):
+        f.write(line.encode() + b"\n")
+        return f.readline().decode().strip()
+    return c, loop, th, ask, (f, theirs)
+
+
+def test_the_stepped_clock_flies_the_paced_flight_bit_for_bit(quad, hover):
+    """Stepped in uneven steps, the same scripted commands give the same flight as free-running."""
+    t_ff, x_ff, _, _ = _fly(quad, hover, 0.0, 1.6)
+    c, loop, th, ask, conn = _stepped(quad, hover)
+    assert loop.stepped and loop.speedup == 0.0
+    assert ask("time") == "ok 0"
+    for s in ("0.3", "0.005", "0", "0.6951", "0.6"):          # 30, 1, 0, 70 (rounded up), 60 ticks
+        assert ask(f"advance {s}").startswith("ok ")
+    assert ask("time") == "ok 1610000"
+    truth = json.loads(ask("truth")[3:])
+    assert truth["t_s"] == 1.61 and truth["crashed"] is False
+    assert ask("stop") == "ok 1610000"
+    th.join(10)
+    assert not th.is_alive() and loop.stop_reason == "stop requested by the control connection"
+    np.testing.assert_array_equal(np.array(c.times)[:160], t_ff)
+    np.testing.assert_array_equal(np.array(c.states)[:160], x_ff)     # bit for bit
+    for f in conn:
+        f.close()
+
+
+def test_the_stepped_clock_reads_input_between_steps_only(quad, hover):
+    """Input waiting before an advance is read before its first tick, and none during its ticks."""
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    rx.setblocking(False)
+    served = []
+
+    class IO:
+        def io_handles(self):
+            return [rx]
+
+        def service_io(self, t_us):
+            try:
+                while True:
+                    served.append((rx.recv(100), t_us))
+            except BlockingIOError:
+                pass
+    c, loop, th, ask, conn = _stepped(quad, hover, participants=[IO()])
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    ask("advance 0.1")
+    tx.sendto(b"a", rx.getsockname())
+    end = time.monotonic() + 5
+    while not served and time.monotonic() < end:         # served while the clock stands still
+        time.sleep(0.01)
+    assert served == [(b"a", 100_000)]
+    tx.sendto(b"b", rx.getsockname())
+    assert ask("advance 0.5") == "ok 600000"
+    assert (b"b", 100_000) in served                    # read before the first tick of the advance
+    assert all(t == 100_000 for _, t in served)         # nothing read during the ticks
+    assert ask("advance x").startswith("error") and ask("advance 2e6").startswith("error")
+    assert ask("").startswith("error") and ask("time 1").startswith("error")
+    for f in conn:
+        f.close()                                       # the connection closed: the loop stops
+    th.join(10)
+    assert not th.is_alive() and loop.stop_reason == "control connection closed"
+    tx.close()
+    rx.close()
+
+
+def test_the_stepped_clock_stops_at_its_duration(quad, hover):
+    x0, u0 = hover
+    loop = SimLoop(quad, Scripted(quad, u0), clock="stepped", x0=x0)
+    ours, theirs = socket.socketpair()
+    th = threading.Thread(target=loop.run_stepped, args=(ours, 0.5), daemon=True)
+    th.start()
+    theirs.sendall(b"advance 2\n")
+    th.join(10)
+    assert not th.is_alive() and loop.t_us == 500_000 and loop.stop_reason == "duration reached"
+    theirs.close()
+    with pytest.raises(ValueError, match="clock"):
+        SimLoop(quad, Scripted(quad, u0), clock="sometimes")
+    with pytest.raises(ValueError, match="stepped"):
+        SimLoop(quad, Scripted(quad, u0)).run_stepped(ours)
