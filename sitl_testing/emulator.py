@@ -231,10 +231,14 @@ class Sitl:
 
         def run():
             try:
-                if self.clock == "stepped":
-                    self._loop.run_stepped(control)
-                else:
-                    self._loop.run()
+                stats = self._loop.run_stepped(control) if self.clock == "stepped" else self._loop.run()
+                from sitl.loop import write_run_info
+                info = {"argv": self.argv, "in_process": True, "vehicle": self.vehicle, "clock": self.clock,
+                        "log_errors": self._loop.log_errors(), "stats": stats.as_dict()}
+                extra = getattr(self._loop.controller, "run_info", None)      # the MAVLink counters
+                if callable(extra):
+                    info.update({k: v for k, v in dict(extra()).items() if k not in info})
+                write_run_info(self.run_json, info)
             except BaseException as exc:        # reported by stop()
                 self._error = exc
         self._thread = threading.Thread(target=run, name="hybrid-sitl", daemon=True)
@@ -384,5 +388,5 @@ class Sitl:
         """Where this emulator's logs are (for a failure report)."""
         return (f"hybrid-sitl {self.vehicle} ({self.clock} clock{'' if self.stepped else f', {self.speedup:g}x'}"
                 f"{', in process' if self.in_process else ''}), logs kept in {self.log_dir}:\n"
-                f"  flight.tlog  {self.tlog}\n  truth.csv    {self.truth_csv}\n  run.json     {self.run_json}\n"
-                f"  console      {self.stdout_path}, {self.stderr_path}")
+                f"  flight.tlog  {self.tlog}\n  truth.csv    {self.truth_csv}\n  run.json     {self.run_json}"
+                + ("" if self.in_process else f"\n  console      {self.stdout_path}, {self.stderr_path}"))
