@@ -247,8 +247,9 @@ class Gcs:
             self._collectors.remove(entry)
 
     def wait_message(self, mtype: str, cond=None, sim_timeout_s: float = 5.0):
-        """The first ``mtype`` message (satisfying ``cond(msg)``) read from now on."""
-        self.poll(0.0)
+        """The first ``mtype`` message (satisfying ``cond(msg)``) read from now on (one that waits in
+        the socket already counts: to wait for the answer to a request, send it inside
+        :meth:`collecting`, as :meth:`set_param` does)."""
         with self.collecting(mtype) as got:
             return self.wait_until(lambda g: next((m for m in got if cond is None or cond(m)), None), sim_timeout_s,
                                    f"a {mtype}" + (" satisfying the condition" if cond else ""))
@@ -433,10 +434,14 @@ class Gcs:
     def set_param(self, name: str, value: float, sim_timeout_s: float = 3.0):
         """PARAM_SET; returns the PARAM_VALUE that answers it."""
         self.poll(0.0)
-        with self._lock:
-            self.mav.param_set_send(self.conn.target_system, self.conn.target_component, name.encode(),
-                                    float(value), mavlink.MAV_PARAM_TYPE_REAL32)
-        return self.wait_message("PARAM_VALUE", lambda m: m.param_id == name, sim_timeout_s)
+
+        def answer(g):
+            return next((m for m in got if m.param_id == name), None)
+        with self.collecting("PARAM_VALUE") as got:
+            with self._lock:
+                self.mav.param_set_send(self.conn.target_system, self.conn.target_component, name.encode(),
+                                        float(value), mavlink.MAV_PARAM_TYPE_REAL32)
+            return self.wait_until(answer, sim_timeout_s, f"the PARAM_VALUE of {name}")
 
     def upload_mission(self, items, sim_timeout_s: float = 10.0):
         """Upload a mission by the MAVLink mission protocol; returns its MISSION_ACK (AssertionError if
