@@ -43,12 +43,13 @@ def scripted_run(log_dir, **kw) -> bytes:
 
 
 def test_the_same_script_on_the_stepped_clock_gives_the_same_truth_bit_for_bit(tmp_path):
-    a = scripted_run(tmp_path / "a")
-    b = scripted_run(tmp_path / "b")
+    windy = dict(wind=(2.0, -1.0, 0.0), turbulence="light", wind_seed=7)
+    a = scripted_run(tmp_path / "a", **windy)
+    b = scripted_run(tmp_path / "b", **windy)
     assert len(a.splitlines()) > 1000           # a flight of some 20 s at 100 Hz
     assert a == b, "truth.csv differs between two runs of the same script"
     # the emulator in this process flies the same flight
-    c = scripted_run(tmp_path / "c", in_process=True)
+    c = scripted_run(tmp_path / "c", in_process=True, **windy)
     assert c == a, "truth.csv differs in process"
 
 
