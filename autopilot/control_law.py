@@ -227,13 +227,14 @@ def _segment2(arena, ia, j):
 
 
 @njit
-def _control_law(x, wind_ned, fa, ia, t0, t1, t2, heading_ref, v_ref, v_blend, flags, att_lim, kp, carrot,
+def _control_law(x, wind_ned, fa, ia, t0, t1, t2, heading_ref, v_ref, v_blend, v_ff, flags, att_lim, kp, carrot,
                  bus_V):
     """The control law below the outer loop's phase logic (compiled): the axial carrot, the
     acting gain sets and their weights, the reference trim at ``v_ref``, each set's reference
     and LQR action ``-w K clip(x (-) x_ref_i)`` added to the feed-forward, and the saturation.
 
-    ``(t0, t1, t2)`` is the vector to the goal (NED, m); ``flags`` bit 0: on the wing (departing
+    ``v_ff`` (m/s): the feed-forward inputs are the trim's at ``min(v_ref, v_ff)`` (the state
+    reference stays the trim at ``v_ref``).  ``(t0, t1, t2)`` is the vector to the goal (NED, m); ``flags`` bit 0: on the wing (departing
     or forward), bit 1: the *stop* sets (else *start*), bit 2: axial sets only.  The carrot is
     the goal at most ``carrot`` (m) away, the axial velocity reference ``kp`` (1/s) times the
     way to it.  ``x_ref`` is the trim at ``v_ref``; its attitude, turned to ``heading_ref``, is
@@ -264,6 +265,19 @@ def _control_law(x, wind_ned, fa, ia, t0, t1, t2, heading_ref, v_ref, v_blend, f
     x_ref = np.empty(x.shape[0])
     u_ff = np.empty(trim_u.shape[1])
     _trim_at(v_ref, trim_speeds, trim_x, trim_u, trim_logs, x_ref, u_ff)
+    nr = group.shape[0]
+    if v_ff < v_ref:
+        # the lift rotors' feed-forward of the slower trim, where other rotors propel (their state
+        # is not used: the reference stays at v_ref)
+        propelled = False
+        for k in range(nr):
+            propelled = propelled or group[k] < 0
+        if propelled:
+            u_slow = np.empty(u_ff.shape[0])
+            _trim_at(v_ff, trim_speeds, trim_x, trim_u, trim_logs, np.empty(x.shape[0]), u_slow)
+            for k in range(nr):
+                if group[k] >= 0:
+                    u_ff[k] = u_slow[k]
 
     down_ref = x[2] + min(3.0, max(-3.0, t2))
     d = math.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
@@ -319,7 +333,6 @@ def _control_law(x, wind_ned, fa, ia, t0, t1, t2, heading_ref, v_ref, v_blend, f
         up = R_now[2, 0] * group_axis[g, 0] + R_now[2, 1] * group_axis[g, 1] + R_now[2, 2] * group_axis[g, 2]
         yaw_first[g] = abs(up) > 0.7071
     _desaturate(u, u_ff, group, bus_V, spin, yaw_first)
-    nr = group.shape[0]
     for k in range(nr):
         u[k] = min(max(u[k], 0.0), bus_V)
     for k in range(u.shape[0] - nr):

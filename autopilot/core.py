@@ -57,7 +57,6 @@ SAME_TARGET_M = 0.5
 CLIMB_FIRST_M = 2.0
 #: envelope profile: departing, the reference speed leads the airspeed (or the ground speed
 #: along the heading) by at most this, m/s
-LEAD_MPS = 2.0
 #: time constant of the wind estimate the heading crabs against, s
 WIND_FILTER_S = 5.0
 #: envelope profile, holding a point hovering: the integral time of the position error (s), the
@@ -1486,13 +1485,13 @@ class Autopilot:
             self.v_ref = approach(self.v_ref, v_goal, self.p.acceleration_mps2 * dt)
             if envelope and self.phase == DEPART:
                 # the reference speed leads the airspeed, or the ground speed along the heading if
-                # that is more, by at most LEAD_MPS: with a low battery in thin air the quadplane
+                # that is more, by at most GUID_DEP_LEAD: with a low battery in thin air the quadplane
                 # accelerated slower than the ramp, its LQRs pitched it up to hold height on a wing
                 # too slow for it, and it stalled (the ground speed too: departing down a tail wind
                 # the airspeed falls to nothing until the vehicle outruns the air)
                 along = (float(truth.velocity_ned_mps[0]) * math.cos(self.heading_ref)
                          + float(truth.velocity_ned_mps[1]) * math.sin(self.heading_ref))
-                self.v_ref = min(self.v_ref, max(truth.airspeed_mps, along) + LEAD_MPS)
+                self.v_ref = min(self.v_ref, max(truth.airspeed_mps, along) + self.p.departure_lead_mps)
             if self.heading_ref is None:
                 self.heading_ref = wing_heading(q)
             if envelope:
@@ -1593,10 +1592,16 @@ class Autopilot:
         # with the air from behind, which yawed it round)
         capped = self.phase == ARRIVE or (envelope and self.phase == DEPART)
         v_blend = min(truth.airspeed_mps, self.v_ref) if capped else truth.airspeed_mps
+        # (envelope, departing: the lift rotors' feed-forward is the trim's at the airspeed flown, not
+        # at the reference speed leading it: a quadplane whose lift rotors were cut back for a wing
+        # not yet flying sank, its LQRs pitched it up to 15-25 deg, the wing stalled and it could not
+        # accelerate; 12 m lost in turbulence.  A vehicle whose rotors also propel it (a tail-sitter)
+        # keeps the reference speed's: see control_law)
+        v_ff = min(truth.airspeed_mps, self.v_ref) if envelope and self.phase == DEPART else self.v_ref
         kp = self.p.position_gain_per_s
         fa, ia = self._tables or self._law_tables()
         u = _control_law(x, truth.wind_ned_mps, fa, ia, to_goal[0], to_goal[1], to_goal[2],
-                         self.heading_ref, self.v_ref, v_blend, forward | stop << 1 | axial_only << 2, lim, kp,
+                         self.heading_ref, self.v_ref, v_blend, v_ff, forward | stop << 1 | axial_only << 2, lim, kp,
                          self.p.axial_max_speed_mps / kp, max(truth.battery_V, 0.0))
         nr = self.vehicle.n_rotors
         return ActuatorCommand(u[:nr], u[nr:])

@@ -80,6 +80,8 @@ PARAMS: tuple[ParamDef, ...] = (
              "envelope profile: a leg from hover more than this off the heading faces its target first, deg"),
     ParamDef("GUID_ATT_LIM", "envelope_attitude_limit_deg", None, None, REAL32,
              "envelope profile: largest step of the attitude reference from the current attitude, deg"),
+    ParamDef("GUID_DEP_LEAD", "departure_lead_mps", None, None, REAL32,
+             "envelope profile: departing, the reference speed leads the airspeed by at most this, m/s"),
     ParamDef("GUID_BANK_MAX", "max_bank_deg", None, None, REAL32,
              "envelope profile: bank the turns on the wing are planned with, deg"),
     ParamDef("GUID_PROFILE", "guidance_profile", None, None, INT32,
