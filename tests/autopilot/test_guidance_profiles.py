@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from autopilot.campaign.metrics import cruise_ground_speed_mps
-from autopilot.control_law import _desaturate
+from autopilot.control_law import _control_law, _desaturate, _segment, _segment2, _trim_at, rotor_groups
 from autopilot.core import ALIGN, ARRIVE, DEPART, FORWARD, Autopilot
 from autopilot.fly import fly
 from sitl.physics.vehicle import load_vehicle
@@ -123,11 +123,55 @@ def test_each_profile_steps_its_attitude_reference_by_its_own_limit(profile, lim
     steps, law = [], core._control_law
 
     def spy(*args):
-        steps.append(args[11])          # att_lim, rad
+        steps.append(args[12])          # att_lim, rad
         return law(*args)
     monkeypatch.setattr(core, "_control_law", spy)
     fly("hybrid_quadrotor", [0, 0, -30], [[0, 0, -30]], duration_s=1.0, profile=profile)
     assert steps and all(a == pytest.approx(math.radians(limit_deg)) for a in steps)
+
+
+@pytest.mark.parametrize("name, arrive_s, before_m", [("hybrid_plane", 44.4, 17.3), ("hybrid_quadrotor", 34.6, 6.4)])
+def test_braking_on_the_wing_stops_at_the_target_in_a_gust_from_behind(name, arrive_s, before_m):
+    """The arrival brakes by the way left, not only by a ramp of the airspeed: a 4 m/s gust from
+    behind rising (and staying) as the braking began carried the vehicles past a 400 m leg's
+    target (``before_m``: the quadplane 17 m, the tail-sitter 6 m)."""
+    w = Wind.from_params(WindParams(gust_start_s=arrive_s + 0.5, gust_duration_s=3.0, gust_shape="ramp",
+                                    gust_amplitude_ned_mps=(0.0, 4.0, 0.0)), duration_s=120)
+    f = fly(name, [0, 0, -40], [[0, 400, -40]], wind=w, duration_s=120)
+    k = f.phases.index(ARRIVE)
+    assert f.t_s[k] == pytest.approx(arrive_s, abs=1.0)       # the gust comes as the braking begins
+    assert f.crashed is None and f.metrics["final_error_m"] < 1.0
+    assert f.x[:, 1].max() - 400.0 < 3.0
+
+
+@pytest.mark.parametrize("name, lift_only", [("hybrid_plane", True), ("hybrid_quadrotor", False)])
+def test_departing_the_lift_rotors_feed_forward_is_the_trim_at_the_airspeed_flown(name, lift_only):
+    """The control law's ``v_ff``: the lift rotors' feed-forward from the trim at the (lower) airspeed,
+    the rest from the reference speed's trim; a vehicle whose rotors also propel it (the
+    tail-sitter) keeps the reference's.  (A quadplane whose lift rotors were cut back for a wing not
+    yet flying sank, pitched up and stalled in the departure.)"""
+    ap = Autopilot(load_vehicle(name))
+    fa, ia = ap._law_tables()
+    speeds, xs, us, logs = (_segment(fa, ia, 3), _segment2(fa, ia, 4), _segment2(fa, ia, 5), _segment2(fa, ia, 6))
+
+    def trim(v):
+        x, u = np.empty(xs.shape[1]), np.empty(us.shape[1])
+        _trim_at(v, speeds, xs, us, logs, x, u)
+        return x, u
+    x7 = trim(7.0)[0].copy()                   # flying the reference: the LQRs add nothing
+
+    def law(v_ff):
+        return _control_law(x7, np.zeros(3), fa, ia, 50.0, 0.0, 0.0, 0.0, 7.0, 7.0, v_ff, 1, 0.4, 0.5, 6.0, 22.0)
+    nr = ap.vehicle.n_rotors
+    slow, fast = law(5.0), law(7.0)
+    lift = rotor_groups(ap.vehicle) >= 0
+    ff_step = trim(5.0)[1] - trim(7.0)[1]
+    if lift_only:
+        assert np.allclose(slow[:nr][lift], fast[:nr][lift] + ff_step[:nr][lift])
+        assert np.abs(ff_step[:nr][lift]).max() > 1.0             # (a step worth testing)
+        assert np.allclose(slow[:nr][~lift], fast[:nr][~lift]) and np.allclose(slow[nr:], fast[nr:])
+    else:
+        assert np.allclose(slow, fast)
 
 
 def test_desaturation_gives_up_yaw_before_collective_where_the_axis_is_vertical():
