@@ -693,11 +693,61 @@ class SimLoop:
             self.truth_log.write(truth, u, self._log_fields() if callable(self._log_fields) else None)
 
     # ------------------------------------------------------------------ pacing
+    @property
+    def due_s(self) -> float:
+        """When tick ``t_us`` is due: a ``time.perf_counter()`` instant (paced runs; ``-inf`` at speed-up 0)."""
+        if self.speedup <= 0.0:
+            return -math.inf
+        return self._wall0 + (self.t_us - self._t0_us) / (1e6 * self.speedup)
+
+    def set_clock(self, wall0: float):
+        """Pace from ``wall0`` (a ``time.perf_counter()`` instant): tick ``t_us`` is now due at ``wall0``
+        and the next ones after it; wall time and load count from there.  For a host that starts
+        several loops and runs them in phase (:mod:`sitl.fleet`); call it after :meth:`start`."""
+        self._wall0 = self._wall_start = float(wall0)
+        self._t0_us = self.t_us
+        self._busy_window = [self._busy, 0.0]
+
+    def io_fds(self) -> list:
+        """The participants' input handles (file descriptors) the loop watches while it waits."""
+        return list(self._io_handles)
+
+    def serve_io(self, fd) -> bool:
+        """Serve the participant behind handle ``fd`` (readable while the loop waits), as the wait
+        does; False when its input budget for this tick is used (do not watch it until the tick)."""
+        fn = self._io.get(fd)
+        if fn is None:
+            return True
+        t0 = time.perf_counter()
+        try:
+            return fn(self.t_us) is not False
+        finally:
+            self._busy += time.perf_counter() - t0
+
+    def record_lateness(self, now: float | None = None):
+        """Count how late tick ``t_us`` starts behind :attr:`due_s` (the wait for it has ended at
+        ``now``, default the clock now), and re-base the pacing after a lag over ``max_lag_s``."""
+        if self.speedup <= 0.0 or self._stop:
+            return
+        late = (time.perf_counter() if now is None else now) - self.due_s
+        self._last_drift = late
+        if len(self._late) < 2_000_000:
+            self._late.append(late)
+        if late > self._late_max:
+            self._late_max = late
+        if late > self.max_lag_s:
+            self._wall0 += late
+            self._slips += 1
+
+    def lateness_s(self) -> np.ndarray:
+        """The lateness of every tick counted so far (s; the figures of :meth:`stats`)."""
+        return np.asarray(self._late, dtype=float)
+
     def _wait_until_due(self):
         """Wait for the wall-clock deadline of tick ``t_us`` (serving inputs meanwhile)."""
         if self.speedup <= 0.0:
             return
-        deadline = self._wall0 + (self.t_us - self._t0_us) / (1e6 * self.speedup)
+        deadline = self.due_s
         fds = self._io_handles
         while not self._stop:
             rem = deadline - time.perf_counter()
@@ -721,18 +771,8 @@ class SimLoop:
                     self._busy += time.perf_counter() - t0
             else:
                 time.sleep(rem)
-        if self._stop:
-            return                       # stopping: this deadline will not be kept, do not count it
-        now = time.perf_counter()
-        late = now - deadline
-        self._last_drift = late
-        if len(self._late) < 2_000_000:
-            self._late.append(late)
-        if late > self._late_max:
-            self._late_max = late
-        if late > self.max_lag_s:
-            self._wall0 += late
-            self._slips += 1
+        # (stopping: this deadline will not be kept, it is not counted)
+        self.record_lateness()
 
     def _update_load(self):
         now = time.perf_counter()
