@@ -201,6 +201,19 @@ def build_parser() -> argparse.ArgumentParser:
                    help="load autopilot parameters (NAME VALUE lines, e.g. WPNAV_SPEED 10; ArduPilot .parm "
                         "style) at start; they can also be read and set over MAVLink (PARAM_* messages)")
 
+    g = ap.add_argument_group("fleet (several vehicles in one process: docs/emulator.md, Fleets)")
+    g.add_argument("--count", type=cli.number(1, 255, integer=True), default=None, metavar="N",
+                   help="run N vehicles: vehicle i (0-based) has system id --sysid + i, home --home moved "
+                        "i * --fleet-spacing m east, and the ports of vehicle 0 (--out, --listen, default 14550 "
+                        "and 14540) + --port-stride * i; vehicle 0 is the vehicle of a run without --count")
+    g.add_argument("--fleet", type=cli.input_file, default=None, metavar="FILE.toml",
+                   help="run the vehicles of a fleet file ([[vehicle]] tables: vehicle, sysid, home or offset_m, "
+                        "out, listen, persona, params, param; each optional, defaulting as --count does)")
+    g.add_argument("--fleet-spacing", type=cli.number(0.0, 10_000.0, unit="m"), default=None, metavar="M",
+                   help="distance between the homes of the vehicles, east (default 10 m)")
+    g.add_argument("--port-stride", type=cli.number(1, 1000, integer=True), default=None, metavar="K",
+                   help="vehicle i's ports are vehicle 0's + K * i (default 20: the default ports are 10 apart)")
+
     g = ap.add_argument_group("controller and logs")
     g.add_argument("--controller", default=DEFAULT_CONTROLLER, metavar="MODULE:FACTORY",
                    help=f"what flies the vehicle: FACTORY(vehicle, config) is called (default {DEFAULT_CONTROLLER}); "
@@ -299,6 +312,24 @@ def build_wind(args, duration_s: float):
     return cli.wind_from_args(args, duration_s)
 
 
+def _check_controller_options(args, controller, params_file) -> str | None:
+    """What is wrong with the options the controller must act on (None: nothing); loads ``params_file``."""
+    # a security option the controller does not act on must not pass unnoticed
+    if args.signing_key_file is not None and not getattr(controller, "mavlink_signing", False):
+        return f"--signing-key-file: the controller {args.controller} does not sign MAVLink"
+    if args.gcs_sysid is not None and getattr(controller, "gcs_sysids", None) is None:
+        return f"--gcs-sysid: the controller {args.controller} does not filter ground stations"
+    if params_file is not None:
+        target = getattr(controller, "autopilot", controller)
+        if not hasattr(target, "load_parameters"):
+            return f"--params: the controller {args.controller} has no parameters"
+        try:
+            target.load_parameters(params_file)
+        except (ValueError, OSError) as exc:
+            return f"--params: {exc}"
+    return None
+
+
 # ---------------------------------------------------------------------- main
 def run(argv=None) -> int:
     args = build_parser().parse_args(argv)
@@ -347,6 +378,11 @@ def run(argv=None) -> int:
     except (ImportError, ValueError) as exc:
         print(f"error: --controller {args.controller}: {exc}", file=sys.stderr)
         return 2
+    if args.count is not None or args.fleet is not None:
+        return _run_fleet(args, argv, factory, outs, listens, rates, say, t_start, progress)
+    for option in ("--fleet-spacing", "--port-stride"):
+        if getattr(args, option[2:].replace("-", "_")) is not None:
+            raise cli.InputError(f"{option}: only with --count or --fleet")
     wind = build_wind(args, args.duration if args.duration else 600.0)
     vehicle = load_vehicle_with(args.vehicle, args.param, args.home[2], wind)
     log_dir = None
@@ -366,24 +402,10 @@ def run(argv=None) -> int:
     except (ValueError, OSError, RuntimeError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    # a security option the controller does not act on must not pass unnoticed
-    if args.signing_key_file is not None and not getattr(controller, "mavlink_signing", False):
-        print(f"error: --signing-key-file: the controller {args.controller} does not sign MAVLink", file=sys.stderr)
+    problem = _check_controller_options(args, controller, args.params)
+    if problem:
+        print(f"error: {problem}", file=sys.stderr)
         return 2
-    if args.gcs_sysid is not None and getattr(controller, "gcs_sysids", None) is None:
-        print(f"error: --gcs-sysid: the controller {args.controller} does not filter ground stations",
-              file=sys.stderr)
-        return 2
-    if args.params is not None:
-        target = getattr(controller, "autopilot", controller)
-        if not hasattr(target, "load_parameters"):
-            print(f"error: --params: the controller {args.controller} has no parameters", file=sys.stderr)
-            return 2
-        try:
-            target.load_parameters(args.params)
-        except (ValueError, OSError) as exc:
-            print(f"error: --params: {exc}", file=sys.stderr)
-            return 2
     try:
         loop = SimLoop(vehicle, controller, physics_hz=args.physics_hz, speedup=args.speedup, config=config,
                        truth_csv=None if log_dir is None or args.no_truth_log else log_dir / "truth.csv",
@@ -459,6 +481,173 @@ def run(argv=None) -> int:
         except OSError as exc:
             print(f"hybrid-sitl: run.json not written: {exc}", file=sys.stderr)
     return 1 if stats.stop_reason == "physics diverged" else 0
+
+
+# ---------------------------------------------------------------------- fleets
+def _fleet_members(args, outs, listens):
+    """The vehicles ``--count`` or ``--fleet`` asks for (:mod:`sitl.fleet`)."""
+    from sitl import fleet
+    if args.count is not None and args.fleet is not None:
+        raise cli.InputError("--count and --fleet: one or the other (a fleet file says how many vehicles)")
+    spacing = fleet.FLEET_SPACING_M if args.fleet_spacing is None else args.fleet_spacing
+    stride = fleet.PORT_STRIDE if args.port_stride is None else int(args.port_stride)
+    if args.count is not None:
+        return fleet.count_members(int(args.count), sysid=args.sysid, vehicle=args.vehicle, home=args.home,
+                                   outs=outs, listens=listens, persona=args.persona, params=args.params,
+                                   spacing_m=spacing, stride=stride)
+
+    def endpoint(text, option):
+        try:
+            return parse_udp(text, resolve=True) if option == "--out" else parse_udp(text, args.bind)
+        except argparse.ArgumentTypeError as exc:
+            raise ValueError(str(exc)) from None
+    defaults = fleet.FleetMember(index=0, sysid=args.sysid, vehicle=args.vehicle, home=tuple(args.home),
+                                 outs=tuple(outs), listens=tuple(listens), persona=args.persona,
+                                 params=args.params, param=tuple(args.param))
+    return fleet.load_fleet_file(args.fleet, defaults=defaults, spacing_m=spacing, stride=stride,
+                                 parse_endpoint=endpoint, base_sysid=args.sysid)
+
+
+def _run_fleet(args, argv, factory, outs, listens, rates, say, t_start, progress) -> int:
+    """``--count N`` / ``--fleet FILE``: every vehicle a SimLoop of its own, all stepped on this thread by
+    :class:`sitl.fleet.Fleet` (earliest deadline first)."""
+    from sitl.fleet import Fleet, lateness_figures
+    from sitl.instance import claim_sysid
+    from sitl.loop import SimLoop, SitlConfig, check_controller, write_run_info
+    if args.physics_thread == "on":
+        raise cli.InputError("--physics-thread on: the vehicles of a fleet share one thread (their physics "
+                             "steps inline); leave it auto or off")
+    members = _fleet_members(args, outs, listens)
+    log_root = None
+    if not args.no_logs:
+        log_root = cli.make_output_dir(args.log_dir if args.log_dir else Path("runs") / "sitl" / datetime.now().strftime(
+            "%Y%m%d-%H%M%S"), "--log-dir")
+    # nothing is opened before the loops start (sockets, logs): an error here just returns
+    built = []                     # (member, vehicle, controller, loop, log_dir)
+    duration = args.duration if args.duration else 600.0
+    wind_args = argparse.Namespace(**vars(args))
+    for m in members:
+        wind_args.wind_seed = args.wind_seed + m.index      # each vehicle its own turbulence
+        wind = build_wind(wind_args, duration)
+        overrides = list(args.param) if args.count is not None else list(m.param)
+        try:
+            vehicle = load_vehicle_with(m.vehicle, overrides, m.home[2], wind)
+        except ParamError as exc:
+            raise cli.InputError(f"vehicle {m.index} (sysid {m.sysid}): {exc}") from None
+        log_dir = None if log_root is None else cli.make_output_dir(log_root / f"vehicle-{m.sysid}", "--log-dir")
+        options = [("takeoff_alt_m", args.takeoff_alt), ("persona", m.persona)]
+        if args.signing_key_file is not None:
+            options.append(("signing_key_file", args.signing_key_file))
+        if args.gcs_sysid is not None:
+            options.append(("gcs_sysids", args.gcs_sysid))
+        config = SitlConfig(vehicle=m.vehicle, home=tuple(m.home), sysid=m.sysid, outs=tuple(m.outs),
+                            listens=tuple(m.listens), bind_address=args.bind, log_dir=log_dir,
+                            stream_rates_hz=tuple(rates), options=tuple(options))
+        try:
+            controller = check_controller(factory(vehicle, config))
+        except (ValueError, OSError, RuntimeError) as exc:
+            print(f"error: vehicle {m.index} (sysid {m.sysid}): {exc}", file=sys.stderr)
+            return 2
+        problem = _check_controller_options(args, controller, m.params)
+        if problem:
+            print(f"error: vehicle {m.index} (sysid {m.sysid}): {problem}", file=sys.stderr)
+            return 2
+        try:
+            loop = SimLoop(vehicle, controller, physics_hz=args.physics_hz, speedup=args.speedup, config=config,
+                           truth_csv=None if log_dir is None or args.no_truth_log else log_dir / "truth.csv",
+                           truth_every=args.truth_every, physics_thread=False)
+        except ValueError as exc:
+            print(f"error: vehicle {m.index} (sysid {m.sysid}): {exc}", file=sys.stderr)
+            return 2
+        built.append((m, vehicle, controller, loop, log_dir))
+    fleet = Fleet([b[3] for b in built])
+    progress.cancel()
+
+    def on_signal(signum, frame):
+        if fleet._stop:                      # second signal: give up on a clean stop
+            raise KeyboardInterrupt
+        fleet.request_stop(f"signal {signal.Signals(signum).name}")
+
+    claims = []
+    for m, vehicle, *_ in built:
+        claim, holder = claim_sysid(m.sysid, f"{vehicle.params.name} (fleet vehicle {m.index}), {m.describe()}")
+        claims.append(claim)
+        if holder is not None:
+            print(f"warning: another emulator runs as system id {m.sysid} on this machine ({holder}); ground "
+                  f"stations will see two vehicles with one id and both obey them: stop it, or give this fleet "
+                  f"other system ids (--sysid, the fleet file's sysid) and ports", file=sys.stderr, flush=True)
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    stats = []
+    try:
+        try:
+            fleet.start()
+        except OSError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+        pace = "as fast as possible" if args.speedup == 0 else (
+            "real time" if args.speedup == 1 else f"{args.speedup:g}x real time")
+        lp0 = built[0][3]
+        say(f"hybrid-sitl: fleet of {len(built)} vehicles, physics {lp0.physics_hz:g} Hz, {pace}, one thread; "
+            f"started in {time.perf_counter() - t_start:.1f} s")
+        for m, vehicle, controller, loop, log_dir in built:
+            say(f"  vehicle {m.index}: sysid {m.sysid} {vehicle.params.name} at {m.home[0]:.7f},{m.home[1]:.7f},"
+                f"{m.home[2]:g} m, {m.describe()}, {m.persona}" + (f", logs in {log_dir}" if log_dir else ""))
+        if args.signing_key_file is not None:
+            say(f"  MAVLink 2 signing on (key from {args.signing_key_file}): unsigned packets refused")
+        if args.gcs_sysid is not None:
+            say(f"  commands obeyed from GCS system ids {args.gcs_sysid} only")
+        stats = fleet.run(args.duration)
+    finally:
+        for b in built:
+            b[3].finish()
+        for c in claims:
+            if c is not None:
+                c.release()
+        for s, h in old.items():
+            signal.signal(s, h)
+    diverged = False
+    for (m, vehicle, controller, loop, log_dir), st in zip(built, stats):
+        for t, e in st.events:
+            say(f"  vehicle {m.index} (sysid {m.sysid}) event at {t:.2f} s: {e}")
+        say(f"hybrid-sitl: vehicle {m.index} sysid {m.sysid} ({vehicle.params.name}) stopped "
+            f"({st.stop_reason or 'done'}): {st.summary()}")
+        diverged |= st.stop_reason == "physics diverged"
+        if log_dir is not None:
+            info = {
+                "argv": sys.argv if argv is None else list(argv), "fleet_index": m.index,
+                "vehicle": vehicle.params.name, "home": list(m.home), "sysid": m.sysid, "outs": list(m.outs),
+                "listens": list(m.listens), "controller": args.controller, "persona": m.persona,
+                "signing": args.signing_key_file is not None, "gcs_sysids": args.gcs_sysid,
+                "physics_hz": loop.physics_hz, "controller_hz": loop.physics_hz / loop.divider,
+                "speedup": args.speedup, "physics_thread": False, "truth_log": loop.truth_log is not None,
+                "log_errors": loop.log_errors(), "stats": st.as_dict()}
+            extra = getattr(controller, "run_info", None)
+            if callable(extra):
+                try:
+                    info.update({k: v for k, v in dict(extra()).items() if k not in info})
+                except Exception as exc:
+                    print(f"warning: vehicle {m.index}: the controller's run_info() failed: {exc}", file=sys.stderr)
+            try:
+                write_run_info(log_dir / "run.json", info)
+            except OSError as exc:
+                print(f"hybrid-sitl: {log_dir / 'run.json'} not written: {exc}", file=sys.stderr)
+    figs = lateness_figures([b[3] for b in built])
+    say(f"hybrid-sitl: fleet stopped ({fleet.stop_reason or 'done'}): {len(built)} vehicles, {figs['ticks']} ticks "
+        f"in {fleet.wall_s:.2f} s wall" + (f"; tick lateness p50 {figs['p50_ms']:.3f} ms, p99 {figs['p99_ms']:.3f} ms, "
+                                           f"max {figs['max_ms']:.3f} ms; slips {figs['slips']}"
+                                           if args.speedup > 0 and figs["ticks"] else ""))
+    if log_root is not None:
+        try:
+            write_run_info(log_root / "fleet.json", {
+                "argv": sys.argv if argv is None else list(argv), "vehicles": [
+                    {"index": m.index, "sysid": m.sysid, "vehicle": vehicle.params.name, "home": list(m.home),
+                     "outs": list(m.outs), "listens": list(m.listens), "persona": m.persona,
+                     "log_dir": str(log_dir) if log_dir else None} for m, vehicle, _, _, log_dir in built],
+                "speedup": args.speedup, "wall_s": fleet.wall_s, "stop_reason": fleet.stop_reason,
+                "lateness": figs})
+        except OSError as exc:
+            print(f"hybrid-sitl: fleet.json not written: {exc}", file=sys.stderr)
+    return 1 if diverged else 0
 
 
 #: start-progress reporters of the runs in progress (stopped however a run ends)
