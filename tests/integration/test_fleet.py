@@ -1,0 +1,143 @@
+"""A fleet (``python -m sitl --count 10``, the real autopilot): each pymavlink client sees only its own
+vehicle on its own port, and flies it; the others are unaffected.
+
+Ports by the fleet's rule: vehicle i sends to ``--out`` port + 20 * i (docs/emulator.md, *Fleets*).
+"""
+from __future__ import annotations
+
+import math
+import random
+import re
+
+import pytest
+
+from sitl.fleet import PORT_STRIDE, offset_home
+from sitl.geodesy import DEFAULT_HOME
+from tests.integration.conftest import real_autopilot_factory
+from tests.integration.mav_helpers import Beats, Client, mavlink, start_sitl, stop_sitl, wait_started
+
+N = 10
+SPEEDUP = "2"
+NAN = float("nan")
+
+
+def clients_on_the_port_rule(n: int, stride: int = PORT_STRIDE):
+    """n pymavlink ``udpin`` clients on ports base + stride * i (a base where all n are free)."""
+    rnd = random.Random()
+    for _ in range(50):
+        base = rnd.randrange(20_000, 60_000 - stride * n)
+        clients = []
+        try:
+            for i in range(n):
+                clients.append(Client(base + stride * i))
+            return base, clients
+        except OSError:
+            for c in clients:
+                c.close()
+    raise AssertionError("no free run of UDP ports")
+
+
+def command(c, sysid, cmd, *params):
+    """COMMAND_LONG to ``sysid``, its ACK's result (the backlog of telemetry read while the test
+    talked to the other vehicles is dropped first, or the ACK would wait behind it)."""
+    c.drain()
+    ack, _ = c.command_long(cmd, *params, target=(sysid, 1), timeout=10.0)
+    return None if ack is None else ack.result
+
+
+def systems(msgs) -> set:
+    """The system ids the messages come from (messages this pymavlink cannot decode carry none)."""
+    return {m.get_srcSystem() for m in msgs if not m.get_type().startswith("UNKNOWN")}
+
+
+def armed(hb) -> bool:
+    return bool(hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+
+
+@pytest.mark.slow
+def test_a_fleet_of_ten_each_client_sees_and_flies_its_own_vehicle(tmp_path):
+    real_autopilot_factory()
+    base, clients = clients_on_the_port_rule(N)
+    proc = start_sitl("--count", N, "--speedup", SPEEDUP, "--out", f"udp:127.0.0.1:{base}", "--duration", "900",
+                      "--log-dir", tmp_path, controller=None)
+    beats = []
+    targets = [(6.0 + i, -4.0 + 0.5 * i, 6.0 + 0.5 * i) for i in range(N)]       # north, east, alt of each
+    try:
+        banner = wait_started(proc)
+        assert f"fleet of {N} vehicles" in banner
+        # each client: its own vehicle's HEARTBEAT, and nothing from any other system
+        for i, c in enumerate(clients):
+            hb = c.wait_heartbeat(60.0)
+            assert hb.get_srcSystem() == i + 1 and hb.type == 20
+        for i, c in enumerate(clients):
+            c.drain()
+            srcs = systems(c.collect(0.5))
+            assert srcs == {i + 1}, f"client {i} heard systems {srcs}"
+        beats = [Beats(c.m) for c in clients]
+
+        # one vehicle flies; the others stay on the ground, disarmed
+        k = 3
+        ck = clients[k]
+        assert command(ck, k + 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
+        assert command(ck, k + 1, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, targets[k][2]) == 0
+        ck.drain()
+        assert ck.wait("GLOBAL_POSITION_INT", 60.0, lambda m: m.relative_alt > 1000 * (targets[k][2] - 1)) is not None
+        for i, c in enumerate(clients):
+            if i == k:
+                continue
+            c.drain()
+            hb = c.wait("HEARTBEAT", 10.0, lambda m: m.get_srcSystem() == i + 1)
+            lp = c.wait("LOCAL_POSITION_NED", 10.0)
+            assert hb is not None and not armed(hb), f"vehicle {i} armed"
+            assert lp is not None and abs(lp.z) < 0.5, f"vehicle {i} left the ground: {lp}"
+
+        # now every vehicle: arm, take off, go to its own point (its own home + its own offset)
+        for i, c in enumerate(clients):
+            if i == k:
+                continue
+            assert command(c, i + 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0, i
+            assert command(c, i + 1, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, targets[i][2]) == 0, i
+        for i, c in enumerate(clients):
+            c.drain()
+            assert c.wait("GLOBAL_POSITION_INT", 60.0, lambda m: m.relative_alt > 1000 * (targets[i][2] - 1)), i
+        for i, c in enumerate(clients):
+            n, e, alt = targets[i]
+            lat, lon, _ = offset_home(DEFAULT_HOME, n, e + 10.0 * i)      # vehicle i's home is 10 m * i east
+            c.drain()
+            ack, _ = c.command_int(mavlink.MAV_CMD_DO_REPOSITION, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                                   -1, mavlink.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, 0, NAN,
+                                   int(round(lat * 1e7)), int(round(lon * 1e7)), alt, target=(i + 1, 1),
+                                   timeout=10.0)
+            assert ack is not None and ack.result == 0, i
+        for i, c in enumerate(clients):
+            n, e, alt = targets[i]
+
+            def there(m, n=n, e=e, alt=alt):
+                return math.hypot(m.x - n, m.y - e) < 1.0 and abs(-m.z - alt) < 1.0 and math.hypot(m.vx, m.vy) < 0.5
+            c.drain()
+            assert c.wait("LOCAL_POSITION_NED", 90.0, there) is not None, f"vehicle {i} did not reach {targets[i]}"
+        # and each still hears only itself
+        for i, c in enumerate(clients):
+            c.drain()
+            assert systems(c.collect(0.3)) == {i + 1}
+    finally:
+        for b in beats:
+            b.stop()
+        code, out, err = stop_sitl(proc, timeout=60.0)
+        for c in clients:
+            c.close()
+    assert code == 0, err
+    # a summary line per vehicle, a log folder per vehicle, each truth.csv its own flight
+    lines = [ln for ln in out.splitlines() if re.match(r"hybrid-sitl: vehicle \d+ sysid \d+ ", ln)]
+    assert len(lines) == N, out
+    assert "hybrid-sitl: fleet stopped" in out
+    assert (tmp_path / "fleet.json").is_file()
+    for i in range(N):
+        d = tmp_path / f"vehicle-{i + 1}"
+        assert (d / "flight.tlog").stat().st_size > 0 and (d / "run.json").is_file()
+        rows = (d / "truth.csv").read_text().splitlines()
+        head, last = rows[0].split(","), dict(zip(rows[0].split(","), rows[-1].split(",")))
+        assert "north_m" in head
+        n, e, alt = targets[i]
+        assert math.hypot(float(last["north_m"]) - n, float(last["east_m"]) - e) < 1.5, (i, last)
+        assert abs(-float(last["down_m"]) - alt) < 1.5, (i, last)
