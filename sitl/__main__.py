@@ -633,7 +633,7 @@ def _run_fleet(args, argv, factory, outs, listens, rates, say, t_start, progress
                 print(f"hybrid-sitl: {log_dir / 'run.json'} not written: {exc}", file=sys.stderr)
     figs = lateness_figures([b[3] for b in built])
     say(f"hybrid-sitl: fleet stopped ({fleet.stop_reason or 'done'}): {len(built)} vehicles, {figs['ticks']} ticks "
-        f"in {fleet.wall_s:.2f} s wall" + (f"; tick lateness p50 {figs['p50_ms']:.3f} ms, p99 {figs['p99_ms']:.3f} ms, "
+        f"in {fleet.wall_s:.2f} s wall, CPU {100 * fleet.cpu_s / max(fleet.wall_s, 1e-9):.0f} % of a core" + (f"; tick lateness p50 {figs['p50_ms']:.3f} ms, p99 {figs['p99_ms']:.3f} ms, "
                                            f"max {figs['max_ms']:.3f} ms; slips {figs['slips']}"
                                            if args.speedup > 0 and figs["ticks"] else ""))
     if log_root is not None:
@@ -643,7 +643,7 @@ def _run_fleet(args, argv, factory, outs, listens, rates, say, t_start, progress
                     {"index": m.index, "sysid": m.sysid, "vehicle": vehicle.params.name, "home": list(m.home),
                      "outs": list(m.outs), "listens": list(m.listens), "persona": m.persona,
                      "log_dir": str(log_dir) if log_dir else None} for m, vehicle, _, _, log_dir in built],
-                "speedup": args.speedup, "wall_s": fleet.wall_s, "stop_reason": fleet.stop_reason,
+                "speedup": args.speedup, "wall_s": fleet.wall_s, "cpu_s": fleet.cpu_s, "stop_reason": fleet.stop_reason,
                 "lateness": figs})
         except OSError as exc:
             print(f"hybrid-sitl: fleet.json not written: {exc}", file=sys.stderr)

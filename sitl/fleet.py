@@ -22,6 +22,7 @@ loop but its methods.
 """
 from __future__ import annotations
 
+import gc
 import heapq
 import json
 import math
@@ -306,12 +307,15 @@ class Fleet:
     loops : sequence of SimLoop
     phase : bool
         Interleave the loops' ticks (loop ``i`` paced ``i / N`` of a tick after loop 0); default True.
+    freeze_heap : bool
+        Before the clock starts, move every object built so far out of the garbage collector's
+        sight (:func:`gc.freeze`), so that its full collections do not stall the ticks; default True.
     """
 
     #: waits longer than this go to epoll (which counts in whole milliseconds); shorter ones sleep
     FINE_S = 0.0015
 
-    def __init__(self, loops, phase: bool = True):
+    def __init__(self, loops, phase: bool = True, freeze_heap: bool = True):
         self.loops = list(loops)
         if not self.loops:
             raise ValueError("a fleet needs at least one vehicle")
@@ -322,10 +326,13 @@ class Fleet:
             raise ValueError("the vehicles of a fleet step their physics inline (physics_thread=False)")
         self.speedup = speedups.pop()
         self.phase = bool(phase)
+        self.freeze_heap = bool(freeze_heap)
         self._stop = False
         self.stop_reason = ""
         self._started = False
+        #: wall time and CPU time (this process, every thread) of :meth:`run`, s
         self.wall_s = 0.0
+        self.cpu_s = 0.0
 
     def request_stop(self, reason: str = "stop requested"):
         """Stop every vehicle at its next tick (safe from signal handlers)."""
@@ -359,7 +366,14 @@ class Fleet:
         self.start()
         loops = self.loops
         n = len(loops)
+        if self.freeze_heap:
+            # what start-up built (N vehicles, autopilots, gain schedules: a few hundred thousand
+            # objects) is never garbage: out of the collector's sight, a full collection no longer
+            # walks it (tens of ms with 30 vehicles: a stall of every vehicle's ticks)
+            gc.collect()
+            gc.freeze()
         origin = time.perf_counter()
+        cpu0 = time.process_time()
         for i, lp in enumerate(loops):
             shift = i * lp.tick_us / (n * 1e6 * self.speedup) if self.phase and self.speedup > 0 else 0.0
             lp.set_clock(origin + shift)
@@ -400,6 +414,7 @@ class Fleet:
                 heapq.heappush(heap, ((lp.due_s if paced else lp.t_us * 1e-6), i))
         finally:
             self.wall_s = time.perf_counter() - origin
+            self.cpu_s = time.process_time() - cpu0
             sel.close()
             errors = []
             for lp in loops:
