@@ -10,7 +10,8 @@ it off to 10 m, so the vehicles hover under closed-loop control for most of the 
 they stay on the ground).  Printed per trial: the tick lateness over every tick of every vehicle
 (p50, p99, max: how late each 10 ms controller tick started behind its wall-clock deadline), the
 slips (more than 0.5 s behind), the emulator's CPU use, and whether real time held: p99 < 2 ms and
-no slip.  Then the machine's own jitter: the lateness of a bare sleep-until-deadline loop.
+no slip.  Before and after, the machine's own jitter: the lateness of a bare sleep-until-deadline
+loop (on a machine shared with other jobs it alone can miss the 2 ms).
 
 Timings depend on the machine and on what else runs on it: the figures of docs/benchmarks.md
 name the machine, and the tests never assert any.
@@ -118,6 +119,7 @@ class GroundStations:
 
 def trial(n: int, seconds: float, logs: str = "tlog", takeoff: bool = True, quiet: bool = False) -> dict:
     """One fleet of ``n`` at speed-up 1 for ``seconds``: lateness figures, CPU, whether real time held."""
+    load = os.getloadavg()[0]
     gcs = GroundStations(n, takeoff)
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     with tempfile.TemporaryDirectory() as d:
@@ -145,12 +147,12 @@ def trial(n: int, seconds: float, logs: str = "tlog", takeoff: bool = True, quie
            "slips": slips, "start_s": start_s, "process_wall_s": wall, "run_cpu_fraction": run_cpu,
            "cpu_fraction": cpu / wall if wall > 0 else float("nan"),
            "flying": sum(gcs.flying), "heard": sum(1 for p in gcs.packets if p > 0),
-           "held": p99 < P99_TARGET_MS and slips == 0}
+           "held": p99 < P99_TARGET_MS and slips == 0, "load_before": load}
     if not quiet:
         print(f"   {n:3d} vehicles: tick lateness p50 {p50:.3f} ms, p99 {p99:.3f} ms, max {mx:.3f} ms; slips {slips}; "
               f"{ticks} ticks in {fleet_wall:.1f} s; CPU while running {100 * run_cpu:.0f} % of a core (start-up "
               f"{start_s:.1f} s); {out['heard']} heard, {out['flying']} commanded "
-              f"to fly -> real time {'held' if out['held'] else 'NOT held'}", flush=True)
+              f"to fly; load average {load:.1f} before -> real time {'held' if out['held'] else 'NOT held'}", flush=True)
     return out
 
 
@@ -191,6 +193,10 @@ def main(argv=None) -> int:
     print(f"fleet benchmark: python -m sitl --count N --speedup 1, hybrid_quadrotor, physics 1000 Hz, autopilot "
           f"100 Hz, telemetry on, logs: {args.logs}, {'on the ground' if args.ground else 'hovering at 10 m'}; "
           f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f} before")
+    from bench.sitl import sleep_baseline
+    b50, b99, bmax = sleep_baseline(5.0)
+    print(f"0. the machine's own jitter now, a bare sleep-until-deadline loop (5 s): lateness p50 {b50:.3f} ms, "
+          f"p99 {b99:.3f} ms, max {bmax:.3f} ms")
     print(f"1. {args.vehicles} vehicles for {args.seconds:g} s:")
     for _ in range(max(1, args.repeat)):
         trial(args.vehicles, args.seconds, args.logs, not args.ground)
@@ -199,10 +205,9 @@ def main(argv=None) -> int:
               "trials:")
         best = find_max(args.vehicles, args.seconds, args.logs, not args.ground)
         print(f"   largest fleet that held: {best} vehicles")
-    from bench.sitl import sleep_baseline
-    b50, b99, bmax = sleep_baseline(min(args.seconds, 10.0))
-    print(f"baseline, a bare sleep-until-deadline loop on this machine: lateness p50 {b50:.3f} ms, p99 {b99:.3f} ms, "
-          f"max {bmax:.3f} ms; load average {os.getloadavg()[0]:.2f} after")
+    b50, b99, bmax = sleep_baseline(5.0)
+    print(f"3. the machine's own jitter after, the bare sleep loop (5 s): lateness p50 {b50:.3f} ms, p99 {b99:.3f} ms, "
+          f"max {bmax:.3f} ms; load average {os.getloadavg()[0]:.2f}")
     return 0
 
 

@@ -5,6 +5,7 @@ Ports by the fleet's rule: vehicle i sends to ``--out`` port + 20 * i (docs/emul
 """
 from __future__ import annotations
 
+import asyncio
 import math
 import random
 import re
@@ -141,3 +142,67 @@ def test_a_fleet_of_ten_each_client_sees_and_flies_its_own_vehicle(tmp_path):
         n, e, alt = targets[i]
         assert math.hypot(float(last["north_m"]) - n, float(last["east_m"]) - e) < 1.5, (i, last)
         assert abs(-float(last["down_m"]) - alt) < 1.5, (i, last)
+
+
+async def _fly_three_with_mavsdk(ports, grpc_ports, alts, log):
+    from mavsdk import System
+    from tests.integration.test_mavsdk import first
+    drones = [System(port=g) for g in grpc_ports]
+    try:
+        for d, p in zip(drones, ports):
+            await d.connect(system_address=f"udpin://127.0.0.1:{p}")
+        homes = []
+        for d in drones:
+            await first(d.core.connection_state(), lambda s: s.is_connected, 30.0)
+            await first(d.telemetry.health(), lambda h: h.is_armable and h.is_home_position_ok, 30.0)
+            homes.append(await first(d.telemetry.home()))
+        log.append("connected")
+
+        async def fly(d, alt):
+            await d.action.set_takeoff_altitude(alt)
+            await d.action.arm()
+            await d.action.takeoff()
+            await first(d.telemetry.position(), lambda p: p.relative_altitude_m > alt - 0.6, 90.0)
+            return (await first(d.telemetry.position_velocity_ned())).position
+        # one after the other: while the first climbs the others stay on the ground
+        first_up = await fly(drones[0], alts[0])
+        for d in drones[1:]:
+            assert not await first(d.telemetry.in_air()) and not await first(d.telemetry.armed())
+        log.append("one flying")
+        rest = await asyncio.gather(*(fly(d, a) for d, a in zip(drones[1:], alts[1:])))
+        log.append("all flying")
+        final = [(await first(d.telemetry.position())).relative_altitude_m for d in drones]
+        return homes, [first_up] + list(rest), final
+    finally:
+        for d in drones:
+            d._stop_mavsdk_server()
+
+
+@pytest.mark.slow
+def test_mavsdk_flies_each_vehicle_of_a_fleet_of_three(tmp_path):
+    """Three mavsdk_servers, one per vehicle's port (the PX4 persona): each sees its own vehicle
+    (its own home, 10 m apart) and takes it to its own altitude."""
+    from tests.integration.conftest import need_client
+    from tests.integration.mav_helpers import free_tcp_port
+    from tests.integration.test_mavsdk import HAVE_MAVSDK, run_guarded
+    need_client(HAVE_MAVSDK, "MAVSDK-Python", 'pip install "mavsdk<4"')
+    real_autopilot_factory()
+    base, clients = clients_on_the_port_rule(3)
+    for c in clients:                 # the ports were free; mavsdk_server binds them itself
+        c.close()
+    ports = [base + PORT_STRIDE * i for i in range(3)]
+    proc = start_sitl("--count", 3, "--persona", "px4", "--speedup", "2", "--out", f"udp:127.0.0.1:{base}",
+                      "--duration", "900", "--log-dir", tmp_path, controller=None)
+    alts, log = [5.0, 7.0, 9.0], []
+    try:
+        wait_started(proc)
+        homes, ups, final = run_guarded(_fly_three_with_mavsdk(ports, [free_tcp_port() for _ in range(3)], alts, log),
+                                        300.0, log)
+    finally:
+        code, out, err = stop_sitl(proc, timeout=60.0)
+    assert code == 0, err
+    for i, h in enumerate(homes):
+        lat, lon, _ = offset_home(DEFAULT_HOME, 0.0, 10.0 * i)
+        assert abs(h.latitude_deg - lat) < 1e-6 and abs(h.longitude_deg - lon) < 2e-6, (i, h)
+    for i, (p, alt) in enumerate(zip(final, alts)):
+        assert abs(p - alt) < 1.0, (i, final)
