@@ -206,3 +206,47 @@ def test_mavsdk_flies_each_vehicle_of_a_fleet_of_three(tmp_path):
         assert abs(h.latitude_deg - lat) < 1e-6 and abs(h.longitude_deg - lon) < 2e-6, (i, h)
     for i, (p, alt) in enumerate(zip(final, alts)):
         assert abs(p - alt) < 1.0, (i, final)
+
+
+def test_ctrl_c_stops_every_vehicle_and_closes_its_logs(tmp_path):
+    """SIGINT: every vehicle stops at its next tick, each writes its run.json, exit status 0."""
+    import json
+    import signal
+    base, clients = clients_on_the_port_rule(3)
+    proc = start_sitl("--count", 3, "--speedup", "1", "--out", f"udp:127.0.0.1:{base}", "--log-dir", tmp_path)
+    try:
+        wait_started(proc)
+        for i, c in enumerate(clients):
+            assert c.wait_heartbeat(30.0).get_srcSystem() == i + 1
+        clients[0].collect(0.5)
+    finally:
+        code, out, err = stop_sitl(proc, signal.SIGINT)
+        for c in clients:
+            c.close()
+    assert code == 0, err
+    assert len(re.findall(r"vehicle \d sysid \d \(hybrid_quadrotor\) stopped \(signal SIGINT\)", out)) == 3, out
+    assert "fleet stopped (signal SIGINT)" in out
+    for i in range(3):
+        info = json.loads((tmp_path / f"vehicle-{i + 1}" / "run.json").read_text())
+        assert info["sysid"] == i + 1 and info["outs"] == [["127.0.0.1", base + PORT_STRIDE * i]]
+        assert info["stats"]["stop_reason"] == "signal SIGINT" and info["stats"]["ticks"] > 0
+        assert (tmp_path / f"vehicle-{i + 1}" / "truth.csv").read_text().count("\n") > 1
+    fleet = json.loads((tmp_path / "fleet.json").read_text())
+    assert [v["sysid"] for v in fleet["vehicles"]] == [1, 2, 3]
+
+
+def test_a_port_taken_stops_the_start_in_one_line(tmp_path):
+    import socket
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    taken = s.getsockname()[1]
+    try:
+        # vehicle 1 would listen on the taken port
+        proc = start_sitl("--count", 2, "--out", "none", "--listen", f"udp:127.0.0.1:{taken - PORT_STRIDE}",
+                          "--no-logs", "--duration", "5")
+        out, err = proc.communicate(timeout=120)
+    finally:
+        s.close()
+    assert proc.returncode == 2, out + err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error:") and str(taken) in lines[0], err
