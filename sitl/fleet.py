@@ -416,6 +416,8 @@ class Fleet:
             self.wall_s = time.perf_counter() - origin
             self.cpu_s = time.process_time() - cpu0
             sel.close()
+            if self.freeze_heap:
+                gc.unfreeze()              # a host that goes on (tests, a library) collects them again
             errors = []
             for lp in loops:
                 try:

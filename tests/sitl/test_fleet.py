@@ -189,7 +189,7 @@ def _loops(quad, n, speedup, log):
 def test_free_running_fleet_keeps_the_vehicles_in_step(quad):
     log = []
     loops = _loops(quad, 3, 0.0, log)
-    stats = Fleet(loops).run(0.5)
+    stats = Fleet(loops, freeze_heap=False).run(0.5)
     assert [s.ticks for s in stats] == [50, 50, 50]
     assert all(s.stop_reason == "duration reached" for s in stats)
     # round-robin by sim time: no vehicle runs more than a tick ahead of another
