@@ -2,9 +2,9 @@
 
 Each vehicle is a :class:`~sitl.loop.SimLoop` of its own (its physics, controller, MAVLink
 sockets, logs and system id); :class:`Fleet` runs them all on **one thread**, stepping whichever
-loop's next tick is due first (earliest deadline first).  One vehicle costs about 75 us of CPU per
-10 ms tick on the ground (bench.fleet), so a few dozen fit on one core at real time; a thread per
-vehicle would only add the GIL's hand-overs.  The loops are paced from one origin, each one
+loop's next tick is due first (earliest deadline first).  A hovering vehicle with its telemetry
+and tlog costs about 0.2 ms of CPU per 10 ms tick (``bench.fleet``), so a few dozen fit on one
+core at real time; a thread per vehicle would only add the GIL's hand-overs.  The loops are paced from one origin, each one
 ``i / N`` of a tick later than the first (their ticks interleave instead of all falling due at
 once, which would make the last of N late by N - 1 ticks' work).  The phase is pacing only: each
 vehicle's flight depends on its own commands and sim times, as in a run of its own.
