@@ -250,3 +250,51 @@ def test_a_port_taken_stops_the_start_in_one_line(tmp_path):
     assert proc.returncode == 2, out + err
     lines = err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error:") and str(taken) in lines[0], err
+
+
+@pytest.mark.slow
+def test_mavproxy_per_vehicle_of_a_fleet(tmp_path):
+    """A MAVProxy on each of two vehicles' ports detects only its own vehicle and arms it; the other
+    vehicle stays disarmed (seen on each vehicle's second --out by a silent pymavlink listener)."""
+    from tests.integration.test_clients import MavProxy
+    real_autopilot_factory()
+    watch_base, watchers = clients_on_the_port_rule(2)          # the second --out of each vehicle
+    base = watch_base + 1                                       # the first: MAVProxy's (free: checked below)
+    import socket
+    for i in range(2):
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            s.bind(("127.0.0.1", base + PORT_STRIDE * i))
+        except OSError:
+            pytest.skip("the port next to a free one is taken")
+        finally:
+            s.close()
+    proc = start_sitl("--count", 2, "--speedup", "2", "--out", f"udp:127.0.0.1:{base}",
+                      "--out", f"udp:127.0.0.1:{watch_base}", "--duration", "600", "--log-dir", tmp_path,
+                      controller=None)
+    proxies = []
+    try:
+        wait_started(proc)
+        for i, w in enumerate(watchers):
+            assert w.wait_heartbeat(30.0).get_srcSystem() == i + 1
+        proxies = [MavProxy(base + PORT_STRIDE * i, tmp_path / f"mavproxy-{i}") for i in range(2)]
+        for i, mp in enumerate(proxies):
+            assert mp.wait_output(f"Detected vehicle {i + 1}:1"), mp.text()
+        proxies[1].type("arm throttle")
+        w0, w1 = watchers
+        w1.drain()
+        assert w1.wait("HEARTBEAT", 15.0, lambda h: armed(h)) is not None, proxies[1].text()
+        w0.drain()
+        hb = w0.wait("HEARTBEAT", 10.0)
+        assert hb is not None and not armed(hb)
+        for i, mp in enumerate(proxies):
+            other = 2 - i
+            assert f"Detected vehicle {other}:1" not in mp.text(), mp.text()
+        assert "COMPONENT_ARM_DISARM: ACCEPTED" in proxies[1].text()
+    finally:
+        for mp in proxies:
+            mp.close()
+        code, out, err = stop_sitl(proc, timeout=60.0)
+        for w in watchers:
+            w.close()
+    assert code == 0, err
