@@ -298,3 +298,29 @@ def test_mavproxy_per_vehicle_of_a_fleet(tmp_path):
         for w in watchers:
             w.close()
     assert code == 0, err
+
+
+def test_a_fleet_file_mixes_vehicles_personas_and_ports(tmp_path):
+    """A fleet file: a tail-sitter and a quadplane (PX4 persona) on ports it names, each its own system id."""
+    a, ca = clients_on_the_port_rule(1)
+    b, cb = clients_on_the_port_rule(1)
+    f = tmp_path / "fleet.toml"
+    f.write_text(f'[[vehicle]]\nvehicle = "hybrid_quadrotor"\nsysid = 5\nout = ["udp:127.0.0.1:{a}"]\n\n'
+                 f'[[vehicle]]\nvehicle = "hybrid_plane"\nsysid = 9\nout = ["udp:127.0.0.1:{b}"]\npersona = "px4"\n'
+                 'offset_m = [30, 0]\n')
+    proc = start_sitl("--fleet", f, "--no-logs", "--duration", "600")
+    try:
+        banner = wait_started(proc)
+        assert "fleet of 2 vehicles" in banner
+        hq, hp = ca[0].wait_heartbeat(30.0), cb[0].wait_heartbeat(30.0)
+        assert (hq.get_srcSystem(), hq.type) == (5, 20)                          # VTOL tail-sitter
+        assert hp.get_srcSystem() == 9 and hp.type != hq.type                  # the quadplane
+        assert hq.autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA and hp.autopilot == mavlink.MAV_AUTOPILOT_PX4
+        gp = cb[0].wait("GLOBAL_POSITION_INT", 10.0)
+        lat, lon, _ = offset_home(DEFAULT_HOME, 30.0, 0.0)
+        assert abs(gp.lat - lat * 1e7) < 20 and abs(gp.lon - lon * 1e7) < 20
+    finally:
+        code, out, err = stop_sitl(proc)
+        for c in ca + cb:
+            c.close()
+    assert code == 0, err
