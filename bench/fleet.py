@@ -150,7 +150,8 @@ def trial(n: int, seconds: float, logs: str = "tlog", takeoff: bool = True, quie
            "held": p99 < P99_TARGET_MS and slips == 0, "load_before": load}
     if not quiet:
         print(f"   {n:3d} vehicles: tick lateness p50 {p50:.3f} ms, p99 {p99:.3f} ms, max {mx:.3f} ms; slips {slips}; "
-              f"{ticks} ticks in {fleet_wall:.1f} s; CPU while running {100 * run_cpu:.0f} % of a core (start-up "
+              f"{ticks} ticks in {fleet_wall:.1f} s; CPU while running {100 * run_cpu:.0f} % of a core "
+              f"({100 * run_cpu / n:.1f} % a vehicle{', behind: it got no more' if p50 > 1.0 else ''}; start-up "
               f"{start_s:.1f} s); {out['heard']} heard, {out['flying']} commanded "
               f"to fly; load average {load:.1f} before -> real time {'held' if out['held'] else 'NOT held'}", flush=True)
     return out
