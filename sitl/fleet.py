@@ -325,6 +325,8 @@ class Fleet:
         if any(lp.physics_on_thread for lp in self.loops):
             raise ValueError("the vehicles of a fleet step their physics inline (physics_thread=False)")
         self.speedup = speedups.pop()
+        for lp in self.loops:      # the lateness samples of all vehicles together as many as one loop keeps
+            lp.lateness_samples = min(lp.lateness_samples, max(100_000, 2_000_000 // len(self.loops)))
         self.phase = bool(phase)
         self.freeze_heap = bool(freeze_heap)
         self._stop = False

@@ -496,6 +496,9 @@ class SimLoop:
         pts = list(g.gear_points_m) + list(g.structure_points_m)
         self._reach_m = max((math.sqrt(sum(c * c for c in p)) for p in pts), default=0.0) + 0.05
         self._late: list[float] = []
+        #: ticks whose lateness is kept for the percentiles of :meth:`stats` (the first ones; the maximum counts
+        #: every tick): 2 million, 5.5 h at 100 Hz, about 64 MB
+        self.lateness_samples = 2_000_000
         self._late_max = 0.0
         self._slips = 0
         self._busy = 0.0
@@ -731,7 +734,7 @@ class SimLoop:
             return
         late = (time.perf_counter() if now is None else now) - self.due_s
         self._last_drift = late
-        if len(self._late) < 2_000_000:
+        if len(self._late) < self.lateness_samples:
             self._late.append(late)
         if late > self._late_max:
             self._late_max = late
