@@ -168,6 +168,9 @@ class AutopilotParams:
     envelope_attitude_limit_deg : float
         Envelope profile: the attitude reference moves at most this far from the current
         attitude (the thesis profile: ``attitude_ref_limit_deg``).
+    wing_min_alt_m : float
+        Envelope profile: forward legs are flown on the wing at least this high above home (the
+        arrival descends to a lower target once braked to the axial speed), m.
     departure_lead_mps : float
         Envelope profile: departing, the reference speed leads the airspeed (or the ground speed
         along the heading, if more) by at most this, m/s.
@@ -209,6 +212,7 @@ class AutopilotParams:
     max_bank_deg: float = field(default=30.0, metadata={"check": in_range(5.0, 60.0)})
     weathervane_wind_mps: float = field(default=0.0, metadata={"check": in_range(0.0, 30.0)})
     envelope_attitude_limit_deg: float = field(default=22.5, metadata={"check": in_range(0.5, 90.0)})
+    wing_min_alt_m: float = field(default=15.0, metadata={"check": in_range(0.0, 500.0)})
     departure_lead_mps: float = field(default=2.0, metadata={"check": in_range(0.5, 10.0)})
     target_min_alt_m: float = field(default=5.0, metadata={"check": in_range(0.0, 100.0)})
     fence_enable: int = field(default=0, metadata={"check": in_range(0, 1)})

@@ -513,7 +513,7 @@ class Autopilot:
         and departs again (``_replan``)."""
         if self.phase == ALIGN and far:
             # still facing the leg: face the new target instead (and climb to it first)
-            self.hold[2] = min(float(pos[2]), float(self.target[2]))
+            self.hold[2] = min(float(pos[2]), self._cruise_down())
             return
         if self.phase == DEPART and far and abs(wrap_pi(math.atan2(self.target[1] - pos[1], self.target[0] - pos[0])
                                                         - self.heading_ref)) <= math.radians(self.p.align_heading_deg):
@@ -537,11 +537,17 @@ class Autopilot:
             off = abs(wrap_pi(math.atan2(self.target[1] - pos[1], self.target[0] - pos[0]) - self.heading_ref))
             # a climb is made hovering, while facing the target: climbing through the transition
             # pitched the quadplane up near the stall at 10-11 m/s, and it dropped a wing
-            climb = float(pos[2] - self.target[2])
+            # (to the wing's floor, GUID_WING_ALT, if the leg is lower)
+            climb = float(pos[2]) - self._cruise_down() if self.forward_trip else 0.0
             if self.forward_trip and (off > math.radians(self.p.align_heading_deg) or climb > CLIMB_FIRST_M):
                 self.phase = ALIGN
-                self.hold = np.array([pos[0], pos[1], min(float(pos[2]), float(self.target[2]))], float)
+                self.hold = np.array([pos[0], pos[1], min(float(pos[2]), self._cruise_down())], float)
                 self._align_s = 0.0
+
+    def _cruise_down(self) -> float:
+        """Envelope profile: the height (down, m) a forward leg to the target is flown at on the
+        wing: the target's, or the wing's floor ``wing_min_alt_m`` above home if that is higher."""
+        return min(float(self.target[2]), float(self.home[2]) - self.p.wing_min_alt_m)
 
     def _say_limited(self, kind: str, severity: int, text: str):
         """A message at most once a second (sim time) per ``kind``: setpoints stream at 4-50 Hz."""
@@ -1470,6 +1476,10 @@ class Autopilot:
                 self._level_phase, self._level_down = self.phase, float(pos_l[2])
             if self.phase == DEPART or (self.phase == ARRIVE and self.v_ref > self.p.axial_max_speed_mps):
                 to_goal[2] = self._level_down - pos_l[2]
+            elif self.phase == FORWARD:
+                # not below the wing's floor (GUID_WING_ALT): cruising at 10 m above home the
+                # gusts took both vehicles 2-5 m lower; the arrival descends to the target once slow
+                to_goal[2] = min(gd, float(self.home[2]) - self.p.wing_min_alt_m) - pos_l[2]
         forward = self.phase in (DEPART, FORWARD)
         if forward:
             v_goal = self.speed_cmd

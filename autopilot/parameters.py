@@ -84,6 +84,8 @@ PARAMS: tuple[ParamDef, ...] = (
              "envelope profile: departing, the reference speed leads the airspeed by at most this, m/s"),
     ParamDef("GUID_BANK_MAX", "max_bank_deg", None, None, REAL32,
              "envelope profile: bank the turns on the wing are planned with, deg"),
+    ParamDef("GUID_WING_ALT", "wing_min_alt_m", None, None, REAL32,
+             "envelope profile: forward legs are flown on the wing at least this high above home, m"),
     ParamDef("GUID_PROFILE", "guidance_profile", None, None, INT32,
              "how legs are flown: 0 envelope (stop, face, straight legs, braked arrival), 1 thesis rules"),
     ParamDef("GUID_WVANE_WIND", "weathervane_wind_mps", None, None, REAL32,

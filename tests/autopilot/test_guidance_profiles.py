@@ -144,6 +144,23 @@ def test_braking_on_the_wing_stops_at_the_target_in_a_gust_from_behind(name, arr
     assert f.x[:, 1].max() - 400.0 < 3.0
 
 
+@pytest.mark.parametrize("floor_m", [15.0, 0.0])
+def test_a_low_leg_is_cruised_at_the_wings_floor_and_descends_to_its_target_once_slow(floor_m):
+    """GUID_WING_ALT: a leg at 10 m above home is flown on the wing at 15 m (climbed to hovering,
+    descended to once braked): cruising at 10 m the gusts took the tail-sitter 2-3 m lower, below
+    the envelope's 8 m.  With the floor at 0 the leg is cruised at its own height."""
+    ap = Autopilot(load_vehicle("hybrid_quadrotor"), home_ned_m=(0.0, 0.0, 0.0))
+    assert ap.set_parameter("GUID_WING_ALT", floor_m).accepted
+    f = fly("hybrid_quadrotor", [0, 0, -10], [[0, 300, -10]], duration_s=120, autopilot=ap)
+    assert f.crashed is None and f.metrics["final_error_m"] < 1.0
+    cruise = np.array([p == FORWARD for p in f.phases])
+    height = -f.x[cruise, 2]
+    if floor_m:
+        assert height.min() > floor_m - 1.0
+    else:
+        assert abs(np.median(height) - 10.0) < 1.0
+
+
 @pytest.mark.parametrize("name, lift_only", [("hybrid_plane", True), ("hybrid_quadrotor", False)])
 def test_departing_the_lift_rotors_feed_forward_is_the_trim_at_the_airspeed_flown(name, lift_only):
     """The control law's ``v_ff``: the lift rotors' feed-forward from the trim at the (lower) airspeed,
