@@ -57,7 +57,6 @@ SAME_TARGET_M = 0.5
 CLIMB_FIRST_M = 2.0
 #: envelope profile: departing, the reference speed leads the airspeed (or the ground speed
 #: along the heading) by at most this, m/s
-LEAD_MPS = 2.0
 #: time constant of the wind estimate the heading crabs against, s
 WIND_FILTER_S = 5.0
 #: envelope profile, holding a point hovering: the integral time of the position error (s), the
@@ -514,7 +513,7 @@ class Autopilot:
         and departs again (``_replan``)."""
         if self.phase == ALIGN and far:
             # still facing the leg: face the new target instead (and climb to it first)
-            self.hold[2] = min(float(pos[2]), float(self.target[2]))
+            self.hold[2] = min(float(pos[2]), self._cruise_down())
             return
         if self.phase == DEPART and far and abs(wrap_pi(math.atan2(self.target[1] - pos[1], self.target[0] - pos[0])
                                                         - self.heading_ref)) <= math.radians(self.p.align_heading_deg):
@@ -538,11 +537,17 @@ class Autopilot:
             off = abs(wrap_pi(math.atan2(self.target[1] - pos[1], self.target[0] - pos[0]) - self.heading_ref))
             # a climb is made hovering, while facing the target: climbing through the transition
             # pitched the quadplane up near the stall at 10-11 m/s, and it dropped a wing
-            climb = float(pos[2] - self.target[2])
+            # (to the wing's floor, GUID_WING_ALT, if the leg is lower)
+            climb = float(pos[2]) - self._cruise_down() if self.forward_trip else 0.0
             if self.forward_trip and (off > math.radians(self.p.align_heading_deg) or climb > CLIMB_FIRST_M):
                 self.phase = ALIGN
-                self.hold = np.array([pos[0], pos[1], min(float(pos[2]), float(self.target[2]))], float)
+                self.hold = np.array([pos[0], pos[1], min(float(pos[2]), self._cruise_down())], float)
                 self._align_s = 0.0
+
+    def _cruise_down(self) -> float:
+        """Envelope profile: the height (down, m) a forward leg to the target is flown at on the
+        wing: the target's, or the wing's floor ``wing_min_alt_m`` above home if that is higher."""
+        return min(float(self.target[2]), float(self.home[2]) - self.p.wing_min_alt_m)
 
     def _say_limited(self, kind: str, severity: int, text: str):
         """A message at most once a second (sim time) per ``kind``: setpoints stream at 4-50 Hz."""
@@ -1471,6 +1476,10 @@ class Autopilot:
                 self._level_phase, self._level_down = self.phase, float(pos_l[2])
             if self.phase == DEPART or (self.phase == ARRIVE and self.v_ref > self.p.axial_max_speed_mps):
                 to_goal[2] = self._level_down - pos_l[2]
+            elif self.phase == FORWARD:
+                # not below the wing's floor (GUID_WING_ALT): cruising at 10 m above home the
+                # gusts took both vehicles 2-5 m lower; the arrival descends to the target once slow
+                to_goal[2] = min(gd, float(self.home[2]) - self.p.wing_min_alt_m) - pos_l[2]
         forward = self.phase in (DEPART, FORWARD)
         if forward:
             v_goal = self.speed_cmd
@@ -1486,13 +1495,13 @@ class Autopilot:
             self.v_ref = approach(self.v_ref, v_goal, self.p.acceleration_mps2 * dt)
             if envelope and self.phase == DEPART:
                 # the reference speed leads the airspeed, or the ground speed along the heading if
-                # that is more, by at most LEAD_MPS: with a low battery in thin air the quadplane
+                # that is more, by at most GUID_DEP_LEAD: with a low battery in thin air the quadplane
                 # accelerated slower than the ramp, its LQRs pitched it up to hold height on a wing
                 # too slow for it, and it stalled (the ground speed too: departing down a tail wind
                 # the airspeed falls to nothing until the vehicle outruns the air)
                 along = (float(truth.velocity_ned_mps[0]) * math.cos(self.heading_ref)
                          + float(truth.velocity_ned_mps[1]) * math.sin(self.heading_ref))
-                self.v_ref = min(self.v_ref, max(truth.airspeed_mps, along) + LEAD_MPS)
+                self.v_ref = min(self.v_ref, max(truth.airspeed_mps, along) + self.p.departure_lead_mps)
             if self.heading_ref is None:
                 self.heading_ref = wing_heading(q)
             if envelope:
@@ -1530,6 +1539,14 @@ class Autopilot:
         else:
             if self.phase == ARRIVE and self.forward_trip:
                 self.v_ref = approach(self.v_ref, 0.0, self.p.acceleration_mps2 * dt)
+                if envelope and dist_h > 0.0:
+                    # and at most the airspeed that makes good the ground speed the way left allows
+                    # (braking at Q_ACCEL to stop transition_distance_m short, the low-passed wind
+                    # along the way taken off): the ramp alone brakes the airspeed, and a gust from
+                    # behind while braking carried the vehicle on (a 4 m/s one: 17 m past the target)
+                    vg = math.sqrt(2.0 * self.p.acceleration_mps2 * max(0.0, dist_h - self.p.transition_distance_m))
+                    along = (self._wind[0] * to_goal[0] + self._wind[1] * to_goal[1]) / dist_h
+                    self.v_ref = min(self.v_ref, max(0.0, vg - along))
             else:
                 self.v_ref = 0.0
             if self.heading_ref is None:
@@ -1593,10 +1610,16 @@ class Autopilot:
         # with the air from behind, which yawed it round)
         capped = self.phase == ARRIVE or (envelope and self.phase == DEPART)
         v_blend = min(truth.airspeed_mps, self.v_ref) if capped else truth.airspeed_mps
+        # (envelope, departing: the lift rotors' feed-forward is the trim's at the airspeed flown, not
+        # at the reference speed leading it: a quadplane whose lift rotors were cut back for a wing
+        # not yet flying sank, its LQRs pitched it up to 15-25 deg, the wing stalled and it could not
+        # accelerate; 12 m lost in turbulence.  A vehicle whose rotors also propel it (a tail-sitter)
+        # keeps the reference speed's: see control_law)
+        v_ff = min(truth.airspeed_mps, self.v_ref) if envelope and self.phase == DEPART else self.v_ref
         kp = self.p.position_gain_per_s
         fa, ia = self._tables or self._law_tables()
         u = _control_law(x, truth.wind_ned_mps, fa, ia, to_goal[0], to_goal[1], to_goal[2],
-                         self.heading_ref, self.v_ref, v_blend, forward | stop << 1 | axial_only << 2, lim, kp,
+                         self.heading_ref, self.v_ref, v_blend, v_ff, forward | stop << 1 | axial_only << 2, lim, kp,
                          self.p.axial_max_speed_mps / kp, max(truth.battery_V, 0.0))
         nr = self.vehicle.n_rotors
         return ActuatorCommand(u[:nr], u[nr:])
