@@ -140,6 +140,7 @@ class Autopilot:
         self._align_s = 0.0              # time spent aligning (ALIGN phase), s
         self._turned = 0.0               # heading-reference turn since entering FORWARD, rad
         self._replan = False             # braking from the wing for a target it cannot turn to
+        self._braking_to = None          # the target an arrival from the wing brakes to (envelope)
         self._wind = None                # low-passed wind (N, E), m/s: the crab's estimate
         self._hold_i = [0.0, 0.0, 0.0]   # integral of the hover position error (N, E, D), m s
         self._level_phase, self._level_down = None, 0.0   # the transition being flown and its height
@@ -424,6 +425,8 @@ class Autopilot:
         if (self.target is not None and self.phase in (ALIGN, DEPART, FORWARD, ARRIVE)
                 and float(np.linalg.norm(new - self.target)) < SAME_TARGET_M):
             # the leg being flown (a setpoint stream repeats its target at 4-50 Hz): no new plan
+            if self._braking_to is self.target:
+                self._braking_to = new
             self.target = new
             return
         self.target = new
@@ -1441,6 +1444,7 @@ class Autopilot:
             arrive_m = self.stopping_distance_m(max(closing, 0.0))
         if self.phase in (DEPART, FORWARD) and dist_h <= arrive_m:
             self.phase = ARRIVE
+            self._braking_to = self.target
             self._say(6, f"{dist_h:.0f} m from the target: back to axial flight")
         if self._replan and self.phase == ARRIVE and self.v_ref < 0.5:
             # braked from the wing for a target the turn could not reach: face it and fly the leg
@@ -1539,8 +1543,10 @@ class Autopilot:
         else:
             if self.phase == ARRIVE and self.forward_trip:
                 self.v_ref = approach(self.v_ref, 0.0, self.p.acceleration_mps2 * dt)
-                if envelope and dist_h > 0.0:
-                    # and at most the airspeed that makes good the ground speed the way left allows
+                if envelope and self._braking_to is not None and self._braking_to is self.target and dist_h > 0.0:
+                    # (an arrival at its target, not a stop where the vehicle is: a mode chosen on the
+                    # wing, a target it cannot turn to) and at most the airspeed that makes good the
+                    # ground speed the way left allows
                     # (braking at Q_ACCEL to stop transition_distance_m short, the low-passed wind
                     # along the way taken off): the ramp alone brakes the airspeed, and a gust from
                     # behind while braking carried the vehicle on (a 4 m/s one: 17 m past the target)
