@@ -1547,10 +1547,11 @@ class Autopilot:
                     # (an arrival at its target, not a stop where the vehicle is: a mode chosen on the
                     # wing, a target it cannot turn to) and at most the airspeed that makes good the
                     # ground speed the way left allows
-                    # (braking at Q_ACCEL to stop transition_distance_m short, the low-passed wind
+                    # (braking at Q_ACCEL to the axial speed transition_distance_m short, the low-passed wind
                     # along the way taken off): the ramp alone brakes the airspeed, and a gust from
                     # behind while braking carried the vehicle on (a 4 m/s one: 17 m past the target)
-                    vg = math.sqrt(2.0 * self.p.acceleration_mps2 * max(0.0, dist_h - self.p.transition_distance_m))
+                    vg = math.sqrt(self.p.axial_max_speed_mps ** 2 + 2.0 * self.p.acceleration_mps2
+                                   * max(0.0, dist_h - self.p.transition_distance_m))
                     along = (self._wind[0] * to_goal[0] + self._wind[1] * to_goal[1]) / dist_h
                     self.v_ref = min(self.v_ref, max(0.0, vg - along))
             else:

@@ -49,10 +49,12 @@ MAX_OVERSHOOT_M, MAX_SINK_M = 15.0, 5.0
 SETPOINT_HZ = 4.0
 POS_ONLY = 0b110111111000
 FAILSAFE_PARAMS = {"FS_GCS_TIMEOUT": 60.0, "FS_SP_TIMEOUT": 30.0}     # vehicle seconds (3 s / 1.5 s wall)
-# the quadplane's 111 Wh pack flies the 24 legs (4.8 km, 24 stops and turns, at 584 m) down to about
-# 15 %: past the default low-battery level (20 %, whose RTL failsafe is tested elsewhere), so this
-# flight, longer than the envelope's, lowers it
+# the 24 legs (4.8 km, 24 stops, turns and climbs, at 584 m) are longer than the envelope's flights:
+# the low-battery levels are lowered (the RTL failsafe is tested elsewhere), and the quadplane
+# flies a 6 Ah pack instead of its 5 Ah (its departures hold the height on the lift rotors until
+# the wing flies, and its 111 Wh took it through 20 of the 24 legs)
 BATTERY_PARAMS = {"BATT_LOW_PCT": 10.0, "BATT_CRT_PCT": 5.0}
+PLANT_PARAMS = {"hybrid_plane": ["--param", "battery.capacity_Ah=6.0"]}
 ARMED = mavlink.MAV_MODE_FLAG_SAFETY_ARMED
 GUIDED = 15                                 # ArduPlane's mode number
 NAN = float("nan")
@@ -389,7 +391,7 @@ def start_emulator(vehicle: str, port: int, log_dir):
     out, err = open(log_dir / "sitl.stdout", "w"), open(log_dir / "sitl.stderr", "w")
     proc = subprocess.Popen([PY, "-m", "sitl", "--vehicle", vehicle, "--speedup", str(SPEEDUP),
                              "--log-dir", str(log_dir), "--truth-every", "10", "--duration", "4000",
-                             "--out", f"udp:127.0.0.1:{port}"],
+                             "--out", f"udp:127.0.0.1:{port}", *PLANT_PARAMS.get(vehicle, [])],
                             cwd=ROOT, env=env, stdout=out, stderr=err, text=True)
     end = time.monotonic() + 600.0
     while time.monotonic() < end:
