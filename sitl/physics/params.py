@@ -37,7 +37,21 @@ __all__ = [
 ]
 
 #: The repository's ``params/`` folder (vehicles, propellers, airfoils).
-PARAMS_DIR = Path(__file__).resolve().parents[2] / "params"
+def _params_dir() -> Path:
+    """The shipped parameter files: next to the packages in a checkout (or an editable install),
+    else where a wheel installs them (``<prefix>/share/hybrid-vtol-sitl/params``)."""
+    here = Path(__file__).resolve().parents[2] / "params"
+    if (here / "vehicles").is_dir():
+        return here
+    import sys
+    for prefix in (sys.prefix, sys.base_prefix):
+        installed = Path(prefix) / "share" / "hybrid-vtol-sitl" / "params"
+        if (installed / "vehicles").is_dir():
+            return installed
+    return here
+
+
+PARAMS_DIR = _params_dir()
 
 
 class ParamError(InputError):
