@@ -233,9 +233,10 @@ def _control_law(x, wind_ned, fa, ia, t0, t1, t2, heading_ref, v_ref, v_blend, v
     acting gain sets and their weights, the reference trim at ``v_ref``, each set's reference
     and LQR action ``-w K clip(x (-) x_ref_i)`` added to the feed-forward, and the saturation.
 
-    ``v_ff`` (m/s): the feed-forward inputs are the trim's at ``min(v_ref, v_ff)`` (the state
-    reference stays the trim at ``v_ref``).  ``(t0, t1, t2)`` is the vector to the goal (NED, m); ``flags`` bit 0: on the wing (departing
-    or forward), bit 1: the *stop* sets (else *start*), bit 2: axial sets only.  The carrot is
+    ``v_ff`` (m/s): below ``v_ref``, the lift rotors' feed-forward is the trim's at ``v_ff`` where
+    other rotors propel (the state reference stays the trim at ``v_ref``).  ``(t0, t1, t2)`` is the
+    vector to the goal (NED, m); ``flags`` bit 0: on the wing (departing or forward), bit 1: the
+    *stop* sets (else *start*), bit 2: axial sets only.  The carrot is
     the goal at most ``carrot`` (m) away, the axial velocity reference ``kp`` (1/s) times the
     way to it.  ``x_ref`` is the trim at ``v_ref``; its attitude, turned to ``heading_ref``, is
     moved at most ``att_lim`` (rad) from the current one (:func:`limit_attitude`).  An axial set

@@ -55,8 +55,6 @@ WING_SPEED_FRACTION = 0.5
 SAME_TARGET_M = 0.5
 #: envelope profile: a leg that climbs more than this (m) climbs hovering before it departs
 CLIMB_FIRST_M = 2.0
-#: envelope profile: departing, the reference speed leads the airspeed (or the ground speed
-#: along the heading) by at most this, m/s
 #: time constant of the wind estimate the heading crabs against, s
 WIND_FILTER_S = 5.0
 #: envelope profile, holding a point hovering: the integral time of the position error (s), the
@@ -1544,12 +1542,11 @@ class Autopilot:
             if self.phase == ARRIVE and self.forward_trip:
                 self.v_ref = approach(self.v_ref, 0.0, self.p.acceleration_mps2 * dt)
                 if envelope and self._braking_to is not None and self._braking_to is self.target and dist_h > 0.0:
-                    # (an arrival at its target, not a stop where the vehicle is: a mode chosen on the
-                    # wing, a target it cannot turn to) and at most the airspeed that makes good the
-                    # ground speed the way left allows
-                    # (braking at Q_ACCEL to the axial speed transition_distance_m short, the low-passed wind
-                    # along the way taken off): the ramp alone brakes the airspeed, and a gust from
-                    # behind while braking carried the vehicle on (a 4 m/s one: 17 m past the target)
+                    # arriving at a goto's target (not stopping where the vehicle is: a mode chosen
+                    # on the wing), at most the airspeed that makes good the ground speed the way
+                    # left allows: braking at Q_ACCEL to the axial speed Q_TRANS_DIST short of the
+                    # target, the low-passed wind along the way taken off.  The ramp alone brakes
+                    # the airspeed, and a gust from behind carried the vehicle on (4 m/s: 17 m past)
                     vg = math.sqrt(self.p.axial_max_speed_mps ** 2 + 2.0 * self.p.acceleration_mps2
                                    * max(0.0, dist_h - self.p.transition_distance_m))
                     along = (self._wind[0] * to_goal[0] + self._wind[1] * to_goal[1]) / dist_h

@@ -340,6 +340,35 @@ def _check_controller_options(args, controller, params_file) -> str | None:
 
 
 # ---------------------------------------------------------------------- main
+def _build_loop(args, factory, vehicle, rates, *, name: str, home, sysid: int, outs, listens, persona: str,
+                params_file, log_dir, physics_thread, clock: str = "paced"):
+    """One vehicle's controller and loop (the single run's and each fleet vehicle's): ``(controller,
+    loop)``, or the one-line reason they could not be built (a str)."""
+    from sitl.loop import SimLoop, SitlConfig, check_controller
+    options = [("takeoff_alt_m", args.takeoff_alt), ("persona", persona)]
+    if args.signing_key_file is not None:
+        options.append(("signing_key_file", args.signing_key_file))
+    if args.gcs_sysid is not None:
+        options.append(("gcs_sysids", args.gcs_sysid))
+    config = SitlConfig(vehicle=name, home=tuple(home), sysid=sysid, outs=tuple(outs), listens=tuple(listens),
+                        bind_address=args.bind, log_dir=log_dir, stream_rates_hz=tuple(rates),
+                        options=tuple(options))
+    try:
+        controller = check_controller(factory(vehicle, config))
+    except (ValueError, OSError, RuntimeError) as exc:
+        return str(exc)
+    problem = _check_controller_options(args, controller, params_file)
+    if problem:
+        return problem
+    try:
+        loop = SimLoop(vehicle, controller, physics_hz=args.physics_hz, speedup=args.speedup, config=config,
+                       truth_csv=None if log_dir is None or args.no_truth_log else log_dir / "truth.csv",
+                       truth_every=args.truth_every, physics_thread=physics_thread, clock=clock)
+    except ValueError as exc:
+        return str(exc)
+    return controller, loop
+
+
 def run(argv=None) -> int:
     args = build_parser().parse_args(argv)
     say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, flush=True))
@@ -379,7 +408,7 @@ def run(argv=None) -> int:
             "minute; cached, later starts take seconds) ...")
     progress = _StartProgress(say)
     _PROGRESS.append(progress)
-    from sitl.loop import SimLoop, SitlConfig, check_controller, load_factory, write_run_info
+    from sitl.loop import load_factory, write_run_info
 
     # the controller named before anything is built or written (a bad one fails in a second)
     try:
@@ -401,32 +430,14 @@ def run(argv=None) -> int:
     if not args.no_logs:
         log_dir = cli.make_output_dir(args.log_dir if args.log_dir else Path("runs") / "sitl" / datetime.now().strftime(
             "%Y%m%d-%H%M%S"), "--log-dir")
-    options = [("takeoff_alt_m", args.takeoff_alt), ("persona", args.persona)]
-    if args.signing_key_file is not None:
-        options.append(("signing_key_file", args.signing_key_file))
-    if args.gcs_sysid is not None:
-        options.append(("gcs_sysids", args.gcs_sysid))
-    config = SitlConfig(vehicle=args.vehicle, home=tuple(args.home), sysid=args.sysid, outs=tuple(outs),
-                        listens=tuple(listens), bind_address=args.bind, log_dir=log_dir,
-                        stream_rates_hz=tuple(rates), options=tuple(options))
-    try:
-        controller = check_controller(factory(vehicle, config))
-    except (ValueError, OSError, RuntimeError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
+    built = _build_loop(args, factory, vehicle, rates, name=args.vehicle, home=args.home, sysid=args.sysid,
+                        outs=outs, listens=listens, persona=args.persona, params_file=args.params,
+                        log_dir=log_dir, physics_thread={"auto": None, "on": True, "off": False}[args.physics_thread],
+                        clock=args.clock)
+    if isinstance(built, str):
+        print(f"error: {built}", file=sys.stderr)
         return 2
-    problem = _check_controller_options(args, controller, args.params)
-    if problem:
-        print(f"error: {problem}", file=sys.stderr)
-        return 2
-    try:
-        loop = SimLoop(vehicle, controller, physics_hz=args.physics_hz, speedup=args.speedup, config=config,
-                       truth_csv=None if log_dir is None or args.no_truth_log else log_dir / "truth.csv",
-                       truth_every=args.truth_every,
-                       physics_thread={"auto": None, "on": True, "off": False}[args.physics_thread],
-                       clock=args.clock)
-    except ValueError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    controller, loop = built
     control = None
     if args.clock == "stepped":
         control = _control_listener(args.control)
@@ -561,7 +572,7 @@ def _run_fleet(args, argv, factory, outs, listens, rates, say, t_start, progress
     :class:`sitl.fleet.Fleet` (earliest deadline first)."""
     from sitl.fleet import Fleet, lateness_figures
     from sitl.instance import claim_sysid
-    from sitl.loop import SimLoop, SitlConfig, check_controller, write_run_info
+    from sitl.loop import write_run_info
     if args.physics_thread == "on":
         raise cli.InputError("--physics-thread on: the vehicles of a fleet share one thread (their physics "
                              "steps inline); leave it auto or off")
@@ -583,31 +594,13 @@ def _run_fleet(args, argv, factory, outs, listens, rates, say, t_start, progress
         except ParamError as exc:
             raise cli.InputError(f"vehicle {m.index} (sysid {m.sysid}): {exc}") from None
         log_dir = None if log_root is None else cli.make_output_dir(log_root / f"vehicle-{m.sysid}", "--log-dir")
-        options = [("takeoff_alt_m", args.takeoff_alt), ("persona", m.persona)]
-        if args.signing_key_file is not None:
-            options.append(("signing_key_file", args.signing_key_file))
-        if args.gcs_sysid is not None:
-            options.append(("gcs_sysids", args.gcs_sysid))
-        config = SitlConfig(vehicle=m.vehicle, home=tuple(m.home), sysid=m.sysid, outs=tuple(m.outs),
-                            listens=tuple(m.listens), bind_address=args.bind, log_dir=log_dir,
-                            stream_rates_hz=tuple(rates), options=tuple(options))
-        try:
-            controller = check_controller(factory(vehicle, config))
-        except (ValueError, OSError, RuntimeError) as exc:
-            print(f"error: vehicle {m.index} (sysid {m.sysid}): {exc}", file=sys.stderr)
+        one = _build_loop(args, factory, vehicle, rates, name=m.vehicle, home=m.home, sysid=m.sysid, outs=m.outs,
+                          listens=m.listens, persona=m.persona, params_file=m.params, log_dir=log_dir,
+                          physics_thread=False)
+        if isinstance(one, str):
+            print(f"error: vehicle {m.index} (sysid {m.sysid}): {one}", file=sys.stderr)
             return 2
-        problem = _check_controller_options(args, controller, m.params)
-        if problem:
-            print(f"error: vehicle {m.index} (sysid {m.sysid}): {problem}", file=sys.stderr)
-            return 2
-        try:
-            loop = SimLoop(vehicle, controller, physics_hz=args.physics_hz, speedup=args.speedup, config=config,
-                           truth_csv=None if log_dir is None or args.no_truth_log else log_dir / "truth.csv",
-                           truth_every=args.truth_every, physics_thread=False)
-        except ValueError as exc:
-            print(f"error: vehicle {m.index} (sysid {m.sysid}): {exc}", file=sys.stderr)
-            return 2
-        built.append((m, vehicle, controller, loop, log_dir))
+        built.append((m, vehicle, *one, log_dir))
     fleet = Fleet([b[3] for b in built])
     progress.cancel()
 

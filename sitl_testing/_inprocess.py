@@ -12,7 +12,7 @@ def build_loop(argv):
     socketpair as its step control (the kit's end is ``loop._kit_client``)."""
     from sitl import __main__ as main
     from sitl import cli
-    from sitl.loop import SimLoop, SitlConfig, check_controller, load_factory
+    from sitl.loop import load_factory
 
     args = main.build_parser().parse_args(list(argv))
     outs = [main.parse_udp(o, resolve=True) for o in (args.out or main.DEFAULT_OUTS) if o.strip().lower() != "none"]
@@ -20,21 +20,15 @@ def build_loop(argv):
     wind = main.build_wind(args, args.duration if args.duration else 600.0)
     vehicle = main.load_vehicle_with(args.vehicle, args.param, args.home[2], wind)
     log_dir = None if args.no_logs else cli.make_output_dir(args.log_dir, "--log-dir")
-    options = [("takeoff_alt_m", args.takeoff_alt), ("persona", args.persona)]
-    if args.gcs_sysid is not None:
-        options.append(("gcs_sysids", args.gcs_sysid))
-    if args.signing_key_file is not None:
-        options.append(("signing_key_file", args.signing_key_file))
-    config = SitlConfig(vehicle=args.vehicle, home=tuple(args.home), sysid=args.sysid, outs=tuple(outs),
-                        listens=tuple(listens), bind_address=args.bind, log_dir=log_dir,
-                        stream_rates_hz=tuple((n.upper(), float(v)) for n, v in args.rate), options=tuple(options))
-    controller = check_controller(load_factory(args.controller)(vehicle, config))
-    if args.params is not None:
-        getattr(controller, "autopilot", controller).load_parameters(args.params)
-    loop = SimLoop(vehicle, controller, physics_hz=args.physics_hz, speedup=args.speedup, config=config,
-                   truth_csv=None if log_dir is None or args.no_truth_log else log_dir / "truth.csv",
-                   truth_every=args.truth_every, clock=args.clock,
-                   physics_thread={"auto": None, "on": True, "off": False}[args.physics_thread])
+    built = main._build_loop(args, load_factory(args.controller), vehicle,
+                             [(n.upper(), float(v)) for n, v in args.rate], name=args.vehicle, home=args.home,
+                             sysid=args.sysid, outs=outs, listens=listens, persona=args.persona,
+                             params_file=args.params, log_dir=log_dir,
+                             physics_thread={"auto": None, "on": True, "off": False}[args.physics_thread],
+                             clock=args.clock)
+    if isinstance(built, str):
+        raise ValueError(built)
+    loop = built[1]
     ours, theirs = socket.socketpair()
     loop._kit_client = theirs
     loop.start()          # sockets open (and kernels loaded) before the caller connects a ground station
