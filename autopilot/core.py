@@ -1481,7 +1481,7 @@ class Autopilot:
             elif self.phase == FORWARD:
                 # not below the wing's floor (GUID_WING_ALT): cruising at 10 m above home the
                 # gusts took both vehicles 2-5 m lower; the arrival descends to the target once slow
-                to_goal[2] = min(gd, float(self.home[2]) - self.p.wing_min_alt_m) - pos_l[2]
+                to_goal[2] = self._cruise_down() - pos_l[2]
         forward = self.phase in (DEPART, FORWARD)
         if forward:
             v_goal = self.speed_cmd

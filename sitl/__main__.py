@@ -369,6 +369,18 @@ def _build_loop(args, factory, vehicle, rates, *, name: str, home, sysid: int, o
     return controller, loop
 
 
+def _claim_sysid(sysid: int, description: str, advice: str):
+    """Claim ``sysid`` for this process (:func:`sitl.instance.claim_sysid`), warning on stderr, with
+    ``advice``, when another running emulator holds it; the claim (or None)."""
+    from sitl.instance import claim_sysid
+    claim, holder = claim_sysid(sysid, description)
+    if holder is not None:
+        print(f"warning: another emulator runs as system id {sysid} on this machine ({holder}); ground "
+              f"stations will see two vehicles with one id and both obey them: stop it, or {advice}",
+              file=sys.stderr, flush=True)
+    return claim
+
+
 def run(argv=None) -> int:
     args = build_parser().parse_args(argv)
     say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, flush=True))
@@ -452,13 +464,9 @@ def run(argv=None) -> int:
             raise KeyboardInterrupt
         loop.request_stop(f"signal {signal.Signals(signum).name}")
 
-    from sitl.instance import claim_sysid
     ports = ", ".join([f"out udp:{h}:{p}" for h, p in outs] + [f"listen udp:{h}:{p}" for h, p in listens])
-    claim, holder = claim_sysid(args.sysid, f"{vehicle.params.name}, {ports or 'no MAVLink'}")
-    if holder is not None:
-        print(f"warning: another emulator runs as system id {args.sysid} on this machine ({holder}); ground "
-              f"stations will see two vehicles with one id and both obey them: stop it, or start this one "
-              f"with another --sysid (and its own --out ports)", file=sys.stderr, flush=True)
+    claim = _claim_sysid(args.sysid, f"{vehicle.params.name}, {ports or 'no MAVLink'}",
+                         "start this one with another --sysid (and its own --out ports)")
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         try:
@@ -571,7 +579,6 @@ def _run_fleet(args, argv, factory, outs, listens, rates, say, t_start, progress
     """``--count N`` / ``--fleet FILE``: every vehicle a SimLoop of its own, all stepped on this thread by
     :class:`sitl.fleet.Fleet` (earliest deadline first)."""
     from sitl.fleet import Fleet, lateness_figures
-    from sitl.instance import claim_sysid
     from sitl.loop import write_run_info
     if args.physics_thread == "on":
         raise cli.InputError("--physics-thread on: the vehicles of a fleet share one thread (their physics "
@@ -609,14 +616,9 @@ def _run_fleet(args, argv, factory, outs, listens, rates, say, t_start, progress
             raise KeyboardInterrupt
         fleet.request_stop(f"signal {signal.Signals(signum).name}")
 
-    claims = []
-    for m, vehicle, *_ in built:
-        claim, holder = claim_sysid(m.sysid, f"{vehicle.params.name} (fleet vehicle {m.index}), {m.describe()}")
-        claims.append(claim)
-        if holder is not None:
-            print(f"warning: another emulator runs as system id {m.sysid} on this machine ({holder}); ground "
-                  f"stations will see two vehicles with one id and both obey them: stop it, or give this fleet "
-                  f"other system ids (--sysid, the fleet file's sysid) and ports", file=sys.stderr, flush=True)
+    claims = [_claim_sysid(m.sysid, f"{vehicle.params.name} (fleet vehicle {m.index}), {m.describe()}",
+                           "give this fleet other system ids (--sysid, the fleet file's sysid) and ports")
+              for m, vehicle, *_ in built]
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     stats = []
     try:

@@ -440,13 +440,17 @@ class Fleet:
             pass
 
     @staticmethod
-    def _drop(i, sel, fds_of, muted):
-        muted.discard(i)
-        for fd in fds_of[i]:
+    def _unregister(sel, fds):
+        for fd in fds:
             try:
                 sel.unregister(fd)
-            except (KeyError, ValueError, OSError):
+            except (KeyError, ValueError, OSError):      # not there, or closed meanwhile
                 pass
+
+    @staticmethod
+    def _drop(i, sel, fds_of, muted):
+        muted.discard(i)
+        Fleet._unregister(sel, fds_of[i])
         fds_of[i] = []
 
     def _wait(self, due: float, sel, loops, fds_of, muted):
@@ -471,11 +475,7 @@ class Fleet:
                     continue
                 if loops[j].serve_io(key.fd) is False:      # its budget for the tick is used
                     muted.add(j)
-                    for fd in fds_of[j]:
-                        try:
-                            sel.unregister(fd)
-                        except (KeyError, ValueError, OSError):
-                            pass
+                    self._unregister(sel, fds_of[j])
             have_fds = bool(sel.get_map())
 
 

@@ -409,6 +409,24 @@ def test_a_full_disk_stops_the_truth_log_not_the_flight(quad, hover, tmp_path, c
     assert len((tmp_path / "good.csv").read_text().splitlines()) == 1201
 
 
+class _DrainingIO:
+    """A loop participant whose one handle is ``rx``: each tick's service reads every waiting
+    datagram and hands it, with the tick's time, to ``on_packet(data, t_us)``."""
+
+    def __init__(self, rx, on_packet):
+        self.rx, self.on_packet = rx, on_packet
+
+    def io_handles(self):
+        return [self.rx]
+
+    def service_io(self, t_us):
+        try:
+            while True:
+                self.on_packet(self.rx.recv(100), t_us)
+        except BlockingIOError:
+            pass
+
+
 def test_io_handles_wake_the_paced_loop(quad, hover):
     """A datagram arriving while the loop waits for a deadline is served before the next tick."""
     x0, u0 = hover
@@ -416,20 +434,9 @@ def test_io_handles_wake_the_paced_loop(quad, hover):
     rx.bind(("127.0.0.1", 0))
     rx.setblocking(False)
     served = []
+    io = _DrainingIO(rx, lambda data, t_us: served.append(time.perf_counter()))
 
-    class IO:
-        def io_handles(self):
-            return [rx]
-
-        def service_io(self, t_us):
-            try:
-                while True:
-                    rx.recv(100)
-                    served.append(time.perf_counter())
-            except BlockingIOError:
-                pass
-
-    loop = SimLoop(quad, Scripted(quad, u0, rate_hz=10.0), speedup=1.0, x0=x0, participants=[IO()])
+    loop = SimLoop(quad, Scripted(quad, u0, rate_hz=10.0), speedup=1.0, x0=x0, participants=[io])
     th = threading.Thread(target=loop.run, args=(1.0,))
     th.start()
     time.sleep(0.35)
@@ -590,18 +597,8 @@ def test_the_stepped_clock_reads_input_between_steps_only(quad, hover):
     rx.bind(("127.0.0.1", 0))
     rx.setblocking(False)
     served = []
-
-    class IO:
-        def io_handles(self):
-            return [rx]
-
-        def service_io(self, t_us):
-            try:
-                while True:
-                    served.append((rx.recv(100), t_us))
-            except BlockingIOError:
-                pass
-    c, loop, th, ask, conn = _stepped(quad, hover, participants=[IO()])
+    io = _DrainingIO(rx, lambda data, t_us: served.append((data, t_us)))
+    c, loop, th, ask, conn = _stepped(quad, hover, participants=[io])
     tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     ask("advance 0.1")
     tx.sendto(b"a", rx.getsockname())
