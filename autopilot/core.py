@@ -57,6 +57,8 @@ SAME_TARGET_M = 0.5
 CLIMB_FIRST_M = 2.0
 #: time constant of the wind estimate the heading crabs against, s
 WIND_FILTER_S = 5.0
+#: envelope profile: the low-pass time constant (s) of the airspeed the crab angle is computed with
+AIRSPEED_FILTER_S = 2.0
 #: envelope profile, holding a point hovering: the integral time of the position error (s), the
 #: largest offset the integral adds to the goal (m), and the distance within which it integrates (m)
 HOLD_I_TIME_S = 10.0
@@ -140,6 +142,7 @@ class Autopilot:
         self._replan = False             # braking from the wing for a target it cannot turn to
         self._braking_to = None          # the target an arrival from the wing brakes to (envelope)
         self._wind = None                # low-passed wind (N, E), m/s: the crab's estimate
+        self._airspeed_lp = 0.0          # low-passed airspeed, m/s: the crab's airspeed
         self._hold_i = [0.0, 0.0, 0.0]   # integral of the hover position error (N, E, D), m s
         self._level_phase, self._level_down = None, 0.0   # the transition being flown and its height
         self._last: TruthSample | None = None
@@ -1434,6 +1437,7 @@ class Autopilot:
             k = dt / WIND_FILTER_S
             self._wind[0] += k * (float(wind[0]) - self._wind[0])
             self._wind[1] += k * (float(wind[1]) - self._wind[1])
+        self._airspeed_lp += min(1.0, dt / AIRSPEED_FILTER_S) * (truth.airspeed_mps - self._airspeed_lp)
         arrive_m = self.p.transition_distance_m
         if envelope and self.phase in (DEPART, FORWARD) and dist_h > 0.0:
             # brake in time: the stopping distance from the ground speed towards the target
@@ -1510,8 +1514,11 @@ class Autopilot:
                 # the heading that puts the track on the target against the wind (crab), turned
                 # to at a coordinated turn's rate at max_bank_deg; while departing too (a cross
                 # wind drifts a straight transition off the line)
+                # (the low-passed airspeed: with the instantaneous one, turbulence swung a crab of
+                # 35 deg by +-7 deg at the turn rate's limit, and 23 s of that jitter added up to
+                # the "circling" full turn below)
                 bearing = math.atan2(to_goal[1], to_goal[0])
-                va = max(self.v_ref, truth.airspeed_mps, 1.0)
+                va = max(self.v_ref, self._airspeed_lp, 1.0)
                 cross = (-math.sin(bearing) * self._wind[0] + math.cos(bearing) * self._wind[1]) / va
                 bearing -= math.asin(min(0.9, max(-0.9, cross)))
                 rate = min(math.radians(self.p.max_turn_rate_degps),
@@ -1520,8 +1527,8 @@ class Autopilot:
                 turn = min(step, max(-step, wrap_pi(bearing - self.heading_ref)))
                 self.heading_ref = wrap_pi(self.heading_ref + turn)
                 if self.phase == FORWARD:
-                    self._turned += abs(turn)
-                    if self._turned > 2.0 * math.pi:
+                    self._turned += turn        # the net turn: circling turns one way
+                    if abs(self._turned) > 2.0 * math.pi:
                         self.phase = ARRIVE
                         self._replan = True
                         self._say(4, "circling the target on the wing: stopping to face it")

@@ -220,3 +220,27 @@ def test_cruise_ground_speed_in_wind():
     assert cruise_ground_speed_mps(13.0, (8.0, 0.0), (1.0, 0.0)) == pytest.approx(21.0)     # tail wind
     assert cruise_ground_speed_mps(13.0, (0.0, 5.0), (1.0, 0.0)) == pytest.approx(12.0)     # 5-12-13
     assert cruise_ground_speed_mps(13.0, (-20.0, 0.0), (1.0, 0.0)) == 1.0
+
+
+def test_a_straight_leg_in_turbulence_across_the_wind_is_not_taken_for_circling(monkeypatch):
+    """Run 497 of the tail-sitter's envelope campaign: two legs of 466 and 220 m across a 4.8 m/s
+    wind in moderate turbulence.  The crab angle was computed with the instantaneous airspeed, so
+    the turbulence swung the heading reference by +-7 deg at the turn rate's limit; the sum of
+    those swings reached the "circling" full turn after 23 s, and the vehicle stopped twice
+    mid-leg to face a target it was flying straight at (time ratio 1.71).  Now the crab uses the
+    low-passed airspeed and the circling check the net turn."""
+    import autopilot.core as core
+    from autopilot.campaign.run import fly_run
+    from autopilot.campaign.spec import find_spec, load_spec
+
+    said, say = [], core.Autopilot._say
+
+    def spy(self, severity, text):
+        said.append(text)
+        return say(self, severity, text)
+    monkeypatch.setattr(core.Autopilot, "_say", spy)
+    res = fly_run(load_spec(find_spec("envelope_hybrid_quadrotor")), 497)
+    assert not [t for t in said if "circling" in t]
+    legs = [leg for leg in res.legs if leg["kind"] == "goto"]
+    assert [leg["outcome"] for leg in legs] == ["arrived", "arrived"]
+    assert max(leg["time_ratio"] for leg in legs) < 1.5
