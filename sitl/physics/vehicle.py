@@ -175,6 +175,9 @@ class VehicleParams:
     environment: EnvironmentParams = EnvironmentParams()
     #: opaque table for the autopilot package (controller weights, limits)
     autopilot: dict | None = None
+    #: opaque table for the sensor models (``sitl.sensors.params.sensor_params`` validates it;
+    #: optional: without it the sensors take their defaults)
+    sensors: dict | None = None
     #: the mass of rotors etc. is included in ``body``; free text on how the numbers were chosen
     rationale: str = ""
 
