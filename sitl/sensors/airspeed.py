@@ -48,7 +48,9 @@ def _unit_axis(v):
     err = length(3)(v) or finite(v)
     if err:
         return err
-    return None if abs(float(np.linalg.norm(v)) - 1.0) < 1e-3 else "a unit vector (length 1)"
+    with np.errstate(over="ignore"):         # 1e300 components: not a unit vector either
+        norm = float(np.linalg.norm(np.asarray(v, dtype=float)))
+    return None if abs(norm - 1.0) < 1e-3 else "a unit vector (length 1)"
 
 
 def indicated_airspeed_mps(differential_pressure_Pa: float) -> float:

@@ -18,6 +18,7 @@ from sitl.physics.params import (PARAMS_DIR, ParamError, bounds_rows, build, fin
 from sitl.physics.propeller import PropellerParams, load_propeller
 from sitl.physics.vehicle import Vehicle, VehicleParams, load_vehicle
 from sitl.physics.wind import WindParams
+from sitl.sensors.params import SensorParams, sensor_params
 
 ROOT = Path(__file__).resolve().parents[2]
 VEHICLE_FILES = sorted((PARAMS_DIR / "vehicles").glob("*.toml"))
@@ -156,7 +157,7 @@ def test_a_propeller_next_to_the_vehicle_file_is_found(tmp_path):
 
 # ---------------------------------------------------------------------- bounds
 def test_every_numeric_key_has_a_bound():
-    for cls in (VehicleParams, PropellerParams, MotorParams, WindParams, AutopilotParams):
+    for cls in (VehicleParams, PropellerParams, MotorParams, WindParams, AutopilotParams, SensorParams):
         assert unbounded_keys(cls) == [], cls.__name__
 
 
@@ -164,7 +165,7 @@ def test_the_docs_list_every_bound():
     """docs/parameters.md's table has a row per bound, as the code has it."""
     text = (ROOT / "docs" / "parameters.md").read_text()
     for cls, prefix in ((VehicleParams, ""), (PropellerParams, ""), (MotorParams, "motor."),
-                        (GainSetParams, "autopilot.gain_sets[i]."), (WindParams, "")):
+                        (GainSetParams, "autopilot.gain_sets[i]."), (WindParams, ""), (SensorParams, "sensors.")):
         for key, lo, hi in bounds_rows(cls, prefix):
             row = rf"\| `{re.escape(key)}` \| {re.escape(f'{lo:g}')} \| {re.escape(f'{hi:g}')} \|"
             assert re.search(row, text), f"docs/parameters.md has no row | `{key}` | {lo:g} | {hi:g} |"
@@ -177,6 +178,7 @@ def test_the_docs_list_every_bound():
 def test_every_shipped_vehicle_passes(path):
     v = load_vehicle(path)
     autopilot_params(v)
+    sensor_params(v)
 
 
 @pytest.mark.parametrize("path", sorted((PARAMS_DIR / "propellers").glob("*.toml")), ids=lambda p: p.stem)
@@ -292,6 +294,42 @@ def test_gain_set_values_outside_their_bounds_name_the_file_and_key(tmp_path, ke
     v = load_vehicle(p)
     lo, hi = GainSetParams.BOUNDS[key]
     _refused(lambda: autopilot_params(v), str(p), f"autopilot.gain_sets[1].{key}: expected a value in [{lo:g}, {hi:g}]")
+
+
+@pytest.mark.parametrize("key, value, expected", [
+    ("sensors.gps.rate_hz", -5.0, "sensors.gps.rate_hz: expected a value > 0, got -5.0"),
+    ("sensors.gps.satellites", 12.5, "sensors.gps.satellites: expected an integer"),
+    ("sensors.imu.gyro_noise_density_radps_rthz", 5.0, "sensors.imu.gyro_noise_density_radps_rthz: expected a value in [0, 0.1]"),
+    ("sensors.imu.accel_range_mps2", math.nan, "sensors.imu.accel_range_mps2: expected a finite number"),
+    ("sensors.imu.rate_hz", "fast", "sensors.imu.rate_hz: expected a number, got 'fast'"),
+    ("sensors.mag.inclination_deg", 120.0, "sensors.mag.inclination_deg: expected a value in [-90, 90]"),
+    ("sensors.mag.soft_iron", [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 0.0]],
+     "sensors.mag.soft_iron: expected an invertible 3x3 matrix"),
+    ("sensors.mag.hard_iron_nT", [0.0, 0.0], "sensors.mag.hard_iron_nT: expected a list of 3 values"),
+    ("sensors.baro.drift_time_constant_s", 0.0, "sensors.baro.drift_time_constant_s: expected a value > 0"),
+    ("sensors.baro.noise_Pa", 1.0, "sensors.baro.noise_Pa: expected no such key (known keys: drift_sigma_Pa"),
+    ("sensors.airspeed.axis", [0.0, 0.0, 2.0], "sensors.airspeed.axis: expected a unit vector"),
+    ("sensors.airspeed.axis", [0.0, 0.0, 1e300], "sensors.airspeed.axis: expected a unit vector"),
+    ("sensors.seed", -1, "sensors.seed: expected a value in [0, "),
+    ("sensors.gps", 5.0, "sensors.gps: expected a table, got 5.0"),
+])
+def test_sensor_values_outside_their_bounds_name_the_file_and_key(tmp_path, key, value, expected):
+    d = _data()
+    _set(d, key, value)
+    p = _write(tmp_path, d)
+    v = load_vehicle(p)                    # the plant does not read the table; the sensors do
+    _refused(lambda: sensor_params(v), f"{p}: {expected}")
+
+
+def test_a_vehicle_without_a_sensors_table_gets_the_defaults(tmp_path):
+    d = _data()
+    del d["sensors"]
+    v = load_vehicle(_write(tmp_path, d))
+    assert v.params.sensors is None and sensor_params(v) == SensorParams()
+    d = _data()
+    d["sensors"] = {"gps": {"rate_hz": 10.0}}     # one key: the others keep their defaults
+    got = sensor_params(load_vehicle(_write(tmp_path, d)))
+    assert got.gps.rate_hz == 10.0 and got.gps.latency_s == SensorParams().gps.latency_s and got.imu == SensorParams().imu
 
 
 def test_wind_values_outside_their_bounds():
