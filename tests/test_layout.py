@@ -1,7 +1,7 @@
 """The folders say the design: one-way imports between the rooms, pymavlink at the edge only, no cycles.
 
-The rooms (README, *The house*): ``sitl.physics`` (the plant), ``sitl`` (the run-time loop and its
-tools), ``autopilot`` (the flight controller), ``autopilot.design`` (offline design from the
+The rooms (README, *The house*): ``sitl.physics`` (the plant), ``sitl.sensors`` (the sensor models,
+a library on the plant's side), ``sitl`` (the run-time loop and its tools), ``autopilot`` (the flight controller), ``autopilot.design`` (offline design from the
 plant), ``autopilot.mavlink`` (the MAVLink edge), ``autopilot.campaign`` (Monte Carlo flights),
 ``sitl_testing`` (the test kit for users' integration tests: a client of the emulator, on the
 MAVLink edge too).
@@ -66,7 +66,7 @@ def _project_imports(name: str, skip_main: bool = False) -> set[str]:
 
 
 def test_the_layout_has_its_rooms():
-    for room in ("sitl/physics", "sitl/tools", "autopilot/design", "autopilot/mavlink", "autopilot/campaign",
+    for room in ("sitl/physics", "sitl/sensors", "sitl/tools", "autopilot/design", "autopilot/mavlink", "autopilot/campaign",
                  "sitl_testing"):
         assert (ROOT / room / "__init__.py").is_file(), room
 
@@ -84,6 +84,15 @@ def test_the_plant_does_not_know_the_loop(name):
     command-line ``main()`` (``python -m sitl.physics.propeller``) may use the option helpers."""
     bad = [m for m in _project_imports(name, skip_main=True)
            if not (m.startswith("sitl.physics") or m in ("sitl._jit", "sitl.controller"))]
+    assert not bad, f"{name} imports {bad}"
+
+
+@pytest.mark.parametrize("name", sorted(m for m in MODULES if m.startswith("sitl.sensors")))
+def test_the_sensors_do_not_know_the_loop(name):
+    """The sensor models take the truth as arguments: they import themselves, the plant's pieces
+    (parameters, the atmosphere) and the geodesy, not the loop; and the plant does not import them."""
+    allowed = ("sitl.sensors", "sitl.physics", "sitl.geodesy")
+    bad = [m for m in _project_imports(name) if not m.startswith(allowed)]
     assert not bad, f"{name} imports {bad}"
 
 

@@ -393,3 +393,26 @@ def test_a_sensor_does_not_keep_or_change_the_callers_arrays():
     r2 = imu.sample(2500, f, w, om)
     assert np.array_equal(om, np.full(4, 400.0)) and np.array_equal(f, [0.0, 0.0, -G])
     assert not np.shares_memory(r1.accel_mps2, r2.accel_mps2)
+
+
+# ---------------------------------------------------------------------- the manual
+@pytest.mark.parametrize("table, title", [("imu", "IMU"), ("mag", "Magnetometer"), ("baro", "Barometer"),
+                                          ("gps", "GPS"), ("airspeed", "Airspeed")])
+def test_the_manual_lists_every_key_with_its_default(table, title):
+    """docs/sensors.md's table of each sensor has a row per key, with the code's default."""
+    import re
+    from pathlib import Path
+    text = (Path(__file__).resolve().parents[2] / "docs" / "sensors.md").read_text(encoding="utf-8")
+    section = re.search(rf"^## {title}\n(.*?)(?=^## |\Z)", text, re.S | re.M).group(1)
+    params = getattr(SensorParams(), table)
+    rows = {m.group(1): m.group(2).strip() for m in re.finditer(r"^\| `(\w+)` \| ([^|]+) \|", section, re.M)}
+    assert sorted(rows) == sorted(f.name for f in dataclasses.fields(params))
+    for f in dataclasses.fields(params):
+        v = getattr(params, f.name)
+        if isinstance(v, tuple) and isinstance(v[0], tuple):
+            want = "identity" if np.array_equal(v, np.eye(3)) else None
+        elif isinstance(v, tuple):
+            want = "[" + ", ".join(f"{x:g}" for x in v) + "]"
+        else:
+            want = f"{v:g}"
+        assert rows[f.name] == want, f"{table}.{f.name}: the manual says {rows[f.name]}, the code {want}"
