@@ -67,7 +67,6 @@ class AirspeedParams(TomlParams):
     autopilots do, 50 Hz; the probe along body x.
     """
 
-    TOML_TABLE = "sensors.airspeed"
     #: plausible physical range of each key (inclusive; listed in docs/parameters.md)
     BOUNDS = {
         "rate_hz": (1.0, 1000.0),

@@ -65,7 +65,6 @@ class BarometerParams(TomlParams):
     ten-minute scales, the MS5611's 0.01 mbar (1 Pa) output unit, 50 Hz.
     """
 
-    TOML_TABLE = "sensors.baro"
     #: plausible physical range of each key (inclusive; listed in docs/parameters.md)
     BOUNDS = {
         "rate_hz": (1.0, 1000.0),

@@ -67,7 +67,6 @@ class GpsParams(TomlParams):
     of 2 m (HDOP 1.06, VDOP 1.5).
     """
 
-    TOML_TABLE = "sensors.gps"
     #: plausible physical range of each key (inclusive; listed in docs/parameters.md)
     BOUNDS = {
         "rate_hz": (0.1, 100.0),

@@ -70,7 +70,6 @@ class ImuParams(TomlParams):
     rotor at a 3900 rpm hover, in the "good" band of common autopilot vibration guidance.
     """
 
-    TOML_TABLE = "sensors.imu"
     #: plausible physical range of each key (inclusive; listed in docs/parameters.md)
     BOUNDS = {
         "rate_hz": (1.0, 10000.0),

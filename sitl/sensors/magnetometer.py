@@ -59,7 +59,6 @@ class MagnetometerParams(TomlParams):
     100 Hz; a calibrated compass (no hard or soft iron left).
     """
 
-    TOML_TABLE = "sensors.mag"
     #: plausible physical range of each key (inclusive; listed in docs/parameters.md)
     BOUNDS = {
         "rate_hz": (1.0, 1000.0),

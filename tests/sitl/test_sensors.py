@@ -416,3 +416,17 @@ def test_the_manual_lists_every_key_with_its_default(table, title):
         else:
             want = f"{v:g}"
         assert rows[f.name] == want, f"{table}.{f.name}: the manual says {rows[f.name]}, the code {want}"
+
+
+def test_the_suite_of_a_vehicle_takes_its_table_rotors_and_home():
+    from sitl.physics.vehicle import load_vehicle
+    v = load_vehicle("hybrid_quadrotor")
+    suite = SensorSuite.for_vehicle(v, home=(47.0, 8.0, 450.0), seed=2)
+    assert suite.params == SensorParams()                     # the shipped table holds the defaults
+    assert suite.imu.n_rotors == 4
+    assert np.allclose(suite.imu.e1[:, 0], 0.0) and np.allclose(suite.imu.e2[:, 0], 0.0)   # rotors along body x
+    assert suite.baro.home_altitude_m == 450.0 and suite.gps.earth.home == (47.0, 8.0, 450.0)
+    r = suite.baro.sample(0, -50.0)
+    assert r.pressure_altitude_m == pytest.approx(500.0, abs=1.5)        # noise and drift: ~0.5 m
+    plane = SensorSuite.for_vehicle(load_vehicle("hybrid_plane"))
+    assert plane.imu.n_rotors == 5 and plane.baro.home_altitude_m == 0.0 and plane.seed == 0
