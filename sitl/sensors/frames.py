@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["dcm_body_to_ned", "ned_to_body", "specific_force_body"]
+__all__ = ["dcm_body_to_ned", "ned_to_body", "ned_to_body_floats", "specific_force_body"]
 
 
 def dcm_body_to_ned(quaternion) -> np.ndarray:
@@ -25,6 +25,15 @@ def dcm_body_to_ned(quaternion) -> np.ndarray:
 def ned_to_body(quaternion, v_ned) -> np.ndarray:
     """A NED vector in body axes (``R^T v``)."""
     return dcm_body_to_ned(quaternion).T @ np.asarray(v_ned, dtype=float)
+
+
+def ned_to_body_floats(quaternion, v_ned) -> tuple[float, float, float]:
+    """``R^T v`` in plain floats (what a sensor sampling at 100 Hz wants: no 3x3 array built)."""
+    qw, qx, qy, qz = quaternion.tolist() if type(quaternion) is np.ndarray else (float(a) for a in quaternion)
+    x, y, z = v_ned
+    return ((1 - 2 * (qy * qy + qz * qz)) * x + 2 * (qx * qy + qw * qz) * y + 2 * (qx * qz - qw * qy) * z,
+            2 * (qx * qy - qw * qz) * x + (1 - 2 * (qx * qx + qz * qz)) * y + 2 * (qy * qz + qw * qx) * z,
+            2 * (qx * qz + qw * qy) * x + 2 * (qy * qz - qw * qx) * y + (1 - 2 * (qx * qx + qy * qy)) * z)
 
 
 def specific_force_body(accel_ned_mps2, quaternion, gravity_mps2: float = 9.80665) -> np.ndarray:

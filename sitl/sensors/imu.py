@@ -166,19 +166,17 @@ class Imu(Sensor):
             rotor_axes_body = [[0.0, 0.0, -1.0]] * int(n_rotors)
         self.e1, self.e2 = _disc_axes(rotor_axes_body) if len(rotor_axes_body) else (np.zeros((0, 3)),) * 2
         self.n_rotors = self.e1.shape[0]
-        three = np.ones(3)
-        self._white = np.concatenate([three * p.accel_noise_density_mps2_rthz,
-                                      three * p.gyro_noise_density_radps_rthz]) * math.sqrt(p.rate_hz)
-        self._walk = np.concatenate([three * p.accel_bias_random_walk_mps3_rthz,
-                                     three * p.gyro_bias_random_walk_radps2_rthz])
-        self._range = np.concatenate([three * p.accel_range_mps2, three * p.gyro_range_radps])
-        self._neg_range = -self._range
-        lsb = np.concatenate([three * p.accel_lsb_mps2, three * p.gyro_lsb_radps])
-        self._lsb = np.where(lsb > 0.0, lsb, 1.0)
-        self._quantised = lsb > 0.0
-        self._all_quantised = bool(np.all(self._quantised))
+        self._e12 = [(tuple(a), tuple(b)) for a, b in zip(self.e1.tolist(), self.e2.tolist())]
+        # per axis (accelerometer x, y, z, gyroscope x, y, z), as plain floats: on six numbers a
+        # loop of float arithmetic costs a third of the numpy calls doing the same
+        a, g = (0, 1, 2), (3, 4, 5)
+        per = lambda acc, gyr: [acc if i in a else gyr for i in a + g]          # noqa: E731
+        self._white = [v * math.sqrt(p.rate_hz) for v in per(p.accel_noise_density_mps2_rthz,
+                                                               p.gyro_noise_density_radps_rthz)]
+        self._walk = per(p.accel_bias_random_walk_mps3_rthz, p.gyro_bias_random_walk_radps2_rthz)
+        self._range = per(p.accel_range_mps2, p.gyro_range_radps)
+        self._lsb = per(p.accel_lsb_mps2, p.gyro_lsb_radps)
         self._vib = (p.accel_vibration_mps2_per_radps2, p.gyro_vibration_radps_per_radps2)
-        self._x = np.empty(6)
         super().__init__(p.rate_hz, seed)
 
     def _restart(self):
@@ -189,8 +187,20 @@ class Imu(Sensor):
         # turn-on draws, in this order: bias (6), scale (6), rotor phases (n)
         self.turn_on_bias = sig_b0 * self.rng.standard_normal(6)
         self.scale = 1.0 + sig_s * self.rng.standard_normal(6)
-        self.phase_rad = self.rng.uniform(0.0, 2.0 * math.pi, self.n_rotors)
-        self.bias_walk = np.zeros(6)
+        self._b0 = self.turn_on_bias.tolist()
+        self._scale = self.scale.tolist()
+        self._phase = self.rng.uniform(0.0, 2.0 * math.pi, self.n_rotors).tolist()
+        self._walked = [0.0] * 6
+
+    @property
+    def phase_rad(self) -> np.ndarray:
+        """The rotors' present vibration phases (rad)."""
+        return np.array(self._phase)
+
+    @property
+    def bias_walk(self) -> np.ndarray:
+        """The random-walk part of the biases (accelerometer x, y, z, then gyroscope x, y, z)."""
+        return np.array(self._walked)
 
     @property
     def accel_bias_mps2(self) -> np.ndarray:
@@ -206,7 +216,8 @@ class Imu(Sensor):
         """The unscaled vibration vector ``sum_i omega_i^2 (cos phi_i e1_i + sin phi_i e2_i)`` at the
         present phases ((rad/s)^2, body axes)."""
         w2 = np.square(np.asarray(rotor_speeds_radps, dtype=float))
-        return (w2 * np.cos(self.phase_rad)) @ self.e1 + (w2 * np.sin(self.phase_rad)) @ self.e2
+        ph = self.phase_rad
+        return (w2 * np.cos(ph)) @ self.e1 + (w2 * np.sin(ph)) @ self.e2
 
     def sample(self, t, specific_force_body_mps2, rates_body_radps, rotor_speeds_radps=None) -> ImuReading:
         """Take a sample at ``t`` (float s or integer us).
@@ -221,30 +232,44 @@ class Imu(Sensor):
             Rotor speeds (rad/s); None or empty: no vibration.
         """
         t_s, dt = self._step(t)
-        x = self._x
-        x[:3] = specific_force_body_mps2
-        x[3:] = rates_body_radps
-        noise = self.normals.take(12)
+        noise = self.normals.take(12).tolist()
+        x = _floats(specific_force_body_mps2) + _floats(rates_body_radps)
+        walked = self._walked
         if dt > 0.0:
-            self.bias_walk += (self._walk * math.sqrt(dt)) * noise[6:]
+            sq = math.sqrt(dt)
+            walk = self._walk
+            for i in range(6):
+                walked[i] += walk[i] * sq * noise[6 + i]
         if rotor_speeds_radps is not None and self.n_rotors:
-            w = np.asarray(rotor_speeds_radps, dtype=float)
-            if dt > 0.0:
-                self.phase_rad += w * dt               # (unwrapped: 1e-10 rad of resolution after days)
-            w2 = w * w
-            v = np.dot(w2 * np.cos(self.phase_rad), self.e1) + np.dot(w2 * np.sin(self.phase_rad), self.e2)
-            x[:3] += self._vib[0] * v
-            x[3:] += self._vib[1] * v
-        y = self.scale * x
-        y += self.turn_on_bias
-        y += self.bias_walk
-        y += self._white * noise[:6]
-        np.minimum(y, self._range, out=y)                # (np.clip costs 7x more on 6 numbers)
-        np.maximum(y, self._neg_range, out=y)
-        if self._all_quantised:
-            y /= self._lsb
-            np.rint(y, out=y)
-            y *= self._lsb
-        elif self._quantised.any():
-            y = np.where(self._quantised, self._lsb * np.rint(y / self._lsb), y)
-        return ImuReading(t_s, y[:3], y[3:])
+            vx = vy = vz = 0.0
+            phase = self._phase
+            cos, sin = math.cos, math.sin
+            for i, (w, (a, b)) in enumerate(zip(_floats(rotor_speeds_radps), self._e12)):
+                ph = phase[i] + w * dt          # (unwrapped: 1e-10 rad of resolution after days)
+                phase[i] = ph
+                w2 = w * w
+                c, s = w2 * cos(ph), w2 * sin(ph)
+                vx += c * a[0] + s * b[0]
+                vy += c * a[1] + s * b[1]
+                vz += c * a[2] + s * b[2]
+            ca, cg = self._vib
+            x[0] += ca * vx
+            x[1] += ca * vy
+            x[2] += ca * vz
+            x[3] += cg * vx
+            x[4] += cg * vy
+            x[5] += cg * vz
+        scale, b0, white, rng, lsb = self._scale, self._b0, self._white, self._range, self._lsb
+        y = [0.0] * 6
+        for i in range(6):
+            v = scale[i] * x[i] + b0[i] + walked[i] + white[i] * noise[i]
+            r = rng[i]
+            v = r if v > r else (-r if v < -r else v)
+            q = lsb[i]
+            y[i] = q * round(v / q) if q > 0.0 else v
+        return ImuReading(t_s, np.array(y[:3]), np.array(y[3:]))
+
+
+def _floats(v) -> list:
+    """A vector as a list of floats (``tolist`` for an array: the cheapest way out of numpy)."""
+    return v.tolist() if type(v) is np.ndarray else [float(a) for a in v]

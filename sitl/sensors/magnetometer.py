@@ -30,7 +30,7 @@ from typing import NamedTuple
 import numpy as np
 
 from sitl.physics.params import TomlParams, finite, length, nonnegative, positive
-from sitl.sensors.frames import dcm_body_to_ned
+from sitl.sensors.frames import ned_to_body_floats
 from sitl.sensors.sampling import Sensor
 
 __all__ = ["MagnetometerParams", "MagnetometerReading", "Magnetometer", "earth_field_ned_nT"]
@@ -117,8 +117,9 @@ class Magnetometer(Sensor):
         p = params
         self.params = p
         self.field_ned_nT = earth_field_ned_nT(p.total_intensity_nT, p.declination_deg, p.inclination_deg)
-        self._soft = np.asarray(p.soft_iron, dtype=float)
-        self._hard = np.asarray(p.hard_iron_nT, dtype=float)
+        self._field = tuple(self.field_ned_nT.tolist())
+        self._soft = [tuple(float(v) for v in row) for row in p.soft_iron]
+        self._hard = tuple(float(v) for v in p.hard_iron_nT)
         super().__init__(p.rate_hz, seed)
 
     def _restart(self):
@@ -129,10 +130,13 @@ class Magnetometer(Sensor):
         NED, scalar first)."""
         t_s, _ = self._step(t)
         p = self.params
-        b = self._soft @ (dcm_body_to_ned(quaternion).T @ self.field_ned_nT) + self._hard
-        b = b + p.noise_sigma_nT * self.normals.take(3)
-        np.minimum(b, p.range_nT, out=b)
-        np.maximum(b, -p.range_nT, out=b)
-        if p.lsb_nT > 0.0:
-            b = p.lsb_nT * np.rint(b / p.lsb_nT)
-        return MagnetometerReading(t_s, b)
+        bb = ned_to_body_floats(quaternion, self._field)
+        noise = self.normals.take(3).tolist()
+        r, q = p.range_nT, p.lsb_nT
+        out = [0.0] * 3
+        for i in range(3):                      # plain floats: a third of the cost of numpy on 3 numbers
+            row = self._soft[i]
+            v = row[0] * bb[0] + row[1] * bb[1] + row[2] * bb[2] + self._hard[i] + p.noise_sigma_nT * noise[i]
+            v = r if v > r else (-r if v < -r else v)
+            out[i] = q * round(v / q) if q > 0.0 else v
+        return MagnetometerReading(t_s, np.array(out))
