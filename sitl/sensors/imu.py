@@ -155,7 +155,7 @@ class Imu(Sensor):
     --------
     >>> imu = Imu(ImuParams(), seed=1, n_rotors=4)
     >>> r = imu.sample(0.0, [0.0, 0.0, -9.80665], [0.0, 0.0, 0.0], [0.0] * 4)
-    >>> r.accel_mps2.shape, imu.due(0.0005), imu.due(1000)
+    >>> r.accel_mps2.shape, imu.due(0.0005), imu.due(2500)    # 400 Hz: the next sample at 2.5 ms
     ((3,), False, True)
     """
 
