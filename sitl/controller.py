@@ -41,6 +41,10 @@ class TruthSample(NamedTuple):
         Number of ground-contact points touching.
     crashed : bool
         A crash (hard touchdown, structure strike) has happened.
+    sensors : sitl.sensors.tick.SensorSample or None
+        What the sensor models read as of this tick (the latest reading of each sensor), with
+        ``python -m sitl --sensors modelled``; None with ``--sensors ideal`` (the default: perfect
+        sensors are the fields above). See docs/sensors.md.
     """
     t_s: float
     x: np.ndarray
@@ -59,6 +63,7 @@ class TruthSample(NamedTuple):
     battery_soc: float
     contacts: int
     crashed: bool = False
+    sensors: object = None
 
 
 class ActuatorCommand(NamedTuple):

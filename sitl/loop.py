@@ -431,6 +431,12 @@ class SimLoop:
         ``"paced"`` (default): ``speedup`` says how fast; ``"stepped"``: sim time advances only
         when asked (:meth:`run_stepped`, :mod:`sitl.stepping`), the ticks of a step as fast as
         possible (``speedup`` is then 0).  Participants see it as ``host.stepped``.
+    sensors : sitl.sensors.suite.SensorSuite or sitl.sensors.tick.TickSensors, optional
+        Sensor models to sample once per tick (``--sensors modelled``): the controller's truth
+        sample then carries their readings (``truth.sensors``, :mod:`sitl.sensors.tick`). A suite
+        is wrapped in a :class:`~sitl.sensors.tick.TickSensors` at the loop's tick (its IMU should
+        run at the tick rate: :meth:`TickSensors.for_vehicle` builds it so). None (default,
+        ``--sensors ideal``): no sensor work at all, ``truth.sensors`` is None.
     physics_thread : bool or None
         Run the physics on a second core (:mod:`sitl.physics_thread`) while this thread does the
         tick's outputs; the flight is the same, bit for bit.  None (default): only as fast as
@@ -441,7 +447,7 @@ class SimLoop:
     def __init__(self, vehicle, controller, *, physics_hz: float = 1000.0, speedup: float = 1.0,
                  participants=(), x0=None, config: SitlConfig | None = None, truth_csv=None,
                  truth_every: int = 1, max_lag_s: float = 0.5, epoch_s: float | None = None,
-                 physics_thread: bool | None = None, clock: str = "paced"):
+                 physics_thread: bool | None = None, clock: str = "paced", sensors=None):
         self.vehicle = vehicle
         self.controller = controller
         self.config = config or SitlConfig()
@@ -472,6 +478,11 @@ class SimLoop:
             raise ValueError("the physics thread needs compiled kernels (numba; SITL_NO_JIT is set or numba is "
                              "missing)")
         self._use_physics_thread = bool(physics_thread)
+        if sensors is not None and not callable(getattr(sensors, "attach", None)):
+            from sitl.sensors.tick import TickSensors
+            sensors = TickSensors(sensors, self.tick_us / 1_000_000, vehicle.params.environment.gravity_mps2)
+        #: the sensor models sampled every tick (None: ideal sensors, nothing done)
+        self.sensors = sensors
         self._physics_thread = None
         self.max_lag_s = float(max_lag_s)
         self.x = np.array(vehicle.resting_state() if x0 is None else x0, dtype=float)
@@ -653,6 +664,10 @@ class SimLoop:
         sx, su, sc = self._sampled
         if truth is None or sx is not self.x or su is not self.u or sc != self.crashed:   # changed from outside
             truth = self.vehicle.truth(t, self.x, self.u, self.crashed)
+            if self.sensors is not None and self.ticks:
+                self.sensors.discontinuity()
+        if self.sensors is not None:
+            truth = self.sensors.attach(truth)
         for fn in self._hooks["before_update"]:
             fn(t_us, truth)
         cmd = self.controller.update(truth)

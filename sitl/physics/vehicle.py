@@ -840,7 +840,7 @@ class Vehicle:
         return _TruthSample._make((
             float(t), buf[:n], self.state_names, buf[0:3], buf[n + T_VNED:n + T_VNED + 3], buf[3:6], buf[6:10],
             buf[10:13], airspeed, buf[n + T_WIND:n + T_WIND + 3], buf[13 + nr:13 + 2 * nr],
-            buf[13 + 2 * nr:13 + 2 * nr + self.n_servos], bus_V, batt_A, soc, int(touching), crashed))
+            buf[13 + 2 * nr:13 + 2 * nr + self.n_servos], bus_V, batt_A, soc, int(touching), crashed, None))
 
     # -------------------------------------------------------------- ground
     def ground_event(self, x) -> str | None:

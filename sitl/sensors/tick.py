@@ -1,0 +1,295 @@
+"""The sensors as the loop samples them: once per controller tick, into the truth sample.
+
+``python -m sitl --sensors modelled`` gives the loop a :class:`TickSensors`; at every controller
+tick it samples the suite (:class:`sitl.sensors.suite.SensorSuite`) from the truth and puts a
+:class:`SensorSample` (the latest reading of each sensor) on the
+:class:`sitl.controller.TruthSample` the controller receives (its ``sensors`` field).
+``--sensors ideal`` (the default) attaches nothing (``sensors`` is None): the loop does no work
+for the sensors at all, and whoever wants noiseless readings makes them from two consecutive
+truth samples with :class:`IdealSensors` (the MAVLink face does, for its raw-sensor messages).
+
+Simplifications (named)
+-----------------------
+* **Sensors sampled at the controller tick.** The IMU reports at every tick (its ``rate_hz`` is
+  replaced by the tick rate, 100 Hz for the 100 Hz autopilot); the other sensors are sampled when
+  due at their own rates, checked at ticks (a sensor faster than the tick gives one reading a
+  tick). The GPS's latency history is fed at ticks (the latency is resolved to a tick).
+* **A delta-velocity / delta-angle IMU.** Its reading at the tick ``t1`` is the mean over the tick
+  ``[t0, t1]`` just flown: the mean specific force is ``R^T ((v1 - v0) / T - g)`` from the NED
+  velocities at the tick's ends (exact in NED; rotated into body axes with the mid-tick attitude,
+  the normalised mean of the two quaternions), and the mean rate is the rotation vector of
+  ``q0* q1`` over ``T`` (exact for a rotation about a fixed axis; no coning term). No per-physics-step
+  work is needed. Its white noise is that of an averaged sample, ``density / sqrt(T)``; the rotor
+  vibration is still one sample of the sinusoid at ``t1`` (no anti-aliasing: it aliases).
+  At the first tick (and after the state was set from outside) there is no previous tick: the
+  acceleration is taken as zero and the rates as the truth's.
+* **VIBRATION** is ArduPilot's measure of the accelerometer's high-frequency content: each
+  axis's reading minus its 5 Hz low-pass, squared and low-passed at 2 Hz, square-rooted
+  (m/s^2 RMS); the clipping count is of accelerometer samples with an axis at its range.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+from typing import NamedTuple
+
+import numpy as np
+
+from sitl.geodesy import DEFAULT_HOME
+from sitl.physics.atmosphere import isa
+from sitl.sensors.airspeed import AirspeedReading, indicated_airspeed_mps
+from sitl.sensors.barometer import BarometerReading
+from sitl.sensors.frames import ned_to_body_floats
+from sitl.sensors.gps import GpsReading
+from sitl.sensors.imu import ImuReading
+from sitl.sensors.magnetometer import MagnetometerReading, earth_field_ned_nT
+from sitl.sensors.params import SensorParams, sensor_params
+from sitl.sensors.suite import SensorSuite
+
+__all__ = ["SensorSample", "TickSensors", "IdealSensors", "tick_mean_specific_force", "tick_mean_rates",
+           "STANDARD_GRAVITY"]
+
+STANDARD_GRAVITY = 9.80665
+
+#: ArduPilot's vibration filters (AP_InertialSensor): the high-pass corner and the RMS low-pass
+_VIBE_FLOOR_HZ = 5.0
+_VIBE_RMS_HZ = 2.0
+
+
+class SensorSample(NamedTuple):
+    """What the sensors read, as of one tick: the latest reading of each (None before its first).
+
+    Attributes
+    ----------
+    t_s : float
+        The tick's time (s); each reading has its own ``t_s``.
+    imu, mag, baro, gps, airspeed
+        :class:`~sitl.sensors.imu.ImuReading`, ``MagnetometerReading``, ``BarometerReading``,
+        ``GpsReading``, ``AirspeedReading`` (or None).
+    vibration_mps2 : tuple of 3 floats
+        The accelerometer's high-frequency content per axis (m/s^2 RMS, ArduPilot's VIBRATION).
+    accel_clipping : int
+        Accelerometer samples with an axis at its range, since the start.
+    """
+    t_s: float
+    imu: ImuReading | None
+    mag: MagnetometerReading | None
+    baro: BarometerReading | None
+    gps: GpsReading | None
+    airspeed: AirspeedReading | None
+    vibration_mps2: tuple = (0.0, 0.0, 0.0)
+    accel_clipping: int = 0
+
+
+def _qlist(q):
+    return q.tolist() if type(q) is np.ndarray else [float(a) for a in q]
+
+
+def tick_mean_specific_force(v0, v1, q0, q1, T: float, gravity_mps2: float = STANDARD_GRAVITY) -> tuple:
+    """The mean specific force over a tick of ``T`` s, body axes (m/s^2): ``R_mid^T ((v1 - v0) / T - g)``.
+
+    ``v0``, ``v1``: NED velocities at the tick's ends; ``q0``, ``q1``: the attitudes there
+    (body -> NED, scalar first); ``R_mid`` is the rotation of their normalised mean (the nearer of
+    ``q1`` and ``-q1``). In NED the mean is exact (the mean acceleration is the velocity change
+    over the time); the rotation with the mid-tick attitude is exact for a constant attitude.
+    """
+    a0, a1 = _qlist(q0), _qlist(q1)
+    if a0[0] * a1[0] + a0[1] * a1[1] + a0[2] * a1[2] + a0[3] * a1[3] < 0.0:
+        a1 = [-c for c in a1]
+    m = [a0[i] + a1[i] for i in range(4)]
+    n = math.sqrt(m[0] * m[0] + m[1] * m[1] + m[2] * m[2] + m[3] * m[3])
+    m = [c / n for c in m] if n > 0.0 else a1
+    w0, w1 = _qlist(v0), _qlist(v1)
+    inv = 1.0 / T
+    return ned_to_body_floats(m, ((w1[0] - w0[0]) * inv, (w1[1] - w0[1]) * inv,
+                                  (w1[2] - w0[2]) * inv - gravity_mps2))
+
+
+def tick_mean_rates(q0, q1, T: float) -> tuple:
+    """The mean body rates over a tick (rad/s): the rotation vector of ``q0* q1`` (the body-frame
+    attitude change) over ``T``; exact for a rotation about a fixed axis."""
+    w0, x0, y0, z0 = _qlist(q0)
+    w1, x1, y1, z1 = _qlist(q1)
+    # conj(q0) * q1
+    w = w0 * w1 + x0 * x1 + y0 * y1 + z0 * z1
+    x = w0 * x1 - x0 * w1 - y0 * z1 + z0 * y1
+    y = w0 * y1 + x0 * z1 - y0 * w1 - z0 * x1
+    z = w0 * z1 - x0 * y1 + y0 * x1 - z0 * w1
+    if w < 0.0:
+        w, x, y, z = -w, -x, -y, -z
+    s = math.sqrt(x * x + y * y + z * z)
+    k = (2.0 * math.atan2(s, w) / s if s > 1e-12 else 2.0 / max(w, 1e-300)) / T
+    return (k * x, k * y, k * z)
+
+
+class TickSensors:
+    """The suite sampled once per controller tick (see the module notes).
+
+    Parameters
+    ----------
+    suite : SensorSuite
+        Its IMU should run at the tick rate (:meth:`for_vehicle` builds it so).
+    tick_s : float
+        The controller tick (s).
+    gravity_mps2 : float
+        The plant's gravity (the vehicle file's ``environment.gravity_mps2``): at rest the
+        accelerometer reads exactly ``-g`` up.
+    """
+
+    def __init__(self, suite: SensorSuite, tick_s: float, gravity_mps2: float = STANDARD_GRAVITY):
+        self.suite = suite
+        self.tick_s = float(tick_s)
+        self.g = float(gravity_mps2)
+        p = suite.imu.params
+        self._accel_range = float(p.accel_range_mps2)
+        self._air_axis = suite.airspeed.axis
+        fs = 1.0 / self.tick_s
+        self._a_floor = 1.0 / (1.0 + fs / (2.0 * math.pi * _VIBE_FLOOR_HZ))
+        self._a_rms = 1.0 / (1.0 + fs / (2.0 * math.pi * _VIBE_RMS_HZ))
+        self.reset()
+
+    @classmethod
+    def for_vehicle(cls, vehicle, tick_s: float, home=None, seed: int | None = None) -> "TickSensors":
+        """The vehicle's suite (its ``[sensors]`` table, seed ``sensors.seed`` unless ``seed``), the IMU at
+        the tick rate; ``home`` (lat, lon, alt) the NED origin (default: ArduPilot's CMAC at the
+        vehicle's home altitude)."""
+        env = vehicle.params.environment
+        if home is None:
+            home = (DEFAULT_HOME[0], DEFAULT_HOME[1], env.home_altitude_m)
+        params = sensor_params(vehicle)
+        params = replace(params, imu=replace(params.imu, rate_hz=1.0 / float(tick_s)))
+        axes = [r.axis for r in vehicle.params.rotors]
+        suite = SensorSuite(params, seed, home, env.temperature_offset_K, axes)
+        return cls(suite, tick_s, env.gravity_mps2)
+
+    def reset(self, seed: int | None = None) -> None:
+        """Every sensor restarted (:meth:`SensorSuite.reset`), no previous tick."""
+        self.suite.reset(seed)
+        self._prev = None
+        self._latest = [None] * 5
+        self._lp = None
+        self._ms = [0.0, 0.0, 0.0]
+        self._clip = 0
+
+    def discontinuity(self) -> None:
+        """The state was set from outside (a reset of the vehicle): forget the previous tick and the
+        GPS's history (it would interpolate across the jump)."""
+        self._prev = None
+        self.suite.gps.history.clear()
+
+    def sample(self, truth) -> SensorSample:
+        """Sample the sensors at the truth sample's time: the IMU always, the others when due."""
+        s = self.suite
+        t_s = float(truth.t_s)
+        t_us = int(round(t_s * 1e6))
+        q1, v1 = truth.quaternion, truth.velocity_ned_mps
+        prev = self._prev
+        if prev is not None and t_s > prev[0]:
+            T = t_s - prev[0]
+            f = tick_mean_specific_force(prev[1], v1, prev[2], q1, T, self.g)
+            w = tick_mean_rates(prev[2], q1, T)
+        else:
+            f = ned_to_body_floats(q1, (0.0, 0.0, -self.g))
+            w = truth.rates_radps
+        self._prev = (t_s, v1, q1)
+        imu = s.imu.sample(t_us, f, w, truth.rotor_speeds_radps)
+        latest = self._latest
+        latest[0] = imu
+        # vibration: ArduPilot's high-pass, square, low-pass, root
+        acc = imu.accel_mps2.tolist()
+        lp = self._lp
+        if lp is None:
+            lp = self._lp = list(acc)
+        af, ar, ms = self._a_floor, self._a_rms, self._ms
+        rng = self._accel_range - 1e-9
+        clipped = False
+        for i in range(3):
+            lp[i] += af * (acc[i] - lp[i])
+            d = acc[i] - lp[i]
+            ms[i] += ar * (d * d - ms[i])
+            if abs(acc[i]) >= rng:
+                clipped = True
+        if clipped:
+            self._clip += 1
+        down = float(truth.position_ned_m[2])
+        m = s.mag.poll(t_us, q1)
+        if m is not None:
+            latest[1] = m
+        b = s.baro.poll(t_us, down)
+        if b is not None:
+            latest[2] = b
+        g = s.gps.poll(t_us, truth.position_ned_m, v1)
+        if g is not None:
+            latest[3] = g
+        if s.airspeed.due(t_us):
+            vw = v1.tolist()
+            wn = truth.wind_ned_mps.tolist()
+            air = ned_to_body_floats(q1, (vw[0] - wn[0], vw[1] - wn[1], vw[2] - wn[2]))
+            latest[4] = s.airspeed.sample(t_us, air, down)
+        return SensorSample(t_s, imu, latest[1], latest[2], latest[3], latest[4],
+                            (math.sqrt(ms[0]), math.sqrt(ms[1]), math.sqrt(ms[2])), self._clip)
+
+    def attach(self, truth):
+        """``truth`` with its ``sensors`` field set to :meth:`sample`'s reading."""
+        return truth._replace(sensors=self.sample(truth))
+
+
+class IdealSensors:
+    """Noiseless readings made from two consecutive truth samples (``--sensors ideal``).
+
+    The IMU reads the tick-mean specific force and rates (the same formulas as the modelled IMU,
+    no errors); the magnetometer the Earth's field of the ``[sensors.mag]`` table in body axes
+    (its soft and hard iron applied, no noise, no LSB); the barometer the ISA pressure and
+    temperature at the true altitude; the airspeed sensor the dynamic pressure along its axis.
+    No GPS reading (an ideal receiver is the truth itself). No vibration.
+
+    Parameters
+    ----------
+    params : SensorParams
+    home_altitude_m, temperature_offset_K, gravity_mps2 : float
+        The vehicle's environment.
+    """
+
+    def __init__(self, params: SensorParams = SensorParams(), home_altitude_m: float = 0.0,
+                 temperature_offset_K: float = 0.0, gravity_mps2: float = STANDARD_GRAVITY):
+        mp = params.mag
+        self.field_ned_nT = tuple(earth_field_ned_nT(mp.total_intensity_nT, mp.declination_deg,
+                                                     mp.inclination_deg).tolist())
+        self._soft = [tuple(float(v) for v in row) for row in mp.soft_iron]
+        self._hard = tuple(float(v) for v in mp.hard_iron_nT)
+        self._axis = tuple(float(a) for a in params.airspeed.axis)
+        self.home_altitude_m = float(home_altitude_m)
+        self.temperature_offset_K = float(temperature_offset_K)
+        self.g = float(gravity_mps2)
+
+    @classmethod
+    def for_vehicle(cls, vehicle, home_altitude_m: float | None = None) -> "IdealSensors":
+        env = vehicle.params.environment
+        alt = env.home_altitude_m if home_altitude_m is None else float(home_altitude_m)
+        return cls(sensor_params(vehicle), alt, env.temperature_offset_K, env.gravity_mps2)
+
+    def sample(self, prev, truth) -> SensorSample:
+        """The readings at ``truth`` after the tick that started at ``prev`` (None: no previous tick,
+        the acceleration taken as zero)."""
+        t_s = float(truth.t_s)
+        q1, v1 = truth.quaternion, truth.velocity_ned_mps
+        if prev is not None and t_s > float(prev.t_s):
+            T = t_s - float(prev.t_s)
+            f = tick_mean_specific_force(prev.velocity_ned_mps, v1, prev.quaternion, q1, T, self.g)
+            w = tick_mean_rates(prev.quaternion, q1, T)
+        else:
+            f = ned_to_body_floats(q1, (0.0, 0.0, -self.g))
+            w = tuple(truth.rates_radps.tolist())
+        imu = ImuReading(t_s, np.array(f), np.array(w))
+        bb = ned_to_body_floats(q1, self.field_ned_nT)
+        mag = MagnetometerReading(t_s, np.array([r[0] * bb[0] + r[1] * bb[1] + r[2] * bb[2] + h
+                                                 for r, h in zip(self._soft, self._hard)]))
+        down = float(truth.position_ned_m[2])
+        rho, temp, pres, _ = isa(self.home_altitude_m - down, self.temperature_offset_K)
+        baro = BarometerReading(t_s, float(pres), float(temp))
+        vw, wn = v1.tolist(), truth.wind_ned_mps.tolist()
+        air = ned_to_body_floats(q1, (vw[0] - wn[0], vw[1] - wn[1], vw[2] - wn[2]))
+        ax = self._axis
+        u = air[0] * ax[0] + air[1] * ax[1] + air[2] * ax[2]
+        dp = 0.5 * rho * u * abs(u)
+        return SensorSample(t_s, imu, mag, baro, None, AirspeedReading(t_s, dp, indicated_airspeed_mps(dp)))

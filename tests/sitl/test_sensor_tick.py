@@ -1,0 +1,149 @@
+"""The sensors sampled at the controller tick (``--sensors modelled``): the tick-mean IMU, the readings on
+the truth sample, and ideal mode unchanged."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from sitl.controller import ActuatorCommand
+from sitl.loop import SimLoop
+from sitl.sensors.frames import dcm_body_to_ned
+from sitl.sensors.tick import (STANDARD_GRAVITY, IdealSensors, SensorSample, TickSensors, tick_mean_rates,
+                               tick_mean_specific_force)
+
+G = STANDARD_GRAVITY
+T = 0.01
+
+
+def _quat(axis, angle):
+    a = np.asarray(axis, float) / np.linalg.norm(axis)
+    return np.concatenate([[math.cos(angle / 2)], math.sin(angle / 2) * a])
+
+
+ATTITUDES = [np.array([1.0, 0.0, 0.0, 0.0]), _quat([0, 1, 0], math.pi / 2),      # level; tail-sitter on its tail
+             _quat([0.3, -0.5, 0.8], 1.1)]
+
+
+@pytest.mark.parametrize("q", ATTITUDES)
+def test_free_fall_reads_zero(q):
+    v0 = np.array([3.0, -1.0, 2.0])
+    f = tick_mean_specific_force(v0, v0 + np.array([0.0, 0.0, G]) * T, q, q, T, G)
+    np.testing.assert_allclose(f, 0.0, atol=1e-9)
+
+
+@pytest.mark.parametrize("q", ATTITUDES)
+def test_at_rest_reads_g_up(q):
+    f = np.array(tick_mean_specific_force([0, 0, 0], [0, 0, 0], q, q, T, G))
+    R = dcm_body_to_ned(q)
+    np.testing.assert_allclose(R @ f, [0.0, 0.0, -G], atol=1e-12)     # in NED: g, pointing up
+    assert np.linalg.norm(f) == pytest.approx(G)
+
+
+def test_level_and_tail_sitter_axes_at_rest():
+    level = tick_mean_specific_force([0, 0, 0], [0, 0, 0], ATTITUDES[0], ATTITUDES[0], T, G)
+    np.testing.assert_allclose(level, [0.0, 0.0, -G], atol=1e-12)    # FRD: z down reads -g
+    tail = tick_mean_specific_force([0, 0, 0], [0, 0, 0], ATTITUDES[1], ATTITUDES[1], T, G)
+    np.testing.assert_allclose(tail, [G, 0.0, 0.0], atol=1e-12)      # body x up reads +g
+
+
+@pytest.mark.parametrize("q", ATTITUDES)
+def test_constant_acceleration_reads_a_minus_g(q):
+    a = np.array([1.5, -2.0, -4.0])
+    v0 = np.array([10.0, 0.0, -1.0])
+    f = tick_mean_specific_force(v0, v0 + a * T, q, q, T, G)
+    np.testing.assert_allclose(f, dcm_body_to_ned(q).T @ (a - [0.0, 0.0, G]), atol=1e-9)
+
+
+def test_mean_rates_of_a_rotation_about_a_fixed_axis():
+    q0 = ATTITUDES[2]
+    w = np.array([0.4, -1.2, 2.5])                 # body rates, rad/s, constant over the tick
+    ang = np.linalg.norm(w) * T
+    q1 = _qmul(q0, _quat(w, ang))
+    np.testing.assert_allclose(tick_mean_rates(q0, q1, T), w, rtol=1e-9)
+    np.testing.assert_allclose(tick_mean_rates(q0, -q1, T), w, rtol=1e-9)        # either sign of q1
+    np.testing.assert_allclose(tick_mean_rates(q0, q0, T), 0.0, atol=1e-12)
+
+
+def _qmul(a, b):
+    w1, x1, y1, z1 = a
+    w2, x2, y2, z2 = b
+    return np.array([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2])
+
+
+class Hold:
+    """Open loop: hold the hover voltages; keeps what it was given."""
+
+    def __init__(self, vehicle, u):
+        self.rate_hz = 100.0
+        self.u = np.asarray(u, float)
+        self.ns = vehicle.n_servos
+        self.truths = []
+
+    def update(self, truth):
+        self.truths.append(truth)
+        return ActuatorCommand(self.u.copy(), np.zeros(self.ns))
+
+
+def _run(vehicle, x0, u, sensors, seconds=1.0):
+    c = Hold(vehicle, u)
+    loop = SimLoop(vehicle, c, speedup=0, x0=x0, physics_thread=False)
+    if sensors:
+        loop.sensors = TickSensors.for_vehicle(vehicle, loop.tick_us / 1e6, seed=3)
+    loop.run(seconds)
+    return c, loop
+
+
+def test_the_sensors_do_not_change_the_flight_and_ideal_attaches_nothing(quad, hover):
+    x0, u0 = hover
+    ideal, li = _run(quad, x0, u0, False)
+    modelled, lm = _run(quad, x0, u0, True)
+    assert li.sensors is None and all(t.sensors is None for t in ideal.truths)
+    np.testing.assert_array_equal(li.x, lm.x)                                     # bit for bit
+    np.testing.assert_array_equal(np.array([t.x for t in ideal.truths]), np.array([t.x for t in modelled.truths]))
+    s = modelled.truths[-1].sensors
+    assert isinstance(s, SensorSample) and s.t_s == modelled.truths[-1].t_s
+    assert s.imu.t_s == s.t_s and s.mag is not None and s.baro is not None and s.gps is not None
+    assert s.airspeed is not None
+
+
+def test_at_rest_the_modelled_imu_reads_g_up_with_noise(quad):
+    """Resting on its tail: body x up reads +g (within the turn-on bias and scale error), the noise
+    of an averaged sample density / sqrt(T)."""
+    c, loop = _run(quad, None, np.zeros(quad.nu), True, seconds=2.0)
+    acc = np.array([t.sensors.imu.accel_mps2 for t in c.truths[1:]])
+    assert acc[:, 0].mean() == pytest.approx(G, abs=0.5)
+    assert abs(acc[:, 1].mean()) < 0.5 and abs(acc[:, 2].mean()) < 0.5
+    p = loop.sensors.suite.imu.params
+    sigma = p.accel_noise_density_mps2_rthz / math.sqrt(loop.tick_us / 1e6)
+    assert acc[:, 1].std() == pytest.approx(sigma, rel=0.3)                       # 0.02 m/s^2 at 100 Hz
+    assert loop.sensors.suite.imu.rate_hz == 100.0
+    # ideal readings of the same truth: exactly the tick mean, no error
+    ideal = IdealSensors.for_vehicle(quad)
+    r = ideal.sample(c.truths[-2], c.truths[-1])
+    np.testing.assert_allclose(r.imu.accel_mps2, tick_mean_specific_force(
+        c.truths[-2].velocity_ned_mps, c.truths[-1].velocity_ned_mps, c.truths[-2].quaternion,
+        c.truths[-1].quaternion, 0.01, quad.params.environment.gravity_mps2))
+    assert r.imu.accel_mps2[0] == pytest.approx(quad.params.environment.gravity_mps2, abs=1e-3)
+    assert r.gps is None and r.vibration_mps2 == (0.0, 0.0, 0.0)
+
+
+def test_gps_cold_start_and_rates_at_ticks(quad):
+    c, loop = _run(quad, None, np.zeros(quad.nu), True, seconds=1.0)
+    gps = [t.sensors.gps for t in c.truths]
+    assert {g.fix_type for g in gps} == {1}                                       # a cold start: 26 s
+    assert len({g.t_s for g in gps}) == 5                                         # 5 Hz
+    assert len({t.sensors.baro.t_s for t in c.truths}) == 50                      # 50 Hz
+    assert len({t.sensors.mag.t_s for t in c.truths}) == 100
+
+
+def test_vibration_grows_with_the_rotors(quad, hover):
+    x0, u0 = hover
+    hov, _ = _run(quad, x0, u0, True, seconds=2.0)
+    rest, _ = _run(quad, None, np.zeros(quad.nu), True, seconds=2.0)
+    v_hover = np.array(hov.truths[-1].sensors.vibration_mps2)
+    v_rest = np.array(rest.truths[-1].sensors.vibration_mps2)
+    assert v_rest.max() < 0.1 and v_hover.max() > 0.5, (v_rest, v_hover)
+    assert hov.truths[-1].sensors.accel_clipping == 0
