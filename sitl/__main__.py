@@ -154,6 +154,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="override a vehicle-file value by its dotted key (TOML value syntax), e.g. "
                         "body.mass_kg=2.8, rotors[0].spin=-1, ground.crash_speed_mps=4; validated like the file "
                         "(repeatable)")
+    g.add_argument("--sensors", choices=("ideal", "modelled"), default="ideal",
+                   help="ideal (default): the autopilot and the raw-sensor telemetry see the truth; modelled: the "
+                        "sensor models (docs/sensors.md) are sampled every controller tick, their readings go to "
+                        "the controller and to RAW_IMU, SCALED_IMU, SCALED_PRESSURE, VIBRATION and GPS_RAW_INT "
+                        "(seed: the vehicle file's sensors.seed, default 0; --param sensors.seed=N)")
     cli.add_wind_options(ap)
 
     g = ap.add_argument_group("time")
@@ -366,6 +371,9 @@ def _build_loop(args, factory, vehicle, rates, *, name: str, home, sysid: int, o
                        truth_every=args.truth_every, physics_thread=physics_thread, clock=clock)
     except ValueError as exc:
         return str(exc)
+    if getattr(args, "sensors", "ideal") == "modelled":
+        from sitl.sensors.tick import TickSensors
+        loop.sensors = TickSensors.for_vehicle(vehicle, loop.tick_us / 1_000_000, home=tuple(home))
     return controller, loop
 
 
@@ -514,6 +522,7 @@ def run(argv=None) -> int:
             "signing": args.signing_key_file is not None, "gcs_sysids": args.gcs_sysid,
             "physics_hz": loop.physics_hz, "controller_hz": loop.physics_hz / loop.divider,
             "speedup": args.speedup, "clock": args.clock, "physics_thread": loop.physics_on_thread,
+            "sensors": args.sensors,
             "truth_log": loop.truth_log is not None, "log_errors": loop.log_errors(), "stats": stats.as_dict()}
         extra = getattr(controller, "run_info", None)       # the controller's own figures (MAVLink counters)
         if callable(extra):
