@@ -56,6 +56,13 @@ def vehicle_info(vehicle) -> VehicleInfo:
                        battery_min_cell_V=float(getattr(b, "min_cell_V", 3.3)))
 
 
+def _ideal_sensors(vehicle):
+    """The noiseless readings of the vehicle's sensors (its ``[sensors]`` table and environment) that
+    the face's raw-sensor messages report when the truth carries no sensor readings (``--sensors ideal``)."""
+    from sitl.sensors.tick import IdealSensors
+    return IdealSensors.for_vehicle(vehicle)
+
+
 class EmbeddedAutopilot:
     """An :class:`autopilot.core.Autopilot` (or any object with its contract) behind a :class:`MavlinkFace`.
 
@@ -100,7 +107,7 @@ class EmbeddedAutopilot:
             stream_rates_hz=dict(config.stream_rates_hz),
             default_takeoff_alt_m=float(config.option("takeoff_alt_m", 10.0)),
             persona=str(config.option("persona", "ardupilot")), signing_key=signing_key,
-            gcs_sysids=gcs_sysids)
+            gcs_sysids=gcs_sysids, ideal_sensors=_ideal_sensors(vehicle))
         self._host = None
 
     @property

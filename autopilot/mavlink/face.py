@@ -228,7 +228,8 @@ class MavlinkFace(TelemetryMixin, CommandsMixin, SetpointsMixin, ManualMixin, Pa
     def __init__(self, autopilot, info: VehicleInfo, *, sysid: int = 1, compid: int = 1, home=DEFAULT_HOME,
                  outs=(("127.0.0.1", 14550),), listens=(), bind_address: str = "127.0.0.1", tlog_path=None,
                  stream_rates_hz: dict | None = None, default_takeoff_alt_m: float = 10.0,
-                 persona: str = "ardupilot", signing_key: bytes | None = None, gcs_sysids=None):
+                 persona: str = "ardupilot", signing_key: bytes | None = None, gcs_sysids=None,
+                 ideal_sensors=None):
         if not 1 <= int(sysid) <= 255:
             raise ValueError(f"sysid must be 1..255, got {sysid}")
         self.ap = autopilot
@@ -288,9 +289,18 @@ class MavlinkFace(TelemetryMixin, CommandsMixin, SetpointsMixin, ManualMixin, Pa
         self._tlog: TlogWriter | None = None
         self.t_us = 0
         self.truth = None
+        #: the truth sample of the tick before (for the ideal IMU's tick mean)
+        self._prev_truth = None
         self.command = None
         self.status = None
         self._snap = None
+        self._sens = None
+        if ideal_sensors is None:
+            from sitl.sensors.tick import IdealSensors
+            ideal_sensors = IdealSensors(home_altitude_m=float(home[2]))
+        #: the raw-sensor messages' readings when the truth carries none (``--sensors ideal``):
+        #: :class:`sitl.sensors.tick.IdealSensors`, noiseless readings of two consecutive truth samples
+        self.ideal_sensors = ideal_sensors
         self._streams: OrderedDict[str, _Stream] = OrderedDict()
         #: no stream is due before this tick (0: look; reset whenever a stream's rate or phase is changed)
         self._next_due = 0

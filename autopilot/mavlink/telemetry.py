@@ -44,6 +44,12 @@ STREAMS = OrderedDict([
     ("GLOBAL_POSITION_INT", (5.0, _DS.MAV_DATA_STREAM_POSITION)),
     ("LOCAL_POSITION_NED", (5.0, _DS.MAV_DATA_STREAM_POSITION)),
     ("GPS_RAW_INT", (2.0, _DS.MAV_DATA_STREAM_EXTENDED_STATUS)),
+    # the raw sensors (ArduPilot's RAW_SENSORS group: RAW_IMU, SCALED_IMU2, SCALED_PRESSURE; with one
+    # IMU, SCALED_IMU is the first IMU scaled, in the same group), VIBRATION in EXTRA3 as ArduPilot's
+    ("RAW_IMU", (2.0, _DS.MAV_DATA_STREAM_RAW_SENSORS)),
+    ("SCALED_IMU", (2.0, _DS.MAV_DATA_STREAM_RAW_SENSORS)),
+    ("SCALED_PRESSURE", (2.0, _DS.MAV_DATA_STREAM_RAW_SENSORS)),
+    ("VIBRATION", (1.0, _DS.MAV_DATA_STREAM_EXTRA3)),
     ("VFR_HUD", (4.0, _DS.MAV_DATA_STREAM_EXTRA2)),
     ("BATTERY_STATUS", (1.0, _DS.MAV_DATA_STREAM_EXTRA3)),
     ("HOME_POSITION", (0.2, None)),
@@ -84,6 +90,9 @@ _SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSO
 _CONTROL = (mavlink.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL | mavlink.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
             | mavlink.MAV_SYS_STATUS_SENSOR_YAW_POSITION | mavlink.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
             | mavlink.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS)
+
+#: m/s^2 -> milli-g (ArduPilot's RAW_IMU and SCALED_IMU units)
+_MG_PER_MPS2 = 1000.0 / 9.80665
 
 #: type_mask of the POSITION_TARGET_* feedback: position only
 _TM_POSITION_ONLY = 0b110111111000
@@ -169,8 +178,8 @@ class TelemetryMixin:
     def publish(self, t_us: int, truth, command=None):
         """Called after every controller update: refresh the status and send the streams that are due."""
         self.t_us = int(t_us)
-        self.truth, self.command = truth, command
-        self._snap = None
+        self._prev_truth, self.truth, self.command = self.truth, truth, command
+        self._snap = self._sens = None
         self._refresh_status()
         self._check_gcs_link()
         self._check_setpoint_stream()
@@ -311,7 +320,58 @@ class TelemetryMixin:
         v = s["v"]
         return self._enc.local_position_ned(s["ms"], p[0], p[1], p[2], v[0], v[1], v[2])
 
+    def _sensor_sample(self):
+        """The sensor readings of this tick: the truth's (``--sensors modelled``), else the ideal
+        readings of the truth (:class:`sitl.sensors.tick.IdealSensors`)."""
+        if self._sens is None:
+            sens = getattr(self.truth, "sensors", None)
+            self._sens = sens if sens is not None else self.ideal_sensors.sample(self._prev_truth, self.truth)
+        return self._sens
+
+    def _imu_fields(self):
+        """Accelerometer (mG), gyroscope (mrad/s), magnetometer (mGauss) as MAVLink's int16 fields."""
+        sens = self._sensor_sample()
+        out = []
+        imu = sens.imu
+        if imu is None:
+            out += [0] * 6
+        else:
+            out += [_clamp_int(a * _MG_PER_MPS2, -32767, 32767) for a in imu.accel_mps2.tolist()]
+            out += [_clamp_int(w * 1000.0, -32767, 32767) for w in imu.gyro_radps.tolist()]
+        mag = sens.mag
+        out += [0] * 3 if mag is None else [_clamp_int(b * 0.01, -32767, 32767) for b in mag.field_body_nT.tolist()]
+        return out
+
+    def _msg_raw_imu(self):
+        """RAW_IMU as ArduPilot sends it: the first IMU in mG, mrad/s and mGauss (not ADC counts);
+        temperature unknown (0)."""
+        return self._enc.raw_imu(self.t_us, *self._imu_fields(), 0, 0)
+
+    def _msg_scaled_imu(self):
+        return self._enc.scaled_imu(self._snapshot()["ms"] % (1 << 32), *self._imu_fields(), 0)
+
+    def _msg_scaled_pressure(self):
+        """SCALED_PRESSURE: the barometer (hPa, cdegC) and the pitot's differential pressure (hPa)."""
+        sens = self._sensor_sample()
+        baro, air = sens.baro, sens.airspeed
+        if baro is None:
+            p_hpa, temp = 0.0, 0
+        else:
+            p_hpa, temp = baro.pressure_Pa * 0.01, _clamp_int((baro.temperature_K - 273.15) * 100.0, -32767, 32767)
+        diff = 0.0 if air is None else air.differential_pressure_Pa * 0.01
+        return self._enc.scaled_pressure(self._snapshot()["ms"] % (1 << 32), p_hpa, diff, temp, 0)
+
+    def _msg_vibration(self):
+        """VIBRATION: the accelerometer's high-frequency content per axis (m/s^2 RMS) and its clipping
+        count (one IMU: clipping_1 and _2 zero); zero with ideal sensors."""
+        sens = self._sensor_sample()
+        vx, vy, vz = sens.vibration_mps2
+        return self._enc.vibration(self.t_us, vx, vy, vz, _clamp_int(sens.accel_clipping, 0, 2**32 - 1), 0, 0)
+
     def _msg_gps_raw_int(self):
+        gps = getattr(self.truth, "sensors", None)
+        if gps is not None:
+            return self._gps_raw_int_modelled(gps.gps)
         s = self._snapshot()
         v = s["v"]
         cog = UINT16_MAX if s["gs"] < 0.2 else _clamp_int(math.degrees(math.atan2(v[1], v[0])) % 360.0 * 100, 0, 35999)
@@ -320,6 +380,28 @@ class TelemetryMixin:
             self.t_us, mavlink.GPS_FIX_TYPE_3D_FIX, _clamp_int(s["lat"] * 1e7, -900000000, 900000000),
             _clamp_int(s["lon"] * 1e7, -1800000000, 1800000000), alt_mm, 80, 120,
             _clamp_int(s["gs"] * 100, 0, UINT16_MAX - 1), cog, 14, alt_mm, 300, 500, 100, 0, 0)
+
+    def _gps_raw_int_modelled(self, g):
+        """GPS_RAW_INT of the GPS model's reading (``--sensors modelled``): its position with its error,
+        its fix (1 during the cold start, no position), satellites, DOPs (eph/epv = HDOP/VDOP x 100)
+        and accuracies."""
+        if g is None:
+            return self._enc.gps_raw_int(self.t_us, mavlink.GPS_FIX_TYPE_NO_GPS, 0, 0, 0, UINT16_MAX, UINT16_MAX,
+                                         UINT16_MAX, UINT16_MAX, 0, 0, 0, 0, 0, 0, 0)
+        t_us = _clamp_int(g.t_s * 1e6, 0, 2**63)
+        if g.fix_type < mavlink.GPS_FIX_TYPE_2D_FIX or not math.isfinite(g.lat_deg):
+            return self._enc.gps_raw_int(t_us, int(g.fix_type), 0, 0, 0, UINT16_MAX, UINT16_MAX, UINT16_MAX,
+                                         UINT16_MAX, _clamp_int(g.satellites_visible, 0, 255), 0, 0, 0, 0, 0, 0)
+        vn, ve, _ = g.velocity_ned_mps.tolist()
+        gs = math.hypot(vn, ve)
+        cog = UINT16_MAX if gs < 0.2 else _clamp_int(math.degrees(math.atan2(ve, vn)) % 360.0 * 100, 0, 35999)
+        alt_mm = _clamp_int(g.alt_m * 1000, -INT32_MAX, INT32_MAX)
+        return self._enc.gps_raw_int(
+            t_us, int(g.fix_type), _clamp_int(g.lat_deg * 1e7, -900000000, 900000000),
+            _clamp_int(g.lon_deg * 1e7, -1800000000, 1800000000), alt_mm, _clamp_int(g.hdop * 100, 0, UINT16_MAX - 1),
+            _clamp_int(g.vdop * 100, 0, UINT16_MAX - 1), _clamp_int(gs * 100, 0, UINT16_MAX - 1), cog,
+            _clamp_int(g.satellites_visible, 0, 255), alt_mm, _clamp_int(g.h_acc_m * 1000, 0, 2**32 - 1),
+            _clamp_int(g.v_acc_m * 1000, 0, 2**32 - 1), _clamp_int(g.s_acc_mps * 1000, 0, 2**32 - 1), 0, 0)
 
     def _throttle_pct(self) -> int:
         cmd, tr = self.command, self.truth
