@@ -1,4 +1,4 @@
-"""Sensor models: what an autopilot would measure of the truth (a library; the loop does not use it yet).
+"""Sensor models: what an autopilot would measure of the truth (the loop samples them with ``--sensors modelled``).
 
 Modules, one model each (docs/sensors.md is the manual):
 
@@ -13,6 +13,8 @@ Modules, one model each (docs/sensors.md is the manual):
 * ``airspeed``: a pitot's differential pressure along a body axis, indicated airspeed;
 * ``params``: the optional ``[sensors]`` table of a vehicle file;
 * ``suite``: one of each, seeded from one seed.
+* ``tick``: the suite sampled once per controller tick into the truth sample (``TickSensors``), the
+  tick-mean IMU, and noiseless readings of the truth (``IdealSensors``).
 
 Inputs are truth quantities passed explicitly (SI units, NED world frame, FRD body frame,
 scalar-first body-to-NED quaternions), so the models are independent of the loop.

@@ -3,7 +3,8 @@
 :class:`SensorSuite` holds one of each model, seeded from one seed (``numpy.random.SeedSequence``
 spawns a child seed per sensor, so changing one sensor's parameters leaves the others' noise
 unchanged), and :meth:`SensorSuite.poll` hands each the truth it needs at a physics step, returning
-the readings that were due.  It is a library: the simulation loop does not call it (yet).
+the readings that were due.  The loop samples it once per controller tick through
+:class:`sitl.sensors.tick.TickSensors` (``python -m sitl --sensors modelled``).
 """
 from __future__ import annotations
 

@@ -126,7 +126,7 @@ def test_request_message_for_every_message_we_send(make_rig, persona):
     cur = decode(c.wait(unknown(CURRENT_MODE), 2.0), dev.MAVLink_current_mode_message)
     assert cur["custom_mode"] == make_persona(persona).custom_mode(r.face.status.mode)
     # what we cannot send: UNSUPPORTED at once, no STATUSTEXT
-    for msg_id in (mavlink.MAVLINK_MSG_ID_RAW_IMU, COMPONENT_METADATA, COMPONENT_INFORMATION, 12345):
+    for msg_id in (mavlink.MAVLINK_MSG_ID_OPTICAL_FLOW, COMPONENT_METADATA, COMPONENT_INFORMATION, 12345):
         t0 = time.monotonic()
         ack, texts = c.command_long(REQ, msg_id)
         assert ack.result == UNSUPPORTED and time.monotonic() - t0 < 0.5 and not texts, msg_id

@@ -14,7 +14,7 @@ ACCEPTED, DENIED = mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_DENIED
 ALL_TELEMETRY = ("HEARTBEAT", "ATTITUDE", "ATTITUDE_QUATERNION", "GLOBAL_POSITION_INT", "LOCAL_POSITION_NED",
                  "GPS_RAW_INT", "VFR_HUD", "SYS_STATUS", "BATTERY_STATUS", "HOME_POSITION", "EXTENDED_SYS_STATE",
                  "SERVO_OUTPUT_RAW", "STATUSTEXT", "AUTOPILOT_VERSION", "SYSTEM_TIME", "POSITION_TARGET_LOCAL_NED",
-                 "POSITION_TARGET_GLOBAL_INT", "MISSION_CURRENT")
+                 "POSITION_TARGET_GLOBAL_INT", "MISSION_CURRENT", "RAW_IMU", "SCALED_IMU", "SCALED_PRESSURE", "VIBRATION")
 
 
 @pytest.mark.parametrize("name, mav_type", [("hybrid_quadrotor", 20), ("hybrid_plane", mavlink.MAV_TYPE_FIXED_WING)])
@@ -92,6 +92,11 @@ def test_every_telemetry_message_arrives_with_sane_fields(make_rig):
     assert (pt.x, pt.y, pt.z) == (0.0, 0.0, -10.0) and pt.coordinate_frame == mavlink.MAV_FRAME_LOCAL_NED
     pg = got["POSITION_TARGET_GLOBAL_INT"]
     assert pg.alt == pytest.approx(home[2] + 10.0) and abs(pg.lat_int - round(home[0] * 1e7)) <= 1
+    # ideal sensors (the default): the tail-sitter at rest reads +1 g on body x (up), ISA pressure, no vibration
+    si = got["SCALED_IMU"]
+    assert (si.xacc, si.yacc, si.zacc) == (1000, 0, 0) and (got["RAW_IMU"].xacc, got["RAW_IMU"].zacc) == (1000, 0)
+    assert got["SCALED_PRESSURE"].press_abs == pytest.approx(944.9, abs=0.5)
+    assert got["VIBRATION"].vibration_x == 0.0 and got["VIBRATION"].clipping_0 == 0
     vh = got["VFR_HUD"]
     assert vh.alt == pytest.approx(gp.alt / 1000.0, abs=0.01) and vh.throttle == 0
 
@@ -155,7 +160,7 @@ def test_set_message_interval(make_rig):
     assert len(ts) == STREAMS["ATTITUDE"][0]
     # refusals
     assert _set_interval(c, "HEARTBEAT", -1)[0].result == DENIED
-    assert c.command_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_RAW_IMU, 1e5)[0].result == DENIED
+    assert c.command_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_OPTICAL_FLOW, 1e5)[0].result == DENIED
     assert c.command_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 1e9, 1e5)[0].result == DENIED
     assert c.command_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, float("nan"), 1e5)[0].result == DENIED
     assert _set_interval(c, "ATTITUDE", float("nan"))[0].result == DENIED
@@ -191,7 +196,7 @@ def test_request_message(rig):
     assert ack.result == ACCEPTED and c.wait("AUTOPILOT_VERSION", 1.0) is not None
     # a message we cannot send: UNSUPPORTED (the command protocol's answer), not DENIED
     unsupported = mavlink.MAV_RESULT_UNSUPPORTED
-    assert c.command_long(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_RAW_IMU)[0].result == unsupported
+    assert c.command_long(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_OPTICAL_FLOW)[0].result == unsupported
     assert c.command_long(mavlink.MAV_CMD_REQUEST_MESSAGE, float("inf"))[0].result == DENIED
 
 
