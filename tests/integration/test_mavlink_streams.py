@@ -95,7 +95,9 @@ def test_every_telemetry_message_arrives_with_sane_fields(make_rig):
     # ideal sensors (the default): the tail-sitter at rest reads +1 g on body x (up), ISA pressure, no vibration
     si = got["SCALED_IMU"]
     assert (si.xacc, si.yacc, si.zacc) == (1000, 0, 0) and (got["RAW_IMU"].xacc, got["RAW_IMU"].zacc) == (1000, 0)
-    assert got["SCALED_PRESSURE"].press_abs == pytest.approx(944.9, abs=0.5)
+    from sitl.physics.atmosphere import isa          # the plant's air at its home altitude (this rig's: 0 m)
+    alt = r.vehicle.params.environment.home_altitude_m - r.vehicle.resting_state()[2]
+    assert got["SCALED_PRESSURE"].press_abs == pytest.approx(isa(alt, 0.0)[2] / 100.0, abs=1e-3)
     assert got["VIBRATION"].vibration_x == 0.0 and got["VIBRATION"].clipping_0 == 0
     vh = got["VFR_HUD"]
     assert vh.alt == pytest.approx(gp.alt / 1000.0, abs=0.01) and vh.throttle == 0
