@@ -1,6 +1,7 @@
 """SITL benchmark: start-up time, free-running speed of a closed-loop flight, real-time pacing quality.
 
-Run ``python -m bench.sitl`` (``--seconds 10`` shortens the real-time part,
+Run ``python -m bench.sitl`` (``--sensors-only`` times only the free-running flight with
+``--sensors ideal`` and ``modelled``; ``--seconds 10`` shortens the real-time part,
 ``--cold`` adds a start-up with empty numba and gain-schedule caches, i.e. what a
 first run costs).  Three figures:
 
@@ -97,13 +98,14 @@ def _sink():
 
 
 def flight(vehicle_name: str, speedup: float, seconds: float, log_dir: Path, physics_hz: float = 1000.0,
-           timed: bool = True, truth_csv: bool = True, physics_thread: bool | None = None):
+           timed: bool = True, truth_csv: bool = True, physics_thread: bool | None = None, sensors: str = "ideal"):
     """Fly the scripted flight in-process; returns (stats, breakdown dict, autopilot label, packets sent).
 
     ``timed``: wrap the parts in timers for the breakdown (about a microsecond per wrapped call, a
     few per cent of the wall time: the headline figure comes from flights without them); the timed
     flight runs its physics inline (``physics_thread`` False), so the physics can be timed.
-    ``truth_csv``: write the truth log too.  ``physics_thread``: as :class:`sitl.loop.SimLoop`'s."""
+    ``truth_csv``: write the truth log too.  ``physics_thread``: as :class:`sitl.loop.SimLoop`'s.
+    ``sensors``: ``"ideal"`` or ``"modelled"``, as ``python -m sitl --sensors``."""
     from autopilot.embedded import EmbeddedAutopilot
     from sitl.loop import SimLoop, SitlConfig
     from sitl.physics.vehicle import load_vehicle
@@ -123,6 +125,9 @@ def flight(vehicle_name: str, speedup: float, seconds: float, log_dir: Path, phy
     loop = SimLoop(tv, ctrl_t, speedup=speedup, config=cfg, truth_csv=log_dir / "truth.csv" if truth_csv else None,
                    participants=[_Script(ap)], physics_hz=physics_hz,
                    physics_thread=False if timed else physics_thread)
+    if sensors == "modelled":
+        from sitl.sensors.tick import TickSensors
+        loop.sensors = TickSensors.for_vehicle(vehicle, loop.tick_us / 1e6, home=cfg.home)
     if timed:
         outputs = loop._after_update              # the tick's outputs: telemetry and the truth-log row
 
@@ -203,6 +208,34 @@ def sleep_baseline(seconds: float, period_s: float = 0.01):
 REFERENCE_STEPS = 20_000
 
 
+def sensors_figure(args) -> int:
+    """Figure 2b: the free-running flight (telemetry and tlog, no truth.csv, the physics thread as the
+    loop chooses) with ``--sensors ideal`` and ``modelled``, interleaved in every round, best of
+    ``--afap-runs``; the difference per tick is what sampling the sensor suite costs."""
+    print(f"SITL benchmark, {args.vehicle}, physics {args.physics_hz:g} Hz, autopilot 100 Hz, {os.cpu_count()} CPUs")
+    runs = {"ideal": [], "modelled": []}
+    for _ in range(max(1, args.afap_runs)):
+        for mode in runs:
+            with tempfile.TemporaryDirectory() as d:
+                st, acc, label, sent = flight(args.vehicle, 0.0, args.afap_seconds, Path(d), args.physics_hz,
+                                              timed=False, truth_csv=False, sensors=mode)
+                runs[mode].append((st.wall_s, st, acc["physics_thread"], sent))
+    print(f"2b. as fast as possible, {label}, telemetry and tlog, --sensors ideal vs modelled, best of "
+          f"{args.afap_runs} flights each (interleaved):")
+    best = {}
+    for mode, rs in runs.items():
+        wall, st, threaded, sent = min(rs, key=lambda r: r[0])
+        best[mode] = st
+        factors = [r[1].real_time_factor for r in rs]
+        print(f"   --sensors {mode:9s} {st.real_time_factor:6.1f}x real time ({st.sim_s:.0f} s in {st.wall_s:.2f} s, "
+              f"{1e6 * st.wall_s / st.ticks:.1f} us a tick; median {statistics.median(factors):.1f}x, worst "
+              f"{min(factors):.1f}x; physics thread {'on' if threaded else 'off'}; {sent} packets)")
+    i, m = best["ideal"], best["modelled"]
+    print(f"   modelled - ideal: {1e6 * (m.wall_s / m.ticks - i.wall_s / i.ticks):+.1f} us a tick "
+          f"({100 * (m.wall_s / i.wall_s - 1):+.1f} % wall time)")
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m bench.sitl", description=__doc__.split("\n\n")[0])
     ap.add_argument("--vehicle", default="hybrid_quadrotor")
@@ -213,8 +246,12 @@ def main(argv=None) -> int:
     ap.add_argument("--starts", type=int, default=3, help="warm start-ups to time (default 3)")
     ap.add_argument("--cold", action="store_true", help="also time a start-up with empty caches (slow)")
     ap.add_argument("--physics-hz", type=float, default=1000.0, help="physics rate of the flights (default 1000)")
+    ap.add_argument("--sensors-only", action="store_true",
+                    help="only the free-running flight with --sensors ideal and modelled, interleaved (figure 2b)")
     args = ap.parse_args(argv)
     sys.path.insert(0, str(ROOT))
+    if args.sensors_only:
+        return sensors_figure(args)
     try:
         import autopilot.core  # noqa: F401
         controller = None
