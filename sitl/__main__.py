@@ -346,7 +346,7 @@ def _check_controller_options(args, controller, params_file) -> str | None:
 
 # ---------------------------------------------------------------------- main
 def _build_loop(args, factory, vehicle, rates, *, name: str, home, sysid: int, outs, listens, persona: str,
-                params_file, log_dir, physics_thread, clock: str = "paced"):
+                params_file, log_dir, physics_thread, clock: str = "paced", sensor_seed_offset: int = 0):
     """One vehicle's controller and loop (the single run's and each fleet vehicle's): ``(controller,
     loop)``, or the one-line reason they could not be built (a str)."""
     from sitl.loop import SimLoop, SitlConfig, check_controller
@@ -373,7 +373,12 @@ def _build_loop(args, factory, vehicle, rates, *, name: str, home, sysid: int, o
         return str(exc)
     if getattr(args, "sensors", "ideal") == "modelled":
         from sitl.sensors.tick import TickSensors
-        loop.sensors = TickSensors.for_vehicle(vehicle, loop.tick_us / 1_000_000, home=tuple(home))
+        from sitl.sensors.params import sensor_params
+        try:
+            seed = sensor_params(vehicle).seed + int(sensor_seed_offset)
+        except ParamError as exc:
+            return str(exc)
+        loop.sensors = TickSensors.for_vehicle(vehicle, loop.tick_us / 1_000_000, home=tuple(home), seed=seed)
     return controller, loop
 
 
@@ -612,7 +617,7 @@ def _run_fleet(args, argv, factory, outs, listens, rates, say, t_start, progress
         log_dir = None if log_root is None else cli.make_output_dir(log_root / f"vehicle-{m.sysid}", "--log-dir")
         one = _build_loop(args, factory, vehicle, rates, name=m.vehicle, home=m.home, sysid=m.sysid, outs=m.outs,
                           listens=m.listens, persona=m.persona, params_file=m.params, log_dir=log_dir,
-                          physics_thread=False)
+                          physics_thread=False, sensor_seed_offset=m.index)
         if isinstance(one, str):
             print(f"error: vehicle {m.index} (sysid {m.sysid}): {one}", file=sys.stderr)
             return 2
@@ -671,7 +676,8 @@ def _run_fleet(args, argv, factory, outs, listens, rates, say, t_start, progress
                 "listens": list(m.listens), "controller": args.controller, "persona": m.persona,
                 "signing": args.signing_key_file is not None, "gcs_sysids": args.gcs_sysid,
                 "physics_hz": loop.physics_hz, "controller_hz": loop.physics_hz / loop.divider,
-                "speedup": args.speedup, "physics_thread": False, "truth_log": loop.truth_log is not None,
+                "speedup": args.speedup, "sensors": args.sensors, "physics_thread": False,
+                "truth_log": loop.truth_log is not None,
                 "log_errors": loop.log_errors(), "stats": st.as_dict()}
             extra = getattr(controller, "run_info", None)
             if callable(extra):
