@@ -29,7 +29,9 @@ def ned_to_body(quaternion, v_ned) -> np.ndarray:
 
 def ned_to_body_floats(quaternion, v_ned) -> tuple[float, float, float]:
     """``R^T v`` in plain floats (what a sensor sampling at 100 Hz wants: no 3x3 array built)."""
-    qw, qx, qy, qz = quaternion.tolist() if type(quaternion) is np.ndarray else (float(a) for a in quaternion)
+    t = type(quaternion)
+    qw, qx, qy, qz = quaternion.tolist() if t is np.ndarray else quaternion if t is list else (
+        float(a) for a in quaternion)
     x, y, z = v_ned
     return ((1 - 2 * (qy * qy + qz * qz)) * x + 2 * (qx * qy + qw * qz) * y + 2 * (qx * qz - qw * qy) * z,
             2 * (qx * qy - qw * qz) * x + (1 - 2 * (qx * qx + qz * qz)) * y + 2 * (qy * qz + qw * qx) * z,

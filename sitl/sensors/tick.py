@@ -93,13 +93,16 @@ def tick_mean_specific_force(v0, v1, q0, q1, T: float, gravity_mps2: float = STA
     ``q1`` and ``-q1``). In NED the mean is exact (the mean acceleration is the velocity change
     over the time); the rotation with the mid-tick attitude is exact for a constant attitude.
     """
-    a0, a1 = _qlist(q0), _qlist(q1)
+    return _mean_specific_force(_qlist(v0), _qlist(v1), _qlist(q0), _qlist(q1), T, gravity_mps2)
+
+
+def _mean_specific_force(w0, w1, a0, a1, T, gravity_mps2):
+    """:func:`tick_mean_specific_force` on lists of floats."""
     if a0[0] * a1[0] + a0[1] * a1[1] + a0[2] * a1[2] + a0[3] * a1[3] < 0.0:
         a1 = [-c for c in a1]
     m = [a0[i] + a1[i] for i in range(4)]
     n = math.sqrt(m[0] * m[0] + m[1] * m[1] + m[2] * m[2] + m[3] * m[3])
     m = [c / n for c in m] if n > 0.0 else a1
-    w0, w1 = _qlist(v0), _qlist(v1)
     inv = 1.0 / T
     return ned_to_body_floats(m, ((w1[0] - w0[0]) * inv, (w1[1] - w0[1]) * inv,
                                   (w1[2] - w0[2]) * inv - gravity_mps2))
@@ -108,8 +111,13 @@ def tick_mean_specific_force(v0, v1, q0, q1, T: float, gravity_mps2: float = STA
 def tick_mean_rates(q0, q1, T: float) -> tuple:
     """The mean body rates over a tick (rad/s): the rotation vector of ``q0* q1`` (the body-frame
     attitude change) over ``T``; exact for a rotation about a fixed axis."""
-    w0, x0, y0, z0 = _qlist(q0)
-    w1, x1, y1, z1 = _qlist(q1)
+    return _mean_rates(_qlist(q0), _qlist(q1), T)
+
+
+def _mean_rates(a0, a1, T):
+    """:func:`tick_mean_rates` on lists of floats."""
+    w0, x0, y0, z0 = a0
+    w1, x1, y1, z1 = a1
     # conj(q0) * q1
     w = w0 * w1 + x0 * x1 + y0 * y1 + z0 * z1
     x = w0 * x1 - x0 * w1 - y0 * z1 + z0 * y1
@@ -182,16 +190,17 @@ class TickSensors:
         s = self.suite
         t_s = float(truth.t_s)
         t_us = int(round(t_s * 1e6))
-        q1, v1 = truth.quaternion, truth.velocity_ned_mps
+        v1 = truth.velocity_ned_mps
+        q1, vl = truth.quaternion.tolist(), v1.tolist()
         prev = self._prev
         if prev is not None and t_s > prev[0]:
             T = t_s - prev[0]
-            f = tick_mean_specific_force(prev[1], v1, prev[2], q1, T, self.g)
-            w = tick_mean_rates(prev[2], q1, T)
+            f = _mean_specific_force(prev[1], vl, prev[2], q1, T, self.g)
+            w = _mean_rates(prev[2], q1, T)
         else:
             f = ned_to_body_floats(q1, (0.0, 0.0, -self.g))
             w = truth.rates_radps
-        self._prev = (t_s, v1, q1)
+        self._prev = (t_s, vl, q1)
         imu = s.imu.sample(t_us, f, w, truth.rotor_speeds_radps)
         latest = self._latest
         latest[0] = imu
@@ -212,19 +221,17 @@ class TickSensors:
         if clipped:
             self._clip += 1
         down = float(truth.position_ned_m[2])
-        m = s.mag.poll(t_us, q1)
-        if m is not None:
-            latest[1] = m
-        b = s.baro.poll(t_us, down)
-        if b is not None:
-            latest[2] = b
-        g = s.gps.poll(t_us, truth.position_ned_m, v1)
+        # (the schedules read directly: poll's time conversions cost more than the check)
+        if t_us >= s.mag.next_due_us:
+            latest[1] = s.mag.sample(t_us, q1)
+        if t_us >= s.baro.next_due_us:
+            latest[2] = s.baro.sample(t_us, down)
+        g = s.gps.poll(t_us, truth.position_ned_m, v1)          # (records the truth every tick)
         if g is not None:
             latest[3] = g
-        if s.airspeed.due(t_us):
-            vw = v1.tolist()
+        if t_us >= s.airspeed.next_due_us:
             wn = truth.wind_ned_mps.tolist()
-            air = ned_to_body_floats(q1, (vw[0] - wn[0], vw[1] - wn[1], vw[2] - wn[2]))
+            air = ned_to_body_floats(q1, (vl[0] - wn[0], vl[1] - wn[1], vl[2] - wn[2]))
             latest[4] = s.airspeed.sample(t_us, air, down)
         return SensorSample(t_s, imu, latest[1], latest[2], latest[3], latest[4],
                             (math.sqrt(ms[0]), math.sqrt(ms[1]), math.sqrt(ms[2])), self._clip)
