@@ -630,13 +630,19 @@ class TelemetryMixin:
         return ACCEPTED, ""
 
     def _cmd_get_message_interval(self, p, frame, is_int):
+        """MESSAGE_INTERVAL after the ACK: a stream's interval (us; -1 off), or 0, "not available",
+        for a MAVLink message that is no stream here (as the message's definition says); an id no
+        message has is DENIED."""
         name = self._stream_of_id(p[0])
         if name is None:
-            return DENIED, f"message {p[0]} is not available as a stream"
-        s = self._streams[name]
-        interval = s.ticks * self.tick_us if s.ticks else -1
-        self._after_ack.append(lambda to=self._rx_from: self._reply_allowed(("MESSAGE_INTERVAL", name)) and self._send(
-            self.mav.message_interval_encode(s.msg_id, interval), to))
+            if not _finite(p[0]) or float(p[0]) != int(p[0]) or int(p[0]) not in mavlink.mavlink_map:
+                return DENIED, f"{p[0]} is not a MAVLink message id"
+            msg_id, interval, key = int(p[0]), 0, ("MESSAGE_INTERVAL", int(p[0]))
+        else:
+            s = self._streams[name]
+            msg_id, interval, key = s.msg_id, (s.ticks * self.tick_us if s.ticks else -1), ("MESSAGE_INTERVAL", name)
+        self._after_ack.append(lambda to=self._rx_from: self._reply_allowed(key) and self._send(
+            self.mav.message_interval_encode(msg_id, interval), to))
         return ACCEPTED, ""
 
     # one-shot answers go to the requester, within the face's reply budget (a repeat in one datagram once)

@@ -152,6 +152,12 @@ def test_set_message_interval(make_rig):
     assert ack.result == ACCEPTED
     mi = c.wait("MESSAGE_INTERVAL", 2.0, lambda m: m.message_id == mavlink.MAVLINK_MSG_ID_VFR_HUD)
     assert mi is not None and mi.interval_us == 10_000
+    # a MAVLink message that is no stream here: 0, "not available"; an id no message has: DENIED
+    ack, _ = c.command_long(mavlink.MAV_CMD_GET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_OPTICAL_FLOW)
+    assert ack.result == ACCEPTED
+    mi = c.wait("MESSAGE_INTERVAL", 2.0, lambda m: m.message_id == mavlink.MAVLINK_MSG_ID_OPTICAL_FLOW)
+    assert mi is not None and mi.interval_us == 0
+    assert c.command_long(mavlink.MAV_CMD_GET_MESSAGE_INTERVAL, 1e9)[0].result == DENIED
     # -1 switches off, 0 restores the default
     assert _set_interval(c, "ATTITUDE", -1)[0].result == ACCEPTED
     c.drain()
