@@ -28,6 +28,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from sitl.physics.params import ParamError
 from sitl.physics.rigid_body import quat_to_dcm
@@ -309,18 +310,29 @@ def _store(path: Path, kind: str, key: str, out):
                 pass
 
 
+def _single_threaded(make, vehicle):
+    """``make(vehicle)`` with the BLAS/OpenMP pools at one thread.  The designs' last bits depend on
+    the pool's size (a multithreaded OpenBLAS sums in another order): the campaign runner's workers
+    (one thread) and an emulator (the machine's cores) designed gains and trims that differed in
+    their last bits, and whichever process ran first wrote the cache the other then used, so the
+    same flight on two machines with different histories was not the same bit for bit."""
+    with threadpool_limits(limits=1):
+        return make(vehicle)
+
+
 def _cached(vehicle, params: AutopilotParams, kind: str, make, use_cache: bool):
-    """``make(calm_vehicle)``, or its saved result from the disk cache, keyed by ``kind`` and the fingerprint."""
+    """``make(calm_vehicle)`` (single-threaded, :func:`_single_threaded`), or its saved result from
+    the disk cache, keyed by ``kind`` and the fingerprint."""
     vehicle = vehicle.with_wind(Wind.calm())
     if not use_cache:
-        return make(vehicle)
+        return _single_threaded(make, vehicle)
     key = _fingerprint(vehicle, params)
     path = _cache_path(kind, key)
     try:
         return _load(path, kind, key, vehicle, params)
     except _CacheMiss:
         pass
-    out = make(vehicle)
+    out = _single_threaded(make, vehicle)
     _store(path, kind, key, out)
     return out
 

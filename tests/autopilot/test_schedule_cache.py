@@ -282,3 +282,24 @@ def test_the_numba_cache_folder_is_named_by_a_hash_only(tmp_path, monkeypatch):
     monkeypatch.setenv("HYBRID_SITL_CACHE", str(tmp_path))
     d = Path(_jit._source_cache_dir())
     assert d.parent == tmp_path and re.fullmatch(r"numba-[0-9a-f]{16}", d.name)
+
+
+@pytest.mark.parametrize("name", ["hybrid_plane", "hybrid_quadrotor"])
+def test_the_designs_do_not_depend_on_the_blas_thread_pool(name):
+    """A multithreaded OpenBLAS sums in another order: the gains and trims designed with the
+    machine's cores differed in their last bits from the campaign workers' one-thread designs,
+    and the cache kept whichever a process wrote first.  The designs run with one thread."""
+    from threadpoolctl import threadpool_limits
+
+    v = load_vehicle(name)
+    p = autopilot_params(v)
+
+    def designs():
+        sets = schedule.design_schedule(v, p, use_cache=False)
+        trims = schedule.reference_trims(v, p, use_cache=False)
+        return [gs.K.tobytes() + gs.x_trim.tobytes() for gs in sets] + [x.tobytes() + u.tobytes() for _, x, u in trims]
+    with threadpool_limits(limits=max(2, os.cpu_count() or 2)):
+        many = designs()
+    with threadpool_limits(limits=1):
+        one = designs()
+    assert many == one
