@@ -69,6 +69,8 @@ STREAMS = OrderedDict([
     ("ODOMETRY", (0.0, None)),
     ("NAV_CONTROLLER_OUTPUT", (0.0, None)),
     ("WIND", (0.0, None)),
+    # the IMU, magnetometer and barometer in SI units (MAVSDK's ``imu`` telemetry asks for it)
+    ("HIGHRES_IMU", (0.0, None)),
 ])
 
 _MSG_ID = {name: getattr(mavlink, "MAVLINK_MSG_ID_" + name) for name in STREAMS}
@@ -360,6 +362,26 @@ class TelemetryMixin:
             p_hpa, temp = baro.pressure_Pa * 0.01, _clamp_int((baro.temperature_K - 273.15) * 100.0, -32767, 32767)
         diff = 0.0 if air is None else air.differential_pressure_Pa * 0.01
         return self._enc.scaled_pressure(self._snapshot()["ms"] % (1 << 32), p_hpa, diff, temp, 0)
+
+    def _msg_highres_imu(self):
+        """HIGHRES_IMU: the IMU (m/s^2, rad/s, body FRD), the magnetometer (gauss), the barometer (hPa,
+        its ISA altitude in m, degC) and the pitot (hPa); ``fields_updated`` marks what was read."""
+        sens = self._sensor_sample()
+        imu, mag, baro, air = sens.imu, sens.mag, sens.baro, sens.airspeed
+        v, fields = [0.0] * 13, 0
+        if imu is not None:
+            v[0:3], v[3:6] = imu.accel_mps2.tolist(), imu.gyro_radps.tolist()
+            fields |= 0x3F
+        if mag is not None:
+            v[6:9] = [b * 1e-5 for b in mag.field_body_nT.tolist()]
+            fields |= 0x1C0
+        if baro is not None:
+            v[9], v[11], v[12] = baro.pressure_Pa * 0.01, baro.pressure_altitude_m, baro.temperature_K - 273.15
+            fields |= 0x200 | 0x800 | 0x1000
+        if air is not None:
+            v[10] = air.differential_pressure_Pa * 0.01
+            fields |= 0x400
+        return self._enc.highres_imu(self.t_us, *v, fields, 0)
 
     def _msg_vibration(self):
         """VIBRATION: the accelerometer's high-frequency content per axis (m/s^2 RMS) and its clipping

@@ -1,5 +1,6 @@
 """``python -m sitl --sensors modelled|ideal`` over loopback UDP: the raw-sensor telemetry (RAW_IMU,
-SCALED_IMU, SCALED_PRESSURE, VIBRATION) and GPS_RAW_INT from the sensor models, or from the truth."""
+SCALED_IMU, SCALED_PRESSURE, VIBRATION, HIGHRES_IMU) and GPS_RAW_INT from the sensor models, or from
+the truth."""
 from __future__ import annotations
 
 import math
@@ -11,7 +12,7 @@ import pytest
 from sitl.physics.atmosphere import isa
 from tests.integration.mav_helpers import Client, free_udp_port, mavlink, start_sitl, stop_sitl, wait_started
 
-RAW = ("RAW_IMU", "SCALED_IMU", "SCALED_PRESSURE", "VIBRATION", "GPS_RAW_INT")
+RAW = ("RAW_IMU", "SCALED_IMU", "SCALED_PRESSURE", "VIBRATION", "HIGHRES_IMU", "GPS_RAW_INT")
 SPEEDUP = 10.0
 #: the default home altitude (ArduPilot's CMAC) and the tail-sitter's resting height of its centre of gravity
 HOME_ALT_M = 584.0
@@ -22,7 +23,7 @@ def _fly(sensors: str, wall_s: float, until=None):
     the raw-sensor messages for ``wall_s`` seconds of wall time (after ``until(msgs)`` is true, if given)."""
     port = free_udp_port()
     client = Client(port)
-    rates = [a for n in ("RAW_IMU", "SCALED_IMU", "SCALED_PRESSURE", "VIBRATION") for a in ("--rate", f"{n}=10")]
+    rates = [a for n in ("RAW_IMU", "SCALED_IMU", "SCALED_PRESSURE", "VIBRATION", "HIGHRES_IMU") for a in ("--rate", f"{n}=10")]
     proc = start_sitl("--vehicle", "hybrid_quadrotor", "--sensors", sensors, "--speedup", SPEEDUP, "--no-logs",
                       "--duration", "600", "--rate", "GPS_RAW_INT=5", *rates, port=port)
     got = {n: [] for n in RAW}
@@ -80,6 +81,13 @@ def test_modelled_sensors_reach_the_ground_station(rest_down_m):
     sp = got["SCALED_PRESSURE"]
     assert statistics.mean(m.press_abs for m in sp) == pytest.approx(p_hpa, abs=0.25)
     assert {m.temperature for m in sp} == {round((temp_K - 273.15) * 100)}
+    # HIGHRES_IMU: the same readings in SI units, every field marked updated
+    hi = got["HIGHRES_IMU"]
+    assert statistics.mean(m.xacc for m in hi) == pytest.approx(9.80665, abs=0.3)
+    assert len({m.xacc for m in hi}) > 1 and {m.fields_updated for m in hi} == {0x1FFF}
+    assert math.sqrt(statistics.mean(m.xmag ** 2 + m.ymag ** 2 + m.zmag ** 2 for m in hi)) == pytest.approx(0.573, abs=0.01)
+    assert statistics.mean(m.abs_pressure for m in hi) == pytest.approx(p_hpa, abs=0.25)
+    assert statistics.mean(m.pressure_alt for m in hi) == pytest.approx(HOME_ALT_M - rest_down_m, abs=3.0)
     vib = got["VIBRATION"][-1]                                                    # rotors stopped
     assert max(vib.vibration_x, vib.vibration_y, vib.vibration_z) < 0.2 and vib.clipping_0 == 0
     # the GPS: no fix during its cold start, then a 3-D fix with the model's error (metres, not zero)
@@ -105,6 +113,9 @@ def test_ideal_sensors_report_the_truth(rest_down_m):
         assert {(m.xgyro, m.ygyro, m.zgyro) for m in got[name]} == {(0, 0, 0)}, name
     p_hpa, _ = _isa_hpa(rest_down_m)
     assert {round(m.press_abs, 3) for m in got["SCALED_PRESSURE"]} == {round(p_hpa, 3)}
+    hi = got["HIGHRES_IMU"]
+    assert all(m.xacc == pytest.approx(9.80665, abs=1e-4) and abs(m.yacc) < 1e-4 and abs(m.zacc) < 1e-4 for m in hi)
+    assert all(m.pressure_alt == pytest.approx(HOME_ALT_M - rest_down_m, abs=0.01) for m in hi)
     assert {(m.vibration_x, m.vibration_y, m.vibration_z) for m in got["VIBRATION"]} == {(0.0, 0.0, 0.0)}
     gps = got["GPS_RAW_INT"]
     assert {g.fix_type for g in gps} == {mavlink.GPS_FIX_TYPE_3D_FIX} and len({(g.lat, g.lon) for g in gps}) == 1
