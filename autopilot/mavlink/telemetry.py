@@ -96,6 +96,15 @@ _CONTROL = (mavlink.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL | mavlink.MAV_SYS
 #: m/s^2 -> milli-g (ArduPilot's RAW_IMU and SCALED_IMU units)
 _MG_PER_MPS2 = 1000.0 / 9.80665
 
+#: HIGHRES_IMU's fields_updated bits of the IMU, the magnetometer and the barometer
+_HIGHRES_IMU_FIELDS = (mavlink.HIGHRES_IMU_UPDATED_XACC | mavlink.HIGHRES_IMU_UPDATED_YACC
+                       | mavlink.HIGHRES_IMU_UPDATED_ZACC | mavlink.HIGHRES_IMU_UPDATED_XGYRO
+                       | mavlink.HIGHRES_IMU_UPDATED_YGYRO | mavlink.HIGHRES_IMU_UPDATED_ZGYRO)
+_HIGHRES_MAG_FIELDS = (mavlink.HIGHRES_IMU_UPDATED_XMAG | mavlink.HIGHRES_IMU_UPDATED_YMAG
+                       | mavlink.HIGHRES_IMU_UPDATED_ZMAG)
+_HIGHRES_BARO_FIELDS = (mavlink.HIGHRES_IMU_UPDATED_ABS_PRESSURE | mavlink.HIGHRES_IMU_UPDATED_PRESSURE_ALT
+                        | mavlink.HIGHRES_IMU_UPDATED_TEMPERATURE)
+
 #: type_mask of the POSITION_TARGET_* feedback: position only
 _TM_POSITION_ONLY = 0b110111111000
 
@@ -371,16 +380,16 @@ class TelemetryMixin:
         v, fields = [0.0] * 13, 0
         if imu is not None:
             v[0:3], v[3:6] = imu.accel_mps2.tolist(), imu.gyro_radps.tolist()
-            fields |= 0x3F
+            fields |= _HIGHRES_IMU_FIELDS
         if mag is not None:
             v[6:9] = [b * 1e-5 for b in mag.field_body_nT.tolist()]
-            fields |= 0x1C0
+            fields |= _HIGHRES_MAG_FIELDS
         if baro is not None:
             v[9], v[11], v[12] = baro.pressure_Pa * 0.01, baro.pressure_altitude_m, baro.temperature_K - 273.15
-            fields |= 0x200 | 0x800 | 0x1000
+            fields |= _HIGHRES_BARO_FIELDS
         if air is not None:
             v[10] = air.differential_pressure_Pa * 0.01
-            fields |= 0x400
+            fields |= mavlink.HIGHRES_IMU_UPDATED_DIFF_PRESSURE
         return self._enc.highres_imu(self.t_us, *v, fields, 0)
 
     def _msg_vibration(self):
@@ -391,9 +400,9 @@ class TelemetryMixin:
         return self._enc.vibration(self.t_us, vx, vy, vz, _clamp_int(sens.accel_clipping, 0, 2**32 - 1), 0, 0)
 
     def _msg_gps_raw_int(self):
-        gps = getattr(self.truth, "sensors", None)
-        if gps is not None:
-            return self._gps_raw_int_modelled(gps.gps)
+        sens = getattr(self.truth, "sensors", None)
+        if sens is not None:
+            return self._gps_raw_int_modelled(sens.gps)
         s = self._snapshot()
         v = s["v"]
         cog = UINT16_MAX if s["gs"] < 0.2 else _clamp_int(math.degrees(math.atan2(v[1], v[0])) % 360.0 * 100, 0, 35999)

@@ -130,6 +130,21 @@ def _mean_rates(a0, a1, T):
     return (k * x, k * y, k * z)
 
 
+def _tick_means(prev, t_s, v1, q1, rates, gravity_mps2):
+    """The IMU's truth over the tick ending at ``t_s``: ``(specific force, rates)`` in body axes,
+    the tick means from ``prev = (t0_s, v0, q0)`` (float lists); with no previous tick (None, or not
+    earlier) the vehicle at rest at attitude ``q1`` and the instantaneous ``rates``."""
+    if prev is not None and t_s > prev[0]:
+        T = t_s - prev[0]
+        return _mean_specific_force(prev[1], v1, prev[2], q1, T, gravity_mps2), _mean_rates(prev[2], q1, T)
+    return ned_to_body_floats(q1, (0.0, 0.0, -gravity_mps2)), rates
+
+
+def _air_body(q1, v1, wind_ned):
+    """The velocity through the air in body axes (m/s) from the NED velocity and wind (float lists)."""
+    return ned_to_body_floats(q1, (v1[0] - wind_ned[0], v1[1] - wind_ned[1], v1[2] - wind_ned[2]))
+
+
 class TickSensors:
     """The suite sampled once per controller tick (see the module notes).
 
@@ -192,14 +207,7 @@ class TickSensors:
         t_us = int(round(t_s * 1e6))
         v1 = truth.velocity_ned_mps
         q1, vl = truth.quaternion.tolist(), v1.tolist()
-        prev = self._prev
-        if prev is not None and t_s > prev[0]:
-            T = t_s - prev[0]
-            f = _mean_specific_force(prev[1], vl, prev[2], q1, T, self.g)
-            w = _mean_rates(prev[2], q1, T)
-        else:
-            f = ned_to_body_floats(q1, (0.0, 0.0, -self.g))
-            w = truth.rates_radps
+        f, w = _tick_means(self._prev, t_s, vl, q1, truth.rates_radps, self.g)
         self._prev = (t_s, vl, q1)
         imu = s.imu.sample(t_us, f, w, truth.rotor_speeds_radps)
         latest = self._latest
@@ -230,9 +238,7 @@ class TickSensors:
         if g is not None:
             latest[3] = g
         if t_us >= s.airspeed.next_due_us:
-            wn = truth.wind_ned_mps.tolist()
-            air = ned_to_body_floats(q1, (vl[0] - wn[0], vl[1] - wn[1], vl[2] - wn[2]))
-            latest[4] = s.airspeed.sample(t_us, air, down)
+            latest[4] = s.airspeed.sample(t_us, _air_body(q1, vl, truth.wind_ned_mps.tolist()), down)
         return SensorSample(t_s, imu, latest[1], latest[2], latest[3], latest[4],
                             (math.sqrt(ms[0]), math.sqrt(ms[1]), math.sqrt(ms[2])), self._clip)
 
@@ -279,14 +285,9 @@ class IdealSensors:
         """The readings at ``truth`` after the tick that started at ``prev`` (None: no previous tick,
         the acceleration taken as zero)."""
         t_s = float(truth.t_s)
-        q1, v1 = truth.quaternion, truth.velocity_ned_mps
-        if prev is not None and t_s > float(prev.t_s):
-            T = t_s - float(prev.t_s)
-            f = tick_mean_specific_force(prev.velocity_ned_mps, v1, prev.quaternion, q1, T, self.g)
-            w = tick_mean_rates(prev.quaternion, q1, T)
-        else:
-            f = ned_to_body_floats(q1, (0.0, 0.0, -self.g))
-            w = tuple(truth.rates_radps.tolist())
+        q1, vw = _qlist(truth.quaternion), _qlist(truth.velocity_ned_mps)
+        before = None if prev is None else (float(prev.t_s), _qlist(prev.velocity_ned_mps), _qlist(prev.quaternion))
+        f, w = _tick_means(before, t_s, vw, q1, truth.rates_radps, self.g)
         imu = ImuReading(t_s, np.array(f), np.array(w))
         bb = ned_to_body_floats(q1, self.field_ned_nT)
         mag = MagnetometerReading(t_s, np.array([r[0] * bb[0] + r[1] * bb[1] + r[2] * bb[2] + h
@@ -294,8 +295,7 @@ class IdealSensors:
         down = float(truth.position_ned_m[2])
         rho, temp, pres, _ = isa(self.home_altitude_m - down, self.temperature_offset_K)
         baro = BarometerReading(t_s, float(pres), float(temp))
-        vw, wn = v1.tolist(), truth.wind_ned_mps.tolist()
-        air = ned_to_body_floats(q1, (vw[0] - wn[0], vw[1] - wn[1], vw[2] - wn[2]))
+        air = _air_body(q1, vw, _qlist(truth.wind_ned_mps))
         ax = self._axis
         u = air[0] * ax[0] + air[1] * ax[1] + air[2] * ax[2]
         dp = 0.5 * rho * u * abs(u)
