@@ -171,6 +171,9 @@ class AutopilotParams:
     wing_min_alt_m : float
         Envelope profile: forward legs are flown on the wing at least this high above home (the
         arrival descends to a lower target once braked to the axial speed), m.
+    hover_leg_max_m : float
+        Envelope profile: a leg at most this long (m, horizontally) is flown hovering, at the
+        axial speed, rather than on the wing (0: only those within ``transition_distance_m``).
     departure_lead_mps : float
         Envelope profile: departing, the reference speed leads the airspeed (or the ground speed
         along the heading, if more) by at most this, m/s.
@@ -213,6 +216,7 @@ class AutopilotParams:
     weathervane_wind_mps: float = field(default=0.0, metadata={"check": in_range(0.0, 30.0)})
     envelope_attitude_limit_deg: float = field(default=22.5, metadata={"check": in_range(0.5, 90.0)})
     wing_min_alt_m: float = field(default=15.0, metadata={"check": in_range(0.0, 500.0)})
+    hover_leg_max_m: float = field(default=0.0, metadata={"check": in_range(0.0, 1000.0)})
     departure_lead_mps: float = field(default=2.0, metadata={"check": in_range(0.5, 10.0)})
     target_min_alt_m: float = field(default=5.0, metadata={"check": in_range(0.0, 100.0)})
     fence_enable: int = field(default=0, metadata={"check": in_range(0, 1)})

@@ -190,6 +190,32 @@ def _trim_at(v, speeds, xs, us, logs, x_out, u_out):
     _times_exp(xs[j, 6:10], f * logs[j, 0], f * logs[j, 1], f * logs[j, 2], x_out[6:10])
 
 
+@njit
+def _climb_at(v, gamma, speeds, dxs, dus, rots, x_ref, u_ref):
+    """The trim ``x_ref``, ``u_ref`` at speed ``v`` turned onto the flight-path angle ``gamma``
+    (rad), in place: plus ``gamma`` times the climb slopes at ``v`` (linear between the sorted
+    ``speeds``, the end ones outside them), the attitude turned by ``gamma`` times the slope's
+    rotation vector (body axes)."""
+    n = speeds.shape[0]
+    j, f = 0, 0.0
+    if v >= speeds[n - 1]:
+        j = n - 1
+    elif v > speeds[0]:
+        while j + 2 < n and speeds[j + 1] <= v:   # bisect_right - 1
+            j += 1
+        f = (v - speeds[j]) / (speeds[j + 1] - speeds[j])
+    k = min(j + 1, n - 1)
+    for i in range(x_ref.shape[0]):
+        if i < 6 or i >= 10:
+            x_ref[i] += gamma * ((1.0 - f) * dxs[j, i] + f * dxs[k, i])
+    for i in range(u_ref.shape[0]):
+        u_ref[i] += gamma * ((1.0 - f) * dus[j, i] + f * dus[k, i])
+    r0 = gamma * ((1.0 - f) * rots[j, 0] + f * rots[k, 0])
+    r1 = gamma * ((1.0 - f) * rots[j, 1] + f * rots[k, 1])
+    r2 = gamma * ((1.0 - f) * rots[j, 2] + f * rots[k, 2])
+    _times_exp(x_ref[6:10], r0, r1, r2, x_ref[6:10])      # (reads the quaternion before writing it)
+
+
 def _pack_tables(floats, ints):
     """Arrays packed into one float64 and one int64 array, ``(fa, ia)``, for a compiled kernel:
     a call unpacks each array argument separately, a few hundred ns apiece (13 of them cost
@@ -228,7 +254,7 @@ def _segment2(arena, ia, j):
 
 @njit
 def _control_law(x, wind_ned, fa, ia, t0, t1, t2, heading_ref, v_ref, v_blend, v_ff, flags, att_lim, kp, carrot,
-                 bus_V, h_auth):
+                 bus_V, h_auth, gamma, yaw_rate):
     """The control law below the outer loop's phase logic (compiled): the axial carrot, the
     acting gain sets and their weights, the reference trim at ``v_ref``, each set's reference
     and LQR action ``-w K clip(x (-) x_ref_i)`` added to the feed-forward, and the saturation.
@@ -246,6 +272,13 @@ def _control_law(x, wind_ned, fa, ia, t0, t1, t2, heading_ref, v_ref, v_blend, v
     position error is scaled by it and their horizontal velocity reference moved from the carrot's
     towards the velocity flown, so that at 0 they hold the attitude and let the vehicle drift
     (near the ground in a take-off: a lean against a gust put a wing tip on the ground).
+    ``gamma`` (rad, climb positive) is the flight-path angle through the air the reference is
+    trimmed for: the level trim plus ``gamma`` times its slope at ``v_ref``
+    (:func:`autopilot.design.schedule.climb_slopes`: attitude pitched up with the path, thrust
+    and surfaces), the body-axes velocity (the angle of attack) unchanged; 0 is the level trim.
+    ``yaw_rate`` (rad/s, about the vertical) is the rate the reference heading turns at: the
+    sets' body-rate reference (0: the trim's), so that an LQR turns the vehicle with its
+    reference rather than chase it on its clipped heading error alone.
     ``fa``, ``ia`` are :meth:`Autopilot._law_tables` (:func:`_pack_tables`).  Returns the input vector: motor
     voltages in ``[0, bus_V]``, then the servo commands within their travel.
     """
@@ -260,16 +293,21 @@ def _control_law(x, wind_ned, fa, ia, t0, t1, t2, heading_ref, v_ref, v_blend, v
     servo_hi = _segment(fa, ia, 8)
     spin = _segment(fa, ia, 9)
     group_axis = _segment2(fa, ia, 10)
-    axial = _segment(ia, ia, 11)
-    set_idx = _segment2(ia, ia, 12)
-    set_n = _segment(ia, ia, 13)
-    group = _segment(ia, ia, 14)
+    climb_dx = _segment2(fa, ia, 11)
+    climb_du = _segment2(fa, ia, 12)
+    climb_rot = _segment2(fa, ia, 13)
+    axial = _segment(ia, ia, 14)
+    set_idx = _segment2(ia, ia, 15)
+    set_n = _segment(ia, ia, 16)
+    group = _segment(ia, ia, 17)
     forward = (flags & 1) != 0
     key = (flags >> 1) & 3
     w0, i0, w1, i1 = _blend_pair(set_speeds[key], set_idx[key], set_n[key], v_blend)
     x_ref = np.empty(x.shape[0])
     u_ff = np.empty(trim_u.shape[1])
     _trim_at(v_ref, trim_speeds, trim_x, trim_u, trim_logs, x_ref, u_ff)
+    if gamma != 0.0:
+        _climb_at(v_ref, gamma, trim_speeds, climb_dx, climb_du, climb_rot, x_ref, u_ff)
     nr = group.shape[0]
     if v_ff < v_ref:
         # the lift rotors' feed-forward of the slower trim, where other rotors propel (their state
@@ -335,6 +373,9 @@ def _control_law(x, wind_ned, fa, ia, t0, t1, t2, heading_ref, v_ref, v_blend, v
             for a in range(3):
                 xr[3 + a] = x_ref[3 + a] + (R_now[0, a] * wind_ned[0] + R_now[1, a] * wind_ned[1]
                                             + R_now[2, a] * wind_ned[2])
+        if yaw_rate != 0.0:
+            for a in range(3):
+                xr[10 + a] += R_now[2, a] * yaw_rate
         _blended_lqr_into(x, xr, K[i], clip[i], w, dx, u)
     # a group gives up its yaw first where its axis is near the vertical (45 deg)
     yaw_first = np.empty(group.shape[0], np.bool_)

@@ -37,7 +37,7 @@ from autopilot.guidance import approach, wrap_pi, quat_conj, quat_log, wing_head
 from autopilot.fence import BREACH_NONE, Fence, nearest_rally
 from autopilot.mission import MissionRunner
 from autopilot import parameters as _params
-from autopilot.design.schedule import GainSet, design_schedule, reference_trims
+from autopilot.design.schedule import GainSet, climb_slopes, design_schedule, reference_trims
 
 # phases of the mode logic
 GROUND, TAKEOFF, HOLD, DEPART, FORWARD, ARRIVE, LANDING = "ground", "takeoff", "hold", "depart", "forward", "arrive", "landing"
@@ -47,6 +47,7 @@ ALIGN_BELOW_LEGS = 5.0      # legs shorter than this many transition distances a
 ALIGN_ABOVE_DEG = 20.0      # ...when the target is farther off the heading than this (deg);
 ALIGN_ALWAYS_DEG = 100.0    # any leg aligns first when its target is farther off than this (deg)
 ALIGN_RATE_DEGPS = 20.0     # heading-reference rate while aligning (deg/s)
+ALIGN_RATE_TAU_S = 1.0      # envelope: aligning, the body-rate reference is the heading error over this (s)
 #: guidance profiles (``guidance_profile``)
 PROFILE_ENVELOPE, PROFILE_THESIS = 0, 1
 #: an arrival from a forward leg still counts as on the wing above this fraction of the cruise speed
@@ -69,6 +70,15 @@ HOLD_I_RADIUS_M = 3.0
 TAKEOFF_CLEAR_REACHES = 2.0
 #: envelope profile, on the wing: how often (s) the turn to the target is rehearsed (and its step)
 TURN_CHECK_S = 0.5
+#: envelope profile, on the wing: the height loop's climb-rate demand per metre of height error
+#: (1/s, at most the climb rate either way), the low-pass time constant (s) of the vertical wind
+#: the flight path through the air makes good, the integral time (s) of the climb-rate error that
+#: trims it, its largest angle (deg) and its rate (deg/s)
+WING_HEIGHT_GAIN_PER_S = 0.2
+WING_DRAFT_FILTER_S = 1.0
+WING_CLIMB_I_TIME_S = 4.0
+WING_PATH_MAX_DEG = 15.0
+WING_PATH_RATE_DEGPS = 10.0
 G = 9.80665
 #: a velocity setpoint is flown this long after it arrives, then the vehicle holds where its
 #: reference is (ArduPilot's GUID_TIMEOUT)
@@ -127,6 +137,7 @@ class Autopilot:
         self.p = params or autopilot_params(vehicle)
         self.sets = schedule or design_schedule(vehicle, self.p)
         self._trims = reference_trims(vehicle, self.p)      # (airspeed, x, u) besides the sets' trims
+        self._climb = climb_slopes(vehicle, self.p)        # (airspeed, dx, du, rot) per radian of climb
         self.rate_hz = self.p.rate_hz
         self.dt = 1.0 / self.rate_hz
         self.home = np.asarray(home_ned_m, float).copy()
@@ -150,6 +161,8 @@ class Autopilot:
         self._braking_to = None          # the target an arrival from the wing brakes to (envelope)
         self._wind = None                # low-passed wind (N, E), m/s: the crab's estimate
         self._airspeed_lp = 0.0          # low-passed airspeed, m/s: the crab's airspeed
+        self._path = self._path_i = 0.0  # on the wing: the flight path through the air (rad) and its integral part
+        self._draft = None               # on the wing: the low-passed vertical wind (down, m/s)
         self._hold_i = [0.0, 0.0, 0.0]   # integral of the hover position error (N, E, D), m s
         self._level_phase, self._level_down = None, 0.0   # the transition being flown and its height
         self._last: TruthSample | None = None
@@ -161,6 +174,8 @@ class Autopilot:
         servo_hi = np.radians([s.max_deg for s in vehicle.params.servos])
         self._servo_lim = (servo_lo, servo_hi)
         self._rotor_group = rotor_groups(vehicle)
+        # no rotor only propels: braking from the wing, the rotors' thrust is what holds the height
+        self._thrust_borne_braking = bool(np.all(self._rotor_group >= 0))
         self._rotor_spin = np.array([float(r.spin) for r in vehicle.params.rotors])
         # each rotor group's thrust axis (body, unit; row g for group g): where it is near the
         # vertical the group's yaw part is given up first when it saturates (control_law._desaturate)
@@ -443,6 +458,7 @@ class Autopilot:
         far = dist > self.p.transition_distance_m and self.forward_allowed
         self._replan = False
         if self.p.guidance_profile == PROFILE_ENVELOPE:
+            far = far and dist > self.p.hover_leg_max_m
             self._goto_envelope(pos, dist, far)
             return
         if self.phase in (DEPART, FORWARD):
@@ -1471,12 +1487,16 @@ class Autopilot:
         gn, ge, gd = goal.tolist()
         to_goal = [gn - pos_l[0], ge - pos_l[1], gd - pos_l[2]]
         dist_h = math.hypot(to_goal[0], to_goal[1])
+        yaw_rate = 0.0                   # the heading reference's rate (rad/s), aligning
         if self.phase == ALIGN:
             # hover on the hold point, turning the heading reference towards the target
             brg = math.atan2(self.target[1] - pos[1], self.target[0] - pos[0])
             err = wrap_pi(brg - self.heading_ref)
             step = math.radians(ALIGN_RATE_DEGPS) * dt
             self.heading_ref = wrap_pi(self.heading_ref + min(step, max(-step, err)))
+            # (envelope: the rate the LQRs are given: towards the target at the reference's rate
+            # until the nose is within a second of it, whether or not the reference is there)
+            yaw_rate = min(step, max(-step, wrap_pi(brg - wing_heading(q)) * dt / ALIGN_RATE_TAU_S)) / dt
             self._align_s += dt
             # depart once facing the target (or after the time a half turn takes, and 5 s more:
             # a heading held a few degrees off in a gust must not keep the vehicle here)
@@ -1702,12 +1722,67 @@ class Autopilot:
             # against it: in a 14 m/s gust at lift-off the quadplane held its point leaning 27 deg,
             # at 0.47 m, and put a wing tip (1 m from its centre) on the ground
             h_auth = min(1.0, max(0.0, (self.home[2] - pos_l[2]) / (TAKEOFF_CLEAR_REACHES * self._reach_m)))
+        braking = self.phase == ARRIVE and self.forward_trip and self.v_ref > self.p.axial_max_speed_mps
+        if envelope and (self.phase == FORWARD or (braking and self._thrust_borne_braking)):
+            path = self._wing_path(to_goal[2], truth, dt, climb_only=braking)
+        else:
+            # (back to level at the path's rate: a step of 11 deg in the reference at the end of a
+            # back-transition pitched the slow tail-sitter)
+            self._path_i, self._draft = 0.0, None
+            step = math.radians(WING_PATH_RATE_DEGPS) * dt
+            self._path -= min(step, max(-step, self._path))
+            path = self._path
+        if not envelope or self.phase != ALIGN:
+            # (envelope: the reference's rate fed to the LQRs; with their heading error clipped
+            # at 3 deg alone, the quadplane yawed at 3 deg/s and ALIGN ran to its time limit
+            # even in calm air, departing up to 60 deg off)
+            yaw_rate = 0.0
         fa, ia = self._tables or self._law_tables()
         u = _control_law(x, truth.wind_ned_mps, fa, ia, to_goal[0], to_goal[1], to_goal[2],
                          self.heading_ref, self.v_ref, v_blend, v_ff, forward | stop << 1 | axial_only << 2, lim, kp,
-                         self.p.axial_max_speed_mps / kp, max(truth.battery_V, 0.0), h_auth)
+                         self.p.axial_max_speed_mps / kp, max(truth.battery_V, 0.0), h_auth, path, yaw_rate)
         nr = self.vehicle.n_rotors
         return ActuatorCommand(u[:nr], u[nr:])
+
+    def _wing_path(self, down_to_goal_m: float, truth, dt: float, climb_only: bool = False) -> float:
+        """Envelope profile, on the wing: the flight-path angle through the air (rad, climb
+        positive) the control law's reference is trimmed for (its ``gamma``).
+
+        The wing-borne LQRs hold the trim's airspeed with the wind in their velocity reference
+        and see the height error only within 3 m, so in a sustained downdraft the vehicle sank
+        with the air (the tail-sitter 7-19 m in 1.5-3.5 m/s for 10 s, in moderate turbulence).
+        A climb rate over the ground is demanded from the height error (``WING_HEIGHT_GAIN_PER_S``,
+        at most the climb rate either way; a wing-borne velocity setpoint's own climb rate added)
+        and the path through the air made good for it: the angle that climbs at the demand in
+        the low-passed vertical wind (``WING_DRAFT_FILTER_S``) plus the integral of the climb-rate
+        error (``WING_CLIMB_I_TIME_S``), within +-``WING_PATH_MAX_DEG`` and moved at most
+        ``WING_PATH_RATE_DEGPS``.  The trim's attitude, thrust and surfaces follow the angle
+        (``climb_slopes``) with the angle of attack kept, so the wing does not stall for it.
+        (The integral alone chased the turbulence: wound 9 deg down in an updraft, it met the
+        downdraft behind it, and the tail-sitter sank at 4.8 m/s.)
+
+        Braking from the wing (``climb_only``, a vehicle whose rotors lift and propel it: a
+        tail-sitter pitching up through its back-transition) the path only climbs, against a
+        sink: a descent for the height a braking vehicle balloons to lowers its nose and keeps its
+        speed.  (A quadplane brakes with its pusher off and its lift rotors taking the weight:
+        with the path its pusher ran on, a balloon nosed it down at 14 m/s, and it overshot
+        the target by 15-40 m.)
+        """
+        va = max(self.v_ref, self._airspeed_lp, 1.0)
+        c_max = self.p.climb_rate_mps
+        ff = -self._wing[2] if self._wing is not None else 0.0
+        demand = min(c_max, max(-c_max, ff - WING_HEIGHT_GAIN_PER_S * down_to_goal_m))
+        climb = -float(truth.velocity_ned_mps[2])
+        w_down = float(truth.wind_ned_mps[2])
+        self._draft = w_down if self._draft is None else self._draft + min(1.0, dt / WING_DRAFT_FILTER_S) * (w_down - self._draft)
+        lim = math.radians(WING_PATH_MAX_DEG)
+        self._path_i = min(lim, max(-lim, self._path_i + (demand - climb) / va * dt / WING_CLIMB_I_TIME_S))
+        want = min(lim, max(-lim, math.asin(max(-1.0, min(1.0, (demand + self._draft) / va))) + self._path_i))
+        if climb_only:
+            self._path_i, want = max(self._path_i, 0.0), max(want, 0.0)
+        step = math.radians(WING_PATH_RATE_DEGPS) * dt
+        self._path += min(step, max(-step, want - self._path))
+        return self._path
 
     def _integrate_hold(self, to_goal: list, forward: bool, dist_h: float, dt: float):
         """Envelope profile: integral action on the position error while hovering at a point
@@ -1746,7 +1821,8 @@ class Autopilot:
         only the axial ones if ``axial_only``, when there are any) sorted by design airspeed:
         airspeeds, set numbers, counts.  The trims by airspeed (each set's design trim, the first
         at each airspeed, and the reference trims), sorted, with each neighbour pair's relative
-        rotation as a rotation vector.  The servo limits and the rotor groups."""
+        rotation as a rotation vector.  The servo limits, the rotor groups, and each trim's slope
+        per radian of flight path (:func:`autopilot.design.schedule.climb_slopes`)."""
         if self._tables is not None:
             return self._tables
         sets = self.active_sets()
@@ -1773,10 +1849,14 @@ class Autopilot:
         speeds = sorted(table)
         trims = [table[sp] for sp in speeds]
         logs = [quat_log(quat_multiply(quat_conj(a[0][6:10]), b[0][6:10])) for a, b in zip(trims, trims[1:])]
+        # each trim's slope per radian of flight path (state, inputs, attitude's rotation vector)
+        climb = {sp: (dx, du, rot) for sp, dx, du, rot in self._climb}
+        zero = (np.zeros(self.vehicle.nx), np.zeros(self.vehicle.nu), np.zeros(3))
         tab = self._tables = _pack_tables(
             (np.array([s.K for s in sets], float), np.array([s.error_clip for s in sets], float), set_speeds,
              np.array(speeds, float), np.array([t[0] for t in trims], float), np.array([t[1] for t in trims], float),
              np.array(logs, float).reshape(-1, 3) if logs else np.zeros((1, 3)),
-             self._servo_lim[0], self._servo_lim[1], self._rotor_spin, self._group_axes),
+             self._servo_lim[0], self._servo_lim[1], self._rotor_spin, self._group_axes,
+             *(np.array([climb.get(sp, zero)[c] for sp in speeds], float) for c in range(3))),
             (np.array([s.regime == "axial" for s in sets]), set_idx, set_n, self._rotor_group))
         return tab

@@ -255,7 +255,30 @@ def _decode_trims(items, arrays, vehicle, params: AutopilotParams):
     return out
 
 
-_CODECS = {"schedule": (_encode_schedule, _decode_schedule), "trims": (_encode_trims, _decode_trims)}
+def _encode_climb(slopes):
+    items, arrays = [], {}
+    for i, (speed, dx, du, rot) in enumerate(slopes):
+        for f, a in (("dx", dx), ("du", du), ("rot", rot)):
+            arrays[f"{i}.{f}"] = np.asarray(a, np.float64)
+        items.append({"airspeed_mps": speed, "dx": f"{i}.dx", "du": f"{i}.du", "rot": f"{i}.rot"})
+    return items, arrays
+
+
+def _decode_climb(items, arrays, vehicle, params: AutopilotParams):
+    if not isinstance(items, list) or len(items) != len(climb_speeds(params)) or not all(
+            isinstance(i, dict) for i in items):
+        raise _CacheMiss("not this vehicle's climb slopes")
+    out = []
+    for item in items:
+        dx, du, rot = (_array(arrays, item.get(f), np.float64, 1) for f in ("dx", "du", "rot"))
+        if dx.shape != (vehicle.nx,) or du.shape != (vehicle.nu,) or rot.shape != (3,):
+            raise _CacheMiss("climb slope arrays of the wrong shape")
+        out.append((_real(item.get("airspeed_mps")), dx, du, rot))
+    return out
+
+
+_CODECS = {"schedule": (_encode_schedule, _decode_schedule), "trims": (_encode_trims, _decode_trims),
+           "climb": (_encode_climb, _decode_climb)}
 
 
 def _load(path: Path, kind: str, key: str, vehicle, params: AutopilotParams):
@@ -362,3 +385,56 @@ def reference_trims(vehicle, params: AutopilotParams, use_cache: bool = True) ->
             out.append((float(speed), tp.x.copy(), tp.u.copy()))
         return out
     return _cached(vehicle, params, "trims", make, use_cache) if params.trim_speeds_mps else []
+
+
+#: the flight-path angles (deg, either side of level) of the trims the climb slopes are taken from
+#: (2 deg: continued from the level trim at 5 deg, the tail-sitter's descent trim at 11-12 m/s jumped to
+#: its stalled-wing branch, 8-15 deg nose-up)
+CLIMB_TRIM_DEG = 2.0
+#: below this airspeed (m/s) no climb slope: a flight-path angle means nothing hovering
+CLIMB_MIN_SPEED_MPS = 1.0
+
+
+def climb_speeds(params: AutopilotParams) -> list[float]:
+    """The airspeeds (m/s) of every trim the control law interpolates: the gain sets' design
+    airspeeds and the reference trims', sorted, each once."""
+    return sorted({float(gs.airspeed_mps) for gs in params.gain_sets} | {float(v) for v in params.trim_speeds_mps})
+
+
+def climb_slopes(vehicle, params: AutopilotParams, use_cache: bool = True) -> list[tuple]:
+    """The level trim's change per radian of flight-path angle, at each of :func:`climb_speeds`.
+
+    Returns ``(airspeed_mps, dx, du, rot)``: ``dx`` the state's change per radian (attitude
+    entries zero), ``du`` the inputs', ``rot`` the attitude's as a body-axes rotation vector per
+    radian (``log(q_down^-1 q_up) / (2 gamma)``).  A central difference of the trims at
+    +-``CLIMB_TRIM_DEG``, each continued from the level trim (its branch: a tail-sitter has a
+    stalled-wing and a wing-borne trim at the same airspeed).  Zero where there is no such pair,
+    below ``CLIMB_MIN_SPEED_MPS``, or where the attitude does not pitch up with the flight path (by
+    0.5-1.5 times the angle, about the horizontal axis across the track): the wing-borne climb reference (:func:`control_law._control_law`'s
+    ``gamma``) then adds nothing there.  Still air, heading north; cached like :func:`design_schedule`.
+    """
+    from sitl.physics.rigid_body import quat_multiply
+    from autopilot.design.trim import trim
+    from autopilot.guidance import quat_conj, quat_log
+
+    g1 = math.radians(CLIMB_TRIM_DEG)
+
+    def make(v):
+        out = []
+        for speed in climb_speeds(params):
+            dx, du, rot = np.zeros(v.nx), np.zeros(v.nu), np.zeros(3)
+            if speed >= CLIMB_MIN_SPEED_MPS:
+                level = trim(v, speed, 0.0, 0.0)
+                if level.success:
+                    up = trim(v, speed, g1, 0.0, guess=level, multistart=False)
+                    down = trim(v, speed, -g1, 0.0, guess=level, multistart=False)
+                    if up.success and down.success:
+                        r = np.asarray(quat_log(quat_multiply(quat_conj(down.x[6:10]), up.x[6:10])), float) / (2.0 * g1)
+                        pitch_per_rad = float((quat_to_dcm(*level.x[6:10]) @ r)[1])   # east: across a northward track
+                        if 0.5 <= pitch_per_rad <= 1.5 and float(np.linalg.norm(r)) <= 1.5:
+                            dx = (up.x - down.x) / (2.0 * g1)
+                            dx[6:10] = 0.0
+                            du, rot = (up.u - down.u) / (2.0 * g1), r
+            out.append((speed, dx, du, rot))
+        return out
+    return _cached(vehicle, params, "climb", make, use_cache)

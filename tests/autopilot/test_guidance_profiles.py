@@ -15,6 +15,7 @@ from autopilot.campaign.metrics import cruise_ground_speed_mps
 from autopilot.control_law import _control_law, _desaturate, _segment, _segment2, _trim_at, rotor_groups
 from autopilot.core import ALIGN, ARRIVE, DEPART, FORWARD, Autopilot
 from autopilot.fly import fly
+from autopilot.guidance import wrap_pi
 from sitl.physics.vehicle import load_vehicle
 from sitl.physics.wind import Wind, WindParams
 
@@ -131,7 +132,7 @@ def test_each_profile_steps_its_attitude_reference_by_its_own_limit(profile, lim
     assert steps and all(a == pytest.approx(math.radians(limit_deg)) for a in steps)
 
 
-@pytest.mark.parametrize("name, arrive_s, before_m", [("hybrid_plane", 44.4, 17.3), ("hybrid_quadrotor", 34.6, 6.4)])
+@pytest.mark.parametrize("name, arrive_s, before_m", [("hybrid_plane", 34.9, 17.3), ("hybrid_quadrotor", 34.6, 6.4)])
 def test_braking_on_the_wing_stops_at_the_target_in_a_gust_from_behind(name, arrive_s, before_m):
     """The arrival brakes by the way left, not only by a ramp of the airspeed: a 4 m/s gust from
     behind rising (and staying) as the braking began carried the vehicles past a 400 m leg's
@@ -179,7 +180,7 @@ def test_departing_the_lift_rotors_feed_forward_is_the_trim_at_the_airspeed_flow
     x7 = trim(7.0)[0].copy()                   # flying the reference: the LQRs add nothing
 
     def law(v_ff):
-        return _control_law(x7, np.zeros(3), fa, ia, 50.0, 0.0, 0.0, 0.0, 7.0, 7.0, v_ff, 1, 0.4, 0.5, 6.0, 22.0, 1.0)
+        return _control_law(x7, np.zeros(3), fa, ia, 50.0, 0.0, 0.0, 0.0, 7.0, 7.0, v_ff, 1, 0.4, 0.5, 6.0, 22.0, 1.0, 0.0, 0.0)
     nr = ap.vehicle.n_rotors
     slow, fast = law(5.0), law(7.0)
     lift = rotor_groups(ap.vehicle) >= 0
@@ -258,7 +259,7 @@ def test_the_axial_sets_horizontal_authority_scales_their_horizontal_errors():
 
     def law(state, t0, t1, h_auth, t2=-1.0):
         return _control_law(state, np.zeros(3), fa, ia, t0, t1, t2, 0.0, 0.0, 0.0, 0.0, 4, 0.4, 0.5, 6.0,
-                            22.0, h_auth)
+                            22.0, h_auth, 0.0, 0.0)
     still = law(x, 0.0, 0.0, 1.0)
     drifting = x.copy()
     drifting[3:5] = (2.0, -1.5)                  # level: body x, y are north, east
@@ -331,3 +332,70 @@ def test_a_turn_into_a_strong_head_wind_is_not_taken_for_out_of_reach(monkeypatc
         row = res.legs[leg]
         assert row["outcome"] == "arrived" and row["time_ratio"] < 1.6
     assert not [t for t in said if "out of the turn" in t]
+
+
+@pytest.mark.parametrize("name", ["hybrid_quadrotor", "hybrid_plane"])
+def test_the_climb_reference_matches_a_climbing_trim(name):
+    """The wing-borne reference on a flight path (the control law's ``gamma``) is the level trim
+    plus its slope (``climb_slopes``): checked against the trim solved at that path, 5 deg up
+    and down at the forward set's airspeed, and the identity at 0."""
+    from autopilot.control_law import _climb_at
+    from autopilot.design.trim import trim
+    ap = Autopilot(load_vehicle(name))
+    fa, ia = ap._law_tables()
+    speeds, xs, us, logs = (_segment(fa, ia, 3), _segment2(fa, ia, 4), _segment2(fa, ia, 5), _segment2(fa, ia, 6))
+    dxs, dus, rots = _segment2(fa, ia, 11), _segment2(fa, ia, 12), _segment2(fa, ia, 13)
+    v = 13.0
+    x0, u0 = np.empty(ap.vehicle.nx), np.empty(ap.vehicle.nu)
+    _trim_at(v, speeds, xs, us, logs, x0, u0)
+    x, u = x0.copy(), u0.copy()
+    _climb_at(v, 0.0, speeds, dxs, dus, rots, x, u)
+    assert np.array_equal(x, x0) and np.array_equal(u, u0)
+
+    def pitch_deg(q):
+        w, qx, qy, qz = q
+        return math.degrees(math.asin(2.0 * (w * qy - qz * qx)))
+    for gamma_deg in (5.0, -5.0):
+        g = math.radians(gamma_deg)
+        x, u = x0.copy(), u0.copy()
+        _climb_at(v, g, speeds, dxs, dus, rots, x, u)
+        calm = ap.vehicle.with_wind(Wind.calm())
+        tp = trim(calm, v, g, guess=trim(calm, v, 0.0), multistart=False)    # (the level trim's branch)
+        assert tp.success
+        assert pitch_deg(x[6:10]) == pytest.approx(pitch_deg(tp.x[6:10]), abs=0.3)
+        assert pitch_deg(x[6:10]) - pitch_deg(x0[6:10]) == pytest.approx(gamma_deg, rel=0.15)
+        nr = ap.vehicle.n_rotors
+        # (linear in the path: the rotors' voltage grows faster than that, within a fifth at 5 deg)
+        assert np.all(np.abs(u[:nr] - tp.u[:nr]) <= 0.2 * np.abs(tp.u[:nr] - u0[:nr]) + 0.05)
+        assert np.abs(x[3:6] - tp.x[3:6]).max() < 0.1                    # body velocity, m/s: the angle of attack kept
+        assert (u[:nr].sum() - u0[:nr].sum()) * gamma_deg > 0.0          # more thrust to climb
+
+
+@pytest.mark.parametrize("run, before_m", [(411, 9.4), (387, 9.3)])
+def test_the_wing_climbs_through_the_air_in_a_downdraft(run, before_m):
+    """Runs 411 and 387 of the tail-sitter's envelope campaign: forward legs through 10 s of air
+    sinking at 2.8-3.1 m/s (moderate turbulence).  The wing-borne LQRs, with the wind in their
+    velocity reference and the height error seen within 3 m, let the vehicle sink with the air:
+    9.3-9.4 m below the leg's lower end.  Now the flight path through the air climbs against the
+    draft (``_wing_path``)."""
+    from autopilot.campaign.run import fly_run
+    from autopilot.campaign.spec import find_spec, load_spec
+    res = fly_run(load_spec(find_spec("envelope_hybrid_quadrotor")), run)
+    legs = [leg for leg in res.legs if leg["kind"] == "goto"]
+    assert [leg["outcome"] for leg in legs] == ["arrived", "arrived"]
+    assert max(leg["altitude_loss_m"] for leg in legs) < 4.0 < before_m
+
+
+@pytest.mark.parametrize("bearing_deg", [90.0, -150.0])
+def test_aligning_the_hover_turns_with_its_reference(bearing_deg):
+    """Facing a target hovering (phase align), the LQRs' heading error is clipped at 3 deg: alone,
+    it turned the quadplane at about 3 deg/s, so ALIGN ran to its time limit (14 s) even in calm
+    air and the plane departed up to 60 deg off.  Now the heading reference's rate is their
+    body-rate reference too: it faces the target in half the time and departs facing it."""
+    from autopilot.guidance import wing_heading
+    b = math.radians(bearing_deg)
+    f = fly("hybrid_plane", [0, 0, -30], [[200.0 * math.cos(b), 200.0 * math.sin(b), -30.0]], duration_s=20)
+    dt = float(np.diff(f.t_s).mean())
+    assert f.phases.count("align") * dt < 9.0
+    k = f.phases.index("depart")
+    assert abs(math.degrees(wrap_pi(wing_heading(f.x[k, 6:10]) - b))) < 4.0
