@@ -127,6 +127,22 @@ class AutopilotParams:
     fs_sp_timeout_s, fs_sp_action : float, int
         Setpoint-stream failsafe (GUIDED / PX4 offboard): a stream of setpoints that stops for
         this long (sim time) triggers the action (0 none, 1 RTL, 2 land, 3 hold).
+    fs_ekf_action : int
+        Estimator failsafe (flying on the state estimate, docs/estimator.md), ArduCopter's
+        FS_EKF_ACTION: when two of the estimator's test-ratio figures (the square roots of the test
+        ratios of the magnetometer, the GPS velocity counted twice at twice the threshold, the GPS
+        position) are at or above ``fs_ekf_thresh`` for 1 s: 0 report only, 1 land (vertically,
+        where the estimate says the vehicle is).
+    fs_ekf_thresh : float
+        Its threshold (ArduCopter's FS_EKF_THRESH: 0.6 strict, 0.8 default, 1 relaxed; 0 disables the
+        check).
+    fs_dr_enable : int
+        Dead-reckoning failsafe (ArduCopter's FS_DR_ENABLE, numbered here 0 none, 1 land): flying on
+        the estimate with no GPS position (no 3-D fix, or none fused within the estimator's
+        ``aiding_timeout_s``), the vehicle holds on the dead-reckoned estimate ("Dead Reckoning
+        started"); after ``fs_dr_timeout_s`` of it, this action.
+    fs_dr_timeout_s : float
+        Dead reckoning allowed this long (s) before ``fs_dr_enable``'s action (ArduCopter's FS_DR_TIMEOUT).
     batt_low_pct, batt_crt_pct : float
         Battery failsafes: state of charge (percent) below which the low / critical action is
         taken (0 disables); arming is refused below the low level.
@@ -202,6 +218,10 @@ class AutopilotParams:
     fs_gcs_action: int = field(default=1, metadata={"check": in_range(0, 3)})
     fs_sp_timeout_s: float = field(default=1.0, metadata={"check": in_range(0.1, 60.0)})
     fs_sp_action: int = field(default=3, metadata={"check": in_range(0, 3)})
+    fs_ekf_action: int = field(default=1, metadata={"check": in_range(0, 1)})
+    fs_ekf_thresh: float = field(default=0.8, metadata={"check": in_range(0.0, 1.5)})
+    fs_dr_enable: int = field(default=1, metadata={"check": in_range(0, 1)})
+    fs_dr_timeout_s: float = field(default=30.0, metadata={"check": in_range(1.0, 600.0)})
     batt_low_pct: float = field(default=20.0, metadata={"check": in_range(0.0, 100.0)})
     batt_crt_pct: float = field(default=10.0, metadata={"check": in_range(0.0, 100.0)})
     batt_fs_low_act: int = field(default=1, metadata={"check": in_range(0, 3)})

@@ -1109,6 +1109,28 @@ class Autopilot:
             return CommandResult(False, "not in GUIDED: no setpoint failsafe")
         return self._failsafe(int(self.p.fs_sp_action), "Setpoint", "stream lost", "FS_SP_ACTION")
 
+    def estimator_failsafe(self, what: str) -> CommandResult:
+        """The state estimate cannot be trusted (the estimator failsafe): STATUSTEXT "EKF variance"
+        (ArduCopter's words), then FS_EKF_ACTION: 0 report only, 1 land (vertically, where the
+        estimate says the vehicle is)."""
+        self._say(2, "EKF variance")
+        return self._failsafe(2 if int(self.p.fs_ekf_action) == 1 else 0, "EKF", what, "FS_EKF_ACTION")
+
+    def estimator_failsafe_cleared(self):
+        """The estimator's figures are below the threshold again (the failsafe's mode stays)."""
+        self._say(5, "EKF failsafe cleared")
+
+    def dead_reckoning(self, started: bool):
+        """The estimate has lost (True) or regained (False) its GPS position: ArduCopter's
+        "Dead Reckoning started" / "Dead Reckoning stopped". The vehicle flies on as it was (a hold
+        holds on the dead-reckoned estimate)."""
+        self._say(2 if started else 5, "Dead Reckoning started" if started else "Dead Reckoning stopped")
+
+    def dead_reckoning_timeout(self, seconds: float) -> CommandResult:
+        """Dead reckoning for FS_DR_TIMEOUT: FS_DR_ENABLE's action (0 none, 1 land)."""
+        return self._failsafe(2 if int(self.p.fs_dr_enable) == 1 else 0, "EKF",
+                              f"dead reckoning for {seconds:.0f} s", "FS_DR_ENABLE")
+
     def _check_battery(self, truth):
         """Low and critical state-of-charge failsafes (BATT_LOW_PCT / BATT_CRT_PCT), debounced."""
         p = self.p

@@ -47,7 +47,7 @@ from autopilot.mavlink.face import MavlinkFace, VehicleInfo
 from autopilot.mavlink.signing import read_key_file
 from autopilot.mavlink.trust import parse_gcs_sysids
 
-__all__ = ["EmbeddedAutopilot", "PreArmGate", "vehicle_info"]
+__all__ = ["EmbeddedAutopilot", "PreArmGate", "SimParamGate", "vehicle_info"]
 
 
 def vehicle_info(vehicle) -> VehicleInfo:
@@ -97,6 +97,36 @@ class PreArmGate:
         return self._core.arm(force)
 
 
+class SimParamGate:
+    """The core as the MAVLink face sees it, with the simulation's SIM_* parameters beside its own.
+
+    ``parameters()`` lists the core's and the SIM_* ones (:class:`autopilot.parameters.SimParameters`,
+    which writes them to the sensors' fault state the host handed over); ``set_parameter`` of a
+    SIM_* name goes there, checked like every parameter; everything else is the core's.
+    """
+
+    def __init__(self, core, sim):
+        object.__setattr__(self, "_core", core)
+        object.__setattr__(self, "_sim", sim)
+
+    def __getattr__(self, name):
+        return getattr(self._core, name)
+
+    def __setattr__(self, name, value):
+        setattr(self._core, name, value)
+
+    def parameters(self) -> dict:
+        out = dict(self._core.parameters())
+        out.update(self._sim.parameters())
+        return out
+
+    def set_parameter(self, name: str, value):
+        from autopilot.parameters import SIM_BY_NAME
+        if str(name) in SIM_BY_NAME:
+            return self._sim.set_parameter(name, value)
+        return self._core.set_parameter(name, value)
+
+
 class EmbeddedAutopilot:
     """An :class:`autopilot.core.Autopilot` (or any object with its contract) behind a :class:`MavlinkFace`.
 
@@ -139,10 +169,16 @@ class EmbeddedAutopilot:
             raise ValueError(f"--estimator: expected on or off, got {est!r}")
         #: the state estimator flown on (None: the core reads the truth)
         self.estimator = None
+        #: its failsafes (:mod:`autopilot.estimation.failsafe`; None without the estimator)
+        self.estimator_failsafe = None
+        #: the SIM_* parameters (None until the host hands over the sensors' faults)
+        self.sim_parameters = None
         face_target = autopilot
         if est == "on":
+            from autopilot.estimation.failsafe import EstimatorFailsafe
             from autopilot.estimation.onboard import OnboardEstimator
             self.estimator = OnboardEstimator.for_vehicle(vehicle)
+            self.estimator_failsafe = EstimatorFailsafe()
             face_target = PreArmGate(autopilot, self.estimator)
         log_dir = Path(config.log_dir) if config.log_dir is not None else None
         self.face = MavlinkFace(
@@ -159,6 +195,16 @@ class EmbeddedAutopilot:
     #: ``python -m sitl --estimator on`` may host it
     flies_on_estimate = True
 
+    def attach_sensor_faults(self, faults):
+        """The host hands over the sensors' fault state (:class:`sitl.sensors.faults.SensorFaults`, or
+        any object with its attributes): the SIM_* parameters (docs/sensors.md) appear in the
+        parameter list and PARAM_SET writes them to it (dependency injection: the autopilot does not
+        import the sensors)."""
+        from autopilot.parameters import SimParameters
+        self.sim_parameters = SimParameters(faults)
+        if not isinstance(self.face.ap, SimParamGate):
+            self.face.ap = SimParamGate(self.face.ap, self.sim_parameters)
+
     @property
     def mavlink_signing(self) -> bool:
         """True while MAVLink packets are signed (the host checks that a key it gave is used)."""
@@ -173,7 +219,9 @@ class EmbeddedAutopilot:
     def update(self, truth):
         if self.estimator is not None:
             # the core flies on what the sensors tell the filter, not on the truth
-            return self.autopilot.update(self.estimator.step(truth))
+            est = self.estimator.step(truth)
+            self.estimator_failsafe.check(float(truth.t_s), self.estimator, self.autopilot)
+            return self.autopilot.update(est)
         return self.autopilot.update(truth)
 
     # ------------------------------------------------------------------ loop participant
@@ -185,6 +233,7 @@ class EmbeddedAutopilot:
                 def reset():          # the vehicle back at rest: the filter aligns again
                     host.reset_vehicle()
                     self.estimator.reset()
+                    self.estimator_failsafe.reset()
                 self.face.plant_reset = reset
         self._warm_up(host)
         speedup = float(getattr(host, "speedup", 1.0) or 0.0)

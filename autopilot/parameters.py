@@ -18,8 +18,8 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-__all__ = ["ParamDef", "PARAMS", "BY_NAME", "SYSID_NAME", "ParamRefused", "check_value", "apply_values",
-           "values_of", "read_file", "write_file"]
+__all__ = ["ParamDef", "PARAMS", "BY_NAME", "SIM_PARAMS", "SIM_BY_NAME", "SYSID_NAME", "ParamRefused", "SimParameters",
+           "definition", "check_value", "apply_values", "values_of", "read_file", "write_file"]
 
 REAL32, INT32 = "REAL32", "INT32"
 SYSID_NAME = "SYSID_THISMAV"
@@ -68,6 +68,14 @@ PARAMS: tuple[ParamDef, ...] = (
     ParamDef("FENCE_ENABLE", "fence_enable", None, None, INT32, "geofence: 0 off, 1 enforced"),
     ParamDef("FENCE_MARGIN", "fence_margin_m", None, None, REAL32,
              "targets must lie at least this far inside the fence, m"),
+    ParamDef("FS_DR_ENABLE", "fs_dr_enable", None, None, INT32,
+             "flying on the estimate: action after FS_DR_TIMEOUT of dead reckoning (no GPS): 0 none, 1 land"),
+    ParamDef("FS_DR_TIMEOUT", "fs_dr_timeout_s", None, None, REAL32,
+             "dead reckoning (no GPS position) allowed this long before FS_DR_ENABLE's action, s"),
+    ParamDef("FS_EKF_ACTION", "fs_ekf_action", None, None, INT32,
+             "estimator failsafe (test ratios over FS_EKF_THRESH for 1 s): 0 report only, 1 land"),
+    ParamDef("FS_EKF_THRESH", "fs_ekf_thresh", None, None, REAL32,
+             "estimator failsafe threshold of the test-ratio figures (0 disables the check)"),
     ParamDef("FS_GCS_ACTION", "fs_gcs_action", None, None, INT32,
              "action on loss of GCS heartbeat: 0 none, 1 RTL, 2 land, 3 hold"),
     ParamDef("FS_GCS_TIMEOUT", "fs_gcs_timeout_s", None, None, REAL32,
@@ -116,6 +124,40 @@ PARAMS = tuple(_with_field_bounds(d) for d in PARAMS)
 BY_NAME = {p.name: p for p in PARAMS}
 assert all(len(p.name) <= 16 for p in PARAMS)
 
+#: the simulation's sensor-fault parameters, by ArduPilot SITL's SIM_* names (docs/sensors.md): not
+#: the autopilot's own; their ``field`` is the :class:`sitl.sensors.faults.SensorFaults` attribute
+#: they set. They are listed (both personas) when the host hands the autopilot the sensors' fault
+#: state (``python -m sitl --sensors modelled``), see :class:`SimParameters`.
+SIM_PARAMS: tuple[ParamDef, ...] = (
+    ParamDef("SIM_ACC1_BIAS_X", "accel_bias_x_mps2", -50.0, 50.0, REAL32, "accelerometer bias added, body x, m/s/s"),
+    ParamDef("SIM_ACC1_BIAS_Y", "accel_bias_y_mps2", -50.0, 50.0, REAL32, "accelerometer bias added, body y, m/s/s"),
+    ParamDef("SIM_ACC1_BIAS_Z", "accel_bias_z_mps2", -50.0, 50.0, REAL32, "accelerometer bias added, body z, m/s/s"),
+    ParamDef("SIM_ACCEL1_FAIL", "accel_fail", 0, 1, INT32, "1: the IMU's readings stuck at their last value"),
+    ParamDef("SIM_ARSPD_FAIL", "arspd_fail", 0, 1, INT32, "1: the airspeed sensor reads SIM_ARSPD_FAILP"),
+    ParamDef("SIM_ARSPD_FAILP", "arspd_fail_pressure_Pa", -10000.0, 10000.0, REAL32,
+             "differential pressure a failed airspeed sensor reads, Pa (0: a blocked pitot)"),
+    ParamDef("SIM_BARO_DISABLE", "baro_disable", 0, 1, INT32, "1: the barometer gives no new readings"),
+    ParamDef("SIM_BARO_FREEZE", "baro_freeze", 0, 1, INT32, "1: the barometer reads what it read when frozen"),
+    ParamDef("SIM_GPS_DISABLE", "gps_disable", 0, 1, INT32, "1: the GPS has no fix (no satellites)"),
+    ParamDef("SIM_GPS_GLITCH_X", "gps_glitch_lat_deg", -1.0, 1.0, REAL32,
+             "GPS glitch: latitude offset, deg (as ArduPilot; 1e-5 deg is 1.1 m)"),
+    ParamDef("SIM_GPS_GLITCH_Y", "gps_glitch_lon_deg", -1.0, 1.0, REAL32, "GPS glitch: longitude offset, deg"),
+    ParamDef("SIM_GPS_GLITCH_Z", "gps_glitch_alt_m", -1000.0, 1000.0, REAL32, "GPS glitch: altitude offset (up), m"),
+    ParamDef("SIM_GPS_NOISE", "gps_noise_m", 0.0, 100.0, REAL32,
+             "extra white GPS position noise, one sigma per axis, m"),
+    ParamDef("SIM_GYR1_BIAS_X", "gyro_bias_x_radps", -10.0, 10.0, REAL32, "gyroscope bias added, body x, rad/s"),
+    ParamDef("SIM_GYR1_BIAS_Y", "gyro_bias_y_radps", -10.0, 10.0, REAL32, "gyroscope bias added, body y, rad/s"),
+    ParamDef("SIM_GYR1_BIAS_Z", "gyro_bias_z_radps", -10.0, 10.0, REAL32, "gyroscope bias added, body z, rad/s"),
+    ParamDef("SIM_MAG1_FAIL", "mag_fail", 0, 1, INT32, "1: the magnetometer gives no new readings"),
+)
+SIM_BY_NAME = {p.name: p for p in SIM_PARAMS}
+assert all(len(p.name) <= 16 for p in SIM_PARAMS) and not set(SIM_BY_NAME) & set(BY_NAME)
+
+
+def definition(name: str) -> ParamDef | None:
+    """The table entry of ``name``, the autopilot's or a SIM_* one (None: unknown)."""
+    return BY_NAME.get(name) or SIM_BY_NAME.get(name)
+
 
 class ParamRefused(ValueError):
     """A parameter value that cannot be set; the message says why."""
@@ -123,7 +165,7 @@ class ParamRefused(ValueError):
 
 def check_value(name: str, value) -> tuple[ParamDef, float]:
     """The definition and the value to store (INT32 rounded), or :class:`ParamRefused`."""
-    d = BY_NAME.get(str(name))
+    d = definition(str(name))
     if d is None:
         raise ParamRefused(f"unknown parameter {name}")
     if d.readonly:
@@ -151,6 +193,8 @@ def apply_values(params, changes: dict):
     kw = {}
     for name, value in changes.items():
         d, v = check_value(name, value)
+        if d.name in SIM_BY_NAME:
+            raise ParamRefused(f"{d.name} is a simulation parameter: set it on the running emulator")
         kw[d.field] = v
     new = dataclasses.replace(params, **kw)
     for f in dataclasses.fields(new):
@@ -199,3 +243,36 @@ def write_file(path, values: dict):
         d = BY_NAME.get(name)
         lines.append(f"{name} {int(v)}" if d is not None and d.type == INT32 else f"{name} {float(v)!r}")
     Path(path).write_text("\n".join(lines) + "\n")
+
+
+class SimParameters:
+    """The SIM_* parameters written through the fault state the host hands the autopilot.
+
+    ``sink`` is any object with the :data:`SIM_PARAMS` fields as settable attributes (the sensors'
+    :class:`sitl.sensors.faults.SensorFaults`; the autopilot does not import it: the host hands it
+    over, :meth:`autopilot.embedded.EmbeddedAutopilot.attach_sensor_faults`). Values are checked as
+    every parameter is (finite, in range, INT32 whole) before they reach it.
+    """
+
+    def __init__(self, sink):
+        self.sink = sink
+
+    def parameters(self) -> dict:
+        """name -> value of every SIM_* parameter, as the sink holds it."""
+        out = {}
+        for d in SIM_PARAMS:
+            v = getattr(self.sink, d.field)
+            out[d.name] = int(v) if d.type == INT32 else float(v)
+        return out
+
+    def set_parameter(self, name: str, value):
+        """Check and write one SIM_* parameter; the autopilot's CommandResult (refused: the reason)."""
+        from autopilot.api import CommandResult
+        try:
+            d, v = check_value(name, value)
+        except ParamRefused as exc:
+            return CommandResult(False, str(exc), denied=True)
+        if d.name not in SIM_BY_NAME:
+            return CommandResult(False, f"{d.name} is not a simulation parameter", denied=True)
+        setattr(self.sink, d.field, v)
+        return CommandResult(True)

@@ -571,6 +571,11 @@ class SimLoop:
         if self._started:
             return
         self._started = True
+        faults = getattr(self.sensors, "faults", None)
+        attach = getattr(self.controller, "attach_sensor_faults", None)
+        if faults is not None and callable(attach):
+            # the sensors' fault state handed to the controller: its SIM_* parameters write it
+            attach(faults)
         if self._epoch_s is None:
             self._epoch_s = time.time()
         self._epoch_us = int(round(self._epoch_s * 1e6))

@@ -61,7 +61,7 @@ class ParamProtocolMixin:
     def _param_encode(self, name: str, value) -> tuple[float, int]:
         """``(param_value, param_type)`` of a PARAM_VALUE: INT32 parameters bytewise (PX4) or as their
         float value (ArduPilot's C cast), typed INT32; the others REAL32."""
-        d = _pdefs.BY_NAME.get(name)
+        d = _pdefs.definition(name)
         if d is None or d.type != _pdefs.INT32:
             return float(value), mavlink.MAV_PARAM_TYPE_REAL32
         if self.persona.param_bytewise:
@@ -70,7 +70,7 @@ class ParamProtocolMixin:
 
     def _param_decode(self, name: str, m) -> tuple[float | None, str, bool]:
         """The value a PARAM_SET asks for -> ``(value or None, why not, answer with PARAM_VALUE)``."""
-        d = _pdefs.BY_NAME.get(name)
+        d = _pdefs.definition(name)
         is_int = d is not None and d.type == _pdefs.INT32
         raw = float(m.param_value)
         if self.persona.param_bytewise:
@@ -178,7 +178,7 @@ class ParamProtocolMixin:
             self._warn_once_per_s(f"unknown parameter {name}")
             self._param_error(m, self._raw_param_id(m), -1, mavlink.MAV_PARAM_ERROR_DOES_NOT_EXIST)
             return
-        d = _pdefs.BY_NAME.get(name)
+        d = _pdefs.definition(name)
         if d is not None and d.readonly:
             self.statustext(mavlink.MAV_SEVERITY_WARNING, f"Param write denied ({name}): read-only")
             self._param_error(m, self._raw_param_id(m), -1, mavlink.MAV_PARAM_ERROR_PERMISSION_DENIED)

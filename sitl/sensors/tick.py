@@ -39,6 +39,7 @@ from sitl.geodesy import DEFAULT_HOME
 from sitl.physics.atmosphere import isa
 from sitl.sensors.airspeed import AirspeedReading, indicated_airspeed_mps
 from sitl.sensors.barometer import BarometerReading
+from sitl.sensors.faults import FaultState, SensorFaults
 from sitl.sensors.frames import ned_to_body_floats
 from sitl.sensors.gps import GpsReading
 from sitl.sensors.imu import ImuReading
@@ -166,6 +167,9 @@ class TickSensors:
         p = suite.imu.params
         self._accel_range = float(p.accel_range_mps2)
         self._air_axis = suite.airspeed.axis
+        #: the faults in force (:mod:`sitl.sensors.faults`), read at every sample; set its attributes
+        self.faults = SensorFaults()
+        self._fault_state = FaultState(suite.seed)
         fs = 1.0 / self.tick_s
         self._a_floor = 1.0 / (1.0 + fs / (2.0 * math.pi * _VIBE_FLOOR_HZ))
         self._a_rms = 1.0 / (1.0 + fs / (2.0 * math.pi * _VIBE_RMS_HZ))
@@ -188,6 +192,7 @@ class TickSensors:
     def reset(self, seed: int | None = None) -> None:
         """Every sensor restarted (:meth:`SensorSuite.reset`), no previous tick."""
         self.suite.reset(seed)
+        self._fault_state.reset(self.suite.seed)
         self._prev = None
         self._latest = [None] * 5
         self._lp = None
@@ -210,6 +215,12 @@ class TickSensors:
         f, w = _tick_means(self._prev, t_s, vl, q1, truth.rates_radps, self.g)
         self._prev = (t_s, vl, q1)
         imu = s.imu.sample(t_us, f, w, truth.rotor_speeds_radps)
+        faults = self.faults if self.faults.active() else None
+        fst = self._fault_state
+        if faults is not None:
+            imu = fst.imu(faults, imu)
+        elif fst.stuck_imu is not None or fst.frozen_baro is not None:
+            fst.stuck_imu = fst.frozen_baro = None          # the faults were cleared
         latest = self._latest
         latest[0] = imu
         # vibration: ArduPilot's high-pass, square, low-pass, root
@@ -231,14 +242,21 @@ class TickSensors:
         down = float(truth.position_ned_m[2])
         # (the schedules read directly: poll's time conversions cost more than the check)
         if t_us >= s.mag.next_due_us:
-            latest[1] = s.mag.sample(t_us, q1)
+            m = s.mag.sample(t_us, q1)
+            if faults is None or not faults.mag_fail:
+                latest[1] = m
         if t_us >= s.baro.next_due_us:
-            latest[2] = s.baro.sample(t_us, down)
+            b = s.baro.sample(t_us, down)
+            if faults is not None:
+                b = fst.baro(faults, b)
+            if b is not None:
+                latest[2] = b
         g = s.gps.poll(t_us, truth.position_ned_m, v1)          # (records the truth every tick)
         if g is not None:
-            latest[3] = g
+            latest[3] = g if faults is None else fst.gps(faults, g, s.gps.earth)
         if t_us >= s.airspeed.next_due_us:
-            latest[4] = s.airspeed.sample(t_us, _air_body(q1, vl, truth.wind_ned_mps.tolist()), down)
+            a = s.airspeed.sample(t_us, _air_body(q1, vl, truth.wind_ned_mps.tolist()), down)
+            latest[4] = a if faults is None else fst.airspeed(faults, a, indicated_airspeed_mps)
         return SensorSample(t_s, imu, latest[1], latest[2], latest[3], latest[4],
                             (math.sqrt(ms[0]), math.sqrt(ms[1]), math.sqrt(ms[2])), self._clip)
 
