@@ -145,7 +145,8 @@ def fly(vehicle_name: str, start_ned, targets, wind=None, duration_s: float = 90
     sensors : sitl.sensors.tick.TickSensors, optional
         The sensors to sample (with ``estimator``; default the vehicle's ``[sensors]`` at the controller
         tick, seed ``sensor_seed`` or the file's): a caller that keeps it can inject faults from
-        ``script`` (``sensors.suite.gps.enabled = False``).
+        ``script`` (``sensors.faults.gps_disable = 1``, :mod:`sitl.sensors.faults`). Flying on the
+        estimate, the estimator's failsafes are checked (:mod:`autopilot.estimation.failsafe`).
     """
     vehicle = load_vehicle(vehicle_name, wind)
     # home on the ground below the start (the simulated ground is flat at down 0): target altitudes
@@ -160,9 +161,11 @@ def fly(vehicle_name: str, start_ned, targets, wind=None, duration_s: float = 90
     else:
         x, u = hover_start_state(vehicle, ap, start_ned)
     per = int(round(1.0 / (ap.rate_hz * dt_s)))
-    onboard = None
+    onboard = failsafe = None
     if estimator:
+        from autopilot.estimation.failsafe import EstimatorFailsafe
         from autopilot.estimation.onboard import OnboardEstimator
+        failsafe = EstimatorFailsafe()
         if sensors is None:
             from sitl.sensors.tick import TickSensors
             sensors = TickSensors.for_vehicle(vehicle, per * dt_s, seed=sensor_seed)
@@ -199,6 +202,7 @@ def fly(vehicle_name: str, start_ned, targets, wind=None, duration_s: float = 90
                 end_k = k + int(round(duration_s * ap.rate_hz))
             if on_estimate:
                 flown = est
+                failsafe.check(t, onboard, ap)
             if end_k is not None and k > end_k:
                 break
         if script is not None and script(t, ap, flown):

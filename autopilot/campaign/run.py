@@ -21,6 +21,14 @@ legs chained as a campaign needs them:
   landing: the leg is a timeout);
 * a landing leg (``land = true``) has arrived when the autopilot has touched down and disarmed.
 
+With a ``[faults]`` table the run flies on the state estimator of the modelled sensors, as
+``autopilot.fly(..., estimator=True)`` does: it holds on the truth until the filter has converged
+(the GPS's first fix), then flies on the estimate, with the estimator's failsafes
+(:mod:`autopilot.estimation.failsafe`); the legs, the fault schedule's times and the run's
+``time_limit_s`` count from then. Each scheduled SIM_* value is written to the sensors' fault state
+as PARAM_SET writes it (:class:`autopilot.parameters.SimParameters`). ``extra`` records when the
+filter converged (``estimator_converged_at_s``) and the autopilot's messages (``messages``).
+
 A run that raises (a refused command, a vehicle the overrides make invalid, ...) is recorded
 with its error (outcome ``error``), never fatal: :func:`fly_run` returns a result either way.
 """
@@ -167,6 +175,29 @@ def fly_inputs(spec: CampaignSpec, inputs: RunInputs, full: bool = True) -> Flow
     if not inputs.on_ground:
         ap.arm(force=True)
 
+    # [faults]: the modelled sensors, the estimator and its failsafes (see the module notes)
+    onboard = sensors = failsafe = sim = None
+    schedule = []
+    on_est, t_est = True, 0.0
+    said = []
+    if spec.faults is not None:
+        from autopilot.estimation.failsafe import EstimatorFailsafe
+        from autopilot.estimation.onboard import OnboardEstimator
+        from autopilot.parameters import SimParameters
+        from sitl.sensors.tick import TickSensors
+        sensors = TickSensors.for_vehicle(plant, tick, seed=spec.faults.sensor_seed)
+        onboard = OnboardEstimator.for_vehicle(_nominal(spec)[0])
+        failsafe = EstimatorFailsafe()
+        sim = SimParameters(sensors.faults)
+        schedule = list(spec.faults.schedule)
+        on_est, t_est = False, None
+        say = ap._say
+
+        def _say(severity, text):           # the run's messages kept (a ground station's log)
+            said.append((round(k * tick, 3), text))
+            say(severity, text)
+        ap._say = _say
+
     legs = inputs.legs
     nl = len(legs)
     limits = [sc.leg_time_limit_s + sc.leg_time_limit_per_m_s * leg.straight_m for leg in legs]
@@ -178,6 +209,9 @@ def fly_inputs(spec: CampaignSpec, inputs: RunInputs, full: bool = True) -> Flow
     li, sent, k_sent, held, t_in, ready_t = 0, None, 0, 0.0, 0.0, 0.0
     leg = legs[0] if legs else None
     n = int(round(spec.time_limit_s * ap.rate_hz))
+    if sensors is not None:
+        # the wait for the filter is not flight time: up to a GPS fix's time and a minute more
+        n += int(round((sensors.suite.gps.params.time_to_fix_s + 60.0) * ap.rate_hz))
     buf = None
     k = 0
     # Vehicle.advance_sampled's compiled call, with its scratch kept across ticks (as the SITL's
@@ -192,7 +226,26 @@ def fly_inputs(spec: CampaignSpec, inputs: RunInputs, full: bool = True) -> Flow
         for k in range(n + 1):
             t = k * per * dt_s
             truth = plant.truth(t, x, u) if buf is None else truth_from(t, buf)
-            if leg is not None:
+            flown = truth
+            if sensors is not None:
+                truth = sensors.attach(truth)
+                est = onboard.step(truth)
+                if not on_est and onboard.filter.converged:
+                    on_est, t_est = True, t
+                if on_est:
+                    if t - t_est > spec.time_limit_s:
+                        ended = f"the run's time limit ({spec.time_limit_s:g} s)"
+                        break
+                    while schedule and t - t_est >= schedule[0].at_s - 1e-9:
+                        ev = schedule.pop(0)
+                        res = sim.set_parameter(ev.param, ev.value)
+                        if not res.accepted:
+                            raise RuntimeError(f"fault at {ev.at_s:g} s: {res.reason}")
+                    failsafe.check(t, onboard, ap)
+                    flown = est
+                else:
+                    flown = truth
+            if leg is not None and on_est:
                 if sent is None:
                     if leg.kind == "takeoff":
                         res = ap.arm()
@@ -221,7 +274,7 @@ def fly_inputs(spec: CampaignSpec, inputs: RunInputs, full: bool = True) -> Flow
                     li += 1
                     leg = None
                     break
-            cmd = update(truth)
+            cmd = update(flown)
             u = cmd.as_input()
             rows_t.append(t)
             rows_x.append(x)
@@ -236,7 +289,9 @@ def fly_inputs(spec: CampaignSpec, inputs: RunInputs, full: bool = True) -> Flow
                 done = False
                 if leg.kind == "goto":
                     tg = leg.target
-                    if ap.phase in ("hold", "arrive") and math.dist((x[0], x[1], x[2]), tg) < radius:
+                    # flying on the estimate: arrived as a ground station sees it, by the estimate
+                    here = (x[0], x[1], x[2]) if sensors is None else flown.position_ned_m.tolist()
+                    if ap.phase in ("hold", "arrive") and math.dist(here, tg) < radius:
                         if held == 0.0:
                             t_in = t
                         held += tick
@@ -259,8 +314,9 @@ def fly_inputs(spec: CampaignSpec, inputs: RunInputs, full: bool = True) -> Flow
                         ended = "arrived"
                         break
                 elif leg.kind != "land" and not ap.armed:
-                    # the autopilot gave up: its crash check, or a failsafe landing
-                    msgs = [m for _, m in ap.status().messages]
+                    # the autopilot gave up: its crash check, or a failsafe landing (flying on the
+                    # estimate, the messages said are in the run's log)
+                    msgs = [m for _, m in said] + [m for _, m in ap.status().messages]
                     ended = f"t={t:.2f} s: disarmed by the autopilot ({msgs[-1] if msgs else 'no message'})"
                     if "crash" in ended.lower():
                         crashed, crash_t = ended, t
@@ -292,10 +348,14 @@ def fly_inputs(spec: CampaignSpec, inputs: RunInputs, full: bool = True) -> Flow
     events += [LegEvent(j, "not_flown") for j in range(li, nl)]
     lims = (np.zeros(plant.n_rotors), np.radians([s.min_deg for s in plant.params.servos]),
             np.radians([s.max_deg for s in plant.params.servos]))
-    return FlownRun(inputs, plant.params.name, tick, np.array(rows_t), np.array(rows_x).reshape(len(rows_t), plant.nx),
-                    np.array(rows_u).reshape(len(rows_u), plant.nu), np.array(rows_a), np.array(batt).reshape(-1, 2),
-                    modes, phases, regimes, events, capacity_C, up, plant.input_names, lims, crashed, crash_t, error,
-                    ended)
+    run = FlownRun(inputs, plant.params.name, tick, np.array(rows_t), np.array(rows_x).reshape(len(rows_t), plant.nx),
+                   np.array(rows_u).reshape(len(rows_u), plant.nu), np.array(rows_a), np.array(batt).reshape(-1, 2),
+                   modes, phases, regimes, events, capacity_C, up, plant.input_names, lims, crashed, crash_t, error,
+                   ended)
+    if sensors is not None:
+        run.extra["estimator_converged_at_s"] = t_est
+        run.extra["messages"] = said
+    return run
 
 
 def error_text(exc: BaseException) -> str:

@@ -2,7 +2,8 @@
 
 A spec names the vehicle, the number of runs, the master seed and the flight-time limit, and
 holds the tables ``[scenario]`` (with ``[scenario.legs]`` for random legs), ``[disturbances]``,
-``[variations]`` (with ``[variations.param]``), ``[envelope]`` and ``[output]``;
+``[variations]`` (with ``[variations.param]``), ``[faults]`` (fly on the state estimator, with a
+schedule of sensor faults), ``[envelope]`` and ``[output]``;
 ``docs/campaigns.md`` is the reference of every key.  Anything missing, unknown, mistyped or
 out of range is refused with one line naming the file and the key, as the vehicle files are
 (:func:`sitl.physics.params.build`), e.g.::
@@ -35,7 +36,7 @@ from sitl.physics.params import PARAMS_DIR, ParamError, build, in_range, load_to
 from sitl.physics.wind import WindParams
 
 __all__ = ["Dist", "Support", "CampaignSpec", "Scenario", "RandomLegs", "Disturbances", "Variations",
-           "Envelope", "Output", "load_spec", "parse_spec", "fingerprint", "spec_as_dict", "CAMPAIGNS_DIR"]
+           "Faults", "FaultEvent", "Envelope", "Output", "load_spec", "parse_spec", "fingerprint", "spec_as_dict", "CAMPAIGNS_DIR"]
 
 #: the example specs shipped with the project
 CAMPAIGNS_DIR = PARAMS_DIR / "campaigns"
@@ -357,6 +358,26 @@ class Variations:
 
 
 @dataclass(frozen=True)
+class FaultEvent:
+    """One entry of ``[faults].schedule``: set the simulation parameter ``param`` (ArduPilot's SIM_*
+    names, docs/sensors.md) to ``value`` ``at_s`` seconds after the run starts flying on the estimate."""
+    at_s: float
+    param: str
+    value: float
+
+
+@dataclass(frozen=True)
+class Faults:
+    """``[faults]``: the run flies on the state estimator of the modelled sensors (as
+    ``autopilot.fly(..., estimator=True)``: it holds on the truth until the filter has converged,
+    then the legs start) and ``schedule`` sets sensor faults by their SIM_* parameters, each
+    ``{at_s, param, value}``, at times counted from then. ``sensor_seed``: the sensors' seed (default:
+    the vehicle file's ``sensors.seed``)."""
+    schedule: Any = field(default=(), metadata={"faults": True})
+    sensor_seed: int | None = field(default=None, metadata={"check": in_range(0, 2 ** 31 - 1)})
+
+
+@dataclass(frozen=True)
 class Envelope:
     """``[envelope]``: the per-leg criteria of a goto (see :mod:`.metrics`)."""
     max_overshoot_m: float = field(default=15.0, metadata={"check": nonnegative})
@@ -388,6 +409,8 @@ class CampaignSpec:
     description: str = ""
     disturbances: Disturbances = Disturbances()
     variations: Variations = Variations()
+    #: None: the runs fly on the truth (no sensors, no estimator)
+    faults: Faults | None = None
     envelope: Envelope = Envelope()
     output: Output = Output()
     #: values replacing keys of the vehicle file's ``[autopilot]`` table, for every run
@@ -415,6 +438,8 @@ def _prepare(cls, data, source: str, prefix: str):
             data[f.name] = tuple(parse_dist(v, f.metadata["dist3"], source, f"{key}[{i}]") for i, v in enumerate(raw))
         elif "params" in f.metadata:
             data[f.name] = _parse_params(raw, source, key)
+        elif "faults" in f.metadata:
+            data[f.name] = _parse_schedule(raw, source, key)
         else:
             tp = hints[f.name]
             inner = [a for a in typing.get_args(tp) if a is not type(None)] if typing.get_args(tp) else [tp]
@@ -442,6 +467,37 @@ def _parse_params(raw, source, key):
         else:
             out.append((k, Dist.fix(v)))
     return tuple(out)
+
+
+def _parse_schedule(raw, source, key):
+    """``[faults].schedule``: a list of ``{at_s, param, value}`` tables, each checked now (the
+    parameter's name and range as PARAM_SET checks them), sorted by time (stable)."""
+    from autopilot.parameters import SIM_BY_NAME, ParamRefused, check_value
+    if not isinstance(raw, list):
+        raise ParamError(source, key, "a list of {at_s = S, param = \"SIM_...\", value = V} tables", raw)
+    out = []
+    for i, ev in enumerate(raw):
+        k = f"{key}[{i}]"
+        if not isinstance(ev, dict):
+            raise ParamError(source, k, "a table {at_s = S, param = \"SIM_...\", value = V}", ev)
+        _only(ev, ("at_s", "param", "value"), source, k)
+        for name in ("at_s", "param", "value"):
+            _need(ev, name, source, k)
+        at = ev["at_s"]
+        if not _is_number(at) or not math.isfinite(at) or not 0.0 <= at <= 1e6:
+            raise ParamError(source, f"{k}.at_s", "a time in seconds, 0 .. 1e6", at)
+        name = ev["param"]
+        if not isinstance(name, str) or name not in SIM_BY_NAME:
+            raise ParamError(source, f"{k}.param", "a simulation parameter: " + ", ".join(sorted(SIM_BY_NAME)), name)
+        value = ev["value"]
+        if not _is_number(value):
+            raise ParamError(source, f"{k}.value", "a number", value)
+        try:
+            _, v = check_value(name, value)
+        except ParamRefused as exc:
+            raise ParamError(source, f"{k}.value", f"a valid value ({exc})", value) from None
+        out.append(FaultEvent(float(at), name, float(v)))
+    return tuple(sorted(out, key=lambda e: e.at_s))
 
 
 def _vehicle_ref(name: str, base: Path | None) -> tuple[str, Path]:
@@ -540,6 +596,8 @@ def fingerprint(spec: CampaignSpec) -> str:
     d = spec_as_dict(spec)
     d.pop("runs")
     d.pop("description")
+    if d.get("faults") is None:
+        d.pop("faults", None)            # (a spec without faults keeps the fingerprint it had)
     d["output"] = {"track_hz": d["output"]["track_hz"]}     # the rest of [output] changes no table
     h = hashlib.sha256(json.dumps(d, sort_keys=True).encode())
     try:
