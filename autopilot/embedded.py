@@ -116,15 +116,20 @@ class SimParamGate:
         setattr(self._core, name, value)
 
     def parameters(self) -> dict:
-        out = dict(self._core.parameters())
+        get = getattr(self._core, "parameters", None)        # (a core may have none of its own)
+        out = dict(get()) if callable(get) else {}
         out.update(self._sim.parameters())
         return out
 
     def set_parameter(self, name: str, value):
+        from autopilot.api import CommandResult
         from autopilot.parameters import SIM_BY_NAME
         if str(name) in SIM_BY_NAME:
             return self._sim.set_parameter(name, value)
-        return self._core.set_parameter(name, value)
+        fn = getattr(self._core, "set_parameter", None)
+        if not callable(fn):
+            return CommandResult(False, f"unknown parameter {name}", denied=True)
+        return fn(name, value)
 
 
 class EmbeddedAutopilot:
