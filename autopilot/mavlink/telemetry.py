@@ -100,6 +100,9 @@ _CONTROL = (mavlink.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL | mavlink.MAV_SYS
             | mavlink.MAV_SYS_STATUS_SENSOR_YAW_POSITION | mavlink.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
             | mavlink.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS)
 
+#: a modelled magnetometer or barometer whose last reading is older than this is unhealthy (s)
+_SENSOR_STALE_S = 0.5
+
 #: m/s^2 -> milli-g (ArduPilot's RAW_IMU and SCALED_IMU units)
 _MG_PER_MPS2 = 1000.0 / 9.80665
 
@@ -487,6 +490,14 @@ class TelemetryMixin:
                 health &= ~mavlink.MAV_SYS_STATUS_AHRS
             if not est.gps_healthy():
                 health &= ~mavlink.MAV_SYS_STATUS_SENSOR_GPS
+        sens = getattr(tr, "sensors", None)
+        if sens is not None:
+            # modelled sensors: one that has given no reading for half a second (a SIM_MAG1_FAIL, a
+            # SIM_BARO_DISABLE) is unhealthy, as ArduPilot's compass and barometer checks have it
+            for r, bit in ((sens.mag, mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG),
+                           (sens.baro, mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE)):
+                if r is None or sens.t_s - r.t_s > _SENSOR_STALE_S:
+                    health &= ~bit
         if tr.battery_V < info.battery_min_cell_V * info.battery_cells:
             health &= ~mavlink.MAV_SYS_STATUS_SENSOR_BATTERY
         if self._crashed():

@@ -107,6 +107,20 @@ def test_a_hostile_sim_value_is_refused_and_the_loop_runs_on(sitl):
     assert pv and pv[-1].param_value == pytest.approx(1e-4) and not err
 
 
+def test_a_failed_magnetometer_or_barometer_is_unhealthy_in_sys_status(sitl):
+    c = sitl
+    mag, baro = mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG, mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+    s = c.wait("SYS_STATUS", 5.0)
+    assert s is not None and s.onboard_control_sensors_health & mag and s.onboard_control_sensors_health & baro
+    for name, bit in (("SIM_MAG1_FAIL", mag), ("SIM_BARO_DISABLE", baro)):
+        pv, err, _ = _set(c, name, 1.0)
+        assert pv and pv[-1].param_value == 1.0 and not err
+        assert c.wait("SYS_STATUS", 5.0, lambda m: not m.onboard_control_sensors_health & bit) is not None, name
+        assert c.wait("RAW_IMU", 3.0) is not None              # the rest of the telemetry goes on
+        _set(c, name, 0.0)
+        assert c.wait("SYS_STATUS", 5.0, lambda m: m.onboard_control_sensors_health & bit) is not None, name
+
+
 @pytest.mark.parametrize("sitl", ["px4"], indirect=True)
 def test_the_px4_persona_lists_and_sets_the_sim_parameters_bytewise(sitl):
     c = sitl
