@@ -113,6 +113,14 @@ class Hover:
     def texts(self, t0=0.0):
         return [s for t, s in self.said if t >= t0]
 
+    def first_said(self, t0=0.0) -> dict:
+        """text -> when it was first said, from ``t0``."""
+        out = {}
+        for t, s in self.said:
+            if t >= t0:
+                out.setdefault(s, t)
+        return out
+
 
 @pytest.fixture
 def hover():
@@ -160,7 +168,7 @@ def test_gps_lost_for_10_s_in_hover_holds_reports_and_recovers(hover):
     assert drift < 5.0 and err < 5.0 and drift_after < 5.0
     texts = hover.texts(t0)
     assert texts[:2] == ["Dead Reckoning started", "Dead Reckoning stopped"]
-    said = dict((s, t) for t, s in hover.said if t >= t0)
+    said = hover.first_said(t0)
     assert said["Dead Reckoning started"] < t0 + 0.5 and t0 + 10.0 <= said["Dead Reckoning stopped"] < t0 + 11.0
     assert not any("failsafe" in s for s in texts)
     assert all(r[3] == "hold" and r[4] for r in during + after)
@@ -198,7 +206,7 @@ def test_the_gps_lost_past_fs_dr_timeout_lands_the_vehicle(hover):
     assert hover.set("SIM_GPS_DISABLE", 1)[0] == 0
     hover.step_until(t0 + 45.0)
     texts = hover.texts(t0)
-    said = dict((s, t) for t, s in hover.said if t >= t0)
+    said = hover.first_said(t0)
     landed = [r for r in hover.rows if r[0] >= t0 and not r[4]]
     assert landed, texts
     where = landed[0][1]
@@ -219,7 +227,7 @@ def test_an_imu_bias_trips_the_estimator_failsafe(hover, action):
     assert hover.set("FS_EKF_ACTION", action)[0] == 0
     assert hover.set("SIM_ACC1_BIAS_Y", 1.0)[0] == 0
     hover.step_until(t0 + 4.0)
-    said = dict((s, t) for t, s in hover.said if t >= t0)
+    said = hover.first_said(t0)
     print(f"\nSIM_ACC1_BIAS_Y 1 m/s^2, FS_EKF_ACTION {action}: said {hover.texts(t0)}")
     assert "EKF variance" in said and said["EKF variance"] < t0 + 3.0
     fs = [s for s in said if s.startswith("EKF failsafe: variances too high")]
@@ -228,6 +236,29 @@ def test_an_imu_bias_trips_the_estimator_failsafe(hover, action):
         assert fs[0].endswith(", land") and hover.ctrl.autopilot.phase == "landing"
     else:
         assert "FS_EKF_ACTION 0: no action" in fs[0] and hover.ctrl.autopilot.phase == "hold"
+
+
+def test_an_accelerometer_bias_lands_the_vehicle_by_the_estimator_failsafe(hover):
+    """A 0.5 m/s^2 accelerometer bias step (body y, horizontal in the hover; 5 times the turn-on
+    sigma): "EKF variance", a vertical landing on the estimate, touchdown and disarm, no crash (the
+    estimate, reset to the GPS once on the way down, was off by metres: the touchdown is not at the
+    hold point)."""
+    t0 = FAULT_AT_S
+    hold = hover.rows[-1][1]
+    assert hover.set("SIM_ACC1_BIAS_Y", 0.5)[0] == 0
+    hover.step_until(t0 + 30.0)
+    said = hover.first_said(t0)
+    texts = hover.texts(t0)
+    landed = [r for r in hover.rows if r[0] >= t0 and not r[4]]
+    assert landed, texts
+    where = landed[0][1]
+    away = float(np.linalg.norm(where[:2] - hold[:2]))
+    print(f"\nSIM_ACC1_BIAS_Y 0.5 m/s^2: said {[(round(t - t0, 1), s) for t, s in hover.said if t >= t0]}; "
+          f"touched down {away:.1f} m from the hold point")
+    assert said["EKF variance"] < t0 + 5.0
+    assert any(s.startswith("EKF failsafe: variances too high") and s.endswith(", land") for s in texts)
+    assert "landed, disarmed" in texts and not any("rash" in s for s in texts)
+    assert away < 25.0 and where[2] > -0.5
 
 
 # ---------------------------------------------------------------- a campaign with faults
