@@ -281,6 +281,25 @@ def test_a_campaign_run_with_a_fault_schedule():
     assert first[1] == "Dead Reckoning started" and 1.0 <= first[0] - t_est < 1.5
 
 
+def test_the_shipped_gps_loss_campaign_flies():
+    """params/campaigns/gps_loss_hybrid_quadrotor.toml, run 0: a take-off from the ground once the
+    filter has converged, the thesis leg and back on the estimate, the GPS off for 10 s and a 20 m
+    glitch for 5 s: every leg arrives, no crash, and the autopilot reported the dead reckoning."""
+    from autopilot.campaign.run import fly_run
+    from autopilot.campaign.spec import load_spec
+    spec = load_spec("gps_loss_hybrid_quadrotor")
+    assert [e.param for e in spec.faults.schedule] == ["SIM_GPS_DISABLE"] * 2 + ["SIM_GPS_GLITCH_X"] * 2
+    res = fly_run(spec, 0, keep=True)
+    run = res.flown
+    msgs = [s for _, s in run.extra["messages"]]
+    print(f"\n{spec.vehicle} GPS-loss campaign, run 0: {res.row['outcome']}, final error "
+          f"{res.row['final_error_m']:.2f} m; {run.extra['messages']}")
+    assert res.row["outcome"] == "arrived" and run.crashed is None
+    assert [leg.outcome for leg in run.legs] == ["arrived"] * 3
+    assert msgs.count("Dead Reckoning started") >= 1 and "Dead Reckoning stopped" in msgs
+    assert not any("failsafe" in m for m in msgs)
+
+
 @pytest.mark.parametrize("faults,key", [
     ({"schedule": [{"at_s": 1.0, "param": "SIM_NOPE", "value": 1}]}, "faults.schedule[0].param"),
     ({"schedule": [{"at_s": 1.0, "param": "SIM_GPS_DISABLE", "value": 3}]}, "faults.schedule[0].value"),
