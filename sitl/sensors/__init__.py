@@ -14,7 +14,9 @@ Modules, one model each (docs/sensors.md is the manual):
 * ``params``: the optional ``[sensors]`` table of a vehicle file;
 * ``suite``: one of each, seeded from one seed.
 * ``tick``: the suite sampled once per controller tick into the truth sample (``TickSensors``), the
-  tick-mean IMU, and noiseless readings of the truth (``IdealSensors``).
+  tick-mean IMU, and noiseless readings of the truth (``IdealSensors``);
+* ``faults``: faults injected at run time (``SensorFaults``, ArduPilot's SIM_* parameters' state),
+  applied by ``TickSensors`` to its readings.
 
 Inputs are truth quantities passed explicitly (SI units, NED world frame, FRD body frame,
 scalar-first body-to-NED quaternions), so the models are independent of the loop.

@@ -158,6 +158,12 @@ class TickSensors:
     gravity_mps2 : float
         The plant's gravity (the vehicle file's ``environment.gravity_mps2``): at rest the
         accelerometer reads exactly ``-g`` up.
+
+    Attributes
+    ----------
+    faults : sitl.sensors.faults.SensorFaults
+        The faults in force, applied to every sample's readings (none by default: the models'
+        readings, bit for bit); the loop hands it to the controller (its SIM_* parameters).
     """
 
     def __init__(self, suite: SensorSuite, tick_s: float, gravity_mps2: float = STANDARD_GRAVITY):
