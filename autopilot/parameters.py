@@ -10,6 +10,10 @@ translates the parameter protocol.  No pymavlink here.
 
 Parameter files are ArduPilot ``.parm``-style text: one ``NAME VALUE`` (or
 ``NAME,VALUE``) a line, ``#`` starts a comment.
+
+A second table, :data:`SIM_PARAMS`, holds the simulation's sensor-fault parameters by ArduPilot
+SITL's ``SIM_*`` names (docs/sensors.md): not the autopilot's (a parameter file may not set them),
+they are written through :class:`SimParameters` to the fault state the host hands the autopilot.
 """
 from __future__ import annotations
 
