@@ -205,6 +205,10 @@ def write_summary(spec: CampaignSpec, out: Path, runs: dict, legs: dict, s: dict
     drawn = drawn_inputs(spec)
     if drawn:
         lines += ["Drawn per run: " + "; ".join(f"`{k}` {d}" for k, d in drawn) + ".", ""]
+    faults = getattr(spec, "faults", None)
+    if faults is not None:
+        sched = "; ".join(f"{e.at_s:g} s `{e.param}` {e.value:g}" for e in faults.schedule) or "none"
+        lines += ["Flown on the state estimator (from its convergence); sensor faults: " + sched + ".", ""]
     lines += [f"{s['runs']} of {spec.runs} runs, master seed {spec.seed}; runs flown from "
               f"{'the ground' if spec.scenario.on_ground else 'hover at ' + str(list(spec.scenario.start_ned))}; "
               f"{s['goto_legs']} goto legs flown.", "",
