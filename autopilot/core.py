@@ -1044,15 +1044,18 @@ class Autopilot:
         """Write the tunables to a ``NAME VALUE`` text file (ArduPilot .parm style)."""
         _params.write_file(path, self.parameters())
 
-    def load_parameters(self, path):
+    def load_parameters(self, path, skip_sim: bool = False):
         """Read a ``NAME VALUE`` file and apply it all or nothing; ValueError ``file:line: why``.
 
-        Read-only entries (SYSID_THISMAV, as in a file saved by a ground station) are skipped.
+        Read-only entries (SYSID_THISMAV, as in a file saved by a ground station) are skipped, and
+        with ``skip_sim`` the simulation's SIM_* entries (the host applies those: not the core's).
         """
         changes = {}
         for name, value, line in _params.read_file(path):
             d = _params.BY_NAME.get(name)
             if d is not None and d.readonly:
+                continue
+            if skip_sim and name in _params.SIM_BY_NAME:
                 continue
             try:
                 _params.check_value(name, value)

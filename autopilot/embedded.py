@@ -178,6 +178,8 @@ class EmbeddedAutopilot:
         self.estimator_failsafe = None
         #: the SIM_* parameters (None until the host hands over the sensors' faults)
         self.sim_parameters = None
+        #: SIM_* values of a parameter file, written when the host hands over the faults
+        self.pending_sim_parameters = {}
         face_target = autopilot
         if est == "on":
             from autopilot.estimation.failsafe import EstimatorFailsafe
@@ -209,6 +211,32 @@ class EmbeddedAutopilot:
         self.sim_parameters = SimParameters(faults)
         if not isinstance(self.face.ap, SimParamGate):
             self.face.ap = SimParamGate(self.face.ap, self.sim_parameters)
+        for name, value in self.pending_sim_parameters.items():        # from a --params file
+            self.sim_parameters.set_parameter(name, value)
+        self.pending_sim_parameters = {}
+
+    def load_parameters(self, path):
+        """A ``NAME VALUE`` file (``python -m sitl --params FILE``): the core's parameters applied now
+        (all or nothing, :meth:`autopilot.core.Autopilot.load_parameters`), its SIM_* entries checked
+        now and written to the sensors' faults when the host hands them over (the loop's start), as
+        ArduPilot SITL reads SIM_* parameters from its defaults file. ValueError ``file:line: why``."""
+        from autopilot import parameters as P
+        sim, other = {}, False
+        for name, value, line in P.read_file(path):
+            if name in P.SIM_BY_NAME:
+                try:
+                    P.check_value(name, value)
+                except P.ParamRefused as exc:
+                    raise ValueError(f"{path}:{line}: {exc}") from None
+                sim[name] = value
+            elif not (name in P.BY_NAME and P.BY_NAME[name].readonly):
+                other = True
+        load = getattr(self.autopilot, "load_parameters", None)
+        if other and not callable(load):
+            raise ValueError(f"{path}: the autopilot has no parameters (only SIM_* entries can be set)")
+        if callable(load):
+            load(path, skip_sim=True) if sim else load(path)
+        self.pending_sim_parameters = sim
 
     @property
     def mavlink_signing(self) -> bool:

@@ -342,11 +342,14 @@ def _check_controller_options(args, controller, params_file) -> str | None:
     if getattr(args, "estimator", "off") == "on" and not getattr(controller, "flies_on_estimate", False):
         return f"--estimator on: the controller {args.controller} has no state estimator"
     if params_file is not None:
-        target = getattr(controller, "autopilot", controller)
-        if not hasattr(target, "load_parameters"):
+        # the controller's own loader (the embedded autopilot's also takes the SIM_* entries), else its core's
+        load = getattr(controller, "load_parameters", None)
+        if not callable(load):
+            load = getattr(getattr(controller, "autopilot", controller), "load_parameters", None)
+        if not callable(load):
             return f"--params: the controller {args.controller} has no parameters"
         try:
-            target.load_parameters(params_file)
+            load(params_file)
         except (ValueError, OSError) as exc:
             return f"--params: {exc}"
     return None
@@ -388,6 +391,10 @@ def _build_loop(args, factory, vehicle, rates, *, name: str, home, sysid: int, o
         except ParamError as exc:
             return str(exc)
         loop.sensors = TickSensors.for_vehicle(vehicle, loop.tick_us / 1_000_000, home=tuple(home), seed=seed)
+    pending = getattr(controller, "pending_sim_parameters", None)
+    if pending and loop.sensors is None:
+        return (f"--params: {', '.join(sorted(pending))}: the simulation's fault parameters need the modelled "
+                f"sensors (--sensors modelled or --estimator on)")
     return controller, loop
 
 

@@ -2,18 +2,20 @@
 loopback UDP, a pymavlink client. PARAM_SET SIM_GPS_DISABLE reaches the GPS model (GPS_RAW_INT loses
 its fix, and gets it back); a hostile value (NaN, inf, out of range) is refused with a STATUSTEXT
 and a PARAM_ERROR and the current value, and the loop runs on; both personas list the SIM_* names
-(the PX4 persona's INT32 values bytewise)."""
+(the PX4 persona's INT32 values bytewise); a ``--params`` file may set them too."""
 from __future__ import annotations
 
 import math
 import struct
+import subprocess
 import time
 
 import pytest
 
 from autopilot.parameters import PARAMS, SIM_PARAMS
 from tests.integration.conftest import real_autopilot_factory
-from tests.integration.mav_helpers import Client, free_udp_port, mavlink, start_sitl, stop_sitl, wait_started
+from tests.integration.mav_helpers import PY, ROOT, Client, free_udp_port, mavlink, start_sitl, stop_sitl, \
+    wait_started
 
 SPEEDUP = 10.0
 
@@ -131,3 +133,49 @@ def test_the_px4_persona_lists_and_sets_the_sim_parameters_bytewise(sitl):
     assert pv and _int_of_f32(pv[-1].param_value) == 1
     pv, _, texts = _set(c, "SIM_GPS_NOISE", 2.0)
     assert pv and pv[-1].param_value == 2.0
+
+
+def test_a_params_file_may_set_sim_parameters(tmp_path):
+    """``--params FILE`` with SIM_* entries (as ArduPilot SITL's defaults files): the core's applied at
+    start, the SIM_* ones written to the sensors' faults when the loop starts; a bad SIM_* value is
+    one line naming the file's line; without modelled sensors they are refused."""
+    real_autopilot_factory()
+    good = tmp_path / "faults.parm"
+    good.write_text("WPNAV_SPEED 10.5\nSIM_GPS_DISABLE 1\nSIM_GPS_NOISE 2.5\n")
+    port = free_udp_port()
+    c = Client(port)
+    proc = start_sitl("--vehicle", "hybrid_quadrotor", "--sensors", "modelled", "--params", good,
+                      "--speedup", SPEEDUP, "--no-logs", "--duration", "900", "--rate", "GPS_RAW_INT=5",
+                      port=port, controller=None)
+    try:
+        wait_started(proc)
+        c.wait_heartbeat(30.0)
+        for name, want in (("SIM_GPS_DISABLE", 1.0), ("SIM_GPS_NOISE", 2.5), ("WPNAV_SPEED", 10.5)):
+            c.m.mav.param_request_read_send(1, 1, name.encode(), -1)
+            m = c.wait("PARAM_VALUE", 3.0, lambda m, n=name: m.param_id == n)
+            assert m is not None and m.param_value == pytest.approx(want), name
+        # past the receiver's cold start (26 s of sim time): still no fix, the GPS is disabled
+        end = time.monotonic() + 40.0 / SPEEDUP
+        fixes = []
+        while time.monotonic() < end:
+            m = c.recv(0.1)
+            if m is not None and m.get_type() == "GPS_RAW_INT":
+                fixes.append(m.fix_type)
+        assert fixes and max(fixes) <= mavlink.GPS_FIX_TYPE_NO_FIX
+    finally:
+        code, _, err = stop_sitl(proc)
+        c.close()
+    assert code == 0, err
+
+    def run(*args):
+        return subprocess.run([PY, "-m", "sitl", "--no-logs", "--duration", "0.1", "--speedup", "0", "--out", "none",
+                               *map(str, args)], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    bad = tmp_path / "bad.parm"
+    bad.write_text("WPNAV_SPEED 10.5\nSIM_GPS_GLITCH_X nan\n")
+    for args, message in ((["--sensors", "modelled", "--params", bad], "bad.parm:2: SIM_GPS_GLITCH_X: value must be finite"),
+                          (["--params", good], "SIM_GPS_DISABLE, SIM_GPS_NOISE: the simulation's fault parameters "
+                                               "need the modelled sensors")):
+        out = run(*args)
+        lines = out.stderr.strip().splitlines()
+        assert out.returncode == 2 and len(lines) == 1 and lines[0].startswith("error: --params"), out.stderr
+        assert message in lines[0], out.stderr
