@@ -383,7 +383,9 @@ def _build_loop(args, factory, vehicle, rates, *, name: str, home, sysid: int, o
                        truth_every=args.truth_every, physics_thread=physics_thread, clock=clock)
     except ValueError as exc:
         return str(exc)
-    if getattr(args, "sensors", "ideal") == "modelled":
+    # (--estimator on implies the modelled sensors: run() sets args.sensors so, the kit's in-process
+    # build calls this directly)
+    if getattr(args, "sensors", "ideal") == "modelled" or getattr(args, "estimator", "off") == "on":
         from sitl.sensors.tick import TickSensors
         from sitl.sensors.params import sensor_params
         try:

@@ -319,3 +319,18 @@ def test_a_bad_fault_schedule_is_one_line_naming_the_key(faults, key):
         parse_spec(data, "faults.toml")
     text = str(exc.value)
     assert text.startswith(f"faults.toml: {key}: expected") and "\n" not in text, text
+
+
+def test_the_kits_in_process_build_with_the_estimator_has_the_modelled_sensors_and_their_faults():
+    """``--estimator on`` implies the modelled sensors in every build of the loop, the test kit's
+    in-process one too (it calls the builder directly): the filter gets readings, the SIM_*
+    parameters are listed."""
+    from sitl_testing._inprocess import build_loop
+    loop, ours = build_loop(["--vehicle", "hybrid_quadrotor", "--estimator", "on", "--out", "none", "--no-logs",
+                             "--speedup", "0"])
+    try:
+        assert loop.sensors is not None
+        assert "SIM_GPS_DISABLE" in loop.controller.face._param_values()
+    finally:
+        loop.finish()
+        ours.close()
