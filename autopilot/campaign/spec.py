@@ -36,7 +36,8 @@ from sitl.physics.params import PARAMS_DIR, ParamError, build, in_range, load_to
 from sitl.physics.wind import WindParams
 
 __all__ = ["Dist", "Support", "CampaignSpec", "Scenario", "RandomLegs", "Disturbances", "Variations",
-           "Faults", "FaultEvent", "Envelope", "Output", "load_spec", "parse_spec", "fingerprint", "spec_as_dict", "CAMPAIGNS_DIR"]
+           "Faults", "FaultEvent", "Envelope", "Output", "load_spec", "parse_spec", "fingerprint", "spec_as_dict",
+           "CAMPAIGNS_DIR"]
 
 #: the example specs shipped with the project
 CAMPAIGNS_DIR = PARAMS_DIR / "campaigns"

@@ -172,7 +172,8 @@ def test_a_params_file_may_set_sim_parameters(tmp_path):
                                *map(str, args)], cwd=ROOT, capture_output=True, text=True, timeout=300)
     bad = tmp_path / "bad.parm"
     bad.write_text("WPNAV_SPEED 10.5\nSIM_GPS_GLITCH_X nan\n")
-    for args, message in ((["--sensors", "modelled", "--params", bad], "bad.parm:2: SIM_GPS_GLITCH_X: value must be finite"),
+    for args, message in ((["--sensors", "modelled", "--params", bad],
+                           "bad.parm:2: SIM_GPS_GLITCH_X: value must be finite"),
                           (["--params", good], "SIM_GPS_DISABLE, SIM_GPS_NOISE: the simulation's fault parameters "
                                                "need the modelled sensors")):
         out = run(*args)
