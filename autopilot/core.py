@@ -1060,15 +1060,18 @@ class Autopilot:
         """Write the tunables to a ``NAME VALUE`` text file (ArduPilot .parm style)."""
         _params.write_file(path, self.parameters())
 
-    def load_parameters(self, path):
+    def load_parameters(self, path, skip_sim: bool = False):
         """Read a ``NAME VALUE`` file and apply it all or nothing; ValueError ``file:line: why``.
 
-        Read-only entries (SYSID_THISMAV, as in a file saved by a ground station) are skipped.
+        Read-only entries (SYSID_THISMAV, as in a file saved by a ground station) are skipped, and
+        with ``skip_sim`` the simulation's SIM_* entries (the host applies those: not the core's).
         """
         changes = {}
         for name, value, line in _params.read_file(path):
             d = _params.BY_NAME.get(name)
             if d is not None and d.readonly:
+                continue
+            if skip_sim and name in _params.SIM_BY_NAME:
                 continue
             try:
                 _params.check_value(name, value)
@@ -1124,6 +1127,28 @@ class Autopilot:
         if self.mode != Mode.GUIDED:
             return CommandResult(False, "not in GUIDED: no setpoint failsafe")
         return self._failsafe(int(self.p.fs_sp_action), "Setpoint", "stream lost", "FS_SP_ACTION")
+
+    def estimator_failsafe(self, what: str) -> CommandResult:
+        """The state estimate cannot be trusted (the estimator failsafe): STATUSTEXT "EKF variance"
+        (ArduCopter's words), then FS_EKF_ACTION: 0 report only, 1 land (vertically, where the
+        estimate says the vehicle is)."""
+        self._say(2, "EKF variance")
+        return self._failsafe(2 if int(self.p.fs_ekf_action) == 1 else 0, "EKF", what, "FS_EKF_ACTION")
+
+    def estimator_failsafe_cleared(self):
+        """The estimator's figures are below the threshold again (the failsafe's mode stays)."""
+        self._say(5, "EKF failsafe cleared")
+
+    def dead_reckoning(self, started: bool):
+        """The estimate has lost (True) or regained (False) its GPS position: ArduCopter's
+        "Dead Reckoning started" / "Dead Reckoning stopped". The vehicle flies on as it was (a hold
+        holds on the dead-reckoned estimate)."""
+        self._say(2 if started else 5, "Dead Reckoning started" if started else "Dead Reckoning stopped")
+
+    def dead_reckoning_timeout(self, seconds: float) -> CommandResult:
+        """Dead reckoning for FS_DR_TIMEOUT: FS_DR_ENABLE's action (0 none, 1 land)."""
+        return self._failsafe(2 if int(self.p.fs_dr_enable) == 1 else 0, "EKF",
+                              f"dead reckoning for {seconds:.0f} s", "FS_DR_ENABLE")
 
     def _check_battery(self, truth):
         """Low and critical state-of-charge failsafes (BATT_LOW_PCT / BATT_CRT_PCT), debounced."""
