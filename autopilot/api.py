@@ -22,6 +22,7 @@ class Mode(enum.IntEnum):
     TAKEOFF = 13    #: climb vertically to the take-off altitude, then hold
     GUIDED = 15     #: fly to the commanded position (forward flight beyond the transition distance)
     QHOVER = 18     #: hold position in axial flight
+    QLOITER = 19    #: ArduPlane's QLOITER: flown as LOITER (holds position hovering; the sticks move it)
     QLAND = 20      #: land vertically where it is, disarm on touchdown
 
 
@@ -77,7 +78,7 @@ class AutopilotStatus(NamedTuple):
 class FenceStatus(NamedTuple):
     """The geofence as telemetry shows it (SYS_STATUS geofence bits, FENCE_STATUS)."""
     present: bool                  #: zones are uploaded, or the fence is enabled (its altitude limits)
-    enabled: bool                  #: FENCE_ENABLE
+    enabled: bool                  #: enforced now (FENCE_ENABLE, or FENCE_AUTOENABLE's state)
     breached: bool                 #: the vehicle is past a limit now
     breach_count: int = 0          #: breaches since start
     breach_type: int = 0           #: the last breach, MAVLink FENCE_BREACH numbers (0 none)

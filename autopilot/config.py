@@ -142,7 +142,22 @@ class AutopilotParams:
         ignores them (default).
     fence_action : int
         What a breach does, numbered as ArduPilot's FENCE_ACTION: 0 report only, 1 RTL (land if
-        RTL cannot be flown), 2 land, 3 RTL (ArduPilot's SmartRTL, flown as RTL), 4 hold (brake).
+        RTL cannot be flown), 2 land, 3 RTL (ArduPilot's SmartRTL, flown as RTL), 4 hold (brake),
+        5 land (Copter's SmartRTL-or-land), 6 and 7 fly to the fence return point in GUIDED and
+        hover there (ArduPlane's guided actions; 7's throttle pass-through is not modelled).
+    fence_type : int
+        Which limits are enforced, ArduPilot's FENCE_TYPE bits: 1 the ceiling (``fence_alt_max_m``),
+        2 the circle of ``fence_radius_m`` about home, 4 the uploaded zones (polygons and circles),
+        8 the floor (``fence_alt_min_m``).  Default 13: ceiling, zones and floor.
+    fence_radius_m : float
+        Radius of the home-centred circle (FENCE_TYPE bit 2), m.
+    fence_autoenable : int
+        ArduPlane's FENCE_AUTOENABLE: 0 off; 1 the fence is enforced from the end of a take-off
+        until a landing starts; 2 likewise, but a landing only drops the floor; 3 enforced
+        whenever armed.  FENCE_ENABLE 1 enforces it always.
+    fence_ret_alt_m : float
+        Altitude of the guided breach action's return point, m above home (0: midway between
+        the floor and the ceiling, as ArduPlane).
     fence_margin_m : float
         Targets (gotos, setpoints, repositions, mission items) must lie at least this far (m)
         inside the fence.
@@ -180,6 +195,16 @@ class AutopilotParams:
     pilot_climb_mps, pilot_descent_mps : float
         Manual input: climb and descent rates at full throttle up and down, m/s (ArduPilot's
         Q_VELZ_MAX and Q_VELZ_MAX_DN).
+    rc_fs_enable : int
+        RC failsafe (manual input that stops while it flies QHOVER / QLOITER / LOITER), ArduPlane's
+        THR_FAILSAFE: 0 off, 1 on, 2 detected and reported, no action.
+    rc_fs_short_s, rc_fs_short_act : float, int
+        ArduPlane's FS_SHORT_TIMEOUT and FS_SHORT_ACTN: after this long without manual input the
+        short failsafe lands (QLAND, ArduPlane's action in its Q modes) unless the action is 3
+        (disabled); 0, 1, 2 and 4 all land.
+    rc_fs_long_s, rc_fs_long_act : float, int
+        ArduPlane's FS_LONG_TIMEOUT and FS_LONG_ACTN: after this long, still in a manual mode
+        (the short failsafe disabled), 0 or 1 RTL, 2 land (ArduPlane glides; a hovering vehicle lands).
     gain_sets : tuple of GainSetParams
     """
     gain_sets: tuple[GainSetParams, ...]
@@ -216,13 +241,22 @@ class AutopilotParams:
     departure_lead_mps: float = field(default=2.0, metadata={"check": in_range(0.5, 10.0)})
     target_min_alt_m: float = field(default=5.0, metadata={"check": in_range(0.0, 100.0)})
     fence_enable: int = field(default=0, metadata={"check": in_range(0, 1)})
-    fence_action: int = field(default=1, metadata={"check": in_range(0, 4)})
+    fence_action: int = field(default=1, metadata={"check": in_range(0, 7)})
+    fence_type: int = field(default=13, metadata={"check": in_range(0, 15)})
+    fence_radius_m: float = field(default=300.0, metadata={"check": in_range(1.0, 10000.0)})
+    fence_autoenable: int = field(default=0, metadata={"check": in_range(0, 3)})
+    fence_ret_alt_m: float = field(default=0.0, metadata={"check": in_range(0.0, 1000.0)})
     fence_margin_m: float = field(default=2.0, metadata={"check": in_range(0.0, 100.0)})
     fence_alt_max_m: float = field(default=100.0, metadata={"check": in_range(1.0, 1000.0)})
     fence_alt_min_m: float = field(default=0.0, metadata={"check": in_range(0.0, 500.0)})
     pilot_speed_mps: float = field(default=3.0, metadata={"check": in_range(0.2, 10.0)})
     pilot_climb_mps: float = field(default=2.0, metadata={"check": in_range(0.1, 10.0)})
     pilot_descent_mps: float = field(default=1.0, metadata={"check": in_range(0.1, 5.0)})
+    rc_fs_enable: int = field(default=1, metadata={"check": in_range(0, 2)})
+    rc_fs_short_s: float = field(default=1.5, metadata={"check": in_range(0.1, 100.0)})
+    rc_fs_short_act: int = field(default=0, metadata={"check": in_range(0, 4)})
+    rc_fs_long_s: float = field(default=5.0, metadata={"check": in_range(0.1, 300.0)})
+    rc_fs_long_act: int = field(default=0, metadata={"check": in_range(0, 2)})
 
     def validate(self):
         names = [g.name for g in self.gain_sets]

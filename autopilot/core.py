@@ -34,7 +34,7 @@ from autopilot.api import AutopilotStatus, CommandResult, FenceStatus, LandedSta
 from autopilot.config import PROFILE_NAMES, AutopilotParams, autopilot_params
 from autopilot.control_law import _control_law, _pack_tables, blend_weights, rotor_groups  # noqa: F401 (re-exported)
 from autopilot.guidance import approach, wrap_pi, quat_conj, quat_log, wing_heading
-from autopilot.fence import BREACH_NONE, Fence, nearest_rally
+from autopilot.fence import BREACH_NONE, Circle, Fence, nearest_rally
 from autopilot.mission import MissionRunner
 from autopilot import parameters as _params
 from autopilot.design.schedule import GainSet, design_schedule, reference_trims
@@ -87,14 +87,17 @@ WING_MIN_FRACTION = 0.8
 YAW_RATE_MAX_DEGPS = ALIGN_RATE_DEGPS
 #: a fence breach is over once the vehicle is this far (m) back inside (no breach-clear-breach chatter at the edge)
 FENCE_CLEAR_M = 1.0
-#: FENCE_ACTION (ArduPilot's numbers) -> the failsafe action of _failsafe (0 none, 1 RTL, 2 land, 3 hold)
-_FENCE_FAILSAFE = {0: 0, 1: 1, 2: 2, 3: 1, 4: 3}
+#: FENCE_ACTION (ArduPilot's numbers) -> the failsafe action of _failsafe (0 none, 1 RTL, 2 land, 3 hold,
+#: 4 guided to the fence return point)
+_FENCE_FAILSAFE = {0: 0, 1: 1, 2: 2, 3: 1, 4: 3, 5: 2, 6: 4, 7: 4}
+#: FENCE_TYPE bits (ArduPilot's AC_FENCE_TYPE_*)
+FENCE_TYPE_ALT_MAX, FENCE_TYPE_CIRCLE, FENCE_TYPE_POLYGON, FENCE_TYPE_ALT_MIN = 1, 2, 4, 8
 #: manual input (set_sticks): a stick axis not set for this long (sim s) reads centred
 STICK_TIMEOUT_S = 1.0
 #: manual input: a deflection within this fraction of full travel of centre commands nothing
 STICK_DEADBAND = 0.1
 #: the modes the sticks fly (the PX4 persona's Position mode is QHOVER in the core)
-MANUAL_MODES = (Mode.QHOVER, Mode.LOITER)
+MANUAL_MODES = (Mode.QHOVER, Mode.LOITER, Mode.QLOITER)
 #: flight regime of a phase (``axial`` otherwise)
 _REGIMES = {DEPART: "transition", FORWARD: "forward"}
 
@@ -206,6 +209,8 @@ class Autopilot:
         self._fence_breach_type = BREACH_NONE
         self._fence_breach_t = 0.0
         self._fence_floor = False        # the floor counts: climbed above it since arming
+        self._fence_auto = False         # FENCE_AUTOENABLE 1/2: enabled by the end of a take-off
+        self._fence_floor_off = False    # FENCE_AUTOENABLE 2: a landing dropped the floor
         # manual input (set_sticks): roll, pitch, throttle, yaw (-1..1) and the sim time each was set
         self._sticks = [0.0, 0.0, 0.0, 0.0]
         self._stick_t = [-math.inf] * 4
@@ -226,24 +231,15 @@ class Autopilot:
         if self._last is not None and self._last.crashed and not self._sim_crash_seen:
             return CommandResult(False, "crashed: reboot to clear")
         if not force:
-            tr = self._last
-            if tr is not None:
-                tilt = self._tilt_deg(tr)
-                if tr.contacts > 0 and tilt > self.CRASH_TILT_DEG:
-                    return CommandResult(False, f"pre-arm: not upright ({tilt:.0f} deg from the resting attitude)")
-                if tr.battery_soc * 100.0 < max(self.p.batt_low_pct, 0.0):
-                    return CommandResult(False, f"pre-arm: battery at {tr.battery_soc * 100:.0f} % "
-                                                f"(BATT_LOW_PCT {self.p.batt_low_pct:.0f})")
-                if tr.contacts == 0:
-                    return CommandResult(False, "pre-arm: not on the ground (use force to arm in the air)")
-                if self.p.fence_enable:
-                    hits = self.fence_limits().breaches(tr.position_ned_m)
-                    if hits:
-                        return CommandResult(False, f"pre-arm: {hits[0][1]} of the fence (FENCE_ENABLE 1)")
+            why = self.prearm_failure()
+            if why is not None:
+                return CommandResult(False, why)
         self.armed = True
         self._hold_i = [0.0, 0.0, 0.0]      # (the last flight's hover offsets belong to its wind and place)
         self._fence_floor = False
         self._fence_breach = None            # a breach left from the last flight acts again in this one
+        self._fence_auto = False
+        self._fence_floor_off = False
         if self._last is not None and self._last.contacts == 0:
             self.phase = HOLD
             self.hold = self._last.position_ned_m.copy()
@@ -251,6 +247,30 @@ class Autopilot:
             self.phase = GROUND
         self._say(6, "armed")
         return CommandResult(True)
+
+    def prearm_failure(self) -> str | None:
+        """Why an unforced arming would be refused now (the pre-arm checks), or None: not upright,
+        battery below ``BATT_LOW_PCT``, not on the ground, or outside the fence when it is enabled
+        or set to enable itself (``FENCE_AUTOENABLE``, as ArduPilot checks it; disarmed only).  The crash latch is
+        not a pre-arm check (it refuses forced arming too).  The MAVLink face shows the answer in
+        SYS_STATUS's pre-arm bit."""
+        tr = self._last
+        if tr is None:
+            return None
+        tilt = self._tilt_deg(tr)
+        if tr.contacts > 0 and tilt > self.CRASH_TILT_DEG:
+            return f"pre-arm: not upright ({tilt:.0f} deg from the resting attitude)"
+        if tr.battery_soc * 100.0 < max(self.p.batt_low_pct, 0.0):
+            return f"pre-arm: battery at {tr.battery_soc * 100:.0f} % (BATT_LOW_PCT {self.p.batt_low_pct:.0f})"
+        if tr.contacts == 0 and not self.armed:
+            return "pre-arm: not on the ground (use force to arm in the air)"
+        if (self.p.fence_enable or self.p.fence_autoenable) and not self.armed:
+            # (the floor is not an arming fence: on the ground the vehicle is below it)
+            hits = self.fence_limits(floor=False).breaches(tr.position_ned_m)
+            if hits:
+                which = "FENCE_ENABLE 1" if self.p.fence_enable else f"FENCE_AUTOENABLE {self.p.fence_autoenable}"
+                return f"pre-arm: {hits[0][1]} of the fence ({which})"
+        return None
 
     def disarm(self, force: bool = False) -> CommandResult:
         if not self.armed:
@@ -394,7 +414,7 @@ class Autopilot:
         r = nearest_rally(self.rally, pos)
         n, e = (float(self.home[0]), float(self.home[1])) if r is None else (r.north, r.east)
         down = self.rtl_down_m() if r is None or r.altitude_m is None else float(self.home[2] - r.altitude_m)
-        if self.p.fence_enable:
+        if self.fence_enabled() and self.p.fence_type & FENCE_TYPE_ALT_MAX:
             down = max(down, float(self.home[2] - self.p.fence_alt_max_m + self.p.fence_margin_m))
         down = min(down, float(self.home[2] - self.p.target_min_alt_m))
         return n, e, down, r is not None
@@ -1065,7 +1085,8 @@ class Autopilot:
 
     # ------------------------------------------------------------------ failsafes
     def _failsafe(self, action: int, kind: str, what: str, param: str) -> CommandResult:
-        """Perform the ``kind`` failsafe's ``action`` (0 none, 1 RTL, 2 land, 3 hold) for ``what``."""
+        """Perform the ``kind`` failsafe's ``action`` (0 none, 1 RTL, 2 land, 3 hold, 4 guided to the
+        fence return point) for ``what``."""
         if not self.armed or self.phase in (GROUND, LANDING):
             return CommandResult(False, "not flying: no failsafe action")
         if action == 0:
@@ -1078,6 +1099,10 @@ class Autopilot:
             res, name = self.land(), "land"
         elif action == 3:
             res, name = self.set_mode(Mode.QHOVER), "hold"
+        elif action == 4:
+            res, name = self._fly_to_return_point(), "guided to the return point"
+            if not res.accepted:
+                res, name = self.land(), "land"
         self._say(2, f"{kind} failsafe: {what}, {name}")
         return res
 
@@ -1277,11 +1302,15 @@ class Autopilot:
 
     # ------------------------------------------------------------------ geofence and rally points (autopilot.fence)
     def set_fence(self, fence: Fence) -> CommandResult:
-        """Replace the fence's zones (and return point) with ``fence``'s; its altitude limits are the
-        parameters' (FENCE_ALT_MAX, FENCE_ALT_MIN)."""
+        """Replace the fence's zones (and return point) with ``fence``'s; its altitude limits and the
+        circle about home are the parameters' (FENCE_ALT_MAX, FENCE_ALT_MIN, FENCE_RADIUS, FENCE_TYPE)."""
         if not isinstance(fence, Fence):
             return CommandResult(False, "not a Fence", denied=True)
-        self.fence = Fence(tuple(fence.zones), fence.return_point)
+        if fence.return_point is not None and not all(
+                math.isfinite(v) and abs(v) <= 1e5 for v in fence.return_point):
+            return CommandResult(False, "fence return point not finite or more than 100 km from home", denied=True)
+        self.fence = Fence(tuple(fence.zones), None if fence.return_point is None else
+                           (float(fence.return_point[0]), float(fence.return_point[1])))
         self._fence_cache = None
         return CommandResult(True)
 
@@ -1300,18 +1329,41 @@ class Autopilot:
     def clear_rally(self) -> CommandResult:
         return self.set_rally(())
 
-    def fence_limits(self) -> Fence:
-        """The fence in force: the uploaded zones with the parameters' ceiling and floor (cached)."""
+    def fence_enabled(self) -> bool:
+        """The fence is enforced now: FENCE_ENABLE 1, or FENCE_AUTOENABLE's state (1 and 2: from the
+        end of a take-off (2: through a landing, without the floor), 1 until a landing starts; 3:
+        while armed).  FENCE_ENABLE itself is not changed by the auto-enable (ArduPilot changes its
+        enable state, not the stored parameter)."""
+        p = self.p
+        if p.fence_enable:
+            return True
+        if p.fence_autoenable == 3:
+            return self.armed
+        return p.fence_autoenable in (1, 2) and self._fence_auto and self.armed
+
+    def fence_limits(self, floor: bool = True) -> Fence:
+        """The fence in force: the limits FENCE_TYPE selects (cached): the uploaded zones (bit 4), the
+        circle of FENCE_RADIUS about home (bit 2), the ceiling (bit 1) and the floor (bit 8, once
+        climbed above it since arming; ``floor`` False leaves it out)."""
+        use_floor = floor and self._fence_floor and not self._fence_floor_off
         c = self._fence_cache       # by identity: comparing the parameters by value each update costs
-        if c is None or c[0] is not self.p or c[1] is not self.fence or c[2] != self._fence_floor:
+        if c is None or c[0] is not self.p or c[1] is not self.fence or c[2] != use_floor:
             p = self.p
-            floor = p.fence_alt_min_m if p.fence_alt_min_m > 0.0 and self._fence_floor else None
-            self._fence_lim = self.fence.with_limits(p.fence_alt_max_m, floor, float(self.home[2]))
-            self._fence_cache = (self.p, self.fence, self._fence_floor)
+            t = int(p.fence_type)
+            zones = tuple(self.fence.zones) if t & FENCE_TYPE_POLYGON else ()
+            if t & FENCE_TYPE_CIRCLE:
+                zones += (Circle(float(self.home[0]), float(self.home[1]), float(p.fence_radius_m)),)
+            ceiling = p.fence_alt_max_m if t & FENCE_TYPE_ALT_MAX else None
+            low = p.fence_alt_min_m if use_floor and t & FENCE_TYPE_ALT_MIN and p.fence_alt_min_m > 0.0 else None
+            lim = Fence(zones, self.fence.return_point).with_limits(ceiling, low, float(self.home[2]))
+            self._fence_lim = lim
+            self._fence_cache = (self.p, self.fence, use_floor)
+            return lim
         return self._fence_lim
 
     def fence_allows(self, north_m: float, east_m: float, down_m: float | None, what: str = "target") -> CommandResult:
-        """Whether a target lies at least ``FENCE_MARGIN`` inside the fence (always, with FENCE_ENABLE 0).
+        """Whether a target lies at least ``FENCE_MARGIN`` inside the fence (always, with the fence not
+        enforced: :meth:`fence_enabled`).
 
         Parameters
         ----------
@@ -1327,7 +1379,7 @@ class Autopilot:
         CommandResult
             Accepted, or refused (``denied``) naming the limit.
         """
-        if not self.p.fence_enable:
+        if not self.fence_enabled():
             return CommandResult(True)
         f = self.fence_limits()
         if down_m is None:
@@ -1341,12 +1393,63 @@ class Autopilot:
 
     def fence_status(self) -> FenceStatus:
         """The fence for telemetry (:class:`autopilot.api.FenceStatus`)."""
-        enabled = bool(self.p.fence_enable)
-        return FenceStatus(enabled or bool(self.fence.zones), enabled, enabled and self._fence_breach is not None,
+        enabled = self.fence_enabled()
+        p = self.p
+        present = enabled or bool(self.fence.zones) or bool(p.fence_autoenable)
+        return FenceStatus(present, enabled, enabled and self._fence_breach is not None,
                            self._fence_breaches, self._fence_breach_type, self._fence_breach_t)
 
+    def fence_return_point(self) -> tuple:
+        """``(north, east, down)``, m: where the guided breach action (FENCE_ACTION 6, 7) flies.
+
+        The uploaded return point (NAV_FENCE_RETURN_POINT); without one, the middle of the first
+        inclusion zone's extent (ArduPlane takes the middle of the fence's extremes), or home.  The
+        altitude: FENCE_RET_ALT above home, or with 0 midway between FENCE_ALT_MIN and FENCE_ALT_MAX
+        (ArduPlane's rule), at least ``TGT_MIN_ALT``.
+        """
+        p = self.p
+        if self.fence.return_point is not None:
+            n, e = self.fence.return_point
+        else:
+            n, e = float(self.home[0]), float(self.home[1])
+            for z in self.fence.zones:
+                if z.inclusion:
+                    if isinstance(z, Circle):
+                        n, e = z.north, z.east
+                    else:
+                        ns, es = [v[0] for v in z.vertices], [v[1] for v in z.vertices]
+                        n, e = 0.5 * (min(ns) + max(ns)), 0.5 * (min(es) + max(es))
+                    break
+        alt = p.fence_ret_alt_m if p.fence_ret_alt_m > 0.0 else 0.5 * (p.fence_alt_min_m + p.fence_alt_max_m)
+        alt = max(alt, p.target_min_alt_m)
+        return float(n), float(e), float(self.home[2] - alt)
+
+    def _fly_to_return_point(self) -> CommandResult:
+        """The guided breach action: fly to the fence return point in GUIDED and hover there (the
+        fence does not refuse it: it is the way back)."""
+        n, e, down = self.fence_return_point()
+        return self._goto_unfenced(n, e, down, None)
+
+    def _update_fence_auto(self):
+        """FENCE_AUTOENABLE: the end of a take-off enables the fence (1, 2); a landing disables it (1)
+        or drops its floor (2).  Called from ``update`` (the phases are its)."""
+        p = self.p
+        if p.fence_autoenable not in (1, 2) or p.fence_enable:
+            return
+        if not self._fence_auto and self.phase not in (GROUND, TAKEOFF, LANDING):
+            self._fence_auto, self._fence_floor_off = True, False
+            self._say(6, f"Fence enabled (FENCE_AUTOENABLE {p.fence_autoenable}: take-off complete)")
+        elif self._fence_auto and self.phase == LANDING and not self._fence_floor_off:
+            if p.fence_autoenable == 1:
+                self._fence_auto = False
+                self._fence_breach = None
+                self._say(6, "Fence disabled (FENCE_AUTOENABLE 1: landing)")
+            else:
+                self._fence_floor_off = True
+                self._say(6, "Fence floor disabled (FENCE_AUTOENABLE 2: landing)")
+
     def _check_fence(self, truth):
-        """The breach check (FENCE_ENABLE 1, armed, every update): one message and FENCE_ACTION on a
+        """The breach check (fence enforced, armed, every update): one message and FENCE_ACTION on a
         breach; the breach ends ``FENCE_CLEAR_M`` back inside."""
         pos = truth.position_ned_m
         p = self.p
@@ -1426,7 +1529,9 @@ class Autopilot:
         if not self.armed:
             return self._zero
         self._check_battery(truth)
-        if self.p.fence_enable:
+        if self.p.fence_autoenable in (1, 2):
+            self._update_fence_auto()
+        if self.fence_enabled():
             self._check_fence(truth)
         x = truth.x
         pos = truth.position_ned_m

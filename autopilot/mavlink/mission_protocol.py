@@ -63,7 +63,8 @@ from autopilot.api import Mode
 from autopilot.fence import Circle, Fence, Polygon, RallyPoint
 from autopilot.mission import MissionItem
 
-__all__ = ["MissionProtocol", "RawItem", "translate_item", "translate_fence", "translate_rally"]
+__all__ = ["MissionProtocol", "RawItem", "translate_item", "translate_fence", "translate_rally", "fence_items",
+           "rally_items"]
 
 M = mavlink
 _GLOBAL_AMSL = (M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT)
@@ -268,6 +269,40 @@ def translate_rally(raw_items, geo, home) -> list:
     return out
 
 
+def fence_items(fence: Fence, geo, home) -> list[RawItem]:
+    """FENCE items (MISSION_ITEM_INT's fields, global frame with altitude relative to home) of the
+    core's :class:`autopilot.fence.Fence`: each polygon's vertices, each circle, the return point
+    (altitude 0).  What a download of a fence set on the core directly returns."""
+    out = []
+
+    def add(cmd, p1, n, e):
+        lat, lon, _ = geo.to_geodetic(n, e, 0.0)
+        out.append(RawItem(len(out), M.MAV_FRAME_GLOBAL_RELATIVE_ALT, cmd, 0, 1, (float(p1), 0.0, 0.0, 0.0),
+                           float(lat), float(lon), 0.0))
+    for z in fence.zones:
+        if isinstance(z, Polygon):
+            cmd = M.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION if z.inclusion else \
+                M.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION
+            for n, e in z.vertices:
+                add(cmd, len(z.vertices), n, e)
+        else:
+            cmd = M.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION if z.inclusion else M.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION
+            add(cmd, z.radius, z.north, z.east)
+    if fence.return_point is not None:
+        add(M.MAV_CMD_NAV_FENCE_RETURN_POINT, 0.0, *fence.return_point)
+    return out
+
+
+def rally_items(points, geo, home) -> list[RawItem]:
+    """RALLY items of the core's rally points (altitude relative to home; 0 where a point has none)."""
+    out = []
+    for k, r in enumerate(points):
+        lat, lon, _ = geo.to_geodetic(r.north, r.east, 0.0)
+        out.append(RawItem(k, M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_CMD_NAV_RALLY_POINT, 0, 1, (0.0,) * 4,
+                           float(lat), float(lon), float(r.altitude_m or 0.0)))
+    return out
+
+
 def _no_change(seq: int) -> MissionItem:
     """DO_CHANGE_SPEED with speed -1: a no-op item (kept so the sequence numbers stay)."""
     return MissionItem(seq, "delay", hold_s=0.0)
@@ -284,6 +319,9 @@ class MissionProtocol:
         self.home_item = bool(home_item)
         self.raw: list[RawItem] = []          # the mission as uploaded (download returns it)
         self.stored: dict = {_FENCE: [], _RALLY: []}   # the fence and rally items as uploaded
+        #: the core's fence / rally objects those items became (a fence set on the core directly, not
+        #: by an upload, is downloaded from the core's own zones instead: :func:`fence_items`)
+        self._installed: dict = {_FENCE: None, _RALLY: None}
         self._up = None                       # upload in progress: dict
         self._last_key = None
 
@@ -458,6 +496,7 @@ class MissionProtocol:
             self._ack(m, M.MAV_MISSION_INVALID if code == M.MAV_RESULT_DENIED else M.MAV_MISSION_ERROR, mt)
             return
         self.stored[mt] = list(raw_items)
+        self._installed[mt] = self._core_list(mt)
         self._ack(m, M.MAV_MISSION_ACCEPTED, mt)
         f.statustext(M.MAV_SEVERITY_INFO, f"{name}: {said} received")
 
@@ -478,8 +517,18 @@ class MissionProtocol:
             self._request()
 
     # ------------------------------------------------------------------ download
+    def _core_list(self, mt: int):
+        """The core's fence (FENCE) or rally points (RALLY) object, or None (an autopilot without them)."""
+        return getattr(self.face.ap, "fence" if mt == _FENCE else "rally", None)
+
     def _download_items(self, mt: int = _MISSION) -> list[RawItem]:
         if mt != _MISSION:
+            core = self._core_list(mt)
+            if core is not None and core is not self._installed.get(mt):
+                # set on the core directly (or cleared there): its own zones, as items
+                f = self.face
+                self.stored[mt] = fence_items(core, f.geo, f.home) if mt == _FENCE else rally_items(core, f.geo, f.home)
+                self._installed[mt] = core
             return list(self.stored.get(mt, ()))
         items = list(self.raw)
         if self.home_item:
@@ -542,6 +591,7 @@ class MissionProtocol:
             if (mt == kind or everything) and hasattr(self.face.ap, method):
                 self.face._call(method)
                 self.stored[kind] = []
+                self._installed[kind] = self._core_list(kind)
         if self._up is not None and (everything or self._up["type"] == mt):
             self._up = None
         self._ack(m, M.MAV_MISSION_ACCEPTED, mt)

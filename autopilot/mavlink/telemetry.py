@@ -522,13 +522,24 @@ class TelemetryMixin:
                                       mavlink.FENCE_MITIGATE_NONE)
 
     def _prearm_ok(self) -> bool:
-        """The pre-arm checks the core makes (MAVSDK's ``is_armable``): not crashed, battery above BATT_LOW_PCT;
-        with the estimator on, the filter converged and a GPS 3-D fix."""
+        """The pre-arm checks the core makes (MAVSDK's ``is_armable``): not crashed and the core's
+        ``prearm_failure()`` None (upright, battery above BATT_LOW_PCT, on the ground, inside an
+        enabled fence); an autopilot without it: the battery only.  With the estimator on, also the
+        filter converged and a GPS 3-D fix."""
         tr = self.truth
-        low = float(getattr(getattr(self.ap, "p", None), "batt_low_pct", 0.0))
         if self.estimator is not None and self.estimator.prearm_failure() is not None:
             return False
-        return not self._crashed() and tr.battery_soc * 100.0 >= low
+        if self._crashed():
+            return False
+        check = getattr(self.ap, "prearm_failure", None)
+        if check is not None:              # the core's own pre-arm checks (the fence among them)
+            try:
+                return check() is None
+            except Exception:
+                self._internal_error("prearm_failure()")
+                return False
+        low = float(getattr(getattr(self.ap, "p", None), "batt_low_pct", 0.0))
+        return tr.battery_soc * 100.0 >= low
 
     def _crashed(self) -> bool:
         """A crash is shown: the autopilot's latch (cleared by a reboot), or for an autopilot that
@@ -696,10 +707,22 @@ class TelemetryMixin:
             return None
         return _MSG_NAME.get(int(msg_id))
 
+    def _not_a_message_id(self, v) -> bool:
+        """``v`` is no MAVLink message id (not a whole number, or no message has it): DENIED."""
+        return not _finite(v) or float(v) != int(v) or int(v) not in mavlink.mavlink_map
+
     def _cmd_set_message_interval(self, p, frame, is_int):
+        """A stream's interval (us; 0 default, -1 off).  A MAVLink message that is no stream here is
+        FAILED, as ArduPilot answers it (with its STATUSTEXT ``No ap_message for mavlink id (N)``) and
+        PX4 (its stream lookup fails); DENIED is kept for values that are invalid (an id no message
+        has, an interval that is not finite or below -1, switching HEARTBEAT off)."""
         name = self._stream_of_id(p[0])
         if name is None:
-            return DENIED, f"message {p[0]} is not available as a stream"
+            if self._not_a_message_id(p[0]):
+                return DENIED, f"{p[0]} is not a MAVLink message id"
+            if not self.persona.px4:
+                self.statustext(mavlink.MAV_SEVERITY_INFO, f"No ap_message for mavlink id ({int(p[0])})")
+            return FAILED, ""
         us = p[1]
         if not _finite(us):
             return DENIED, "interval must be finite"
@@ -721,19 +744,23 @@ class TelemetryMixin:
 
     def _cmd_get_message_interval(self, p, frame, is_int):
         """MESSAGE_INTERVAL after the ACK: a stream's interval (us; -1 off), or 0, "not available",
-        for a MAVLink message that is no stream here (as the message's definition says); an id no
-        message has is DENIED."""
+        for a MAVLink message that is no stream here (as the message's definition says), ACKed
+        FAILED by the ArduPilot persona (ArduPilot sends the 0, then FAILED) and ACCEPTED by the PX4
+        persona (PX4 answers 0); an id no message has is DENIED."""
         name = self._stream_of_id(p[0])
+        result = ACCEPTED
         if name is None:
-            if not _finite(p[0]) or float(p[0]) != int(p[0]) or int(p[0]) not in mavlink.mavlink_map:
+            if self._not_a_message_id(p[0]):
                 return DENIED, f"{p[0]} is not a MAVLink message id"
             msg_id, interval, key = int(p[0]), 0, ("MESSAGE_INTERVAL", int(p[0]))
+            if not self.persona.px4:
+                result = FAILED
         else:
             s = self._streams[name]
             msg_id, interval, key = s.msg_id, (s.ticks * self.tick_us if s.ticks else -1), ("MESSAGE_INTERVAL", name)
         self._after_ack.append(lambda to=self._rx_from: self._reply_allowed(key) and self._send(
             self.mav.message_interval_encode(msg_id, interval), to))
-        return ACCEPTED, ""
+        return result, ""
 
     # one-shot answers go to the requester, within the face's reply budget (a repeat in one datagram once)
     def _cmd_request_message(self, p, frame, is_int):

@@ -10,7 +10,7 @@ from autopilot.api import Mode
 from autopilot.mavlink.face import STREAMS
 from tests.integration.mav_helpers import mavlink, mavutil
 
-ACCEPTED, DENIED = mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_DENIED
+ACCEPTED, DENIED, FAILED = mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_DENIED, mavlink.MAV_RESULT_FAILED
 ALL_TELEMETRY = ("HEARTBEAT", "ATTITUDE", "ATTITUDE_QUATERNION", "GLOBAL_POSITION_INT", "LOCAL_POSITION_NED",
                  "GPS_RAW_INT", "VFR_HUD", "SYS_STATUS", "BATTERY_STATUS", "HOME_POSITION", "EXTENDED_SYS_STATE",
                  "SERVO_OUTPUT_RAW", "STATUSTEXT", "AUTOPILOT_VERSION", "SYSTEM_TIME", "POSITION_TARGET_LOCAL_NED",
@@ -152,9 +152,10 @@ def test_set_message_interval(make_rig):
     assert ack.result == ACCEPTED
     mi = c.wait("MESSAGE_INTERVAL", 2.0, lambda m: m.message_id == mavlink.MAVLINK_MSG_ID_VFR_HUD)
     assert mi is not None and mi.interval_us == 10_000
-    # a MAVLink message that is no stream here: 0, "not available"; an id no message has: DENIED
+    # a MAVLink message that is no stream here: 0, "not available", and FAILED (as ArduPilot answers);
+    # an id no message has: DENIED
     ack, _ = c.command_long(mavlink.MAV_CMD_GET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_OPTICAL_FLOW)
-    assert ack.result == ACCEPTED
+    assert ack.result == FAILED
     mi = c.wait("MESSAGE_INTERVAL", 2.0, lambda m: m.message_id == mavlink.MAVLINK_MSG_ID_OPTICAL_FLOW)
     assert mi is not None and mi.interval_us == 0
     assert c.command_long(mavlink.MAV_CMD_GET_MESSAGE_INTERVAL, 1e9)[0].result == DENIED
@@ -168,7 +169,10 @@ def test_set_message_interval(make_rig):
     assert len(ts) == STREAMS["ATTITUDE"][0]
     # refusals
     assert _set_interval(c, "HEARTBEAT", -1)[0].result == DENIED
-    assert c.command_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_OPTICAL_FLOW, 1e5)[0].result == DENIED
+    # a message that exists but is no stream: FAILED with ArduPilot's words, not DENIED (the value is valid)
+    ack, texts = c.command_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_OPTICAL_FLOW, 1e5)
+    assert ack.result == FAILED
+    assert any(f"No ap_message for mavlink id ({mavlink.MAVLINK_MSG_ID_OPTICAL_FLOW})" in t for t in texts), texts
     assert c.command_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 1e9, 1e5)[0].result == DENIED
     assert c.command_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, float("nan"), 1e5)[0].result == DENIED
     assert _set_interval(c, "ATTITUDE", float("nan"))[0].result == DENIED
@@ -176,6 +180,19 @@ def test_set_message_interval(make_rig):
     # the same through COMMAND_INT
     ack, _ = c.command_int(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, mavlink.MAVLINK_MSG_ID_ATTITUDE, 100_000)
     assert ack.result == ACCEPTED
+
+
+def test_message_interval_of_a_message_that_is_no_stream_px4(make_rig):
+    """The PX4 persona: SET FAILED (PX4's stream lookup fails), GET answers 0 and ACCEPTED, no ArduPilot text."""
+    r = make_rig(persona="px4")
+    c = r.client
+    ack, texts = c.command_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_OPTICAL_FLOW, 1e5)
+    assert ack.result == FAILED and not any("ap_message" in t for t in texts)
+    ack, _ = c.command_long(mavlink.MAV_CMD_GET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_OPTICAL_FLOW)
+    assert ack.result == ACCEPTED
+    mi = c.wait("MESSAGE_INTERVAL", 2.0, lambda m: m.message_id == mavlink.MAVLINK_MSG_ID_OPTICAL_FLOW)
+    assert mi is not None and mi.interval_us == 0
+    assert c.command_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 1e9, 1e5)[0].result == DENIED
 
 
 def test_request_data_stream(make_rig):
