@@ -1558,6 +1558,8 @@ class Autopilot:
                 if self.mode == Mode.TAKEOFF:
                     self.mode = Mode.QHOVER
                 self._say(6, f"take-off complete at {-(pos[2] - self.home[2]):.1f} m")
+                if self.p.fence_autoenable in (1, 2):
+                    self._update_fence_auto()          # enforced from this step on
         elif self.phase == LANDING:
             self.climb_ref_down = approach(self.climb_ref_down, pos[2] + 2.0, self.p.descent_rate_mps * dt)
             goal = np.array([self.hold[0], self.hold[1], self.climb_ref_down])

@@ -174,3 +174,124 @@ def test_arming_outside_the_enabled_fence_is_refused():
     r = ap.arm()
     assert not r.accepted and "outside the inclusion polygon" in r.reason
     assert ap.set_parameter("FENCE_ENABLE", 0).accepted and ap.arm().accepted
+
+
+# ---------------------------------------------------------------------- FENCE_TYPE, FENCE_RADIUS, auto-enable, return point
+def test_fence_type_selects_the_limits_and_fence_radius_is_a_circle_about_home():
+    ap = _resting()
+    ap.set_fence(Fence((BOX,)))
+    assert ap.set_parameter("FENCE_ENABLE", 1).accepted
+    assert ap.p.fence_type == 13                         # ceiling, zones, floor (the limits before FENCE_TYPE)
+    assert ap.arm().accepted and ap.takeoff(10.0).accepted
+    assert ap.goto(40.0, 0.0, -10.0).denied              # the uploaded polygon (bit 4)
+    assert ap.set_parameter("FENCE_TYPE", 1).accepted    # the ceiling only: the polygon is not enforced
+    assert ap.goto(40.0, 0.0, -10.0).accepted
+    assert ap.goto(0.0, 0.0, -120.0).denied
+    assert ap.set_parameter("FENCE_TYPE", 2).accepted    # the circle about home only, FENCE_RADIUS 300 m
+    assert ap.goto(0.0, 0.0, -120.0).accepted and ap.goto(250.0, 0.0, -10.0).accepted
+    r = ap.goto(299.0, 0.0, -10.0)                       # within FENCE_MARGIN of the circle
+    assert r.denied and "outside the inclusion circle" in r.reason
+    assert ap.set_parameter("FENCE_RADIUS", 50.0).accepted
+    assert ap.goto(60.0, 0.0, -10.0).denied and ap.goto(0.0, 40.0, -10.0).accepted
+    assert ap.set_parameter("FENCE_TYPE", 0).accepted    # no limit at all
+    assert ap.goto(500.0, 0.0, -300.0).accepted
+    assert not ap.set_parameter("FENCE_TYPE", 16).accepted and not ap.set_parameter("FENCE_RADIUS", 0.0).accepted
+
+
+def test_fence_autoenable_1_enables_after_take_off_and_disables_on_landing():
+    """FENCE_AUTOENABLE 1 (ArduPlane): the fence is enforced from the end of the take-off until the
+    landing starts; FENCE_ENABLE stays 0; outside the fence the pre-arm check refuses arming."""
+    v = load_vehicle("hybrid_quadrotor")
+    ap = Autopilot(v)
+    ap.set_fence(Fence((BOX,)))
+    assert ap.set_parameter("FENCE_AUTOENABLE", 1).accepted
+    texts, seen = [], []
+
+    def script(t, ap, truth):
+        texts.extend(txt for _, txt in ap.status().messages)
+        seen.append((round(t, 2), ap.phase, ap.fence_enabled()))
+        if t < 0.05:
+            assert ap.fence_status().present and not ap.fence_status().enabled
+            assert ap.arm().accepted and ap.takeoff(8.0).accepted
+        elif ap.phase == "hold" and ap.mode == Mode.QHOVER and not any("landing" in x for x in texts):
+            assert ap.goto(40.0, 0.0, -8.0).denied      # enforced now
+            assert ap.land().accepted
+        return not ap.armed and t > 1.0
+
+    f = fly("hybrid_quadrotor", [0.0, 0.0, 0.0], [], on_ground=True, duration_s=60.0, autopilot=ap, script=script)
+    assert f.crashed is None and not ap.armed
+    assert any(t.startswith("Fence enabled (FENCE_AUTOENABLE 1") for t in texts), texts
+    assert any(t.startswith("Fence disabled (FENCE_AUTOENABLE 1: landing)") for t in texts), texts
+    assert [e for _, ph, e in seen if ph == "takeoff"] and not any(e for _, ph, e in seen if ph == "takeoff")
+    assert not ap.fence_enabled() and ap.p.fence_enable == 0
+    # pre-arm: outside the fence it will enable, arming is refused (and SYS_STATUS shows it)
+    ap2 = _resting()
+    ap2.set_fence(Fence((Polygon(((10, 10), (10, 20), (20, 20), (20, 10))),)))
+    ap2.set_parameter("FENCE_AUTOENABLE", 1)
+    assert "FENCE_AUTOENABLE 1" in ap2.prearm_failure() and not ap2.arm().accepted
+    ap2.set_parameter("FENCE_AUTOENABLE", 0)
+    assert ap2.prearm_failure() is None and ap2.arm().accepted
+
+
+def test_fence_autoenable_3_enforces_while_armed():
+    ap = _resting()
+    ap.set_fence(Fence((BOX,)))
+    ap.set_parameter("FENCE_AUTOENABLE", 3)
+    assert not ap.fence_enabled()
+    assert ap.arm().accepted and ap.fence_enabled()
+    assert ap.disarm().accepted and not ap.fence_enabled()
+
+
+def test_the_guided_breach_action_flies_to_the_return_point_and_hovers_there():
+    """FENCE_ACTION 6 (ArduPlane's GUIDED): a breach flies to the uploaded return point at
+    FENCE_RET_ALT in GUIDED, and the vehicle hovers there (RTL does not use the return point)."""
+    v = load_vehicle("hybrid_quadrotor")
+    ap = Autopilot(v, home_ned_m=(0.0, 0.0, 0.0))
+    ap.set_fence(Fence((BOX,), return_point=(-5.0, 4.0)))
+    for name, value in (("FENCE_ENABLE", 1), ("FENCE_ACTION", 6), ("FENCE_RET_ALT", 14.0)):
+        assert ap.set_parameter(name, value).accepted
+    assert ap.fence_return_point() == (-5.0, 4.0, -14.0)
+    assert ap.rtl_target()[:2] == (0.0, 0.0)
+    texts = []
+
+    def script(t, ap, truth):
+        texts.extend(txt for _, txt in ap.status().messages)
+        if ap.mode in (Mode.GUIDED, Mode.QHOVER) and not ap.fence_status().breach_count:
+            ap.set_velocity(2.5, 0.0, 0.0)
+        return False
+
+    f = fly("hybrid_quadrotor", [0.0, 0.0, -12.0], [], duration_s=45.0, autopilot=ap, script=script)
+    assert f.crashed is None and ap.armed and ap.mode == Mode.GUIDED
+    assert "Fence failsafe: breached, outside the inclusion polygon, guided to the return point" in texts, texts
+    end = f.x[-1]
+    print(f"\nguided to the return point: ends at {end[0]:.2f}, {end[1]:.2f}, {-end[2]:.2f} m")
+    assert math.hypot(end[0] + 5.0, end[1] - 4.0) < 0.5 and abs(-end[2] - 14.0) < 0.5
+    # without an uploaded return point: the middle of the inclusion zone; the altitude midway between
+    # floor and ceiling
+    ap.set_fence(Fence((Polygon(((10, 10), (10, 30), (40, 30), (40, 10))),)))
+    ap.set_parameter("FENCE_RET_ALT", 0.0)
+    assert ap.fence_return_point() == (25.0, 20.0, -50.0)
+
+
+def test_a_fence_set_on_the_core_downloads_as_it_is():
+    """The MAVLink face's FENCE download of a fence set on the core directly (not uploaded) lists its
+    zones and return point, not an empty list."""
+    from types import SimpleNamespace
+    from autopilot.mavlink.mission_protocol import MissionProtocol, translate_fence
+    from sitl.geodesy import FlatEarth
+    ap = _resting()
+    fence = Fence((BOX, Circle(3.0, 4.0, 2.5, inclusion=False)), return_point=(1.0, -2.0))
+    assert ap.set_fence(fence).accepted
+    geo = FlatEarth(-35.0, 149.0, 584.0)
+    face = SimpleNamespace(ap=ap, geo=geo, home=geo.home)
+    mp = MissionProtocol(face, home_item=True)
+    items = mp._download_items(1)                        # MAV_MISSION_TYPE_FENCE
+    assert len(items) == 4 + 1 + 1
+    back = translate_fence(items, geo, geo.home)
+    assert back.return_point == pytest.approx((1.0, -2.0), abs=1e-6)
+    assert [type(z).__name__ for z in back.zones] == ["Polygon", "Circle"]
+    assert np.allclose(back.zones[0].vertices, BOX.vertices, atol=1e-6) and back.zones[1].radius == 2.5
+    assert not back.zones[1].inclusion
+    ap.set_rally([RallyPoint(5.0, 5.0, 20.0)])
+    rally = mp._download_items(2)                        # MAV_MISSION_TYPE_RALLY
+    assert len(rally) == 1 and rally[0].z == 20.0
