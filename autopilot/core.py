@@ -211,12 +211,14 @@ class Autopilot:
         self._fence_floor = False        # the floor counts: climbed above it since arming
         self._fence_auto = False         # FENCE_AUTOENABLE 1/2: enabled by the end of a take-off
         self._fence_floor_off = False    # FENCE_AUTOENABLE 2: a landing dropped the floor
+        self._fence_returning = False    # the guided breach action is flying to the return point
         # manual input (set_sticks): roll, pitch, throttle, yaw (-1..1) and the sim time each was set
         self._sticks = [0.0, 0.0, 0.0, 0.0]
         self._stick_t = [-math.inf] * 4
         self._stick_flying = False       # the sticks moved the hold point this step (no weathervane)
         self._stick_moved = False        # roll, pitch or throttle moved it since last centred (then: brake)
         self._stick_yaw_rate = 0.0       # the yaw stick's heading rate this step, rad/s
+        self.rc_failsafe = False         # an RC failsafe happened: the sticks are not flown until a mode is chosen
 
     # ------------------------------------------------------------------ commands
     def _say(self, severity: int, text: str):
@@ -287,6 +289,8 @@ class Autopilot:
             mode = Mode(int(mode))
         except ValueError:
             return CommandResult(False, f"unknown mode {mode}", denied=True)
+        self.rc_failsafe = False          # a chosen mode gives the sticks back after an RC failsafe
+        self._fence_returning = False
         if mode == Mode.AUTO:
             if not self.mission.items:
                 return CommandResult(False, "AUTO needs a mission: upload one first")
@@ -428,7 +432,10 @@ class Autopilot:
         res = self.fence_allows(north_m, east_m, down_m)
         if not res.accepted:
             return res
-        return self._goto_unfenced(north_m, east_m, down_m, speed_mps)
+        res = self._goto_unfenced(north_m, east_m, down_m, speed_mps)
+        if res.accepted:
+            self._fence_returning = False      # a ground station's goto takes over from the fence's
+        return res
 
     def _goto_unfenced(self, north_m: float, east_m: float, down_m: float, speed_mps: float | None) -> CommandResult:
         """:meth:`goto` of a finite target without the fence's check (RTL's way back)."""
@@ -669,7 +676,8 @@ class Autopilot:
         Returns
         -------
         CommandResult
-            Denied for values that are not finite; refused when not flying.
+            Denied for values that are not finite; refused when not flying, and while the guided
+            breach action flies to the fence return point (until the breach is over).
         """
         vals = [vn, ve, vd] + [v for v in (yaw_rad, yaw_rate_radps) if v is not None]
         if position_ned is not None:
@@ -680,6 +688,8 @@ class Autopilot:
             return CommandResult(False, "not flying (arm and take off first)")
         if self.phase == TAKEOFF:
             return CommandResult(False, "taking off: velocity setpoints once the climb is over")
+        if self._fence_returning and self._fence_breach is not None:
+            return CommandResult(False, "fence breach: flying to the return point (choose a mode to take over)")
         pos = self._last.position_ned_m if self._last is not None else self.hold
         if position_ned is not None:
             res = self.target_allowed(float(position_ned[2]))
@@ -912,13 +922,16 @@ class Autopilot:
         Returns
         -------
         CommandResult
-            Denied for a value that is not a finite number (nothing changes), else accepted in
-            any mode.
+            Denied for a value that is not a finite number (nothing changes); refused (FAILED)
+            after an RC failsafe until a mode is chosen (:meth:`rc_link_lost`); else accepted in any
+            mode.
         """
         vals = (roll, pitch, throttle, yaw)
         for v in vals:
             if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v)):
                 return CommandResult(False, "stick input not finite", denied=True)
+        if self.rc_failsafe:
+            return CommandResult(False, "RC failsafe: choose a mode to fly the sticks again")
         for k, v in enumerate(vals):
             if v is not None:
                 self._sticks[k] = min(1.0, max(-1.0, float(v)))
@@ -1045,6 +1058,11 @@ class Autopilot:
         """Validate and apply one parameter in flight; refused (no change) with the reason."""
         return self._set_parameters({name: value})
 
+    def set_parameters(self, changes: dict) -> CommandResult:
+        """Validate and apply several parameters together (all or nothing), e.g. a persona's parameter
+        that stands for more than one of ours (:mod:`autopilot.mavlink.persona`)."""
+        return self._set_parameters(dict(changes))
+
     def _set_parameters(self, changes: dict) -> CommandResult:
         try:
             new = _params.apply_values(self.p, changes)
@@ -1125,6 +1143,51 @@ class Autopilot:
             self._say(5, "GCS heartbeat restored")
         return CommandResult(True)
 
+    def rc_link_lost(self, stage: int) -> CommandResult:
+        """Manual input that flew QHOVER / QLOITER / LOITER stopped: the RC failsafe's short (``stage``
+        1, after FS_SHORT_TIMEOUT) or long (2, after FS_LONG_TIMEOUT) event, as ArduPlane's in its Q
+        modes.
+
+        The MAVLink face times the input and calls this (it knows the persona's words).  The short
+        event lands (QLAND) unless FS_SHORT_ACTN is 3 (disabled); the long one, still in a manual mode
+        (the short one disabled), flies FS_LONG_ACTN: 0 or 1 RTL, 2 land.  THR_FAILSAFE 0: no RC
+        failsafe; 2: the event is reported, nothing done (the vehicle holds where it is: centred
+        sticks hold).  After an event the sticks are not flown again until a mode is chosen
+        (:meth:`set_mode`), as ArduPilot gives control back only on a mode change.
+
+        Returns
+        -------
+        CommandResult
+            Accepted when the event happened (acted on, or reported only: ``reason`` "reported"),
+            with the action's name in ``reason`` ("land", "RTL"); refused when nothing happened.
+        """
+        p = self.p
+        if not p.rc_fs_enable:
+            return CommandResult(False, "THR_FAILSAFE 0: no RC failsafe")
+        if self.mode not in MANUAL_MODES or not self.armed or self.phase in (GROUND, LANDING):
+            return CommandResult(False, "not flying a manual mode: no RC failsafe")
+        if stage == 1:
+            if int(p.rc_fs_short_act) == 3:
+                return CommandResult(False, "FS_SHORT_ACTN 3: short failsafe disabled")
+            action, param = 2, "FS_SHORT_ACTN"
+        else:
+            action, param = (2 if int(p.rc_fs_long_act) == 2 else 1), "FS_LONG_ACTN"
+        self.rc_failsafe = True
+        if p.rc_fs_enable == 2:
+            self._say(4, "RC failsafe: manual input lost (THR_FAILSAFE 2: no action)")
+            return CommandResult(True, "reported")
+        res = self._failsafe(action, "RC", "manual input lost", param)
+        self.rc_failsafe = True           # (a hold's set_mode cleared it)
+        if not res.accepted:
+            return CommandResult(False, res.reason)
+        return CommandResult(True, "land" if self.mode == Mode.QLAND else self.mode.name)
+
+    def rc_link_restored(self) -> CommandResult:
+        """Manual input is back after an RC failsafe: said; the sticks fly again once a mode is chosen."""
+        if self.rc_failsafe:
+            self._say(5, "RC failsafe: manual input back; choose a mode to fly the sticks again")
+        return CommandResult(True)
+
     def setpoint_stream_lost(self) -> CommandResult:
         """A stream of position setpoints (GUIDED/offboard) stopped: perform FS_SP_ACTION.
 
@@ -1132,6 +1195,8 @@ class Autopilot:
         """
         if self.mode != Mode.GUIDED:
             return CommandResult(False, "not in GUIDED: no setpoint failsafe")
+        if self._fence_returning:
+            return CommandResult(False, "flying to the fence return point: no setpoint failsafe")
         return self._failsafe(int(self.p.fs_sp_action), "Setpoint", "stream lost", "FS_SP_ACTION")
 
     def _check_battery(self, truth):
@@ -1428,7 +1493,11 @@ class Autopilot:
         """The guided breach action: fly to the fence return point in GUIDED and hover there (the
         fence does not refuse it: it is the way back)."""
         n, e, down = self.fence_return_point()
-        return self._goto_unfenced(n, e, down, None)
+        res = self._goto_unfenced(n, e, down, None)
+        # in GUIDED, but not the ground station's flight: a setpoint stream that stopped (it may be
+        # what pushed the vehicle out) does not take over from it
+        self._fence_returning = res.accepted
+        return res
 
     def _update_fence_auto(self):
         """FENCE_AUTOENABLE: the end of a take-off enables the fence (1, 2); a landing disables it (1)

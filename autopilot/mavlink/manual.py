@@ -27,6 +27,9 @@ unknown (255).
 from __future__ import annotations
 
 
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from autopilot.api import Mode
 from autopilot.mavlink.persona import PX4, px4_custom_mode
 from autopilot.mavlink.wire import ACCEPTED, UINT16_MAX, _clamp_int
 
@@ -38,7 +41,9 @@ RC_CHANNELS_USED = 4
 #: a joystick axis reads centred this long after its last packet, in wall-clock seconds too (the
 #: core's STICK_TIMEOUT_S counts sim time; at a speed-up a joystick sends at its wall-clock rate)
 STICK_WALL_S = 1.0
-_PX4_POSITION = px4_custom_mode(PX4.POSCTL)
+_PX4_STICK_MODES = (px4_custom_mode(PX4.POSCTL), px4_custom_mode(PX4.ALTCTL))
+#: the core's modes the sticks fly (autopilot.core.MANUAL_MODES; the face does not import the core)
+_MANUAL_MODES = (Mode.QHOVER, Mode.LOITER, Mode.QLOITER)
 
 
 def _clamp(v: float, lo: float = -1.0, hi: float = 1.0) -> float:
@@ -79,20 +84,97 @@ class ManualMixin:
     def _init_manual(self):
         #: per axis (roll, pitch, throttle, yaw): (value, wall time of its packet), or None
         self._stick_held: list = [None] * RC_CHANNELS_USED
+        # RC failsafe (_check_rc_link): the last manual-input packet (sim us, face clock s), whether it
+        # has flown a manual mode since the last event, and the events done (0 none, 1 short, 2 long)
+        self._rc_last_us: int | None = None
+        self._rc_last_wall = 0.0
+        self._rc_driving = False
+        self._rc_stage = 0
+        self._rc_said = False            # the PX4 persona's "Manual control lost" said for this loss
+        self._rc_event = False           # an event of this loss happened (acted on or reported)
+
+    def _rc_heard(self):
+        """A manual-input packet for us: the RC link is there (again: the failsafe is over)."""
+        self._rc_last_us, self._rc_last_wall = self.t_us, self._now()
+        self._rc_said = False
+        if self._rc_stage:
+            kind = "Long" if self._rc_stage == 2 else "Short"
+            self._rc_stage, happened, self._rc_event = 0, self._rc_event, False
+            if not happened:
+                return
+            if self.persona.px4:
+                self.statustext(mavlink.MAV_SEVERITY_INFO, "Manual control regained")
+            else:
+                self.statustext(mavlink.MAV_SEVERITY_WARNING, f"RC {kind} Failsafe Cleared")
+            self._failsafe_call("rc_link_restored")
+
+    def _check_rc_link(self):
+        """The RC failsafe's timing (every tick): manual input that has flown a manual mode (QHOVER,
+        QLOITER, LOITER; the PX4 persona's Position and Altitude) and stopped for FS_SHORT_TIMEOUT
+        (then FS_LONG_TIMEOUT) s of sim time - and at least min(timeout, 1.5) s of wall time, as the GCS
+        failsafe, since a joystick sends at its wall-clock rate - calls the core's ``rc_link_lost``
+        once per event; the persona's words go out when it acted (docs/mavlink.md)."""
+        if not self._rc_driving or self._rc_stage >= 2 or self._rc_last_us is None:
+            return
+        fn = getattr(self.ap, "rc_link_lost", None)
+        p = getattr(self.ap, "p", None)
+        if fn is None or p is None:
+            return
+        stage = self._rc_stage + 1
+        timeout = float(p.rc_fs_short_s if stage == 1 else p.rc_fs_long_s)
+        if self.t_us - self._rc_last_us < timeout * 1e6 or \
+                self._now() - self._rc_last_wall < min(timeout, self.GCS_MIN_WALL_GAP_S):
+            return
+        self._rc_stage = stage
+        mode_before = self.status.mode if self.status is not None else None
+        try:
+            res = fn(stage)
+        except Exception:
+            self._internal_error("rc_link_lost")
+            return
+        if self.truth is not None:
+            self._refresh_status()
+        if not res.accepted:
+            if stage == 2:
+                self._rc_driving = False    # nothing done: wait for the sticks to fly again
+            return                          # (the short event disabled: the long one may still come)
+        if self.persona.px4:
+            if not self._rc_said:
+                self.statustext(mavlink.MAV_SEVERITY_CRITICAL, "Manual control lost")
+            if res.reason == "reported":
+                self.persona.remember((PX4.AUTO, PX4.LOITER), mode_before)    # shown as PX4's Hold
+        else:
+            kind = "Short" if stage == 1 else "Long"
+            if res.reason == "reported":
+                text = f"RC {kind} Failsafe On"
+            else:
+                st = self.status
+                name = self.persona.mode_name(st.mode) if st is not None else res.reason
+                text = f"RC {kind} Failsafe{':' if stage == 1 else ' On:'} switched to {name}"
+            self.statustext(mavlink.MAV_SEVERITY_WARNING, text)
+        self._rc_said = self._rc_event = True
+        if res.reason != "reported":
+            self._rc_driving = False        # acted on (a new mode): no further event
 
     def _sticks_taken(self) -> bool:
-        """The PX4 persona takes the sticks in Position only; Hold (where a take-off ends, QHOVER in
-        the core too) ignores them, as PX4's does."""
+        """The PX4 persona takes the sticks in Position and Altitude only; Hold (where a take-off ends,
+        QHOVER in the core too) ignores them, as PX4's does."""
         st = self.status
-        return not self.persona.px4 or (st is not None and self.persona.custom_mode(st.mode) == _PX4_POSITION)
+        return not self.persona.px4 or (st is not None and self.persona.custom_mode(st.mode) in _PX4_STICK_MODES)
 
     def _stick_input(self, what: str, sticks):
-        if all(v is None for v in sticks) or not self._sticks_taken():
+        if all(v is None for v in sticks):
+            return
+        self._rc_heard()
+        if not self._sticks_taken():
             return
         code, reason = self._call("set_sticks", *sticks)
         if code != ACCEPTED:
             self._warn_once_per_s(f"{what}: {reason}", key=f"{what} refused")
             return
+        st = self.status
+        if st is not None and st.mode in _MANUAL_MODES:
+            self._rc_driving = True
         now = self._now()
         for k, v in enumerate(sticks):
             if v is not None:

@@ -150,6 +150,50 @@ class ParamProtocolMixin:
                 if todo[1] <= 0:
                     del lists[key]
 
+    # ------------------------------------------------------------------ a persona's views (PX4's GF_*, NAV_RCL_ACT ...)
+    def _view_value(self, view, vals: dict, to=None):
+        """PARAM_VALUE of a persona view (not in the list: index 65535, "not from a list")."""
+        try:
+            value = view.read(vals)
+        except Exception:
+            self._internal_error(f"parameter view {view.name}")
+            return
+        if view.is_int:
+            enc = _int32_as_float(int(value)) if self.persona.param_bytewise else float(int(value))
+            ptype = mavlink.MAV_PARAM_TYPE_INT32
+        else:
+            enc, ptype = float(value), mavlink.MAV_PARAM_TYPE_REAL32
+        self._send(self.mav.param_value_encode(view.name.encode()[:16], enc, ptype, len(vals), 65535), to)
+
+    def _view_set(self, view, m):
+        """PARAM_SET of a persona view: its value decoded with its own type, turned into changes of
+        ours and applied together; the PARAM_VALUE of the view in force answers it."""
+        raw = float(m.param_value)
+        if self.persona.param_bytewise:
+            want = mavlink.MAV_PARAM_TYPE_INT32 if view.is_int else mavlink.MAV_PARAM_TYPE_REAL32
+            if m.param_type != want:
+                self.statustext(mavlink.MAV_SEVERITY_WARNING, f"param types mismatch param: {view.name}")
+                return
+            value = float(_float_as_int32(raw)) if view.is_int else raw
+        else:
+            value = raw
+        why = ""
+        if not math.isfinite(value) or (view.is_int and value != math.floor(value)):
+            why = f"{view.name} {value:g} is not a valid value"
+        else:
+            try:
+                changes = view.write(value, self._param_values())
+            except ValueError as exc:
+                why = str(exc)
+            else:
+                code, reason = (ACCEPTED, "") if not changes else self._call("set_parameters", changes)
+                if code != ACCEPTED:
+                    why = reason or f"{view.name} refused"
+        if why:
+            self.statustext(mavlink.MAV_SEVERITY_WARNING, f"Param {why}")
+            self._param_error(m, view.name, -1, mavlink.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE)
+        self._view_value(view, self._param_values())
+
     def _on_param_request_read(self, m):
         if not self._for_us(m.target_system, m.target_component):
             return
@@ -161,6 +205,11 @@ class ParamProtocolMixin:
         else:
             name = self._param_id(m)
             what = name
+            view = self.persona.param_views.get(name)
+            if view is not None:
+                if self._reply_allowed(("PARAM_VALUE", name)):
+                    self._view_value(view, vals, self._rx_from)
+                return
         if name in vals:
             if self._reply_allowed(("PARAM_VALUE", name)):
                 self._param_value(name, vals, self._alias(m, name) if m.param_index < 0 else None, self._rx_from)
@@ -173,6 +222,10 @@ class ParamProtocolMixin:
         if not self._for_us(m.target_system, m.target_component):
             return
         name = self._param_id(m)
+        view = self.persona.param_views.get(name)
+        if view is not None:
+            self._view_set(view, m)
+            return
         vals = self._param_values()
         if name not in vals:          # no PARAM_VALUE (ArduPilot: PARAM_ERROR); we also say why
             self._warn_once_per_s(f"unknown parameter {name}")

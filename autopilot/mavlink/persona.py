@@ -11,8 +11,8 @@ mode in param2 and the sub mode in param3).  ``--persona`` chooses:
     ArduPlane's numbers (:class:`autopilot.api.Mode` is numbered so); mission item 0
     is home.  Use with pymavlink/mavutil, MAVProxy, QGroundControl (as ArduPilot).
 ``px4``
-    PX4's modes: Hold (AUTO_LOITER), Position (POSCTL), Takeoff, Mission, Return,
-    Land and Offboard; every mission item is flown (no home item).  Use with MAVSDK
+    PX4's modes: Hold (AUTO_LOITER), Position (POSCTL), Altitude (ALTCTL), Takeoff, Mission,
+    Return, Land and Offboard; every mission item is flown (no home item).  Use with MAVSDK
     (and QGroundControl as PX4).
 
 How PX4 modes map onto the autopilot core's modes:
@@ -21,7 +21,9 @@ How PX4 modes map onto the autopilot core's modes:
 PX4 mode                  core
 ========================  ==========================================================
 AUTO_LOITER (Hold)        GUIDED: holds, and DO_REPOSITION moves the hold point (as PX4)
-POSCTL (Position)         QHOVER: holds where it is
+POSCTL (Position)         QHOVER: holds where it is; a joystick (manual input) moves it
+ALTCTL (Altitude)         QHOVER, flown as Position: the height held, the sticks move it horizontally,
+                          and centred sticks hold the position too (PX4's Altitude drifts with the wind)
 AUTO_TAKEOFF / VTOL_TO    TAKEOFF
 AUTO_MISSION              AUTO
 AUTO_RTL                  RTL
@@ -31,7 +33,10 @@ OFFBOARD                  GUIDED flown by the setpoint stream (entering it needs
 
 PX4 clients' parameter names MIS_TAKEOFF_ALT, MPC_XY_CRUISE, NAV_ACC_RAD and COM_OF_LOSS_T read and
 set TKOFF_ALT, WPNAV_SPEED, WP_RADIUS and FS_SP_TIMEOUT (answered under the name asked for); a
-NAV_TAKEOFF without an altitude climbs to TKOFF_ALT, as PX4 to MIS_TAKEOFF_ALT.
+NAV_TAKEOFF without an altitude climbs to TKOFF_ALT, as PX4 to MIS_TAKEOFF_ALT.  PX4's geofence
+and RC-loss parameters GF_ACTION, GF_MAX_HOR_DIST, GF_MAX_VER_DIST, GF_SOURCE, COM_RC_LOSS_T and
+NAV_RCL_ACT are views (:class:`ParamView`): each reads from and writes to our FENCE_* and FS_* /
+THR_FAILSAFE parameters with PX4's value meanings (``PX4_PARAM_VIEWS``; docs/personas.md).
 
 The face remembers the PX4 mode a client asked for and shows it while the core
 stays in the mode it maps to (Hold and Offboard are both GUIDED in the core);
@@ -45,7 +50,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from autopilot.api import Mode
 
-__all__ = ["Persona", "PERSONAS", "persona", "px4_custom_mode", "PX4"]
+__all__ = ["Persona", "PERSONAS", "persona", "px4_custom_mode", "PX4", "ParamView", "PX4_PARAM_VIEWS"]
 
 
 class PX4:
@@ -62,6 +67,7 @@ def px4_custom_mode(main: int, sub: int = 0) -> int:
 _PX4_TO_CORE = {
     (PX4.AUTO, PX4.LOITER): Mode.GUIDED,
     (PX4.POSCTL, 0): Mode.QHOVER,
+    (PX4.ALTCTL, 0): Mode.QHOVER,
     (PX4.AUTO, PX4.TAKEOFF): Mode.TAKEOFF,
     (PX4.AUTO, PX4.VTOL_TAKEOFF): Mode.TAKEOFF,
     (PX4.AUTO, PX4.MISSION): Mode.AUTO,
@@ -72,10 +78,12 @@ _PX4_TO_CORE = {
 #: core mode -> the PX4 mode shown when no client request says otherwise
 _CORE_TO_PX4 = {
     Mode.GUIDED: (PX4.AUTO, PX4.LOITER), Mode.LOITER: (PX4.AUTO, PX4.LOITER), Mode.QHOVER: (PX4.AUTO, PX4.LOITER),
+    Mode.QLOITER: (PX4.AUTO, PX4.LOITER),
     Mode.TAKEOFF: (PX4.AUTO, PX4.TAKEOFF), Mode.AUTO: (PX4.AUTO, PX4.MISSION), Mode.RTL: (PX4.AUTO, PX4.RTL),
     Mode.QLAND: (PX4.AUTO, PX4.LAND),
 }
-_PX4_NAMES = {(PX4.AUTO, PX4.LOITER): "Hold", (PX4.POSCTL, 0): "Position", (PX4.AUTO, PX4.TAKEOFF): "Takeoff",
+_PX4_NAMES = {(PX4.AUTO, PX4.LOITER): "Hold", (PX4.POSCTL, 0): "Position", (PX4.ALTCTL, 0): "Altitude",
+              (PX4.AUTO, PX4.TAKEOFF): "Takeoff",
               (PX4.AUTO, PX4.VTOL_TAKEOFF): "VTOL takeoff", (PX4.AUTO, PX4.MISSION): "Mission",
               (PX4.AUTO, PX4.RTL): "Return", (PX4.AUTO, PX4.LAND): "Land", (PX4.OFFBOARD, 0): "Offboard"}
 
@@ -90,6 +98,8 @@ class Persona:
     shown: tuple | None = None
     #: other names clients use for our parameters (PX4's, as MAVSDK's Action plugin reads them)
     param_aliases: dict = field(default_factory=dict)
+    #: the persona's parameters that are views of several of ours, with their own values (:class:`ParamView`)
+    param_views: dict = field(default_factory=dict)
 
     @property
     def px4(self) -> bool:
@@ -151,12 +161,12 @@ class Persona:
             except ValueError:
                 return None, None, f"unknown mode {int(main)}"
         key = (int(main), int(sub))
-        if key[0] in (PX4.POSCTL, PX4.OFFBOARD):
+        if key[0] in (PX4.POSCTL, PX4.OFFBOARD, PX4.ALTCTL):
             key = (key[0], 0)
         mode = _PX4_TO_CORE.get(key)
         if mode is None:
-            return None, None, (f"PX4 mode {key[0]}/{key[1]} not available (manual modes are not flown; "
-                                f"Position takes a joystick)")
+            return None, None, (f"PX4 mode {key[0]}/{key[1]} not available (Manual, Acro and Stabilized are "
+                                f"not flown; Position and Altitude take a joystick)")
         return mode, key, ""
 
     def decode_custom_mode(self, custom_mode: int):
@@ -177,18 +187,120 @@ class Persona:
 
 
 # MAV_STANDARD_MODE and MAV_MODE_PROPERTY (development dialect of pymavlink 2.4)
-_NON_STANDARD, _POSITION_HOLD, _SAFE_RECOVERY, _MISSION, _LAND, _TAKEOFF = 0, 1, 5, 6, 7, 8
+_NON_STANDARD, _POSITION_HOLD, _ALTITUDE_HOLD, _SAFE_RECOVERY, _MISSION, _LAND, _TAKEOFF = 0, 1, 4, 5, 6, 7, 8
 _ADVANCED = 1
 #: the persona's selectable modes: (mode, MAV_STANDARD_MODE, MAV_MODE_PROPERTY bits)
 _AP_STANDARD = ((Mode.QHOVER, _POSITION_HOLD, 0), (Mode.LOITER, _NON_STANDARD, 0), (Mode.GUIDED, _NON_STANDARD, 0),
                 (Mode.AUTO, _MISSION, 0), (Mode.RTL, _SAFE_RECOVERY, 0), (Mode.TAKEOFF, _TAKEOFF, 0),
-                (Mode.QLAND, _LAND, 0))
+                (Mode.QLAND, _LAND, 0), (Mode.QLOITER, _NON_STANDARD, 0))
 _PX4_STANDARD = (((PX4.POSCTL, 0), _POSITION_HOLD, 0), ((PX4.AUTO, PX4.LOITER), _NON_STANDARD, 0),
                  ((PX4.AUTO, PX4.MISSION), _MISSION, 0), ((PX4.AUTO, PX4.RTL), _SAFE_RECOVERY, 0),
                  ((PX4.AUTO, PX4.TAKEOFF), _TAKEOFF, 0), ((PX4.AUTO, PX4.VTOL_TAKEOFF), _NON_STANDARD, 0),
-                 ((PX4.AUTO, PX4.LAND), _LAND, 0), ((PX4.OFFBOARD, 0), _NON_STANDARD, _ADVANCED))
+                 ((PX4.AUTO, PX4.LAND), _LAND, 0), ((PX4.OFFBOARD, 0), _NON_STANDARD, _ADVANCED),
+                 ((PX4.ALTCTL, 0), _ALTITUDE_HOLD, 0))
 
 PERSONAS = ("ardupilot", "px4")
+
+
+@dataclass(frozen=True)
+class ParamView:
+    """A persona's parameter that is not one of ours but a view of some of them, with its own values.
+
+    Attributes
+    ----------
+    name : str
+        The persona's name (PX4's GF_ACTION ...).
+    is_int : bool
+        INT32 (else REAL32).
+    read : callable
+        ``read(values)`` -> its value, from ours (name -> value).
+    write : callable
+        ``write(value, values)`` -> the changes to ours (name -> value); ValueError (its message the
+        reason) for a value it cannot take.
+    """
+    name: str
+    is_int: bool
+    read: object
+    write: object
+
+
+def _bit(vals, bit) -> bool:
+    return bool(int(vals["FENCE_TYPE"]) & bit)
+
+
+def _gf_action_read(v):
+    if not v["FENCE_ENABLE"] and not v["FENCE_AUTOENABLE"]:
+        return 0                                     # None: no geofence
+    return {0: 1, 1: 3, 2: 5, 3: 3, 4: 2, 5: 5, 6: 2, 7: 2}[int(v["FENCE_ACTION"])]
+
+
+def _gf_action_write(x, v):
+    x = int(x)
+    if x == 0:
+        return {"FENCE_ENABLE": 0}
+    act = {1: 0, 2: 4, 3: 1, 5: 2}.get(x)
+    if act is None:
+        raise ValueError(f"GF_ACTION {x} not available (0 none, 1 warning, 2 hold, 3 return, 5 land; "
+                         f"no flight termination)")
+    return {"FENCE_ENABLE": 1, "FENCE_ACTION": act}
+
+
+def _gf_dist(bit, limit):
+    def read(v):
+        return float(v[limit]) if _bit(v, bit) else 0.0
+
+    def write(x, v):
+        t = int(v["FENCE_TYPE"])
+        if float(x) == 0.0:
+            return {"FENCE_TYPE": t & ~bit}
+        if float(x) < 0.0:
+            raise ValueError(f"{limit}: {x:g} m must be >= 0")
+        return {limit: float(x), "FENCE_TYPE": t | bit}
+    return read, write
+
+
+def _gf_source_write(x, v):
+    if int(x) != 0:
+        raise ValueError("GF_SOURCE 1 (GPS) not modelled: the fence checks the position the autopilot flies on")
+    return {}
+
+
+def _rcl_act_read(v):
+    if int(v["THR_FAILSAFE"]) == 2:
+        return 1                                     # Hold: reported, the vehicle holds where it is
+    if int(v["FS_SHORT_ACTN"]) != 3 or int(v["FS_LONG_ACTN"]) == 2:
+        return 3                                     # Land
+    return 2                                         # Return
+
+
+def _rcl_act_write(x, v):
+    x = int(x)
+    if x == 1:
+        return {"THR_FAILSAFE": 2}
+    if x == 2:
+        return {"THR_FAILSAFE": 1, "FS_SHORT_ACTN": 3, "FS_LONG_ACTN": 1}
+    if x == 3:
+        return {"THR_FAILSAFE": 1, "FS_SHORT_ACTN": 0}
+    raise ValueError(f"NAV_RCL_ACT {x} not available (1 hold, 2 return, 3 land; no termination or disarm)")
+
+
+def _rc_loss_t_read(v):
+    return float(v["FS_SHORT_TIMEOUT"] if int(v["FS_SHORT_ACTN"]) != 3 else v["FS_LONG_TIMEOUT"])
+
+
+def _rc_loss_t_write(x, v):
+    return {"FS_SHORT_TIMEOUT": float(x), "FS_LONG_TIMEOUT": float(x)}
+
+
+#: PX4's geofence and RC-loss parameters, as views of ours (the PX4 persona answers them by name)
+PX4_PARAM_VIEWS = {p.name: p for p in (
+    ParamView("GF_ACTION", True, _gf_action_read, _gf_action_write),
+    ParamView("GF_MAX_HOR_DIST", False, *_gf_dist(2, "FENCE_RADIUS")),
+    ParamView("GF_MAX_VER_DIST", False, *_gf_dist(1, "FENCE_ALT_MAX")),
+    ParamView("GF_SOURCE", True, lambda v: 0, _gf_source_write),
+    ParamView("COM_RC_LOSS_T", False, _rc_loss_t_read, _rc_loss_t_write),
+    ParamView("NAV_RCL_ACT", True, _rcl_act_read, _rcl_act_write),
+)}
 
 #: PX4 parameter names read or set by PX4 clients -> ours (same units: m, m/s, s)
 PX4_PARAM_ALIASES = {"MIS_TAKEOFF_ALT": "TKOFF_ALT", "MPC_XY_CRUISE": "WPNAV_SPEED", "NAV_ACC_RAD": "WP_RADIUS",
@@ -200,5 +312,6 @@ def persona(name: str) -> Persona:
     if name == "ardupilot":
         return Persona("ardupilot", mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, home_item=True)
     if name == "px4":
-        return Persona("px4", mavlink.MAV_AUTOPILOT_PX4, home_item=False, param_aliases=dict(PX4_PARAM_ALIASES))
+        return Persona("px4", mavlink.MAV_AUTOPILOT_PX4, home_item=False, param_aliases=dict(PX4_PARAM_ALIASES),
+                       param_views=dict(PX4_PARAM_VIEWS))
     raise ValueError(f"unknown persona {name!r} (choose from {', '.join(PERSONAS)})")

@@ -200,6 +200,7 @@ class TelemetryMixin:
         self._snap = self._sens = None
         self._refresh_status()
         self._check_gcs_link()
+        self._check_rc_link()
         self._check_setpoint_stream()
         self._hold_sticks()
         self.missions.poll()

@@ -182,3 +182,128 @@ def test_goto_beyond_the_fence_is_denied_and_a_breach_returns_to_the_rally_point
     lp = c.wait("LOCAL_POSITION_NED", 2.0)
     assert math.hypot(lp.x - 6.0, lp.y - 6.0) < 1.5
     assert sum("Fence failsafe" in t for t in c.texts(c.seen)) <= 1
+
+
+PREARM = M.MAV_SYS_STATUS_PREARM_CHECK
+
+
+def test_sys_status_prearm_bit_takes_the_fence_into_account_and_a_core_fence_downloads(ap_rig):
+    """Outside an enabled (or auto-enabling) fence the pre-arm bit is unhealthy and arming is refused,
+    as the core's pre-arm check says; a fence set on the core directly downloads as it is."""
+    r = ap_rig(speedup=2.0)
+    c, ap = r.client, r.autopilot
+    assert c.wait("SYS_STATUS", 3.0, lambda m: m.onboard_control_sensors_health & PREARM) is not None
+    away = ((10.0, 10.0), (10.0, 20.0), (20.0, 20.0), (20.0, 10.0))        # home is outside it
+    assert upload(c, polygon(r, away), mission_type=FENCE)[0] == M.MAV_MISSION_ACCEPTED
+    set_param(c, "FENCE_AUTOENABLE", 1)
+    assert c.wait("SYS_STATUS", 3.0, lambda m: not m.onboard_control_sensors_health & PREARM) is not None
+    ack, texts = c.command_long(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    assert ack.result == M.MAV_RESULT_FAILED and any("FENCE_AUTOENABLE 1" in t for t in texts), texts
+    set_param(c, "FENCE_AUTOENABLE", 0)
+    set_param(c, "FENCE_ENABLE", 1)
+    assert c.wait("SYS_STATUS", 3.0, lambda m: not m.onboard_control_sensors_health & PREARM) is not None
+    set_param(c, "FENCE_TYPE", 1)                        # the ceiling only: the polygon does not count
+    assert c.wait("SYS_STATUS", 3.0, lambda m: m.onboard_control_sensors_health & PREARM) is not None
+    # set on the core, not uploaded: the download lists the core's zones (it used to be empty)
+    from autopilot.fence import Fence
+    assert ap.set_fence(Fence((Polygon(SQUARE), Circle(2.0, 3.0, 4.0, inclusion=False)),
+                              return_point=(-5.0, 1.0))).accepted
+    got = download(c, FENCE)
+    assert [g.command for g in got] == [INCL] * 4 + [M.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION,
+                                                     M.MAV_CMD_NAV_FENCE_RETURN_POINT]
+    geo = FlatEarth(*r.config.home)
+    n, e, _ = geo.to_ned(got[4].x * 1e-7, got[4].y * 1e-7, r.config.home[2])
+    assert (n, e, got[4].param1) == pytest.approx((2.0, 3.0, 4.0), abs=0.02)
+    assert all(g.param1 == 4 for g in got[:4])
+
+
+def test_the_home_circle_breach_flies_guided_to_the_return_point(ap_rig):
+    """FENCE_TYPE 2 (the circle of FENCE_RADIUS about home) with FENCE_ACTION 6 (ArduPlane's guided
+    action): a velocity stream out of the circle is stopped by one breach message and a GUIDED flight
+    to the uploaded return point, where the vehicle hovers."""
+    r = ap_rig(speedup=4.0)
+    c, ap = r.client, r.autopilot
+    ret = [item(r, 0, M.MAV_CMD_NAV_FENCE_RETURN_POINT, -6.0, 4.0, mission_type=FENCE)]
+    assert upload(c, ret, mission_type=FENCE)[0] == M.MAV_MISSION_ACCEPTED
+    for name, value in (("FENCE_TYPE", 2), ("FENCE_RADIUS", 15.0), ("FENCE_ACTION", 6), ("FENCE_RET_ALT", 12.0),
+                        ("FENCE_ENABLE", 1)):
+        set_param(c, name, value)
+    assert c.command_long(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)[0].result == M.MAV_RESULT_ACCEPTED
+    assert c.command_long(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 10)[0].result == M.MAV_RESULT_ACCEPTED
+    assert c.wait("GLOBAL_POSITION_INT", 30.0, lambda g: g.relative_alt > 9500) is not None
+    assert c.set_mode(int(Mode.GUIDED))[0].result == M.MAV_RESULT_ACCEPTED
+    breach = None
+    end = time.monotonic() + 30.0
+    last = 0.0
+    while time.monotonic() < end and breach is None:
+        now = time.monotonic()
+        if now - last >= 0.1:
+            last = now
+            c.m.mav.set_position_target_local_ned_send(0, 1, 1, M.MAV_FRAME_LOCAL_NED, VEL_ONLY, 0, 0, 0,
+                                                       0, 2.5, 0, 0, 0, 0, 0, 0)
+            c.m.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        m = c.recv(0.02)
+        text = c.statustext(m) if m is not None and m.get_type() == "STATUSTEXT" else None
+        if text and "Fence failsafe: breached" in text:
+            breach = text
+    assert breach == "Fence failsafe: breached, outside the inclusion circle, guided to the return point"
+    assert ap.mode == Mode.GUIDED and ap.target is not None
+    assert ap.target.tolist() == pytest.approx([-6.0, 4.0, -12.0], abs=0.1)
+    end = time.monotonic() + 30.0
+    lp = None
+    while time.monotonic() < end:
+        c.m.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        lp = c.wait("LOCAL_POSITION_NED", 1.0)
+        if lp is not None and math.hypot(lp.x + 6.0, lp.y - 4.0) < 0.5 and math.hypot(lp.vx, lp.vy) < 0.2:
+            break
+    print(f"\nat the return point: {lp.x:.2f}, {lp.y:.2f}, {-lp.z:.2f} m")
+    assert math.hypot(lp.x + 6.0, lp.y - 4.0) < 0.5 and abs(-lp.z - 12.0) < 0.7
+    assert sum("Fence failsafe" in t for t in c.texts(c.seen)) <= 1
+
+
+def _px4_set(c, name, value, is_int):
+    import struct
+    if is_int:
+        raw, ptype = struct.unpack("<f", struct.pack("<i", int(value)))[0], M.MAV_PARAM_TYPE_INT32
+    else:
+        raw, ptype = float(value), M.MAV_PARAM_TYPE_REAL32
+    c.m.mav.param_set_send(1, 1, name.encode(), raw, ptype)
+    return _px4_value(c, name, is_int)
+
+
+def _px4_value(c, name, is_int, read=False):
+    import struct
+    if read:
+        c.m.mav.param_request_read_send(1, 1, name.encode(), -1)
+    pv = c.wait("PARAM_VALUE", 2.0, lambda m: m.param_id == name)
+    assert pv is not None, name
+    return struct.unpack("<i", struct.pack("<f", pv.param_value))[0] if is_int else pv.param_value
+
+
+def test_px4_geofence_parameters_are_views_of_the_fence(make_rig):
+    """The PX4 persona's GF_ACTION, GF_MAX_HOR_DIST, GF_MAX_VER_DIST and GF_SOURCE, bytewise as PX4
+    encodes them, read and set FENCE_ENABLE / FENCE_ACTION, FENCE_RADIUS / FENCE_TYPE bit 2 and
+    FENCE_ALT_MAX / bit 1 with PX4's meanings; values PX4 has and we do not fly are refused."""
+    Autopilot = real_autopilot_factory()
+    r = make_rig(autopilot=Autopilot(vehicle("hybrid_quadrotor")), persona="px4")
+    c, ap = r.client, r.autopilot
+    assert _px4_value(c, "GF_ACTION", True, read=True) == 0                  # no fence: None
+    assert _px4_value(c, "GF_MAX_HOR_DIST", False, read=True) == 0.0       # FENCE_TYPE 13: no home circle
+    assert _px4_value(c, "GF_MAX_VER_DIST", False, read=True) == 100.0     # the ceiling, FENCE_ALT_MAX
+    assert _px4_set(c, "GF_ACTION", 3, True) == 3                          # Return
+    assert ap.p.fence_enable == 1 and ap.p.fence_action == 1
+    assert _px4_set(c, "GF_ACTION", 2, True) == 2 and ap.p.fence_action == 4   # Hold: ArduPilot's brake
+    assert _px4_set(c, "GF_ACTION", 5, True) == 5 and ap.p.fence_action == 2   # Land
+    assert _px4_set(c, "GF_ACTION", 4, True) == 5                          # Terminate: refused, unchanged
+    assert any("no flight termination" in t for t in c.texts(c.seen))
+    assert _px4_set(c, "GF_MAX_HOR_DIST", 120.0, False) == 120.0
+    assert ap.p.fence_radius_m == 120.0 and ap.p.fence_type & 2
+    assert _px4_set(c, "GF_MAX_VER_DIST", 0.0, False) == 0.0 and not ap.p.fence_type & 1
+    assert _px4_set(c, "GF_MAX_VER_DIST", 60.0, False) == 60.0 and ap.p.fence_alt_max_m == 60.0
+    assert _px4_set(c, "GF_SOURCE", 0, True) == 0 and _px4_set(c, "GF_SOURCE", 1, True) == 0
+    # the fence enforces them: a goto beyond the 120 m circle is refused
+    assert ap.fence_enabled() and ap.fence_limits().zones[-1].radius == 120.0
+    # a REAL32 type for an INT32 view is refused as PX4 refuses it (no PARAM_VALUE)
+    c.m.mav.param_set_send(1, 1, b"GF_ACTION", 1.0, M.MAV_PARAM_TYPE_REAL32)
+    assert c.wait("PARAM_VALUE", 1.0, lambda m: m.param_id == "GF_ACTION") is None
+    assert ap.p.fence_action == 2
