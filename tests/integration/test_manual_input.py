@@ -8,6 +8,7 @@ import math
 import random
 import time
 
+import numpy as np
 import pytest
 
 from autopilot.api import Mode
@@ -217,3 +218,105 @@ def test_a_joystick_at_its_wall_clock_rate_is_held_at_a_speed_up(hovering):
     gone = time.monotonic() - t_last
     print(f"centred {gone:.2f} s (wall) after the last packet")
     assert 0.7 < gone < 1.6
+
+
+# ---------------------------------------------------------------------- modes and the RC failsafe
+def _set(c, name, value):
+    c.m.mav.param_set_send(1, 1, name.encode(), float(value), M.MAV_PARAM_TYPE_REAL32)
+    pv = c.wait("PARAM_VALUE", 2.0, lambda m: m.param_id == name)
+    assert pv is not None and pv.param_value == pytest.approx(value), name
+
+
+def _joystick(c, seconds, x=1000):
+    """MANUAL_CONTROL (pitch ``x``) and GCS heartbeats at 10 Hz of wall time for ``seconds`` of sim
+    time; the texts seen."""
+    seen = stream_for(c, seconds, lambda _: c.m.mav.manual_control_send(1, x, 0, 500, 0, 0), keep=("STATUSTEXT",))
+    return c.texts(seen)
+
+
+def _quiet(c, seconds):
+    """Heartbeats only (no manual input) for ``seconds`` of sim time: the texts and HEARTBEATs seen."""
+    seen = stream_for(c, seconds, lambda _: None, keep=("STATUSTEXT", "HEARTBEAT"))
+    return c.texts(seen), [m for m in seen if m.get_type() == "HEARTBEAT"]
+
+
+def test_qloiter_is_accepted_reported_and_flies_the_sticks(hovering):
+    r = hovering
+    c, ap = r.client, r.autopilot
+    assert c.set_mode(19)[0].result == M.MAV_RESULT_ACCEPTED              # ArduPlane's QLOITER
+    assert c.wait("HEARTBEAT", 3.0, lambda h: h.custom_mode == 19) is not None and c.m.flightmode == "QLOITER"
+    x0 = ap._last.position_ned_m.copy()
+    _set(c, "THR_FAILSAFE", 0)
+    _joystick(c, 6.0)
+    moved = float(np.hypot(*(ap._last.position_ned_m[:2] - x0[:2])))
+    print(f"\nQLOITER, pitch stick 6 s: {moved:.1f} m")
+    assert ap.mode == Mode.QLOITER and moved > 10.0
+
+
+def test_rc_failsafe_lands_once_in_arduplane_words_and_the_sticks_do_not_take_over_again(hovering):
+    """ArduPlane's Q-mode short failsafe: manual input that flew QHOVER stops for FS_SHORT_TIMEOUT
+    (and the wall-clock floor): one "RC Short Failsafe: switched to QLAND", QLAND; the joystick back:
+    "RC Short Failsafe Cleared", still QLAND (a mode change gives the sticks back)."""
+    r = hovering
+    c, ap = r.client, r.autopilot
+    assert not _quiet(c, 2.5)[0] or ap.mode == Mode.QHOVER      # no manual input yet: no failsafe
+    assert ap.mode == Mode.QHOVER
+    _joystick(c, 1.0)
+    texts, hbs = _quiet(c, 10.0)           # 2.5 s of wall time: past FS_SHORT_TIMEOUT and the 1.5 s floor
+    print(f"\nsticks stopped: {[t for t in texts if 'Failsafe' in t]}")
+    assert [t for t in texts if t.startswith(("RC Short", "RC Long"))] == ["RC Short Failsafe: switched to QLAND"]
+    assert "RC failsafe: manual input lost, land" in texts
+    assert ap.mode == Mode.QLAND and hbs[-1].custom_mode == int(Mode.QLAND)
+    texts = _joystick(c, 2.0)
+    assert "RC Short Failsafe Cleared" in texts and ap.mode == Mode.QLAND
+    assert sum(t.startswith("RC Short Failsafe:") for t in c.texts(c.seen)) <= 1
+
+
+def test_rc_failsafe_long_event_rtl_when_the_short_one_is_disabled(hovering):
+    r = hovering
+    c, ap = r.client, r.autopilot
+    _set(c, "FS_SHORT_ACTN", 3)
+    _set(c, "FS_LONG_TIMEOUT", 8.0)
+    _joystick(c, 1.0)
+    texts, _ = _quiet(c, 5.0)
+    assert ap.mode == Mode.QHOVER and not [t for t in texts if t.startswith(("RC Short", "RC Long"))]     # short: disabled
+    texts, _ = _quiet(c, 6.0)
+    assert [t for t in texts if t.startswith(("RC Short", "RC Long"))] == ["RC Long Failsafe On: switched to RTL"]
+    assert ap.mode == Mode.RTL
+
+
+def test_px4_rc_loss_hold_in_px4_words_and_position_again_takes_the_sticks(make_rig):
+    """PX4 persona, NAV_RCL_ACT 1 (Hold): the joystick that flew Position stops for COM_RC_LOSS_T:
+    "Manual control lost", the vehicle holds (HEARTBEAT Hold); it is back: "Manual control regained",
+    not flown until Position is chosen again."""
+    import struct
+    r = hover(make_rig, "px4")
+    c, ap = r.client, r.autopilot
+
+    def px4_set(name, value, is_int):
+        raw = struct.unpack("<f", struct.pack("<i", int(value)))[0] if is_int else float(value)
+        c.m.mav.param_set_send(1, 1, name.encode(), raw, M.MAV_PARAM_TYPE_INT32 if is_int else M.MAV_PARAM_TYPE_REAL32)
+        assert c.wait("PARAM_VALUE", 2.0, lambda m: m.param_id == name) is not None
+    px4_set("NAV_RCL_ACT", 1, True)
+    px4_set("COM_RC_LOSS_T", 1.0, False)
+    assert ap.p.rc_fs_enable == 2 and ap.p.rc_fs_short_s == 1.0
+    assert c.command_long(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4.POSCTL)[0].result == \
+        M.MAV_RESULT_ACCEPTED
+    _joystick(c, 2.0)
+    texts, hbs = _quiet(c, 8.0)
+    assert "Manual control lost" in texts and hbs[-1].custom_mode == HOLD, texts
+    held = ap._last.position_ned_m.copy()
+    texts = _joystick(c, 4.0)
+    assert "Manual control regained" in texts
+    assert float(np.hypot(*(ap._last.position_ned_m[:2] - held[:2]))) < 1.0      # not flown in Hold
+    # Altitude (ALTCTL) takes the sticks again: flown as Position
+    ack, _ = c.command_long(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4.ALTCTL)
+    assert ack.result == M.MAV_RESULT_ACCEPTED
+    assert c.wait("HEARTBEAT", 3.0, lambda h: h.custom_mode == px4_custom_mode(PX4.ALTCTL)) is not None
+    x0 = ap._last.position_ned_m.copy()
+    _joystick(c, 6.0)
+    assert ap.mode == Mode.QHOVER and float(np.hypot(*(ap._last.position_ned_m[:2] - x0[:2]))) > 5.0
+    # PX4's Manual, Acro and Stabilized stay refused
+    for main in (PX4.MANUAL, PX4.ACRO, PX4.STABILIZED):
+        ack, _ = c.command_long(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main)
+        assert ack.result == M.MAV_RESULT_DENIED
