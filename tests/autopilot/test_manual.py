@@ -170,3 +170,74 @@ def test_q_loit_speed_sets_the_stick_speed_and_the_descent_stops_at_tgt_min_alt(
     assert -pos[t >= 14.0, 2].min() == pytest.approx(5.0, abs=0.3)
     said = [m for m in rec["msgs"] if "manual descent stopped" in m]
     assert 1 <= len(said) <= 8 and "TGT_MIN_ALT" in said[0]
+
+
+# ---------------------------------------------------------------------- the RC failsafe's decisions (rc_link_lost)
+def _hovering_core(**params):
+    from autopilot.core import Autopilot
+    from sitl.physics.vehicle import load_vehicle
+    v = load_vehicle("hybrid_quadrotor")
+    ap = Autopilot(v)
+    ap.update(v.truth(0.0, v.resting_state(), np.zeros(v.nu)))
+    for k, val in params.items():
+        assert ap.set_parameter(k, val).accepted
+    assert ap.arm().accepted
+    ap.phase, ap.mode = "hold", Mode.QHOVER          # as if hovering (the decisions only, no flight)
+    return ap
+
+
+def test_rc_failsafe_short_event_lands_and_the_sticks_wait_for_a_mode():
+    ap = _hovering_core()
+    assert ap.set_sticks(pitch=1.0).accepted
+    r = ap.rc_link_lost(1)
+    assert r.accepted and r.reason == "land" and ap.mode == Mode.QLAND
+    assert "RC failsafe: manual input lost, land" in [t for _, t in ap.status().messages]
+    assert not ap.rc_link_lost(2).accepted                  # not a manual mode any more: once
+    assert not ap.set_sticks(pitch=1.0).accepted and ap.rc_failsafe
+    ap.rc_link_restored()
+    assert ap.set_mode(Mode.QHOVER).accepted and not ap.rc_failsafe and ap.set_sticks(pitch=0.5).accepted
+
+
+@pytest.mark.parametrize("params, stage, mode, reason", [
+    ({"FS_SHORT_ACTN": 3}, 1, Mode.QHOVER, None),          # short event disabled: nothing
+    ({"FS_SHORT_ACTN": 3}, 2, Mode.RTL, "RTL"),            # the long one: FS_LONG_ACTN 0 -> RTL
+    ({"FS_SHORT_ACTN": 3, "FS_LONG_ACTN": 2}, 2, Mode.QLAND, "land"),
+    ({"THR_FAILSAFE": 2}, 1, Mode.QHOVER, "reported"),     # detected and said, nothing done
+    ({"THR_FAILSAFE": 0}, 1, Mode.QHOVER, None),           # no RC failsafe
+])
+def test_rc_failsafe_parameters(params, stage, mode, reason):
+    ap = _hovering_core(**params)
+    r = ap.rc_link_lost(stage)
+    assert r.accepted == (reason is not None) and ap.mode == mode
+    if reason is not None:
+        assert r.reason == reason
+    ap.mode = Mode.GUIDED                                  # outside the manual modes: never
+    assert not ap.rc_link_lost(1).accepted and not ap.rc_link_lost(2).accepted
+
+
+def test_px4_rc_loss_and_geofence_views_translate_values():
+    """The PX4 persona's NAV_RCL_ACT, COM_RC_LOSS_T, GF_ACTION, GF_MAX_HOR_DIST and GF_MAX_VER_DIST
+    read and write our parameters with PX4's meanings."""
+    from autopilot.mavlink.persona import PX4_PARAM_VIEWS as V
+    from autopilot.parameters import values_of
+    ap = _hovering_core()
+    vals = values_of(ap.p)
+    assert V["NAV_RCL_ACT"].read(vals) == 3 and V["COM_RC_LOSS_T"].read(vals) == 1.5    # our defaults: land, 1.5 s
+    for act in (1, 2, 3):
+        assert ap.set_parameters(V["NAV_RCL_ACT"].write(act, values_of(ap.p))).accepted
+        assert V["NAV_RCL_ACT"].read(values_of(ap.p)) == act
+    assert ap.set_parameters(V["COM_RC_LOSS_T"].write(0.5, values_of(ap.p))).accepted
+    assert ap.p.rc_fs_short_s == 0.5 and V["COM_RC_LOSS_T"].read(values_of(ap.p)) == 0.5
+    for bad in (5, 6):
+        with pytest.raises(ValueError):
+            V["NAV_RCL_ACT"].write(bad, values_of(ap.p))
+    assert V["GF_ACTION"].read(values_of(ap.p)) == 0                                   # FENCE_ENABLE 0: None
+    for act, ours in ((1, 0), (2, 4), (3, 1), (5, 2)):
+        assert ap.set_parameters(V["GF_ACTION"].write(act, values_of(ap.p))).accepted
+        assert ap.p.fence_enable == 1 and ap.p.fence_action == ours and V["GF_ACTION"].read(values_of(ap.p)) == act
+    with pytest.raises(ValueError):
+        V["GF_ACTION"].write(4, values_of(ap.p))
+    assert ap.set_parameters(V["GF_MAX_HOR_DIST"].write(75.0, values_of(ap.p))).accepted
+    assert ap.p.fence_type & 2 and ap.p.fence_radius_m == 75.0
+    assert ap.set_parameters(V["GF_MAX_VER_DIST"].write(0.0, values_of(ap.p))).accepted
+    assert not ap.p.fence_type & 1 and V["GF_MAX_VER_DIST"].read(values_of(ap.p)) == 0.0
