@@ -114,7 +114,8 @@ class Fence:
     ----------
     zones : tuple of Polygon or Circle
     return_point : tuple of (float, float) or None
-        The fence return point (north, east), m, as uploaded (kept for download; not flown).
+        The fence return point (north, east), m, as uploaded: where the guided breach action flies
+        (:meth:`autopilot.core.Autopilot.fence_return_point`).
     alt_max_m : float or None
         Ceiling, m above home (None: none).
     alt_min_m : float or None

@@ -30,7 +30,7 @@ Protocol, as in https://mavlink.io/en/services/mission.html:
 FENCE items (frames GLOBAL*, as MISSION items; see :mod:`autopilot.fence`):
 NAV_FENCE_POLYGON_VERTEX_INCLUSION / _EXCLUSION (param1 the polygon's vertex count, the same in
 each of its consecutive vertices, at least 3), NAV_FENCE_CIRCLE_INCLUSION / _EXCLUSION (param1
-the radius, m, > 0) and NAV_FENCE_RETURN_POINT (at most one; kept, not flown).  RALLY items:
+the radius, m, > 0) and NAV_FENCE_RETURN_POINT (at most one: the guided breach action's target).  RALLY items:
 NAV_RALLY_POINT (its altitude in the frame).  A malformed fence (a polygon of fewer than three
 vertices, counts that disagree, a radius <= 0) is refused with MAV_MISSION_INVALID_PARAM1 and a
 STATUSTEXT naming the item; the fence or rally points loaded before stay.

@@ -11,10 +11,11 @@ arming change, EXTENDED_SYS_STATE on every VTOL or landed-state change.
 
 Geofence
 --------
-SYS_STATUS carries ``MAV_SYS_STATUS_GEOFENCE``: present with zones uploaded or FENCE_ENABLE 1,
-enabled with FENCE_ENABLE 1, healthy unless breached (healthy without a fence too: MAVProxy
-reads a missing health bit as a breach).  FENCE_STATUS is streamed at 1 Hz by the ArduPilot
-persona while the fence is enabled.
+SYS_STATUS carries ``MAV_SYS_STATUS_GEOFENCE``: present with zones uploaded, FENCE_ENABLE 1 or
+FENCE_AUTOENABLE set, enabled while the fence is enforced, healthy unless breached (healthy without
+a fence too: MAVProxy reads a missing health bit as a breach).  FENCE_STATUS is streamed at 1 Hz
+by the ArduPilot persona while the fence is enforced.  The pre-arm bit is the core's
+``prearm_failure()`` (the fence among its checks).
 """
 from __future__ import annotations
 
