@@ -23,6 +23,13 @@ is ignored and counted (``rx_other_target``).  ``RC_CHANNELS`` (a stream, 4 Hz b
 REQUEST_DATA_STREAM's RC_CHANNELS group; REQUEST_MESSAGE and SET_MESSAGE_INTERVAL as any stream)
 reports the sticks in force as pulses on channels 1-4, the others unused (UINT16_MAX), RSSI
 unknown (255).
+
+RC failsafe: input that has flown a manual mode and stops for FS_SHORT_TIMEOUT (then
+FS_LONG_TIMEOUT) s of sim time, and at least min(timeout, 1.5) s of wall time, calls the core's
+``rc_link_lost(stage)`` once per event (the core decides: ArduPlane's Q-mode short and long
+failsafes); the face says it in the persona's words (ArduPlane's ``RC Short Failsafe: switched to
+QLAND``, PX4's ``Manual control lost``) and, when input returns, ``RC Short Failsafe Cleared`` /
+``Manual control regained`` (docs/mavlink.md, *RC failsafe*).
 """
 from __future__ import annotations
 
