@@ -216,6 +216,45 @@ async def params_with_mavsdk(address: str, grpc_port: int):
         drone._stop_mavsdk_server()          # the server this System started
 
 
+async def px4_views_with_mavsdk(address: str, grpc_port: int):
+    """MAVSDK's param plugin on PX4's geofence and RC-loss names (views of ours)."""
+    drone = System(port=grpc_port)
+    try:
+        await drone.connect(system_address=address)
+        await first(drone.core.connection_state(), lambda s: s.is_connected, 30.0)
+        out = {"GF_ACTION": await drone.param.get_param_int("GF_ACTION"),
+               "NAV_RCL_ACT": await drone.param.get_param_int("NAV_RCL_ACT")}
+        await drone.param.set_param_int("GF_ACTION", 3)
+        await drone.param.set_param_float("GF_MAX_HOR_DIST", 80.0)
+        await drone.param.set_param_int("NAV_RCL_ACT", 2)
+        await drone.param.set_param_float("COM_RC_LOSS_T", 0.5)
+        for name in ("GF_ACTION", "NAV_RCL_ACT"):
+            out[name + " set"] = await drone.param.get_param_int(name)
+        for name in ("GF_MAX_HOR_DIST", "COM_RC_LOSS_T"):
+            out[name + " set"] = await drone.param.get_param_float(name)
+        return out
+    finally:
+        drone._stop_mavsdk_server()
+
+
+def test_mavsdk_sets_px4_geofence_and_rc_loss_parameters(make_rig):
+    """MAVSDK reads and sets PX4's GF_ACTION, GF_MAX_HOR_DIST, NAV_RCL_ACT and COM_RC_LOSS_T (views of
+    the FENCE_* and RC failsafe parameters) exactly, with PX4's values."""
+    need_client(HAVE_MAVSDK, "MAVSDK-Python", 'pip install "mavsdk<4"')
+    from tests.integration.mav_helpers import vehicle
+    Autopilot = real_autopilot_factory()
+    port = free_udp_port()
+    rig = make_rig(autopilot=Autopilot(vehicle("hybrid_quadrotor")), persona="px4", listens=(("127.0.0.1", port),))
+    got = run_guarded(px4_views_with_mavsdk(f"udpout://127.0.0.1:{port}", free_tcp_port()), 120.0, [])
+    print(f"\nMAVSDK, PX4 parameter views: {got}")
+    assert got["GF_ACTION"] == 0 and got["NAV_RCL_ACT"] == 3
+    assert got["GF_ACTION set"] == 3 and got["NAV_RCL_ACT set"] == 2
+    assert got["GF_MAX_HOR_DIST set"] == pytest.approx(80.0) and got["COM_RC_LOSS_T set"] == pytest.approx(0.5)
+    p = rig.autopilot.p
+    assert p.fence_enable == 1 and p.fence_action == 1 and p.fence_radius_m == 80.0 and p.fence_type & 2
+    assert p.rc_fs_short_act == 3 and p.rc_fs_long_act == 1 and p.rc_fs_long_s == pytest.approx(0.5)
+
+
 def test_mavsdk_reads_and_writes_integer_and_float_parameters(make_rig):
     """MAVSDK decodes a PX4's integer parameters bytewise: FS_GCS_ACTION reads 1 (not 1065353216) and
     ``set_param_int(.., 2)`` sets 2 (not 2.8e-45 rounded to 0), with no timeout."""
