@@ -158,6 +158,9 @@ class AutopilotParams:
     fence_ret_alt_m : float
         Altitude of the guided breach action's return point, m above home (0: midway between
         the floor and the ceiling, as ArduPlane).
+    fence_ret_rally : int
+        ArduPlane's FENCE_RET_RALLY: 1 the guided breach action flies to the nearest rally point
+        instead (at its altitude, if it has one), 0 to the return point.
     fence_margin_m : float
         Targets (gotos, setpoints, repositions, mission items) must lie at least this far (m)
         inside the fence.
@@ -246,6 +249,7 @@ class AutopilotParams:
     fence_radius_m: float = field(default=300.0, metadata={"check": in_range(1.0, 10000.0)})
     fence_autoenable: int = field(default=0, metadata={"check": in_range(0, 3)})
     fence_ret_alt_m: float = field(default=0.0, metadata={"check": in_range(0.0, 1000.0)})
+    fence_ret_rally: int = field(default=0, metadata={"check": in_range(0, 1)})
     fence_margin_m: float = field(default=2.0, metadata={"check": in_range(0.0, 100.0)})
     fence_alt_max_m: float = field(default=100.0, metadata={"check": in_range(1.0, 1000.0)})
     fence_alt_min_m: float = field(default=0.0, metadata={"check": in_range(0.0, 500.0)})

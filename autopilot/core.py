@@ -1470,10 +1470,18 @@ class Autopilot:
         The uploaded return point (NAV_FENCE_RETURN_POINT); without one, the middle of the first
         inclusion zone's extent (ArduPlane takes the middle of the fence's extremes), or home.  The
         altitude: FENCE_RET_ALT above home, or with 0 midway between FENCE_ALT_MIN and FENCE_ALT_MAX
-        (ArduPlane's rule), at least ``TGT_MIN_ALT``.
+        (ArduPlane's rule), at least ``TGT_MIN_ALT``.  With FENCE_RET_RALLY 1 and rally points: the
+        nearest rally point instead, at its own altitude if it has one.
         """
         p = self.p
-        if self.fence.return_point is not None:
+        alt = p.fence_ret_alt_m if p.fence_ret_alt_m > 0.0 else 0.5 * (p.fence_alt_min_m + p.fence_alt_max_m)
+        rally = nearest_rally(self.rally, self._last.position_ned_m if self._last is not None else self.home) \
+            if p.fence_ret_rally else None
+        if rally is not None:                  # FENCE_RET_RALLY 1: the nearest rally point, at its altitude
+            n, e = rally.north, rally.east
+            if rally.altitude_m is not None:
+                alt = rally.altitude_m
+        elif self.fence.return_point is not None:
             n, e = self.fence.return_point
         else:
             n, e = float(self.home[0]), float(self.home[1])
@@ -1485,7 +1493,6 @@ class Autopilot:
                         ns, es = [v[0] for v in z.vertices], [v[1] for v in z.vertices]
                         n, e = 0.5 * (min(ns) + max(ns)), 0.5 * (min(es) + max(es))
                     break
-        alt = p.fence_ret_alt_m if p.fence_ret_alt_m > 0.0 else 0.5 * (p.fence_alt_min_m + p.fence_alt_max_m)
         alt = max(alt, p.target_min_alt_m)
         return float(n), float(e), float(self.home[2] - alt)
 

@@ -76,6 +76,8 @@ PARAMS: tuple[ParamDef, ...] = (
              "radius of the circle about home (FENCE_TYPE bit 2), m"),
     ParamDef("FENCE_RET_ALT", "fence_ret_alt_m", None, None, REAL32,
              "altitude of the guided breach action's return point, m above home (0: mid floor-ceiling)"),
+    ParamDef("FENCE_RET_RALLY", "fence_ret_rally", None, None, INT32,
+             "guided breach action: 0 to the fence return point, 1 to the nearest rally point"),
     ParamDef("FENCE_TYPE", "fence_type", None, None, INT32,
              "fence limits enforced (bits): 1 ceiling, 2 circle about home, 4 uploaded zones, 8 floor"),
     ParamDef("FS_GCS_ACTION", "fs_gcs_action", None, None, INT32,

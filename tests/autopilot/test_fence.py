@@ -271,6 +271,13 @@ def test_the_guided_breach_action_flies_to_the_return_point_and_hovers_there():
     ap.set_fence(Fence((Polygon(((10, 10), (10, 30), (40, 30), (40, 10))),)))
     ap.set_parameter("FENCE_RET_ALT", 0.0)
     assert ap.fence_return_point() == (25.0, 20.0, -50.0)
+    # FENCE_RET_RALLY 1: the nearest rally point, at its altitude (none: the return altitude)
+    ap.set_rally([RallyPoint(30.0, 20.0, 18.0), RallyPoint(-100.0, 0.0)])
+    assert ap.fence_return_point() == (25.0, 20.0, -50.0)
+    assert ap.set_parameter("FENCE_RET_RALLY", 1).accepted
+    assert ap.fence_return_point() == (30.0, 20.0, -18.0)      # the vehicle ended near (-5, 4)
+    ap.set_rally([RallyPoint(-100.0, 0.0)])
+    assert ap.fence_return_point() == (-100.0, 0.0, -50.0)
 
 
 def test_a_fence_set_on_the_core_downloads_as_it_is():
