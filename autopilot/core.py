@@ -1394,6 +1394,12 @@ class Autopilot:
     def clear_rally(self) -> CommandResult:
         return self.set_rally(())
 
+    def set_fence_floor(self, enabled: bool) -> CommandResult:
+        """Enforce the floor (FENCE_ALT_MIN) again, or not (DO_FENCE_ENABLE 2, ArduPilot's "disable
+        the floor only"); a landing under FENCE_AUTOENABLE 2 drops it too."""
+        self._fence_floor_off = not bool(enabled)
+        return CommandResult(True)
+
     def fence_enabled(self) -> bool:
         """The fence is enforced now: FENCE_ENABLE 1, or FENCE_AUTOENABLE's state (1 and 2: from the
         end of a take-off (2: through a landing, without the floor), 1 until a landing starts; 3:

@@ -225,13 +225,18 @@ class CommandsMixin:
         return self._call("set_speed", float(speed))
 
     def _cmd_fence_enable(self, p, frame, is_int):
-        """DO_FENCE_ENABLE (MAVProxy's ``fence enable``): param1 1 / 0 sets FENCE_ENABLE; 2 (ArduPilot:
-        disable the floor only) is DENIED."""
+        """DO_FENCE_ENABLE (MAVProxy's ``fence enable``): param1 1 / 0 sets FENCE_ENABLE (1 also gives
+        the floor back); 2 disables the floor only, as ArduPilot (``set_fence_floor``)."""
         if not hasattr(self.ap, "set_fence"):
             return UNSUPPORTED, "no geofence"
-        if not (_finite(p[0]) and p[0] in (0.0, 1.0)):
-            return DENIED, "param1 must be 0 (disable) or 1 (enable)"
-        return self._call("set_parameter", "FENCE_ENABLE", int(p[0]))
+        if not (_finite(p[0]) and p[0] in (0.0, 1.0, 2.0)):
+            return DENIED, "param1 must be 0 (disable), 1 (enable) or 2 (disable the floor)"
+        if p[0] == 2.0:
+            return self._call("set_fence_floor", False)
+        res = self._call("set_parameter", "FENCE_ENABLE", int(p[0]))
+        if res[0] == ACCEPTED and p[0] == 1.0 and hasattr(self.ap, "set_fence_floor"):
+            self._call("set_fence_floor", True)
+        return res
 
     def _cmd_reboot(self, p, frame, is_int):
         """PREFLIGHT_REBOOT_SHUTDOWN: param1 1 reboots the autopilot (clearing a crash) and, in the

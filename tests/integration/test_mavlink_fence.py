@@ -204,6 +204,11 @@ def test_sys_status_prearm_bit_takes_the_fence_into_account_and_a_core_fence_dow
     assert c.wait("SYS_STATUS", 3.0, lambda m: not m.onboard_control_sensors_health & PREARM) is not None
     set_param(c, "FENCE_TYPE", 1)                        # the ceiling only: the polygon does not count
     assert c.wait("SYS_STATUS", 3.0, lambda m: m.onboard_control_sensors_health & PREARM) is not None
+    # DO_FENCE_ENABLE 2: the floor only off (ArduPilot's); 1 gives it back; 3 is no value
+    assert c.command_long(M.MAV_CMD_DO_FENCE_ENABLE, 2)[0].result == M.MAV_RESULT_ACCEPTED and ap._fence_floor_off
+    assert c.command_long(M.MAV_CMD_DO_FENCE_ENABLE, 1)[0].result == M.MAV_RESULT_ACCEPTED
+    assert not ap._fence_floor_off and ap.p.fence_enable == 1
+    assert c.command_long(M.MAV_CMD_DO_FENCE_ENABLE, 3)[0].result == M.MAV_RESULT_DENIED
     # set on the core, not uploaded: the download lists the core's zones (it used to be empty)
     from autopilot.fence import Fence
     assert ap.set_fence(Fence((Polygon(SQUARE), Circle(2.0, 3.0, 4.0, inclusion=False)),
