@@ -12,7 +12,8 @@ Protocol, as in https://mavlink.io/en/services/mission.html:
   (or the legacy MISSION_ITEM) -> MISSION_ACK.  A request with no answer is sent again
   after ``RETRY_S`` of wall time; after ``TIMEOUT_S`` without progress the upload is
   abandoned (MISSION_ACK OPERATION_CANCELLED).  A second MISSION_COUNT from the uploader restarts
-  it.  The upload belongs to its uploader (system and component id), as ArduPilot's: while it is
+  it.  Each list (MISSION, FENCE, RALLY) has an upload of its own, as ArduPilot has one protocol
+  handler per type: a rally upload started before a fence upload has ended does not cancel it.  The upload belongs to its uploader (system and component id), as ArduPilot's: while it is
   in progress a MISSION_COUNT, MISSION_ITEM(_INT) or MISSION_CLEAR_ALL from anyone else is
   answered MISSION_ACK MAV_MISSION_DENIED and changes nothing.
 * download: MISSION_REQUEST_LIST -> MISSION_COUNT (MISSION_ACK DENIED while an upload is in
@@ -322,7 +323,9 @@ class MissionProtocol:
         #: the core's fence / rally objects those items became (a fence set on the core directly, not
         #: by an upload, is downloaded from the core's own zones instead: :func:`fence_items`)
         self._installed: dict = {_FENCE: None, _RALLY: None}
-        self._up = None                       # upload in progress: dict
+        #: uploads in progress, by mission type: each list has its own (as ArduPilot's one protocol
+        #: handler per type), so a rally upload started before a fence upload ends does not cancel it
+        self._ups: dict = {}
         self._last_key = None
 
     # ------------------------------------------------------------------ helpers
@@ -335,9 +338,12 @@ class MissionProtocol:
         return int(getattr(m, "mission_type", 0) or 0)
 
     def _someone_elses_upload(self, m) -> bool:
-        """An upload is in progress and ``m`` is not from its uploader: refuse ``m`` (DENIED)."""
-        up = self._up
-        if up is None or (m.get_srcSystem(), m.get_srcComponent()) == up["src"]:
+        """An upload of ``m``'s list (all of them for MAV_MISSION_TYPE_ALL) is in progress and ``m`` is
+        not from its uploader: refuse ``m`` (DENIED)."""
+        mt = self._type(m)
+        src = (m.get_srcSystem(), m.get_srcComponent())
+        ups = self._ups.values() if mt == M.MAV_MISSION_TYPE_ALL else [u for u in (self._ups.get(mt),) if u]
+        if all(up["src"] == src for up in ups):
             return False
         self._ack(m, M.MAV_MISSION_DENIED, self._type(m))
         return True
@@ -359,24 +365,23 @@ class MissionProtocol:
             return
         src = (m.get_srcSystem(), m.get_srcComponent())
         if m.count == 0:
-            self._up = None
+            self._ups.pop(mt, None)
             self._install([], m, mt)
             return
-        self._up = dict(src=src, type=mt, count=int(m.count), items=[], next=0, t_req=0.0,
-                        t_progress=self.face._now())
-        self._request()
+        self._ups[mt] = dict(src=src, type=mt, count=int(m.count), items=[], next=0, t_req=0.0,
+                             t_progress=self.face._now())
+        self._request(self._ups[mt])
 
-    def _request(self):
-        up = self._up
+    def _request(self, up):
         f = self.face
         f._send(f.mav.mission_request_int_encode(up["src"][0], up["src"][1], up["next"], up["type"]))
         up["t_req"] = self.face._now()
 
     def on_item(self, m):
-        up = self._up
         mt = self._type(m)
         if mt not in _TYPES:
             return
+        up = self._ups.get(mt)
         if mt == _MISSION and m.current in (2, 3) and up is None:
             self._guided_item(m)
             return
@@ -384,20 +389,19 @@ class MissionProtocol:
             # not uploading, or someone else's: say so (MAVLink: MISSION_ACK with an error)
             self._ack(m, M.MAV_MISSION_DENIED if up is not None else M.MAV_MISSION_ERROR, mt)
             return
-        if mt != up["type"]:
-            return                # an item of another list: not the one being uploaded
         if m.seq != up["next"]:
             if m.seq < up["next"]:
                 return            # a duplicate of an item we have: ignore, our request is on its way
-            self._request()       # out of order: ask again for the one we need
+            self._request(up)     # out of order: ask again for the one we need
             return
         up["items"].append(RawItem.from_message(m))
         up["next"] += 1
         up["t_progress"] = self.face._now()
         if up["next"] < up["count"]:
-            self._request()
+            self._request(up)
             return
-        items, self._up = up["items"], None
+        items = up["items"]
+        del self._ups[mt]
         self._install(items, m, mt)
 
     def _guided_item(self, m):
@@ -502,19 +506,22 @@ class MissionProtocol:
 
     def poll(self):
         """Re-request a lost item; abandon a stalled upload (called every controller step)."""
-        up = self._up
-        if up is None:
+        if not self._ups:
             return
+        for up in list(self._ups.values()):
+            self._poll_upload(up)
+
+    def _poll_upload(self, up):
         now = self.face._now()
         if now - up["t_progress"] > self.TIMEOUT_S:
-            self._up = None
+            del self._ups[up["type"]]
             f = self.face
             f._send(f.mav.mission_ack_encode(up["src"][0], up["src"][1], M.MAV_MISSION_OPERATION_CANCELLED,
                                              up["type"]))
             name = _TYPE_NAME[up["type"]]
             f.statustext(M.MAV_SEVERITY_WARNING, f"{name} upload timed out: {name.lower()} unchanged")
         elif now - up["t_req"] > self.RETRY_S:
-            self._request()
+            self._request(up)
 
     # ------------------------------------------------------------------ download
     def _core_list(self, mt: int):
@@ -544,8 +551,8 @@ class MissionProtocol:
         mt = self._type(m)
         if not f._reply_allowed(("MISSION_COUNT", mt)):
             return
-        if self._up is not None:
-            # someone is uploading: no download until it is done (ArduPilot denies it the same way)
+        if mt in self._ups:
+            # someone is uploading this list: no download until it is done (ArduPilot denies it the same way)
             self._ack(m, M.MAV_MISSION_DENIED, mt)
             return
         n = len(self._download_items(mt)) if mt in _TYPES else 0
@@ -592,8 +599,9 @@ class MissionProtocol:
                 self.face._call(method)
                 self.stored[kind] = []
                 self._installed[kind] = self._core_list(kind)
-        if self._up is not None and (everything or self._up["type"] == mt):
-            self._up = None
+        for kind in list(self._ups):
+            if everything or kind == mt:
+                del self._ups[kind]
         self._ack(m, M.MAV_MISSION_ACCEPTED, mt)
         self._fresh_current()
 

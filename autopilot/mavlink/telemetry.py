@@ -27,6 +27,8 @@ from dataclasses import dataclass
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from autopilot.api import Mode, VtolState
+from autopilot.mavlink.services import (MSG_ID_AVAILABLE_MODES, MSG_ID_AVAILABLE_MODES_MONITOR, MSG_ID_CURRENT_MODE,
+                                        MSG_ID_PROTOCOL_VERSION)
 from autopilot.mavlink.wire import (ACCEPTED, DENIED, FAILED, INT32_MAX, UINT16_MAX, UNSUPPORTED, _clamp_int, _finite,
                                     _floats, _packer)
 
@@ -89,6 +91,8 @@ _CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL
                  | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
                  | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
                  | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT)
+#: MAVLink messages the face defines itself (pymavlink's ardupilotmega dialect lacks them)
+_FACE_MESSAGE_IDS = (MSG_ID_PROTOCOL_VERSION, MSG_ID_AVAILABLE_MODES, MSG_ID_CURRENT_MODE, MSG_ID_AVAILABLE_MODES_MONITOR)
 #: with an autopilot that keeps a geofence and rally points (``set_fence``)
 _FENCE_CAPABILITIES = mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
 
@@ -710,8 +714,11 @@ class TelemetryMixin:
         return _MSG_NAME.get(int(msg_id))
 
     def _not_a_message_id(self, v) -> bool:
-        """``v`` is no MAVLink message id (not a whole number, or no message has it): DENIED."""
-        return not _finite(v) or float(v) != int(v) or int(v) not in mavlink.mavlink_map
+        """``v`` is no MAVLink message id (not a whole number, or no message has it: neither
+        pymavlink's dialect nor the face's own PROTOCOL_VERSION and standard-modes messages): DENIED."""
+        if not _finite(v) or float(v) != int(v):
+            return True
+        return int(v) not in mavlink.mavlink_map and int(v) not in _FACE_MESSAGE_IDS
 
     def _cmd_set_message_interval(self, p, frame, is_int):
         """A stream's interval (us; 0 default, -1 off).  A MAVLink message that is no stream here is

@@ -312,3 +312,31 @@ def test_px4_geofence_parameters_are_views_of_the_fence(make_rig):
     c.m.mav.param_set_send(1, 1, b"GF_ACTION", 1.0, M.MAV_PARAM_TYPE_REAL32)
     assert c.wait("PARAM_VALUE", 1.0, lambda m: m.param_id == "GF_ACTION") is None
     assert ap.p.fence_action == 2
+
+
+def test_a_rally_upload_during_a_fence_upload_does_not_cancel_it(ap_rig):
+    """MAVProxy's ``fence load`` then ``rally load`` typed at once: the RALLY MISSION_COUNT arrives
+    before the last fence item.  Each list has an upload of its own (as ArduPilot): both are accepted."""
+    r = ap_rig(speedup=2.0)
+    c, ap = r.client, r.autopilot
+    fence = polygon(r, SQUARE)
+    rally = [item(r, 0, M.MAV_CMD_NAV_RALLY_POINT, 6.0, 6.0, 12.0, mission_type=RALLY)]
+    c.m.mav.mission_count_send(1, 1, len(fence), FENCE)
+    acks, rally_started = {}, False
+    end = time.monotonic() + 8.0
+    while time.monotonic() < end and len(acks) < 2:
+        m = c.recv(0.05)
+        if m is None:
+            continue
+        if m.get_type() == "MISSION_REQUEST_INT":
+            if m.mission_type == FENCE and m.seq == len(fence) - 1 and not rally_started:
+                rally_started = True
+                c.m.mav.mission_count_send(1, 1, len(rally), RALLY)      # before the last fence item
+                continue
+            c.m.mav.send((fence if m.mission_type == FENCE else rally)[m.seq])
+            if m.mission_type == RALLY:
+                c.m.mav.send(fence[-1])                                   # now the last fence item
+        elif m.get_type() == "MISSION_ACK":
+            acks[m.mission_type] = m.type
+    assert rally_started and acks == {FENCE: M.MAV_MISSION_ACCEPTED, RALLY: M.MAV_MISSION_ACCEPTED}, acks
+    assert len(ap.fence.zones) == 1 and len(ap.rally) == 1

@@ -173,6 +173,7 @@ def test_set_message_interval(make_rig):
     ack, texts = c.command_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_OPTICAL_FLOW, 1e5)
     assert ack.result == FAILED
     assert any(f"No ap_message for mavlink id ({mavlink.MAVLINK_MSG_ID_OPTICAL_FLOW})" in t for t in texts), texts
+    assert c.command_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 300, 1e6)[0].result == FAILED   # PROTOCOL_VERSION: one-shot
     assert c.command_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 1e9, 1e5)[0].result == DENIED
     assert c.command_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, float("nan"), 1e5)[0].result == DENIED
     assert _set_interval(c, "ATTITUDE", float("nan"))[0].result == DENIED
