@@ -34,7 +34,7 @@ from autopilot.api import AutopilotStatus, CommandResult, FenceStatus, LandedSta
 from autopilot.config import PROFILE_NAMES, AutopilotParams, autopilot_params
 from autopilot.control_law import _control_law, _pack_tables, blend_weights, rotor_groups  # noqa: F401 (re-exported)
 from autopilot.guidance import approach, wrap_pi, quat_conj, quat_log, wing_heading
-from autopilot.fence import BREACH_NONE, Fence, nearest_rally
+from autopilot.fence import BREACH_NONE, Circle, Fence, nearest_rally
 from autopilot.mission import MissionRunner
 from autopilot import parameters as _params
 from autopilot.design.schedule import GainSet, climb_slopes, design_schedule, reference_trims
@@ -97,14 +97,17 @@ WING_MIN_FRACTION = 0.8
 YAW_RATE_MAX_DEGPS = ALIGN_RATE_DEGPS
 #: a fence breach is over once the vehicle is this far (m) back inside (no breach-clear-breach chatter at the edge)
 FENCE_CLEAR_M = 1.0
-#: FENCE_ACTION (ArduPilot's numbers) -> the failsafe action of _failsafe (0 none, 1 RTL, 2 land, 3 hold)
-_FENCE_FAILSAFE = {0: 0, 1: 1, 2: 2, 3: 1, 4: 3}
+#: FENCE_ACTION (ArduPilot's numbers) -> the failsafe action of _failsafe (0 none, 1 RTL, 2 land, 3 hold,
+#: 4 guided to the fence return point)
+_FENCE_FAILSAFE = {0: 0, 1: 1, 2: 2, 3: 1, 4: 3, 5: 2, 6: 4, 7: 4}
+#: FENCE_TYPE bits (ArduPilot's AC_FENCE_TYPE_*)
+FENCE_TYPE_ALT_MAX, FENCE_TYPE_CIRCLE, FENCE_TYPE_POLYGON, FENCE_TYPE_ALT_MIN = 1, 2, 4, 8
 #: manual input (set_sticks): a stick axis not set for this long (sim s) reads centred
 STICK_TIMEOUT_S = 1.0
 #: manual input: a deflection within this fraction of full travel of centre commands nothing
 STICK_DEADBAND = 0.1
 #: the modes the sticks fly (the PX4 persona's Position mode is QHOVER in the core)
-MANUAL_MODES = (Mode.QHOVER, Mode.LOITER)
+MANUAL_MODES = (Mode.QHOVER, Mode.LOITER, Mode.QLOITER)
 #: flight regime of a phase (``axial`` otherwise)
 _REGIMES = {DEPART: "transition", FORWARD: "forward"}
 
@@ -221,12 +224,16 @@ class Autopilot:
         self._fence_breach_type = BREACH_NONE
         self._fence_breach_t = 0.0
         self._fence_floor = False        # the floor counts: climbed above it since arming
+        self._fence_auto = False         # FENCE_AUTOENABLE 1/2: enabled by the end of a take-off
+        self._fence_floor_off = False    # FENCE_AUTOENABLE 2: a landing dropped the floor
+        self._fence_returning = False    # the guided breach action is flying to the return point
         # manual input (set_sticks): roll, pitch, throttle, yaw (-1..1) and the sim time each was set
         self._sticks = [0.0, 0.0, 0.0, 0.0]
         self._stick_t = [-math.inf] * 4
         self._stick_flying = False       # the sticks moved the hold point this step (no weathervane)
         self._stick_moved = False        # roll, pitch or throttle moved it since last centred (then: brake)
         self._stick_yaw_rate = 0.0       # the yaw stick's heading rate this step, rad/s
+        self.rc_failsafe = False         # an RC failsafe happened: the sticks are not flown until a mode is chosen
 
     # ------------------------------------------------------------------ commands
     def _say(self, severity: int, text: str):
@@ -241,24 +248,15 @@ class Autopilot:
         if self._last is not None and self._last.crashed and not self._sim_crash_seen:
             return CommandResult(False, "crashed: reboot to clear")
         if not force:
-            tr = self._last
-            if tr is not None:
-                tilt = self._tilt_deg(tr)
-                if tr.contacts > 0 and tilt > self.CRASH_TILT_DEG:
-                    return CommandResult(False, f"pre-arm: not upright ({tilt:.0f} deg from the resting attitude)")
-                if tr.battery_soc * 100.0 < max(self.p.batt_low_pct, 0.0):
-                    return CommandResult(False, f"pre-arm: battery at {tr.battery_soc * 100:.0f} % "
-                                                f"(BATT_LOW_PCT {self.p.batt_low_pct:.0f})")
-                if tr.contacts == 0:
-                    return CommandResult(False, "pre-arm: not on the ground (use force to arm in the air)")
-                if self.p.fence_enable:
-                    hits = self.fence_limits().breaches(tr.position_ned_m)
-                    if hits:
-                        return CommandResult(False, f"pre-arm: {hits[0][1]} of the fence (FENCE_ENABLE 1)")
+            why = self.prearm_failure()
+            if why is not None:
+                return CommandResult(False, why)
         self.armed = True
         self._hold_i = [0.0, 0.0, 0.0]      # (the last flight's hover offsets belong to its wind and place)
         self._fence_floor = False
         self._fence_breach = None            # a breach left from the last flight acts again in this one
+        self._fence_auto = False
+        self._fence_floor_off = False
         if self._last is not None and self._last.contacts == 0:
             self.phase = HOLD
             self.hold = self._last.position_ned_m.copy()
@@ -266,6 +264,30 @@ class Autopilot:
             self.phase = GROUND
         self._say(6, "armed")
         return CommandResult(True)
+
+    def prearm_failure(self) -> str | None:
+        """Why an unforced arming would be refused now (the pre-arm checks), or None: not upright,
+        battery below ``BATT_LOW_PCT``, not on the ground, or outside the fence when it is enabled
+        or set to enable itself (``FENCE_AUTOENABLE``, as ArduPilot checks it; disarmed only).  The crash latch is
+        not a pre-arm check (it refuses forced arming too).  The MAVLink face shows the answer in
+        SYS_STATUS's pre-arm bit."""
+        tr = self._last
+        if tr is None:
+            return None
+        tilt = self._tilt_deg(tr)
+        if tr.contacts > 0 and tilt > self.CRASH_TILT_DEG:
+            return f"pre-arm: not upright ({tilt:.0f} deg from the resting attitude)"
+        if tr.battery_soc * 100.0 < max(self.p.batt_low_pct, 0.0):
+            return f"pre-arm: battery at {tr.battery_soc * 100:.0f} % (BATT_LOW_PCT {self.p.batt_low_pct:.0f})"
+        if tr.contacts == 0 and not self.armed:
+            return "pre-arm: not on the ground (use force to arm in the air)"
+        if (self.p.fence_enable or self.p.fence_autoenable) and not self.armed:
+            # (the floor is not an arming fence: on the ground the vehicle is below it)
+            hits = self.fence_limits(floor=False).breaches(tr.position_ned_m)
+            if hits:
+                which = "FENCE_ENABLE 1" if self.p.fence_enable else f"FENCE_AUTOENABLE {self.p.fence_autoenable}"
+                return f"pre-arm: {hits[0][1]} of the fence ({which})"
+        return None
 
     def disarm(self, force: bool = False) -> CommandResult:
         if not self.armed:
@@ -282,6 +304,8 @@ class Autopilot:
             mode = Mode(int(mode))
         except ValueError:
             return CommandResult(False, f"unknown mode {mode}", denied=True)
+        self.rc_failsafe = False          # a chosen mode gives the sticks back after an RC failsafe
+        self._fence_returning = False
         if mode == Mode.AUTO:
             if not self.mission.items:
                 return CommandResult(False, "AUTO needs a mission: upload one first")
@@ -409,7 +433,7 @@ class Autopilot:
         r = nearest_rally(self.rally, pos)
         n, e = (float(self.home[0]), float(self.home[1])) if r is None else (r.north, r.east)
         down = self.rtl_down_m() if r is None or r.altitude_m is None else float(self.home[2] - r.altitude_m)
-        if self.p.fence_enable:
+        if self.fence_enabled() and self.p.fence_type & FENCE_TYPE_ALT_MAX:
             down = max(down, float(self.home[2] - self.p.fence_alt_max_m + self.p.fence_margin_m))
         down = min(down, float(self.home[2] - self.p.target_min_alt_m))
         return n, e, down, r is not None
@@ -423,7 +447,10 @@ class Autopilot:
         res = self.fence_allows(north_m, east_m, down_m)
         if not res.accepted:
             return res
-        return self._goto_unfenced(north_m, east_m, down_m, speed_mps)
+        res = self._goto_unfenced(north_m, east_m, down_m, speed_mps)
+        if res.accepted:
+            self._fence_returning = False      # a ground station's goto takes over from the fence's
+        return res
 
     def _goto_unfenced(self, north_m: float, east_m: float, down_m: float, speed_mps: float | None) -> CommandResult:
         """:meth:`goto` of a finite target without the fence's check (RTL's way back)."""
@@ -665,7 +692,8 @@ class Autopilot:
         Returns
         -------
         CommandResult
-            Denied for values that are not finite; refused when not flying.
+            Denied for values that are not finite; refused when not flying, and while the guided
+            breach action flies to the fence return point (until the breach is over).
         """
         vals = [vn, ve, vd] + [v for v in (yaw_rad, yaw_rate_radps) if v is not None]
         if position_ned is not None:
@@ -676,6 +704,8 @@ class Autopilot:
             return CommandResult(False, "not flying (arm and take off first)")
         if self.phase == TAKEOFF:
             return CommandResult(False, "taking off: velocity setpoints once the climb is over")
+        if self._fence_returning and self._fence_breach is not None:
+            return CommandResult(False, "fence breach: flying to the return point (choose a mode to take over)")
         pos = self._last.position_ned_m if self._last is not None else self.hold
         if position_ned is not None:
             res = self.target_allowed(float(position_ned[2]))
@@ -908,13 +938,16 @@ class Autopilot:
         Returns
         -------
         CommandResult
-            Denied for a value that is not a finite number (nothing changes), else accepted in
-            any mode.
+            Denied for a value that is not a finite number (nothing changes); refused (FAILED)
+            after an RC failsafe until a mode is chosen (:meth:`rc_link_lost`); else accepted in any
+            mode.
         """
         vals = (roll, pitch, throttle, yaw)
         for v in vals:
             if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v)):
                 return CommandResult(False, "stick input not finite", denied=True)
+        if self.rc_failsafe:
+            return CommandResult(False, "RC failsafe: choose a mode to fly the sticks again")
         for k, v in enumerate(vals):
             if v is not None:
                 self._sticks[k] = min(1.0, max(-1.0, float(v)))
@@ -1041,6 +1074,11 @@ class Autopilot:
         """Validate and apply one parameter in flight; refused (no change) with the reason."""
         return self._set_parameters({name: value})
 
+    def set_parameters(self, changes: dict) -> CommandResult:
+        """Validate and apply several parameters together (all or nothing), e.g. a persona's parameter
+        that stands for more than one of ours (:mod:`autopilot.mavlink.persona`)."""
+        return self._set_parameters(dict(changes))
+
     def _set_parameters(self, changes: dict) -> CommandResult:
         try:
             new = _params.apply_values(self.p, changes)
@@ -1084,7 +1122,8 @@ class Autopilot:
 
     # ------------------------------------------------------------------ failsafes
     def _failsafe(self, action: int, kind: str, what: str, param: str) -> CommandResult:
-        """Perform the ``kind`` failsafe's ``action`` (0 none, 1 RTL, 2 land, 3 hold) for ``what``."""
+        """Perform the ``kind`` failsafe's ``action`` (0 none, 1 RTL, 2 land, 3 hold, 4 guided to the
+        fence return point) for ``what``."""
         if not self.armed or self.phase in (GROUND, LANDING):
             return CommandResult(False, "not flying: no failsafe action")
         if action == 0:
@@ -1097,6 +1136,10 @@ class Autopilot:
             res, name = self.land(), "land"
         elif action == 3:
             res, name = self.set_mode(Mode.QHOVER), "hold"
+        elif action == 4:
+            res, name = self._fly_to_return_point(), "guided to the return point"
+            if not res.accepted:
+                res, name = self.land(), "land"
         self._say(2, f"{kind} failsafe: {what}, {name}")
         return res
 
@@ -1119,6 +1162,51 @@ class Autopilot:
             self._say(5, "GCS heartbeat restored")
         return CommandResult(True)
 
+    def rc_link_lost(self, stage: int) -> CommandResult:
+        """Manual input that flew QHOVER / QLOITER / LOITER stopped: the RC failsafe's short (``stage``
+        1, after FS_SHORT_TIMEOUT) or long (2, after FS_LONG_TIMEOUT) event, as ArduPlane's in its Q
+        modes.
+
+        The MAVLink face times the input and calls this (it knows the persona's words).  The short
+        event lands (QLAND) unless FS_SHORT_ACTN is 3 (disabled); the long one, still in a manual mode
+        (the short one disabled), flies FS_LONG_ACTN: 0 or 1 RTL, 2 land.  THR_FAILSAFE 0: no RC
+        failsafe; 2: the event is reported, nothing done (the vehicle holds where it is: centred
+        sticks hold).  After an event the sticks are not flown again until a mode is chosen
+        (:meth:`set_mode`), as ArduPilot gives control back only on a mode change.
+
+        Returns
+        -------
+        CommandResult
+            Accepted when the event happened (acted on, or reported only: ``reason`` "reported"),
+            with the action's name in ``reason`` ("land", "RTL"); refused when nothing happened.
+        """
+        p = self.p
+        if not p.rc_fs_enable:
+            return CommandResult(False, "THR_FAILSAFE 0: no RC failsafe")
+        if self.mode not in MANUAL_MODES or not self.armed or self.phase in (GROUND, LANDING):
+            return CommandResult(False, "not flying a manual mode: no RC failsafe")
+        if stage == 1:
+            if int(p.rc_fs_short_act) == 3:
+                return CommandResult(False, "FS_SHORT_ACTN 3: short failsafe disabled")
+            action, param = 2, "FS_SHORT_ACTN"
+        else:
+            action, param = (2 if int(p.rc_fs_long_act) == 2 else 1), "FS_LONG_ACTN"
+        self.rc_failsafe = True
+        if p.rc_fs_enable == 2:
+            self._say(4, "RC failsafe: manual input lost (THR_FAILSAFE 2: no action)")
+            return CommandResult(True, "reported")
+        res = self._failsafe(action, "RC", "manual input lost", param)
+        self.rc_failsafe = True           # (a hold's set_mode cleared it)
+        if not res.accepted:
+            return CommandResult(False, res.reason)
+        return CommandResult(True, "land" if self.mode == Mode.QLAND else self.mode.name)
+
+    def rc_link_restored(self) -> CommandResult:
+        """Manual input is back after an RC failsafe: said; the sticks fly again once a mode is chosen."""
+        if self.rc_failsafe:
+            self._say(5, "RC failsafe: manual input back; choose a mode to fly the sticks again")
+        return CommandResult(True)
+
     def setpoint_stream_lost(self) -> CommandResult:
         """A stream of position setpoints (GUIDED/offboard) stopped: perform FS_SP_ACTION.
 
@@ -1126,6 +1214,8 @@ class Autopilot:
         """
         if self.mode != Mode.GUIDED:
             return CommandResult(False, "not in GUIDED: no setpoint failsafe")
+        if self._fence_returning:
+            return CommandResult(False, "flying to the fence return point: no setpoint failsafe")
         return self._failsafe(int(self.p.fs_sp_action), "Setpoint", "stream lost", "FS_SP_ACTION")
 
     def estimator_failsafe(self, what: str) -> CommandResult:
@@ -1318,11 +1408,15 @@ class Autopilot:
 
     # ------------------------------------------------------------------ geofence and rally points (autopilot.fence)
     def set_fence(self, fence: Fence) -> CommandResult:
-        """Replace the fence's zones (and return point) with ``fence``'s; its altitude limits are the
-        parameters' (FENCE_ALT_MAX, FENCE_ALT_MIN)."""
+        """Replace the fence's zones (and return point) with ``fence``'s; its altitude limits and the
+        circle about home are the parameters' (FENCE_ALT_MAX, FENCE_ALT_MIN, FENCE_RADIUS, FENCE_TYPE)."""
         if not isinstance(fence, Fence):
             return CommandResult(False, "not a Fence", denied=True)
-        self.fence = Fence(tuple(fence.zones), fence.return_point)
+        if fence.return_point is not None and not all(
+                math.isfinite(v) and abs(v) <= 1e5 for v in fence.return_point):
+            return CommandResult(False, "fence return point not finite or more than 100 km from home", denied=True)
+        self.fence = Fence(tuple(fence.zones), None if fence.return_point is None else
+                           (float(fence.return_point[0]), float(fence.return_point[1])))
         self._fence_cache = None
         return CommandResult(True)
 
@@ -1341,18 +1435,47 @@ class Autopilot:
     def clear_rally(self) -> CommandResult:
         return self.set_rally(())
 
-    def fence_limits(self) -> Fence:
-        """The fence in force: the uploaded zones with the parameters' ceiling and floor (cached)."""
+    def set_fence_floor(self, enabled: bool) -> CommandResult:
+        """Enforce the floor (FENCE_ALT_MIN) again, or not (DO_FENCE_ENABLE 2, ArduPilot's "disable
+        the floor only"); a landing under FENCE_AUTOENABLE 2 drops it too."""
+        self._fence_floor_off = not bool(enabled)
+        return CommandResult(True)
+
+    def fence_enabled(self) -> bool:
+        """The fence is enforced now: FENCE_ENABLE 1, or FENCE_AUTOENABLE's state (1 and 2: from the
+        end of a take-off (2: through a landing, without the floor), 1 until a landing starts; 3:
+        while armed).  FENCE_ENABLE itself is not changed by the auto-enable (ArduPilot changes its
+        enable state, not the stored parameter)."""
+        p = self.p
+        if p.fence_enable:
+            return True
+        if p.fence_autoenable == 3:
+            return self.armed
+        return p.fence_autoenable in (1, 2) and self._fence_auto and self.armed
+
+    def fence_limits(self, floor: bool = True) -> Fence:
+        """The fence in force: the limits FENCE_TYPE selects (cached): the uploaded zones (bit 4), the
+        circle of FENCE_RADIUS about home (bit 2), the ceiling (bit 1) and the floor (bit 8, once
+        climbed above it since arming; ``floor`` False leaves it out)."""
+        use_floor = floor and self._fence_floor and not self._fence_floor_off
         c = self._fence_cache       # by identity: comparing the parameters by value each update costs
-        if c is None or c[0] is not self.p or c[1] is not self.fence or c[2] != self._fence_floor:
+        if c is None or c[0] is not self.p or c[1] is not self.fence or c[2] != use_floor:
             p = self.p
-            floor = p.fence_alt_min_m if p.fence_alt_min_m > 0.0 and self._fence_floor else None
-            self._fence_lim = self.fence.with_limits(p.fence_alt_max_m, floor, float(self.home[2]))
-            self._fence_cache = (self.p, self.fence, self._fence_floor)
+            t = int(p.fence_type)
+            zones = tuple(self.fence.zones) if t & FENCE_TYPE_POLYGON else ()
+            if t & FENCE_TYPE_CIRCLE:
+                zones += (Circle(float(self.home[0]), float(self.home[1]), float(p.fence_radius_m)),)
+            ceiling = p.fence_alt_max_m if t & FENCE_TYPE_ALT_MAX else None
+            low = p.fence_alt_min_m if use_floor and t & FENCE_TYPE_ALT_MIN and p.fence_alt_min_m > 0.0 else None
+            lim = Fence(zones, self.fence.return_point).with_limits(ceiling, low, float(self.home[2]))
+            self._fence_lim = lim
+            self._fence_cache = (self.p, self.fence, use_floor)
+            return lim
         return self._fence_lim
 
     def fence_allows(self, north_m: float, east_m: float, down_m: float | None, what: str = "target") -> CommandResult:
-        """Whether a target lies at least ``FENCE_MARGIN`` inside the fence (always, with FENCE_ENABLE 0).
+        """Whether a target lies at least ``FENCE_MARGIN`` inside the fence (always, with the fence not
+        enforced: :meth:`fence_enabled`).
 
         Parameters
         ----------
@@ -1368,7 +1491,7 @@ class Autopilot:
         CommandResult
             Accepted, or refused (``denied``) naming the limit.
         """
-        if not self.p.fence_enable:
+        if not self.fence_enabled():
             return CommandResult(True)
         f = self.fence_limits()
         if down_m is None:
@@ -1382,12 +1505,74 @@ class Autopilot:
 
     def fence_status(self) -> FenceStatus:
         """The fence for telemetry (:class:`autopilot.api.FenceStatus`)."""
-        enabled = bool(self.p.fence_enable)
-        return FenceStatus(enabled or bool(self.fence.zones), enabled, enabled and self._fence_breach is not None,
+        enabled = self.fence_enabled()
+        p = self.p
+        present = enabled or bool(self.fence.zones) or bool(p.fence_autoenable)
+        return FenceStatus(present, enabled, enabled and self._fence_breach is not None,
                            self._fence_breaches, self._fence_breach_type, self._fence_breach_t)
 
+    def fence_return_point(self) -> tuple:
+        """``(north, east, down)``, m: where the guided breach action (FENCE_ACTION 6, 7) flies.
+
+        The uploaded return point (NAV_FENCE_RETURN_POINT); without one, the middle of the first
+        inclusion zone's extent (ArduPlane takes the middle of the fence's extremes), or home.  The
+        altitude: FENCE_RET_ALT above home, or with 0 midway between FENCE_ALT_MIN and FENCE_ALT_MAX
+        (ArduPlane's rule), at least ``TGT_MIN_ALT``.  With FENCE_RET_RALLY 1 and rally points: the
+        nearest rally point instead, at its own altitude if it has one.
+        """
+        p = self.p
+        alt = p.fence_ret_alt_m if p.fence_ret_alt_m > 0.0 else 0.5 * (p.fence_alt_min_m + p.fence_alt_max_m)
+        rally = nearest_rally(self.rally, self._last.position_ned_m if self._last is not None else self.home) \
+            if p.fence_ret_rally else None
+        if rally is not None:                  # FENCE_RET_RALLY 1: the nearest rally point, at its altitude
+            n, e = rally.north, rally.east
+            if rally.altitude_m is not None:
+                alt = rally.altitude_m
+        elif self.fence.return_point is not None:
+            n, e = self.fence.return_point
+        else:
+            n, e = float(self.home[0]), float(self.home[1])
+            for z in self.fence.zones:
+                if z.inclusion:
+                    if isinstance(z, Circle):
+                        n, e = z.north, z.east
+                    else:
+                        ns, es = [v[0] for v in z.vertices], [v[1] for v in z.vertices]
+                        n, e = 0.5 * (min(ns) + max(ns)), 0.5 * (min(es) + max(es))
+                    break
+        alt = max(alt, p.target_min_alt_m)
+        return float(n), float(e), float(self.home[2] - alt)
+
+    def _fly_to_return_point(self) -> CommandResult:
+        """The guided breach action: fly to the fence return point in GUIDED and hover there (the
+        fence does not refuse it: it is the way back)."""
+        n, e, down = self.fence_return_point()
+        res = self._goto_unfenced(n, e, down, None)
+        # in GUIDED, but not the ground station's flight: a setpoint stream that stopped (it may be
+        # what pushed the vehicle out) does not take over from it
+        self._fence_returning = res.accepted
+        return res
+
+    def _update_fence_auto(self):
+        """FENCE_AUTOENABLE: the end of a take-off enables the fence (1, 2); a landing disables it (1)
+        or drops its floor (2).  Called from ``update`` (the phases are its)."""
+        p = self.p
+        if p.fence_autoenable not in (1, 2) or p.fence_enable:
+            return
+        if not self._fence_auto and self.phase not in (GROUND, TAKEOFF, LANDING):
+            self._fence_auto, self._fence_floor_off = True, False
+            self._say(6, f"Fence enabled (FENCE_AUTOENABLE {p.fence_autoenable}: take-off complete)")
+        elif self._fence_auto and self.phase == LANDING and not self._fence_floor_off:
+            if p.fence_autoenable == 1:
+                self._fence_auto = False
+                self._fence_breach = None
+                self._say(6, "Fence disabled (FENCE_AUTOENABLE 1: landing)")
+            else:
+                self._fence_floor_off = True
+                self._say(6, "Fence floor disabled (FENCE_AUTOENABLE 2: landing)")
+
     def _check_fence(self, truth):
-        """The breach check (FENCE_ENABLE 1, armed, every update): one message and FENCE_ACTION on a
+        """The breach check (fence enforced, armed, every update): one message and FENCE_ACTION on a
         breach; the breach ends ``FENCE_CLEAR_M`` back inside."""
         pos = truth.position_ned_m
         p = self.p
@@ -1467,7 +1652,9 @@ class Autopilot:
         if not self.armed:
             return self._zero
         self._check_battery(truth)
-        if self.p.fence_enable:
+        if self.p.fence_autoenable in (1, 2):
+            self._update_fence_auto()
+        if self.fence_enabled():
             self._check_fence(truth)
         x = truth.x
         pos = truth.position_ned_m
@@ -1494,6 +1681,8 @@ class Autopilot:
                 if self.mode == Mode.TAKEOFF:
                     self.mode = Mode.QHOVER
                 self._say(6, f"take-off complete at {-(pos[2] - self.home[2]):.1f} m")
+                if self.p.fence_autoenable in (1, 2):
+                    self._update_fence_auto()          # enforced from this step on
         elif self.phase == LANDING:
             self.climb_ref_down = approach(self.climb_ref_down, pos[2] + 2.0, self.p.descent_rate_mps * dt)
             goal = np.array([self.hold[0], self.hold[1], self.climb_ref_down])

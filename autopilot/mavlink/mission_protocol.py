@@ -12,7 +12,8 @@ Protocol, as in https://mavlink.io/en/services/mission.html:
   (or the legacy MISSION_ITEM) -> MISSION_ACK.  A request with no answer is sent again
   after ``RETRY_S`` of wall time; after ``TIMEOUT_S`` without progress the upload is
   abandoned (MISSION_ACK OPERATION_CANCELLED).  A second MISSION_COUNT from the uploader restarts
-  it.  The upload belongs to its uploader (system and component id), as ArduPilot's: while it is
+  it.  Each list (MISSION, FENCE, RALLY) has an upload of its own, as ArduPilot has one protocol
+  handler per type: a rally upload started before a fence upload has ended does not cancel it.  The upload belongs to its uploader (system and component id), as ArduPilot's: while it is
   in progress a MISSION_COUNT, MISSION_ITEM(_INT) or MISSION_CLEAR_ALL from anyone else is
   answered MISSION_ACK MAV_MISSION_DENIED and changes nothing.
 * download: MISSION_REQUEST_LIST -> MISSION_COUNT (MISSION_ACK DENIED while an upload is in
@@ -30,7 +31,7 @@ Protocol, as in https://mavlink.io/en/services/mission.html:
 FENCE items (frames GLOBAL*, as MISSION items; see :mod:`autopilot.fence`):
 NAV_FENCE_POLYGON_VERTEX_INCLUSION / _EXCLUSION (param1 the polygon's vertex count, the same in
 each of its consecutive vertices, at least 3), NAV_FENCE_CIRCLE_INCLUSION / _EXCLUSION (param1
-the radius, m, > 0) and NAV_FENCE_RETURN_POINT (at most one; kept, not flown).  RALLY items:
+the radius, m, > 0) and NAV_FENCE_RETURN_POINT (at most one: the guided breach action's target).  RALLY items:
 NAV_RALLY_POINT (its altitude in the frame).  A malformed fence (a polygon of fewer than three
 vertices, counts that disagree, a radius <= 0) is refused with MAV_MISSION_INVALID_PARAM1 and a
 STATUSTEXT naming the item; the fence or rally points loaded before stay.
@@ -63,7 +64,8 @@ from autopilot.api import Mode
 from autopilot.fence import Circle, Fence, Polygon, RallyPoint
 from autopilot.mission import MissionItem
 
-__all__ = ["MissionProtocol", "RawItem", "translate_item", "translate_fence", "translate_rally"]
+__all__ = ["MissionProtocol", "RawItem", "translate_item", "translate_fence", "translate_rally", "fence_items",
+           "rally_items"]
 
 M = mavlink
 _GLOBAL_AMSL = (M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT)
@@ -268,6 +270,40 @@ def translate_rally(raw_items, geo, home) -> list:
     return out
 
 
+def fence_items(fence: Fence, geo, home) -> list[RawItem]:
+    """FENCE items (MISSION_ITEM_INT's fields, global frame with altitude relative to home) of the
+    core's :class:`autopilot.fence.Fence`: each polygon's vertices, each circle, the return point
+    (altitude 0).  What a download of a fence set on the core directly returns."""
+    out = []
+
+    def add(cmd, p1, n, e):
+        lat, lon, _ = geo.to_geodetic(n, e, 0.0)
+        out.append(RawItem(len(out), M.MAV_FRAME_GLOBAL_RELATIVE_ALT, cmd, 0, 1, (float(p1), 0.0, 0.0, 0.0),
+                           float(lat), float(lon), 0.0))
+    for z in fence.zones:
+        if isinstance(z, Polygon):
+            cmd = M.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION if z.inclusion else \
+                M.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION
+            for n, e in z.vertices:
+                add(cmd, len(z.vertices), n, e)
+        else:
+            cmd = M.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION if z.inclusion else M.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION
+            add(cmd, z.radius, z.north, z.east)
+    if fence.return_point is not None:
+        add(M.MAV_CMD_NAV_FENCE_RETURN_POINT, 0.0, *fence.return_point)
+    return out
+
+
+def rally_items(points, geo, home) -> list[RawItem]:
+    """RALLY items of the core's rally points (altitude relative to home; 0 where a point has none)."""
+    out = []
+    for k, r in enumerate(points):
+        lat, lon, _ = geo.to_geodetic(r.north, r.east, 0.0)
+        out.append(RawItem(k, M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_CMD_NAV_RALLY_POINT, 0, 1, (0.0,) * 4,
+                           float(lat), float(lon), float(r.altitude_m or 0.0)))
+    return out
+
+
 def _no_change(seq: int) -> MissionItem:
     """DO_CHANGE_SPEED with speed -1: a no-op item (kept so the sequence numbers stay)."""
     return MissionItem(seq, "delay", hold_s=0.0)
@@ -284,7 +320,12 @@ class MissionProtocol:
         self.home_item = bool(home_item)
         self.raw: list[RawItem] = []          # the mission as uploaded (download returns it)
         self.stored: dict = {_FENCE: [], _RALLY: []}   # the fence and rally items as uploaded
-        self._up = None                       # upload in progress: dict
+        #: the core's fence / rally objects those items became (a fence set on the core directly, not
+        #: by an upload, is downloaded from the core's own zones instead: :func:`fence_items`)
+        self._installed: dict = {_FENCE: None, _RALLY: None}
+        #: uploads in progress, by mission type: each list has its own (as ArduPilot's one protocol
+        #: handler per type), so a rally upload started before a fence upload ends does not cancel it
+        self._ups: dict = {}
         self._last_key = None
 
     # ------------------------------------------------------------------ helpers
@@ -297,9 +338,12 @@ class MissionProtocol:
         return int(getattr(m, "mission_type", 0) or 0)
 
     def _someone_elses_upload(self, m) -> bool:
-        """An upload is in progress and ``m`` is not from its uploader: refuse ``m`` (DENIED)."""
-        up = self._up
-        if up is None or (m.get_srcSystem(), m.get_srcComponent()) == up["src"]:
+        """An upload of ``m``'s list (all of them for MAV_MISSION_TYPE_ALL) is in progress and ``m`` is
+        not from its uploader: refuse ``m`` (DENIED)."""
+        mt = self._type(m)
+        src = (m.get_srcSystem(), m.get_srcComponent())
+        ups = self._ups.values() if mt == M.MAV_MISSION_TYPE_ALL else [u for u in (self._ups.get(mt),) if u]
+        if all(up["src"] == src for up in ups):
             return False
         self._ack(m, M.MAV_MISSION_DENIED, self._type(m))
         return True
@@ -321,24 +365,23 @@ class MissionProtocol:
             return
         src = (m.get_srcSystem(), m.get_srcComponent())
         if m.count == 0:
-            self._up = None
+            self._ups.pop(mt, None)
             self._install([], m, mt)
             return
-        self._up = dict(src=src, type=mt, count=int(m.count), items=[], next=0, t_req=0.0,
-                        t_progress=self.face._now())
-        self._request()
+        self._ups[mt] = dict(src=src, type=mt, count=int(m.count), items=[], next=0, t_req=0.0,
+                             t_progress=self.face._now())
+        self._request(self._ups[mt])
 
-    def _request(self):
-        up = self._up
+    def _request(self, up):
         f = self.face
         f._send(f.mav.mission_request_int_encode(up["src"][0], up["src"][1], up["next"], up["type"]))
         up["t_req"] = self.face._now()
 
     def on_item(self, m):
-        up = self._up
         mt = self._type(m)
         if mt not in _TYPES:
             return
+        up = self._ups.get(mt)
         if mt == _MISSION and m.current in (2, 3) and up is None:
             self._guided_item(m)
             return
@@ -346,20 +389,19 @@ class MissionProtocol:
             # not uploading, or someone else's: say so (MAVLink: MISSION_ACK with an error)
             self._ack(m, M.MAV_MISSION_DENIED if up is not None else M.MAV_MISSION_ERROR, mt)
             return
-        if mt != up["type"]:
-            return                # an item of another list: not the one being uploaded
         if m.seq != up["next"]:
             if m.seq < up["next"]:
                 return            # a duplicate of an item we have: ignore, our request is on its way
-            self._request()       # out of order: ask again for the one we need
+            self._request(up)     # out of order: ask again for the one we need
             return
         up["items"].append(RawItem.from_message(m))
         up["next"] += 1
         up["t_progress"] = self.face._now()
         if up["next"] < up["count"]:
-            self._request()
+            self._request(up)
             return
-        items, self._up = up["items"], None
+        items = up["items"]
+        del self._ups[mt]
         self._install(items, m, mt)
 
     def _guided_item(self, m):
@@ -458,28 +500,42 @@ class MissionProtocol:
             self._ack(m, M.MAV_MISSION_INVALID if code == M.MAV_RESULT_DENIED else M.MAV_MISSION_ERROR, mt)
             return
         self.stored[mt] = list(raw_items)
+        self._installed[mt] = self._core_list(mt)
         self._ack(m, M.MAV_MISSION_ACCEPTED, mt)
         f.statustext(M.MAV_SEVERITY_INFO, f"{name}: {said} received")
 
     def poll(self):
         """Re-request a lost item; abandon a stalled upload (called every controller step)."""
-        up = self._up
-        if up is None:
+        if not self._ups:
             return
+        for up in list(self._ups.values()):
+            self._poll_upload(up)
+
+    def _poll_upload(self, up):
         now = self.face._now()
         if now - up["t_progress"] > self.TIMEOUT_S:
-            self._up = None
+            del self._ups[up["type"]]
             f = self.face
             f._send(f.mav.mission_ack_encode(up["src"][0], up["src"][1], M.MAV_MISSION_OPERATION_CANCELLED,
                                              up["type"]))
             name = _TYPE_NAME[up["type"]]
             f.statustext(M.MAV_SEVERITY_WARNING, f"{name} upload timed out: {name.lower()} unchanged")
         elif now - up["t_req"] > self.RETRY_S:
-            self._request()
+            self._request(up)
 
     # ------------------------------------------------------------------ download
+    def _core_list(self, mt: int):
+        """The core's fence (FENCE) or rally points (RALLY) object, or None (an autopilot without them)."""
+        return getattr(self.face.ap, "fence" if mt == _FENCE else "rally", None)
+
     def _download_items(self, mt: int = _MISSION) -> list[RawItem]:
         if mt != _MISSION:
+            core = self._core_list(mt)
+            if core is not None and core is not self._installed.get(mt):
+                # set on the core directly (or cleared there): its own zones, as items
+                f = self.face
+                self.stored[mt] = fence_items(core, f.geo, f.home) if mt == _FENCE else rally_items(core, f.geo, f.home)
+                self._installed[mt] = core
             return list(self.stored.get(mt, ()))
         items = list(self.raw)
         if self.home_item:
@@ -495,8 +551,8 @@ class MissionProtocol:
         mt = self._type(m)
         if not f._reply_allowed(("MISSION_COUNT", mt)):
             return
-        if self._up is not None:
-            # someone is uploading: no download until it is done (ArduPilot denies it the same way)
+        if mt in self._ups:
+            # someone is uploading this list: no download until it is done (ArduPilot denies it the same way)
             self._ack(m, M.MAV_MISSION_DENIED, mt)
             return
         n = len(self._download_items(mt)) if mt in _TYPES else 0
@@ -542,8 +598,10 @@ class MissionProtocol:
             if (mt == kind or everything) and hasattr(self.face.ap, method):
                 self.face._call(method)
                 self.stored[kind] = []
-        if self._up is not None and (everything or self._up["type"] == mt):
-            self._up = None
+                self._installed[kind] = self._core_list(kind)
+        for kind in list(self._ups):
+            if everything or kind == mt:
+                del self._ups[kind]
         self._ack(m, M.MAV_MISSION_ACCEPTED, mt)
         self._fresh_current()
 
