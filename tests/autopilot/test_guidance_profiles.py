@@ -6,6 +6,7 @@ continues its leg, the climb made hovering, a target inside the turning circle, 
 desaturation, the campaign's time budget in wind, the take-off's horizontal authority near the
 ground, and the rehearsed turn on the wing (campaign runs that failed without them).
 """
+import dataclasses
 import math
 
 import numpy as np
@@ -61,14 +62,15 @@ def test_a_climbing_leg_climbs_hovering_before_it_departs(name):
 
 
 def test_a_target_inside_the_turning_circle_is_reached_by_stopping_and_facing_it():
-    """The quadplane on the wing (a ~125 m turning circle) is sent a target 60 m abeam: it cannot
-    turn to it, so it brakes as an arrival, faces the target hovering and flies the leg."""
+    """The quadplane on the wing (a ~125 m turning circle) is sent a target 100 m abeam: it cannot
+    turn to it, so it brakes as an arrival, faces the target hovering and flies the leg (on the
+    wing: farther than GUID_HOVER_LEG)."""
     log, target = [], [0.0, 0.0, 0.0]
 
     def script(t, ap, truth):
         if ap.phase == FORWARD and not log:
             p = truth.position_ned_m
-            target[:] = [p[0] + 10.0, p[1] + 60.0, p[2]]
+            target[:] = [p[0] + 10.0, p[1] + 100.0, p[2]]
             assert ap.goto(*target).accepted
             log.append(("sent", t, ap.phase, ap._replan))
         elif log and ap.phase != log[-1][2]:
@@ -307,7 +309,9 @@ def test_a_target_the_turn_cannot_reach_is_faced_again_not_looped_to(monkeypatch
     from autopilot.campaign.run import fly_run
     from autopilot.campaign.spec import find_spec, load_spec
     said = _said(monkeypatch)
-    res = fly_run(load_spec(find_spec("envelope_hybrid_plane")), 409, keep=True)
+    # (the leg on the wing, as then: GUID_HOVER_LEG now hovers a leg this short)
+    spec = dataclasses.replace(load_spec(find_spec("envelope_hybrid_plane")), autopilot={"hover_leg_max_m": 0.0})
+    res = fly_run(spec, 409, keep=True)
     assert "target out of the turn's reach: stopping to face it" in said
     assert not [t for t in said if "circling" in t]
     legs = [leg for leg in res.legs if leg["kind"] == "goto"]
@@ -399,3 +403,14 @@ def test_aligning_the_hover_turns_with_its_reference(bearing_deg):
     assert f.phases.count("align") * dt < 9.0
     k = f.phases.index("depart")
     assert abs(math.degrees(wrap_pi(wing_heading(f.x[k, 6:10]) - b))) < 4.0
+
+
+def test_a_short_leg_is_flown_hovering():
+    """The quadplane's legs up to GUID_HOVER_LEG (80 m) are flown hovering: aligned, transitioned
+    and braked on the wing, a 27-70 m leg took 40-60 s in the envelope campaign (1.6-2.3x its
+    time); hovering at the axial speed it is well within it.  A longer leg is flown on the wing."""
+    f = fly("hybrid_plane", [0, 0, -30], [[0, 60, -30]], duration_s=60)
+    assert "depart" not in f.phases and f.crashed is None and f.metrics["final_error_m"] < 1.0
+    assert f.metrics["settle_time_s"] < 1.5 * (60.0 / 13.0 + 20.0)
+    f = fly("hybrid_plane", [0, 0, -30], [[0, 100, -30]], duration_s=15)
+    assert "depart" in f.phases
