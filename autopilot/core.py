@@ -177,8 +177,6 @@ class Autopilot:
         servo_hi = np.radians([s.max_deg for s in vehicle.params.servos])
         self._servo_lim = (servo_lo, servo_hi)
         self._rotor_group = rotor_groups(vehicle)
-        # no rotor only propels: braking from the wing, the rotors' thrust is what holds the height
-        self._thrust_borne_braking = bool(np.all(self._rotor_group >= 0))
         self._rotor_spin = np.array([float(r.spin) for r in vehicle.params.rotors])
         # each rotor group's thrust axis (body, unit; row g for group g): where it is near the
         # vertical the group's yaw part is given up first when it saturates (control_law._desaturate)
@@ -1937,7 +1935,7 @@ class Autopilot:
             # at 0.47 m, and put a wing tip (1 m from its centre) on the ground
             h_auth = min(1.0, max(0.0, (self.home[2] - pos_l[2]) / (TAKEOFF_CLEAR_REACHES * self._reach_m)))
         braking = self.phase == ARRIVE and self.forward_trip and self.v_ref > self.p.axial_max_speed_mps
-        if envelope and (self.phase == FORWARD or (braking and self._thrust_borne_braking)):
+        if envelope and (self.phase == FORWARD or braking):
             path = self._wing_path(to_goal[2], truth, dt, climb_only=braking)
         else:
             # (back to level at the path's rate: a step of 11 deg in the reference at the end of a
@@ -1975,12 +1973,10 @@ class Autopilot:
         (The integral alone chased the turbulence: wound 9 deg down in an updraft, it met the
         downdraft behind it, and the tail-sitter sank at 4.8 m/s.)
 
-        Braking from the wing (``climb_only``, a vehicle whose rotors lift and propel it: a
-        tail-sitter pitching up through its back-transition) the path only climbs, against a
-        sink: a descent for the height a braking vehicle balloons to lowers its nose and keeps its
-        speed.  (A quadplane brakes with its pusher off and its lift rotors taking the weight:
-        with the path its pusher ran on, a balloon nosed it down at 14 m/s, and it overshot
-        the target by 15-40 m.)
+        Braking from the wing (``climb_only``) the path only climbs, against a sink: a descent
+        for the height a braking vehicle balloons to lowers its nose and keeps its speed (with
+        descents too, a balloon nosed the quadplane down at 14 m/s and it overshot its target by
+        15-40 m).
         """
         va = max(self.v_ref, self._airspeed_lp, 1.0)
         c_max = self.p.climb_rate_mps
