@@ -93,10 +93,11 @@ def test_round_trip_gives_the_same_gain_sets_and_trims(cache, name):
 
 
 def test_a_flight_from_the_cache_is_the_same_flight(cache, monkeypatch):
-    """The tail-sitter (gain sets and reference trims) flies a forward leg from a designed schedule,
-    then from the cache alone (designing is made to fail): the same flight, bit for bit."""
+    """The tail-sitter (gain sets, reference trims and their climb slopes) flies a forward leg from
+    a designed schedule, then from the cache alone (designing is made to fail): the same flight,
+    bit for bit."""
     first = fly("hybrid_quadrotor", [0, 0, -30], [[0, -40, -30]], duration_s=12)
-    assert len(list(cache.glob("*.npz"))) == 2
+    assert sorted(f.name.split("-")[0] for f in cache.glob("*.npz")) == ["climb", "schedule", "trims"]
 
     def no_design(*a, **k):
         raise AssertionError("designed again: the cache was not used")
