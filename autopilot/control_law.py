@@ -168,21 +168,31 @@ def _blend_pair(speeds, idx, n, v):
     return wa, ia, wb, ib
 
 
+@njit(inline="always")
+def _bracket(v, speeds):
+    """Where speed ``v`` falls among the sorted ``speeds``: ``(j, k, f)``, the value there is
+    ``(1 - f)`` times entry ``j`` plus ``f`` times entry ``k = j + 1``; outside them (or NaN) the
+    end entry, ``j == k`` and ``f`` 0."""
+    n = speeds.shape[0]
+    if not (speeds[0] < v < speeds[n - 1]):
+        k = 0 if v <= speeds[0] else n - 1
+        return k, k, 0.0
+    j = 0
+    while j + 2 < n and speeds[j + 1] <= v:   # bisect_right - 1
+        j += 1
+    return j, j + 1, (v - speeds[j]) / (speeds[j + 1] - speeds[j])
+
+
 @njit
 def _trim_at(v, speeds, xs, us, logs, x_out, u_out):
     """The reference trim at speed ``v`` into ``x_out``, ``u_out``: linear between the trims at
     the sorted ``speeds`` (the attitude by slerp, ``q_a exp(f log(q_a^-1 q_b))`` with the pair's
     rotation vector ``logs[j]``), the end trims outside them."""
-    n = speeds.shape[0]
-    if not (speeds[0] < v < speeds[n - 1]):
-        k = 0 if v <= speeds[0] else n - 1
+    j, k, f = _bracket(v, speeds)
+    if j == k:
         x_out[:] = xs[k]
         u_out[:] = us[k]
         return
-    j = 0
-    while j + 2 < n and speeds[j + 1] <= v:   # bisect_right - 1
-        j += 1
-    f = (v - speeds[j]) / (speeds[j + 1] - speeds[j])
     for i in range(x_out.shape[0]):
         x_out[i] = (1.0 - f) * xs[j, i] + f * xs[j + 1, i]
     for i in range(u_out.shape[0]):
@@ -196,15 +206,7 @@ def _climb_at(v, gamma, speeds, dxs, dus, rots, x_ref, u_ref):
     (rad), in place: plus ``gamma`` times the climb slopes at ``v`` (linear between the sorted
     ``speeds``, the end ones outside them), the attitude turned by ``gamma`` times the slope's
     rotation vector (body axes)."""
-    n = speeds.shape[0]
-    j, f = 0, 0.0
-    if v >= speeds[n - 1]:
-        j = n - 1
-    elif v > speeds[0]:
-        while j + 2 < n and speeds[j + 1] <= v:   # bisect_right - 1
-            j += 1
-        f = (v - speeds[j]) / (speeds[j + 1] - speeds[j])
-    k = min(j + 1, n - 1)
+    j, k, f = _bracket(v, speeds)
     for i in range(x_ref.shape[0]):
         if i < 6 or i >= 10:
             x_ref[i] += gamma * ((1.0 - f) * dxs[j, i] + f * dxs[k, i])

@@ -69,7 +69,21 @@ def _ideal_sensors(vehicle):
     return IdealSensors.for_vehicle(vehicle)
 
 
-class PreArmGate:
+class _CoreView:
+    """The core as the MAVLink face sees it: every attribute read and written through to the core
+    (a subclass puts its own methods in front of some of them)."""
+
+    def __init__(self, core):
+        object.__setattr__(self, "_core", core)
+
+    def __getattr__(self, name):
+        return getattr(self._core, name)
+
+    def __setattr__(self, name, value):
+        setattr(self._core, name, value)
+
+
+class PreArmGate(_CoreView):
     """The core as the MAVLink face sees it, with the estimator's pre-arm check in front of ``arm``.
 
     Every attribute is the core's; ``arm(force)`` is refused (FAILED, the reason as ArduPilot words
@@ -79,14 +93,8 @@ class PreArmGate:
     """
 
     def __init__(self, core, estimator):
-        object.__setattr__(self, "_core", core)
+        super().__init__(core)
         object.__setattr__(self, "_estimator", estimator)
-
-    def __getattr__(self, name):
-        return getattr(self._core, name)
-
-    def __setattr__(self, name, value):
-        setattr(self._core, name, value)
 
     def arm(self, force: bool = False):
         from autopilot.api import CommandResult
@@ -97,7 +105,7 @@ class PreArmGate:
         return self._core.arm(force)
 
 
-class SimParamGate:
+class SimParamGate(_CoreView):
     """The core as the MAVLink face sees it, with the simulation's SIM_* parameters beside its own.
 
     ``parameters()`` lists the core's and the SIM_* ones (:class:`autopilot.parameters.SimParameters`,
@@ -106,14 +114,8 @@ class SimParamGate:
     """
 
     def __init__(self, core, sim):
-        object.__setattr__(self, "_core", core)
+        super().__init__(core)
         object.__setattr__(self, "_sim", sim)
-
-    def __getattr__(self, name):
-        return getattr(self._core, name)
-
-    def __setattr__(self, name, value):
-        setattr(self._core, name, value)
 
     def parameters(self) -> dict:
         get = getattr(self._core, "parameters", None)        # (a core may have none of its own)
