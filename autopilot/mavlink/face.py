@@ -238,6 +238,7 @@ class MavlinkFace(TelemetryMixin, CommandsMixin, SetpointsMixin, ManualMixin, Pa
         self.auto_mode = Mode.AUTO
         self.missions = MissionProtocol(self, home_item=self.persona.home_item)
         self.sysid, self.compid = int(sysid), int(compid)
+        self._apply_persona_defaults()          # PX4's failsafe and geofence defaults (before a --params file)
         self.geo = FlatEarth(*home)
         self.home = self.geo.home
         self.outs, self.listens = list(outs), list(listens)

@@ -49,14 +49,59 @@ class ParamProtocolMixin:
                 self._internal_error("parameters()")
         vals[_pdefs.SYSID_NAME] = self.sysid
         order = [d.name for d in _pdefs.PARAMS if d.name in vals]
-        return OrderedDict((n, vals[n]) for n in order + sorted(set(vals) - set(order)))
+        out = OrderedDict((n, vals[n]) for n in order + sorted(set(vals) - set(order)))
+        # then the persona's own names (PX4's), in the order of its tables, those whose parameters we have
+        for alias, ours in self.persona.param_aliases.items():
+            if ours in vals:
+                out[alias] = vals[ours]
+        for name, view in self.persona.param_views.items():
+            try:
+                out[name] = view.read(vals)
+            except KeyError:                  # an autopilot without the parameters behind it
+                pass
+        return out
+
+    def _apply_persona_defaults(self):
+        """Set the persona's own defaults (PX4's failsafe and geofence values) on the autopilot, all
+        together, when the face starts (an autopilot without ``set_parameters`` keeps its own)."""
+        setter = getattr(self.ap, "set_parameters", None)
+        if not self.persona.param_defaults or setter is None:
+            return
+        vals, changes = dict(self._param_values()), {}
+        for name, value in self.persona.param_defaults:
+            view = self.persona.param_views.get(name)
+            if view is not None:
+                if name not in vals:
+                    continue
+                step = view.write(value, vals)
+            else:
+                ours = self.persona.param_aliases.get(name, name)
+                if ours not in vals:
+                    continue
+                step = {ours: value}
+            changes.update(step)
+            vals.update(step)
+        if changes:
+            res = setter(changes)
+            if not getattr(res, "ok", True):
+                raise ValueError(f"the {self.persona.name} persona's defaults refused: {getattr(res, 'reason', res)}")
+
+    def _answer(self, listed: str, vals: dict, to=None):
+        """PARAM_VALUE of a parameter by the name it is listed under (ours, a persona alias or view)."""
+        view = self.persona.param_views.get(listed)
+        if view is not None:
+            self._view_value(view, vals, to)
+            return
+        ours = self.persona.param_aliases.get(listed, listed)
+        self._param_value(ours, vals, listed if listed != ours else None, to)
 
     def _param_value(self, name: str, vals: dict, alias: str | None = None, to=None):
         names = list(vals)
         value, ptype = self._param_encode(name, vals[name])
-        # a parameter asked for by its persona alias is answered under that name
+        # a parameter asked for by its persona alias is answered under that name (and its index)
+        shown = alias if alias in vals else name
         self._send(self.mav.param_value_encode((alias or name).encode()[:16], value, ptype, len(names),
-                                               names.index(name)), to)
+                                               names.index(shown)), to)
 
     def _param_encode(self, name: str, value) -> tuple[float, int]:
         """``(param_value, param_type)`` of a PARAM_VALUE: INT32 parameters bytewise (PX4) or as their
@@ -143,7 +188,7 @@ class ParamProtocolMixin:
                 if budget <= 0:
                     break
                 todo = lists[key]
-                self._param_value(names[todo[0] % len(names)], vals, to=key)
+                self._answer(names[todo[0] % len(names)], vals, to=key)
                 todo[0] += 1
                 todo[1] -= 1
                 budget -= 1
@@ -152,7 +197,8 @@ class ParamProtocolMixin:
 
     # ------------------------------------------------------------------ a persona's views (PX4's GF_*, NAV_RCL_ACT ...)
     def _view_value(self, view, vals: dict, to=None):
-        """PARAM_VALUE of a persona view (not in the list: index 65535, "not from a list")."""
+        """PARAM_VALUE of a persona view, with its index in the list (65535, "not from a list", if it
+        is not listed)."""
         try:
             value = view.read(vals)
         except Exception:
@@ -163,7 +209,8 @@ class ParamProtocolMixin:
             ptype = mavlink.MAV_PARAM_TYPE_INT32
         else:
             enc, ptype = float(value), mavlink.MAV_PARAM_TYPE_REAL32
-        self._send(self.mav.param_value_encode(view.name.encode()[:16], enc, ptype, len(vals), 65535), to)
+        index = list(vals).index(view.name) if view.name in vals else 65535
+        self._send(self.mav.param_value_encode(view.name.encode()[:16], enc, ptype, len(vals), index), to)
 
     def _view_set(self, view, m):
         """PARAM_SET of a persona view: its value decoded with its own type, turned into changes of
@@ -210,9 +257,12 @@ class ParamProtocolMixin:
                 if self._reply_allowed(("PARAM_VALUE", name)):
                     self._view_value(view, vals, self._rx_from)
                 return
-        if name in vals:
+        if m.param_index >= 0 and name in vals:           # by index: under the name it is listed as
             if self._reply_allowed(("PARAM_VALUE", name)):
-                self._param_value(name, vals, self._alias(m, name) if m.param_index < 0 else None, self._rx_from)
+                self._answer(name, vals, self._rx_from)
+        elif name in vals:
+            if self._reply_allowed(("PARAM_VALUE", name)):
+                self._param_value(name, vals, self._alias(m, name), self._rx_from)
         else:          # no PARAM_VALUE, as ArduPilot (which sends PARAM_ERROR); say why
             self._warn_once_per_s(f"unknown parameter {what}")
             self._param_error(m, self._raw_param_id(m) if m.param_index < 0 else "", max(-1, min(m.param_index, 32767)),

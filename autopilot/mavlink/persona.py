@@ -34,9 +34,11 @@ OFFBOARD                  GUIDED flown by the setpoint stream (entering it needs
 PX4 clients' parameter names MIS_TAKEOFF_ALT, MPC_XY_CRUISE, NAV_ACC_RAD and COM_OF_LOSS_T read and
 set TKOFF_ALT, WPNAV_SPEED, WP_RADIUS and FS_SP_TIMEOUT (answered under the name asked for); a
 NAV_TAKEOFF without an altitude climbs to TKOFF_ALT, as PX4 to MIS_TAKEOFF_ALT.  PX4's geofence
-and RC-loss parameters GF_ACTION, GF_MAX_HOR_DIST, GF_MAX_VER_DIST, GF_SOURCE, COM_RC_LOSS_T and
-NAV_RCL_ACT are views (:class:`ParamView`): each reads from and writes to our FENCE_* and FS_* /
-THR_FAILSAFE parameters with PX4's value meanings (``PX4_PARAM_VIEWS``; docs/personas.md).
+and failsafe parameters GF_ACTION, GF_MAX_HOR_DIST, GF_MAX_VER_DIST, GF_SOURCE, COM_RC_LOSS_T,
+NAV_RCL_ACT, COM_DL_LOSS_T and NAV_DLL_ACT are views (:class:`ParamView`): each reads from and writes
+to our FENCE_*, FS_* and THR_FAILSAFE parameters with PX4's value meanings and type
+(``PX4_PARAM_VIEWS``; docs/parameters.md). They and the aliases are in the PX4 persona's parameter
+list after ours, and the failsafe and geofence ones start at PX4's defaults (``PX4_PARAM_DEFAULTS``).
 
 The face remembers the PX4 mode a client asked for and shows it while the core
 stays in the mode it maps to (Hold and Offboard are both GUIDED in the core);
@@ -50,7 +52,8 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from autopilot.api import Mode
 
-__all__ = ["Persona", "PERSONAS", "persona", "px4_custom_mode", "PX4", "ParamView", "PX4_PARAM_VIEWS"]
+__all__ = ["Persona", "PERSONAS", "persona", "px4_custom_mode", "PX4", "ParamView", "PX4_PARAM_VIEWS",
+           "PX4_PARAM_ALIASES", "PX4_PARAM_DEFAULTS"]
 
 
 class PX4:
@@ -100,6 +103,8 @@ class Persona:
     param_aliases: dict = field(default_factory=dict)
     #: the persona's parameters that are views of several of ours, with their own values (:class:`ParamView`)
     param_views: dict = field(default_factory=dict)
+    #: the persona's own defaults, ``(name, value)`` by the persona's names, set when it starts
+    param_defaults: tuple = ()
 
     @property
     def px4(self) -> bool:
@@ -292,6 +297,26 @@ def _rc_loss_t_write(x, v):
     return {"FS_SHORT_TIMEOUT": float(x), "FS_LONG_TIMEOUT": float(x)}
 
 
+#: PX4's NAV_DLL_ACT -> our FS_GCS_ACTION (0 none, 1 RTL, 2 land, 3 hold)
+_DLL_TO_OURS = {0: 0, 1: 3, 2: 1, 3: 2}
+
+
+def _dll_act_read(v):
+    return {ours: px4 for px4, ours in _DLL_TO_OURS.items()}[int(v["FS_GCS_ACTION"])]
+
+
+def _dll_act_write(x, v):
+    act = _DLL_TO_OURS.get(int(x))
+    if act is None:
+        raise ValueError(f"NAV_DLL_ACT {int(x)} not available (0 disabled, 1 hold, 2 return, 3 land; "
+                         f"no termination or disarm)")
+    return {"FS_GCS_ACTION": act}
+
+
+def _dl_loss_t_write(x, v):
+    return {"FS_GCS_TIMEOUT": float(x)}
+
+
 #: PX4's geofence and RC-loss parameters, as views of ours (the PX4 persona answers them by name)
 PX4_PARAM_VIEWS = {p.name: p for p in (
     ParamView("GF_ACTION", True, _gf_action_read, _gf_action_write),
@@ -300,11 +325,24 @@ PX4_PARAM_VIEWS = {p.name: p for p in (
     ParamView("GF_SOURCE", True, lambda v: 0, _gf_source_write),
     ParamView("COM_RC_LOSS_T", False, _rc_loss_t_read, _rc_loss_t_write),
     ParamView("NAV_RCL_ACT", True, _rcl_act_read, _rcl_act_write),
+    ParamView("COM_DL_LOSS_T", True, lambda v: int(round(float(v["FS_GCS_TIMEOUT"]))), _dl_loss_t_write),
+    ParamView("NAV_DLL_ACT", True, _dll_act_read, _dll_act_write),
 )}
 
 #: PX4 parameter names read or set by PX4 clients -> ours (same units: m, m/s, s)
 PX4_PARAM_ALIASES = {"MIS_TAKEOFF_ALT": "TKOFF_ALT", "MPC_XY_CRUISE": "WPNAV_SPEED", "NAV_ACC_RAD": "WP_RADIUS",
                      "COM_OF_LOSS_T": "FS_SP_TIMEOUT"}
+
+
+#: PX4's defaults of the failsafe and geofence parameters the PX4 persona honours (PX4-Autopilot's
+#: parameter definitions: src/modules/commander/commander_params.yaml for COM_RC_LOSS_T, NAV_RCL_ACT,
+#: COM_DL_LOSS_T, NAV_DLL_ACT, COM_OF_LOSS_T; src/modules/navigator/geofence_params.yaml for GF_*),
+#: set when the persona starts (a ``--params`` file applies after them). In this order: each view is
+#: written on top of the previous ones. The aliases of the vehicle's tuning (MIS_TAKEOFF_ALT,
+#: MPC_XY_CRUISE, NAV_ACC_RAD) keep the vehicle file's values, as a PX4 airframe file overrides them.
+PX4_PARAM_DEFAULTS = (("GF_ACTION", 2), ("GF_MAX_HOR_DIST", 0.0), ("GF_MAX_VER_DIST", 0.0), ("GF_SOURCE", 0),
+                      ("NAV_RCL_ACT", 2), ("COM_RC_LOSS_T", 0.5), ("NAV_DLL_ACT", 0), ("COM_DL_LOSS_T", 10),
+                      ("COM_OF_LOSS_T", 1.0))
 
 
 def persona(name: str) -> Persona:
@@ -313,5 +351,5 @@ def persona(name: str) -> Persona:
         return Persona("ardupilot", mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, home_item=True)
     if name == "px4":
         return Persona("px4", mavlink.MAV_AUTOPILOT_PX4, home_item=False, param_aliases=dict(PX4_PARAM_ALIASES),
-                       param_views=dict(PX4_PARAM_VIEWS))
+                       param_views=dict(PX4_PARAM_VIEWS), param_defaults=PX4_PARAM_DEFAULTS)
     raise ValueError(f"unknown persona {name!r} (choose from {', '.join(PERSONAS)})")
