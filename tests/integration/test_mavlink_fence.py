@@ -292,9 +292,13 @@ def test_px4_geofence_parameters_are_views_of_the_fence(make_rig):
     Autopilot = real_autopilot_factory()
     r = make_rig(autopilot=Autopilot(vehicle("hybrid_quadrotor")), persona="px4")
     c, ap = r.client, r.autopilot
-    assert _px4_value(c, "GF_ACTION", True, read=True) == 0                  # no fence: None
-    assert _px4_value(c, "GF_MAX_HOR_DIST", False, read=True) == 0.0       # FENCE_TYPE 13: no home circle
-    assert _px4_value(c, "GF_MAX_VER_DIST", False, read=True) == 100.0     # the ceiling, FENCE_ALT_MAX
+    # PX4's defaults: Hold on a breach, no circle, no ceiling (only uploaded zones are enforced)
+    assert _px4_value(c, "GF_ACTION", True, read=True) == 2
+    assert _px4_value(c, "GF_MAX_HOR_DIST", False, read=True) == 0.0
+    assert _px4_value(c, "GF_MAX_VER_DIST", False, read=True) == 0.0
+    assert ap.p.fence_enable == 1 and ap.p.fence_action == 4 and ap.p.fence_type == 12
+    assert _px4_set(c, "GF_ACTION", 0, True) == 0 and ap.p.fence_enable == 0     # None: no geofence
+    assert _px4_set(c, "GF_MAX_VER_DIST", 100.0, False) == 100.0 and ap.p.fence_type & 1
     assert _px4_set(c, "GF_ACTION", 3, True) == 3                          # Return
     assert ap.p.fence_enable == 1 and ap.p.fence_action == 1
     assert _px4_set(c, "GF_ACTION", 2, True) == 2 and ap.p.fence_action == 4   # Hold: ArduPilot's brake

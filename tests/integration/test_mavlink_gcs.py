@@ -15,7 +15,7 @@ from pymavlink.dialects.v20 import development as dev
 
 from autopilot.mavlink.persona import persona as make_persona
 from autopilot.mavlink.telemetry import STREAMS
-from autopilot.parameters import BY_NAME, PARAMS
+from autopilot.parameters import BY_NAME
 from tests.integration.conftest import real_autopilot_factory
 from tests.integration.mav_helpers import mavlink, vehicle
 
@@ -206,9 +206,10 @@ def real_ardupilot(make_rig):
 
 def test_px4_persona_parameters_are_bytewise(real_px4):
     c, ap = real_px4.client, real_px4.autopilot
-    got = c.param_list(len(PARAMS))
-    assert set(got) == set(BY_NAME)
-    assert int_of_f32(got["FS_GCS_ACTION"].param_value) == ap.p.fs_gcs_action == 1
+    got = c.param_list(len(real_px4.face._param_values()))
+    assert set(BY_NAME) <= set(got)                      # ours, then PX4's names (test_mavlink_params.py)
+    # FS_GCS_ACTION starts at 0: PX4's NAV_DLL_ACT default (no datalink-loss action), which stands for it
+    assert int_of_f32(got["FS_GCS_ACTION"].param_value) == ap.p.fs_gcs_action == 0
     assert got["FS_GCS_ACTION"].param_type == mavlink.MAV_PARAM_TYPE_INT32
     assert int_of_f32(got["SYSID_THISMAV"].param_value) == 1
     assert got["FS_GCS_TIMEOUT"].param_value == pytest.approx(ap.p.fs_gcs_timeout_s)

@@ -6,6 +6,7 @@ client on 127.0.0.1; and ``python -m sitl --params FILE``.
 from __future__ import annotations
 
 import math
+import struct
 import subprocess
 import threading
 import time
@@ -73,6 +74,62 @@ def test_list_read_and_set_round_trip(real_rig):
     assert read(c, "WPNAV_SPEED").param_value == pytest.approx(9.5)
     pv, texts = set_param(c, "FS_GCS_ACTION", 3)
     assert pv.param_value == 3.0 and pv.param_type == mavlink.MAV_PARAM_TYPE_INT32 and ap.p.fs_gcs_action == 3
+
+
+#: the PX4 persona's own parameters: type and value at start. The failsafe and geofence ones are PX4's
+#: defaults (PX4-Autopilot's commander_params.yaml and geofence_params.yaml); MIS_TAKEOFF_ALT,
+#: MPC_XY_CRUISE and NAV_ACC_RAD the vehicle file's (TKOFF_ALT, WPNAV_SPEED, WP_RADIUS)
+PX4_START = {"GF_ACTION": ("INT32", 2), "GF_MAX_HOR_DIST": ("REAL32", 0.0), "GF_MAX_VER_DIST": ("REAL32", 0.0),
+             "GF_SOURCE": ("INT32", 0), "NAV_RCL_ACT": ("INT32", 2), "COM_RC_LOSS_T": ("REAL32", 0.5),
+             "NAV_DLL_ACT": ("INT32", 0), "COM_DL_LOSS_T": ("INT32", 10), "COM_OF_LOSS_T": ("REAL32", 1.0),
+             "MIS_TAKEOFF_ALT": ("REAL32", 30.0), "MPC_XY_CRUISE": ("REAL32", 13.0), "NAV_ACC_RAD": ("REAL32", 1.0)}
+
+
+def _bytewise(m):
+    """A PX4 PARAM_VALUE's value: INT32 bits read as INT32, REAL32 as it is."""
+    if m.param_type == mavlink.MAV_PARAM_TYPE_INT32:
+        return struct.unpack("<i", struct.pack("<f", m.param_value))[0]
+    return m.param_value
+
+
+def test_px4_persona_lists_its_parameters_at_px4_defaults(make_rig):
+    """The PX4 persona's PARAM_REQUEST_LIST holds ours and, after them, every PX4 name it honours,
+    with PX4's types (INT32 bytewise) and defaults; by index they answer under their own name; the
+    parameters behind them hold what PX4's defaults mean."""
+    Autopilot = real_autopilot_factory()
+    r = make_rig(autopilot=Autopilot(vehicle("hybrid_quadrotor")), persona="px4", speedup=2.0)
+    c, ap = r.client, r.autopilot
+    n = len(PARAMS) + len(PX4_START)
+    got = c.param_list(n, timeout=10.0)
+    assert set(got) == set(BY_NAME) | set(PX4_START)
+    assert sorted(m.param_index for m in got.values()) == list(range(n))
+    assert all(m.param_count == n for m in got.values())
+    assert max(got[k].param_index for k in BY_NAME) == len(PARAMS) - 1          # ours first, as in the other persona
+    for name, (kind, value) in PX4_START.items():
+        want = mavlink.MAV_PARAM_TYPE_INT32 if kind == "INT32" else mavlink.MAV_PARAM_TYPE_REAL32
+        assert got[name].param_type == want, name
+        assert _bytewise(got[name]) == pytest.approx(value), name
+    p = ap.p
+    assert p.fence_enable == 1 and p.fence_action == 4 and p.fence_type == 12          # Hold; no circle, no ceiling
+    assert p.rc_fs_enable == 1 and p.rc_fs_short_act == 3 and p.rc_fs_long_act == 1   # Return
+    assert p.rc_fs_short_s == 0.5 and p.rc_fs_long_s == 0.5
+    assert p.fs_gcs_action == 0 and p.fs_gcs_timeout_s == 10.0 and p.fs_sp_timeout_s == 1.0
+    for name in ("NAV_DLL_ACT", "MIS_TAKEOFF_ALT"):
+        pv = read(c, index=got[name].param_index)
+        assert pv is not None and pv.param_id == name and pv.param_index == got[name].param_index
+    # NAV_DLL_ACT and COM_DL_LOSS_T set the GCS failsafe (bytewise INT32, as PX4)
+    c.m.mav.param_set_send(1, 1, b"NAV_DLL_ACT", struct.unpack("<f", struct.pack("<i", 3))[0],
+                           mavlink.MAV_PARAM_TYPE_INT32)
+    pv = c.wait("PARAM_VALUE", 2.0, lambda m: m.param_id == "NAV_DLL_ACT")
+    assert pv is not None and _bytewise(pv) == 3 and ap.p.fs_gcs_action == 2                   # Land
+    c.m.mav.param_set_send(1, 1, b"COM_DL_LOSS_T", struct.unpack("<f", struct.pack("<i", 20))[0],
+                           mavlink.MAV_PARAM_TYPE_INT32)
+    pv = c.wait("PARAM_VALUE", 2.0, lambda m: m.param_id == "COM_DL_LOSS_T")
+    assert pv is not None and _bytewise(pv) == 20 and ap.p.fs_gcs_timeout_s == 20.0
+    c.m.mav.param_set_send(1, 1, b"NAV_DLL_ACT", struct.unpack("<f", struct.pack("<i", 5))[0],
+                           mavlink.MAV_PARAM_TYPE_INT32)
+    pv = c.wait("PARAM_VALUE", 2.0, lambda m: m.param_id == "NAV_DLL_ACT")
+    assert pv is not None and _bytewise(pv) == 3 and ap.p.fs_gcs_action == 2                   # Terminate refused
 
 
 @pytest.mark.parametrize("name, value, why", [("WPNAV_SPEED", 500.0, "outside 1..40"),

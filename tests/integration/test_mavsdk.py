@@ -222,12 +222,13 @@ async def px4_views_with_mavsdk(address: str, grpc_port: int):
     try:
         await drone.connect(system_address=address)
         await first(drone.core.connection_state(), lambda s: s.is_connected, 30.0)
-        out = {"GF_ACTION": await drone.param.get_param_int("GF_ACTION"),
-               "NAV_RCL_ACT": await drone.param.get_param_int("NAV_RCL_ACT")}
+        out = {}
+        for name, kind in PX4_PARAM_TYPES.items():      # every PX4 name the persona lists, at its start value
+            out[name] = await (drone.param.get_param_int(name) if kind == "INT32" else drone.param.get_param_float(name))
         await drone.param.set_param_int("GF_ACTION", 3)
         await drone.param.set_param_float("GF_MAX_HOR_DIST", 80.0)
-        await drone.param.set_param_int("NAV_RCL_ACT", 2)
-        await drone.param.set_param_float("COM_RC_LOSS_T", 0.5)
+        await drone.param.set_param_int("NAV_RCL_ACT", 3)
+        await drone.param.set_param_float("COM_RC_LOSS_T", 1.0)
         for name in ("GF_ACTION", "NAV_RCL_ACT"):
             out[name + " set"] = await drone.param.get_param_int(name)
         for name in ("GF_MAX_HOR_DIST", "COM_RC_LOSS_T"):
@@ -237,9 +238,17 @@ async def px4_views_with_mavsdk(address: str, grpc_port: int):
         drone._stop_mavsdk_server()
 
 
+#: the PX4 persona's own parameter names and types (their values at start: test_mavlink_params.py)
+PX4_PARAM_TYPES = {"GF_ACTION": "INT32", "GF_MAX_HOR_DIST": "REAL32", "GF_MAX_VER_DIST": "REAL32", "GF_SOURCE": "INT32",
+                   "NAV_RCL_ACT": "INT32", "COM_RC_LOSS_T": "REAL32", "NAV_DLL_ACT": "INT32", "COM_DL_LOSS_T": "INT32",
+                   "COM_OF_LOSS_T": "REAL32", "MIS_TAKEOFF_ALT": "REAL32", "MPC_XY_CRUISE": "REAL32",
+                   "NAV_ACC_RAD": "REAL32"}
+
+
 def test_mavsdk_sets_px4_geofence_and_rc_loss_parameters(make_rig):
-    """MAVSDK reads and sets PX4's GF_ACTION, GF_MAX_HOR_DIST, NAV_RCL_ACT and COM_RC_LOSS_T (views of
-    the FENCE_* and RC failsafe parameters) exactly, with PX4's values."""
+    """MAVSDK reads every PX4 parameter of the PX4 persona with its type (``get_param_int`` /
+    ``_float``) at PX4's defaults, and sets GF_ACTION, GF_MAX_HOR_DIST, NAV_RCL_ACT and COM_RC_LOSS_T
+    (views of the FENCE_* and RC failsafe parameters) exactly, with PX4's values."""
     need_client(HAVE_MAVSDK, "MAVSDK-Python", 'pip install "mavsdk<4"')
     from tests.integration.mav_helpers import vehicle
     Autopilot = real_autopilot_factory()
@@ -247,12 +256,17 @@ def test_mavsdk_sets_px4_geofence_and_rc_loss_parameters(make_rig):
     rig = make_rig(autopilot=Autopilot(vehicle("hybrid_quadrotor")), persona="px4", listens=(("127.0.0.1", port),))
     got = run_guarded(px4_views_with_mavsdk(f"udpout://127.0.0.1:{port}", free_tcp_port()), 120.0, [])
     print(f"\nMAVSDK, PX4 parameter views: {got}")
-    assert got["GF_ACTION"] == 0 and got["NAV_RCL_ACT"] == 3
-    assert got["GF_ACTION set"] == 3 and got["NAV_RCL_ACT set"] == 2
-    assert got["GF_MAX_HOR_DIST set"] == pytest.approx(80.0) and got["COM_RC_LOSS_T set"] == pytest.approx(0.5)
+    start = {"GF_ACTION": 2, "GF_MAX_HOR_DIST": 0.0, "GF_MAX_VER_DIST": 0.0, "GF_SOURCE": 0, "NAV_RCL_ACT": 2,
+             "COM_RC_LOSS_T": 0.5, "NAV_DLL_ACT": 0, "COM_DL_LOSS_T": 10, "COM_OF_LOSS_T": 1.0,
+             "MIS_TAKEOFF_ALT": 30.0, "MPC_XY_CRUISE": 13.0, "NAV_ACC_RAD": 1.0}     # PX4's; the vehicle's tuning
+    for name, value in start.items():
+        assert got[name] == pytest.approx(value), name
+        assert isinstance(got[name], int) == (PX4_PARAM_TYPES[name] == "INT32"), name
+    assert got["GF_ACTION set"] == 3 and got["NAV_RCL_ACT set"] == 3
+    assert got["GF_MAX_HOR_DIST set"] == pytest.approx(80.0) and got["COM_RC_LOSS_T set"] == pytest.approx(1.0)
     p = rig.autopilot.p
     assert p.fence_enable == 1 and p.fence_action == 1 and p.fence_radius_m == 80.0 and p.fence_type & 2
-    assert p.rc_fs_short_act == 3 and p.rc_fs_long_act == 1 and p.rc_fs_long_s == pytest.approx(0.5)
+    assert p.rc_fs_short_act == 0 and p.rc_fs_long_s == pytest.approx(1.0) and p.rc_fs_short_s == pytest.approx(1.0)
 
 
 def test_mavsdk_reads_and_writes_integer_and_float_parameters(make_rig):
@@ -264,9 +278,10 @@ def test_mavsdk_reads_and_writes_integer_and_float_parameters(make_rig):
     port = free_udp_port()
     rig = make_rig(autopilot=Autopilot(vehicle("hybrid_quadrotor")), persona="px4", listens=(("127.0.0.1", port),))
     got = run_guarded(params_with_mavsdk(f"udpout://127.0.0.1:{port}", free_tcp_port()), 120.0, [])
-    assert got["FS_GCS_ACTION"] == 1 and got["FS_GCS_ACTION set"] == 2
+    # at start PX4's datalink-loss defaults: NAV_DLL_ACT 0 (FS_GCS_ACTION 0), COM_DL_LOSS_T 10 s
+    assert got["FS_GCS_ACTION"] == 0 and got["FS_GCS_ACTION set"] == 2
     assert rig.autopilot.p.fs_gcs_action == 2
-    assert got["FS_GCS_TIMEOUT"] == pytest.approx(5.0) and got["FS_GCS_TIMEOUT set"] == pytest.approx(7.5)
+    assert got["FS_GCS_TIMEOUT"] == pytest.approx(10.0) and got["FS_GCS_TIMEOUT set"] == pytest.approx(7.5)
     assert rig.autopilot.p.fs_gcs_timeout_s == pytest.approx(7.5)
 
 
