@@ -324,6 +324,8 @@ class EstimatorStatus:
         One-sigma attitude uncertainty about the NED horizontal axes (RMS of the two) and about down.
     velocity_sigma_mps, position_sigma_m : ndarray (3,)
         One-sigma uncertainty of velocity and position, NED.
+    wind_sigma_mps : ndarray (2,)
+        One-sigma uncertainty of the north and east wind (m/s).
     """
     t_s: float
     aligned: bool
@@ -343,6 +345,7 @@ class EstimatorStatus:
     yaw_sigma_rad: float
     velocity_sigma_mps: np.ndarray
     position_sigma_m: np.ndarray
+    wind_sigma_mps: np.ndarray
 
 
 class Eskf:
@@ -510,7 +513,8 @@ class Eskf:
             healthy={k: v.accepted for k, v in self.innovations.items()},
             rejected=dict(self.rejected), fused=dict(self.fused), position_resets=self.position_resets,
             tilt_sigma_rad=tilt, yaw_sigma_rad=yaw,
-            velocity_sigma_mps=np.sqrt(d[VEL:VEL + 3]), position_sigma_m=np.sqrt(d[POS:POS + 3]))
+            velocity_sigma_mps=np.sqrt(d[VEL:VEL + 3]), position_sigma_m=np.sqrt(d[POS:POS + 3]),
+            wind_sigma_mps=np.sqrt(d[WIND:WIND + 2]))
 
     # ------------------------------------------------------------ the IMU
     def predict(self, t_s: float, accel_mps2, gyro_radps) -> None:

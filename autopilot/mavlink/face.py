@@ -106,7 +106,8 @@ from autopilot.mavlink.services import ServicesMixin
 from autopilot.mavlink.setpoints import SetpointsMixin
 from autopilot.mavlink.signing import unsigned_copy
 from autopilot.mavlink.tlog import TlogWriter
-from autopilot.mavlink.telemetry import _MSG_ID, _PACK, STREAMS, TelemetryMixin, VehicleInfo, _Stream, mav_type_for
+from autopilot.mavlink.telemetry import (_MSG_ID, _PACK, PERSONA_STREAM_RATES, STREAMS, TelemetryMixin, VehicleInfo,
+                                         _Stream, mav_type_for)
 from autopilot.mavlink.trust import TrustMixin
 from autopilot.mavlink.wire import (ACCEPTED, DENIED, FAILED, UNSUPPORTED, _clamp_int, _Endpoint, _frame,
                                     heartbeat_like, parse_endpoint)
@@ -406,8 +407,9 @@ class MavlinkFace(TelemetryMixin, CommandsMixin, SetpointsMixin, ManualMixin, Pa
         if self._clock is None:
             epoch = int(time.time() * 1e6)
             self._clock = lambda t_us, _e=epoch: _e + int(t_us)
+        persona_rates = PERSONA_STREAM_RATES.get(self.persona.name, {})
         for name, (hz, _group) in STREAMS.items():
-            ticks = self._ticks_for_hz(self._rate_overrides.get(name, hz))
+            ticks = self._ticks_for_hz(self._rate_overrides.get(name, persona_rates.get(name, hz)))
             self._streams[name] = _Stream(name, _MSG_ID[name], ticks, ticks, 0)
         try:
             for host, port in self.outs:

@@ -72,6 +72,9 @@ STREAMS = OrderedDict([
     ("ODOMETRY", (0.0, None)),
     ("NAV_CONTROLLER_OUTPUT", (0.0, None)),
     ("WIND", (0.0, None)),
+    # MAVLink's wind with its accuracy (PX4's, MAVSDK's ``wind`` telemetry reads it): streamed by the
+    # PX4 persona at PX4's 0.5 Hz (``PERSONA_STREAM_RATES``), by the ArduPilot persona when asked
+    ("WIND_COV", (0.0, None)),
     # the IMU, magnetometer and barometer in SI units (MAVSDK's ``imu`` telemetry asks for it)
     ("HIGHRES_IMU", (0.0, None)),
     # the state estimator's health, with the estimator on only: ArduPilot's (EXTRA3, as ArduPilot
@@ -79,6 +82,10 @@ STREAMS = OrderedDict([
     ("EKF_STATUS_REPORT", (1.0, _DS.MAV_DATA_STREAM_EXTRA3)),
     ("ESTIMATOR_STATUS", (1.0, None)),
 ])
+
+#: a persona's default rates (Hz) that differ from ``STREAMS``' (PX4's normal-link WIND_COV rate,
+#: PX4-Autopilot's mavlink_main.cpp)
+PERSONA_STREAM_RATES = {"px4": {"WIND_COV": 0.5}}
 
 #: the streams sent only with the estimator on, and the persona that streams each (True: PX4)
 _ESTIMATOR_STREAMS = {"EKF_STATUS_REPORT": False, "ESTIMATOR_STATUS": True}
@@ -358,6 +365,16 @@ class TelemetryMixin:
             self._sens = sens if sens is not None else self.ideal_sensors.sample(self._prev_truth, self.truth)
         return self._sens
 
+    def _imu_temperature_cdegC(self) -> int:
+        """The IMU's temperature for RAW_IMU and SCALED_IMU (cdegC): the air's at the vehicle, as the
+        barometer reads it (the IMU model has no temperature of its own, nor self-heating); MAVLink's 0
+        is "not provided", so 0 degC is sent as 1; 0 without a barometer reading."""
+        baro = self._sensor_sample().baro
+        if baro is None:
+            return 0
+        t = _clamp_int((baro.temperature_K - 273.15) * 100.0, -32767, 32767)
+        return t if t != 0 else 1
+
     def _imu_fields(self):
         """Accelerometer (mG), gyroscope (mrad/s), magnetometer (mGauss) as MAVLink's int16 fields."""
         sens = self._sensor_sample()
@@ -373,12 +390,14 @@ class TelemetryMixin:
         return out
 
     def _msg_raw_imu(self):
-        """RAW_IMU as ArduPilot sends it: the first IMU in mG, mrad/s and mGauss (not ADC counts);
-        temperature unknown (0)."""
-        return self._enc.raw_imu(self.t_us, *self._imu_fields(), 0, 0)
+        """RAW_IMU as ArduPilot sends it: the first IMU in mG, mrad/s and mGauss (not ADC counts), and
+        its temperature (cdegC, :meth:`_imu_temperature_cdegC`)."""
+        return self._enc.raw_imu(self.t_us, *self._imu_fields(), 0, self._imu_temperature_cdegC())
 
     def _msg_scaled_imu(self):
-        return self._enc.scaled_imu(self._snapshot()["ms"] % (1 << 32), *self._imu_fields(), 0)
+        """SCALED_IMU: the IMU in mG, mrad/s and mGauss, body FRD, and its temperature (cdegC)."""
+        return self._enc.scaled_imu(self._snapshot()["ms"] % (1 << 32), *self._imu_fields(),
+                                    self._imu_temperature_cdegC())
 
     def _msg_scaled_pressure(self):
         """SCALED_PRESSURE: the barometer (hPa, cdegC) and the pitot's differential pressure (hPa)."""
@@ -662,6 +681,18 @@ class TelemetryMixin:
         estimator on from the estimated wind (no vertical part)."""
         wn, we, wd = self.truth.wind_ned_mps.tolist()
         return self._enc.wind(math.degrees(math.atan2(-we, -wn)) % 360.0, math.hypot(wn, we), -wd)
+
+    def _msg_wind_cov(self):
+        """WIND_COV (PX4's wind): the air's velocity NED (m/s, where it blows to), at the vehicle's
+        altitude AMSL. From the true wind: exact (accuracies 0); with the estimator on the estimated
+        wind, its horizontal one-sigma accuracy (m/s) and its variability the sum of the north and east
+        variances (m^2/s^2, as PX4 fills it); the filter has no vertical wind (0, accuracy unknown)."""
+        wn, we, wd = self.truth.wind_ned_mps.tolist()
+        alt = float(self._snapshot()["alt"])
+        if self.estimator is None:
+            return self._enc.wind_cov(self.t_us, wn, we, wd, 0.0, 0.0, alt, 0.0, 0.0)
+        sn, se = self.estimator.status().wind_sigma_mps.tolist()
+        return self._enc.wind_cov(self.t_us, wn, we, 0.0, sn * sn + se * se, 0.0, alt, math.hypot(sn, se), math.nan)
 
     def _ekf_flags(self) -> int:
         """EKF_STATUS_REPORT's / ESTIMATOR_STATUS's flags (the two enums have the same bits) from the filter's state."""

@@ -81,6 +81,8 @@ def test_modelled_sensors_reach_the_ground_station(rest_down_m):
     sp = got["SCALED_PRESSURE"]
     assert statistics.mean(m.press_abs for m in sp) == pytest.approx(p_hpa, abs=0.25)
     assert {m.temperature for m in sp} == {round((temp_K - 273.15) * 100)}
+    # the IMU's temperature is the air's (the barometer's reading), MAVLink's 0 ("not provided") never
+    assert {m.temperature for m in imu} == {m.temperature for m in raw} == {round((temp_K - 273.15) * 100)}
     # HIGHRES_IMU: the same readings in SI units, every field marked updated
     hi = got["HIGHRES_IMU"]
     assert statistics.mean(m.xacc for m in hi) == pytest.approx(9.80665, abs=0.3)

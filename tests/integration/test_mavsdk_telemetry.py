@@ -1,0 +1,202 @@
+"""MAVSDK-Python's sensor and estimator telemetry against ``python -m sitl --persona px4``: ``imu``
+(HIGHRES_IMU), ``scaled_imu``, ``raw_imu``, ``scaled_pressure``, ``altitude``, ``odometry`` and
+``wind`` (WIND_COV), each subscribed to (after its ``set_rate_*`` where MAVSDK has one, which must
+be accepted), with the vehicle at rest on the ground: the values checked against physics (gravity in
+the body axes of the attitude MAVSDK reports, ISA pressure at the home altitude, the configured
+wind) and against MAVSDK's own position and attitude telemetry.
+
+One emulator a test: the quadplane with modelled sensors and the estimator on (the values noisy,
+the wind the estimate's), and the tail-sitter (resting on its tail, body x up) with ideal sensors
+(the values exact).  How MAVSDK maps each message: MAVSDK's ``telemetry_impl.cpp``.
+"""
+from __future__ import annotations
+
+import asyncio
+import math
+import subprocess
+import time
+
+import pytest
+
+from sitl.physics.atmosphere import isa
+from tests.integration.conftest import need_client, real_autopilot_factory
+from tests.integration.mav_helpers import free_tcp_port, free_udp_port, start_sitl, stop_sitl, wait_started
+from tests.integration.test_mavsdk import HAVE_MAVSDK, first, run_guarded
+
+if HAVE_MAVSDK:
+    from mavsdk import System
+    from mavsdk.telemetry import TelemetryError
+
+HOME_ALT_M = 584.0                 # the default home (ArduPilot's CMAC), m AMSL
+G_MPS2 = 9.80665
+WIND_NED_MPS = (3.0, -2.0, 0.0)    # --wind: the air's velocity, NED
+#: the estimator's run is calm: on the ground in wind its attitude estimate tilts (the pitot's
+#: reading of the wind is fused at rest), which is the estimator's, not the telemetry's, matter
+CALM = (0.0, 0.0, 0.0)
+SPEEDUP = "2"
+
+
+def _rotate_to_body(q, v):
+    """``R^T v``: the NED vector ``v`` in the body axes of the body->NED quaternion ``q`` (w, x, y, z)."""
+    w, x, y, z = q
+    r = ((1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
+         (2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
+         (2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)))
+    return tuple(sum(r[i][j] * v[i] for i in range(3)) for j in range(3))
+
+
+async def _samples(gen, n: int, timeout: float, what: str):
+    """The next ``n`` values of a telemetry stream (within a wall-clock timeout)."""
+    out = []
+    end = time.monotonic() + timeout
+    while len(out) < n:
+        try:
+            out.append(await asyncio.wait_for(gen.__anext__(), max(end - time.monotonic(), 0.01)))
+        except asyncio.TimeoutError:
+            raise AssertionError(f"MAVSDK: {len(out)} of {n} {what} within {timeout:.0f} s") from None
+    await gen.aclose()
+    return out
+
+
+async def read_telemetry(udp_port: int, grpc_port: int, estimator: bool):
+    """Connect, set the rates (each must be accepted) and collect a few values of every stream."""
+    drone = System(port=grpc_port)
+    out = {}
+    try:
+        await drone.connect(system_address=f"udpin://127.0.0.1:{udp_port}")
+        await first(drone.core.connection_state(), lambda s: s.is_connected, 30.0)
+        # at rest, positioned: with the estimator on, once its position is aided by the GPS
+        await first(drone.telemetry.health(), lambda h: h.is_local_position_ok and h.is_global_position_ok,
+                    120.0, "a local and global position")
+        for name in ("imu", "scaled_imu", "raw_imu", "odometry", "altitude"):
+            try:
+                await getattr(drone.telemetry, "set_rate_" + name)(10.0)
+            except TelemetryError as exc:          # DENIED, FAILED, TIMEOUT ...
+                raise AssertionError(f"set_rate_{name}(10 Hz): {exc}") from None
+            out["rate " + name] = "ok"
+        for name in ("imu", "scaled_imu", "raw_imu", "scaled_pressure", "altitude", "odometry"):
+            out[name] = await _samples(getattr(drone.telemetry, name)(), 5, 30.0, name)
+        out["wind"] = await _samples(drone.telemetry.wind(), 2, 30.0, "wind (WIND_COV at 0.5 Hz)")
+        out["quaternion"] = await first(drone.telemetry.attitude_quaternion())
+        out["pv"] = await first(drone.telemetry.position_velocity_ned())
+        out["position"] = await first(drone.telemetry.position())
+        return out
+    finally:
+        drone._stop_mavsdk_server()
+
+
+def _run(tmp_path, vehicle: str, *options, estimator: bool, wind=WIND_NED_MPS):
+    need_client(HAVE_MAVSDK, "MAVSDK-Python", 'pip install "mavsdk<4"')
+    real_autopilot_factory()
+    port, grpc_port = free_udp_port(), free_tcp_port()
+    proc = start_sitl("--vehicle", vehicle, "--persona", "px4", "--speedup", SPEEDUP, "--no-logs",
+                      "--duration", "900", "--wind", ",".join(f"{w:g}" for w in wind), *options,
+                      "--out", f"udp:127.0.0.1:{port}", controller=None)
+    try:
+        wait_started(proc)
+        got = run_guarded(read_telemetry(port, grpc_port, estimator), 300.0, [])
+    finally:
+        subprocess.run(["pkill", "-f", f"mavsdk_server -p {grpc_port}"], check=False)
+        code, _, err = stop_sitl(proc)
+    assert code == 0, err
+    return got
+
+
+def _check_common(got, accel_tol: float, gyro_tol: float):
+    """What holds for any vehicle at rest: gravity in the body axes, no rotation, units, timestamps."""
+    q = got["quaternion"]
+    f_expect = _rotate_to_body((q.w, q.x, q.y, q.z), (0.0, 0.0, -G_MPS2))      # specific force at rest
+    mean = lambda xs: sum(xs) / len(xs)                                           # noqa: E731
+    for name, scale in (("imu", 1.0), ("scaled_imu", 9.81 / G_MPS2)):           # MAVSDK: mG * 9.81e-3
+        s = got[name]
+        acc = [mean([getattr(i.acceleration_frd, a) for i in s]) for a in ("forward_m_s2", "right_m_s2", "down_m_s2")]
+        for a, e in zip(acc, f_expect):
+            assert a == pytest.approx(e * scale, abs=accel_tol), (name, acc, f_expect)
+        gyro = [mean([getattr(i.angular_velocity_frd, a) for i in s]) for a in ("forward_rad_s", "right_rad_s", "down_rad_s")]
+        assert max(map(abs, gyro)) < gyro_tol, (name, gyro)
+        mag = mean([math.sqrt(i.magnetic_field_frd.forward_gauss ** 2 + i.magnetic_field_frd.right_gauss ** 2
+                              + i.magnetic_field_frd.down_gauss ** 2) for i in s])
+        assert mag == pytest.approx(0.573, abs=0.02), (name, mag)           # the vehicle files' 57 300 nT field
+        assert all(5.0 < i.temperature_degc < 20.0 for i in s), (name, [i.temperature_degc for i in s])
+        ts = [i.timestamp_us for i in s]
+        assert ts == sorted(ts) and ts[-1] > ts[0] > 0, (name, ts)
+    # RAW_IMU travels in mG, mrad/s and mGauss (ArduPilot's units; MAVSDK passes a raw message's numbers on)
+    raw = got["raw_imu"]
+    racc = [mean([getattr(i.acceleration_frd, a) for i in raw]) for a in ("forward_m_s2", "right_m_s2", "down_m_s2")]
+    for a, e in zip(racc, f_expect):
+        assert a == pytest.approx(e / G_MPS2 * 1000.0, abs=accel_tol / G_MPS2 * 1000.0 + 1.0), (racc, f_expect)
+    assert all(5.0 < i.temperature_degc < 20.0 for i in raw)
+    # the same clock: every timestamp is sim time since boot, within a few seconds of each other
+    t = [got[n][-1].timestamp_us for n in ("imu", "scaled_imu", "raw_imu", "scaled_pressure")]
+    t += [got["altitude"][-1].timestamp_us, got["odometry"][-1].time_usec]
+    assert max(t) - min(t) < 10e6, t
+
+
+def _check_position(got, rest_alt_tol: float, pos_tol: float):
+    """ALTITUDE, ODOMETRY and SCALED_PRESSURE against MAVSDK's position telemetry and ISA."""
+    pos, pv, q = got["position"], got["pv"], got["quaternion"]
+    for a in got["altitude"]:
+        assert a.altitude_amsl_m == pytest.approx(pos.absolute_altitude_m, abs=rest_alt_tol)
+        assert a.altitude_relative_m == pytest.approx(pos.relative_altitude_m, abs=rest_alt_tol)
+        assert a.altitude_local_m == pytest.approx(-pv.position.down_m, abs=rest_alt_tol)
+        assert a.altitude_monotonic_m == pytest.approx(a.altitude_amsl_m, abs=1e-3)
+        assert a.bottom_clearance_m == pytest.approx(a.altitude_relative_m, abs=1e-3)   # flat ground at home
+    for o in got["odometry"]:
+        # position from home, NED; velocity and rates in the body axes: at rest all about zero
+        assert o.position_body.x_m == pytest.approx(pv.position.north_m, abs=pos_tol)
+        assert o.position_body.y_m == pytest.approx(pv.position.east_m, abs=pos_tol)
+        assert o.position_body.z_m == pytest.approx(pv.position.down_m, abs=pos_tol)
+        assert math.hypot(o.velocity_body.x_m_s, o.velocity_body.y_m_s, o.velocity_body.z_m_s) < 0.3
+        w = o.angular_velocity_body
+        assert max(abs(w.roll_rad_s), abs(w.pitch_rad_s), abs(w.yaw_rad_s)) < 0.05
+        dot = abs(o.q.w * q.w + o.q.x * q.x + o.q.y * q.y + o.q.z * q.z)
+        assert dot > math.cos(math.radians(2.0) / 2.0), (o.q, q)              # the attitude MAVSDK reports
+        assert math.isnan(o.pose_covariance.covariance_matrix[0])             # unknown, as the message says
+    # the barometer: ISA at the vehicle's altitude (the sensors' drift and noise are a few Pa)
+    _, temp_K, p_Pa, _ = isa(pos.absolute_altitude_m, 0.0)
+    for s in got["scaled_pressure"]:
+        assert s.absolute_pressure_hpa == pytest.approx(p_Pa / 100.0, abs=0.5), (s, p_Pa)
+        assert s.temperature_deg == pytest.approx(temp_K - 273.15, abs=0.6)
+        assert abs(s.differential_pressure_hpa) < 0.2                         # the wind on the pitot, at rest
+        assert s.timestamp_us > 0
+
+
+def test_mavsdk_sensor_telemetry_ideal_tailsitter(tmp_path):
+    """Ideal sensors, the tail-sitter on its tail: MAVSDK's imu and scaled_imu read +1 g along body x
+    (up), raw_imu 1000 mG; the true wind in ``wind``, exactly."""
+    got = _run(tmp_path, "hybrid_quadrotor", "--sensors", "ideal", estimator=False)
+    q = got["quaternion"]
+    assert _rotate_to_body((q.w, q.x, q.y, q.z), (0, 0, -1))[0] > 0.99       # body x is up: resting on its tail
+    _check_common(got, accel_tol=0.02, gyro_tol=1e-3)
+    assert got["imu"][0].acceleration_frd.forward_m_s2 == pytest.approx(G_MPS2, abs=1e-3)
+    assert got["raw_imu"][0].acceleration_frd.forward_m_s2 == pytest.approx(1000.0, abs=1.0)
+    _check_position(got, rest_alt_tol=0.05, pos_tol=0.05)
+    for w in got["wind"]:
+        assert (w.wind_x_ned_m_s, w.wind_y_ned_m_s, w.wind_z_ned_m_s) == pytest.approx(WIND_NED_MPS, abs=1e-3)
+        assert w.horizontal_wind_speed_accuracy_m_s == 0.0
+        assert w.wind_altitude_msl_m == pytest.approx(got["position"].absolute_altitude_m, abs=0.05)
+    print(f"\nMAVSDK, ideal tail-sitter: imu {got['imu'][0].acceleration_frd}, temperature "
+          f"{got['imu'][0].temperature_degc:.2f} degC; scaled_pressure {got['scaled_pressure'][0].absolute_pressure_hpa:.3f} "
+          f"hPa; wind {got['wind'][0]}")
+
+
+def test_mavsdk_sensor_and_estimator_telemetry_modelled_quadplane(tmp_path):
+    """Modelled sensors and the estimator, the quadplane on its wheels: MAVSDK's imu and scaled_imu
+    read -1 g along body z (within the noise), the odometry is the estimate MAVSDK's position shows,
+    and ``wind`` the estimated wind with an accuracy that covers the true (calm) wind."""
+    got = _run(tmp_path, "hybrid_plane", "--estimator", "on", estimator=True, wind=CALM)
+    q = got["quaternion"]
+    assert _rotate_to_body((q.w, q.x, q.y, q.z), (0, 0, -1))[2] < -0.99      # about level
+    _check_common(got, accel_tol=0.15, gyro_tol=0.02)
+    assert got["imu"][0].acceleration_frd.down_m_s2 == pytest.approx(-G_MPS2, abs=0.5)
+    _check_position(got, rest_alt_tol=0.5, pos_tol=0.5)
+    true_h = math.hypot(CALM[0], CALM[1])
+    for w in got["wind"]:
+        acc = w.horizontal_wind_speed_accuracy_m_s
+        assert 0.0 < acc < 20.0 and math.isnan(w.vertical_wind_speed_accuracy_m_s)
+        err = math.hypot(w.wind_x_ned_m_s - CALM[0], w.wind_y_ned_m_s - CALM[1])
+        assert err <= 3.0 * acc, (w, true_h)
+        assert w.horizontal_variability_stddev_m_s == pytest.approx(acc * acc, rel=1e-3)
+    print(f"\nMAVSDK, modelled quadplane with the estimator: imu {got['imu'][0].acceleration_frd}; "
+          f"wind estimate ({got['wind'][-1].wind_x_ned_m_s:.2f}, {got['wind'][-1].wind_y_ned_m_s:.2f}) m/s, "
+          f"accuracy {got['wind'][-1].horizontal_wind_speed_accuracy_m_s:.2f} m/s (true {true_h:.2f} m/s)")
