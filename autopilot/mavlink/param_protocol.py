@@ -1,7 +1,10 @@
 """The parameter protocol: PARAM_REQUEST_LIST, PARAM_REQUEST_READ and PARAM_SET.
 
 The values are the autopilot's ``parameters()`` (the table of :mod:`autopilot.parameters`) plus the
-face's read-only SYSID_THISMAV; they are validated and applied by the autopilot's ``set_parameter``.
+face's read-only SYSID_THISMAV, then the persona's own names (PX4's aliases and views of ours,
+:mod:`autopilot.mavlink.persona`); they are validated and applied by the autopilot's
+``set_parameter`` (a view's changes together, ``set_parameters``). A persona's defaults (PX4's
+failsafe and geofence values) are set on the autopilot when the face starts.
 
 Encoding, by persona (``Persona.param_bytewise``; AUTOPILOT_VERSION says which):
 
@@ -83,7 +86,7 @@ class ParamProtocolMixin:
             vals.update(step)
         if changes:
             res = setter(changes)
-            if not getattr(res, "ok", True):
+            if not getattr(res, "accepted", True):
                 raise ValueError(f"the {self.persona.name} persona's defaults refused: {getattr(res, 'reason', res)}")
 
     def _answer(self, listed: str, vals: dict, to=None):

@@ -317,7 +317,7 @@ def _dl_loss_t_write(x, v):
     return {"FS_GCS_TIMEOUT": float(x)}
 
 
-#: PX4's geofence and RC-loss parameters, as views of ours (the PX4 persona answers them by name)
+#: PX4's geofence, RC-loss and datalink-loss parameters, as views of ours (in the PX4 persona's list)
 PX4_PARAM_VIEWS = {p.name: p for p in (
     ParamView("GF_ACTION", True, _gf_action_read, _gf_action_write),
     ParamView("GF_MAX_HOR_DIST", False, *_gf_dist(2, "FENCE_RADIUS")),
