@@ -258,3 +258,22 @@ def test_params_file_is_loaded_at_start(tmp_path):
         client.close()
         rc, out, err = stop_sitl(proc)
     assert rc == 0, err
+
+
+def test_a_params_file_applies_after_the_px4_personas_defaults(tmp_path):
+    """``--persona px4 --params FILE``: the file's values win over PX4's defaults, the others stay PX4's."""
+    path = tmp_path / "px4.parm"
+    path.write_text("FS_GCS_ACTION 3\nFENCE_ENABLE 0\n")
+    port = free_udp_port()
+    client = Client(port)
+    proc = start_sitl("--persona", "px4", "--params", path, "--no-logs", "--speedup", "2",
+                      "--out", f"udp:127.0.0.1:{port}", controller=None)
+    try:
+        wait_started(proc, 120.0)
+        client.wait_heartbeat(20.0)
+        got = {n: _bytewise(read(client, n)) for n in ("NAV_DLL_ACT", "GF_ACTION", "NAV_RCL_ACT", "COM_DL_LOSS_T")}
+    finally:
+        client.close()
+        rc, out, err = stop_sitl(proc)
+    assert rc == 0, err
+    assert got == {"NAV_DLL_ACT": 1, "GF_ACTION": 0, "NAV_RCL_ACT": 2, "COM_DL_LOSS_T": 10}     # 1 Hold, 0 None
