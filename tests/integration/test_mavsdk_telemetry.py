@@ -58,8 +58,9 @@ async def _samples(gen, n: int, timeout: float, what: str):
     return out
 
 
-async def read_telemetry(udp_port: int, grpc_port: int, estimator: bool):
-    """Connect, set the rates (each must be accepted) and collect a few values of every stream."""
+async def read_telemetry(udp_port: int, grpc_port: int, hover: bool):
+    """Connect, set the rates (each must be accepted) and collect a few values of every stream; with
+    ``hover`` also of imu, odometry and altitude hovering at 10 m."""
     drone = System(port=grpc_port)
     out = {}
     try:
@@ -80,12 +81,26 @@ async def read_telemetry(udp_port: int, grpc_port: int, estimator: bool):
         out["quaternion"] = await first(drone.telemetry.attitude_quaternion())
         out["pv"] = await first(drone.telemetry.position_velocity_ned())
         out["position"] = await first(drone.telemetry.position())
+        if hover:
+            # then take off and hover at 10 m (Hold): the same streams in flight
+            await drone.action.set_takeoff_altitude(10.0)
+            await drone.action.arm()
+            await drone.action.takeoff()
+            await first(drone.telemetry.position(), lambda p: p.relative_altitude_m > 9.5, 90.0, "10 m")
+            await first(drone.telemetry.position_velocity_ned(), lambda p: math.hypot(
+                p.velocity.north_m_s, p.velocity.east_m_s, p.velocity.down_m_s) < 0.1, 60.0, "a steady hover")
+            await asyncio.sleep(3.0)          # 6 s of sim time: the take-off's overshoot settled
+            for name in ("imu", "odometry", "altitude"):
+                out["hover " + name] = await _samples(getattr(drone.telemetry, name)(), 5, 30.0, name)
+            out["hover quaternion"] = await first(drone.telemetry.attitude_quaternion())
+            out["hover pv"] = await first(drone.telemetry.position_velocity_ned())
+            out["hover position"] = await first(drone.telemetry.position())
         return out
     finally:
         drone._stop_mavsdk_server()
 
 
-def _run(tmp_path, vehicle: str, *options, estimator: bool, wind=WIND_NED_MPS):
+def _run(tmp_path, vehicle: str, *options, hover: bool = False, wind=WIND_NED_MPS):
     need_client(HAVE_MAVSDK, "MAVSDK-Python", 'pip install "mavsdk<4"')
     real_autopilot_factory()
     port, grpc_port = free_udp_port(), free_tcp_port()
@@ -94,7 +109,7 @@ def _run(tmp_path, vehicle: str, *options, estimator: bool, wind=WIND_NED_MPS):
                       "--out", f"udp:127.0.0.1:{port}", controller=None)
     try:
         wait_started(proc)
-        got = run_guarded(read_telemetry(port, grpc_port, estimator), 300.0, [])
+        got = run_guarded(read_telemetry(port, grpc_port, hover), 300.0, [])
     finally:
         subprocess.run(["pkill", "-f", f"mavsdk_server -p {grpc_port}"], check=False)
         code, _, err = stop_sitl(proc)
@@ -163,8 +178,9 @@ def _check_position(got, rest_alt_tol: float, pos_tol: float):
 
 def test_mavsdk_sensor_telemetry_ideal_tailsitter(tmp_path):
     """Ideal sensors, the tail-sitter on its tail: MAVSDK's imu and scaled_imu read +1 g along body x
-    (up), raw_imu 1000 mG; the true wind in ``wind``, exactly."""
-    got = _run(tmp_path, "hybrid_quadrotor", "--sensors", "ideal", estimator=False)
+    (up), raw_imu 1000 mG; the true wind in ``wind``, exactly; then hovering at 10 m, imu, odometry
+    and altitude in flight."""
+    got = _run(tmp_path, "hybrid_quadrotor", "--sensors", "ideal", hover=True)
     q = got["quaternion"]
     assert _rotate_to_body((q.w, q.x, q.y, q.z), (0, 0, -1))[0] > 0.99       # body x is up: resting on its tail
     _check_common(got, accel_tol=0.02, gyro_tol=1e-3)
@@ -175,6 +191,28 @@ def test_mavsdk_sensor_telemetry_ideal_tailsitter(tmp_path):
         assert (w.wind_x_ned_m_s, w.wind_y_ned_m_s, w.wind_z_ned_m_s) == pytest.approx(WIND_NED_MPS, abs=1e-3)
         assert w.horizontal_wind_speed_accuracy_m_s == 0.0
         assert w.wind_altitude_msl_m == pytest.approx(got["position"].absolute_altitude_m, abs=0.05)
+    # hovering at 10 m in the wind: the thrust's specific force is gravity's opposite in the attitude
+    # MAVSDK reports (the vehicle holds still), the odometry where MAVSDK's position says
+    q = got["hover quaternion"]
+    f_expect = _rotate_to_body((q.w, q.x, q.y, q.z), (0.0, 0.0, -G_MPS2))
+    hi = got["hover imu"]
+    for i in hi:
+        f = (i.acceleration_frd.forward_m_s2, i.acceleration_frd.right_m_s2, i.acceleration_frd.down_m_s2)
+        assert f == pytest.approx(f_expect, abs=0.2), (f, f_expect)         # tilted into the wind, body x up
+        assert math.sqrt(sum(a * a for a in f)) == pytest.approx(G_MPS2, abs=0.05)
+        w = i.angular_velocity_frd
+        assert max(abs(w.forward_rad_s), abs(w.right_rad_s), abs(w.down_rad_s)) < 0.05
+    pv = got["hover pv"]
+    for o in got["hover odometry"]:
+        assert (o.position_body.x_m, o.position_body.y_m, o.position_body.z_m) == pytest.approx(
+            (pv.position.north_m, pv.position.east_m, pv.position.down_m), abs=0.3)
+        assert o.position_body.z_m == pytest.approx(-10.0, abs=0.7)
+        assert math.hypot(o.velocity_body.x_m_s, o.velocity_body.y_m_s, o.velocity_body.z_m_s) < 0.3
+    for a in got["hover altitude"]:
+        assert a.altitude_relative_m == pytest.approx(got["hover position"].relative_altitude_m, abs=0.3)
+        assert a.altitude_amsl_m == pytest.approx(got["hover position"].absolute_altitude_m, abs=0.3)
+    print(f"\nMAVSDK, ideal tail-sitter hovering: imu {got['hover imu'][0].acceleration_frd}, "
+          f"odometry z {got['hover odometry'][0].position_body.z_m:.2f} m")
     print(f"\nMAVSDK, ideal tail-sitter: imu {got['imu'][0].acceleration_frd}, temperature "
           f"{got['imu'][0].temperature_degc:.2f} degC; scaled_pressure {got['scaled_pressure'][0].absolute_pressure_hpa:.3f} "
           f"hPa; wind {got['wind'][0]}")
@@ -184,7 +222,7 @@ def test_mavsdk_sensor_and_estimator_telemetry_modelled_quadplane(tmp_path):
     """Modelled sensors and the estimator, the quadplane on its wheels: MAVSDK's imu and scaled_imu
     read -1 g along body z (within the noise), the odometry is the estimate MAVSDK's position shows,
     and ``wind`` the estimated wind with an accuracy that covers the true (calm) wind."""
-    got = _run(tmp_path, "hybrid_plane", "--estimator", "on", estimator=True, wind=CALM)
+    got = _run(tmp_path, "hybrid_plane", "--estimator", "on", wind=CALM)
     q = got["quaternion"]
     assert _rotate_to_body((q.w, q.x, q.y, q.z), (0, 0, -1))[2] < -0.99      # about level
     _check_common(got, accel_tol=0.15, gyro_tol=0.02)
