@@ -1,7 +1,7 @@
 """SITL benchmark: start-up time, free-running speed of a closed-loop flight, real-time pacing quality.
 
 Run ``python -m bench.sitl`` (``--sensors-only`` times only the free-running flight with
-``--sensors ideal`` and ``modelled``; ``--seconds 10`` shortens the real-time part,
+``--sensors ideal``, ``modelled`` and, unless ``--estimator off``, ``--estimator on``; ``--seconds 10`` shortens the real-time part,
 ``--cold`` adds a start-up with empty numba and gain-schedule caches, i.e. what a
 first run costs).  Three figures:
 
@@ -31,6 +31,7 @@ the contact model makes the physics slower) and it says so.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import socket
 import statistics
@@ -75,17 +76,27 @@ def _autopilot(vehicle):
 
 
 class _Script:
-    """The flight: commands at fixed sim times (through the autopilot API, as the MAVLink face would)."""
+    """The flight: commands at fixed sim times (through the autopilot API, as the MAVLink face would).
 
-    def __init__(self, ap):
+    ``estimator``: the controller's :class:`autopilot.estimation.onboard.OnboardEstimator` (None: the
+    autopilot flies on the truth); with one the times count from the first tick its pre-arm check
+    passes (aligned, GPS fix, converged), as a pilot waits for it."""
+
+    def __init__(self, ap, estimator=None):
         self.ap = ap
+        self.estimator = estimator
+        self.t0_s = None if estimator is not None else 0.0
         # (sim time s, command), in time order; a command runs at the first tick at or after its time
         self.todo = [(0.5, ap.arm), (1.0, lambda: ap.takeoff(10.0)), (12.0, lambda: ap.goto(20.0, 10.0, -10.0)),
                      (40.0, ap.land)]
 
     def before_update(self, t_us, truth):
+        if self.t0_s is None:
+            if self.estimator.prearm_failure() is not None:
+                return
+            self.t0_s = t_us / 1e6
         todo = self.todo
-        while todo and t_us / 1e6 >= todo[0][0]:
+        while todo and t_us / 1e6 - self.t0_s >= todo[0][0]:
             todo.pop(0)[1]()
 
 
@@ -98,14 +109,16 @@ def _sink():
 
 
 def flight(vehicle_name: str, speedup: float, seconds: float, log_dir: Path, physics_hz: float = 1000.0,
-           timed: bool = True, truth_csv: bool = True, physics_thread: bool | None = None, sensors: str = "ideal"):
+           timed: bool = True, truth_csv: bool = True, physics_thread: bool | None = None, sensors: str = "ideal",
+           estimator: str = "off"):
     """Fly the scripted flight in-process; returns (stats, breakdown dict, autopilot label, packets sent).
 
     ``timed``: wrap the parts in timers for the breakdown (about a microsecond per wrapped call, a
     few per cent of the wall time: the headline figure comes from flights without them); the timed
     flight runs its physics inline (``physics_thread`` False), so the physics can be timed.
     ``truth_csv``: write the truth log too.  ``physics_thread``: as :class:`sitl.loop.SimLoop`'s.
-    ``sensors``: ``"ideal"`` or ``"modelled"``, as ``python -m sitl --sensors``."""
+    ``sensors``: ``"ideal"`` or ``"modelled"``, as ``python -m sitl --sensors``; ``estimator``: ``"on"``
+    flies on the state estimate, as ``python -m sitl --estimator on`` (and implies the modelled sensors)."""
     from autopilot.embedded import EmbeddedAutopilot
     from sitl.loop import SimLoop, SitlConfig
     from sitl.physics.vehicle import load_vehicle
@@ -114,7 +127,10 @@ def flight(vehicle_name: str, speedup: float, seconds: float, log_dir: Path, phy
     vehicle = load_vehicle(vehicle_name)
     ap, label = _autopilot(vehicle)
     port, sock = _sink()
-    cfg = SitlConfig(vehicle=vehicle_name, outs=(("127.0.0.1", port),), log_dir=log_dir)
+    if estimator == "on":
+        sensors = "modelled"                 # the estimator needs the sensor models' readings
+    cfg = SitlConfig(vehicle=vehicle_name, outs=(("127.0.0.1", port),), log_dir=log_dir,
+                     options=(("estimator", estimator),))
     if timed:
         ctrl = EmbeddedAutopilot(vehicle, cfg, autopilot=_Timed(ap, ["update"], acc))
         ctrl_t = _Timed(ctrl, ["after_update", "service_io"], acc)
@@ -123,11 +139,15 @@ def flight(vehicle_name: str, speedup: float, seconds: float, log_dir: Path, phy
         ctrl = ctrl_t = EmbeddedAutopilot(vehicle, cfg, autopilot=ap)
         tv = vehicle
     loop = SimLoop(tv, ctrl_t, speedup=speedup, config=cfg, truth_csv=log_dir / "truth.csv" if truth_csv else None,
-                   participants=[_Script(ap)], physics_hz=physics_hz,
+                   participants=[_Script(ap, ctrl.estimator)], physics_hz=physics_hz,
                    physics_thread=False if timed else physics_thread)
     if sensors == "modelled":
         from sitl.sensors.tick import TickSensors
         loop.sensors = TickSensors.for_vehicle(vehicle, loop.tick_us / 1e6, home=cfg.home)
+        # a hot start (a fix from the first reading, not after the receiver's cold start): the flight
+        # with the estimator flies the same script as the others, within the same time
+        gps = loop.sensors.suite.gps
+        gps.params = dataclasses.replace(gps.params, time_to_fix_s=0.0)
     if timed:
         outputs = loop._after_update              # the tick's outputs: telemetry and the truth-log row
 
@@ -208,31 +228,40 @@ def sleep_baseline(seconds: float, period_s: float = 0.01):
 REFERENCE_STEPS = 20_000
 
 
+#: the settings of figure 2b: (label, ``--sensors``, ``--estimator``)
+SENSOR_SETTINGS = (("--sensors ideal", "ideal", "off"), ("--sensors modelled", "modelled", "off"),
+                   ("--estimator on", "modelled", "on"))
+
+
 def sensors_figure(args) -> int:
     """Figure 2b: the free-running flight (telemetry and tlog, no truth.csv, the physics thread as the
-    loop chooses) with ``--sensors ideal`` and ``modelled``, interleaved in every round, best of
-    ``--afap-runs``; the difference per tick is what sampling the sensor suite costs."""
+    loop chooses) with ``--sensors ideal``, ``--sensors modelled`` and (``--estimator on``, the default)
+    the modelled sensors with the state estimator flown on, interleaved in every round, best of
+    ``--afap-runs``; the differences per tick are what sampling the sensor suite and running the
+    estimator cost."""
     print(f"SITL benchmark, {args.vehicle}, physics {args.physics_hz:g} Hz, autopilot 100 Hz, {os.cpu_count()} CPUs")
-    runs = {"ideal": [], "modelled": []}
+    settings = [s for s in SENSOR_SETTINGS if args.estimator == "on" or s[2] == "off"]
+    runs = {name: [] for name, _, _ in settings}
     for _ in range(max(1, args.afap_runs)):
-        for mode in runs:
+        for name, sensors, estimator in settings:
             with tempfile.TemporaryDirectory() as d:
                 st, acc, label, sent = flight(args.vehicle, 0.0, args.afap_seconds, Path(d), args.physics_hz,
-                                              timed=False, truth_csv=False, sensors=mode)
-                runs[mode].append((st.wall_s, st, acc["physics_thread"], sent))
-    print(f"2b. as fast as possible, {label}, telemetry and tlog, --sensors ideal vs modelled, best of "
-          f"{args.afap_runs} flights each (interleaved):")
+                                              timed=False, truth_csv=False, sensors=sensors, estimator=estimator)
+                runs[name].append((st.wall_s, st, acc["physics_thread"], sent))
+    print(f"2b. as fast as possible, {label}, telemetry and tlog, best of {args.afap_runs} flights each "
+          f"(interleaved; target >= 100x):")
     best = {}
-    for mode, rs in runs.items():
+    for name, rs in runs.items():
         wall, st, threaded, sent = min(rs, key=lambda r: r[0])
-        best[mode] = st
+        best[name] = st
         factors = [r[1].real_time_factor for r in rs]
-        print(f"   --sensors {mode:9s} {st.real_time_factor:6.1f}x real time ({st.sim_s:.0f} s in {st.wall_s:.2f} s, "
+        print(f"   {name:19s} {st.real_time_factor:6.1f}x real time ({st.sim_s:.0f} s in {st.wall_s:.2f} s, "
               f"{1e6 * st.wall_s / st.ticks:.1f} us a tick; median {statistics.median(factors):.1f}x, worst "
               f"{min(factors):.1f}x; physics thread {'on' if threaded else 'off'}; {sent} packets)")
-    i, m = best["ideal"], best["modelled"]
-    print(f"   modelled - ideal: {1e6 * (m.wall_s / m.ticks - i.wall_s / i.ticks):+.1f} us a tick "
-          f"({100 * (m.wall_s / i.wall_s - 1):+.1f} % wall time)")
+    us = {name: 1e6 * st.wall_s / st.ticks for name, st in best.items()}
+    names = list(us)
+    for a, b in zip(names, names[1:]):
+        print(f"   {b} - {a}: {us[b] - us[a]:+.1f} us a tick ({100 * (us[b] / us[a] - 1):+.1f} % wall time)")
     return 0
 
 
@@ -247,7 +276,10 @@ def main(argv=None) -> int:
     ap.add_argument("--cold", action="store_true", help="also time a start-up with empty caches (slow)")
     ap.add_argument("--physics-hz", type=float, default=1000.0, help="physics rate of the flights (default 1000)")
     ap.add_argument("--sensors-only", action="store_true",
-                    help="only the free-running flight with --sensors ideal and modelled, interleaved (figure 2b)")
+                    help="only the free-running flight with --sensors ideal, modelled and (--estimator on) "
+                         "the estimator flown on, interleaved (figure 2b)")
+    ap.add_argument("--estimator", choices=("on", "off"), default="on",
+                    help="with --sensors-only: also the modelled sensors with --estimator on (default on)")
     args = ap.parse_args(argv)
     sys.path.insert(0, str(ROOT))
     if args.sensors_only:
