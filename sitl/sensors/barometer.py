@@ -33,6 +33,8 @@ import math
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
+import numpy as np
+
 from sitl.physics.atmosphere import G0, P0, R_AIR, R_EARTH, T0, isa
 from sitl.physics.params import TomlParams, nonnegative, positive
 from sitl.sensors.sampling import Sensor
@@ -126,7 +128,15 @@ class Barometer(Sensor):
         super().__init__(params.rate_hz, seed)
 
     def _restart(self):
-        self.drift_Pa = self.params.drift_sigma_Pa * float(self.rng.standard_normal())   # stationary start
+        # (in a one-element array updated in place: a compiled kernel may share it, sitl.sensors.kernels)
+        if getattr(self, "drift", None) is None:
+            self.drift = np.zeros(1)
+        self.drift[0] = self.params.drift_sigma_Pa * float(self.rng.standard_normal())   # stationary start
+
+    @property
+    def drift_Pa(self) -> float:
+        """The present pressure drift (Pa)."""
+        return float(self.drift[0])
 
     def sample(self, t, down_m: float) -> BarometerReading:
         """Take a sample at ``t`` (float s or integer us) at the height ``-down_m`` above home (m)."""
@@ -135,7 +145,7 @@ class Barometer(Sensor):
         w = self.normals.take(2)
         if dt > 0.0:
             a = math.exp(-dt / p.drift_time_constant_s)
-            self.drift_Pa = a * self.drift_Pa + p.drift_sigma_Pa * math.sqrt(1.0 - a * a) * float(w[0])
+            self.drift[0] = a * self.drift_Pa + p.drift_sigma_Pa * math.sqrt(1.0 - a * a) * float(w[0])
         _, temp, pres, _ = isa(self.home_altitude_m - float(down_m), self.temperature_offset_K)
         pres = pres + self.drift_Pa + p.noise_sigma_Pa * float(w[1])
         if p.lsb_Pa > 0.0:

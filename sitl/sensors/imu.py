@@ -177,6 +177,10 @@ class Imu(Sensor):
         self._range = per(p.accel_range_mps2, p.gyro_range_radps)
         self._lsb = per(p.accel_lsb_mps2, p.gyro_lsb_radps)
         self._vib = (p.accel_vibration_mps2_per_radps2, p.gyro_vibration_radps_per_radps2)
+        # the state, in arrays updated in place (a compiled kernel may share them, sitl.sensors.kernels):
+        # turn-on bias and scale, the bias random walk, the rotors' phases
+        self._b0, self._scale, self._walked = np.zeros(6), np.ones(6), np.zeros(6)
+        self._phase = np.zeros(self.n_rotors)
         super().__init__(p.rate_hz, seed)
 
     def _restart(self):
@@ -187,10 +191,10 @@ class Imu(Sensor):
         # turn-on draws, in this order: bias (6), scale (6), rotor phases (n)
         self.turn_on_bias = sig_b0 * self.rng.standard_normal(6)
         self.scale = 1.0 + sig_s * self.rng.standard_normal(6)
-        self._b0 = self.turn_on_bias.tolist()
-        self._scale = self.scale.tolist()
-        self._phase = self.rng.uniform(0.0, 2.0 * math.pi, self.n_rotors).tolist()
-        self._walked = [0.0] * 6
+        self._b0[:] = self.turn_on_bias
+        self._scale[:] = self.scale
+        self._phase[:] = self.rng.uniform(0.0, 2.0 * math.pi, self.n_rotors)
+        self._walked[:] = 0.0
 
     @property
     def phase_rad(self) -> np.ndarray:
@@ -234,7 +238,7 @@ class Imu(Sensor):
         t_s, dt = self._step(t)
         noise = self.normals.take(12).tolist()
         x = _floats(specific_force_body_mps2) + _floats(rates_body_radps)
-        walked = self._walked
+        walked = self._walked.tolist()
         if dt > 0.0:
             sq = math.sqrt(dt)
             walk = self._walk
@@ -242,7 +246,7 @@ class Imu(Sensor):
                 walked[i] += walk[i] * sq * noise[6 + i]
         if rotor_speeds_radps is not None and self.n_rotors:
             vx = vy = vz = 0.0
-            phase = self._phase
+            phase = self._phase.tolist()
             cos, sin = math.cos, math.sin
             for i, (w, (a, b)) in enumerate(zip(_floats(rotor_speeds_radps), self._e12)):
                 ph = phase[i] + w * dt          # (unwrapped: 1e-10 rad of resolution after days)
@@ -259,7 +263,9 @@ class Imu(Sensor):
             x[3] += cg * vx
             x[4] += cg * vy
             x[5] += cg * vz
-        scale, b0, white, rng, lsb = self._scale, self._b0, self._white, self._range, self._lsb
+            self._phase[:] = phase
+        self._walked[:] = walked
+        scale, b0, white, rng, lsb = self._scale.tolist(), self._b0.tolist(), self._white, self._range, self._lsb
         y = [0.0] * 6
         for i in range(6):
             v = scale[i] * x[i] + b0[i] + walked[i] + white[i] * noise[i]

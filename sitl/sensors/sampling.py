@@ -58,22 +58,54 @@ class NormalStream:
         Normals drawn at a time; a request that does not fit the rest of a block starts a new
         block (the rest is discarded), so the stream is a pure function of the generator's seed
         and the sequence of request sizes.
+
+    Notes
+    -----
+    The block is one preallocated array (``buffer``) refilled in place, and the position in it is
+    ``position[0]`` (a one-element array): a compiled kernel can take its draws from them directly
+    (:mod:`sitl.sensors.kernels`), and :class:`sitl.sensors.tick.TickSensors` can move both into
+    arrays of its own (:meth:`share`). A request of more than ``block`` normals gets a block of its
+    size (a new array).
     """
 
     def __init__(self, rng: np.random.Generator, block: int = 4096):
-        self.rng = rng
         self.block = int(block)
-        self._buf = np.empty(0)
-        self._i = 0
+        self.buffer = np.empty(self.block)
+        self.position = np.zeros(1, dtype=np.int64)
+        self.restart(rng)
+
+    def restart(self, rng: np.random.Generator) -> None:
+        """Draw from ``rng`` from now on, starting with a new block (none drawn ahead)."""
+        self.rng = rng
+        self.position[0] = self.buffer.shape[0]          # used up: the first request draws a block
+
+    def share(self, buffer: np.ndarray, position: np.ndarray) -> None:
+        """Keep the block in ``buffer`` (an array of ``block`` floats) and the position in
+        ``position`` (a one-element int64 array) from now on, their contents copied over."""
+        buffer[:] = self.buffer
+        position[0] = self.position[0]
+        self.buffer, self.position = buffer, position
+
+    def refill(self, n: int = 0) -> None:
+        """A new block (of ``max(block, n)`` normals), the position at its start."""
+        if n > self.buffer.shape[0]:
+            self.buffer = self.rng.standard_normal(n)
+        else:
+            self.buffer[:] = self.rng.standard_normal(self.buffer.shape[0])
+        self.position[0] = 0
+
+    def short(self, n: int) -> bool:
+        """Whether a request of ``n`` normals starts a new block."""
+        return int(self.position[0]) + n > self.buffer.shape[0]
 
     def take(self, n: int) -> np.ndarray:
         """``n`` standard normals (a read-only view: copy it to keep it)."""
-        i = self._i
-        if i + n > self._buf.shape[0]:
-            self._buf = self.rng.standard_normal(max(self.block, n))
+        i = int(self.position[0])
+        if i + n > self.buffer.shape[0]:
+            self.refill(n)
             i = 0
-        self._i = i + n
-        return self._buf[i:i + n]
+        self.position[0] = i + n
+        return self.buffer[i:i + n]
 
     def one(self) -> float:
         """One standard normal."""
@@ -96,11 +128,12 @@ class Sensor:
         The generator (turn-on draws come from it directly, in a fixed order, before any noise).
     normals : NormalStream
         The noise source.
-    samples_taken : int
-        Samples since the last :meth:`reset`.
-
     Notes
     -----
+    The schedule lives in ``schedule`` (4 floats: the next due time in us, the last sample's time in
+    s, 1 once a sample was taken, the samples taken), which a compiled kernel may update in place
+    (:mod:`sitl.sensors.kernels`); ``next_due_us`` and ``samples_taken`` read it.
+
     A subclass implements ``_restart()`` (draw its turn-on values and restart its processes, called
     by :meth:`reset`) and ``sample(t, ...)``, which calls :meth:`_step` first to get the time in
     seconds and the time elapsed since the previous sample.
@@ -112,7 +145,18 @@ class Sensor:
             raise ValueError(f"rate_hz must be a positive number, got {rate_hz!r}")
         self.rate_hz = rate_hz
         self.period_s = 1.0 / rate_hz
+        self.schedule = np.zeros(4)
         self.reset(seed)
+
+    @property
+    def next_due_us(self) -> int:
+        """When the next sample is due (us)."""
+        return int(self.schedule[0])
+
+    @property
+    def samples_taken(self) -> int:
+        """Samples since the last :meth:`reset`."""
+        return int(self.schedule[3])
 
     # ------------------------------------------------------------ the verbs
     def reset(self, seed: int | None = None) -> None:
@@ -123,10 +167,11 @@ class Sensor:
                 raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
             self.seed = int(seed)
         self.rng = np.random.default_rng(self.seed)
-        self.normals = NormalStream(self.rng)
-        self.samples_taken = 0
-        self.next_due_us = 0
-        self._last_t_s: float | None = None
+        if getattr(self, "normals", None) is None:
+            self.normals = NormalStream(self.rng)
+        else:
+            self.normals.restart(self.rng)
+        self.schedule[:] = 0.0
         self._restart()
 
     def due(self, t) -> bool:
@@ -149,12 +194,14 @@ class Sensor:
         after ``t``."""
         t_us = time_us(t)
         t_s = t_us / US_PER_S
-        dt = 0.0 if self._last_t_s is None else max(t_s - self._last_t_s, 0.0)
-        self._last_t_s = t_s
-        self.samples_taken += 1
+        sch = self.schedule
+        dt = 0.0 if sch[2] == 0.0 else max(t_s - float(sch[1]), 0.0)
         k = math.floor(t_us * self.rate_hz / US_PER_S) + 1      # the first instant after t
         nxt = math.ceil(k * US_PER_S / self.rate_hz - 1e-6)
         if nxt <= t_us:                                         # float rounding at an instant
             nxt = math.ceil((k + 1) * US_PER_S / self.rate_hz - 1e-6)
-        self.next_due_us = nxt
+        sch[0] = nxt
+        sch[1] = t_s
+        sch[2] = 1.0
+        sch[3] += 1.0
         return t_s, dt

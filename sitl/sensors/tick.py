@@ -45,6 +45,7 @@ from sitl.sensors.gps import GpsReading
 from sitl.sensors.imu import ImuReading
 from sitl.sensors.magnetometer import MagnetometerReading, earth_field_ned_nT
 from sitl.sensors.params import SensorParams, sensor_params
+from sitl.sensors.sampling import US_PER_S
 from sitl.sensors.suite import SensorSuite
 
 __all__ = ["SensorSample", "TickSensors", "IdealSensors", "tick_mean_specific_force", "tick_mean_rates",
@@ -55,6 +56,8 @@ STANDARD_GRAVITY = 9.80665
 #: ArduPilot's vibration filters (AP_InertialSensor): the high-pass corner and the RMS low-pass
 _VIBE_FLOOR_HZ = 5.0
 _VIBE_RMS_HZ = 2.0
+#: the rotor speeds of a truth sample without rotors (the kernel wants an array)
+_NO_ROTORS = np.zeros(0)
 
 
 class SensorSample(NamedTuple):
@@ -166,7 +169,8 @@ class TickSensors:
         readings, bit for bit); the loop hands it to the controller (its SIM_* parameters).
     """
 
-    def __init__(self, suite: SensorSuite, tick_s: float, gravity_mps2: float = STANDARD_GRAVITY):
+    def __init__(self, suite: SensorSuite, tick_s: float, gravity_mps2: float = STANDARD_GRAVITY,
+                 use_jit: bool | None = None):
         self.suite = suite
         self.tick_s = float(tick_s)
         self.g = float(gravity_mps2)
@@ -179,7 +183,45 @@ class TickSensors:
         fs = 1.0 / self.tick_s
         self._a_floor = 1.0 / (1.0 + fs / (2.0 * math.pi * _VIBE_FLOOR_HZ))
         self._a_rms = 1.0 / (1.0 + fs / (2.0 * math.pi * _VIBE_RMS_HZ))
+        if use_jit is None:
+            from sitl.sensors.kernels import JIT_ENABLED as use_jit
+        #: sampled by the compiled kernel (:mod:`sitl.sensors.kernels`; the same readings, bit for bit)
+        #: rather than by the models' Python ``sample`` methods
+        self.use_jit = bool(use_jit)
+        if self.use_jit:
+            self._share_state()
         self.reset()
+
+    def _share_state(self) -> None:
+        """The models' state moved into arrays the kernel takes (the models keep views of them)."""
+        from sitl.sensors import kernels as K
+        s = self.suite
+        imu, mag, baro, air = s.imu, s.mag, s.baro, s.airspeed
+        sensors = (imu, mag, baro, air)
+        block = imu.normals.block
+        if any(x.normals.block != block or x.normals.buffer.shape[0] != block for x in sensors):
+            raise ValueError("the sensors' noise streams must have blocks of one size")
+        bufs, pos = np.empty((4, block)), np.zeros(4, dtype=np.int64)
+        sched = np.zeros((4, 4))
+        dyn = np.zeros(19)                   # IMU bias walk, scale, turn-on bias; the barometer's drift
+        for k, x in enumerate(sensors):
+            x.normals.share(bufs[k], pos[k:k + 1])
+            sched[k] = x.schedule
+            x.schedule = sched[k]
+        for i, name in enumerate(("_walked", "_scale", "_b0")):
+            dyn[6 * i:6 * i + 6] = getattr(imu, name)
+            setattr(imu, name, dyn[6 * i:6 * i + 6])
+        dyn[18] = baro.drift[0]
+        baro.drift = dyn[18:19]
+        self._kernel, self._vibration_kernel = K.tick_kernel, K.vibration_kernel
+        self._due = (K.MAG_DUE, K.BARO_DUE, K.AIRSPEED_DUE)
+        self._par = K.pack_params(s, self.g, self.tick_s, self._a_floor, self._a_rms)
+        self._state = np.zeros(K.N_STATE)
+        self._out = np.zeros(K.N_OUT)
+        self._streams = tuple(x.normals for x in sensors)
+        self._temperature_lsb = float(baro.params.temperature_lsb_K)
+        e12 = np.ascontiguousarray(np.hstack([imu.e1, imu.e2]), dtype=float).reshape(-1, 6)
+        self._arrays = (self._par, self._state, e12, sched, dyn, imu._phase, bufs, pos, self._out)
 
     @classmethod
     def for_vehicle(cls, vehicle, tick_s: float, home=None, seed: int | None = None) -> "TickSensors":
@@ -199,6 +241,8 @@ class TickSensors:
         """Every sensor restarted (:meth:`SensorSuite.reset`), no previous tick."""
         self.suite.reset(seed)
         self._fault_state.reset(self.suite.seed)
+        if self.use_jit:
+            self._state[:] = 0.0
         self._prev = None
         self._latest = [None] * 5
         self._lp = None
@@ -209,10 +253,65 @@ class TickSensors:
         """The state was set from outside (a reset of the vehicle): forget the previous tick and the
         GPS's history (it would interpolate across the jump)."""
         self._prev = None
+        if self.use_jit:
+            self._state[0] = 0.0
         self.suite.gps.history.clear()
 
     def sample(self, truth) -> SensorSample:
         """Sample the sensors at the truth sample's time: the IMU always, the others when due."""
+        if self.use_jit:
+            return self._sample_compiled(truth)
+        return self._sample_reference(truth)
+
+    def _sample_compiled(self, truth) -> SensorSample:
+        """:meth:`sample` by the compiled kernel (the same readings as :meth:`_sample_reference`)."""
+        t_s = float(truth.t_s)
+        t_us = int(round(t_s * 1e6))
+        faults = self.faults if self.faults.active() else None
+        rotors = truth.rotor_speeds_radps
+        v1 = truth.velocity_ned_mps
+        args = (t_us, t_s, v1, truth.quaternion, truth.rates_radps, _NO_ROTORS if rotors is None else rotors,
+                rotors is not None, float(truth.position_ned_m[2]), truth.wind_ned_mps, faults is None) + self._arrays
+        due = self._kernel(*args)
+        if due < 0:                                  # a noise block used up: the next one drawn, as take() would
+            for k, stream in enumerate(self._streams):
+                if -due & (1 << k):
+                    stream.refill()
+            due = self._kernel(*args)
+        o = self._out
+        ts = t_us / US_PER_S                         # the readings' time (Sensor._step's)
+        imu = ImuReading(ts, o[0:3].copy(), o[3:6].copy())
+        fst = self._fault_state
+        if faults is not None:
+            imu = fst.imu(faults, imu)
+            self._vibration_kernel(imu.accel_mps2, self._par, self._state)
+        elif fst.stuck_imu is not None or fst.frozen_baro is not None:
+            fst.stuck_imu = fst.frozen_baro = None          # the faults were cleared
+        latest = self._latest
+        latest[0] = imu
+        mag_due, baro_due, air_due = self._due
+        if due & mag_due and (faults is None or not faults.mag_fail):
+            latest[1] = MagnetometerReading(ts, o[6:9].copy())
+        if due & baro_due:
+            temp = float(o[10])
+            b = BarometerReading(ts, float(o[9]), round(temp, 9) if self._temperature_lsb > 0.0 else temp)
+            if faults is not None:
+                b = fst.baro(faults, b)
+            if b is not None:
+                latest[2] = b
+        g = self.suite.gps.poll(t_us, truth.position_ned_m, v1)          # (records the truth every tick)
+        if g is not None:
+            latest[3] = g if faults is None else fst.gps(faults, g, self.suite.gps.earth)
+        if due & air_due:
+            dp = float(o[11])
+            a = AirspeedReading(ts, dp, indicated_airspeed_mps(dp))
+            latest[4] = a if faults is None else fst.airspeed(faults, a, indicated_airspeed_mps)
+        st = self._state
+        return SensorSample(t_s, imu, latest[1], latest[2], latest[3], latest[4],
+                            (math.sqrt(st[13]), math.sqrt(st[14]), math.sqrt(st[15])), int(st[16]))
+
+    def _sample_reference(self, truth) -> SensorSample:
+        """:meth:`sample` by the models' own ``sample`` methods (without numba; the kernel's reference)."""
         s = self.suite
         t_s = float(truth.t_s)
         t_us = int(round(t_s * 1e6))

@@ -147,3 +147,67 @@ def test_vibration_grows_with_the_rotors(quad, hover):
     v_rest = np.array(rest.truths[-1].sensors.vibration_mps2)
     assert v_rest.max() < 0.1 and v_hover.max() > 0.5, (v_rest, v_hover)
     assert hov.truths[-1].sensors.accel_clipping == 0
+
+
+def _truths(vehicle, n, seed=3):
+    """A tumbling, accelerating truth sequence at 100 Hz (what ``TickSensors.sample`` reads of a truth sample)."""
+    from types import SimpleNamespace
+    rng = np.random.default_rng(seed)
+    q, v, p = np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3), np.zeros(3)
+    nr = len(vehicle.params.rotors)
+    for k in range(n):
+        w = rng.normal(0.0, 0.5, 3)
+        q = _qmul(q, _quat(w, 0.01 * np.linalg.norm(w)))
+        v = v + rng.normal(0.0, 0.05, 3)
+        p = p + 0.01 * v
+        yield k, SimpleNamespace(t_s=k * T, velocity_ned_mps=v.copy(), quaternion=q.copy(), rates_radps=w,
+                                 rotor_speeds_radps=300.0 + 50.0 * rng.random(nr), position_ned_m=p.copy(),
+                                 wind_ned_mps=np.array([3.0, -1.0, 0.2]))
+
+
+def _same(a, b):
+    """Equal floats, bit for bit (a NaN equals a NaN; 0.0 and -0.0 differ), through tuples and arrays."""
+    if isinstance(a, tuple) and isinstance(b, tuple):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        a, b = np.asarray(a), np.asarray(b)
+        return a.shape == b.shape and a.tobytes() == b.tobytes()
+    if isinstance(a, float) and isinstance(b, float):
+        return np.float64(a).tobytes() == np.float64(b).tobytes()
+    return type(a) is type(b) and a == b
+
+
+@pytest.mark.skipif(not __import__("sitl.sensors.kernels", fromlist=["JIT_ENABLED"]).JIT_ENABLED,
+                    reason="numba disabled: there is no compiled path")
+def test_the_compiled_tick_reads_what_the_models_read_bit_for_bit(quad):
+    """The kernel (sitl.sensors.kernels) against the models' own sample methods, over 40 s with faults
+    set and cleared, a discontinuity, a reset with another seed and noise blocks used up (12 draws a
+    tick: a new IMU block every 341 ticks)."""
+    runs = []
+    for use_jit in (True, False):
+        ts = TickSensors.for_vehicle(quad, T, seed=7)
+        ts.use_jit = use_jit and ts.use_jit
+        assert ts.use_jit is use_jit
+        out = []
+        for k, truth in _truths(quad, 4000):
+            if k == 1500:
+                ts.discontinuity()
+            elif k == 2000:
+                ts.faults.accel_bias_x_mps2, ts.faults.baro_freeze, ts.faults.mag_fail = 0.5, 1, 1
+            elif k == 2300:
+                ts.faults.clear()
+                ts.faults.accel_fail, ts.faults.arspd_fail, ts.faults.gps_noise_m = 1, 1, 2.0
+            elif k == 2600:
+                ts.faults.clear()
+            elif k == 3500:
+                ts.reset(11)
+            out.append(ts.sample(truth))
+        s = ts.suite
+        out.append((s.imu.bias_walk, s.imu.phase_rad, s.baro.drift_Pa, tuple(x.next_due_us for x in s.sensors),
+                    tuple(x.samples_taken for x in s.sensors)))
+        runs.append(out)
+    compiled, reference = runs
+    assert len({r.mag.t_s for r in reference[:-1] if r.mag is not None}) > 3000
+    assert sum(r.vibration_mps2 != (0.0, 0.0, 0.0) for r in reference[:-1]) >= 3990      # not after a (re)start
+    for k, (a, b) in enumerate(zip(compiled, reference)):
+        assert _same(a, b), (k, a, b)
