@@ -89,6 +89,8 @@ TH, VEL, POS, BG, BA, WIND, BARO = 0, 3, 6, 9, 12, 15, 17
 _RHO0 = 101325.0 / (287.05287 * 288.15)
 _R_AIR = 287.05287
 _MEASUREMENTS = ("gps_vel", "gps_pos", "baro", "mag", "airspeed", "static")
+#: a vector argument of the tick kernel that it does not read
+_NO_VECTOR = np.zeros(3)
 
 
 # ---------------------------------------------------------------- rotations (scalar-first, body -> NED)
@@ -409,8 +411,20 @@ class Eskf:
             self._H3, self._nu3, self._r3 = np.zeros((3, N_ERROR)), np.zeros(3), np.zeros(3)
             self._S3, self._PHt, self._K = np.zeros((3, 3)), np.zeros((N_ERROR, 3)), np.zeros((N_ERROR, 3))
             self._work, self._q4 = np.zeros(N_ERROR), np.zeros(4)
+            # one compiled call a tick once aligned and positioned (process): its constants and scratch
+            from autopilot.estimation.kernels import tick_kernel
+            B = self.field_ned_nT
+            th = self._threshold
+            self._tick_c = np.concatenate([
+                [p.gravity_mps2, d, p.mag_noise_sigma_nT ** 2 / (B[0] * B[0] + B[1] * B[1]),
+                 p.baro_noise_sigma_m ** 2, th["mag"], th["baro"], th["airspeed"]], self._axis, B, self.psd])
+            self._tick_res = np.zeros((3, 3))
+            self._tick_scratch = (F, T, R3, q4, self._H3, self._nu3, self._r3, self._S3, self._PHt, self._K,
+                                  self._work)
+            self._tick = tick_kernel
         else:
             self._predict = predict_numpy
+            self._tick = None
         self.reset()
 
     # ------------------------------------------------------------ state
@@ -774,7 +788,14 @@ class Eskf:
     def process(self, sample) -> None:
         """Take a tick's sensor sample (:class:`sitl.sensors.tick.SensorSample`, or anything with
         ``imu``, ``mag``, ``baro``, ``gps``, ``airspeed``): predict with the IMU, then fuse each
-        reading that is new (its ``t_s`` not seen before)."""
+        reading that is new (its ``t_s`` not seen before).
+
+        With the kernels, once aligned and positioned, the prediction and the magnetometer, barometer
+        and airspeed updates are one compiled call (:func:`autopilot.estimation.kernels.tick_kernel`,
+        the same numbers as the separate updates)."""
+        if self._tick is not None and self.aligned and self.position_initialised and self.home_altitude_m is not None:
+            self._process_compiled(sample)
+            return
         imu = sample.imu
         if imu is not None and self._fresh("imu", imu.t_s):
             self.predict(imu.t_s, imu.accel_mps2, imu.gyro_radps)
@@ -783,6 +804,80 @@ class Eskf:
             r = getattr(sample, name)
             if r is not None and self._fresh(name, r.t_s):
                 fuse(r)
+
+    def _process_compiled(self, sample) -> None:
+        """:meth:`process` in one compiled call (but the GPS, and the airspeed after it, at a tick
+        with a GPS reading: the updates keep their order)."""
+        seen = self._seen
+        todo = 0
+        f = w = m_b = _NO_VECTOR
+        dt = h = ias = k = r_air = 0.0
+        imu = sample.imu
+        if imu is not None and seen.get("imu") != imu.t_s:
+            seen["imu"] = imu.t_s
+            t_imu = float(imu.t_s)
+            dt = t_imu - self.t_s
+            if dt > 0.0:
+                todo = 1
+                f = np.asarray(imu.accel_mps2, dtype=float)
+                w = np.asarray(imu.gyro_radps, dtype=float)
+        mag = sample.mag
+        if mag is not None and seen.get("mag") != mag.t_s:
+            seen["mag"] = mag.t_s
+            todo |= 2
+            m_b = np.asarray(mag.field_body_nT, dtype=float)
+        baro = sample.baro
+        if baro is not None and seen.get("baro") != baro.t_s:
+            seen["baro"] = baro.t_s
+            h = float(baro.pressure_altitude_m)
+            self._last_baro = (float(baro.t_s), h, float(baro.pressure_Pa), float(baro.temperature_K))
+            todo |= 4
+        gps = sample.gps
+        gps_new = gps is not None and seen.get("gps") != gps.t_s
+        if gps_new:
+            seen["gps"] = gps.t_s
+        air = sample.airspeed
+        air_new = air is not None and seen.get("airspeed") != air.t_s
+        if air_new:
+            seen["airspeed"] = air.t_s
+            if not gps_new:                          # (else after the GPS, below)
+                air_new = False
+                ias = float(air.indicated_airspeed_mps)
+                if ias >= self.params.airspeed_min_mps:
+                    rho = self._last_baro[2] / (_R_AIR * self._last_baro[3]) if self._last_baro is not None else _RHO0
+                    k = math.sqrt(rho / _RHO0)
+                    r_air = (self.params.airspeed_noise_sigma_Pa / (_RHO0 * ias)) ** 2
+                    todo |= 8
+        if todo:
+            res = self._tick_res
+            self._tick(self.x, self.P, f, w, dt, self._tick_c, self._f_body, self._acc_ned, m_b, h,
+                       self.home_altitude_m, ias, k, r_air, todo, res, *self._tick_scratch)
+            if todo & 1:
+                self.t_s = t_imu
+            if todo & 14:
+                rows = res.tolist()
+                if todo & 2:
+                    self._record("mag", float(mag.t_s), rows[0])
+                if todo & 4:
+                    self._record("baro", float(baro.t_s), rows[1])
+                if todo & 8:
+                    self._record("airspeed", float(air.t_s), rows[2])
+        if gps_new:
+            self.update_gps(gps)
+        if air_new:
+            self.update_airspeed(air)
+
+    def _record(self, name: str, t_s: float, row) -> None:
+        """A scalar measurement's innovation and counters (``row``: NIS, innovation, its variance), as
+        :meth:`_fuse` keeps them."""
+        nis = row[0]
+        threshold = self._threshold[name]
+        ok = nis <= threshold
+        self.innovations[name] = Innovation(t_s, np.array([row[1]]), np.array([[row[2]]]), nis, nis / threshold, ok)
+        if ok:
+            self.fused[name] += 1
+        else:
+            self.rejected[name] += 1
 
     def _fresh(self, name: str, t_s: float) -> bool:
         if self._seen.get(name) == t_s:

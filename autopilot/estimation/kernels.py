@@ -13,7 +13,7 @@ import math
 from sitl._jit import JIT_ENABLED, njit
 from sitl.physics.rigid_body import quat_to_dcm_into
 
-__all__ = ["JIT_ENABLED", "predict_kernel", "fuse_kernel"]
+__all__ = ["JIT_ENABLED", "predict_kernel", "fuse_kernel", "mag_heading_row", "airspeed_row", "tick_kernel"]
 
 N = 18
 
@@ -265,3 +265,51 @@ def airspeed_row(x, axis, k, H, R):
         if i < 2:
             H[0, 15 + i] = -r
     return k * (x0 * b0 + x1 * b1 + x2 * b2)
+
+
+@njit(borrow=True)
+def tick_kernel(x, P, accel_mps2, gyro_radps, dt_s, c, f_body, acc_ned, mag_body_nT, baro_altitude_m,
+                home_altitude_m, ias_mps, k_air, r_air, todo, res, F, T, R, q4, H, nu, r, S, PHt, K, work):
+    """One tick of the aligned, positioned filter in one call (``Eskf.process``): the IMU prediction,
+    then the magnetometer's heading, the barometer and the airspeed, each when its bit is in ``todo``
+    (1 predict, 2 magnetometer, 4 barometer, 8 airspeed), in that order, as ``Eskf.predict``,
+    ``update_mag``, ``update_baro`` and ``update_airspeed`` do with the kernels above (the same
+    numbers, bit for bit).
+
+    ``c``: the filter's constants (``Eskf._tick_constants``: gravity, the declination (rad), the
+    magnetometer's and barometer's noise variances and the four gates' thresholds (mag, baro,
+    airspeed), the pitot's axis (3), the field in NED (3), the process-noise PSDs (18)).
+    ``f_body`` (3) receives the bias-corrected specific force, ``acc_ned`` (3) the NED
+    acceleration; ``res`` (3 x 3) for the magnetometer, barometer and airspeed the NIS, the
+    innovation and its variance. The rest are scratch, as for :func:`predict_kernel` and
+    :func:`fuse_kernel`.
+    """
+    if todo & 1:
+        predict_kernel(x, P, accel_mps2, gyro_radps, dt_s, c[0], c[13:31], acc_ned, F, T, R, q4)
+        for i in range(3):
+            f_body[i] = accel_mps2[i] - x[13 + i]
+    if todo & 2:
+        v = mag_heading_row(x, c[10:13], c[1], mag_body_nT, H, R)
+        nu[0] = v
+        r[0] = c[2]
+        res[0, 0] = fuse_kernel(x, P, H, nu, r, 1, c[4], S, PHt, K, work, q4)
+        res[0, 1] = v
+        res[0, 2] = S[0, 0]
+    if todo & 4:
+        for j in range(N):
+            H[0, j] = 0.0
+        H[0, 8] = -1.0
+        H[0, 17] = 1.0
+        v = baro_altitude_m - (home_altitude_m - x[9] + x[18])
+        nu[0] = v
+        r[0] = c[3]
+        res[1, 0] = fuse_kernel(x, P, H, nu, r, 1, c[5], S, PHt, K, work, q4)
+        res[1, 1] = v
+        res[1, 2] = S[0, 0]
+    if todo & 8:
+        v = ias_mps - airspeed_row(x, c[7:10], k_air, H, R)
+        nu[0] = v
+        r[0] = r_air
+        res[2, 0] = fuse_kernel(x, P, H, nu, r, 1, c[6], S, PHt, K, work, q4)
+        res[2, 1] = v
+        res[2, 2] = S[0, 0]

@@ -256,6 +256,41 @@ def test_process_takes_a_tick_sample_as_the_separate_updates_do():
     assert a.converged and np.array_equal(a.x, b.x)
 
 
+@pytest.mark.skipif(not JIT_ENABLED, reason="numba is off")
+@pytest.mark.parametrize("traj", [et.circle(), et.straight()], ids=["circle", "straight"])
+def test_the_one_call_tick_gives_the_separate_updates_numbers_bit_for_bit(traj):
+    """Aligned and positioned, process() runs the prediction and the magnetometer, barometer and
+    airspeed updates in one compiled call: the same state, covariance, innovations and counters as
+    the separate updates, bit for bit, GPS ticks included (the airspeed fused after the GPS)."""
+    from sitl.sensors.tick import SensorSample, tick_mean_rates, tick_mean_specific_force
+    a, b = Eskf(), Eskf()
+    suite = et.SensorSuite(et.sensor_params(), seed=4, home=et.HOME)
+    latest, prev, fast = [None] * 5, None, 0
+    wind = np.array([2.0, -1.0, 0.0])
+    for k in range(2500):
+        p, v, q = traj(k * 0.01)
+        fb = et.ned_to_body(q, [0.0, 0.0, -et.G]) if prev is None else np.array(
+            tick_mean_specific_force(prev[1], v, prev[2], q, 0.01, et.G))
+        wb = np.zeros(3) if prev is None else np.array(tick_mean_rates(prev[2], q, 0.01))
+        prev = (p, v, q)
+        r = suite.poll(k * 10_000, fb, wb, None, q, p, v, et.ned_to_body(q, v - wind))
+        latest = [n if n is not None else o for n, o in zip(r, latest)]
+        fast += a.aligned and a.position_initialised
+        a.process(SensorSample(k * 0.01, *latest))
+        b.predict(r.imu.t_s, r.imu.accel_mps2, r.imu.gyro_radps)
+        for reading, fuse in zip(r[1:], (b.update_mag, b.update_baro, b.update_gps, b.update_airspeed)):
+            if reading is not None:
+                fuse(reading)
+        assert a.x.tobytes() == b.x.tobytes() and a.P.tobytes() == b.P.tobytes(), k
+    assert fast > 2000 and a.fused["airspeed"] > 500 and a.fused["gps_pos"] > 50
+    assert a.fused == b.fused and a.rejected == b.rejected and a.innovations.keys() == b.innovations.keys()
+    for name, inn in a.innovations.items():
+        other = b.innovations[name]
+        assert inn.t_s == other.t_s and inn.nis == other.nis and inn.accepted == other.accepted
+        assert inn.innovation.tobytes() == other.innovation.tobytes()
+        assert inn.variance.tobytes() == other.variance.tobytes()
+
+
 def test_parameters_validate_with_the_source_and_key_in_the_error():
     assert EstimatorParams.from_mapping({}, "v.toml") == EstimatorParams()
     p = EstimatorParams.from_mapping({"mag_gate_sigma": 4, "gps_use_height": False}, "v.toml")
