@@ -13,7 +13,8 @@ import math
 from sitl._jit import JIT_ENABLED, njit
 from sitl.physics.rigid_body import quat_to_dcm_into
 
-__all__ = ["JIT_ENABLED", "predict_kernel", "fuse_kernel", "mag_heading_row", "airspeed_row", "tick_kernel"]
+__all__ = ["JIT_ENABLED", "predict_kernel", "fuse_kernel", "mag_heading_row", "airspeed_row", "tick_kernel",
+           "estimate_kernel"]
 
 N = 18
 
@@ -313,3 +314,29 @@ def tick_kernel(x, P, accel_mps2, gyro_radps, dt_s, c, f_body, acc_ned, mag_body
         res[2, 0] = fuse_kernel(x, P, H, nu, r, 1, c[6], S, PHt, K, work, q4)
         res[2, 1] = v
         res[2, 2] = S[0, 0]
+
+
+@njit(borrow=True)
+def estimate_kernel(x, xs, gyro_radps, has_gyro, rates_radps, v_out, wind_out):
+    """The estimated sample's numbers (``OnboardEstimator.step``) from the nominal state ``x``: into the
+    plant state ``xs`` its position, body velocity ``R^T v``, quaternion and rates (the gyro's minus
+    its estimated bias; ``rates_radps`` without a gyro reading, ``has_gyro`` False); the NED
+    velocity into ``v_out`` (3), the wind (north, east, 0) into ``wind_out`` (3). (The airspeed is
+    the caller's: Python's ``a ** 2`` and compiled code's square differ in the last bit now and then.)"""
+    qw, qx, qy, qz = x[0], x[1], x[2], x[3]
+    vn, ve, vd = x[4], x[5], x[6]
+    wn, we = x[16], x[17]
+    xs[0] = x[7]
+    xs[1] = x[8]
+    xs[2] = x[9]
+    xs[3] = (1 - 2 * (qy * qy + qz * qz)) * vn + 2 * (qx * qy + qw * qz) * ve + 2 * (qx * qz - qw * qy) * vd
+    xs[4] = 2 * (qx * qy - qw * qz) * vn + (1 - 2 * (qx * qx + qz * qz)) * ve + 2 * (qy * qz + qw * qx) * vd
+    xs[5] = 2 * (qx * qz + qw * qy) * vn + 2 * (qy * qz - qw * qx) * ve + (1 - 2 * (qx * qx + qy * qy)) * vd
+    for i in range(4):
+        xs[6 + i] = x[i]
+    for i in range(3):
+        xs[10 + i] = gyro_radps[i] - x[10 + i] if has_gyro else rates_radps[i]
+        v_out[i] = x[4 + i]
+    wind_out[0] = wn
+    wind_out[1] = we
+    wind_out[2] = 0.0

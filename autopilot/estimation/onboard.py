@@ -56,6 +56,11 @@ ESTIMATE_LOG_COLUMNS = ("est_north_m", "est_east_m", "est_down_m", "est_vn_mps",
 _FIX_3D = 3
 
 _CONJ = np.array([1.0, -1.0, -1.0, -1.0])
+#: the gyro argument of the sample kernel without a gyro reading (not read)
+_NO_VECTOR = np.zeros(3)
+#: the truth sample's fields the estimate replaces, in the order the compiled step fills them
+_ESTIMATED = ("x", "position_ned_m", "velocity_ned_mps", "velocity_body_mps", "quaternion", "rates_radps",
+              "airspeed_mps", "wind_ned_mps")
 
 
 class OnboardEstimator:
@@ -71,6 +76,10 @@ class OnboardEstimator:
 
     def __init__(self, params: EstimatorParams | None = None, home_altitude_m: float | None = None):
         self.filter = Eskf(params or EstimatorParams(), home_altitude_m)
+        self._estimate = self._fields = None
+        if self.filter.use_jit:
+            from autopilot.estimation.kernels import estimate_kernel
+            self._estimate = estimate_kernel
         #: the last estimated sample (None before the first tick)
         self.sample = None
         self._truth = None
@@ -121,6 +130,8 @@ class OnboardEstimator:
         f = self.filter
         f.process(sens)
         x = f.x
+        if self._estimate is not None:
+            return self._step_compiled(truth, sens, x)
         xl = x.tolist()
         # (in floats: this runs every tick, and numpy's small-array calls cost more than the arithmetic)
         qw, qx, qy, qz = xl[0:4]
@@ -141,6 +152,25 @@ class OnboardEstimator:
         self.sample = truth._replace(x=xs, position_ned_m=xs[0:3], velocity_ned_mps=v, velocity_body_mps=xs[3:6],
                                      quaternion=xs[6:10], rates_radps=xs[10:13], airspeed_mps=airspeed,
                                      wind_ned_mps=wind)
+        return self.sample
+
+    def _step_compiled(self, truth, sens, x):
+        """:meth:`step`'s sample by the compiled kernel (the same numbers)."""
+        xs = truth.x.copy()                           # the truth's buffer belongs to the loop
+        v, wind = np.empty(3), np.empty(3)
+        imu = sens.imu
+        gyro = _NO_VECTOR if imu is None else np.asarray(imu.gyro_radps, dtype=float)
+        self._estimate(x, xs, gyro, imu is not None, truth.rates_radps, v, wind)
+        vn, ve, vd = v.tolist()
+        wn, we = x[16:18].tolist()
+        airspeed = math.sqrt((vn - wn) ** 2 + (ve - we) ** 2 + vd * vd)
+        kind = type(truth)
+        if self._fields is None or self._fields[0] is not kind:        # the fields' places, once per type
+            self._fields = (kind, tuple(truth._fields.index(n) for n in _ESTIMATED))
+        vals = list(truth)
+        for i, value in zip(self._fields[1], (xs, xs[0:3], v, xs[3:6], xs[6:10], xs[10:13], airspeed, wind)):
+            vals[i] = value
+        self.sample = truth._make(vals)
         return self.sample
 
     # ------------------------------------------------------------------ health

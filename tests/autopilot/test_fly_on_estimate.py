@@ -175,3 +175,33 @@ def test_the_vehicle_files_estimator_table(name, tmp_path):
     bad.write_text(src.replace("accel_noise_density_mps2_rthz = 0.02", "accel_noise_density_mps2_rthz = -1"))
     with pytest.raises(ParamError, match=r"estimator\.accel_noise_density_mps2_rthz: expected"):
         OnboardEstimator.for_vehicle(load_vehicle(str(bad)))
+
+
+@pytest.mark.skipif(not __import__("autopilot.estimation.kernels", fromlist=["JIT_ENABLED"]).JIT_ENABLED,
+                    reason="numba is off")
+def test_the_compiled_estimated_sample_is_the_reference_one_bit_for_bit():
+    """OnboardEstimator.step's sample by its kernel and by the Python reference: every field the same
+    bits, over 40 s of a tumbling truth (aligned, fixed, fused)."""
+    from sitl.physics.vehicle import load_vehicle
+    from sitl.sensors.tick import TickSensors
+    from autopilot.estimation.onboard import OnboardEstimator
+    v = load_vehicle("hybrid_quadrotor")
+    x, u = v.resting_state(0.0, 0.0), np.zeros(v.nu)
+    sensors = TickSensors.for_vehicle(v, 0.01, seed=5)
+    sensors.suite.gps.params = __import__("dataclasses").replace(sensors.suite.gps.params, time_to_fix_s=0.0)
+    compiled, reference = OnboardEstimator.for_vehicle(v), OnboardEstimator.for_vehicle(v)
+    reference._estimate = None
+    rng = np.random.default_rng(1)
+    for k in range(4000):
+        x = x.copy()
+        x[3:6] += rng.normal(0.0, 0.02, 3)                  # body velocity and rates wander
+        x[10:13] = 0.3 * np.sin(0.01 * k + np.arange(3))
+        x[0:3] += 0.01 * x[3:6]
+        truth = sensors.attach(v.truth(k * 0.01, x, u))
+        a, b = compiled.step(truth), reference.step(truth)
+        for name, fa, fb in zip(truth._fields, a, b):
+            if isinstance(fa, np.ndarray):
+                assert fa.dtype == fb.dtype and fa.tobytes() == fb.tobytes(), (k, name)
+            else:
+                assert type(fa) is type(fb) and (fa == fb or fa != fa and fb != fb), (k, name)
+    assert compiled.filter.position_initialised and compiled.filter.fused["gps_pos"] > 100
