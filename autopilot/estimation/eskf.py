@@ -504,9 +504,12 @@ class Eskf:
         pre-arm check asks."""
         if not (self.aligned and self.position_initialised and self.aiding_position):
             return False
-        p = self.params
         tilt, yaw = self.attitude_sigmas_rad()
-        d = np.diag(self.P)
+        return self._converged(tilt, yaw, np.diag(self.P))
+
+    def _converged(self, tilt: float, yaw: float, d: np.ndarray) -> bool:
+        """:attr:`converged`'s thresholds on the attitude sigmas and the covariance's diagonal ``d``."""
+        p = self.params
         return bool(tilt < math.radians(p.converged_tilt_sigma_deg) and yaw < math.radians(p.converged_yaw_sigma_deg)
                     and math.sqrt(d[VEL:VEL + 3].max()) < p.converged_velocity_sigma_mps
                     and math.sqrt(d[POS:POS + 2].max()) < p.converged_position_sigma_m)
@@ -516,9 +519,12 @@ class Eskf:
         tilt, yaw = self.attitude_sigmas_rad()
         d = np.diag(self.P)
         ratio = lambda k: self.innovations[k].test_ratio if k in self.innovations else 0.0     # noqa: E731
+        aiding = self.aiding_position
+        # (converged from the sigmas at hand: the attitude's cost a few 3x3 products)
+        converged = self.aligned and self.position_initialised and aiding and self._converged(tilt, yaw, d)
         return EstimatorStatus(
             t_s=float(self.t_s or 0.0), aligned=self.aligned, position_initialised=self.position_initialised,
-            aiding_position=self.aiding_position, converged=self.converged,
+            aiding_position=aiding, converged=bool(converged),
             velocity_test_ratio=ratio("gps_vel"), position_test_ratio=ratio("gps_pos"),
             height_test_ratio=ratio("baro"), mag_test_ratio=ratio("mag"), airspeed_test_ratio=ratio("airspeed"),
             healthy={k: v.accepted for k, v in self.innovations.items()},
