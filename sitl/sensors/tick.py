@@ -23,6 +23,10 @@ Simplifications (named)
   vibration is still one sample of the sinusoid at ``t1`` (no anti-aliasing: it aliases).
   At the first tick (and after the state was set from outside) there is no previous tick: the
   acceleration is taken as zero and the rates as the truth's.
+* **Compiled.** With numba (:attr:`TickSensors.use_jit`) the IMU, magnetometer, barometer and
+  airspeed samples of a tick are one call of :func:`sitl.sensors.kernels.tick_kernel`, the same
+  arithmetic in the same order on the models' state arrays: the readings are those of the models'
+  ``sample`` methods, bit for bit. The GPS and the faults are applied in Python.
 * **VIBRATION** is ArduPilot's measure of the accelerometer's high-frequency content: each
   axis's reading minus its 5 Hz low-pass, squared and low-passed at 2 Hz, square-rooted
   (m/s^2 RMS); the clipping count is of accelerometer samples with an axis at its range.
