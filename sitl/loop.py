@@ -599,6 +599,8 @@ class SimLoop:
         # load the compiled kernels now, not inside the first paced tick
         self.vehicle.truth(self.t_s, self.x, self.u, self.crashed)
         self.vehicle.advance_sampled(self.x, self.u, self.t_s, 1, self.dt_s, self.t_s + self.dt_s)
+        if callable(getattr(self.sensors, "warm_up", None)):
+            self.sensors.warm_up()
         if self._use_physics_thread:
             # one job now: the thread's kernel is compiled or loaded, and running, before the clock starts
             self._physics_thread = _physics_thread.PhysicsThread(self.vehicle, self.dt_s)

@@ -117,6 +117,14 @@ class OnboardEstimator:
         f.update_baro(Reading(t_s=t, pressure_altitude_m=0.0, pressure_Pa=101325.0, temperature_K=288.15))
         f.update_airspeed(Reading(t_s=t, indicated_airspeed_mps=10.0))
         f.status()
+        # a tick through process() (aligned and positioned: the one-call kernel) and the sample's kernel
+        t += 0.01
+        f.process(Reading(imu=Reading(t_s=t, accel_mps2=np.array([0.0, 0.0, -g]), gyro_radps=np.zeros(3)),
+                          mag=Reading(t_s=t, field_body_nT=f.field_ned_nT.copy()),
+                          baro=Reading(t_s=t, pressure_altitude_m=0.0, pressure_Pa=101325.0, temperature_K=288.15),
+                          gps=None, airspeed=Reading(t_s=t, indicated_airspeed_mps=10.0)))
+        if self._estimate is not None:
+            self._estimate(f.x, np.zeros(13), np.zeros(3), True, np.zeros(3), np.zeros(3), np.zeros(3))
 
     # ------------------------------------------------------------------ each tick
     def step(self, truth):

@@ -241,6 +241,16 @@ class TickSensors:
         suite = SensorSuite(params, seed, home, env.temperature_offset_K, axes)
         return cls(suite, tick_s, env.gravity_mps2)
 
+    def warm_up(self) -> None:
+        """Load (or on a fresh machine compile) the compiled kernels now, on copies of the state (which
+        stays untouched), not inside the first tick of a paced run."""
+        if not self.use_jit:
+            return
+        a = [x.copy() for x in self._arrays]
+        v, q = np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0])
+        self._kernel(0, 0.0, v, q, v, _NO_ROTORS, False, 0.0, v, True, *a)
+        self._vibration_kernel(v, a[0], a[1])
+
     def reset(self, seed: int | None = None) -> None:
         """Every sensor restarted (:meth:`SensorSuite.reset`), no previous tick."""
         self.suite.reset(seed)

@@ -182,12 +182,13 @@ def _same(a, b):
 def test_the_compiled_tick_reads_what_the_models_read_bit_for_bit(quad):
     """The kernel (sitl.sensors.kernels) against the models' own sample methods, over 40 s with faults
     set and cleared, a discontinuity, a reset with another seed and noise blocks used up (12 draws a
-    tick: a new IMU block every 341 ticks)."""
+    tick: a new IMU block every 341 ticks); the kernel's warm-up changes nothing."""
     runs = []
     for use_jit in (True, False):
         ts = TickSensors.for_vehicle(quad, T, seed=7)
         ts.use_jit = use_jit and ts.use_jit
         assert ts.use_jit is use_jit
+        ts.warm_up()                                 # (loads the kernel on copies: the state untouched)
         out = []
         for k, truth in _truths(quad, 4000):
             if k == 1500:
