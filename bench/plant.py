@@ -7,6 +7,10 @@ after a warm-up that excludes compilation, and prints steps/s.  In the same run 
 times JSBSim's c172x at 1 kHz (``pip install jsbsim``), the reference the
 project's target is set against (Hybrid Plane >= 2x JSBSim).
 
+``--options lifting_line,slipstream`` adds rows for each vehicle with those physics options of
+its file turned on (``wing_model = "lifting_line"``, ``slipstream = true``; both off in the
+shipped files); the option may be repeated, one set of rows per set of options.
+
 Both are timed the same way, best of ``--repeats`` rounds in which every model
 runs once (interleaved, so that the ratios compare the models at the same
 machine speed): by default on the CPU time of the calling thread
@@ -17,11 +21,24 @@ wall`` times wall-clock instead (``time.perf_counter``).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 import time
 
 
 CLOCKS = {"cpu": time.thread_time, "wall": time.perf_counter}
+
+#: the physics options ``--options`` turns on, as fields of the vehicle file (``VehicleParams``)
+OPTIONS = {"lifting_line": {"wing_model": "lifting_line"}, "slipstream": {"slipstream": True}}
+
+
+def parse_options(text: str) -> tuple[str, ...]:
+    """``"lifting_line,slipstream"`` -> ``("lifting_line", "slipstream")`` (each a key of :data:`OPTIONS`)."""
+    names = tuple(n.strip() for n in text.split(",") if n.strip())
+    bad = [n for n in names if n not in OPTIONS]
+    if bad or not names:
+        raise argparse.ArgumentTypeError(f"options are a comma-separated list of {', '.join(OPTIONS)}; got {text!r}")
+    return names
 
 
 def _cruise(v):
@@ -34,12 +51,16 @@ def _cruise(v):
     return p.x, p.u
 
 
-def vehicle_runners(name: str) -> dict:
-    """``{condition: run(n)}``: ``n`` compiled steps of the vehicle from hover or trimmed cruise."""
-    from sitl.physics.vehicle import load_vehicle
+def vehicle_runners(name: str, options: tuple[str, ...] = ()) -> dict:
+    """``{condition: run(n)}``: ``n`` compiled steps of the vehicle from hover or trimmed cruise,
+    with the physics ``options`` (keys of :data:`OPTIONS`) turned on."""
+    from sitl.physics.vehicle import Vehicle, load_vehicle
     from sitl.physics.equilibrium import hover_state_and_inputs
 
     v = load_vehicle(name)
+    if options:
+        fields = {k: val for o in options for k, val in OPTIONS[o].items()}
+        v = Vehicle(dataclasses.replace(v.params, **fields), v.source)
     out = {}
     for label, make in (("hover", hover_state_and_inputs), ("cruise 13 m/s", _cruise)):
         x, u = make(v)
@@ -111,23 +132,29 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=5, help="timings per figure, the best is kept (default 5)")
     ap.add_argument("--clock", choices=sorted(CLOCKS), default="cpu",
                     help="cpu: CPU time of this thread (default); wall: wall-clock")
+    ap.add_argument("--options", type=parse_options, action="append", default=[], metavar="NAME[,NAME]",
+                    help=f"also time each vehicle with these physics options on ({', '.join(OPTIONS)}); "
+                         "repeat for several sets")
     args = ap.parse_args(argv)
     runners = {}
     js_run = jsbsim_runner()
     if js_run is not None:
         runners["JSBSim c172x"] = js_run
     for name in ("hybrid_quadrotor", "hybrid_plane"):
-        for label, run in vehicle_runners(name).items():
-            runners[f"{name} {label}"] = run
+        for options in [()] + args.options:
+            tag = f" [{'+'.join(options)}]" if options else ""
+            for label, run in vehicle_runners(name, options).items():
+                runners[f"{name} {label}{tag}"] = run
     sps = timed(runners, args.steps, args.repeats, CLOCKS[args.clock])
     js = sps.get("JSBSim c172x")
     print(f"best of {args.repeats} x {args.steps} steps, {args.clock} clock, the models interleaved in every round")
-    print(f"{'model':34s} {'steps/s':>12s} {'x real time':>12s} {'vs JSBSim':>10s}")
+    width = max(34, *(len(k) + 8 for k in sps))
+    print(f"{'model':{width}s} {'steps/s':>12s} {'x real time':>12s} {'vs JSBSim':>10s}")
     if js is None:
         print("JSBSim not installed (pip install jsbsim): no reference figure")
     for k, v in sps.items():
         ratio = f"{v / js:10.2f}" if js else f"{'-':>10s}"
-        print(f"{k + ' @ 1 kHz':34s} {v:12,.0f} {v / 1000:12.1f} {ratio}")
+        print(f"{k + ' @ 1 kHz':{width}s} {v:12,.0f} {v / 1000:12.1f} {ratio}")
     print("target: hybrid_plane >= 2.00 x JSBSim")
     return 0
 
