@@ -207,7 +207,9 @@ class AutopilotParams:
         arrival descends to a lower target once braked to the axial speed), m.
     hover_leg_max_m : float
         Envelope profile: a leg at most this long (m, horizontally) is flown hovering, at the
-        axial speed, rather than on the wing (0: only those within ``transition_distance_m``).
+        axial speed, rather than on the wing (0: only those within ``transition_distance_m``);
+        down a tail wind ``w`` (m/s) the length is ``1 + w / axial_max_speed_mps`` times this,
+        hovering making good the tail wind too.
     departure_lead_mps : float
         Envelope profile: departing, the reference speed leads the airspeed (or the ground speed
         along the heading, if more) by at most this, m/s.

@@ -47,6 +47,7 @@ ALIGN_BELOW_LEGS = 5.0      # legs shorter than this many transition distances a
 ALIGN_ABOVE_DEG = 20.0      # ...when the target is farther off the heading than this (deg);
 ALIGN_ALWAYS_DEG = 100.0    # any leg aligns first when its target is farther off than this (deg)
 ALIGN_RATE_DEGPS = 20.0     # heading-reference rate while aligning (deg/s)
+ALIGN_GRACE_S = 5.0         # envelope: aligning, the time the nose has to follow its reference there (s)
 ALIGN_RATE_TAU_S = 1.0      # envelope: aligning, the body-rate reference is the heading error over this (s)
 #: guidance profiles (``guidance_profile``)
 PROFILE_ENVELOPE, PROFILE_THESIS = 0, 1
@@ -483,7 +484,7 @@ class Autopilot:
         far = dist > self.p.transition_distance_m and self.forward_allowed
         self._replan = False
         if self.p.guidance_profile == PROFILE_ENVELOPE:
-            far = far and dist > self.p.hover_leg_max_m
+            far = far and dist > self._hover_leg_m(pos)
             self._goto_envelope(pos, dist, far)
             return
         if self.phase in (DEPART, FORWARD):
@@ -507,6 +508,21 @@ class Autopilot:
                     self.phase = ALIGN
                     self.hold = np.array(pos, float)
                     self._align_s = 0.0
+
+    def _hover_leg_m(self, pos) -> float:
+        """Envelope profile: the longest leg to the target flown hovering (m): ``hover_leg_max_m``,
+        lengthened down a tail wind in the ratio of the hovering ground speed it makes good
+        (:meth:`_downwind_carrot_m`) to the axial speed, so that it is a time at the axial speed.
+        A quadplane departing a 114 m leg down a 4.8 m/s wind never reached the wing's speed,
+        braked from 9 m/s of airspeed and overshot by 49 m; hovering, it drifts there at 7.8 m/s."""
+        lim = self.p.hover_leg_max_m
+        dn, de = float(self.target[0] - pos[0]), float(self.target[1] - pos[1])
+        d = math.hypot(dn, de)
+        wind = self._wind if self._wind is not None else (self._last.wind_ned_mps if self._last is not None else None)
+        if lim <= 0.0 or wind is None or d <= 0.0:
+            return lim
+        tail = (float(wind[0]) * dn + float(wind[1]) * de) / d
+        return lim * (1.0 + max(0.0, tail) / self.p.axial_max_speed_mps)
 
     def _on_the_wing(self) -> bool:
         """Flying a forward leg at speed: departing, forward, or still braking from it."""
@@ -1709,12 +1725,20 @@ class Autopilot:
             # (envelope: the rate the LQRs are given: towards the target at the reference's rate
             # until the nose is within a second of it, whether or not the reference is there)
             yaw_rate = min(step, max(-step, wrap_pi(brg - wing_heading(q)) * dt / ALIGN_RATE_TAU_S)) / dt
-            self._align_s += dt
             # depart once facing the target (or after the time a half turn takes, and 5 s more:
             # a heading held a few degrees off in a gust must not keep the vehicle here)
-            # (envelope profile: and at the leg's height when it climbs, see _goto_envelope)
+            # (envelope profile: 5 s after the reference faces it, whatever the turn: in 5-8 m/s of
+            # wind the quadplane's fin held the nose 30-90 deg off a target across or down the
+            # wind, and a quarter turn waited the half turn's 14 s for nothing; and at the leg's
+            # height when it climbs, see _goto_envelope)
+            if self.p.guidance_profile != PROFILE_ENVELOPE:
+                self._align_s += dt
+                grace = 180.0 / ALIGN_RATE_DEGPS + 5.0
+            else:
+                self._align_s += dt if abs(err) <= step else 0.0
+                grace = ALIGN_GRACE_S
             if abs(err) <= step and (abs(wrap_pi(brg - wing_heading(q))) < math.radians(3.0)
-                                     or self._align_s > 180.0 / ALIGN_RATE_DEGPS + 5.0) \
+                                     or self._align_s > grace) \
                     and pos_l[2] - self.hold[2] < CLIMB_FIRST_M:
                 self.phase = DEPART
                 goal = self.target
@@ -1858,6 +1882,14 @@ class Autopilot:
                                    * max(0.0, dist_h - self.p.transition_distance_m))
                     along = (self._wind[0] * to_goal[0] + self._wind[1] * to_goal[1]) / dist_h
                     self.v_ref = min(self.v_ref, max(0.0, vg - along))
+                    if self.v_ref > max(self.p.axial_max_speed_mps, math.hypot(self._wind[0], self._wind[1])):
+                        # the crab grows as the airspeed falls: held at its cruise value, a 5.6 m/s
+                        # cross wind drifted a braking quadplane 19 m off the target and it overshot
+                        # by 27 m (turned at the wing's rate, as in FORWARD)
+                        va = max(self.v_ref, self._airspeed_lp, 1.0)
+                        bearing = self._crabbed(math.atan2(to_goal[1], to_goal[0]), va)
+                        step = self._wing_turn_rate_radps(va) * dt
+                        self.heading_ref = wrap_pi(self.heading_ref + min(step, max(-step, wrap_pi(bearing - self.heading_ref))))
             else:
                 self.v_ref = 0.0
             if self.heading_ref is None:
@@ -1949,10 +1981,13 @@ class Autopilot:
             # at 3 deg alone, the quadplane yawed at 3 deg/s and ALIGN ran to its time limit
             # even in calm air, departing up to 60 deg off)
             yaw_rate = 0.0
+        carrot = self.p.axial_max_speed_mps / kp
+        if envelope and self.phase == ARRIVE and self.target is not None and not braking and dist_h > 0.0:
+            carrot = self._downwind_carrot_m(to_goal, dist_h, carrot)
         fa, ia = self._tables or self._law_tables()
         u = _control_law(x, truth.wind_ned_mps, fa, ia, to_goal[0], to_goal[1], to_goal[2],
                          self.heading_ref, self.v_ref, v_blend, v_ff, forward | stop << 1 | axial_only << 2, lim, kp,
-                         self.p.axial_max_speed_mps / kp, max(truth.battery_V, 0.0), h_auth, path, yaw_rate)
+                         carrot, max(truth.battery_V, 0.0), h_auth, path, yaw_rate)
         nr = self.vehicle.n_rotors
         return ActuatorCommand(u[:nr], u[nr:])
 
@@ -1993,6 +2028,26 @@ class Autopilot:
         step = math.radians(WING_PATH_RATE_DEGPS) * dt
         self._path += min(step, max(-step, want - self._path))
         return self._path
+
+    def _downwind_carrot_m(self, to_goal: list, dist_h: float, carrot_m: float) -> float:
+        """Envelope profile, hovering to a goto's target: the carrot's length (m) with the tail wind
+        made good (``to_goal``'s height clamped in place to the axial ``carrot_m``).
+
+        The axial speed limit is the speed over the ground; down a tail wind it asked a hovering
+        vehicle to fly backwards through the air: the quadplane braked from the wing in a 7.4 m/s
+        tail wind crawled the last 150 m at 3.8 m/s (30 s).  Here the horizontal limit is the axial
+        speed plus the low-passed tail wind along the way (the airspeed within the axial speed),
+        at most the speed braking at ``acceleration_mps2`` to the axial speed at the target allows;
+        the height's share stays within the axial carrot, so the vertical speed is unchanged.
+        """
+        tail = (self._wind[0] * to_goal[0] + self._wind[1] * to_goal[1]) / dist_h if self._wind else 0.0
+        if tail <= 0.0:
+            return carrot_m
+        kp = self.p.position_gain_per_s
+        va = self.p.axial_max_speed_mps
+        v = min(va + tail, math.sqrt(va * va + 2.0 * self.p.acceleration_mps2 * dist_h))
+        to_goal[2] = min(carrot_m, max(-carrot_m, to_goal[2]))
+        return max(carrot_m, v / kp)
 
     def _integrate_hold(self, to_goal: list, forward: bool, dist_h: float, dt: float):
         """Envelope profile: integral action on the position error while hovering at a point

@@ -119,7 +119,7 @@ PARAMS: tuple[ParamDef, ...] = (
     ParamDef("GUID_WING_ALT", "wing_min_alt_m", None, None, REAL32,
              "envelope profile: forward legs are flown on the wing at least this high above home, m"),
     ParamDef("GUID_HOVER_LEG", "hover_leg_max_m", None, None, REAL32,
-             "envelope profile: a leg at most this long is flown hovering, not on the wing (0: only within Q_TRANS_DIST), m"),
+             "envelope profile: a leg at most this long is flown hovering, not on the wing (longer down a tail wind; 0: only within Q_TRANS_DIST), m"),
     ParamDef("GUID_PROFILE", "guidance_profile", None, None, INT32,
              "how legs are flown: 0 envelope (stop, face, straight legs, braked arrival), 1 thesis rules"),
     ParamDef("GUID_WVANE_WIND", "weathervane_wind_mps", None, None, REAL32,

@@ -304,15 +304,21 @@ def test_a_target_the_turn_cannot_reach_is_faced_again_not_looped_to(monkeypatch
     """Run 409 of the quadplane's envelope campaign: a 48 m leg up a 7.5 m/s wind.  The gusts
     yawed the hovering plane off the leg, it departed 30 deg off, and on the wing (6 deg/s) it
     could not turn onto the target before passing it.  It flew a loop, was blown 450 m downwind,
-    and the leg timed out.  Now the rehearsed turn shows the target falling behind: the plane
-    brakes, faces it and flies the leg again."""
+    and the leg timed out.  The rehearsed turn shows such a target falling behind (a target
+    abeam inside the turn, or behind), and not one ahead; run 409 now arrives without a loop
+    (its alignment no longer waits out the half turn's 14 s with the nose held off by the fin, so
+    it departs facing the target and the rehearsal is not needed there)."""
     from autopilot.campaign.run import fly_run
     from autopilot.campaign.spec import find_spec, load_spec
+    ap = Autopilot(load_vehicle("hybrid_plane"))
+    ap.heading_ref, ap.v_ref, ap._airspeed_lp, ap._wind = 0.0, 13.0, 13.0, [0.0, 0.0]
+    assert ap._turn_reaches([400.0, 100.0])          # ahead and a little off: turned to
+    assert not ap._turn_reaches([20.0, 60.0])        # abeam, inside the 124 m turn
+    assert not ap._turn_reaches([-30.0, 40.0])       # behind
     said = _said(monkeypatch)
     # (the leg on the wing, as then: GUID_HOVER_LEG now hovers a leg this short)
     spec = dataclasses.replace(load_spec(find_spec("envelope_hybrid_plane")), autopilot={"hover_leg_max_m": 0.0})
     res = fly_run(spec, 409, keep=True)
-    assert "target out of the turn's reach: stopping to face it" in said
     assert not [t for t in said if "circling" in t]
     legs = [leg for leg in res.legs if leg["kind"] == "goto"]
     assert [leg["outcome"] for leg in legs] == ["arrived", "arrived"]
@@ -414,3 +420,72 @@ def test_a_short_leg_is_flown_hovering():
     assert f.metrics["settle_time_s"] < 1.5 * (60.0 / 13.0 + 20.0)
     f = fly("hybrid_plane", [0, 0, -30], [[0, 100, -30]], duration_s=15)
     assert "depart" in f.phases
+
+
+def test_hovering_down_a_tail_wind_makes_it_good():
+    """Hovering to a goto's target, the axial speed limit (a speed over the ground) is raised by
+    the tail wind along the way, within the braking profile to the target: the axial limit down a
+    7.4 m/s wind asked the quadplane braked from the wing to fly backwards through the air, and it
+    crawled its last 150 m at 3.8 m/s.  Into the wind, or across it, the limit is the axial one;
+    the height's share of the carrot stays within the axial carrot."""
+    ap = Autopilot(load_vehicle("hybrid_plane"))
+    kp, va = ap.p.position_gain_per_s, ap.p.axial_max_speed_mps
+    axial = va / kp
+    ap._wind = [5.0, 0.0]
+    to = [100.0, 0.0, -20.0]
+    assert ap._downwind_carrot_m(to, 100.0, axial) == pytest.approx((va + 5.0) / kp)
+    assert to[2] == pytest.approx(-axial)
+    near = math.sqrt(va * va + 2.0 * ap.p.acceleration_mps2 * 4.0)       # braking to the target
+    assert ap._downwind_carrot_m([4.0, 0.0, 0.0], 4.0, axial) == pytest.approx(max(axial, near / kp))
+    for wind in ([-5.0, 0.0], [0.0, 5.0]):
+        ap._wind = wind
+        to = [100.0, 0.0, -20.0]
+        assert ap._downwind_carrot_m(to, 100.0, axial) == axial and to[2] == -20.0
+
+
+def test_a_leg_down_a_tail_wind_is_hovered_as_far_as_the_time_allows():
+    """The quadplane's legs hovered (GUID_HOVER_LEG, 80 m) are lengthened down a tail wind in the
+    ratio of the ground speed hovering makes good to the axial speed: departing a 114 m leg down
+    a 4.8 m/s wind (campaign run 72) it never reached the wing's speed, braked from 9 m/s and
+    overshot by 49 m.  150 m down a 5 m/s wind is hovered at more than twice the axial speed and
+    arrives within the envelope's time; into the wind the same leg is flown on the wing."""
+    ap = Autopilot(load_vehicle("hybrid_plane"))
+    ap.target = np.array([150.0, 0.0, -30.0])
+    ap._wind = [5.0, 0.0]
+    assert ap._hover_leg_m(np.zeros(3)) == pytest.approx(80.0 * (1.0 + 5.0 / ap.p.axial_max_speed_mps))
+    ap._wind = [-5.0, 0.0]
+    assert ap._hover_leg_m(np.zeros(3)) == 80.0
+    for wn, hovered in ((5.0, True), (-5.0, False)):
+        w = Wind.from_params(WindParams(steady_ned_mps=(wn, 0.0, 0.0)), duration_s=120)
+        f = fly("hybrid_plane", [0, 0, -30], [[0, 0, -30], [150, 0, -30]], wind=w, duration_s=25 if not hovered else 60)
+        assert ("depart" not in f.phases) == hovered and f.crashed is None
+        if hovered:
+            assert f.metrics["final_error_m"] < 1.0 and f.metrics["overshoot_m"] < 5.0
+            assert np.linalg.norm(f.x[:, 3:6], axis=1).max() > 2.0 * ap.p.axial_max_speed_mps
+            # the first target (the start) is held 3 s before the leg is sent
+            assert f.metrics["settle_time_s"] - 3.0 < 1.5 * (150.0 / 18.0 + 20.0)
+
+
+def test_braking_across_the_wind_the_crab_grows_as_the_airspeed_falls():
+    """Braking from the wing, the heading keeps turning to the crab that holds the track on the
+    target (as in cruise) while the airspeed is above the wind's: held at its cruise value, the
+    crab let a 6 m/s cross wind carry the braking quadplane 20 m off its track."""
+    w = Wind.from_params(WindParams(steady_ned_mps=(0.0, -6.0, 0.0)), duration_s=120)
+    f = fly("hybrid_plane", [0, 0, -30], [[0, 0, -30], [300, 0, -30]], wind=w, duration_s=90)
+    arriving = np.array([p == "arrive" for p in f.phases]) & (f.x[:, 0] > 50.0)
+    k = int(np.argmax(arriving))
+    assert arriving.any() and f.crashed is None and f.metrics["final_error_m"] < 1.0
+    assert np.abs(f.x[k:, 1]).max() < 17.0                  # (20.4 m with the cruise's crab)
+
+
+def test_aligning_in_a_wind_that_holds_the_nose_off_departs_once_its_reference_has_waited():
+    """Facing a target across a 7 m/s wind, the quadplane's fin holds its nose off the target;
+    the envelope profile departs 5 s (ALIGN_GRACE_S) after the heading reference faces it, not
+    after the half turn's 14 s whatever the turn (a quarter turn waited 14 s for nothing)."""
+    from autopilot.core import ALIGN_GRACE_S, ALIGN_RATE_DEGPS
+    w = Wind.from_params(WindParams(steady_ned_mps=(-7.0, 0.0, 0.0)), duration_s=80)
+    f = fly("hybrid_plane", [0, 0, -30], [[0, 0, -30], [0, 200, -30]], wind=w, duration_s=40)
+    dt = float(np.diff(f.t_s).mean())
+    aligning = f.phases.count("align") * dt
+    assert "depart" in f.phases and f.crashed is None
+    assert aligning < 90.0 / ALIGN_RATE_DEGPS + ALIGN_GRACE_S + 1.0 < 180.0 / ALIGN_RATE_DEGPS + 5.0
