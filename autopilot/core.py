@@ -1731,7 +1731,8 @@ class Autopilot:
             # wind the quadplane's fin held the nose 30-90 deg off a target across or down the
             # wind, and a quarter turn waited the half turn's 14 s for nothing; and at the leg's
             # height when it climbs, see _goto_envelope)
-            if self.p.guidance_profile != PROFILE_ENVELOPE:
+            if self.p.guidance_profile != PROFILE_ENVELOPE or self.p.weathervane_wind_mps <= 0.0:
+                # (the grace is for a vehicle whose fin turns it in the wind, one that weathervanes)
                 self._align_s += dt
                 grace = 180.0 / ALIGN_RATE_DEGPS + 5.0
             else:
@@ -1882,10 +1883,14 @@ class Autopilot:
                                    * max(0.0, dist_h - self.p.transition_distance_m))
                     along = (self._wind[0] * to_goal[0] + self._wind[1] * to_goal[1]) / dist_h
                     self.v_ref = min(self.v_ref, max(0.0, vg - along))
-                    if self.v_ref > max(self.p.axial_max_speed_mps, math.hypot(self._wind[0], self._wind[1])):
+                    if self.p.weathervane_wind_mps > 0.0 and \
+                            self.v_ref > max(self.p.axial_max_speed_mps, math.hypot(self._wind[0], self._wind[1])):
                         # the crab grows as the airspeed falls: held at its cruise value, a 5.6 m/s
                         # cross wind drifted a braking quadplane 19 m off the target and it overshot
-                        # by 27 m (turned at the wing's rate, as in FORWARD)
+                        # by 27 m (turned at the wing's rate, as in FORWARD).  Only for a vehicle that
+                        # weathervanes, one that brakes level: a tail-sitter's nose pitches up through
+                        # its back-transition, and turning its heading there ballooned one 17 m and
+                        # dived it 9 m below the target
                         va = max(self.v_ref, self._airspeed_lp, 1.0)
                         bearing = self._crabbed(math.atan2(to_goal[1], to_goal[0]), va)
                         step = self._wing_turn_rate_radps(va) * dt
@@ -2037,8 +2042,11 @@ class Autopilot:
         vehicle to fly backwards through the air: the quadplane braked from the wing in a 7.4 m/s
         tail wind crawled the last 150 m at 3.8 m/s (30 s).  Here the horizontal limit is the axial
         speed plus the low-passed tail wind along the way (the airspeed within the axial speed),
-        at most the speed braking at ``acceleration_mps2`` to the axial speed at the target allows;
-        the height's share stays within the axial carrot, so the vertical speed is unchanged.
+        at most the speed braking at ``acceleration_mps2`` to the axial speed at the target allows.
+        The height's share is the axial carrot's (``to_goal`` scaled in place to the carrot, the
+        horizontal to the longer reach), so the vertical speed is unchanged: with the height
+        clamped only, a hovering tail-sitter descending 15 m down a 3.4 m/s tail wind was asked
+        for 3 m/s instead of 2.4 and sank 10 m below its target.
         """
         tail = (self._wind[0] * to_goal[0] + self._wind[1] * to_goal[1]) / dist_h if self._wind else 0.0
         if tail <= 0.0:
@@ -2046,8 +2054,17 @@ class Autopilot:
         kp = self.p.position_gain_per_s
         va = self.p.axial_max_speed_mps
         v = min(va + tail, math.sqrt(va * va + 2.0 * self.p.acceleration_mps2 * dist_h))
-        to_goal[2] = min(carrot_m, max(-carrot_m, to_goal[2]))
-        return max(carrot_m, v / kp)
+        reach = v / kp
+        if reach <= carrot_m:
+            return carrot_m
+        # the carrot as the axial one would be (its height share kept), its horizontal share
+        # lengthened to ``reach``: handed over within its length, so the law does not scale it
+        f = min(1.0, carrot_m / math.sqrt(dist_h * dist_h + to_goal[2] * to_goal[2]))
+        h = min(dist_h, max(f * dist_h, reach)) / dist_h
+        to_goal[0] *= h
+        to_goal[1] *= h
+        to_goal[2] *= f
+        return max(carrot_m, math.sqrt((h * dist_h) ** 2 + to_goal[2] ** 2))
 
     def _integrate_hold(self, to_goal: list, forward: bool, dist_h: float, dt: float):
         """Envelope profile: integral action on the position error while hovering at a point
