@@ -433,10 +433,16 @@ def test_hovering_down_a_tail_wind_makes_it_good():
     axial = va / kp
     ap._wind = [5.0, 0.0]
     to = [100.0, 0.0, -20.0]
-    assert ap._downwind_carrot_m(to, 100.0, axial) == pytest.approx((va + 5.0) / kp)
-    assert to[2] == pytest.approx(-axial)
-    near = math.sqrt(va * va + 2.0 * ap.p.acceleration_mps2 * 4.0)       # braking to the target
-    assert ap._downwind_carrot_m([4.0, 0.0, 0.0], 4.0, axial) == pytest.approx(max(axial, near / kp))
+    c = ap._downwind_carrot_m(to, 100.0, axial)
+    assert math.hypot(to[0], to[1]) == pytest.approx((va + 5.0) / kp)     # axial + tail, over kp
+    assert to[2] == pytest.approx(-20.0 * axial / math.hypot(100.0, 20.0))  # the axial carrot's
+    assert c == pytest.approx(math.hypot(to[0], to[2]))                   # (the law leaves it so)
+    # braking to the target: at most sqrt(va^2 + 2 a d) (at 20 m: 7 < 3 + 5 m/s)
+    to = [20.0, 0.0, 0.0]
+    ap._downwind_carrot_m(to, 20.0, axial)
+    assert to[0] == pytest.approx(math.sqrt(va * va + 2.0 * ap.p.acceleration_mps2 * 20.0) / kp)
+    to = [4.0, 0.0, 0.0]                                   # within the carrot: the target itself
+    assert ap._downwind_carrot_m(to, 4.0, axial) == axial and to == [4.0, 0.0, 0.0]
     for wind in ([-5.0, 0.0], [0.0, 5.0]):
         ap._wind = wind
         to = [100.0, 0.0, -20.0]
