@@ -90,8 +90,9 @@ def test_the_plant_does_not_know_the_loop(name):
 @pytest.mark.parametrize("name", sorted(m for m in MODULES if m.startswith("sitl.sensors")))
 def test_the_sensors_do_not_know_the_loop(name):
     """The sensor models take the truth as arguments: they import themselves, the plant's pieces
-    (parameters, the atmosphere) and the geodesy, not the loop; and the plant does not import them."""
-    allowed = ("sitl.sensors", "sitl.physics", "sitl.geodesy")
+    (parameters, the atmosphere), the geodesy and the shared JIT switch (their compiled tick), not
+    the loop; and the plant does not import them."""
+    allowed = ("sitl.sensors", "sitl.physics", "sitl.geodesy", "sitl._jit")
     bad = [m for m in _project_imports(name) if not m.startswith(allowed)]
     assert not bad, f"{name} imports {bad}"
 
