@@ -556,6 +556,16 @@ class Autopilot:
         cross = (-math.sin(bearing) * self._wind[0] + math.cos(bearing) * self._wind[1]) / airspeed_mps
         return bearing - math.asin(min(0.9, max(-0.9, cross)))
 
+    def _turn_to_crab(self, to_goal, dt: float) -> float:
+        """Turn the heading reference towards the crabbed bearing to ``to_goal`` (NED, m) at the
+        wing's heading rate, at the reference or low-passed airspeed; returns the turn (rad)."""
+        va = max(self.v_ref, self._airspeed_lp, 1.0)
+        bearing = self._crabbed(math.atan2(to_goal[1], to_goal[0]), va)
+        step = self._wing_turn_rate_radps(va) * dt
+        turn = min(step, max(-step, wrap_pi(bearing - self.heading_ref)))
+        self.heading_ref = wrap_pi(self.heading_ref + turn)
+        return turn
+
     def stopping_distance_m(self, speed_mps: float) -> float:
         """Distance (m) the envelope profile's arrival needs from ``speed_mps``: braking at
         ``acceleration_mps2`` to the axial stop, then ``transition_distance_m`` in axial flight."""
@@ -1846,11 +1856,7 @@ class Autopilot:
                 # (the low-passed airspeed: with the instantaneous one, turbulence swung a crab of
                 # 35 deg by +-7 deg at the turn rate's limit, and 23 s of that jitter added up to
                 # the "circling" full turn below)
-                va = max(self.v_ref, self._airspeed_lp, 1.0)
-                bearing = self._crabbed(math.atan2(to_goal[1], to_goal[0]), va)
-                step = self._wing_turn_rate_radps(va) * dt
-                turn = min(step, max(-step, wrap_pi(bearing - self.heading_ref)))
-                self.heading_ref = wrap_pi(self.heading_ref + turn)
+                turn = self._turn_to_crab(to_goal, dt)
                 if self.phase == FORWARD:
                     self._turned += turn        # the net turn: circling turns one way
                     if abs(self._turned) > 2.0 * math.pi:
@@ -1891,10 +1897,7 @@ class Autopilot:
                         # weathervanes, one that brakes level: a tail-sitter's nose pitches up through
                         # its back-transition, and turning its heading there ballooned one 17 m and
                         # dived it 9 m below the target
-                        va = max(self.v_ref, self._airspeed_lp, 1.0)
-                        bearing = self._crabbed(math.atan2(to_goal[1], to_goal[0]), va)
-                        step = self._wing_turn_rate_radps(va) * dt
-                        self.heading_ref = wrap_pi(self.heading_ref + min(step, max(-step, wrap_pi(bearing - self.heading_ref))))
+                        self._turn_to_crab(to_goal, dt)
             else:
                 self.v_ref = 0.0
             if self.heading_ref is None:
