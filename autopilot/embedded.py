@@ -217,28 +217,44 @@ class EmbeddedAutopilot:
             self.sim_parameters.set_parameter(name, value)
         self.pending_sim_parameters = {}
 
-    def load_parameters(self, path):
-        """A ``NAME VALUE`` file (``python -m sitl --params FILE``): the core's parameters applied now
-        (all or nothing, :meth:`autopilot.core.Autopilot.load_parameters`), its SIM_* entries checked
-        now and written to the sensors' faults when the host hands them over (the loop's start), as
-        ArduPilot SITL reads SIM_* parameters from its defaults file. ValueError ``file:line: why``."""
+    def load_parameters(self, path) -> list:
+        """A parameter file (``python -m sitl --params FILE``; :func:`autopilot.parameters.read_entries`
+        reads its formats) for the face's persona: ours and the persona's own names, translated as a
+        PARAM_SET is (:meth:`autopilot.mavlink.param_protocol.ParamProtocolMixin.param_file_changes`)
+        and applied now, all together or nothing; its SIM_* entries checked now and written to the
+        sensors' faults when the host hands them over (the loop's start), as ArduPilot SITL reads SIM_*
+        parameters from its defaults file. ValueError ``file:line: why``. Returns the warnings (one
+        line summing up the lines skipped: parameters of the persona's autopilot that are not modelled,
+        other components'), [] if none."""
         from autopilot import parameters as P
+        entries = P.read_entries(path)
+        core = self.autopilot
+        if callable(getattr(core, "set_parameters", None)) and callable(getattr(core, "parameters", None)):
+            changes, sim, warning = self.face.param_file_changes(entries, path)
+            if changes:
+                res = core.set_parameters(changes)
+                if not getattr(res, "accepted", True):
+                    raise ValueError(f"{path}: {getattr(res, 'reason', res)}")
+            self.pending_sim_parameters = sim
+            return [warning] if warning else []
+        # a core without the parameter table's API (another --controller's): its own loader, if any
         sim, other = {}, False
-        for name, value, line in P.read_file(path):
-            if name in P.SIM_BY_NAME:
+        for e in entries:
+            if e.name in P.SIM_BY_NAME:
                 try:
-                    P.check_value(name, value)
+                    P.check_value(e.name, e.value)
                 except P.ParamRefused as exc:
-                    raise ValueError(f"{path}:{line}: {exc}") from None
-                sim[name] = value
-            elif not (name in P.BY_NAME and P.BY_NAME[name].readonly):
+                    raise ValueError(f"{path}:{e.line}: {exc}") from None
+                sim[e.name] = e.value
+            elif not (e.name in P.BY_NAME and P.BY_NAME[e.name].readonly):
                 other = True
-        load = getattr(self.autopilot, "load_parameters", None)
+        load = getattr(core, "load_parameters", None)
         if other and not callable(load):
             raise ValueError(f"{path}: the autopilot has no parameters (only SIM_* entries can be set)")
         if callable(load):
             load(path, skip_sim=True) if sim else load(path)
         self.pending_sim_parameters = sim
+        return []
 
     @property
     def mavlink_signing(self) -> bool:

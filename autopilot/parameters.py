@@ -8,8 +8,9 @@ is read-only.  The autopilot core validates and applies values against this
 table (:meth:`autopilot.core.Autopilot.set_parameter`); the MAVLink face only
 translates the parameter protocol.  No pymavlink here.
 
-Parameter files are ArduPilot ``.parm``-style text: one ``NAME VALUE`` (or
-``NAME,VALUE``) a line, ``#`` starts a comment.
+Parameter files are text, one parameter a line: ``NAME VALUE`` or ``NAME,VALUE`` (ArduPilot
+``.parm``, MAVProxy, Mission Planner) or QGroundControl's ``VEHICLE COMPONENT NAME VALUE TYPE``;
+``#`` starts a comment (:func:`read_entries`).
 
 A second table, :data:`SIM_PARAMS`, holds the simulation's sensor-fault parameters by ArduPilot
 SITL's ``SIM_*`` names (docs/sensors.md): not the autopilot's (a parameter file may not set them),
@@ -23,7 +24,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 __all__ = ["ParamDef", "PARAMS", "BY_NAME", "SIM_PARAMS", "SIM_BY_NAME", "SYSID_NAME", "ParamRefused", "SimParameters",
-           "definition", "check_value", "apply_values", "values_of", "read_file", "write_file"]
+           "definition", "check_value", "apply_values", "values_of", "read_file", "read_entries", "FileEntry",
+           "whole_number_refusal", "write_file"]
 
 REAL32, INT32 = "REAL32", "INT32"
 SYSID_NAME = "SYSID_THISMAV"
@@ -237,12 +239,32 @@ def apply_values(params, changes: dict):
     return new
 
 
-def read_file(path) -> list[tuple[str, float, int]]:
-    """``(name, value, line number)`` entries of a ``NAME VALUE`` file; ValueError ``path:line: why``."""
+#: MAV_PARAM_TYPE numbers of a QGroundControl ``.params`` line: 1..8 the integers (UINT8 .. INT64), 9
+#: REAL32, 10 REAL64
+PARAM_FILE_TYPES = range(1, 11)
+
+
+@dataclass(frozen=True)
+class FileEntry:
+    """One parameter line of a parameter file."""
+    name: str                   #: upper-case
+    value: float
+    line: int                   #: 1-based line number
+    component: int | None = None    #: a QGroundControl line's component id (None: a NAME VALUE line)
+
+
+def read_entries(path) -> list[FileEntry]:
+    """The parameter lines of a file, in file order; ValueError ``path:line: why``.
+
+    Three line formats are read, in any mix: ``NAME VALUE`` (MAVProxy's ``param save``, ArduPilot
+    ``.parm``), ``NAME,VALUE`` (Mission Planner's ``.param``) and QGroundControl's ``.params``,
+    ``VEHICLE COMPONENT NAME VALUE TYPE`` separated by tabs or spaces (the vehicle's system id, the
+    component id, the MAV_PARAM_TYPE number). ``#`` starts a comment; blank lines are skipped.
+    """
     from sitl.cli import InputError, read_limited
     path = Path(path)
     try:
-        text = read_limited(path).decode("utf-8")
+        text = read_limited(path).decode("utf-8-sig")
     except InputError as exc:        # a device (/dev/zero), a folder, a huge file: refused, not read
         raise ValueError(f"cannot read parameter file {path}: {exc}") from None
     except UnicodeDecodeError:
@@ -253,14 +275,46 @@ def read_file(path) -> list[tuple[str, float, int]]:
         if not line:
             continue
         parts = line.replace(",", " ").split()
+        component = None
+        if len(parts) == 5:                         # QGroundControl: VEHICLE COMPONENT NAME VALUE TYPE
+            ids = []
+            for what, text_ in (("vehicle id", parts[0]), ("component id", parts[1]), ("type", parts[4])):
+                try:
+                    ids.append(int(text_))
+                except ValueError:
+                    raise ValueError(f"{path}:{k}: {parts[2]}: {what} {text_!r} is not a whole number (expected "
+                                     f"QGroundControl's VEHICLE COMPONENT NAME VALUE TYPE)") from None
+            if ids[2] not in PARAM_FILE_TYPES:
+                raise ValueError(f"{path}:{k}: {parts[2]}: type {ids[2]} is not a MAV_PARAM_TYPE (expected 1..10: "
+                                 f"6 INT32, 9 REAL32)")
+            component = ids[1]
+            parts = parts[2:4]
         if len(parts) != 2:
-            raise ValueError(f"{path}:{k}: expected NAME VALUE, got {line!r}")
+            raise ValueError(f"{path}:{k}: expected NAME VALUE, NAME,VALUE or QGroundControl's VEHICLE COMPONENT "
+                             f"NAME VALUE TYPE, got {line!r}")
+        name = parts[0].upper()
+        if len(name) > 16 or not all(ch.isalnum() or ch in "_.-" for ch in name):
+            raise ValueError(f"{path}:{k}: {parts[0]!r} is not a parameter name (expected at most 16 letters, "
+                             f"digits and underscores)")
         try:
             value = float(parts[1])
         except ValueError:
             raise ValueError(f"{path}:{k}: {parts[0]}: {parts[1]!r} is not a number") from None
-        out.append((parts[0].upper(), value, k))
+        out.append(FileEntry(name, value, k, component))
     return out
+
+
+def read_file(path) -> list[tuple[str, float, int]]:
+    """``(name, value, line number)`` entries of a parameter file (:func:`read_entries`); ValueError
+    ``path:line: why``."""
+    return [(e.name, e.value, e.line) for e in read_entries(path)]
+
+
+def whole_number_refusal(name: str, value: float) -> str:
+    """Why ``value`` cannot be an INT32 parameter's (a finite fraction), else ""."""
+    if math.isfinite(value) and value != math.floor(value):
+        return f"{name} {value:g} is not a whole number"
+    return ""
 
 
 def write_file(path, values: dict):

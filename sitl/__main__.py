@@ -349,9 +349,11 @@ def _check_controller_options(args, controller, params_file) -> str | None:
         if not callable(load):
             return f"--params: the controller {args.controller} has no parameters"
         try:
-            load(params_file)
+            warnings = load(params_file)
         except (ValueError, OSError) as exc:
             return f"--params: {exc}"
+        for w in warnings if isinstance(warnings, (list, tuple)) else ():
+            print(f"warning: --params: {w}", file=sys.stderr, flush=True)
     return None
 
 

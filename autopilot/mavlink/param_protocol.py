@@ -28,7 +28,6 @@ sees the value now in force.
 """
 from __future__ import annotations
 
-import math
 import struct
 from collections import OrderedDict
 
@@ -72,22 +71,102 @@ class ParamProtocolMixin:
             return
         vals, changes = dict(self._param_values()), {}
         for name, value in self.persona.param_defaults:
-            view = self.persona.param_views.get(name)
-            if view is not None:
-                if name not in vals:
-                    continue
-                step = view.write(value, vals)
-            else:
-                ours = self.persona.param_aliases.get(name, name)
-                if ours not in vals:
-                    continue
-                step = {ours: value}
+            if self.persona.param_aliases.get(name, name) not in vals:
+                continue                      # (an autopilot without the parameters behind it)
+            step = self.persona.param_changes(name, value, vals)
             changes.update(step)
             vals.update(step)
         if changes:
             res = setter(changes)
             if not getattr(res, "accepted", True):
                 raise ValueError(f"the {self.persona.name} persona's defaults refused: {getattr(res, 'reason', res)}")
+
+    def param_file_changes(self, entries, source) -> tuple[dict, dict, str]:
+        """A parameter file's lines (:func:`autopilot.parameters.read_entries`) for this persona:
+        ``(changes, sim, warning)``, the changes to our parameters (name -> value, to be applied
+        together), the SIM_* values, and one summary of the lines skipped ("" if none).
+
+        Each line is taken in file order, as a ground station sending the file one PARAM_SET a line
+        would: ours, and the persona's own names (PX4's aliases and views) translated by
+        :meth:`Persona.param_changes`, the PARAM_SET path's translation, on top of the lines before
+        it. A value equal to the one in force (REAL32 at float32 precision, as it travels over
+        MAVLink; a view that already reads it) changes nothing, so that a file saved from the
+        emulator loads back unchanged. Skipped: read-only SYSID_THISMAV; a QGroundControl line of
+        another component; a name in one of the persona's autopilot's parameter groups that is not
+        ours (a parameter of a real vehicle we do not model). Refused (ValueError ``source:line:
+        why``): a name of the other persona's, a name of the other autopilot's groups, an unknown
+        name, a fraction for an integer, a value out of range or one a view cannot take.
+        """
+        from autopilot.mavlink.persona import PERSONAS, param_group, persona as make_persona
+        pers = self.persona
+        vals = dict(self._param_values())
+        others = [make_persona(n) for n in PERSONAS if n != pers.name]
+        changes, sim, unmodelled, components = {}, {}, [], {}
+        for e in entries:
+            where, name = f"{source}:{e.line}", e.name
+            if e.component is not None and e.component != self.compid:
+                components[e.component] = components.get(e.component, 0) + 1
+                continue
+            if name in _pdefs.SIM_BY_NAME:
+                try:
+                    _pdefs.check_value(name, e.value)
+                except _pdefs.ParamRefused as exc:
+                    raise ValueError(f"{where}: {exc}") from None
+                sim[name] = e.value
+                continue
+            d = _pdefs.definition(name)
+            if d is not None and d.readonly:
+                continue
+            if name in vals:
+                step = self._file_line_changes(name, e.value, vals, where)
+                changes.update(step)
+                vals.update(step)
+                continue
+            other = next((p for p in others if name in p.param_names()), None)
+            if other is not None:
+                behind = _behind(other, name, vals)
+                raise ValueError(f"{where}: {name} is {other.family}'s name (the {other.name} persona's, "
+                                 f"--persona {other.name}); the {pers.name} persona takes ours"
+                                 + (f": {behind}" if behind else ""))
+            group = param_group(name)
+            if group in pers.param_groups:
+                unmodelled.append(name)
+                continue
+            fam = next((p for p in others if group in p.param_groups), None)
+            if fam is not None:
+                raise ValueError(f"{where}: {name} is not a {pers.family} parameter but {fam.family}'s (its group "
+                                 f"{group}_); the {pers.name} persona takes ours and {pers.family}'s names "
+                                 f"(a {fam.family} file loads with --persona {fam.name})")
+            raise ValueError(f"{where}: unknown parameter {name}: expected one of ours or a {pers.family} "
+                             f"parameter (the {pers.name} persona's list: docs/parameters.md)")
+        return changes, sim, _skipped_summary(source, pers.family, unmodelled, components)
+
+    def _file_line_changes(self, name: str, value: float, vals: dict, where: str) -> dict:
+        """The changes one file line makes (``name`` listed: ours or the persona's); ValueError ``where: why``."""
+        view = self.persona.param_views.get(name)
+        if view is not None:
+            try:
+                now = view.read(vals)
+            except KeyError:
+                now = None
+            if now is not None and _same_value(now, value, view.is_int):
+                return {}                     # it reads that already: nothing to change
+        else:
+            ours = self.persona.param_aliases.get(name, name)
+            d = _pdefs.definition(ours)
+            is_int = d is not None and d.type == _pdefs.INT32
+            if _same_value(vals[ours], value, is_int):
+                return {}
+            why = _pdefs.whole_number_refusal(name, value) if is_int else ""
+            if why:
+                raise ValueError(f"{where}: {why} (an INT32 parameter)")
+        try:
+            step = self.persona.param_changes(name, value, vals)
+            for k, v in step.items():
+                _pdefs.check_value(k, v)
+        except ValueError as exc:
+            raise ValueError(f"{where}: {exc}" if name in str(exc) else f"{where}: {name}: {exc}") from None
+        return step
 
     def _answer(self, listed: str, vals: dict, to=None):
         """PARAM_VALUE of a parameter by the name it is listed under (ours, a persona alias or view)."""
@@ -128,8 +207,9 @@ class ParamProtocolMixin:
             if is_int:
                 return float(_float_as_int32(raw)), "", True
             return raw, "", True
-        if is_int and math.isfinite(raw) and raw != math.floor(raw):
-            return None, f"Param {name} {raw:g} is not a whole number", True
+        why = _pdefs.whole_number_refusal(name, raw) if is_int else ""
+        if why:
+            return None, f"Param {why}", True
         return raw, "", True
 
     def _param_error(self, m, name: str, index: int, error: int):
@@ -228,17 +308,14 @@ class ParamProtocolMixin:
         else:
             value = raw
         why = ""
-        if not math.isfinite(value) or (view.is_int and value != math.floor(value)):
-            why = f"{view.name} {value:g} is not a valid value"
+        try:
+            changes = self.persona.param_changes(view.name, value, self._param_values())
+        except ValueError as exc:
+            why = str(exc)
         else:
-            try:
-                changes = view.write(value, self._param_values())
-            except ValueError as exc:
-                why = str(exc)
-            else:
-                code, reason = (ACCEPTED, "") if not changes else self._call("set_parameters", changes)
-                if code != ACCEPTED:
-                    why = reason or f"{view.name} refused"
+            code, reason = (ACCEPTED, "") if not changes else self._call("set_parameters", changes)
+            if code != ACCEPTED:
+                why = reason or f"{view.name} refused"
         if why:
             self.statustext(mavlink.MAV_SEVERITY_WARNING, f"Param {why}")
             self._param_error(m, view.name, -1, mavlink.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE)
@@ -304,6 +381,41 @@ class ParamProtocolMixin:
                                     f"Param write denied ({name})")
                     self._param_error(m, self._raw_param_id(m), -1, mavlink.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE)
         self._param_value(name, vals, self._alias(m, name))      # the value now in force (unchanged when refused)
+
+
+def _same_value(now, value: float, is_int: bool) -> bool:
+    """``value`` (from a file) is the one in force: INT32 equal, REAL32 equal as float32s."""
+    try:
+        if is_int:
+            return float(int(now)) == value
+        return struct.pack("<f", float(now)) == struct.pack("<f", value)
+    except (OverflowError, ValueError, TypeError, struct.error):
+        return False
+
+
+def _behind(other, name: str, vals: dict) -> str:
+    """Our parameters behind the other persona's ``name`` (for the error saying what to set instead)."""
+    if name in other.param_aliases:
+        return other.param_aliases[name]
+    view = other.param_views[name]
+    try:
+        return ", ".join(view.write(view.read(vals), vals)) or ""
+    except (KeyError, ValueError):
+        return ""
+
+
+def _skipped_summary(source, family: str, unmodelled: list, components: dict) -> str:
+    """The one warning of a parameter file's skipped lines ("" if none)."""
+    parts = []
+    if unmodelled:
+        first = ", ".join(unmodelled[:5]) + (f" and {len(unmodelled) - 5} more" if len(unmodelled) > 5 else "")
+        parts.append(f"{len(unmodelled)} {family} parameter{'s' if len(unmodelled) != 1 else ''} the emulator "
+                     f"does not model ({first})")
+    if components:
+        n = sum(components.values())
+        ids = ", ".join(str(c) for c in sorted(components))
+        parts.append(f"{n} parameter{'s' if n != 1 else ''} of other components (component {ids})")
+    return f"{source}: skipped " + " and ".join(parts) if parts else ""
 
 
 def _int32_as_float(v: int) -> float:

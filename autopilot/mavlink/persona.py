@@ -46,6 +46,8 @@ otherwise the core's mode is shown through the table above.
 """
 from __future__ import annotations
 
+import math
+import re
 from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -53,7 +55,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from autopilot.api import Mode
 
 __all__ = ["Persona", "PERSONAS", "persona", "px4_custom_mode", "PX4", "ParamView", "PX4_PARAM_VIEWS",
-           "PX4_PARAM_ALIASES", "PX4_PARAM_DEFAULTS"]
+           "PX4_PARAM_ALIASES", "PX4_PARAM_DEFAULTS", "PX4_PARAM_GROUPS", "ARDUPILOT_PARAM_GROUPS", "param_group"]
 
 
 class PX4:
@@ -105,6 +107,10 @@ class Persona:
     param_views: dict = field(default_factory=dict)
     #: the persona's own defaults, ``(name, value)`` by the persona's names, set when it starts
     param_defaults: tuple = ()
+    #: the autopilot it stands for, as a user names it ("ArduPilot", "PX4")
+    family: str = ""
+    #: that autopilot's parameter groups (:func:`param_group`): its names we do not model
+    param_groups: frozenset = frozenset()
 
     @property
     def px4(self) -> bool:
@@ -128,6 +134,22 @@ class Persona:
     def param_error(self) -> bool:
         """Refused PARAM_SETs and unknown names also get PARAM_ERROR (ArduPilot does; PX4 does not)."""
         return not self.px4
+
+    def param_changes(self, name: str, value: float, vals: dict) -> dict:
+        """The changes to our parameters (name -> value) that setting the persona's parameter ``name``
+        (ours, an alias or a view) to ``value`` makes, given the values ``vals`` in force (ours and the
+        persona's, by name): the one translation of a PARAM_SET and of a ``--params`` file line.
+        ValueError, its message the reason, for a value the parameter cannot take."""
+        view = self.param_views.get(name)
+        if view is not None:
+            if not math.isfinite(value) or (view.is_int and value != math.floor(value)):
+                raise ValueError(f"{view.name} {value:g} is not a valid value")
+            return dict(view.write(value, vals))
+        return {self.param_aliases.get(name, name): value}
+
+    def param_names(self) -> tuple:
+        """The persona's own names for our parameters (aliases and views; the ArduPilot persona's are ours)."""
+        return tuple(self.param_aliases) + tuple(self.param_views)
 
     def available_modes(self) -> list:
         """The modes a ground station can choose, for AVAILABLE_MODES: ``(standard_mode, custom_mode,
@@ -345,11 +367,40 @@ PX4_PARAM_DEFAULTS = (("GF_ACTION", 2), ("GF_MAX_HOR_DIST", 0.0), ("GF_MAX_VER_D
                       ("COM_OF_LOSS_T", 1.0))
 
 
+def param_group(name: str) -> str:
+    """A parameter's group: its name up to the first underscore, without trailing digits (``RC3_MIN``
+    -> ``RC``, ``EKF2_GPS_CHECK`` -> ``EKF``, ``SERVO1_FUNCTION`` -> ``SERVO``, ``FLTMODE1`` -> ``FLTMODE``)."""
+    return re.sub(r"\d+$", "", str(name).upper().split("_", 1)[0])
+
+
+#: PX4's parameter groups (PX4-Autopilot 1.14-1.15: the module prefixes of its parameter
+#: definitions, as QGroundControl's PX4 parameter metadata lists them): a name in one of them that
+#: the PX4 persona does not honour is a PX4 parameter the emulator does not model
+PX4_PARAM_GROUPS = frozenset("""
+    ASPD ATT BAT CA CAL CAM CBRK COM CP DSHOT EKF ESC FD FLW FW GF GND GPS HTE ICE IMU INA LL40LS LNDFW
+    LNDMC LPE MAN MAV MC MIS MNT MOT MPC NAV NPFG OSD PCF PLD PWM RA RC RD RM RO RPM RTL RWTO SDLOG SENS
+    SER SF SIH SIM SYS TC TEL THR TRIG TRIM UAVCAN UCAN UUV UXRCE VT WV
+""".split())
+
+#: ArduPilot's parameter groups (ArduPlane 4.x with its QuadPlane: the vehicle's top-level
+#: parameters and its libraries' prefixes, as ArduPilot's parameter documentation lists them)
+ARDUPILOT_PARAM_GROUPS = frozenset("""
+    ACRO ADSB AFS AHRS AIRSPEED ALT ARMING ARSPD AUTOTUNE AVD BARO BATT BCN BRD BTN CAM CAN CHUTE CRASH
+    CUST DEV DID DSPOIL EAHRS EFI EK ESC FBWB FENCE FFT FLAP FLIGHT FLOW FLTMODE FOLL FORMAT FRSKY FS
+    GCS GEN GLIDE GPS GRIP GROUND GUIDED HOME ICE INITIAL INS KFF LAND LEVEL LGR LIM LOG MAN MIN MIS
+    MIXING MNT MSP NAVL NET NTF OA OSD PLND PRX PTCH PTCH2SRV Q RALLY RC RCMAP RELAY RLL RLL2SRV RNGFND
+    RPM RSSI RTL RUDD RUDDER SCALING SCHED SCR SERIAL SERVO SIM SOAR SR STAB STAT STEER2SRV STICK SYSID
+    TECS TELEM TEMP TERRAIN THR THROTTLE TKOFF TRIM TUNE USE VISO VTX WP YAW2SRV
+""".split())
+
+
 def persona(name: str) -> Persona:
     """A fresh persona by name (``ardupilot`` or ``px4``)."""
     if name == "ardupilot":
-        return Persona("ardupilot", mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, home_item=True)
+        return Persona("ardupilot", mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, home_item=True, family="ArduPilot",
+                       param_groups=ARDUPILOT_PARAM_GROUPS)
     if name == "px4":
         return Persona("px4", mavlink.MAV_AUTOPILOT_PX4, home_item=False, param_aliases=dict(PX4_PARAM_ALIASES),
-                       param_views=dict(PX4_PARAM_VIEWS), param_defaults=PX4_PARAM_DEFAULTS)
+                       param_views=dict(PX4_PARAM_VIEWS), param_defaults=PX4_PARAM_DEFAULTS, family="PX4",
+                       param_groups=PX4_PARAM_GROUPS)
     raise ValueError(f"unknown persona {name!r} (choose from {', '.join(PERSONAS)})")

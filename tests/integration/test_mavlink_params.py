@@ -229,10 +229,14 @@ def _run_sitl(*args, timeout=120):
 def test_params_file_errors_are_one_line_and_exit_2(tmp_path):
     bad = tmp_path / "bad.parm"
     bad.write_text("WPNAV_SPEED 8\nWPNAV_SPEED 900\n")
+    px4 = tmp_path / "px4.params"
+    px4.write_text("# Vehicle-Id Component-Id Name Value Type\n1\t1\tWPNAV_SPEED\t8\t9\n1\t1\tNAV_DLL_ACT\t1\t6\n")
     for args, message in [(["--params", tmp_path / "missing.parm"], "no such file"),
                           (["--params", "/dev/zero"], "not a regular file"),       # not read without limit
                           (["--params", tmp_path], "not a regular file"),
                           (["--params", bad], "bad.parm:2: WPNAV_SPEED 900 outside"),
+                          (["--params", px4], "px4.params:3: NAV_DLL_ACT is PX4's name (the px4 persona's, "
+                                              "--persona px4); the ardupilot persona takes ours: FS_GCS_ACTION"),
                           (["--params", bad, "--controller", "tests.integration.fake_autopilot:FakeEmbedded"],
                            "has no parameters")]:
         out = _run_sitl(*args)
@@ -277,3 +281,40 @@ def test_a_params_file_applies_after_the_px4_personas_defaults(tmp_path):
         rc, out, err = stop_sitl(proc)
     assert rc == 0, err
     assert got == {"NAV_DLL_ACT": 1, "GF_ACTION": 0, "NAV_RCL_ACT": 2, "COM_DL_LOSS_T": 10}     # 1 Hold, 0 None
+
+
+def test_a_qgroundcontrol_save_with_px4_names_loads_at_start(tmp_path):
+    """``--persona px4 --params FILE`` with a QGroundControl save of a PX4 vehicle (PX4's names, tab-separated
+    columns, parameters we do not model): PX4's names set the parameters behind them, read back over MAVLink
+    as PX4 encodes them (INT32 bytewise); the names not modelled are one warning on stderr."""
+    path = tmp_path / "px4_vehicle.params"
+    path.write_text("# Onboard parameters for Vehicle 1\n#\n# Stack: PX4 Pro\n# Vehicle: Multi-Rotor\n"
+                    "# Version: 1.14.3 dev\n#\n# Vehicle-Id Component-Id Name Value Type\n"
+                    "1\t1\tCOM_DL_LOSS_T\t6\t6\n1\t1\tEKF2_GPS_CHECK\t245\t6\n1\t1\tGF_ACTION\t5\t6\n"
+                    "1\t1\tGF_MAX_VER_DIST\t120\t9\n1\t1\tMAV_SYS_ID\t1\t6\n1\t1\tMPC_XY_CRUISE\t11.5\t9\n"
+                    "1\t1\tNAV_ACC_RAD\t2\t9\n1\t1\tNAV_DLL_ACT\t2\t6\n1\t1\tSYS_AUTOSTART\t4001\t6\n")
+    port = free_udp_port()
+    client = Client(port)
+    proc = start_sitl("--persona", "px4", "--params", path, "--no-logs", "--speedup", "2",
+                      "--out", f"udp:127.0.0.1:{port}", controller=None)
+    try:
+        wait_started(proc, 120.0)
+        client.wait_heartbeat(20.0)
+        got = {}
+        for n in ("COM_DL_LOSS_T", "GF_ACTION", "GF_MAX_VER_DIST", "MPC_XY_CRUISE", "NAV_ACC_RAD", "NAV_DLL_ACT",
+                  "FS_GCS_ACTION", "FENCE_ACTION", "FENCE_ALT_MAX", "FENCE_TYPE", "WPNAV_SPEED"):
+            m = read(client, n)
+            assert m is not None, n
+            got[n] = (m.param_type, _bytewise(m))
+    finally:
+        client.close()
+        rc, out, err = stop_sitl(proc)
+    assert rc == 0, err
+    I, F = mavlink.MAV_PARAM_TYPE_INT32, mavlink.MAV_PARAM_TYPE_REAL32
+    assert got == {"COM_DL_LOSS_T": (I, 6), "GF_ACTION": (I, 5), "GF_MAX_VER_DIST": (F, 120.0),
+                   "MPC_XY_CRUISE": (F, 11.5), "NAV_ACC_RAD": (F, 2.0), "NAV_DLL_ACT": (I, 2),
+                   "FS_GCS_ACTION": (I, 1), "FENCE_ACTION": (I, 2), "FENCE_ALT_MAX": (F, 120.0),
+                   "FENCE_TYPE": (I, 12 | 1), "WPNAV_SPEED": (F, 11.5)}     # Return; Land; PX4's fence + the ceiling
+    warnings = [ln for ln in err.splitlines() if ln.startswith("warning: --params:")]
+    assert warnings == [f"warning: --params: {path}: skipped 3 PX4 parameters the emulator does not model "
+                        f"(EKF2_GPS_CHECK, MAV_SYS_ID, SYS_AUTOSTART)"], err
