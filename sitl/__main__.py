@@ -218,8 +218,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "setpoints, parameter sets and mission uploads from others are refused and only their "
                         "HEARTBEATs feed the GCS failsafe (default: every sender is obeyed)")
     g.add_argument("--params", type=cli.input_file, default=None, metavar="FILE",
-                   help="load autopilot parameters (NAME VALUE lines, e.g. WPNAV_SPEED 10; ArduPilot .parm "
-                        "style) at start; they can also be read and set over MAVLink (PARAM_* messages)")
+                   help="load autopilot parameters at start: ours and the persona's own names (PX4's with "
+                        "--persona px4), as NAME VALUE or NAME,VALUE lines (MAVProxy, ArduPilot .parm, e.g. "
+                        "WPNAV_SPEED 10) or QGroundControl's .params lines; all or nothing. They can also be read "
+                        "and set over MAVLink (PARAM_* messages)")
 
     g = ap.add_argument_group("fleet (several vehicles in one process: docs/emulator.md, Fleets)")
     g.add_argument("--count", type=cli.number(1, 255, integer=True), default=None, metavar="N",

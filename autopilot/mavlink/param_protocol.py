@@ -4,7 +4,8 @@ The values are the autopilot's ``parameters()`` (the table of :mod:`autopilot.pa
 face's read-only SYSID_THISMAV, then the persona's own names (PX4's aliases and views of ours,
 :mod:`autopilot.mavlink.persona`); they are validated and applied by the autopilot's
 ``set_parameter`` (a view's changes together, ``set_parameters``). A persona's defaults (PX4's
-failsafe and geofence values) are set on the autopilot when the face starts.
+failsafe and geofence values) are set on the autopilot when the face starts. A ``--params`` file is
+translated line by line as PARAM_SETs of its names would be (:meth:`ParamProtocolMixin.param_file_changes`).
 
 Encoding, by persona (``Persona.param_bytewise``; AUTOPILOT_VERSION says which):
 
@@ -134,10 +135,10 @@ class ParamProtocolMixin:
                 continue
             fam = next((p for p in others if group in p.param_groups), None)
             if fam is not None:
-                raise ValueError(f"{where}: {name} is not a {pers.family} parameter but {fam.family}'s (its group "
+                raise ValueError(f"{where}: {name} is not {_a(pers.family)} parameter but {fam.family}'s (its group "
                                  f"{group}_); the {pers.name} persona takes ours and {pers.family}'s names "
-                                 f"(a {fam.family} file loads with --persona {fam.name})")
-            raise ValueError(f"{where}: unknown parameter {name}: expected one of ours or a {pers.family} "
+                                 f"({_a(fam.family)} file loads with --persona {fam.name})")
+            raise ValueError(f"{where}: unknown parameter {name}: expected one of ours or {_a(pers.family)} "
                              f"parameter (the {pers.name} persona's list: docs/parameters.md)")
         return changes, sim, _skipped_summary(source, pers.family, unmodelled, components)
 
@@ -391,6 +392,11 @@ def _same_value(now, value: float, is_int: bool) -> bool:
         return struct.pack("<f", float(now)) == struct.pack("<f", value)
     except (OverflowError, ValueError, TypeError, struct.error):
         return False
+
+
+def _a(word: str) -> str:
+    """``word`` with its indefinite article."""
+    return ("an " if word[:1].upper() in "AEIOU" else "a ") + word
 
 
 def _behind(other, name: str, vals: dict) -> str:

@@ -39,6 +39,9 @@ NAV_RCL_ACT, COM_DL_LOSS_T and NAV_DLL_ACT are views (:class:`ParamView`): each 
 to our FENCE_*, FS_* and THR_FAILSAFE parameters with PX4's value meanings and type
 (``PX4_PARAM_VIEWS``; docs/parameters.md). They and the aliases are in the PX4 persona's parameter
 list after ours, and the failsafe and geofence ones start at PX4's defaults (``PX4_PARAM_DEFAULTS``).
+A PARAM_SET and a ``--params`` file line translate them alike (:meth:`Persona.param_changes`); a file's
+names of the persona's autopilot that we do not model are told from names of no autopilot or of the
+other one by their group (:func:`param_group`, ``PX4_PARAM_GROUPS``, ``ARDUPILOT_PARAM_GROUPS``).
 
 The face remembers the PX4 mode a client asked for and shows it while the core
 stays in the mode it maps to (Hold and Offboard are both GUIDED in the core);
