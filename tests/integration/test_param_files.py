@@ -188,3 +188,26 @@ def test_a_file_saved_over_mavlink_in_qgroundcontrols_format_loads_back_unchange
     assert set(again) == set(got)
     assert {k: _f32(v) for k, v in again.items()} == {k: _f32(_decoded(m)) for k, m in got.items()}
     assert fresh.autopilot.p.fence_action == 6 and fresh.autopilot.p.rc_fs_enable == 0
+
+
+#: parameters of real vehicles' saves (PX4's from its parameter definitions, ArduPlane's from its
+#: parameter documentation) that the emulator does not model: skipped with the warning, never refused
+PX4_SAVE = ("ASPD_BETA_GATE", "AVC_X_P", "BAT1_N_CELLS", "CAL_ACC0_ID", "CA_AIRFRAME", "CBRK_USB_CHK", "COM_ARM_WO_GPS",
+            "EKF2_AID_MASK", "FW_AIRSPD_TRIM", "GPS_1_CONFIG", "IMU_GYRO_CUTOFF", "LNDMC_Z_VEL_MAX", "MAV_0_CONFIG",
+            "MC_ROLLRATE_P", "MPC_XY_VEL_MAX", "NAV_LOITER_RAD", "PWM_MAIN_FUNC1", "RC1_MIN", "RC_MAP_ROLL",
+            "RTL_RETURN_ALT", "SDLOG_MODE", "SENS_BOARD_ROT", "SER_TEL1_BAUD", "SYS_AUTOSTART", "TC_A_ENABLE",
+            "UAVCAN_ENABLE", "UXRCE_DDS_CFG", "VT_TYPE", "NPFG_PERIOD", "GF_ALTMODE", "MIS_TAKEOFF_REQ")
+ARDUPLANE_SAVE = ("AHRS_EKF_TYPE", "ARMING_CHECK", "ARSPD_TYPE", "BATT_MONITOR", "BRD_SAFETYENABLE", "COMPASS_USE",
+                  "EK3_ENABLE", "FENCE_TOTAL", "FLTMODE1", "INS_GYRO_FILTER", "LOG_BITMASK", "Q_ENABLE", "Q_FRAME_CLASS",
+                  "RC1_MIN", "RCMAP_ROLL", "RLL2SRV_TCONST", "SERIAL1_BAUD", "SERVO1_FUNCTION", "SR0_POSITION",
+                  "STALL_PREVENTION", "TECS_CLMB_MAX", "TKOFF_THR_MAX", "WP_LOITER_RAD", "FORMAT_VERSION")
+
+
+@pytest.mark.parametrize("persona, names", [("px4", PX4_SAVE), ("ardupilot", ARDUPLANE_SAVE)])
+def test_a_real_vehicles_save_is_summed_up_not_refused(quad, tmp_path, persona, names):
+    e = embedded(quad, persona)
+    before = e.autopilot.p
+    path = write(tmp_path, "".join(f"1\t1\t{n}\t1\t6\n" for n in names))
+    warnings = e.load_parameters(path)
+    assert len(warnings) == 1 and f"skipped {len(names)} " in warnings[0], warnings
+    assert e.autopilot.p == before
