@@ -39,6 +39,9 @@ NAV_RCL_ACT, COM_DL_LOSS_T and NAV_DLL_ACT are views (:class:`ParamView`): each 
 to our FENCE_*, FS_* and THR_FAILSAFE parameters with PX4's value meanings and type
 (``PX4_PARAM_VIEWS``; docs/parameters.md). They and the aliases are in the PX4 persona's parameter
 list after ours, and the failsafe and geofence ones start at PX4's defaults (``PX4_PARAM_DEFAULTS``).
+A PARAM_SET and a ``--params`` file line translate them alike (:meth:`Persona.param_changes`); a file's
+names of the persona's autopilot that we do not model are told from names of no autopilot or of the
+other one by their group (:func:`param_group`, ``PX4_PARAM_GROUPS``, ``ARDUPILOT_PARAM_GROUPS``).
 
 The face remembers the PX4 mode a client asked for and shows it while the core
 stays in the mode it maps to (Hold and Offboard are both GUIDED in the core);
@@ -46,6 +49,8 @@ otherwise the core's mode is shown through the table above.
 """
 from __future__ import annotations
 
+import math
+import re
 from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -53,7 +58,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from autopilot.api import Mode
 
 __all__ = ["Persona", "PERSONAS", "persona", "px4_custom_mode", "PX4", "ParamView", "PX4_PARAM_VIEWS",
-           "PX4_PARAM_ALIASES", "PX4_PARAM_DEFAULTS"]
+           "PX4_PARAM_ALIASES", "PX4_PARAM_DEFAULTS", "PX4_PARAM_GROUPS", "ARDUPILOT_PARAM_GROUPS", "param_group"]
 
 
 class PX4:
@@ -105,6 +110,10 @@ class Persona:
     param_views: dict = field(default_factory=dict)
     #: the persona's own defaults, ``(name, value)`` by the persona's names, set when it starts
     param_defaults: tuple = ()
+    #: the autopilot it stands for, as a user names it ("ArduPilot", "PX4")
+    family: str = ""
+    #: that autopilot's parameter groups (:func:`param_group`): its names we do not model
+    param_groups: frozenset = frozenset()
 
     @property
     def px4(self) -> bool:
@@ -128,6 +137,22 @@ class Persona:
     def param_error(self) -> bool:
         """Refused PARAM_SETs and unknown names also get PARAM_ERROR (ArduPilot does; PX4 does not)."""
         return not self.px4
+
+    def param_changes(self, name: str, value: float, vals: dict) -> dict:
+        """The changes to our parameters (name -> value) that setting the persona's parameter ``name``
+        (ours, an alias or a view) to ``value`` makes, given the values ``vals`` in force (ours and the
+        persona's, by name): the one translation of a PARAM_SET and of a ``--params`` file line.
+        ValueError, its message the reason, for a value the parameter cannot take."""
+        view = self.param_views.get(name)
+        if view is not None:
+            if not math.isfinite(value) or (view.is_int and value != math.floor(value)):
+                raise ValueError(f"{view.name} {value:g} is not a valid value")
+            return dict(view.write(value, vals))
+        return {self.param_aliases.get(name, name): value}
+
+    def param_names(self) -> tuple:
+        """The persona's own names for our parameters (aliases and views; the ArduPilot persona's are ours)."""
+        return tuple(self.param_aliases) + tuple(self.param_views)
 
     def available_modes(self) -> list:
         """The modes a ground station can choose, for AVAILABLE_MODES: ``(standard_mode, custom_mode,
@@ -345,11 +370,42 @@ PX4_PARAM_DEFAULTS = (("GF_ACTION", 2), ("GF_MAX_HOR_DIST", 0.0), ("GF_MAX_VER_D
                       ("COM_OF_LOSS_T", 1.0))
 
 
+def param_group(name: str) -> str:
+    """A parameter's group: its name up to the first underscore, without trailing digits (``RC3_MIN``
+    -> ``RC``, ``EKF2_GPS_CHECK`` -> ``EKF``, ``SERVO1_FUNCTION`` -> ``SERVO``, ``FLTMODE1`` -> ``FLTMODE``)."""
+    return re.sub(r"\d+$", "", str(name).upper().split("_", 1)[0])
+
+
+#: PX4's parameter groups: the prefixes of PX4-Autopilot's parameter definitions (1.12 to 1.15; the
+#: groups of QGroundControl's PX4 parameter metadata, with the later modules' CA_, UXRCE_, NPFG_ ...).
+#: A name in one of them that the PX4 persona does not honour is a PX4 parameter the emulator does
+#: not model
+PX4_PARAM_GROUPS = frozenset("""
+    ASPD ATT AVC BAT CA CAL CAM CANNODE CBRK COM CP CYPHAL DSHOT EKF ESC EV EXFW FD FLW FW GF GND GPS HTE
+    ICE IMU INA ISBD LAUN LL40LS LND LNDFW LNDMC LPE LTEST MAN MAV MBE MC MIS MNT MOT MPC MXS NAV NPFG
+    OSD PCF PLD PPS PWM RA RBCLW RC RD RM RO RPM RTL RV RWTO SDLOG SENS SEP SER SF SIH SIM SYS TC TEL
+    TEST THR TRIG TRIM UAVCAN UCAN UUV UWB UXRCE VM VOXL VOXLPM VT WV
+""".split())
+
+#: ArduPilot's parameter groups (ArduPlane 3.x to 4.x with its QuadPlane: the vehicle's top-level
+#: parameters and its libraries' prefixes, as ArduPilot's parameter documentation lists them)
+ARDUPILOT_PARAM_GROUPS = frozenset("""
+    ACRO ADSB AFS AHRS AIRSPEED ALT ARMING ARSPD AUTOTUNE AVD BARO BATT BCN BRD BTN CAM CAN CHUTE COMPASS
+    CRASH CUST DEV DID DSPOIL EAHRS EFI EK ESC FBWB FENCE FFT FLAP FLIGHT FLOW FLTMODE FOLL FORMAT FRSKY
+    FS GCS GEN GLIDE GND GPS GRIP GROUND GUIDED HOME ICE INITIAL INS KFF LAND LEVEL LGR LIM LOG MAN MIN
+    MIS MIXING MNT MSP NAVL NET NMEA NTF OA ONESHOT OSD PLND PRX PTCH PTCH2SRV Q RALLY RC RCMAP RELAY RLL
+    RLL2SRV RNGFND RPM RSSI RTL RUDD RUDDER SCALING SCHED SCR SERIAL SERVO SIM SOAR SR STAB STALL STAT
+    STEER2SRV STICK SYSID TECS TELEM TEMP TERRAIN THR THROTTLE TKOFF TRIM TUNE USE VISO VTX WP YAW2SRV
+""".split())
+
+
 def persona(name: str) -> Persona:
     """A fresh persona by name (``ardupilot`` or ``px4``)."""
     if name == "ardupilot":
-        return Persona("ardupilot", mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, home_item=True)
+        return Persona("ardupilot", mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, home_item=True, family="ArduPilot",
+                       param_groups=ARDUPILOT_PARAM_GROUPS)
     if name == "px4":
         return Persona("px4", mavlink.MAV_AUTOPILOT_PX4, home_item=False, param_aliases=dict(PX4_PARAM_ALIASES),
-                       param_views=dict(PX4_PARAM_VIEWS), param_defaults=PX4_PARAM_DEFAULTS)
+                       param_views=dict(PX4_PARAM_VIEWS), param_defaults=PX4_PARAM_DEFAULTS, family="PX4",
+                       param_groups=PX4_PARAM_GROUPS)
     raise ValueError(f"unknown persona {name!r} (choose from {', '.join(PERSONAS)})")
