@@ -254,7 +254,7 @@ class EmbeddedAutopilot:
     def update(self, truth):
         if self.estimator is not None:
             # the core flies on what the sensors tell the filter, not on the truth
-            est = self.estimator.step(truth)
+            est = self.estimator.step(truth, armed=bool(getattr(self.autopilot, "armed", True)))
             self.estimator_failsafe.check(float(truth.t_s), self.estimator, self.autopilot)
             return self.autopilot.update(est)
         return self.autopilot.update(truth)

@@ -229,7 +229,7 @@ def fly_inputs(spec: CampaignSpec, inputs: RunInputs, full: bool = True) -> Flow
             flown = truth
             if sensors is not None:
                 truth = sensors.attach(truth)
-                est = onboard.step(truth)
+                est = onboard.step(truth, armed=ap.armed)
                 if not on_est and onboard.filter.converged:
                     on_est, t_est = True, t
                 if on_est:

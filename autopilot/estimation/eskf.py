@@ -385,6 +385,9 @@ class Eskf:
                             + [0.0] * 3 + [g2(p.gyro_bias_random_walk_radps2_rthz)] * 3
                             + [g2(p.accel_bias_random_walk_mps3_rthz)] * 3 + [g2(p.wind_random_walk_mps_rts)] * 2
                             + [g2(p.baro_offset_random_walk_m_rts)])
+        #: on the ground the wind states are held: no random walk
+        self._psd_ground = self.psd.copy()
+        self._psd_ground[WIND:WIND + 2] = 0.0
         gps_pos_dim = 3 if p.gps_use_height else 2
         # the GPS's Jacobians: constant but for the velocity's attitude and bias columns
         self._H_gps_vel = np.zeros((3, N_ERROR))
@@ -420,7 +423,7 @@ class Eskf:
             th = self._threshold
             self._tick_c = np.concatenate([
                 [p.gravity_mps2, d, p.mag_noise_sigma_nT ** 2 / (B[0] * B[0] + B[1] * B[1]),
-                 p.baro_noise_sigma_m ** 2, th["mag"], th["baro"], th["airspeed"]], self._axis, B, self.psd])
+                 p.baro_noise_sigma_m ** 2, th["mag"], th["baro"], th["airspeed"]], self._axis, B, self.psd, self._psd_ground])
             self._tick_res = np.zeros((3, 3))
             self._tick_scratch = (F, T, R3, q4, self._H3, self._nu3, self._r3, self._S3, self._PHt, self._K,
                                   self._work)
@@ -442,6 +445,7 @@ class Eskf:
         self._acc_ned = np.zeros(3)
         self._f_body = np.zeros(3)
         self._align = [np.zeros(3), np.zeros(3), 0, np.zeros(3), 0, None]   # f sum, w sum, n, m sum, n, t0
+        self._align_mag, self._align_mag_t = [], []     # the field's samples and their times, for the alignment
         self._last_baro = None                  # (t_s, altitude_m, pressure_Pa, temperature_K)
         self._last_pos_fused_s: float | None = None
         self._last_gps_s: float | None = None
@@ -452,6 +456,7 @@ class Eskf:
         self.fused = dict.fromkeys(_MEASUREMENTS, 0)
         self.innovations: dict[str, Innovation] = {}
         self._seen = {}
+        self._on_ground = False
 
     @property
     def quaternion(self) -> np.ndarray:
@@ -487,6 +492,27 @@ class Eskf:
     def baro_offset_m(self) -> float:
         """The barometer's altitude minus the true altitude (m)."""
         return float(self.x[18])
+
+    @property
+    def on_ground(self) -> bool:
+        """Whether the vehicle is on the ground (not flying), as the host last said
+        (:meth:`set_on_ground`; False until it says: the filter then fuses as in flight)."""
+        return self._on_ground
+
+    def set_on_ground(self, on_ground: bool) -> None:
+        """Tell the filter whether the vehicle is on the ground (disarmed, or touching it), as
+        ArduPilot's EKF3 is told: on the ground the airspeed is not fused (a pitot on a parked vehicle
+        reads the wind, or the flow round the ground) and the wind states are held, neither fused nor
+        wandering (their process noise off, their covariance with the other states cleared when the
+        vehicle lands, so that no other measurement moves them); in flight both as before."""
+        on_ground = bool(on_ground)
+        if on_ground and not self._on_ground:
+            P = self.P
+            wind_block = P[WIND:WIND + 2, WIND:WIND + 2].copy()
+            P[WIND:WIND + 2, :] = 0.0
+            P[:, WIND:WIND + 2] = 0.0
+            P[WIND:WIND + 2, WIND:WIND + 2] = wind_block
+        self._on_ground = on_ground
 
     @property
     def aiding_position(self) -> bool:
@@ -566,7 +592,8 @@ class Eskf:
         dt = t_s - self.t_s
         if dt <= 0.0:
             return
-        self._predict(self.x, self.P, f, w, dt, self.params.gravity_mps2, self.psd, self._acc_ned)
+        self._predict(self.x, self.P, f, w, dt, self.params.gravity_mps2,
+                      self._psd_ground if self._on_ground else self.psd, self._acc_ned)
         self._f_body = f - self.x[13:16]
         self.t_s = t_s
         if not self.position_initialised:
@@ -578,6 +605,29 @@ class Eskf:
         f, w, m = fs / n, ws / n, ms / nm
         g = float(np.linalg.norm(f))
         down = -f / g
+        Bh = math.hypot(self.field_ned_nT[0], self.field_ned_nT[1])
+        sig_h2 = (p.mag_noise_sigma_nT / Bh) ** 2       # a field sample's heading noise (rad^2)
+        # the rotation about the vertical during the averaging (a vehicle on its gear turned by the
+        # wind): the slope of the field's heading, fitted by least squares; the field at the
+        # alignment's instant and the gyro bias are taken without it
+        rate_d = rate_var = 0.0
+        mag_t = self._align_mag_t
+        lag = 0.0                                        # the alignment's instant after the samples' mean time
+        if len(mag_t) >= 3:
+            ts = np.array(mag_t)
+            M = np.array(self._align_mag)
+            tc = ts - ts.mean()
+            stt = float(tc @ tc)
+            h0 = m - (m @ down) * down
+            if stt > 0.0 and float(h0 @ h0) > 0.0:
+                Hs = M - np.outer(M @ down, down)
+                phi = np.arctan2(np.cross(h0, Hs) @ down, Hs @ h0)   # each sample's heading about down from the mean's
+                slope = float(tc @ phi) / stt            # the field's rate about down, body axes
+                rate_d = -slope                          # the body's rate about down
+                rate_var = sig_h2 / stt
+                lag = self.t_s - float(ts.mean())
+                a = slope * lag                          # the field rotated on to the alignment's instant
+                m = m * math.cos(a) + np.cross(down, m) * math.sin(a) + down * (down @ m) * (1.0 - math.cos(a))
         east = np.cross(down, m)
         east /= np.linalg.norm(east)
         north = np.cross(east, down)
@@ -586,7 +636,7 @@ class Eskf:
         Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
         self.x[:] = 0.0
         self.x[0:4] = dcm_to_quat(Rz @ R_mag)
-        self.x[10:13] = w                              # at rest: the mean rate is the gyro bias
+        self.x[10:13] = w - rate_d * down              # the mean rate less the rotation seen is the gyro bias
         T = max(self.t_s - t0, 1e-3)
         P = np.zeros((N_ERROR, N_ERROR))
         # tilt error from the accelerometer bias: dtheta = (b / g) x down, so correlated with dba
@@ -594,16 +644,21 @@ class Eskf:
         Sb = p.accel_bias_init_sigma_mps2 ** 2 * np.eye(3)
         horiz = np.eye(3) - np.outer(down, down)
         noise_tilt = p.accel_noise_density_mps2_rthz ** 2 / T / g ** 2
-        Bh = math.hypot(self.field_ned_nT[0], self.field_ned_nT[1])
         tan_i = abs(self.field_ned_nT[2]) / Bh
-        # yaw: the field's noise averaged, and the tilt error seen through the inclination
-        yaw_var = (p.mag_noise_sigma_nT / Bh) ** 2 / nm + 2.0 * (tan_i * p.accel_bias_init_sigma_mps2 / g) ** 2
+        # yaw: the field's noise averaged (and its rotation's fit carried to the alignment's instant),
+        # and the tilt error seen through the inclination
+        yaw_var = sig_h2 / nm + rate_var * lag * lag + 2.0 * (tan_i * p.accel_bias_init_sigma_mps2 / g) ** 2
         P[0:3, 0:3] = J @ Sb @ J.T + noise_tilt * horiz + yaw_var * np.outer(down, down)
         P[0:3, 12:15] = J @ Sb
         P[12:15, 0:3] = (J @ Sb).T
         P[12:15, 12:15] = Sb
         P[9:12, 9:12] = (p.gyro_noise_density_radps_rthz ** 2 / T
                          + p.gyro_bias_random_walk_radps2_rthz ** 2 * T) * np.eye(3)
+        # the fitted rotation's error is the gyro bias's about down, and the heading's carried by it
+        dd = np.outer(down, down)
+        P[9:12, 9:12] += rate_var * dd
+        P[0:3, 9:12] = -rate_var * lag * dd
+        P[9:12, 0:3] = -rate_var * lag * dd
         P[3:6, 3:6] = p.static_velocity_sigma_mps ** 2 * np.eye(3)
         P[6:9, 6:9] = 1.0e4 * np.eye(3)                # unknown until the GPS
         P[15:17, 15:17] = p.wind_init_sigma_mps ** 2 * np.eye(2)
@@ -764,6 +819,8 @@ class Eskf:
         if not self.aligned:
             self._align[3] += m_b
             self._align[4] += 1
+            self._align_mag.append(m_b)
+            self._align_mag_t.append(float(reading.t_s))
             return
         B = self.field_ned_nT
         bh2 = B[0] * B[0] + B[1] * B[1]
@@ -779,7 +836,7 @@ class Eskf:
         """Fuse an airspeed reading (:class:`sitl.sensors.airspeed.AirspeedReading`): its indicated
         airspeed along the pitot, above ``airspeed_min_mps`` only."""
         ias = float(reading.indicated_airspeed_mps)
-        if not (self.aligned and self.position_initialised) or ias < self.params.airspeed_min_mps:
+        if not (self.aligned and self.position_initialised) or ias < self.params.airspeed_min_mps or self._on_ground:
             return
         x = self.x
         if self._last_baro is not None:
@@ -853,11 +910,13 @@ class Eskf:
             if not gps_new:                          # (else after the GPS, below)
                 air_new = False
                 ias = float(air.indicated_airspeed_mps)
-                if ias >= self.params.airspeed_min_mps:
+                if ias >= self.params.airspeed_min_mps and not self._on_ground:
                     rho = self._last_baro[2] / (_R_AIR * self._last_baro[3]) if self._last_baro is not None else _RHO0
                     k = math.sqrt(rho / _RHO0)
                     r_air = (self.params.airspeed_noise_sigma_Pa / (_RHO0 * ias)) ** 2
                     todo |= 8
+        if todo & 1 and self._on_ground:
+            todo |= 16                               # the prediction with the wind held
         if todo:
             res = self._tick_res
             self._tick(self.x, self.P, f, w, dt, self._tick_c, self._f_body, self._acc_ned, m_b, h,

@@ -273,20 +273,23 @@ def tick_kernel(x, P, accel_mps2, gyro_radps, dt_s, c, f_body, acc_ned, mag_body
                 home_altitude_m, ias_mps, k_air, r_air, todo, res, F, T, R, q4, H, nu, r, S, PHt, K, work):
     """One tick of the aligned, positioned filter in one call (``Eskf.process``): the IMU prediction,
     then the magnetometer's heading, the barometer and the airspeed, each when its bit is in ``todo``
-    (1 predict, 2 magnetometer, 4 barometer, 8 airspeed), in that order, as ``Eskf.predict``,
+    (1 predict, 2 magnetometer, 4 barometer, 8 airspeed; 16: the prediction with the on-ground
+    process noise, the wind held), in that order, as ``Eskf.predict``,
     ``update_mag``, ``update_baro`` and ``update_airspeed`` do with the kernels above (the same
     numbers, bit for bit).
 
     ``c``: the filter's constants (``Eskf._tick_constants``: gravity, the declination (rad), the
     magnetometer's and barometer's noise variances and the four gates' thresholds (mag, baro,
-    airspeed), the pitot's axis (3), the field in NED (3), the process-noise PSDs (18)).
+    airspeed), the pitot's axis (3), the field in NED (3), the process-noise PSDs (18), and those on
+    the ground (18: the wind's 0)).
     ``f_body`` (3) receives the bias-corrected specific force, ``acc_ned`` (3) the NED
     acceleration; ``res`` (3 x 3) for the magnetometer, barometer and airspeed the NIS, the
     innovation and its variance. The rest are scratch, as for :func:`predict_kernel` and
     :func:`fuse_kernel`.
     """
     if todo & 1:
-        predict_kernel(x, P, accel_mps2, gyro_radps, dt_s, c[0], c[13:31], acc_ned, F, T, R, q4)
+        predict_kernel(x, P, accel_mps2, gyro_radps, dt_s, c[0], c[31:49] if todo & 16 else c[13:31], acc_ned,
+                       F, T, R, q4)
         for i in range(3):
             f_body[i] = accel_mps2[i] - x[13 + i]
     if todo & 2:

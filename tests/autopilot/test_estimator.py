@@ -108,6 +108,53 @@ def test_the_airspeed_is_fused_only_above_its_threshold_and_the_circle_finds_the
     assert rms < 0.5
 
 
+def test_on_the_ground_the_airspeed_is_not_fused_and_the_wind_is_held():
+    """Told it is on the ground (``set_on_ground``, from 13 to 19 s of the circle: the pitot reads
+    above 5 m/s all along), the filter fuses no airspeed and holds the wind states: their estimate
+    and covariance do not move, and nothing else is correlated with them; in flight again it fuses
+    the airspeed at once."""
+    seen = {}
+
+    def on_tick(t, f):
+        f.set_on_ground(13.0 <= t < 19.0)
+        for mark in (13.0, 19.0, 25.0):
+            if mark not in seen and t >= mark - 1e-9:
+                seen[mark] = (f.fused["airspeed"] + f.rejected["airspeed"], f.x[16:18].copy(), f.P.copy())
+
+    r = et.fly(et.circle(), 3, 25.0, on_tick=on_tick)
+    (n8, w8, P8), (n14, w14, P14), (n20, _, _) = seen[13.0], seen[19.0], seen[25.0]
+    assert n8 > 50 and n14 == n8 and n20 > n14 + 250
+    assert np.array_equal(w14, w8)
+    wind = slice(15, 17)
+    other = np.r_[0:15, 17:18]
+    assert np.all(P14[wind][:, other] == 0.0) and np.all(P14[other][:, wind] == 0.0)
+    assert np.array_equal(P14[wind, wind], P8[wind, wind])
+    assert r.status.fused["airspeed"] > 500
+
+
+def test_the_alignment_takes_a_slow_turn_out_of_the_gyro_bias():
+    """A vehicle turning at 1 deg/s about the vertical while the filter aligns (a parked quadplane
+    turned on its gear by the wind does): the gyro bias is the mean rate less the turn the
+    magnetometer's heading saw, so the estimate follows the turn. Taken as still, the vehicle's turn
+    would be a 1 deg/s bias error that the filter believes known to 0.015 deg/s."""
+    rate = math.radians(1.0)
+
+    def traj(t):
+        return np.array([0.0, 0.0, -10.0]), np.zeros(3), et.quat_from_euler(0.02, -0.03, 0.3 + rate * t)
+
+    worst_bias, worst_att = [], []
+    for seed in range(5):
+        r = et.fly(traj, seed, 20.0, wind_walk=False)
+        e0, sig0 = r.err[0, 9:12], np.sqrt(r.P_diag[0, 9:12])
+        assert np.all(np.abs(e0) < 4.0 * sig0), (seed, e0, sig0)
+        worst_bias.append(float(np.degrees(np.max(np.abs(e0)))))
+        worst_att.append(float(np.degrees(np.max(np.linalg.norm(r.err[:, 0:3], axis=1)))))
+    print(f"turning at 1 deg/s while aligning: gyro bias error after the alignment at most {max(worst_bias):.3f} "
+          f"deg/s, attitude error over 20 s at most {max(worst_att):.2f} deg (5 seeds)")
+    assert max(worst_bias) < 0.4
+    assert max(worst_att) < 3.0
+
+
 def test_with_the_receivers_correlated_error_the_position_follows_the_gps():
     """The default receiver's error is correlated over 60 s: the filter cannot average it away and
     the position error is the receiver's own (1.5 m per horizontal axis, 3 m vertical, the
@@ -230,8 +277,8 @@ def test_the_tail_sitter_on_its_tail_aligns_to_its_attitude():
 @pytest.mark.skipif(not JIT_ENABLED, reason="numba is off")
 def test_the_compiled_kernels_give_the_numpy_filters_numbers():
     out = {}
-    for jit in (False, True):
-        r = et.fly(et.circle(), 5, 15.0, use_jit=jit)
+    for jit in (False, True):       # (with a stretch on the ground: the airspeed not fused, the wind held)
+        r = et.fly(et.circle(), 5, 15.0, use_jit=jit, on_tick=lambda t, f: f.set_on_ground(8.0 <= t < 11.0))
         out[jit] = (r.filt.x.copy(), r.filt.P.copy(), r.status.rejected, r.status.fused)
     assert np.allclose(out[True][0], out[False][0], rtol=0, atol=1e-9)
     assert np.allclose(out[True][1], out[False][1], rtol=1e-9, atol=1e-15)
@@ -261,7 +308,8 @@ def test_process_takes_a_tick_sample_as_the_separate_updates_do():
 def test_the_one_call_tick_gives_the_separate_updates_numbers_bit_for_bit(traj):
     """Aligned and positioned, process() runs the prediction and the magnetometer, barometer and
     airspeed updates in one compiled call: the same state, covariance, innovations and counters as
-    the separate updates, bit for bit, GPS ticks included (the airspeed fused after the GPS)."""
+    the separate updates, bit for bit, GPS ticks included (the airspeed fused after the GPS), and on
+    the ground (the prediction with the wind held, no airspeed) for 4 s of the flight."""
     from sitl.sensors.tick import SensorSample, tick_mean_rates, tick_mean_specific_force
     a, b = Eskf(), Eskf()
     suite = et.SensorSuite(et.sensor_params(), seed=4, home=et.HOME)
@@ -276,6 +324,9 @@ def test_the_one_call_tick_gives_the_separate_updates_numbers_bit_for_bit(traj):
         r = suite.poll(k * 10_000, fb, wb, None, q, p, v, et.ned_to_body(q, v - wind))
         latest = [n if n is not None else o for n, o in zip(r, latest)]
         fast += a.aligned and a.position_initialised
+        ground = 1200 <= k < 1600            # a stretch on the ground: no airspeed, the wind held
+        a.set_on_ground(ground)
+        b.set_on_ground(ground)
         a.process(SensorSample(k * 0.01, *latest))
         b.predict(r.imu.t_s, r.imu.accel_mps2, r.imu.gyro_radps)
         for reading, fuse in zip(r[1:], (b.update_mag, b.update_baro, b.update_gps, b.update_airspeed)):
