@@ -114,7 +114,6 @@ def test_the_vehicle_is_on_the_ground_while_disarmed_or_touching_it():
         assert est.filter.on_ground is on_ground, (armed, contacts)
 
 
-@pytest.mark.slow
 def test_from_the_ground_into_forward_flight_the_wind_is_held_then_found():
     """The quadplane on its gear in a 5 m/s wind, disarmed until the filter converges, then armed,
     taken off and sent 400 m away (the flight on the wing): the estimated wind is the alignment's
@@ -129,7 +128,7 @@ def test_from_the_ground_into_forward_flight_the_wind_is_held_then_found():
         if not ap.armed and state["armed_at"] is None and t >= 30.0:      # (the filter converged at 26 s)
             assert ap.arm().accepted and ap.takeoff(20.0).accepted
             state["armed_at"] = t
-        if state["armed_at"] is None:
+        if state["armed_at"] is None and t >= 27.0:          # (before, the flown sample is the truth)
             seen["ground"].append(flown.wind_ned_mps[:2].copy())
         if ap.phase == "hold" and not state["sent"]:
             state["sent"] = ap.goto(10.0, -400.0, -20.0).accepted
@@ -142,7 +141,7 @@ def test_from_the_ground_into_forward_flight_the_wind_is_held_then_found():
     assert f.crashed is None
     assert state["armed_at"] is not None and state["sent"]
     ground = np.array(seen["ground"])
-    assert len(ground) > 2000 and np.array_equal(ground, np.zeros_like(ground))
+    assert len(ground) > 250 and np.array_equal(ground, np.zeros_like(ground))
     fwd = seen["forward"]
     assert len(fwd) > 1000
     t_end = fwd[-1][0]
