@@ -30,9 +30,6 @@ if HAVE_MAVSDK:
 HOME_ALT_M = 584.0                 # the default home (ArduPilot's CMAC), m AMSL
 G_MPS2 = 9.80665
 WIND_NED_MPS = (3.0, -2.0, 0.0)    # --wind: the air's velocity, NED
-#: the estimator's run is calm: on the ground in wind its attitude estimate tilts (the pitot's
-#: reading of the wind is fused at rest), which is the estimator's, not the telemetry's, matter
-CALM = (0.0, 0.0, 0.0)
 SPEEDUP = "2"
 
 
@@ -147,8 +144,10 @@ def _check_common(got, accel_tol: float, gyro_tol: float):
     assert max(t) - min(t) < 10e6, t
 
 
-def _check_position(got, rest_alt_tol: float, pos_tol: float):
-    """ALTITUDE, ODOMETRY and SCALED_PRESSURE against MAVSDK's position telemetry and ISA."""
+def _check_position(got, rest_alt_tol: float, pos_tol: float, heading_tol_deg: float = 2.0):
+    """ALTITUDE, ODOMETRY and SCALED_PRESSURE against MAVSDK's position telemetry and ISA
+    (``heading_tol_deg``: how far ODOMETRY's attitude may have turned from the one MAVSDK reported,
+    read seconds apart; the tilt within 2 deg)."""
     pos, pv, q = got["position"], got["pv"], got["quaternion"]
     for a in got["altitude"]:
         assert a.altitude_amsl_m == pytest.approx(pos.absolute_altitude_m, abs=rest_alt_tol)
@@ -165,7 +164,9 @@ def _check_position(got, rest_alt_tol: float, pos_tol: float):
         w = o.angular_velocity_body
         assert max(abs(w.roll_rad_s), abs(w.pitch_rad_s), abs(w.yaw_rad_s)) < 0.05
         dot = abs(o.q.w * q.w + o.q.x * q.x + o.q.y * q.y + o.q.z * q.z)
-        assert dot > math.cos(math.radians(2.0) / 2.0), (o.q, q)              # the attitude MAVSDK reports
+        assert dot > math.cos(math.radians(heading_tol_deg) / 2.0), (o.q, q)  # the attitude MAVSDK reports
+        d_o, d_q = _rotate_to_body((o.q.w, o.q.x, o.q.y, o.q.z), (0, 0, 1)), _rotate_to_body((q.w, q.x, q.y, q.z), (0, 0, 1))
+        assert sum(a * b for a, b in zip(d_o, d_q)) > math.cos(math.radians(2.0)), (o.q, q)   # its tilt
         assert math.isnan(o.pose_covariance.covariance_matrix[0])             # unknown, as the message says
     # the barometer: ISA at the vehicle's altitude (the sensors' drift and noise are a few Pa)
     _, temp_K, p_Pa, _ = isa(pos.absolute_altitude_m, 0.0)
@@ -219,20 +220,23 @@ def test_mavsdk_sensor_telemetry_ideal_tailsitter(tmp_path):
 
 
 def test_mavsdk_sensor_and_estimator_telemetry_modelled_quadplane(tmp_path):
-    """Modelled sensors and the estimator, the quadplane on its wheels: MAVSDK's imu and scaled_imu
-    read -1 g along body z (within the noise), the odometry is the estimate MAVSDK's position shows,
-    and ``wind`` the estimated wind with an accuracy that covers the true (calm) wind."""
-    got = _run(tmp_path, "hybrid_plane", "--estimator", "on", wind=CALM)
+    """Modelled sensors and the estimator, the quadplane on its wheels in the wind (which turns it
+    slowly on its gear): MAVSDK's imu and scaled_imu read -1 g along body z (within the noise) in the
+    attitude MAVSDK reports (the estimate's), the odometry is the estimate MAVSDK's position shows,
+    and ``wind`` the estimated wind, held on the ground where the alignment put it, with an accuracy
+    that covers the true wind."""
+    got = _run(tmp_path, "hybrid_plane", "--estimator", "on")
     q = got["quaternion"]
     assert _rotate_to_body((q.w, q.x, q.y, q.z), (0, 0, -1))[2] < -0.99      # about level
     _check_common(got, accel_tol=0.15, gyro_tol=0.02)
     assert got["imu"][0].acceleration_frd.down_m_s2 == pytest.approx(-G_MPS2, abs=0.5)
-    _check_position(got, rest_alt_tol=0.5, pos_tol=0.5)
-    true_h = math.hypot(CALM[0], CALM[1])
+    # (the wind turns the quadplane on its gear, 0.6 deg/s: ODOMETRY's heading is read seconds later)
+    _check_position(got, rest_alt_tol=0.5, pos_tol=0.5, heading_tol_deg=10.0)
+    true_h = math.hypot(WIND_NED_MPS[0], WIND_NED_MPS[1])
     for w in got["wind"]:
         acc = w.horizontal_wind_speed_accuracy_m_s
         assert 0.0 < acc < 20.0 and math.isnan(w.vertical_wind_speed_accuracy_m_s)
-        err = math.hypot(w.wind_x_ned_m_s - CALM[0], w.wind_y_ned_m_s - CALM[1])
+        err = math.hypot(w.wind_x_ned_m_s - WIND_NED_MPS[0], w.wind_y_ned_m_s - WIND_NED_MPS[1])
         assert err <= 3.0 * acc, (w, true_h)
         assert w.horizontal_variability_stddev_m_s == pytest.approx(acc * acc, rel=1e-3)
     print(f"\nMAVSDK, modelled quadplane with the estimator: imu {got['imu'][0].acceleration_frd}; "
