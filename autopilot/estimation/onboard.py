@@ -29,6 +29,10 @@ field                       from
 ``crashed``, ``sensors``    kept
 ==========================  ========================================================================
 
+Each tick the host passes the core's arming state (``step(truth, armed=...)``): disarmed, or touching
+the ground (``contacts``), the filter is told the vehicle is on the ground, and fuses no airspeed and
+holds its wind (:meth:`~autopilot.estimation.eskf.Eskf.set_on_ground`, ArduPilot EKF3's convention).
+
 Before the filter is aligned and has its first GPS fix the estimate is not usable; the sample is
 still made from the filter's state (as a real autopilot reports its unaligned attitude), and
 arming is refused (:meth:`OnboardEstimator.prearm_failure`) until the filter has converged and the
