@@ -66,6 +66,9 @@ class Flight:
     #: with the estimator: per row the estimated position, NED velocity, quaternion (10 numbers) and
     #: whether the autopilot flew on it (1) or still on the truth (0); None without
     estimate: np.ndarray | None = None
+    #: with the estimator: per row the GPS receiver's own position error (NED, m; the sensor model's
+    #: correlated error, what no filter of that receiver alone can remove); None without
+    gps_error_ned_m: np.ndarray | None = None
 
     @property
     def position(self):
@@ -172,7 +175,7 @@ def fly(vehicle_name: str, start_ned, targets, wind=None, duration_s: float = 90
         onboard = OnboardEstimator.for_vehicle(vehicle)
     on_estimate = onboard is None          # the autopilot flies on the estimate (from its convergence)
     t_est = None                           # when it started to
-    rows_e = []
+    rows_e, rows_g = [], []
     truth = vehicle.truth(0.0, x, u)
     ap.update(truth)
     if not on_ground:
@@ -219,6 +222,7 @@ def fly(vehicle_name: str, start_ned, targets, wind=None, duration_s: float = 90
         if onboard is not None:
             rows_e.append(est.position_ned_m.tolist() + est.velocity_ned_mps.tolist() + est.quaternion.tolist()
                           + [1.0 if on_estimate else 0.0])
+            rows_g.append(sensors.suite.gps.error_ned_m.tolist())
         rows_x.append(x)
         rows_u.append(u)
         rows_a.append(truth.airspeed_mps)            # (the truth's: the flight's figures are the truth's)
@@ -255,6 +259,7 @@ def fly(vehicle_name: str, start_ned, targets, wind=None, duration_s: float = 90
                vehicle.input_names, lims)
     if onboard is not None:
         f.estimate = np.array(rows_e)
+        f.gps_error_ned_m = np.array(rows_g)
     f.metrics = flight_metrics(f)
     if onboard is not None:
         f.metrics.update(estimate_metrics(f))
@@ -265,7 +270,9 @@ def fly(vehicle_name: str, start_ned, targets, wind=None, duration_s: float = 90
 def estimate_metrics(f: Flight) -> dict:
     """The estimate's errors over the part of a flight flown on it: position, NED velocity and
     attitude RMS (m, m/s, deg), the largest position error (m); at the end, the estimate's distance
-    to the last target (what the autopilot knows of its final error) and its position error (m)."""
+    to the last target (what the autopilot knows of its final error) and its position error (m); and
+    the GPS receiver's own position error RMS over the same rows (``gps_error_rms_m``, the floor that
+    the receiver's correlated error sets under the estimate's)."""
     from autopilot.estimation.onboard import attitude_error_rad
     if f.estimate is None:
         return {}
@@ -280,6 +287,8 @@ def estimate_metrics(f: Flight) -> dict:
     out = {"est_position_rms_m": rms(dp), "est_position_max_m": float(dp.max()),
            "est_velocity_rms_mps": rms(dv), "est_attitude_rms_deg": rms(da),
            "est_final_position_error_m": float(dp[-1])}
+    if f.gps_error_ned_m is not None and len(f.gps_error_ned_m) == len(on):
+        out["gps_error_rms_m"] = rms(np.linalg.norm(f.gps_error_ned_m[on], axis=1))
     if f.targets:
         out["est_final_target_error_m"] = float(np.linalg.norm(e[-1, 0:3] - f.targets[-1]))
     return out
@@ -446,6 +455,8 @@ def build_parser() -> cli.ArgumentParser:
                     help="off (default): the autopilot flies on the true state; on: on its state estimator's "
                          "estimate of the vehicle's modelled sensors, from the filter's convergence (it holds "
                          "its hover on the truth until then; docs/estimator.md)")
+    ap.add_argument("--sensor-seed", type=cli.number(0, 2 ** 31 - 1, integer=True), default=None, metavar="N",
+                    help="with --estimator on: the modelled sensors' seed (default: the vehicle file's sensors.seed)")
     ap.add_argument("--duration", type=cli.number(hi=36000.0, above=0.0, unit="s"), default=120.0,
                     help="upper bound on flight time (s, default 120)")
     ap.add_argument("--out", type=cli.output_dir, default=Path("runs/fly"), metavar="DIR",
@@ -458,11 +469,13 @@ def main(argv=None) -> int:
 
     def run():
         wind = cli.wind_from_args(args, args.duration + 10, calm_as_none=True)
+        if args.sensor_seed is not None and args.estimator != "on":
+            raise cli.InputError("--sensor-seed: needs --estimator on (the truth-flown flight models no sensors)")
         targets = args.target or [[10.0, -150.0, -30.0]]
         out = cli.make_output_dir(args.out, "--out")
         try:
             f = fly(args.vehicle, list(args.start), [list(t) for t in targets], wind, args.duration,
-                    profile=args.profile, estimator=args.estimator == "on")
+                    profile=args.profile, estimator=args.estimator == "on", sensor_seed=args.sensor_seed)
         except GotoRefused as exc:
             raise cli.InputError(f"--target: {exc}") from None
         csv = f.to_csv(out / "truth.csv")
