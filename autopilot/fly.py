@@ -11,7 +11,8 @@ modelled sensors (docs/estimator.md). The flight starts in the air, as the thesi
 aligns at rest: the vehicle holds its hover trim on the true state until the filter has converged
 (its alignment, then the GPS's first fix, 26 s with the default receiver), then flies on the
 estimate from that instant, and only then is the first target sent. The truth log gains the
-estimate's columns and the figures its errors over the flight on the estimate.
+estimate's columns and the figures its errors over the flight on the estimate, beside the GPS
+receiver's own error; ``--sensor-seed N`` seeds the modelled sensors.
 """
 from __future__ import annotations
 
@@ -272,7 +273,9 @@ def estimate_metrics(f: Flight) -> dict:
     attitude RMS (m, m/s, deg), the largest position error (m); at the end, the estimate's distance
     to the last target (what the autopilot knows of its final error) and its position error (m); and
     the GPS receiver's own position error RMS over the same rows (``gps_error_rms_m``, the floor that
-    the receiver's correlated error sets under the estimate's)."""
+    the receiver's correlated error sets under the estimate's). The position figures also split into
+    horizontal and vertical (``est_horizontal_rms_m``, ``est_vertical_rms_m``,
+    ``gps_error_horizontal_rms_m``, ``gps_error_vertical_rms_m``)."""
     from autopilot.estimation.onboard import attitude_error_rad
     if f.estimate is None:
         return {}
@@ -280,15 +283,20 @@ def estimate_metrics(f: Flight) -> dict:
     if not on.any():
         return {}
     e = f.estimate[on]
-    dp = np.linalg.norm(e[:, 0:3] - f.x[on, 0:3], axis=1)
+    dp_ned = e[:, 0:3] - f.x[on, 0:3]
+    dp = np.linalg.norm(dp_ned, axis=1)
     dv = np.linalg.norm(e[:, 3:6] - f.velocity_ned()[on], axis=1)
     da = np.degrees([attitude_error_rad(qt, qe) for qt, qe in zip(f.x[on, 6:10], e[:, 6:10])])
     rms = lambda a: float(np.sqrt(np.mean(np.square(a))))      # noqa: E731
     out = {"est_position_rms_m": rms(dp), "est_position_max_m": float(dp.max()),
            "est_velocity_rms_mps": rms(dv), "est_attitude_rms_deg": rms(da),
-           "est_final_position_error_m": float(dp[-1])}
+           "est_final_position_error_m": float(dp[-1]),
+           "est_horizontal_rms_m": rms(np.linalg.norm(dp_ned[:, :2], axis=1)), "est_vertical_rms_m": rms(dp_ned[:, 2])}
     if f.gps_error_ned_m is not None and len(f.gps_error_ned_m) == len(on):
-        out["gps_error_rms_m"] = rms(np.linalg.norm(f.gps_error_ned_m[on], axis=1))
+        g = f.gps_error_ned_m[on]
+        out.update(gps_error_rms_m=rms(np.linalg.norm(g, axis=1)),
+                   gps_error_horizontal_rms_m=rms(np.linalg.norm(g[:, :2], axis=1)),
+                   gps_error_vertical_rms_m=rms(g[:, 2]))
     if f.targets:
         out["est_final_target_error_m"] = float(np.linalg.norm(e[-1, 0:3] - f.targets[-1]))
     return out

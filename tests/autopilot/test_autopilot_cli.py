@@ -63,6 +63,8 @@ def test_the_gust_is_one_format_in_both_tools():
     (["--target", "1e9,0,-30"], ["argument --target", "N must lie in [-100000, 100000] m"]),
     (["--start", "0,0,nan"], ["argument --start", "finite"]),
     (["--duration", "inf"], ["argument --duration"]),
+    (["--sensor-seed", "3"], ["--sensor-seed: needs --estimator on"]),
+    (["--sensor-seed", "-1", "--estimator", "on"], ["argument --sensor-seed", "an integer in [0, "]),
     (["--out", str(QUAD)], ["argument --out", "existing file"]),
     (["--out", "/proc/hybrid-fly-test"], ["--out", "written"]),
 ])

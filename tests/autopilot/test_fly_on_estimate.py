@@ -1,9 +1,10 @@
 """The autopilot flown on its state estimate (``autopilot.fly(..., estimator=True)``, ``--estimator on``).
 
-The thesis' flights and a hover with the GPS lost for 10 s, each flown headless on the estimate of the
-vehicle's modelled sensors (the default sensors: the GPS's error correlated over 60 s, so the
-estimate's position error is mostly the receiver's own); and the pre-arm check of the emulator's
-host, through the core's MAVLink face, on the loop's modelled sensors.
+The thesis' flights (the default sensor seed, and seeds 0-4 against the bounds asked of them) and a
+hover with the GPS lost for 10 s, each flown headless on the estimate of the vehicle's modelled
+sensors (the default sensors: the GPS's error correlated over 60 s, so the estimate's position error
+is mostly the receiver's own); and the pre-arm check of the emulator's host, through the core's
+MAVLink face, on the loop's modelled sensors.
 """
 import math
 
@@ -48,6 +49,10 @@ def test_thesis_flight_on_the_estimate(name, target, duration):
     assert m["est_velocity_rms_mps"] < 1.0
     # the estimate is not the truth: it carries the receiver's error
     assert m["est_position_rms_m"] > 0.1
+    # the figures' parts: horizontal and vertical, the estimate's and the receiver's own
+    assert m["est_position_rms_m"] == pytest.approx(math.hypot(m["est_horizontal_rms_m"], m["est_vertical_rms_m"]))
+    assert m["gps_error_rms_m"] == pytest.approx(math.hypot(m["gps_error_horizontal_rms_m"],
+                                                            m["gps_error_vertical_rms_m"]))
 
 
 #: the thesis flights: target, duration after the filter's convergence, the thesis' turn radius (m)
@@ -66,26 +71,19 @@ def _thesis_flight(name, seed):
     return _flown[name, seed]
 
 
-def _horizontal_rms(f):
-    """The estimate's and the receiver's horizontal position error RMS over the flight on the estimate (m)."""
-    on = f.estimate[:, 10] > 0.5
-    rms = lambda a: float(np.sqrt(np.mean(np.sum(np.square(a[:, :2]), axis=1))))     # noqa: E731
-    return rms(f.estimate[on, 0:3] - f.x[on, 0:3]), rms(f.gps_error_ned_m[on])
-
-
-_VIBRATION = pytest.mark.xfail(strict=True, reason="the rotors' vibration in the quadplane's transition (not in "
-                               "the filter's model) drives GPS velocity rejections and the estimator failsafe "
-                               "lands it (docs/estimator.md, the thesis flights by seed)")
+_VIBRATION = pytest.mark.xfail(strict=True, reason="in the quadplane's transition its pusher passes 100 Hz and its "
+                               "vibration aliases to near 0 Hz in the 100 Hz IMU readings: GPS velocity rejections, "
+                               "and the estimator failsafe lands it (docs/estimator.md, Flying on the estimate)")
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name,seed", [(n, s) if (n, s) != ("hybrid_plane", 1) else
+@pytest.mark.parametrize("name,seed", [(n, s) if (n, s) != ("hybrid_plane", 4) else
                                        pytest.param(n, s, marks=_VIBRATION)
                                        for n in sorted(THESIS_LEGS) for s in THESIS_SEEDS])
 def test_thesis_flight_on_the_estimate_by_seed(name, seed):
     """What holds on every seed: the turn radius within 30 % of the thesis', the attitude RMS below 2 deg,
     the estimate brought to the target, and a horizontal position error that is the receiver's own (its
-    error correlated over 60 s, which the filter follows: docs/estimator.md, the thesis flights by seed)."""
+    error correlated over 60 s, which the filter follows: docs/estimator.md, Flying on the estimate)."""
     f = _thesis_flight(name, seed)
     m = f.metrics
     _report(f"{name} seed {seed}", f)
@@ -96,14 +94,13 @@ def test_thesis_flight_on_the_estimate_by_seed(name, seed):
     assert m["est_attitude_rms_deg"] < ATTITUDE_RMS_DEG
     assert m["est_velocity_rms_mps"] < 0.3
     assert m["est_final_target_error_m"] < 1.5
-    est_h, gps_h = _horizontal_rms(f)
-    assert est_h < gps_h + 0.75
+    assert m["est_horizontal_rms_m"] < m["gps_error_horizontal_rms_m"] + 0.75
 
 
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason="the receiver's correlated error (1.5 m per horizontal axis, 3 m "
                    "vertical, over 60 s) is the estimate's: no flight's position RMS is below 1 m "
-                   "(docs/estimator.md, the thesis flights by seed)")
+                   "(docs/estimator.md, Flying on the estimate)")
 def test_thesis_flights_on_the_estimate_meet_the_bounds():
     """The bounds asked of the thesis flights on the estimate, every seed: final error < 1.5 m, turn
     radius within 30 % of the thesis', position RMS < 1 m and attitude RMS < 2 deg over the flight on
