@@ -11,7 +11,8 @@ modelled sensors (docs/estimator.md). The flight starts in the air, as the thesi
 aligns at rest: the vehicle holds its hover trim on the true state until the filter has converged
 (its alignment, then the GPS's first fix, 26 s with the default receiver), then flies on the
 estimate from that instant, and only then is the first target sent. The truth log gains the
-estimate's columns and the figures its errors over the flight on the estimate.
+estimate's columns and the figures its errors over the flight on the estimate, beside the GPS
+receiver's own error; ``--sensor-seed N`` seeds the modelled sensors.
 """
 from __future__ import annotations
 
@@ -66,6 +67,9 @@ class Flight:
     #: with the estimator: per row the estimated position, NED velocity, quaternion (10 numbers) and
     #: whether the autopilot flew on it (1) or still on the truth (0); None without
     estimate: np.ndarray | None = None
+    #: with the estimator: per row the GPS receiver's own position error (NED, m; the sensor model's
+    #: correlated error, what no filter of that receiver alone can remove); None without
+    gps_error_ned_m: np.ndarray | None = None
 
     @property
     def position(self):
@@ -172,7 +176,7 @@ def fly(vehicle_name: str, start_ned, targets, wind=None, duration_s: float = 90
         onboard = OnboardEstimator.for_vehicle(vehicle)
     on_estimate = onboard is None          # the autopilot flies on the estimate (from its convergence)
     t_est = None                           # when it started to
-    rows_e = []
+    rows_e, rows_g = [], []
     truth = vehicle.truth(0.0, x, u)
     ap.update(truth)
     if not on_ground:
@@ -219,6 +223,7 @@ def fly(vehicle_name: str, start_ned, targets, wind=None, duration_s: float = 90
         if onboard is not None:
             rows_e.append(est.position_ned_m.tolist() + est.velocity_ned_mps.tolist() + est.quaternion.tolist()
                           + [1.0 if on_estimate else 0.0])
+            rows_g.append(sensors.suite.gps.error_ned_m.tolist())
         rows_x.append(x)
         rows_u.append(u)
         rows_a.append(truth.airspeed_mps)            # (the truth's: the flight's figures are the truth's)
@@ -255,6 +260,7 @@ def fly(vehicle_name: str, start_ned, targets, wind=None, duration_s: float = 90
                vehicle.input_names, lims)
     if onboard is not None:
         f.estimate = np.array(rows_e)
+        f.gps_error_ned_m = np.array(rows_g)
     f.metrics = flight_metrics(f)
     if onboard is not None:
         f.metrics.update(estimate_metrics(f))
@@ -265,7 +271,11 @@ def fly(vehicle_name: str, start_ned, targets, wind=None, duration_s: float = 90
 def estimate_metrics(f: Flight) -> dict:
     """The estimate's errors over the part of a flight flown on it: position, NED velocity and
     attitude RMS (m, m/s, deg), the largest position error (m); at the end, the estimate's distance
-    to the last target (what the autopilot knows of its final error) and its position error (m)."""
+    to the last target (what the autopilot knows of its final error) and its position error (m); and
+    the GPS receiver's own position error RMS over the same rows (``gps_error_rms_m``, the floor that
+    the receiver's correlated error sets under the estimate's). The position figures also split into
+    horizontal and vertical (``est_horizontal_rms_m``, ``est_vertical_rms_m``,
+    ``gps_error_horizontal_rms_m``, ``gps_error_vertical_rms_m``)."""
     from autopilot.estimation.onboard import attitude_error_rad
     if f.estimate is None:
         return {}
@@ -273,13 +283,20 @@ def estimate_metrics(f: Flight) -> dict:
     if not on.any():
         return {}
     e = f.estimate[on]
-    dp = np.linalg.norm(e[:, 0:3] - f.x[on, 0:3], axis=1)
+    dp_ned = e[:, 0:3] - f.x[on, 0:3]
+    dp = np.linalg.norm(dp_ned, axis=1)
     dv = np.linalg.norm(e[:, 3:6] - f.velocity_ned()[on], axis=1)
     da = np.degrees([attitude_error_rad(qt, qe) for qt, qe in zip(f.x[on, 6:10], e[:, 6:10])])
     rms = lambda a: float(np.sqrt(np.mean(np.square(a))))      # noqa: E731
     out = {"est_position_rms_m": rms(dp), "est_position_max_m": float(dp.max()),
            "est_velocity_rms_mps": rms(dv), "est_attitude_rms_deg": rms(da),
-           "est_final_position_error_m": float(dp[-1])}
+           "est_final_position_error_m": float(dp[-1]),
+           "est_horizontal_rms_m": rms(np.linalg.norm(dp_ned[:, :2], axis=1)), "est_vertical_rms_m": rms(dp_ned[:, 2])}
+    if f.gps_error_ned_m is not None and len(f.gps_error_ned_m) == len(on):
+        g = f.gps_error_ned_m[on]
+        out.update(gps_error_rms_m=rms(np.linalg.norm(g, axis=1)),
+                   gps_error_horizontal_rms_m=rms(np.linalg.norm(g[:, :2], axis=1)),
+                   gps_error_vertical_rms_m=rms(g[:, 2]))
     if f.targets:
         out["est_final_target_error_m"] = float(np.linalg.norm(e[-1, 0:3] - f.targets[-1]))
     return out
@@ -446,6 +463,8 @@ def build_parser() -> cli.ArgumentParser:
                     help="off (default): the autopilot flies on the true state; on: on its state estimator's "
                          "estimate of the vehicle's modelled sensors, from the filter's convergence (it holds "
                          "its hover on the truth until then; docs/estimator.md)")
+    ap.add_argument("--sensor-seed", type=cli.number(0, 2 ** 31 - 1, integer=True), default=None, metavar="N",
+                    help="with --estimator on: the modelled sensors' seed (default: the vehicle file's sensors.seed)")
     ap.add_argument("--duration", type=cli.number(hi=36000.0, above=0.0, unit="s"), default=120.0,
                     help="upper bound on flight time (s, default 120)")
     ap.add_argument("--out", type=cli.output_dir, default=Path("runs/fly"), metavar="DIR",
@@ -458,11 +477,13 @@ def main(argv=None) -> int:
 
     def run():
         wind = cli.wind_from_args(args, args.duration + 10, calm_as_none=True)
+        if args.sensor_seed is not None and args.estimator != "on":
+            raise cli.InputError("--sensor-seed: needs --estimator on (the truth-flown flight models no sensors)")
         targets = args.target or [[10.0, -150.0, -30.0]]
         out = cli.make_output_dir(args.out, "--out")
         try:
             f = fly(args.vehicle, list(args.start), [list(t) for t in targets], wind, args.duration,
-                    profile=args.profile, estimator=args.estimator == "on")
+                    profile=args.profile, estimator=args.estimator == "on", sensor_seed=args.sensor_seed)
         except GotoRefused as exc:
             raise cli.InputError(f"--target: {exc}") from None
         csv = f.to_csv(out / "truth.csv")
