@@ -5,8 +5,8 @@ default ``--controller autopilot.embedded:EmbeddedAutopilot``).  It is a
 :class:`sitl.controller.FlightController` (``rate_hz``, ``update``) and a loop
 participant:
 
-* ``start(host)`` opens the face's sockets and tlog with the loop's tick and
-  sim-clock calendar;
+* ``start(host)`` opens the face's sockets and tlog with the loop's tick, sim-clock calendar
+  and stagger (``host.stagger_ticks``: a fleet's vehicle *i* streams *i* ticks after vehicle 0);
 * ``service_io(t_us)`` reads MAVLink input (the loop calls it every tick and
   whenever a socket becomes readable while it waits) within the face's input budget, and
   returns False once this tick's budget is used (the loop then stops watching the sockets
@@ -290,9 +290,11 @@ class EmbeddedAutopilot:
         speedup = float(getattr(host, "speedup", 1.0) or 0.0)
         # the input budget is a share of a tick's wall-clock period (as fast as possible: as at real time);
         # a stepped clock (sitl.stepping) reads input between steps only, the face's timers on sim time
+        # a fleet's vehicle i (the host's stagger_ticks) sends its streams i ticks after vehicle 0
         self.face.open(tick_us=host.tick_us, clock=host.unix_time_us,
                        tick_wall_s=host.tick_us * 1e-6 / speedup if speedup > 0 else None,
-                       stepped=bool(getattr(host, "stepped", False)))
+                       stepped=bool(getattr(host, "stepped", False)),
+                       stagger_ticks=int(getattr(host, "stagger_ticks", 0) or 0))
 
     def _warm_up(self, host):
         """Fly one controller step on a copy of the core (armed, taking off), so that its compiled

@@ -9,6 +9,15 @@ core at real time; a thread per vehicle would only add the GIL's hand-overs.  Th
 once, which would make the last of N late by N - 1 ticks' work).  The phase is pacing only: each
 vehicle's flight depends on its own commands and sim times, as in a run of its own.
 
+The vehicles' periodic work is staggered too: vehicle ``i``'s loop has ``stagger_ticks = i``, so
+its telemetry streams run ``i`` ticks after vehicle 0's (a stream of period ``P`` ticks at the ticks
+``k`` with ``k % P == i % P``) and its tlog flushes ``i`` ticks later.  A vehicle's heavy tick, the
+one where all its 1 Hz messages fall due with its faster streams (about 5x an ordinary tick's
+telemetry), then comes at a tick of its own instead of at the same tick as every other vehicle's:
+with the streams in step, 30 vehicles' heavy ticks asked for about 30 ms of work in one 10 ms
+period, and the vehicles paced behind them started up to tens of ms late.  Vehicle 0 keeps the
+streams of a run of its own.
+
 Who is who
 ----------
 Vehicle ``i`` (0-based) of ``--count N`` has system id ``--sysid + i``, home ``--home`` moved
@@ -310,12 +319,15 @@ class Fleet:
     freeze_heap : bool
         Before the clock starts, move every object built so far out of the garbage collector's
         sight (:func:`gc.freeze`), so that its full collections do not stall the ticks; default True.
+    stagger : bool
+        Offset each vehicle's periodic work (telemetry streams, log flushes) by its index in ticks
+        (``loop.stagger_ticks = i``, set here, before the loops start); default True.
     """
 
     #: waits longer than this go to epoll (which counts in whole milliseconds); shorter ones sleep
     FINE_S = 0.0015
 
-    def __init__(self, loops, phase: bool = True, freeze_heap: bool = True):
+    def __init__(self, loops, phase: bool = True, freeze_heap: bool = True, stagger: bool = True):
         self.loops = list(loops)
         if not self.loops:
             raise ValueError("a fleet needs at least one vehicle")
@@ -329,6 +341,9 @@ class Fleet:
             lp.lateness_samples = min(lp.lateness_samples, max(100_000, 2_000_000 // len(self.loops)))
         self.phase = bool(phase)
         self.freeze_heap = bool(freeze_heap)
+        self.stagger = bool(stagger)
+        for i, lp in enumerate(self.loops):     # read by the participants when the loops start
+            lp.stagger_ticks = i if self.stagger else 0
         self._stop = False
         self.stop_reason = ""
         self._started = False

@@ -43,9 +43,15 @@ has any of these optional methods (all called with sim time ``t_us``):
 ``start(host)``
     once, before the first tick; ``host`` is the :class:`SimLoop` (its
     ``tick_us``, ``physics_dt_us``, ``vehicle``, ``config``,
-    ``unix_time_us(t_us)``, ``request_stop()``, ``load_permille``, and
-    ``reset_vehicle()``: the vehicle back at rest at the origin, the crash
-    flag cleared - what a simulator's reboot does).
+    ``unix_time_us(t_us)``, ``request_stop()``, ``load_permille``,
+    ``stagger_ticks`` and ``reset_vehicle()``: the vehicle back at rest at
+    the origin, the crash flag cleared - what a simulator's reboot does).
+    ``stagger_ticks`` (0 unless a host of several loops sets it: a fleet's
+    vehicle *i* has *i*) is how many ticks after the loop's first tick a
+    participant's periodic work (telemetry streams, log flushes) falls due:
+    a stream of period *P* ticks then runs at the ticks ``k`` with
+    ``k % P == stagger_ticks % P``, so the vehicles of a fleet do not all
+    send their 1 Hz messages at one tick.
 ``service_io(t_us)``
     read inputs without blocking: called at the start of every tick and
     whenever one of ``io_handles()`` (sockets, anything with ``fileno``)
@@ -523,6 +529,8 @@ class SimLoop:
         self._busy = 0.0
         self._busy_window = [0.0, 0.0]   # busy time and wall time of the current 1-s window
         self.load_permille = 0
+        #: ticks by which the participants' periodic work is offset (see the module notes; a fleet sets it)
+        self.stagger_ticks = 0
         self._wall0 = 0.0
         self._t0_us = 0
         self._wall_start = 0.0

@@ -304,6 +304,8 @@ class MavlinkFace(TelemetryMixin, CommandsMixin, SetpointsMixin, ManualMixin, Pa
         #: :class:`sitl.sensors.tick.IdealSensors`, noiseless readings of two consecutive truth samples
         self.ideal_sensors = ideal_sensors
         self._streams: OrderedDict[str, _Stream] = OrderedDict()
+        #: the streams' phase in ticks (:meth:`open`; a fleet's vehicle i: i)
+        self.stagger_ticks = 0
         #: no stream is due before this tick (0: look; reset whenever a stream's rate or phase is changed)
         self._next_due = 0
         self._pending: list[str] = []
@@ -383,10 +385,19 @@ class MavlinkFace(TelemetryMixin, CommandsMixin, SetpointsMixin, ManualMixin, Pa
         self._init_manual()
 
     # ================================================================== lifecycle
-    def open(self, tick_us: int = 10_000, clock=None, tick_wall_s: float | None = None, stepped: bool = False):
+    def open(self, tick_us: int = 10_000, clock=None, tick_wall_s: float | None = None, stepped: bool = False,
+             stagger_ticks: int = 0):
         """Create the sockets and the tlog; ``clock(t_us)`` gives the unix time (us) of a sim time;
         ``tick_wall_s``: the wall-clock period of a tick (default: the tick, i.e. real time), which
         the input budget is a share of.
+
+        ``stagger_ticks``: the periodic streams start this many ticks late (a stream of period ``P``
+        ticks is sent at the ticks ``k`` with ``k % P == stagger_ticks % P``, its rate unchanged) and the
+        tlog's flushes as many ticks of wall time later: a fleet's vehicle *i* has *i*, so that the
+        vehicles' 1 Hz messages and flushes do not all fall on one tick.  0 (a single vehicle): every
+        stream starts at the first tick.  Staggered, a rate a client sets later and a message sent out
+        of turn (a HEARTBEAT on a mode change) keep the stream's phase (see
+        :meth:`~autopilot.mavlink.telemetry.TelemetryMixin._send_now`).
 
         ``stepped``: the host's clock advances only when a test asks (``--clock stepped``) and reads
         input only between steps.  The face's timers then run on sim time, not wall time, and a
@@ -408,9 +419,11 @@ class MavlinkFace(TelemetryMixin, CommandsMixin, SetpointsMixin, ManualMixin, Pa
             epoch = int(time.time() * 1e6)
             self._clock = lambda t_us, _e=epoch: _e + int(t_us)
         persona_rates = PERSONA_STREAM_RATES.get(self.persona.name, {})
+        stagger = max(0, int(stagger_ticks))
+        self.stagger_ticks = stagger
         for name, (hz, _group) in STREAMS.items():
             ticks = self._ticks_for_hz(self._rate_overrides.get(name, persona_rates.get(name, hz)))
-            self._streams[name] = _Stream(name, _MSG_ID[name], ticks, ticks, 0)
+            self._streams[name] = _Stream(name, _MSG_ID[name], ticks, ticks, stagger % ticks if ticks else 0)
         try:
             for host, port in self.outs:
                 s = self._socket()
@@ -426,7 +439,8 @@ class MavlinkFace(TelemetryMixin, CommandsMixin, SetpointsMixin, ManualMixin, Pa
                 self.endpoints.append(_Endpoint(s, f"listen udp:{host}:{port}"))
             if self.tlog_path is not None:
                 self.tlog_path.parent.mkdir(parents=True, exist_ok=True)
-                self._tlog = TlogWriter(self.tlog_path, on_error=self._tlog_failed)
+                self._tlog = TlogWriter(self.tlog_path, on_error=self._tlog_failed,
+                                        first_flush_s=stagger * wall if stagger else None)
         except BaseException:
             self.close()
             raise

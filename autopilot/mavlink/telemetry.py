@@ -9,6 +9,12 @@ Rates change with ``MAV_CMD_SET_MESSAGE_INTERVAL`` (param2 in us, 0 = default,
 ``MAV_CMD_REQUEST_MESSAGE``.  HEARTBEAT is also sent at once on every mode or
 arming change, EXTENDED_SYS_STATE on every VTOL or landed-state change.
 
+A fleet's vehicle *i* is staggered (``open(stagger_ticks=i)``): its streams run at the ticks ``k``
+with ``k % P == i % P`` (``P`` a stream's period in ticks), so that the vehicles' 1 Hz messages do
+not all fall on one tick; a rate a client sets starts at the vehicle's next such tick, and after a
+message sent out of turn the next comes at such a tick at least half a period later.  Every rate is
+the same; vehicle 0 (and a single vehicle) streams from the first tick, as without a fleet.
+
 Geofence
 --------
 SYS_STATUS carries ``MAV_SYS_STATUS_GEOFENCE``: present with zones uploaded, FENCE_ENABLE 1 or
@@ -186,6 +192,15 @@ def _hover_view(q):
 _PACK = {n: _packer(getattr(mavlink, f"MAVLink_{n.lower()}_message")) for n in STREAMS}
 
 
+def _next_in_phase(now: int, period: int, phase: int) -> int:
+    """The first tick ``k`` with ``k % period == phase % period`` at least ``period / 2`` ticks after
+    ``now`` (a staggered stream's next message after one sent out of turn at ``now``)."""
+    k = now + (phase - now) % period
+    while 2 * (k - now) < period:
+        k += period
+    return k
+
+
 @dataclass
 class _Stream:
     name: str
@@ -206,6 +221,14 @@ class TelemetryMixin:
 
     def _ticks_for_interval_us(self, us: float) -> int:
         return max(1, int(round(us / self.tick_us)))
+
+    def _first_tick(self, period: int) -> int:
+        """The first message of a stream whose rate a client has just set: now, or staggered (a
+        fleet's vehicle) at its own tick of the period from now on."""
+        now = self.t_us // self.tick_us
+        if not self.stagger_ticks or period <= 0:
+            return now
+        return now + (self.stagger_ticks - now) % period
 
     # ================================================================== periodic output
     def publish(self, t_us: int, truth, command=None):
@@ -266,11 +289,20 @@ class TelemetryMixin:
             self._send_now("EXTENDED_SYS_STATE")
 
     def _send_now(self, name: str):
-        """Send a stream's message out of turn and restart its period from now."""
+        """Send a stream's message out of turn and restart its period from now.
+
+        Staggered (a fleet's vehicle, ``stagger_ticks`` > 0) the stream keeps its phase instead: the
+        next message comes at the vehicle's own tick of the period (``k % P == stagger_ticks % P``),
+        at least half a period from now, so that vehicles armed or switched together do not send
+        their HEARTBEATs in step from then on."""
         self._send_named(name)
         s = self._streams.get(name)
         if s is not None and s.ticks:
-            s.next_tick = self.t_us // self.tick_us + s.ticks
+            now = self.t_us // self.tick_us
+            if self.stagger_ticks:
+                s.next_tick = _next_in_phase(now, s.ticks, self.stagger_ticks)
+            else:
+                s.next_tick = now + s.ticks
 
     # ------------------------------------------------------------------ snapshot of derived values
     def _snapshot(self):
@@ -784,10 +816,10 @@ class TelemetryMixin:
             s.ticks = 0
         elif us == 0:
             s.ticks = s.default_ticks
-            s.next_tick = self.t_us // self.tick_us
+            s.next_tick = self._first_tick(s.ticks)
         elif us > 0:
             s.ticks = self._ticks_for_interval_us(us)
-            s.next_tick = self.t_us // self.tick_us
+            s.next_tick = self._first_tick(s.ticks)
         else:
             return DENIED, "interval must be > 0 us, 0 (default) or -1 (off)"
         self._next_due = 0
@@ -855,7 +887,7 @@ class TelemetryMixin:
             s = self._streams[name]
             if start and rate > 0:
                 s.ticks = self._ticks_for_hz(rate)
-                s.next_tick = self.t_us // self.tick_us
+                s.next_tick = self._first_tick(s.ticks)
             elif start:
                 s.ticks = s.default_ticks
             else:

@@ -34,6 +34,11 @@ class TlogWriter:
         :meth:`maybe_flush` flushes at most this often (wall-clock seconds).
     buffering : int
         Write buffer size, bytes.
+    first_flush_s : float, optional
+        The first flush comes this long (modulo ``flush_s``) after the first :meth:`maybe_flush`,
+        not at it; the later ones every ``flush_s`` as usual.  Writers of several vehicles in one
+        process get different ones, so that they do not all flush at one tick (a fleet's vehicle
+        *i*: *i* ticks).  None (default): at the first :meth:`maybe_flush`.
 
     Raises
     ------
@@ -41,13 +46,16 @@ class TlogWriter:
         When the file cannot be opened.
     """
 
-    def __init__(self, path, on_error=None, flush_s: float = 1.0, buffering: int = 1 << 16):
+    def __init__(self, path, on_error=None, flush_s: float = 1.0, buffering: int = 1 << 16,
+                 first_flush_s: float | None = None):
         self.path = Path(path)
         self.on_error = on_error
         self.flush_s = float(flush_s)
         #: ``"<path>: <reason>"`` once the log has stopped on an error, else None
         self.error: str | None = None
         self._last_flush = 0.0
+        self._first_flush_s = (None if first_flush_s is None or not self.flush_s > 0
+                               else float(first_flush_s) % self.flush_s)
         self._fh = open(self.path, "wb", buffering=buffering)
 
     @property
@@ -69,6 +77,9 @@ class TlogWriter:
         if self._fh is None:
             return
         now = time.monotonic()
+        if self._first_flush_s is not None:     # the first flush, first_flush_s from now
+            self._last_flush = now - self.flush_s + self._first_flush_s
+            self._first_flush_s = None
         if now - self._last_flush > self.flush_s:
             self._last_flush = now
             self.flush()

@@ -222,3 +222,83 @@ def test_altitude_odometry_nav_controller_output_and_wind_on_request():
         assert wind[0] == pytest.approx(90.0) and wind[1] == pytest.approx(4.0) and wind[2] == pytest.approx(-0.5)
     finally:
         face.close()
+
+
+def _stream_sends(stagger, ticks=1000, arm_at=250, **open_kw):
+    """A face's sends over ``ticks`` controller ticks (the FakeAutopilot armed at ``arm_at``): a list of
+    (tick, message id, frame bytes)."""
+    v = vehicle("hybrid_quadrotor")
+    ap = FakeAutopilot(v)
+    face = mf.MavlinkFace(ap, vehicle_info(v), outs=())
+    face.open(tick_us=10_000, clock=lambda t: 1_700_000_000_000_000 + t, **open_kw)
+    sent = []
+
+    def send(msg, to=None):
+        buf = wire._frame(msg, face.mav)
+        sent.append((face.t_us // 10_000, buf[7] | buf[8] << 8 | buf[9] << 16, buf))
+    face._send = send
+    periods = {s.msg_id: s.ticks for s in face._streams.values() if s.ticks}
+    x = v.resting_state()
+    try:
+        for k in range(ticks):
+            tr = v.truth(k * 0.01, x, np.zeros(v.nu))
+            cmd = ap.update(tr)
+            if k == arm_at:
+                ap.arm()
+            face.publish(k * 10_000, tr, cmd)
+    finally:
+        face.close()
+    return sent, periods
+
+
+def test_a_stagger_of_0_is_the_single_vehicles_telemetry():
+    """Vehicle 0 of a fleet streams as a run of its own, byte for byte."""
+    assert [b for *_, b in _stream_sends(0, 400, stagger_ticks=0)[0]] == [b for *_, b in _stream_sends(0, 400)[0]]
+
+
+@pytest.mark.parametrize("stagger", [1, 7, 37, 130])
+def test_staggered_streams_keep_their_rates_at_the_vehicles_own_ticks(stagger):
+    """A fleet's vehicle i (``stagger_ticks=i``): each periodic stream at the ticks k with k % P == i % P,
+    as many messages as vehicle 0's; HEARTBEAT and EXTENDED_SYS_STATE, also sent out of turn (the first
+    tick, the arming), come back to that phase at least half a period later."""
+    base, periods = _stream_sends(0)
+    got, _ = _stream_sends(stagger, stagger_ticks=stagger)
+    out_of_turn = {0, 250}            # the first status and the arming (HEARTBEAT, EXTENDED_SYS_STATE, MISSION_CURRENT)
+    hb, ess = mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE
+    assert len(periods) >= 15
+    for mid, period in periods.items():
+        ticks0 = [t for t, m, _ in base if m == mid]
+        ticks = [t for t, m, _ in got if m == mid]
+        if not ticks0:                          # a stream the fake autopilot gives nothing to send
+            assert not ticks, mid
+            continue
+        regular = [t for t in ticks if t not in out_of_turn]
+        assert regular and all(t % period == stagger % period for t in regular), (mid, period, ticks[:8])
+        assert abs(len(ticks) - len(ticks0)) <= 1, (mid, len(ticks), len(ticks0))
+        # no message follows another (out of turn or not) within half a period, none comes more than
+        # one and a half periods after the one before (a message out of turn may come at any time)
+        gaps = [b - a for a, b in zip(ticks, ticks[1:])
+                if b not in out_of_turn and (a not in out_of_turn or mid in (hb, ess))]
+        assert min(gaps) * 2 >= period and max(gaps) * 2 <= period * 3, (mid, gaps)
+
+
+def test_a_rate_set_by_a_client_starts_at_the_staggered_vehicles_own_tick():
+    v = vehicle("hybrid_quadrotor")
+    for stagger, expect in ((0, 123), (7, 127)):
+        face = mf.MavlinkFace(FakeAutopilot(v), vehicle_info(v), outs=())
+        face.open(tick_us=10_000, stagger_ticks=stagger)
+        try:
+            face.t_us = 123 * 10_000
+            assert face._cmd_set_message_interval([mavlink.MAVLINK_MSG_ID_ATTITUDE, 50_000], 0, False)[0] == \
+                wire.ACCEPTED
+            s = face._streams["ATTITUDE"]
+            assert s.ticks == 5 and s.next_tick == expect
+        finally:
+            face.close()
+
+
+def test_next_in_phase():
+    assert telemetry._next_in_phase(0, 100, 0) == 100           # out of turn at the phase tick: a period on
+    assert telemetry._next_in_phase(0, 100, 7) == 107           # 7 ticks on would be too soon
+    assert telemetry._next_in_phase(0, 100, 60) == 60
+    assert telemetry._next_in_phase(250, 10, 3) == 263 and telemetry._next_in_phase(250, 1, 5) == 251

@@ -55,6 +55,39 @@ def armed(hb) -> bool:
     return bool(hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
 
 
+def sent_stamps(tlog, sysid: int) -> list:
+    """(sim-clock stamp in us, message id) of every packet system ``sysid`` sent, from a tlog."""
+    raw, out, k = tlog.read_bytes(), [], 0
+    while k + 8 + 12 <= len(raw):
+        us = int.from_bytes(raw[k:k + 8], "big")
+        p = raw[k + 8:]
+        assert p[0] == 0xFD, k
+        size = 12 + p[1] + (13 if p[2] & 1 else 0)
+        if p[5] == sysid:
+            out.append((us, p[7] | p[8] << 8 | p[9] << 16))
+        k += 8 + size
+    return out
+
+
+def check_staggered_streams(tlog, i: int):
+    """Vehicle ``i`` of a fleet sends its streams ``i`` ticks (10 ms) after vehicle 0's, at their rates:
+    every ATTITUDE (10 Hz) at ``i * 10 ms`` past a tenth of a second of its sim clock and, but vehicle 0
+    (whose streams are a single run's: a HEARTBEAT sent out of turn, on arming or a mode change,
+    restarts its period), nine HEARTBEATs in ten (the others sent out of turn) at ``i * 10 ms`` past a
+    second."""
+    sent = sent_stamps(tlog, i + 1)
+    t0 = sent[0][0]                           # its first packet: the HEARTBEAT of its first tick
+    span_s = (sent[-1][0] - t0) * 1e-6
+    att = [t - t0 for t, m in sent if m == mavlink.MAVLINK_MSG_ID_ATTITUDE]
+    assert all((t - i * 10_000) % 100_000 == 0 for t in att), (i, att[:5])
+    assert abs(len(att) - 10 * span_s) <= 2, (i, len(att), span_s)
+    hb = [t - t0 for t, m in sent if m == mavlink.MAVLINK_MSG_ID_HEARTBEAT]
+    on_phase = sum(1 for t in hb if (t - i * 10_000) % 1_000_000 == 0)
+    assert span_s - 2 <= len(hb) <= span_s + 12, (i, len(hb), span_s)
+    if i:
+        assert on_phase >= 0.9 * span_s - 1, (i, on_phase, len(hb), span_s)
+
+
 @pytest.mark.slow
 def test_a_fleet_of_ten_each_client_sees_and_flies_its_own_vehicle(tmp_path):
     real_autopilot_factory()
@@ -142,6 +175,7 @@ def test_a_fleet_of_ten_each_client_sees_and_flies_its_own_vehicle(tmp_path):
         n, e, alt = targets[i]
         assert math.hypot(float(last["north_m"]) - n, float(last["east_m"]) - e) < 1.5, (i, last)
         assert abs(-float(last["down_m"]) - alt) < 1.5, (i, last)
+        check_staggered_streams(d / "flight.tlog", i)
 
 
 async def _fly_three_with_mavsdk(ports, grpc_ports, alts, log):

@@ -279,3 +279,20 @@ def test_fleet_refuses_mixed_speedups_and_physics_threads(quad):
     with pytest.raises(ValueError, match="speed-up"):
         Fleet([SimLoop(quad, Idle(quad, [], 0), speedup=1.0, physics_thread=False),
                SimLoop(quad, Idle(quad, [], 1), speedup=2.0, physics_thread=False)])
+
+
+def test_fleet_staggers_each_vehicles_periodic_work_by_its_index(quad):
+    """Vehicle i's loop has stagger_ticks = i before it starts (its participants read it at start);
+    a loop of its own, or a fleet without stagger, has 0."""
+    seen = []
+
+    class Reads:
+        def start(self, host):
+            seen.append(host.stagger_ticks)
+    assert SimLoop(quad, Idle(quad, [], 0), speedup=0.0, physics_thread=False).stagger_ticks == 0
+    loops = [SimLoop(quad, Idle(quad, [], i), speedup=0.0, physics_thread=False, participants=[Reads()])
+             for i in range(4)]
+    Fleet(loops, freeze_heap=False).run(0.05)
+    assert seen == [0, 1, 2, 3]
+    loops = [SimLoop(quad, Idle(quad, [], i), speedup=0.0, physics_thread=False) for i in range(3)]
+    assert [lp.stagger_ticks for lp in Fleet(loops, stagger=False).loops] == [0, 0, 0]
