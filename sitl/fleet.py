@@ -12,8 +12,8 @@ vehicle's flight depends on its own commands and sim times, as in a run of its o
 The vehicles' periodic work is staggered too: vehicle ``i``'s loop has ``stagger_ticks = i``, so
 its telemetry streams run ``i`` ticks after vehicle 0's (a stream of period ``P`` ticks at the ticks
 ``k`` with ``k % P == i % P``) and its tlog flushes ``i`` ticks later.  A vehicle's heavy tick, the
-one where all its 1 Hz messages fall due with its faster streams (about 5x an ordinary tick's
-telemetry), then comes at a tick of its own instead of at the same tick as every other vehicle's:
+one where all its 1 Hz messages fall due with its faster streams (0.8 ms of telemetry against
+0.02 ms at most ticks), then comes at a tick of its own instead of at the same tick as every other vehicle's:
 with the streams in step, 30 vehicles' heavy ticks asked for about 30 ms of work in one 10 ms
 period, and the vehicles paced behind them started up to tens of ms late.  Vehicle 0 keeps the
 streams of a run of its own.

@@ -301,6 +301,7 @@ class TelemetryMixin:
             now = self.t_us // self.tick_us
             if self.stagger_ticks:
                 s.next_tick = _next_in_phase(now, s.ticks, self.stagger_ticks)
+                self._next_due = min(self._next_due, s.next_tick)
             else:
                 s.next_tick = now + s.ticks
 
