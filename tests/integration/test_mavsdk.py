@@ -1,7 +1,8 @@
 """MAVSDK-Python (the classic gRPC API of ``mavsdk<4``, whose wheel carries ``mavsdk_server``) flies
 ``python -m sitl --persona px4`` over UDP on 127.0.0.1, unmodified: connect, health all ok and
 armable, arm, takeoff, goto_location, offboard set_position_ned (and, in a flight of its own,
-set_velocity_ned and set_velocity_body; in another, ManualControl in Position), mission upload and run (progress
+set_velocity_ned and set_velocity_body; in another, ManualControl in Position; in another, a geofence uploaded
+and its breach handled), mission upload and run (progress
 and is_mission_finished), return_to_launch (tail-sitter) or land (quadplane), and the position,
 attitude, flight-mode and in-air telemetry.  MAVSDK expects PX4's mode encoding, hence the PX4 persona (docs/personas.md).
 
@@ -453,3 +454,87 @@ def test_mavsdk_manual_control_flies_position_mode(make_rig):
           f"over {len(vn)} samples, drift {got['drift']:.2f} m")
     assert len(vn) >= 5 and all(abs(v - 3.0) < 0.3 for v in vn) and got["drift"] < 1.0
     assert got["mode"] == FlightMode.POSCTL
+
+
+async def geofence_breach_with_mavsdk(udp_port: int, grpc_port: int, half_side_m: float, log: list):
+    """Upload an inclusion square of ``half_side_m`` round home with MAVSDK's geofence plugin, take off,
+    fly north in Offboard by velocity until the breach action (PX4's default GF_ACTION 2: Hold) takes
+    over.  Returns what was measured."""
+    from mavsdk.geofence import FenceType, GeofenceData, Point, Polygon
+    drone = System(port=grpc_port)
+    out = {}
+    try:
+        await drone.connect(system_address=f"udpin://127.0.0.1:{udp_port}")
+        await first(drone.core.connection_state(), lambda s: s.is_connected, 30.0)
+        await first(drone.telemetry.health(), lambda h: h.is_armable and h.is_local_position_ok, 30.0)
+        home = await first(drone.telemetry.home())
+        dlat = half_side_m / M_PER_DEG
+        dlon = half_side_m / (M_PER_DEG * math.cos(math.radians(home.latitude_deg)))
+        square = [Point(home.latitude_deg + a * dlat, home.longitude_deg + b * dlon)
+                  for a, b in ((1, 1), (1, -1), (-1, -1), (-1, 1))]
+        await drone.geofence.upload_geofence(GeofenceData([Polygon(square, FenceType.INCLUSION)], []))
+        log.append("geofence")
+        texts: list = []
+
+        async def watch_texts():
+            async for t in drone.telemetry.status_text():
+                texts.append(t.text)
+        watcher = asyncio.ensure_future(watch_texts())
+        await drone.action.set_takeoff_altitude(10.0)
+        await drone.action.arm()
+        await drone.action.takeoff()
+        await first(drone.telemetry.position(), lambda p: p.relative_altitude_m > 9.4, 60.0)
+        await first(drone.telemetry.flight_mode(), lambda m: m == FlightMode.HOLD, 30.0)
+        log.append("takeoff")
+        await drone.offboard.set_velocity_ned(VelocityNedYaw(0.0, 0.0, 0.0, 0.0))
+        await drone.offboard.start()
+        assert await first(drone.telemetry.flight_mode(), lambda m: m == FlightMode.OFFBOARD, 10.0)
+        await drone.offboard.set_velocity_ned(VelocityNedYaw(3.0, 0.0, 0.0, 0.0))
+        # the breach: the geofence's action takes the vehicle out of Offboard
+        out["mode"] = await first(drone.telemetry.flight_mode(), lambda m: m != FlightMode.OFFBOARD, 60.0,
+                                  "a mode other than Offboard (the breach action)")
+        out["north_at_breach"] = (await first(drone.telemetry.position_velocity_ned())).position.north_m
+        log.append("breach")
+        # it stops and holds: a few seconds later at rest, not far past the fence
+        await first(drone.telemetry.position_velocity_ned(), lambda p: math.hypot(p.velocity.north_m_s,
+                                                                                   p.velocity.east_m_s) < 0.3, 60.0)
+        await asyncio.sleep(3.0)
+        held = await first(drone.telemetry.position_velocity_ned())
+        out["north_held"] = held.position.north_m
+        out["speed_held"] = math.hypot(held.velocity.north_m_s, held.velocity.east_m_s)
+        out["mode_held"] = await first(drone.telemetry.flight_mode())
+        out["in_air"] = await first(drone.telemetry.in_air())
+        watcher.cancel()
+        out["texts"] = list(texts)
+        return out
+    finally:
+        drone._stop_mavsdk_server()
+
+
+def test_mavsdk_uploads_a_geofence_and_sees_a_breach_handled(tmp_path):
+    """MAVSDK's geofence plugin uploads an inclusion polygon (the mission protocol's FENCE type) to the
+    PX4 persona; flying out of it in Offboard, the breach is handled as PX4's default GF_ACTION 2 says:
+    the vehicle leaves Offboard for Hold, stops just past the fence and hovers there, and says why."""
+    need_client(HAVE_MAVSDK, "MAVSDK-Python", 'pip install "mavsdk<4"')
+    real_autopilot_factory()
+    port = free_udp_port()
+    proc = start_sitl("--vehicle", "hybrid_quadrotor", "--persona", "px4", "--speedup", SPEEDUP, "--log-dir",
+                      tmp_path, "--duration", "600", "--out", f"udp:127.0.0.1:{port}", controller=None)
+    log: list = []
+    grpc_port = free_tcp_port()
+    half = 20.0
+    try:
+        wait_started(proc)
+        t0 = time.monotonic()
+        got = run_guarded(geofence_breach_with_mavsdk(port, grpc_port, half, log), 300.0, log)
+    finally:
+        subprocess.run(["pkill", "-f", f"mavsdk_server -p {grpc_port}"], check=False)
+        code, out, err = stop_sitl(proc)
+    print(f"\nMAVSDK geofence: {', '.join(log)} in {time.monotonic() - t0:.0f} s wall at {SPEEDUP}x; breach at "
+          f"{got['north_at_breach']:.1f} m north (fence {half:g} m): {got['mode']}, held at {got['north_held']:.1f} m, "
+          f"{got['speed_held']:.2f} m/s, {got['mode_held']}; texts {[t for t in got['texts'] if 'ence' in t]}")
+    assert code == 0, err
+    assert got["mode"] == FlightMode.HOLD and got["mode_held"] == FlightMode.HOLD and got["in_air"]
+    assert half - 1.0 <= got["north_at_breach"] <= half + 5.0
+    assert half <= got["north_held"] <= half + 10.0 and got["speed_held"] < 0.3
+    assert any("fence" in t.lower() for t in got["texts"]), got["texts"]
