@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from sitl.physics.params import ParamError, build, in_range, positive
 
 REGIMES = ("axial", "transition", "forward")
-USES = ("start", "stop", "any")
+USES = ("start", "stop", "any", "hover")
 #: guidance profiles by name (``guidance_profile`` numbers them 0, 1); a gain set serves "any" or one
 PROFILE_NAMES = ("envelope", "thesis")
 
@@ -28,7 +28,10 @@ class GainSetParams:
     regime : str
         ``axial`` (position held), ``transition`` or ``forward`` (north/east not regulated).
     use : str
-        ``start`` (departing), ``stop`` (arriving) or ``any``.
+        ``start`` (departing), ``stop`` (arriving), ``any``, or ``hover``: an axial set designed
+        at the trim continued from the hover into ``airspeed_mps`` of air (leaning on the lift
+        rotors, not the least-power trim), that serves only the envelope profile's hover in a
+        wind, blended by the air's speed past the nose (docs/guidance.md), never a transition.
     airspeed_mps : float
         Operating point.
     max_position_m, max_altitude_m, max_velocity_mps, max_attitude_deg, max_rate_degps,
@@ -83,6 +86,8 @@ class GainSetParams:
             return ("regime", f"one of {REGIMES}")
         if self.use not in USES:
             return ("use", f"one of {USES}")
+        if self.use == "hover" and self.regime != "axial":
+            return ("use", "'hover' only for a set of regime 'axial'")
         if self.profile not in ("any",) + PROFILE_NAMES:
             return ("profile", f"one of {('any',) + PROFILE_NAMES}")
         return None

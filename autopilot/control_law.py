@@ -264,7 +264,9 @@ def _control_law(x, wind_ned, fa, ia, t0, t1, t2, heading_ref, v_ref, v_blend, v
     ``v_ff`` (m/s): below ``v_ref``, the lift rotors' feed-forward is the trim's at ``v_ff`` where
     other rotors propel (the state reference stays the trim at ``v_ref``).  ``(t0, t1, t2)`` is the
     vector to the goal (NED, m); ``flags`` bit 0: on the wing (departing or forward), bit 1: the
-    *stop* sets (else *start*), bit 2: axial sets only.  The carrot is
+    *stop* sets (else *start*), bit 2: axial sets only, bit 3: hovering in a wind (the reference
+    is the hover trims' at ``v_ref``, the air's speed past the nose: ``hover_*`` of the tables,
+    the trims continued from the hover, not the level trims' of the wing).  The carrot is
     the goal at most ``carrot`` (m) away, the axial velocity reference ``kp`` (1/s) times the
     way to it.  ``x_ref`` is the trim at ``v_ref``; its attitude, turned to ``heading_ref``, is
     moved at most ``att_lim`` (rad) from the current one (:func:`limit_attitude`).  An axial set
@@ -298,17 +300,25 @@ def _control_law(x, wind_ned, fa, ia, t0, t1, t2, heading_ref, v_ref, v_blend, v
     climb_dx = _segment2(fa, ia, 11)
     climb_du = _segment2(fa, ia, 12)
     climb_rot = _segment2(fa, ia, 13)
-    axial = _segment(ia, ia, 14)
-    set_idx = _segment2(ia, ia, 15)
-    set_n = _segment(ia, ia, 16)
-    group = _segment(ia, ia, 17)
+    hover_speeds = _segment(fa, ia, 14)
+    hover_x = _segment2(fa, ia, 15)
+    hover_u = _segment2(fa, ia, 16)
+    hover_logs = _segment2(fa, ia, 17)
+    axial = _segment(ia, ia, 18)
+    set_idx = _segment2(ia, ia, 19)
+    set_n = _segment(ia, ia, 20)
+    group = _segment(ia, ia, 21)
     forward = (flags & 1) != 0
     key = (flags >> 1) & 3
     w0, i0, w1, i1 = _blend_pair(set_speeds[key], set_idx[key], set_n[key], v_blend)
     x_ref = np.empty(x.shape[0])
     u_ff = np.empty(trim_u.shape[1])
-    _trim_at(v_ref, trim_speeds, trim_x, trim_u, trim_logs, x_ref, u_ff)
-    if gamma != 0.0:
+    if (flags & 8) != 0:
+        # hovering in a wind: the trim continued from the hover at the air's speed past the nose
+        _trim_at(v_ref, hover_speeds, hover_x, hover_u, hover_logs, x_ref, u_ff)
+    else:
+        _trim_at(v_ref, trim_speeds, trim_x, trim_u, trim_logs, x_ref, u_ff)
+    if gamma != 0.0 and (flags & 8) == 0:
         _climb_at(v_ref, gamma, trim_speeds, climb_dx, climb_du, climb_rot, x_ref, u_ff)
     nr = group.shape[0]
     if v_ff < v_ref:

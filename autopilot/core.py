@@ -187,6 +187,7 @@ class Autopilot:
             if g >= 0 and not self._group_axes[g].any():
                 self._group_axes[g] = np.asarray(r.axis, float) / np.linalg.norm(r.axis)
         self._tables = None              # the control law's constant tables, built at the first update
+        self._hover_air_max = 0.0        # the hover sets' largest airspeed, m/s (set with the tables)
         self.gcs_failsafe = False        # True from a GCS-link loss acted on until the link is restored
         self.forward_allowed = True      # False after a transition to MC: gotos are flown in axial flight
         self.mission = MissionRunner(self)
@@ -1993,8 +1994,26 @@ class Autopilot:
         if envelope and self.phase == ARRIVE and self.target is not None and not braking and dist_h > 0.0:
             carrot = self._downwind_carrot_m(to_goal, dist_h, carrot)
         fa, ia = self._tables or self._law_tables()
+        v_law, hover_wind = self.v_ref, False
+        if envelope and self._hover_air_max > 0.0 and self.phase in (HOLD, ARRIVE) and self.v_ref == 0.0:
+            # hovering in a wind: the axial sets blend by the air's speed past the nose that the
+            # carrot's velocity over the ground makes in the low-passed wind (to the hover sets',
+            # use "hover", each designed at its trim continued from the hover into that air), the
+            # reference their trim there.  The still-air hover LQR, on the quadplane linearised
+            # hovering in 8 m/s of air, has poles at +0.04 +- 0.68j (+0.18 in 10-14 m/s): gusting
+            # to 12-14 m/s it swung +-20 deg and its height 5-9 m about.  (The wind alone is not
+            # that air: hovering downwind at the wind's speed, nose into it, the air is still)
+            d = math.sqrt(to_goal[0] ** 2 + to_goal[1] ** 2 + to_goal[2] ** 2)
+            f = kp * min(1.0, carrot / d) if d > 0.0 else 0.0
+            ch, sh = math.cos(self.heading_ref), math.sin(self.heading_ref)
+            ahead = ch * (f * to_goal[0] - self._wind[0]) + sh * (f * to_goal[1] - self._wind[1])
+            v_law = v_blend = v_ff = min(max(ahead, 0.0), self._hover_air_max)
+            axial_only = hover_wind = True
+        elif axial_only:
+            v_blend = 0.0
         u = _control_law(x, truth.wind_ned_mps, fa, ia, to_goal[0], to_goal[1], to_goal[2],
-                         self.heading_ref, self.v_ref, v_blend, v_ff, forward | stop << 1 | axial_only << 2, lim, kp,
+                         self.heading_ref, v_law, v_blend, v_ff,
+                         forward | stop << 1 | axial_only << 2 | hover_wind << 3, lim, kp,
                          carrot, max(truth.battery_V, 0.0), h_auth, path, yaw_rate)
         nr = self.vehicle.n_rotors
         return ActuatorCommand(u[:nr], u[nr:])
@@ -2111,12 +2130,15 @@ class Autopilot:
         if self._tables is not None:
             return self._tables
         sets = self.active_sets()
+        # the largest design airspeed (m/s) of the hover sets (0: none, no hover in a wind)
+        self._hover_air_max = max((s.airspeed_mps for s in sets if s.use == "hover"), default=0.0)
         n_sets = len(sets)
         set_speeds = np.zeros((4, n_sets))
         set_idx = -np.ones((4, n_sets), np.int64)
         set_n = np.zeros(4, np.int64)
         for key, (use, axial_only) in enumerate((("start", False), ("stop", False), ("start", True), ("stop", True))):
-            usable = [i for i, s in enumerate(sets) if s.use in (use, "any")]
+            # (a "hover" set serves the axial blends only: hovering, never a transition)
+            usable = [i for i, s in enumerate(sets) if s.use in (use, "any") or (axial_only and s.use == "hover")]
             if axial_only:
                 usable = [i for i in usable if sets[i].regime == "axial"] or usable
             if not usable:
@@ -2126,8 +2148,21 @@ class Autopilot:
             set_n[key] = len(usable)
             set_speeds[key, :len(usable)] = a[order]
             set_idx[key, :len(usable)] = [usable[k] for k in order]
+        # the hover trims: the axial sets' (a hover set's continued from the hover into a wind),
+        # the reference of a hover in a wind; their own table, as they are not the level trims
+        # the wing's references interpolate between
+        hover = {}
+        for i in set_idx[3, :set_n[3]]:
+            if sets[i].regime == "axial":
+                hover.setdefault(sets[i].airspeed_mps, (sets[i].x_trim, sets[i].u_trim))
+        hover_speeds = sorted(hover)
+        hover_trims = [hover[sp] for sp in hover_speeds]
+        hover_logs = [quat_log(quat_multiply(quat_conj(a[0][6:10]), b[0][6:10]))
+                      for a, b in zip(hover_trims, hover_trims[1:])]
         table = {}
         for s in sets:
+            if s.use == "hover":
+                continue
             table.setdefault(s.airspeed_mps, (s.x_trim, s.u_trim))
         for speed, x, u in self._trims:
             table.setdefault(speed, (x, u))
@@ -2142,6 +2177,9 @@ class Autopilot:
              np.array(speeds, float), np.array([t[0] for t in trims], float), np.array([t[1] for t in trims], float),
              np.array(logs, float).reshape(-1, 3) if logs else np.zeros((1, 3)),
              self._servo_lim[0], self._servo_lim[1], self._rotor_spin, self._group_axes,
-             *(np.array([climb.get(sp, zero)[c] for sp in speeds], float) for c in range(3))),
+             *(np.array([climb.get(sp, zero)[c] for sp in speeds], float) for c in range(3)),
+             np.array(hover_speeds, float), np.array([t[0] for t in hover_trims], float),
+             np.array([t[1] for t in hover_trims], float),
+             np.array(hover_logs, float).reshape(-1, 3) if hover_logs else np.zeros((1, 3))),
             (np.array([s.regime == "axial" for s in sets]), set_idx, set_n, self._rotor_group))
         return tab

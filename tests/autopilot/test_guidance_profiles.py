@@ -495,3 +495,67 @@ def test_aligning_in_a_wind_that_holds_the_nose_off_departs_once_its_reference_h
     aligning = f.phases.count("align") * dt
     assert "depart" in f.phases and f.crashed is None
     assert aligning < 90.0 / ALIGN_RATE_DEGPS + ALIGN_GRACE_S + 1.0 < 180.0 / ALIGN_RATE_DEGPS + 5.0
+
+
+def _closed_loop_max_real(vehicle, x, u, K):
+    """The largest real part (1/s) of the poles of the vehicle linearised at ``(x, u)`` under
+    the LQR gain ``K`` (continuous time, the error state's A - B K)."""
+    from autopilot.design.linearise import linearise
+    sys = linearise(vehicle, x, u)
+    A, B = np.asarray(sys.A), np.asarray(sys.B)
+    return float(np.linalg.eigvals(A - B @ K).real.max())
+
+
+def test_the_still_air_hover_lqr_is_unstable_in_a_wind_the_hover_sets_are_not():
+    """The quadplane hovering in 8 m/s of air (leaning into it on its lift rotors, the hover
+    sets' trim) under the still-air axial LQR oscillates unstably (the wing carries part of it);
+    under the hover set designed there, and under the 4 m/s one there and in still air, the
+    loop is stable with margin.  Hovering in 8 m/s gusting to 12-14 the axial set swung the
+    plane +-20 deg in pitch and its height by 5-9 m."""
+    ap = Autopilot(load_vehicle("hybrid_plane"))
+    sets = {s.name: s for s in ap.active_sets()}
+    v = ap.vehicle
+    axial, w4, w8 = sets["axial"], sets["axial_wind_4"], sets["axial_wind_8"]
+    assert (w4.use, w8.use, w4.airspeed_mps, w8.airspeed_mps) == ("hover", "hover", 4.0, 8.0)
+    # the hover sets' trims lean into the air (pitch down), the pusher idle: not the wing's
+    for s in (w4, w8):
+        q = s.x_trim[6:10]
+        assert math.degrees(math.asin(2.0 * (q[0] * q[2] - q[3] * q[1]))) < -1.0
+        assert s.u_trim[4] < 0.5 < sets["transition_low"].u_trim[4]
+    assert _closed_loop_max_real(v, w8.x_trim, w8.u_trim, axial.K) > 0.0
+    assert _closed_loop_max_real(v, w8.x_trim, w8.u_trim, w8.K) < -0.4
+    assert _closed_loop_max_real(v, w4.x_trim, w4.u_trim, w4.K) < -0.4
+    assert _closed_loop_max_real(v, axial.x_trim, axial.u_trim, w4.K) < -0.2
+    # the thesis profile has none: its hover is the thesis' axial set alone
+    ap._law_tables()
+    assert ap._hover_air_max == 8.0
+    ap.p, ap._tables = dataclasses.replace(ap.p, guidance_profile=1), None
+    ap._law_tables()
+    assert not [s for s in ap.active_sets() if s.use == "hover"] and ap._hover_air_max == 0.0
+
+
+@pytest.mark.parametrize("name, profile, hover_wind", [("hybrid_plane", None, True),
+                                                        ("hybrid_plane", "thesis", False),
+                                                        ("hybrid_quadrotor", None, False)])
+def test_hovering_in_a_head_wind_blends_the_hover_sets_by_the_air_past_the_nose(name, profile, hover_wind,
+                                                                                  monkeypatch):
+    """Holding a point nose into a steady 6 m/s wind: the envelope profile's quadplane flies its
+    hover sets (flag bit 3), the blend and the reference trim at the air's speed past the nose
+    (6 m/s once the wind's low-pass has settled, the carrot's velocity nearly nothing); the thesis
+    profile and the tail-sitter (no hover sets) never."""
+    import autopilot.core as core
+    calls, law = [], core._control_law
+
+    def spy(*args):
+        calls.append((args[8], args[9], args[10], args[11]))      # v_ref, v_blend, v_ff, flags
+        return law(*args)
+    monkeypatch.setattr(core, "_control_law", spy)
+    w = Wind.from_params(WindParams(steady_ned_mps=(-6.0, 0.0, 0.0)), duration_s=60)
+    f = fly(name, [0, 0, -30], [[0, 0, -30]], wind=w, duration_s=40, profile=profile)
+    assert f.crashed is None
+    late = calls[-100:]
+    if hover_wind:
+        assert all(c[3] & 8 and c[3] & 4 for c in late)
+        assert all(c[0] == c[1] == c[2] == pytest.approx(6.0, abs=0.3) for c in late)
+    else:
+        assert not any(c[3] & 8 for c in calls)
