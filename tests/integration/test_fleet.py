@@ -282,7 +282,9 @@ def test_a_port_taken_stops_the_start_in_one_line(tmp_path):
     finally:
         s.close()
     assert proc.returncode == 2, out + err
-    lines = err.strip().splitlines()
+    # (another test's emulator running as system id 1 at the same moment adds its warning line:
+    # that one is about the machine, not this start)
+    lines = [ln for ln in err.strip().splitlines() if not ln.startswith("warning: another emulator runs")]
     assert len(lines) == 1 and lines[0].startswith("error:") and str(taken) in lines[0], err
 
 

@@ -286,6 +286,28 @@ def test_mavsdk_reads_and_writes_integer_and_float_parameters(make_rig):
     assert rig.autopilot.p.fs_gcs_timeout_s == pytest.approx(7.5)
 
 
+async def _connect_armable(drone, address: str):
+    """Connect and wait until MAVSDK reports the vehicle armable with a local position."""
+    await drone.connect(system_address=address)
+    await first(drone.core.connection_state(), lambda s: s.is_connected, 30.0)
+    await first(drone.telemetry.health(), lambda h: h.is_armable and h.is_local_position_ok, 30.0)
+
+
+async def _collect_texts(drone, texts: list):
+    """Append every STATUSTEXT's text to ``texts`` (run as a task; cancel it when done)."""
+    async for t in drone.telemetry.status_text():
+        texts.append(t.text)
+
+
+async def _take_off_to_hold(drone, altitude_m: float):
+    """Arm, take off to ``altitude_m`` and wait for Hold there."""
+    await drone.action.set_takeoff_altitude(altitude_m)
+    await drone.action.arm()
+    await drone.action.takeoff()
+    await first(drone.telemetry.position(), lambda p: p.relative_altitude_m > altitude_m - 0.6, 60.0)
+    await first(drone.telemetry.flight_mode(), lambda m: m == FlightMode.HOLD, 30.0)
+
+
 async def offboard_velocity_with_mavsdk(udp_port: int, grpc_port: int, log: list):
     """Take off, then Offboard by velocity: ``set_velocity_ned`` 2 m/s north, a yaw to 90 deg, then
     ``set_velocity_body`` 1.5 m/s forward (east, the heading), zero, and ``offboard.stop()`` (Hold).
@@ -293,20 +315,10 @@ async def offboard_velocity_with_mavsdk(udp_port: int, grpc_port: int, log: list
     drone = System(port=grpc_port)
     out = {}
     try:
-        await drone.connect(system_address=f"udpin://127.0.0.1:{udp_port}")
-        await first(drone.core.connection_state(), lambda s: s.is_connected, 30.0)
-        await first(drone.telemetry.health(), lambda h: h.is_armable and h.is_local_position_ok, 30.0)
+        await _connect_armable(drone, f"udpin://127.0.0.1:{udp_port}")
         texts: list = []
-
-        async def watch_texts():
-            async for t in drone.telemetry.status_text():
-                texts.append(t.text)
-        watcher = asyncio.ensure_future(watch_texts())
-        await drone.action.set_takeoff_altitude(10.0)
-        await drone.action.arm()
-        await drone.action.takeoff()
-        await first(drone.telemetry.position(), lambda p: p.relative_altitude_m > 9.4, 60.0)
-        await first(drone.telemetry.flight_mode(), lambda m: m == FlightMode.HOLD, 30.0)
+        watcher = asyncio.ensure_future(_collect_texts(drone, texts))
+        await _take_off_to_hold(drone, 10.0)
         log.append("takeoff")
 
         # PX4's order: a setpoint first, then Offboard
@@ -464,9 +476,7 @@ async def geofence_breach_with_mavsdk(udp_port: int, grpc_port: int, half_side_m
     drone = System(port=grpc_port)
     out = {}
     try:
-        await drone.connect(system_address=f"udpin://127.0.0.1:{udp_port}")
-        await first(drone.core.connection_state(), lambda s: s.is_connected, 30.0)
-        await first(drone.telemetry.health(), lambda h: h.is_armable and h.is_local_position_ok, 30.0)
+        await _connect_armable(drone, f"udpin://127.0.0.1:{udp_port}")
         home = await first(drone.telemetry.home())
         dlat = half_side_m / M_PER_DEG
         dlon = half_side_m / (M_PER_DEG * math.cos(math.radians(home.latitude_deg)))
@@ -475,16 +485,8 @@ async def geofence_breach_with_mavsdk(udp_port: int, grpc_port: int, half_side_m
         await drone.geofence.upload_geofence(GeofenceData([Polygon(square, FenceType.INCLUSION)], []))
         log.append("geofence")
         texts: list = []
-
-        async def watch_texts():
-            async for t in drone.telemetry.status_text():
-                texts.append(t.text)
-        watcher = asyncio.ensure_future(watch_texts())
-        await drone.action.set_takeoff_altitude(10.0)
-        await drone.action.arm()
-        await drone.action.takeoff()
-        await first(drone.telemetry.position(), lambda p: p.relative_altitude_m > 9.4, 60.0)
-        await first(drone.telemetry.flight_mode(), lambda m: m == FlightMode.HOLD, 30.0)
+        watcher = asyncio.ensure_future(_collect_texts(drone, texts))
+        await _take_off_to_hold(drone, 10.0)
         log.append("takeoff")
         await drone.offboard.set_velocity_ned(VelocityNedYaw(0.0, 0.0, 0.0, 0.0))
         await drone.offboard.start()
