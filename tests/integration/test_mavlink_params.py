@@ -264,10 +264,9 @@ def test_params_file_is_loaded_at_start(tmp_path):
     assert rc == 0, err
 
 
-def test_a_params_file_applies_after_the_px4_personas_defaults(tmp_path):
-    """``--persona px4 --params FILE``: the file's values win over PX4's defaults, the others stay PX4's."""
-    path = tmp_path / "px4.parm"
-    path.write_text("FS_GCS_ACTION 3\nFENCE_ENABLE 0\n")
+def _px4_persona_reads(path, names) -> tuple[dict, int, str]:
+    """Start ``python -m sitl --persona px4 --params path`` and read ``names`` over MAVLink:
+    ``({name: PARAM_VALUE}, returncode, stderr)``."""
     port = free_udp_port()
     client = Client(port)
     proc = start_sitl("--persona", "px4", "--params", path, "--no-logs", "--speedup", "2",
@@ -275,11 +274,20 @@ def test_a_params_file_applies_after_the_px4_personas_defaults(tmp_path):
     try:
         wait_started(proc, 120.0)
         client.wait_heartbeat(20.0)
-        got = {n: _bytewise(read(client, n)) for n in ("NAV_DLL_ACT", "GF_ACTION", "NAV_RCL_ACT", "COM_DL_LOSS_T")}
+        got = {n: read(client, n) for n in names}
     finally:
         client.close()
         rc, out, err = stop_sitl(proc)
+    return got, rc, err
+
+
+def test_a_params_file_applies_after_the_px4_personas_defaults(tmp_path):
+    """``--persona px4 --params FILE``: the file's values win over PX4's defaults, the others stay PX4's."""
+    path = tmp_path / "px4.parm"
+    path.write_text("FS_GCS_ACTION 3\nFENCE_ENABLE 0\n")
+    read_back, rc, err = _px4_persona_reads(path, ("NAV_DLL_ACT", "GF_ACTION", "NAV_RCL_ACT", "COM_DL_LOSS_T"))
     assert rc == 0, err
+    got = {n: _bytewise(m) for n, m in read_back.items()}
     assert got == {"NAV_DLL_ACT": 1, "GF_ACTION": 0, "NAV_RCL_ACT": 2, "COM_DL_LOSS_T": 10}     # 1 Hold, 0 None
 
 
@@ -293,23 +301,12 @@ def test_a_qgroundcontrol_save_with_px4_names_loads_at_start(tmp_path):
                     "1\t1\tCOM_DL_LOSS_T\t6\t6\n1\t1\tEKF2_GPS_CHECK\t245\t6\n1\t1\tGF_ACTION\t5\t6\n"
                     "1\t1\tGF_MAX_VER_DIST\t120\t9\n1\t1\tMAV_SYS_ID\t1\t6\n1\t1\tMPC_XY_CRUISE\t11.5\t9\n"
                     "1\t1\tNAV_ACC_RAD\t2\t9\n1\t1\tNAV_DLL_ACT\t2\t6\n1\t1\tSYS_AUTOSTART\t4001\t6\n")
-    port = free_udp_port()
-    client = Client(port)
-    proc = start_sitl("--persona", "px4", "--params", path, "--no-logs", "--speedup", "2",
-                      "--out", f"udp:127.0.0.1:{port}", controller=None)
-    try:
-        wait_started(proc, 120.0)
-        client.wait_heartbeat(20.0)
-        got = {}
-        for n in ("COM_DL_LOSS_T", "GF_ACTION", "GF_MAX_VER_DIST", "MPC_XY_CRUISE", "NAV_ACC_RAD", "NAV_DLL_ACT",
-                  "FS_GCS_ACTION", "FENCE_ACTION", "FENCE_ALT_MAX", "FENCE_TYPE", "WPNAV_SPEED"):
-            m = read(client, n)
-            assert m is not None, n
-            got[n] = (m.param_type, _bytewise(m))
-    finally:
-        client.close()
-        rc, out, err = stop_sitl(proc)
+    read_back, rc, err = _px4_persona_reads(
+        path, ("COM_DL_LOSS_T", "GF_ACTION", "GF_MAX_VER_DIST", "MPC_XY_CRUISE", "NAV_ACC_RAD", "NAV_DLL_ACT",
+               "FS_GCS_ACTION", "FENCE_ACTION", "FENCE_ALT_MAX", "FENCE_TYPE", "WPNAV_SPEED"))
     assert rc == 0, err
+    assert all(m is not None for m in read_back.values()), read_back
+    got = {n: (m.param_type, _bytewise(m)) for n, m in read_back.items()}
     I, F = mavlink.MAV_PARAM_TYPE_INT32, mavlink.MAV_PARAM_TYPE_REAL32
     assert got == {"COM_DL_LOSS_T": (I, 6), "GF_ACTION": (I, 5), "GF_MAX_VER_DIST": (F, 120.0),
                    "MPC_XY_CRUISE": (F, 11.5), "NAV_ACC_RAD": (F, 2.0), "NAV_DLL_ACT": (I, 2),

@@ -175,27 +175,38 @@ _PLANE_MISSION_HOPS = pytest.mark.xfail(reason="quadplane hover-hop oscillation 
                                         strict=False)
 
 
+def px4_session(tmp_path, session, vehicle: str = "hybrid_quadrotor", duration_s: int = 600,
+                timeout_s: float = 300.0):
+    """Start ``python -m sitl --persona px4`` for ``vehicle`` and run the MAVSDK ``session(udp_port,
+    grpc_port, log)`` against it (:func:`run_guarded`), then stop both.  Returns ``(result, log,
+    wall_s, returncode, stderr)``."""
+    port = free_udp_port()
+    proc = start_sitl("--vehicle", vehicle, "--persona", "px4", "--speedup", SPEEDUP, "--log-dir", tmp_path,
+                      "--duration", str(duration_s), "--out", f"udp:127.0.0.1:{port}", controller=None)
+    log: list = []
+    grpc_port = free_tcp_port()
+    t0 = time.monotonic()
+    try:
+        wait_started(proc)
+        t0 = time.monotonic()
+        got = run_guarded(session(port, grpc_port, log), timeout_s, log)
+    finally:
+        # the mavsdk_server of a failed session may outlive it
+        subprocess.run(["pkill", "-f", f"mavsdk_server -p {grpc_port}"], check=False)
+        code, out, err = stop_sitl(proc)
+    return got, log, time.monotonic() - t0, code, err
+
+
 @pytest.mark.parametrize("vehicle, finish", [("hybrid_quadrotor", "rtl"),
                                              pytest.param("hybrid_plane", "land", marks=_PLANE_MISSION_HOPS)])
 def test_mavsdk_flies_the_px4_persona(tmp_path, vehicle, finish):
     need_client(HAVE_MAVSDK, "MAVSDK-Python", 'pip install "mavsdk<4"')
     real_autopilot_factory()
-    port = free_udp_port()
-    proc = start_sitl("--vehicle", vehicle, "--persona", "px4", "--speedup", SPEEDUP, "--log-dir", tmp_path,
-                      "--duration", "900", "--out", f"udp:127.0.0.1:{port}", controller=None)
-    log: list = []
-    grpc_port = free_tcp_port()
-    try:
-        wait_started(proc)
-        t0 = time.monotonic()
-        final = run_guarded(fly_with_mavsdk(port, grpc_port, log, finish), 400.0, log)
-        print(f"\nMAVSDK ({vehicle}): {', '.join(log)} in {time.monotonic() - t0:.0f} s wall at {SPEEDUP}x; "
-              f"landed {math.hypot(final.north_m, final.east_m):.2f} m from {'home' if finish == 'rtl' else 'where it was'}")
-        assert math.hypot(final.north_m, final.east_m) < 1.0
-    finally:
-        # the mavsdk_server of a failed session may outlive it
-        subprocess.run(["pkill", "-f", f"mavsdk_server -p {grpc_port}"], check=False)
-        code, out, err = stop_sitl(proc)
+    final, log, wall, code, err = px4_session(
+        tmp_path, lambda port, grpc, log: fly_with_mavsdk(port, grpc, log, finish), vehicle, 900, 400.0)
+    print(f"\nMAVSDK ({vehicle}): {', '.join(log)} in {wall:.0f} s wall at {SPEEDUP}x; "
+          f"landed {math.hypot(final.north_m, final.east_m):.2f} m from {'home' if finish == 'rtl' else 'where it was'}")
+    assert math.hypot(final.north_m, final.east_m) < 1.0
     assert code == 0, err
     assert (tmp_path / "flight.tlog").stat().st_size > 10_000
 
@@ -379,20 +390,9 @@ def test_mavsdk_offboard_velocity(tmp_path):
     after a yaw setpoint of 90 deg), and ``offboard.stop()`` holds it there with no failsafe."""
     need_client(HAVE_MAVSDK, "MAVSDK-Python", 'pip install "mavsdk<4"')
     real_autopilot_factory()
-    port = free_udp_port()
-    proc = start_sitl("--vehicle", "hybrid_quadrotor", "--persona", "px4", "--speedup", SPEEDUP, "--log-dir",
-                      tmp_path, "--duration", "600", "--out", f"udp:127.0.0.1:{port}", controller=None)
-    log: list = []
-    grpc_port = free_tcp_port()
-    try:
-        wait_started(proc)
-        t0 = time.monotonic()
-        got = run_guarded(offboard_velocity_with_mavsdk(port, grpc_port, log), 300.0, log)
-    finally:
-        subprocess.run(["pkill", "-f", f"mavsdk_server -p {grpc_port}"], check=False)
-        code, out, err = stop_sitl(proc)
+    got, log, wall, code, err = px4_session(tmp_path, offboard_velocity_with_mavsdk)
     vn, ve, vnb = got["ned_vn"], got["body_ve"], got["body_vn"]
-    print(f"\nMAVSDK offboard velocity: {', '.join(log)} in {time.monotonic() - t0:.0f} s wall at {SPEEDUP}x; "
+    print(f"\nMAVSDK offboard velocity: {', '.join(log)} in {wall:.0f} s wall at {SPEEDUP}x; "
           f"set_velocity_ned 2 m/s north: vn {min(vn):.2f}..{max(vn):.2f} (mean {sum(vn) / len(vn):.2f}) m/s over "
           f"{len(vn)} samples, {got['ned_moved']:.1f} m north, drift {got['ned_drift']:.2f} m; set_velocity_body "
           f"1.5 m/s forward at heading 90: ve {min(ve):.2f}..{max(ve):.2f}, vn within {max(map(abs, vnb)):.2f} m/s; "
@@ -519,20 +519,10 @@ def test_mavsdk_uploads_a_geofence_and_sees_a_breach_handled(tmp_path):
     the vehicle leaves Offboard for Hold, stops just past the fence and hovers there, and says why."""
     need_client(HAVE_MAVSDK, "MAVSDK-Python", 'pip install "mavsdk<4"')
     real_autopilot_factory()
-    port = free_udp_port()
-    proc = start_sitl("--vehicle", "hybrid_quadrotor", "--persona", "px4", "--speedup", SPEEDUP, "--log-dir",
-                      tmp_path, "--duration", "600", "--out", f"udp:127.0.0.1:{port}", controller=None)
-    log: list = []
-    grpc_port = free_tcp_port()
     half = 20.0
-    try:
-        wait_started(proc)
-        t0 = time.monotonic()
-        got = run_guarded(geofence_breach_with_mavsdk(port, grpc_port, half, log), 300.0, log)
-    finally:
-        subprocess.run(["pkill", "-f", f"mavsdk_server -p {grpc_port}"], check=False)
-        code, out, err = stop_sitl(proc)
-    print(f"\nMAVSDK geofence: {', '.join(log)} in {time.monotonic() - t0:.0f} s wall at {SPEEDUP}x; breach at "
+    got, log, wall, code, err = px4_session(
+        tmp_path, lambda port, grpc, log: geofence_breach_with_mavsdk(port, grpc, half, log))
+    print(f"\nMAVSDK geofence: {', '.join(log)} in {wall:.0f} s wall at {SPEEDUP}x; breach at "
           f"{got['north_at_breach']:.1f} m north (fence {half:g} m): {got['mode']}, held at {got['north_held']:.1f} m, "
           f"{got['speed_held']:.2f} m/s, {got['mode_held']}; texts {[t for t in got['texts'] if 'ence' in t]}")
     assert code == 0, err
