@@ -497,21 +497,13 @@ def test_aligning_in_a_wind_that_holds_the_nose_off_departs_once_its_reference_h
     assert aligning < 90.0 / ALIGN_RATE_DEGPS + ALIGN_GRACE_S + 1.0 < 180.0 / ALIGN_RATE_DEGPS + 5.0
 
 
-def _closed_loop_max_real(vehicle, x, u, K):
-    """The largest real part (1/s) of the poles of the vehicle linearised at ``(x, u)`` under
-    the LQR gain ``K`` (continuous time, the error state's A - B K)."""
-    from autopilot.design.linearise import linearise
-    sys = linearise(vehicle, x, u)
-    A, B = np.asarray(sys.A), np.asarray(sys.B)
-    return float(np.linalg.eigvals(A - B @ K).real.max())
-
-
 def test_the_still_air_hover_lqr_is_unstable_in_a_wind_the_hover_sets_are_not():
     """The quadplane hovering in 8 m/s of air (leaning into it on its lift rotors, the hover
     sets' trim) under the still-air axial LQR oscillates unstably (the wing carries part of it);
     under the hover set designed there, and under the 4 m/s one there and in still air, the
     loop is stable with margin.  Hovering in 8 m/s gusting to 12-14 the axial set swung the
     plane +-20 deg in pitch and its height by 5-9 m."""
+    from autopilot.design.poles import closed_loop_max_real
     ap = Autopilot(load_vehicle("hybrid_plane"))
     sets = {s.name: s for s in ap.active_sets()}
     v = ap.vehicle
@@ -522,16 +514,32 @@ def test_the_still_air_hover_lqr_is_unstable_in_a_wind_the_hover_sets_are_not():
         q = s.x_trim[6:10]
         assert math.degrees(math.asin(2.0 * (q[0] * q[2] - q[3] * q[1]))) < -1.0
         assert s.u_trim[4] < 0.5 < sets["transition_low"].u_trim[4]
-    assert _closed_loop_max_real(v, w8.x_trim, w8.u_trim, axial.K) > 0.0
-    assert _closed_loop_max_real(v, w8.x_trim, w8.u_trim, w8.K) < -0.4
-    assert _closed_loop_max_real(v, w4.x_trim, w4.u_trim, w4.K) < -0.4
-    assert _closed_loop_max_real(v, axial.x_trim, axial.u_trim, w4.K) < -0.2
+    assert closed_loop_max_real(v, w8.x_trim, axial.K, w8.u_trim) > 0.0
+    assert closed_loop_max_real(v, w8.x_trim, w8.K, w8.u_trim) < -0.4
+    assert closed_loop_max_real(v, w4.x_trim, w4.K, w4.u_trim) < -0.4
+    assert closed_loop_max_real(v, axial.x_trim, w4.K, axial.u_trim) < -0.2
     # the thesis profile has none: its hover is the thesis' axial set alone
     ap._law_tables()
     assert ap._hover_air_max == 8.0
     ap.p, ap._tables = dataclasses.replace(ap.p, guidance_profile=1), None
     ap._law_tables()
     assert not [s for s in ap.active_sets() if s.use == "hover"] and ap._hover_air_max == 0.0
+
+
+def test_the_pole_table_command_prints_the_hover_sets_closed_loops(capsys):
+    """``python -m autopilot.design.poles`` (docs/autopilot.md's table): at the hover's trims in
+    still air and in 8 m/s of air, the quadplane's still-air axial set is stable in the one and
+    not in the other, its hover sets stable in both."""
+    from autopilot.design.poles import main
+    assert main(["--vehicle", "hybrid_plane", "--airspeeds", "0,8"]) == 0
+    rows = {}
+    for line in capsys.readouterr().out.splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) == 3 and cells[0].split(" ")[0] in ("axial", "axial_wind_4", "axial_wind_8"):
+            rows[cells[0].split(" ")[0]] = [float(c) for c in cells[1:]]
+    assert set(rows) == {"axial", "axial_wind_4", "axial_wind_8"}
+    assert rows["axial"][0] < -0.5 and rows["axial"][1] > 0.0
+    assert max(rows["axial_wind_4"] + rows["axial_wind_8"]) < -0.1
 
 
 @pytest.mark.parametrize("name, profile, hover_wind", [("hybrid_plane", None, True),
