@@ -20,13 +20,24 @@ the body rates ``w`` (rad/s), and the rotor speeds (rad/s).  Each axis of each i
 **Vibration.** Each rotor ``i`` is taken as slightly out of balance: a force rotating with the
 rotor in its disc plane, of amplitude proportional to ``omega_i^2``, read by both instruments::
 
-    v = c * sum_i omega_i^2 (cos(phi_i) e1_i + sin(phi_i) e2_i),   phi_i += omega_i dt
+    u_i(phi) = c * omega_i^2 (cos(phi) e1_i + sin(phi) e2_i)
 
 with ``e1_i, e2_i`` unit vectors of rotor ``i``'s disc plane (perpendicular to its axis),
-``phi_i`` its phase (random per seed at reset) and ``c`` the coefficient
+``phi`` its phase (random per seed at reset) and ``c`` the coefficient
 ``accel_vibration_mps2_per_radps2`` (accelerometer) or ``gyro_vibration_radps_per_radps2``
 (gyroscope).  So vibration is a sinusoid at each rotor's rotation frequency and grows with the
-square of its speed, i.e. with throttle.
+square of its speed, i.e. with throttle.  A sample reads its **mean over the sample interval**,
+the phase going from ``phi0`` to ``phi1 = phi0 + omega_i dt``, as an integrating (delta-velocity)
+IMU output does::
+
+    v = sum_i sinc(omega_i dt / 2) u_i((phi0 + phi1) / 2),    sinc(x) = sin(x) / x
+
+(the same as ``c omega^2 ((sin phi1 - sin phi0), (cos phi0 - cos phi1)) / (phi1 - phi0)`` in
+``e1, e2``, written without its cancellation; exact for a speed constant over the interval, the
+speed at the sample).  The response ``sinc(omega dt / 2)`` is 1 at low speed, 0.44 for a 3900 rpm
+rotor at 100 Hz and zero where a rotor turns once per sample (``omega dt = 2 pi``): a rotor near the
+sample rate does not alias to a slow, large error as a point sample would.  The first sample
+(``dt = 0``) is the point value.
 
 Simplifications (named)
 -----------------------
@@ -35,10 +46,14 @@ Simplifications (named)
 * Scale-factor error per axis only: no cross-axis sensitivity, no misalignment, no g-sensitivity
   of the gyroscope.
 * Vibration: one sinusoid per rotor at its rotation frequency (imbalance); no blade-pass
-  harmonics, no airframe resonance, no damping of the mount; the same shape in both instruments;
-  the phase advances with the speed at the sample times (exact for a constant speed).
-* No anti-aliasing or digital low-pass filter: white noise fills the Nyquist band, vibration above
-  ``rate_hz / 2`` aliases as it would on an unfiltered sensor.
+  harmonics, no airframe resonance, no damping of the mount; the same shape in both instruments.
+  Each sample is the sinusoid's mean over the sample interval at the speed of the sample (what an
+  integrating IMU output gives; exact for a speed constant over the interval, a speed changing
+  within it is taken at its end); the phase advances with that speed.
+* No anti-aliasing filter beyond that mean: white noise fills the Nyquist band (its sigma that of
+  the rate, ``N sqrt(rate_hz)``), and vibration above ``rate_hz / 2`` still aliases, attenuated by
+  the mean's ``sinc(omega dt / 2)`` (its sidelobes: at most 0.22 above one turn per sample); no
+  digital low-pass filter of the chip.
 * The accelerometer is at the centre of gravity (no lever-arm term from rotation).
 """
 from __future__ import annotations
@@ -66,8 +81,15 @@ class ImuParams(TomlParams):
     orders of magnitude, not a copy of one part): gyroscope noise ~0.01 deg/s/sqrt(Hz), range
     +-2000 deg/s on 16 bits; accelerometer noise ~200 ug/sqrt(Hz), range +-16 g on 16 bits;
     turn-on biases as left by a boot-time calibration; bias random walks of the order of the
-    Allan-variance figures published for consumer MEMS IMUs; vibration giving ~2 m/s^2 per
-    rotor at a 3900 rpm hover, in the "good" band of common autopilot vibration guidance.
+    Allan-variance figures published for consumer MEMS IMUs; vibration coefficients of an
+    imbalance force of ~2 m/s^2 per rotor at a 3900 rpm hover (``c omega^2``, the acceleration the
+    imbalance gives the airframe), in the "good" band of common autopilot vibration guidance.
+
+    The coefficient is the imbalance's, a physical quantity, not a reading: a sample reads the
+    vibration's mean over its interval (module notes), so the reading is lower than ``c omega^2``
+    by ``sinc(omega dt / 2)``; at 400 Hz a 3900 rpm rotor reads 1.9 m/s^2 (0.96 of it), at the
+    loop's 100 Hz 0.87 m/s^2 (0.44). The coefficients are kept at the imbalance's figure, so a
+    sensor sampled faster reads more of it, as a real one would.
     """
 
     #: plausible physical range of each key (inclusive; listed in docs/parameters.md)
@@ -249,10 +271,16 @@ class Imu(Sensor):
             phase = self._phase.tolist()
             cos, sin = math.cos, math.sin
             for i, (w, (a, b)) in enumerate(zip(_floats(rotor_speeds_radps), self._e12)):
-                ph = phase[i] + w * dt          # (unwrapped: 1e-10 rad of resolution after days)
+                # the sinusoid's mean over the interval [ph0, ph0 + w dt]: its mid-interval value times
+                # sinc(w dt / 2) (the same as (sin ph1 - sin ph0) / (w dt), without its cancellation)
+                h = 0.5 * w * dt
+                ph0 = phase[i]
+                ph = ph0 + w * dt               # (unwrapped: 1e-10 rad of resolution after days)
                 phase[i] = ph
-                w2 = w * w
-                c, s = w2 * cos(ph), w2 * sin(ph)
+                mid = ph0 + h
+                k = sin(h) / h if abs(h) > 1e-4 else 1.0 - h * h / 6.0      # (series: exact to round-off)
+                w2 = k * w * w
+                c, s = w2 * cos(mid), w2 * sin(mid)
                 vx += c * a[0] + s * b[0]
                 vy += c * a[1] + s * b[1]
                 vz += c * a[2] + s * b[2]

@@ -214,10 +214,15 @@ def tick_kernel(t_us, t_s, v1, q1, rates, rotors, has_rotors, down, wind, vibrat
         vx = vy = vz = 0.0
         for i in range(min(n_rot, rotors.shape[0])):
             wr = rotors[i]
-            ph = phase[i] + wr * dt
+            # the mean over the interval (imu.Imu.sample): mid-interval value times sinc(wr dt / 2)
+            h = 0.5 * wr * dt
+            ph0 = phase[i]
+            ph = ph0 + wr * dt
             phase[i] = ph
-            w2 = wr * wr
-            c, s = w2 * math.cos(ph), w2 * math.sin(ph)
+            mid = ph0 + h
+            k = math.sin(h) / h if abs(h) > 1e-4 else 1.0 - h * h / 6.0
+            w2 = k * wr * wr
+            c, s = w2 * math.cos(mid), w2 * math.sin(mid)
             vx += c * e12[i, 0] + s * e12[i, 3]
             vy += c * e12[i, 1] + s * e12[i, 4]
             vz += c * e12[i, 2] + s * e12[i, 5]

@@ -20,7 +20,8 @@ Simplifications (named)
   the normalised mean of the two quaternions), and the mean rate is the rotation vector of
   ``q0* q1`` over ``T`` (exact for a rotation about a fixed axis; no coning term). No per-physics-step
   work is needed. Its white noise is that of an averaged sample, ``density / sqrt(T)``; the rotor
-  vibration is still one sample of the sinusoid at ``t1`` (no anti-aliasing: it aliases).
+  vibration is likewise each sinusoid's mean over the tick (:mod:`sitl.sensors.imu`: its response
+  ``sinc(omega T / 2)``, zero for a rotor turning once a tick), at the rotor speeds of ``t1``.
   At the first tick (and after the state was set from outside) there is no previous tick: the
   acceleration is taken as zero and the rates as the truth's.
 * **Compiled.** With numba (:attr:`TickSensors.use_jit`) the IMU, magnetometer, barometer and
@@ -29,7 +30,9 @@ Simplifications (named)
   ``sample`` methods, bit for bit. The GPS and the faults are applied in Python.
 * **VIBRATION** is ArduPilot's measure of the accelerometer's high-frequency content: each
   axis's reading minus its 5 Hz low-pass, squared and low-passed at 2 Hz, square-rooted
-  (m/s^2 RMS); the clipping count is of accelerometer samples with an axis at its range.
+  (m/s^2 RMS), of the tick's readings: the vibration as the tick-mean IMU reads it (aliased into
+  the 0-50 Hz band at 100 Hz), not the imbalance's own amplitude; the clipping count is of
+  accelerometer samples with an axis at its range.
 """
 from __future__ import annotations
 

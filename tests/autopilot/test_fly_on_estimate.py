@@ -42,8 +42,8 @@ def test_thesis_flight_on_the_estimate(name, target, duration):
     assert m["est_final_target_error_m"] < 1.5
     assert m["final_error_m"] < m["est_final_position_error_m"] + 1.5
     assert m["final_error_m"] < 5.0
-    if name == "hybrid_quadrotor":        # (the quadplane's turn, with the rotors' vibration: docs/estimator.md)
-        assert abs(m["turn_radius_m"] - 30.0) <= 0.3 * 30.0
+    thesis_turn_m = {"hybrid_quadrotor": 30.0, "hybrid_plane": 120.0}[name]
+    assert abs(m["turn_radius_m"] - thesis_turn_m) <= 0.3 * thesis_turn_m
     assert m["est_position_rms_m"] < POSITION_RMS_M
     assert m["est_attitude_rms_deg"] < ATTITUDE_RMS_DEG
     assert m["est_velocity_rms_mps"] < 1.0
@@ -71,15 +71,8 @@ def _thesis_flight(name, seed):
     return _flown[name, seed]
 
 
-_VIBRATION = pytest.mark.xfail(strict=False, reason="(which seed it lands moves with small changes) in the quadplane's transition its pusher passes 100 Hz and its "
-                               "vibration aliases to near 0 Hz in the 100 Hz IMU readings: GPS velocity rejections, "
-                               "and the estimator failsafe lands it (docs/estimator.md, Flying on the estimate)")
-
-
 @pytest.mark.slow
-@pytest.mark.parametrize("name,seed", [(n, s) if (n, s) != ("hybrid_plane", 4) else
-                                       pytest.param(n, s, marks=_VIBRATION)
-                                       for n in sorted(THESIS_LEGS) for s in THESIS_SEEDS])
+@pytest.mark.parametrize("name,seed", [(n, s) for n in sorted(THESIS_LEGS) for s in THESIS_SEEDS])
 def test_thesis_flight_on_the_estimate_by_seed(name, seed):
     """What holds on every seed: the turn radius within 30 % of the thesis', the attitude RMS below 2 deg,
     the estimate brought to the target, and a horizontal position error that is the receiver's own (its

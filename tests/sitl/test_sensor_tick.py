@@ -212,3 +212,78 @@ def test_the_compiled_tick_reads_what_the_models_read_bit_for_bit(quad):
     assert sum(r.vibration_mps2 != (0.0, 0.0, 0.0) for r in reference[:-1]) >= 3990      # not after a (re)start
     for k, (a, b) in enumerate(zip(compiled, reference)):
         assert _same(a, b), (k, a, b)
+
+
+def _quiet_tick_sensors(vehicle, use_jit, seed=5):
+    """The vehicle's suite at the tick with a noiseless, error-free IMU (its vibration kept)."""
+    from dataclasses import replace
+
+    from sitl.sensors.params import sensor_params
+    from sitl.sensors.suite import SensorSuite
+    p = sensor_params(vehicle)
+    imu = replace(p.imu, rate_hz=1.0 / T, gyro_noise_density_radps_rthz=0.0, accel_noise_density_mps2_rthz=0.0,
+                  gyro_bias_random_walk_radps2_rthz=0.0, accel_bias_random_walk_mps3_rthz=0.0,
+                  gyro_turn_on_bias_sigma_radps=0.0, accel_turn_on_bias_sigma_mps2=0.0,
+                  gyro_scale_error_sigma_pct=0.0, accel_scale_error_sigma_pct=0.0, gyro_lsb_radps=0.0,
+                  accel_lsb_mps2=0.0)
+    env = vehicle.params.environment
+    suite = SensorSuite(replace(p, imu=imu), seed, (-35.0, 149.0, env.home_altitude_m), env.temperature_offset_K,
+                        [r.axis for r in vehicle.params.rotors])
+    ts = TickSensors(suite, T, env.gravity_mps2)
+    ts.use_jit = use_jit and ts.use_jit
+    if ts.use_jit != use_jit:
+        pytest.skip("numba disabled: there is no compiled path")
+    return ts
+
+
+def _at_rest(vehicle, n, rotor_speeds):
+    """Truth samples at rest, level, at 100 Hz, with the rotor speeds ``rotor_speeds(k)``."""
+    from types import SimpleNamespace
+    for k in range(n):
+        yield SimpleNamespace(t_s=k * T, velocity_ned_mps=np.zeros(3), quaternion=np.array([1.0, 0.0, 0.0, 0.0]),
+                              rates_radps=np.zeros(3), rotor_speeds_radps=np.asarray(rotor_speeds(k), float),
+                              position_ned_m=np.zeros(3), wind_ned_mps=np.zeros(3))
+
+
+@pytest.mark.parametrize("use_jit", [True, False], ids=["compiled", "models"])
+def test_rotors_turning_once_per_tick_read_no_vibration(quad, use_jit):
+    """Every rotor at omega T = 2 pi (100 Hz at the 100 Hz tick): the IMU's vibration, the mean over
+    the tick, is zero to round-off after the first tick (a point sample: a constant 4.7 m/s^2 per rotor)."""
+    ts = _quiet_tick_sensors(quad, use_jit)
+    omega = 2 * math.pi / T
+    n_rot = len(quad.params.rotors)
+    g = quad.params.environment.gravity_mps2
+    out = [ts.sample(t) for t in _at_rest(quad, 50, lambda k: np.full(n_rot, omega))]
+    c = ts.suite.imu.params.accel_vibration_mps2_per_radps2 * omega ** 2
+    assert c > 4.0
+    first = out[0].imu.accel_mps2 - [0.0, 0.0, -g]
+    assert np.linalg.norm(first) > 0.1                    # the first tick: a point sample of each rotor
+    for s in out[1:]:
+        np.testing.assert_allclose(s.imu.accel_mps2, [0.0, 0.0, -g], rtol=0, atol=1e-9 * c)
+        np.testing.assert_allclose(s.imu.gyro_radps, 0.0, rtol=0, atol=1e-12)
+
+
+@pytest.mark.skipif(not __import__("sitl.sensors.kernels", fromlist=["JIT_ENABLED"]).JIT_ENABLED,
+                    reason="numba disabled: there is no compiled path")
+@pytest.mark.parametrize("vehicle", ["hybrid_quadrotor", "hybrid_plane"])
+def test_the_compiled_vibration_mean_is_the_models_through_the_tick_rate(vehicle):
+    """Each rotor its own speed: stopped, 0.001 rad/s (below the series' threshold), swept from 0 through
+    one turn per tick to 1.5 turns, wandering about one turn per tick, and climbing from 300 rad/s:
+    the compiled tick's IMU readings and vibration levels are the models', bit for bit."""
+    from sitl.physics.vehicle import load_vehicle
+    v = load_vehicle(vehicle)
+    n_rot = len(v.params.rotors)
+    n = 1200
+    once = 2 * math.pi / T
+
+    def sweep(k):
+        return [0.0, 0.001, 1.5 * once * k / n, once * (1.0 + 0.05 * math.sin(0.05 * k)), 300.0 + 0.3 * k][:n_rot]
+
+    runs = []
+    for use_jit in (True, False):
+        ts = _quiet_tick_sensors(v, use_jit)
+        runs.append([ts.sample(t) for t in _at_rest(v, n, sweep)])
+    compiled, reference = runs
+    for k, (a, b) in enumerate(zip(compiled, reference)):
+        assert _same(a.imu, b.imu) and _same(a.vibration_mps2, b.vibration_mps2), (k, a.imu, b.imu)
+    assert sum(r.vibration_mps2 != (0.0, 0.0, 0.0) for r in reference) >= n - 1

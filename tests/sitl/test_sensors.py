@@ -144,29 +144,103 @@ def test_range_saturation_and_quantisation():
     assert not np.allclose(raw / p.gyro_lsb_radps, np.rint(raw / p.gyro_lsb_radps), atol=1e-3, rtol=0)
 
 
+def _sinc(x: float) -> float:
+    return math.sin(x) / x if x else 1.0
+
+
 def test_vibration_is_at_the_rotor_frequency_in_the_disc_plane_and_grows_with_speed_squared():
     p = dataclasses.replace(QUIET_IMU, rate_hz=1000.0, accel_noise_density_mps2_rthz=0.0,
                             gyro_noise_density_radps_rthz=0.0)
     axes = [[1.0, 0.0, 0.0]] * 4                          # the tail-sitter's rotors along body x
     rms = []
-    for omega in (2 * math.pi * 50.0, 2 * math.pi * 100.0):
+    omegas = (2 * math.pi * 50.0, 2 * math.pi * 100.0)
+    for omega in omegas:
         imu = Imu(p, seed=4, rotor_axes_body=axes)
         acc, gyr = _imu_series(imu, 1.0, rotors=np.full(4, omega))
         vib = acc - np.array([0.0, 0.0, -G])
         assert np.max(np.abs(vib[:, 0])) < 1e-9             # nothing along the rotor axis
-        rms.append(np.sqrt(np.mean(vib[:, 1:] ** 2)))
+        rms.append(np.sqrt(np.mean(vib[1:, 1:] ** 2)))      # (the first sample: a point value)
         spectrum = np.abs(np.fft.rfft(vib[:, 1]))
         assert np.argmax(spectrum) == round(omega / (2 * math.pi))   # 1 Hz bins: the rotor frequency
         assert np.sqrt(np.mean(gyr[:, 1:] ** 2)) > 0.0
-    assert rms[1] / rms[0] == pytest.approx(4.0, rel=1e-6)
-    # at rest no vibration; at the default coefficient a 3900 rpm rotor shakes ~2 m/s^2
+    # the imbalance grows with the speed squared; each sample its mean over the 1 ms interval
+    ratio = 4.0 * _sinc(omegas[1] / p.rate_hz / 2) / _sinc(omegas[0] / p.rate_hz / 2)
+    assert rms[1] / rms[0] == pytest.approx(ratio, rel=1e-6)
+    assert abs(ratio - 4.0) > 0.04                        # (a point sample's 4.0 would fail)
+    # at rest no vibration; at the default coefficient a 3900 rpm rotor's imbalance is ~2 m/s^2,
+    # read at 1 kHz as 0.993 of it (the mean over the 1 ms interval)
     still = Imu(p, seed=4, rotor_axes_body=axes).sample(0, [0.0, 0.0, -G], np.zeros(3), np.zeros(4))
     assert np.allclose(still.accel_mps2, [0.0, 0.0, -G])
+    hover = 3900 * 2 * math.pi / 60
+    assert ImuParams().accel_vibration_mps2_per_radps2 * hover ** 2 == pytest.approx(2.0, rel=0.02)
     one = Imu(p, seed=4, rotor_axes_body=axes[:1])
-    acc, _ = _imu_series(one, 0.5, rotors=[3900 * 2 * math.pi / 60])
-    shake = acc - np.array([0.0, 0.0, -G])
-    assert np.max(np.linalg.norm(shake, axis=1)) == pytest.approx(2.0, rel=0.02)
-    assert np.min(np.linalg.norm(shake, axis=1)) == pytest.approx(2.0, rel=0.02)    # rotating, not oscillating
+    acc, _ = _imu_series(one, 0.5, rotors=[hover])
+    shake = np.linalg.norm(acc - np.array([0.0, 0.0, -G]), axis=1)[1:]            # (the first: a point sample)
+    read = p.accel_vibration_mps2_per_radps2 * hover ** 2 * _sinc(hover / p.rate_hz / 2)
+    assert np.max(shake) == pytest.approx(read, rel=1e-9)
+    assert np.min(shake) == pytest.approx(read, rel=1e-9)    # rotating, not oscillating
+
+
+def _vibration_series(omega, rate_hz=100.0, n=300, seed=4):
+    """A quiet, noiseless IMU at rest with one rotor along body -z at ``omega`` (rad/s): per sample the
+    phases before and after and the accelerometer's and gyroscope's vibration (the reading minus the
+    truth; in the disc plane, x and y, the truth is zero: no round-off from g)."""
+    p = dataclasses.replace(QUIET_IMU, rate_hz=rate_hz, accel_noise_density_mps2_rthz=0.0,
+                            gyro_noise_density_radps_rthz=0.0)
+    imu = Imu(p, seed=seed, rotor_axes_body=[[0.0, 0.0, -1.0]])
+    rows = []
+    for t in _times_us(rate_hz, n):
+        ph0 = float(imu.phase_rad[0])
+        r = imu.sample(t, [0.0, 0.0, -G], [0.0, 0.0, 0.0], [omega])
+        rows.append((ph0, float(imu.phase_rad[0]), r.accel_mps2 - [0.0, 0.0, -G], r.gyro_radps.copy()))
+    return imu, rows
+
+
+def test_a_rotor_turning_once_per_sample_reads_no_vibration():
+    """At omega T = 2 pi the vibration's mean over the sample interval is zero: no alias (a point
+    sample would read the full c omega^2 as a constant, or near it a slow, large error)."""
+    omega = 2 * math.pi * 100.0                            # 100 Hz, the loop's IMU rate
+    imu, rows = _vibration_series(omega)
+    c_acc, c_gyr = imu.params.accel_vibration_mps2_per_radps2, imu.params.gyro_vibration_radps_per_radps2
+    amplitude = c_acc * omega ** 2                         # 4.7 m/s^2: the pusher's at 100 Hz
+    assert amplitude > 4.0
+    # the first sample (no interval yet) is the point value
+    ph0, _, acc, gyr = rows[0]
+    np.testing.assert_allclose(acc, amplitude * (math.cos(ph0) * imu.e1[0] + math.sin(ph0) * imu.e2[0]), atol=1e-12)
+    np.testing.assert_allclose(gyr, c_gyr * omega ** 2 * (math.cos(ph0) * imu.e1[0] + math.sin(ph0) * imu.e2[0]),
+                               atol=1e-15)
+    assert np.linalg.norm(acc) == pytest.approx(amplitude)
+    # then nothing, to round-off, on either instrument
+    assert max(np.abs(r[2]).max() for r in rows[1:]) < 1e-9 * amplitude
+    assert max(np.abs(r[3]).max() for r in rows[1:]) < 1e-9 * c_gyr * omega ** 2
+    # near it the error is small and fast rather than large and slow: 2 % off one turn per sample
+    _, near = _vibration_series(1.02 * omega)
+    assert max(np.linalg.norm(r[2]) for r in near[1:]) < 0.02 * 1.02 ** 2 * amplitude
+
+
+@pytest.mark.parametrize("hz", [0.001, 7.0, 50.0, 150.0])
+def test_the_vibration_sample_is_the_mean_over_its_interval(hz):
+    """Each sample is the rotating vector at mid-interval scaled by sinc(omega T / 2): the mean over
+    the interval, exact for a constant speed; at low speed (the series branch included) that is
+    the point value."""
+    omega = 2 * math.pi * hz
+    imu, rows = _vibration_series(omega, n=120)
+    T = 1.0 / imu.params.rate_hz
+    k = _sinc(omega * T / 2)
+    c = imu.params.accel_vibration_mps2_per_radps2 * omega ** 2
+    e1, e2 = imu.e1[0], imu.e2[0]
+    for ph0, ph1, acc, _ in rows[1:]:
+        assert ph1 - ph0 == pytest.approx(omega * T, rel=1e-9, abs=1e-15)
+        mid = 0.5 * (ph0 + ph1)
+        np.testing.assert_allclose(acc, c * k * (math.cos(mid) * e1 + math.sin(mid) * e2), rtol=0, atol=1e-12 + 1e-9 * c)
+        # the textbook form, (sin phi1 - sin phi0, cos phi0 - cos phi1) / (phi1 - phi0)
+        if omega * T > 1e-3:
+            mean = ((math.sin(ph1) - math.sin(ph0)) * e1 + (math.cos(ph0) - math.cos(ph1)) * e2) / (ph1 - ph0)
+            np.testing.assert_allclose(acc, c * mean, rtol=0, atol=1e-12 + 1e-9 * c)
+    amplitude = np.array([np.linalg.norm(r[2]) for r in rows[1:]])
+    assert amplitude == pytest.approx(c * abs(k), rel=1e-9)
+    if hz >= 50.0:
+        assert abs(k) < 0.7                              # attenuated, not the point sample's c omega^2
 
 
 # ---------------------------------------------------------------------- magnetometer
