@@ -240,7 +240,8 @@ class Imu(Sensor):
 
     def vibration(self, rotor_speeds_radps) -> np.ndarray:
         """The unscaled vibration vector ``sum_i omega_i^2 (cos phi_i e1_i + sin phi_i e2_i)`` at the
-        present phases ((rad/s)^2, body axes)."""
+        present phases ((rad/s)^2, body axes): its point value (a sample reads its mean over the
+        sample interval, :meth:`sample`)."""
         w2 = np.square(np.asarray(rotor_speeds_radps, dtype=float))
         ph = self.phase_rad
         return (w2 * np.cos(ph)) @ self.e1 + (w2 * np.sin(ph)) @ self.e2
