@@ -1878,6 +1878,7 @@ class Autopilot:
                     self.phase = ARRIVE
                     self._say(4, "circling the target on the wing: back to axial flight")
         else:
+            crabbing = False
             if self.phase == ARRIVE and self.forward_trip:
                 self.v_ref = approach(self.v_ref, 0.0, self.p.acceleration_mps2 * dt)
                 if envelope and self._braking_to is not None and self._braking_to is self.target and dist_h > 0.0:
@@ -1890,8 +1891,8 @@ class Autopilot:
                                    * max(0.0, dist_h - self.p.transition_distance_m))
                     along = (self._wind[0] * to_goal[0] + self._wind[1] * to_goal[1]) / dist_h
                     self.v_ref = min(self.v_ref, max(0.0, vg - along))
-                    if self.p.weathervane_wind_mps > 0.0 and \
-                            self.v_ref > max(self.p.axial_max_speed_mps, math.hypot(self._wind[0], self._wind[1])):
+                    if self.p.weathervane_wind_mps > 0.0 and self.v_ref > self.p.axial_max_speed_mps:
+                        crabbing = True
                         # the crab grows as the airspeed falls: held at its cruise value, a 5.6 m/s
                         # cross wind drifted a braking quadplane 19 m off the target and it overshot
                         # by 27 m (turned at the wing's rate, as in FORWARD).  Only for a vehicle that
@@ -1911,7 +1912,7 @@ class Autopilot:
                     and (not self.forward_trip or self.v_ref <= self.p.axial_max_speed_mps):
                 # (hovering, or braked from the wing to the axial speed: the leg's heading until then)
                 self._fly_heading(dt)          # a yaw setpoint: the ground station's heading, not the wind's
-            elif envelope and wv > 0.0 and not self._stick_flying and (self.phase in (HOLD, ARRIVE)
+            elif envelope and wv > 0.0 and not self._stick_flying and not crabbing and (self.phase in (HOLD, ARRIVE)
                                            or (self.phase in (TAKEOFF, LANDING) and truth.contacts == 0)):
                 # (not while the sticks fly it: turning to the velocity through the air would swing the
                 # sticks' axes round with it, and a sideways stick would fly a circle)
