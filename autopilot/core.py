@@ -1891,6 +1891,8 @@ class Autopilot:
                                    * max(0.0, dist_h - self.p.transition_distance_m))
                     along = (self._wind[0] * to_goal[0] + self._wind[1] * to_goal[1]) / dist_h
                     self.v_ref = min(self.v_ref, max(0.0, vg - along))
+                    if 0.0 < self.v_ref <= min(self._hover_air_max, math.hypot(self._wind[0], self._wind[1])):
+                        self.v_ref = 0.0
                     if self.p.weathervane_wind_mps > 0.0 and self.v_ref > self.p.axial_max_speed_mps:
                         crabbing = True
                         # the crab grows as the airspeed falls: held at its cruise value, a 5.6 m/s
