@@ -218,6 +218,15 @@ class AutopilotParams:
     departure_lead_mps : float
         Envelope profile: departing, the reference speed leads the airspeed (or the ground speed
         along the heading, if more) by at most this, m/s.
+    headwind_speed_gain : float
+        Envelope profile: cruising on the wing to a target at the cruise speed, the airspeed
+        flown is ``max_speed_mps`` plus this times the low-passed head wind along the way (0:
+        never), at most ``max_airspeed_mps``: into a head wind near the cruise speed the ground
+        speed, and so the time to arrive, otherwise goes to nothing (the speed for best range
+        rises by about half the head wind).
+    max_airspeed_mps : float
+        Envelope profile: the largest airspeed the head wind raises the cruise to, m/s (at least
+        ``max_speed_mps``; ArduPlane's AIRSPEED_MAX).
     pilot_speed_mps : float
         Manual input (:meth:`autopilot.core.Autopilot.set_sticks`): horizontal speed at full
         roll or pitch stick, m/s (at most ``axial_max_speed_mps``; ArduPilot's Q_LOIT_SPEED).
@@ -273,6 +282,8 @@ class AutopilotParams:
     wing_min_alt_m: float = field(default=15.0, metadata={"check": in_range(0.0, 500.0)})
     hover_leg_max_m: float = field(default=0.0, metadata={"check": in_range(0.0, 1000.0)})
     departure_lead_mps: float = field(default=2.0, metadata={"check": in_range(0.5, 10.0)})
+    headwind_speed_gain: float = field(default=0.0, metadata={"check": in_range(0.0, 2.0)})
+    max_airspeed_mps: float = field(default=13.0, metadata={"check": in_range(1.0, 40.0)})
     target_min_alt_m: float = field(default=5.0, metadata={"check": in_range(0.0, 100.0)})
     fence_enable: int = field(default=0, metadata={"check": in_range(0, 1)})
     fence_action: int = field(default=1, metadata={"check": in_range(0, 7)})

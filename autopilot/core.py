@@ -1829,6 +1829,12 @@ class Autopilot:
         forward = self.phase in (DEPART, FORWARD)
         if forward:
             v_goal = self.speed_cmd
+            if envelope and self.phase == FORWARD and self.p.headwind_speed_gain > 0.0 and dist_h > 0.0 \
+                    and self.speed_cmd >= self.p.max_speed_mps - 1e-9:
+                # cruising at the cruise speed into a head wind, faster: a gust of 14 m/s against
+                # the quadplane's 13 held it still over the ground for 20 s (2.4x the leg's time)
+                head = -(self._wind[0] * to_goal[0] + self._wind[1] * to_goal[1]) / dist_h
+                v_goal = min(max(self.p.max_airspeed_mps, v_goal), v_goal + self.p.headwind_speed_gain * max(0.0, head))
             if self.phase == FORWARD and self.p.turn_speed_mps > 0.0:
                 # turn slower: the radius at a bank grows with V^2, the roll-out's arc with V
                 # (on the wing the tail-sitter rolls out at only 8-10 deg/s); the turn is over

@@ -54,6 +54,8 @@ def _with_field_bounds(d: ParamDef) -> ParamDef:
 
 #: the table, in the order of the parameter indices
 PARAMS: tuple[ParamDef, ...] = (
+    ParamDef("AIRSPEED_MAX", "max_airspeed_mps", None, None, REAL32,
+             "envelope profile: the largest airspeed a head wind raises the cruise to, m/s"),
     ParamDef("ATT_REF_LIM", "attitude_ref_limit_deg", None, None, REAL32,
              "largest step of the attitude reference from the current attitude, deg"),
     ParamDef("BATT_CRT_PCT", "batt_crt_pct", None, None, REAL32,
@@ -116,6 +118,8 @@ PARAMS: tuple[ParamDef, ...] = (
              "envelope profile: largest step of the attitude reference from the current attitude, deg"),
     ParamDef("GUID_DEP_LEAD", "departure_lead_mps", None, None, REAL32,
              "envelope profile: departing, the reference speed leads the airspeed by at most this, m/s"),
+    ParamDef("GUID_HWIND_GAIN", "headwind_speed_gain", None, None, REAL32,
+             "envelope profile: cruising on the wing, the airspeed rises by this times the head wind (0 never)"),
     ParamDef("GUID_BANK_MAX", "max_bank_deg", None, None, REAL32,
              "envelope profile: bank the turns on the wing are planned with, deg"),
     ParamDef("GUID_WING_ALT", "wing_min_alt_m", None, None, REAL32,
