@@ -66,6 +66,9 @@ AIRSPEED_FILTER_S = 2.0
 HOLD_I_TIME_S = 10.0
 HOLD_I_MAX_M = 3.0
 HOLD_I_RADIUS_M = 3.0
+#: envelope profile, hovering: the carrot keeps at least this much of the height error (m; the control
+#: law's height reference is within 3 m of the vehicle, see _height_carrot_m)
+HOVER_HEIGHT_CARROT_M = 3.0
 #: envelope profile, taking off: the axial sets' horizontal authority grows from 0 on the ground to
 #: 1 at this many times the vehicle's reach (the farthest contact point from its centre of mass)
 TAKEOFF_CLEAR_REACHES = 2.0
@@ -2002,6 +2005,8 @@ class Autopilot:
         carrot = self.p.axial_max_speed_mps / kp
         if envelope and self.phase == ARRIVE and self.target is not None and not braking and dist_h > 0.0:
             carrot = self._downwind_carrot_m(to_goal, dist_h, carrot)
+        if envelope and self.phase in (HOLD, ARRIVE) and not braking:
+            to_goal[2] = self._height_carrot_m(to_goal, carrot)
         fa, ia = self._tables or self._law_tables()
         v_law, hover_wind = self.v_ref, False
         if envelope and self._hover_air_max > 0.0 and self.phase in (HOLD, ARRIVE) and self.v_ref == 0.0:
@@ -2064,6 +2069,21 @@ class Autopilot:
         step = math.radians(WING_PATH_RATE_DEGPS) * dt
         self._path += min(step, max(-step, want - self._path))
         return self._path
+
+    def _height_carrot_m(self, to_goal: list, carrot_m: float) -> float:
+        """Envelope profile, hovering: the height error (down, m) to give the control law so that
+        its carrot, cut to ``carrot_m`` along the 3-D way to the goal, keeps at least
+        ``HOVER_HEIGHT_CARROT_M`` of a larger height error (all of a smaller one).  Cut along
+        the way, a height error far from the goal all but vanished: 3 m below a target 90 m
+        away, the LQRs saw 0.2 m, and a downdraft sank the quadplane hovering at 10 m to 6.8 m."""
+        dz = float(to_goal[2])
+        h = math.hypot(to_goal[0], to_goal[1])
+        want = min(abs(dz), HOVER_HEIGHT_CARROT_M)
+        d = math.sqrt(h * h + dz * dz)
+        if d <= carrot_m or want <= 0.0 or abs(dz) * carrot_m >= want * d or want >= carrot_m:
+            return dz
+        # the dz whose cut is want: dz carrot / sqrt(h^2 + dz^2) = want
+        return math.copysign(want * h / math.sqrt(carrot_m * carrot_m - want * want), dz)
 
     def _downwind_carrot_m(self, to_goal: list, dist_h: float, carrot_m: float) -> float:
         """Envelope profile, hovering to a goto's target: the carrot's length (m) with the tail wind
