@@ -2110,11 +2110,14 @@ class Autopilot:
             return carrot_m
         # the carrot as the axial one would be (its height share kept), its horizontal share
         # lengthened to ``reach``: handed over within its length, so the law does not scale it
-        f = min(1.0, carrot_m / math.sqrt(dist_h * dist_h + to_goal[2] * to_goal[2]))
+        # (the height's share at least HOVER_HEIGHT_CARROT_M of a larger height error, as
+        # _height_carrot_m keeps it for the axial carrot)
+        dz = to_goal[2]
+        f = min(1.0, carrot_m / math.sqrt(dist_h * dist_h + dz * dz))
         h = min(dist_h, max(f * dist_h, reach)) / dist_h
         to_goal[0] *= h
         to_goal[1] *= h
-        to_goal[2] *= f
+        to_goal[2] = math.copysign(max(abs(dz) * f, min(abs(dz), HOVER_HEIGHT_CARROT_M)), dz)
         return max(carrot_m, math.sqrt((h * dist_h) ** 2 + to_goal[2] ** 2))
 
     def _integrate_hold(self, to_goal: list, forward: bool, dist_h: float, dt: float):
