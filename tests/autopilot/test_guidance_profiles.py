@@ -427,7 +427,8 @@ def test_hovering_down_a_tail_wind_makes_it_good():
     the tail wind along the way, within the braking profile to the target: the axial limit down a
     7.4 m/s wind asked the quadplane braked from the wing to fly backwards through the air, and it
     crawled its last 150 m at 3.8 m/s.  Into the wind, or across it, the limit is the axial one;
-    the height's share of the carrot stays within the axial carrot."""
+    the height's share of the carrot is the axial carrot's (at least HOVER_HEIGHT_CARROT_M)."""
+    from autopilot.core import HOVER_HEIGHT_CARROT_M
     ap = Autopilot(load_vehicle("hybrid_plane"))
     kp, va = ap.p.position_gain_per_s, ap.p.axial_max_speed_mps
     axial = va / kp
@@ -435,7 +436,8 @@ def test_hovering_down_a_tail_wind_makes_it_good():
     to = [100.0, 0.0, -20.0]
     c = ap._downwind_carrot_m(to, 100.0, axial)
     assert math.hypot(to[0], to[1]) == pytest.approx((va + 5.0) / kp)     # axial + tail, over kp
-    assert to[2] == pytest.approx(-20.0 * axial / math.hypot(100.0, 20.0))  # the axial carrot's
+    # the height's share: the axial carrot's, at least HOVER_HEIGHT_CARROT_M (1.2 and 3 m here)
+    assert to[2] == pytest.approx(-max(20.0 * axial / math.hypot(100.0, 20.0), HOVER_HEIGHT_CARROT_M))
     assert c == pytest.approx(math.hypot(to[0], to[2]))                   # (the law leaves it so)
     # braking to the target: at most sqrt(va^2 + 2 a d) (at 20 m: 7 < 3 + 5 m/s)
     to = [20.0, 0.0, 0.0]
@@ -567,3 +569,71 @@ def test_hovering_in_a_head_wind_blends_the_hover_sets_by_the_air_past_the_nose(
         assert all(c[0] == c[1] == c[2] == pytest.approx(6.0, abs=0.3) for c in late)
     else:
         assert not any(c[3] & 8 for c in calls)
+
+
+def test_braking_from_the_wing_hovers_once_the_reference_falls_to_the_wind(monkeypatch):
+    """A vehicle with hover gain sets (the quadplane) braking from the wing stops braking on the
+    wing once its reference airspeed falls to the low-passed wind's speed (at most the hover
+    sets' 8 m/s): below it the wing cannot hold its track, and gusts from the side or behind
+    carried the braking quadplane 15-28 m past its target and up to 50 m off its track.  From
+    there it hovers (the hover sets, flag bit 3) to the target.  The thesis profile brakes down
+    the ramp as before."""
+    import autopilot.core as core
+    calls, law = [], core._control_law
+
+    def spy(*args):
+        calls.append((args[8], args[11]))          # v_ref (the hover sets' air past the nose with flag bit 3), flags
+        return law(*args)
+    monkeypatch.setattr(core, "_control_law", spy)
+    w = Wind.from_params(WindParams(steady_ned_mps=(0.0, -6.0, 0.0)), duration_s=120)
+    f = fly("hybrid_plane", [0, 0, -30], [[0, 0, -30], [300, 0, -30]], wind=w, duration_s=80)
+    assert f.crashed is None and f.metrics["final_error_m"] < 1.0 and f.metrics["overshoot_m"] < 3.0
+    # off the wing and not yet hovering (flag bits 0 and 3 clear) the reference speed was braked
+    # down the ramp to about the wind's 6 m/s, then went at once to the hover sets: none between
+    braking = [i for i, (v, fl) in enumerate(calls) if not fl & 9 and v > 0.0]
+    assert braking and min(calls[i][0] for i in braking) > 5.0
+    assert calls[braking[-1] + 1][1] & 8
+
+
+def test_cruising_into_a_head_wind_flies_faster(monkeypatch):
+    """The envelope profile's cruise airspeed rises by GUID_HWIND_GAIN (the quadplane 0.5) times
+    the head wind along the way, up to AIRSPEED_MAX (17 m/s): a 14 m/s gust against the 13 m/s
+    cruise held the quadplane still over the ground for 20 s.  Down a tail wind, with the
+    gain 0 (the tail-sitter) and in the thesis profile, the cruise stays at 13 m/s."""
+    import autopilot.core as core
+    refs, law = [], core._control_law
+
+    def spy(*args):
+        if args[11] & 1:
+            refs.append(args[8])                    # v_ref on the wing (flag bit 0: forward)
+        return law(*args)
+    monkeypatch.setattr(core, "_control_law", spy)
+    ap = Autopilot(load_vehicle("hybrid_plane"))
+    assert (ap.p.headwind_speed_gain, ap.p.max_airspeed_mps) == (0.5, 17.0)
+    for wn, profile, name, top in ((-6.0, None, "hybrid_plane", 16.0), (-10.0, None, "hybrid_plane", 17.0),
+                                   (6.0, None, "hybrid_plane", 13.0), (-6.0, "thesis", "hybrid_plane", 13.0),
+                                   (-6.0, None, "hybrid_quadrotor", 13.0)):
+        refs.clear()
+        w = Wind.from_params(WindParams(steady_ned_mps=(wn, 0.0, 0.0)), duration_s=120)
+        f = fly(name, [0, 0, -40], [[0, 0, -40], [600, 0, -40]], wind=w, duration_s=60, profile=profile)
+        assert f.crashed is None and "forward" in f.phases
+        assert max(refs) == pytest.approx(top, abs=0.3), (wn, profile, name)
+
+
+def test_hovering_far_from_the_goal_the_carrot_keeps_the_height_error():
+    """Hovering to a goal farther than the carrot, the carrot (cut along the 3-D way) keeps at
+    least HOVER_HEIGHT_CARROT_M of the height error, the downwind carrot too: cut along the way,
+    3 m below a target 90 m away the LQRs saw 0.2 m, and a downdraft sank the quadplane hovering
+    a leg at 10 m to 6.8 m above the ground.  A small error, or one near the goal, is kept whole."""
+    from autopilot.core import HOVER_HEIGHT_CARROT_M as H
+    ap = Autopilot(load_vehicle("hybrid_plane"))
+    carrot = ap.p.axial_max_speed_mps / ap.p.position_gain_per_s
+    for to, seen in (([90.0, 0.0, 5.0], H), ([90.0, 0.0, -2.0], -2.0), ([0.0, 60.0, 40.0], 40.0 * carrot / math.hypot(60, 40))):
+        dz = ap._height_carrot_m(to, carrot)
+        d = math.sqrt(to[0] ** 2 + to[1] ** 2 + dz ** 2)
+        assert dz * carrot / d == pytest.approx(seen)            # what the control law's cut leaves
+    assert ap._height_carrot_m([3.0, 0.0, 2.0], carrot) == 2.0   # within the carrot: whole
+    ap._wind = [5.0, 0.0]
+    to = [100.0, 0.0, -5.0]
+    c = ap._downwind_carrot_m(to, 100.0, carrot)
+    assert to[2] == -H and c == pytest.approx(math.hypot(to[0], to[2]))
