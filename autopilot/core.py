@@ -66,6 +66,9 @@ AIRSPEED_FILTER_S = 2.0
 HOLD_I_TIME_S = 10.0
 HOLD_I_MAX_M = 3.0
 HOLD_I_RADIUS_M = 3.0
+#: envelope profile, hovering: the carrot keeps at least this much of the height error (m; the control
+#: law's height reference is within 3 m of the vehicle, see _height_carrot_m)
+HOVER_HEIGHT_CARROT_M = 3.0
 #: envelope profile, taking off: the axial sets' horizontal authority grows from 0 on the ground to
 #: 1 at this many times the vehicle's reach (the farthest contact point from its centre of mass)
 TAKEOFF_CLEAR_REACHES = 2.0
@@ -1829,6 +1832,12 @@ class Autopilot:
         forward = self.phase in (DEPART, FORWARD)
         if forward:
             v_goal = self.speed_cmd
+            if envelope and self.phase == FORWARD and self.p.headwind_speed_gain > 0.0 and dist_h > 0.0 \
+                    and self.speed_cmd >= self.p.max_speed_mps - 1e-9:
+                # cruising at the cruise speed into a head wind, faster: a gust of 14 m/s against
+                # the quadplane's 13 held it still over the ground for 20 s (2.4x the leg's time)
+                head = -(self._wind[0] * to_goal[0] + self._wind[1] * to_goal[1]) / dist_h
+                v_goal = min(max(self.p.max_airspeed_mps, v_goal), v_goal + self.p.headwind_speed_gain * max(0.0, head))
             if self.phase == FORWARD and self.p.turn_speed_mps > 0.0:
                 # turn slower: the radius at a bank grows with V^2, the roll-out's arc with V
                 # (on the wing the tail-sitter rolls out at only 8-10 deg/s); the turn is over
@@ -1878,6 +1887,7 @@ class Autopilot:
                     self.phase = ARRIVE
                     self._say(4, "circling the target on the wing: back to axial flight")
         else:
+            crabbing = False
             if self.phase == ARRIVE and self.forward_trip:
                 self.v_ref = approach(self.v_ref, 0.0, self.p.acceleration_mps2 * dt)
                 if envelope and self._braking_to is not None and self._braking_to is self.target and dist_h > 0.0:
@@ -1890,8 +1900,10 @@ class Autopilot:
                                    * max(0.0, dist_h - self.p.transition_distance_m))
                     along = (self._wind[0] * to_goal[0] + self._wind[1] * to_goal[1]) / dist_h
                     self.v_ref = min(self.v_ref, max(0.0, vg - along))
-                    if self.p.weathervane_wind_mps > 0.0 and \
-                            self.v_ref > max(self.p.axial_max_speed_mps, math.hypot(self._wind[0], self._wind[1])):
+                    if 0.0 < self.v_ref <= min(self._hover_air_max, math.hypot(self._wind[0], self._wind[1])):
+                        self.v_ref = 0.0
+                    if self.p.weathervane_wind_mps > 0.0 and self.v_ref > self.p.axial_max_speed_mps:
+                        crabbing = True
                         # the crab grows as the airspeed falls: held at its cruise value, a 5.6 m/s
                         # cross wind drifted a braking quadplane 19 m off the target and it overshot
                         # by 27 m (turned at the wing's rate, as in FORWARD).  Only for a vehicle that
@@ -1911,7 +1923,7 @@ class Autopilot:
                     and (not self.forward_trip or self.v_ref <= self.p.axial_max_speed_mps):
                 # (hovering, or braked from the wing to the axial speed: the leg's heading until then)
                 self._fly_heading(dt)          # a yaw setpoint: the ground station's heading, not the wind's
-            elif envelope and wv > 0.0 and not self._stick_flying and (self.phase in (HOLD, ARRIVE)
+            elif envelope and wv > 0.0 and not self._stick_flying and not crabbing and (self.phase in (HOLD, ARRIVE)
                                            or (self.phase in (TAKEOFF, LANDING) and truth.contacts == 0)):
                 # (not while the sticks fly it: turning to the velocity through the air would swing the
                 # sticks' axes round with it, and a sideways stick would fly a circle)
@@ -1993,6 +2005,8 @@ class Autopilot:
         carrot = self.p.axial_max_speed_mps / kp
         if envelope and self.phase == ARRIVE and self.target is not None and not braking and dist_h > 0.0:
             carrot = self._downwind_carrot_m(to_goal, dist_h, carrot)
+        if envelope and self.phase in (HOLD, ARRIVE) and not braking:
+            to_goal[2] = self._height_carrot_m(to_goal, carrot)
         fa, ia = self._tables or self._law_tables()
         v_law, hover_wind = self.v_ref, False
         if envelope and self._hover_air_max > 0.0 and self.phase in (HOLD, ARRIVE) and self.v_ref == 0.0:
@@ -2056,6 +2070,21 @@ class Autopilot:
         self._path += min(step, max(-step, want - self._path))
         return self._path
 
+    def _height_carrot_m(self, to_goal: list, carrot_m: float) -> float:
+        """Envelope profile, hovering: the height error (down, m) to give the control law so that
+        its carrot, cut to ``carrot_m`` along the 3-D way to the goal, keeps at least
+        ``HOVER_HEIGHT_CARROT_M`` of a larger height error (all of a smaller one).  Cut along
+        the way, a height error far from the goal all but vanished: 3 m below a target 90 m
+        away, the LQRs saw 0.2 m, and a downdraft sank the quadplane hovering at 10 m to 6.8 m."""
+        dz = float(to_goal[2])
+        h = math.hypot(to_goal[0], to_goal[1])
+        want = min(abs(dz), HOVER_HEIGHT_CARROT_M)
+        d = math.sqrt(h * h + dz * dz)
+        if d <= carrot_m or want <= 0.0 or abs(dz) * carrot_m >= want * d or want >= carrot_m:
+            return dz
+        # the dz whose cut is want: dz carrot / sqrt(h^2 + dz^2) = want
+        return math.copysign(want * h / math.sqrt(carrot_m * carrot_m - want * want), dz)
+
     def _downwind_carrot_m(self, to_goal: list, dist_h: float, carrot_m: float) -> float:
         """Envelope profile, hovering to a goto's target: the carrot's length (m) with the tail wind
         made good (``to_goal``'s height clamped in place to the axial ``carrot_m``).
@@ -2081,11 +2110,14 @@ class Autopilot:
             return carrot_m
         # the carrot as the axial one would be (its height share kept), its horizontal share
         # lengthened to ``reach``: handed over within its length, so the law does not scale it
-        f = min(1.0, carrot_m / math.sqrt(dist_h * dist_h + to_goal[2] * to_goal[2]))
+        # (the height's share at least HOVER_HEIGHT_CARROT_M of a larger height error, as
+        # _height_carrot_m keeps it for the axial carrot)
+        dz = to_goal[2]
+        f = min(1.0, carrot_m / math.sqrt(dist_h * dist_h + dz * dz))
         h = min(dist_h, max(f * dist_h, reach)) / dist_h
         to_goal[0] *= h
         to_goal[1] *= h
-        to_goal[2] *= f
+        to_goal[2] = math.copysign(max(abs(dz) * f, min(abs(dz), HOVER_HEIGHT_CARROT_M)), dz)
         return max(carrot_m, math.sqrt((h * dist_h) ** 2 + to_goal[2] ** 2))
 
     def _integrate_hold(self, to_goal: list, forward: bool, dist_h: float, dt: float):
