@@ -1901,15 +1901,21 @@ class Autopilot:
                     along = (self._wind[0] * to_goal[0] + self._wind[1] * to_goal[1]) / dist_h
                     self.v_ref = min(self.v_ref, max(0.0, vg - along))
                     if 0.0 < self.v_ref <= min(self._hover_air_max, math.hypot(self._wind[0], self._wind[1])):
+                        # slower than the wind the wing cannot hold the track: a vehicle with hover
+                        # sets hovers from here (the position loop on, the hover sets at the air
+                        # past the nose).  Braked down the ramp, gusts from the side or behind
+                        # carried the quadplane 15-28 m past its target, up to 50 m off its track
                         self.v_ref = 0.0
                     if self.p.weathervane_wind_mps > 0.0 and self.v_ref > self.p.axial_max_speed_mps:
-                        crabbing = True
                         # the crab grows as the airspeed falls: held at its cruise value, a 5.6 m/s
                         # cross wind drifted a braking quadplane 19 m off the target and it overshot
-                        # by 27 m (turned at the wing's rate, as in FORWARD).  Only for a vehicle that
-                        # weathervanes, one that brakes level: a tail-sitter's nose pitches up through
-                        # its back-transition, and turning its heading there ballooned one 17 m and
-                        # dived it 9 m below the target
+                        # by 27 m (turned at the wing's rate, as in FORWARD); below the wind's speed
+                        # too (the weathervane's heading into the air, from there, let a gust carry
+                        # it 50 m off its track).  Only for a vehicle that weathervanes, one that
+                        # brakes level: a tail-sitter's nose pitches up through its back-transition,
+                        # and turning its heading there ballooned one 17 m and dived it 9 m below
+                        # the target
+                        crabbing = True
                         self._turn_to_crab(to_goal, dt)
             else:
                 self.v_ref = 0.0
