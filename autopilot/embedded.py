@@ -299,7 +299,8 @@ class EmbeddedAutopilot:
     def _warm_up(self, host):
         """Fly one controller step on a copy of the core (armed, taking off), so that its compiled
         kernels are loaded, or on a fresh machine compiled, before the loop's clock starts, not
-        at the first take-off of a paced run (seconds of lost real time).  The core itself is untouched."""
+        at the first take-off of a paced run (seconds of lost real time).  The core itself is untouched.
+        The estimator's kernels and those of the telemetry's ideal sensor readings are loaded too."""
         import copy
         try:
             ap = copy.deepcopy(self.autopilot)
@@ -310,6 +311,9 @@ class EmbeddedAutopilot:
             pass
         if self.estimator is not None:
             self.estimator.warm_up()
+        warm = getattr(self.face.ideal_sensors, "warm_up", None)      # the raw-sensor messages' readings
+        if callable(warm):
+            warm()
 
     def io_handles(self):
         return self.face.sockets()

@@ -117,11 +117,15 @@ class GroundStations:
             s.close()
 
 
-def trial(n: int, seconds: float, logs: str = "tlog", takeoff: bool = True, quiet: bool = False) -> dict:
-    """One fleet of ``n`` at speed-up 1 for ``seconds``: lateness figures, CPU, whether real time held."""
+def trial(n: int, seconds: float, logs: str = "tlog", takeoff: bool = True, quiet: bool = False,
+          trace=None) -> dict:
+    """One fleet of ``n`` at speed-up 1 for ``seconds``: lateness figures, CPU, whether real time held
+    (``trace``: a path, the fleet's timing record of every tick is written there, ``.npz``)."""
     load = os.getloadavg()[0]
     gcs = GroundStations(n, takeoff)
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    if trace:
+        env["SITL_FLEET_TRACE"] = str(trace)
     with tempfile.TemporaryDirectory() as d:
         cmd = [sys.executable, "-m", "sitl", "--count", str(n), "--speedup", "1", "--duration", f"{seconds:g}",
                "--out", f"udp:127.0.0.1:{gcs.base}"]

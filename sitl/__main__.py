@@ -646,7 +646,9 @@ def _run_fleet(args, argv, factory, outs, listens, rates, say, t_start, progress
             print(f"error: vehicle {m.index} (sysid {m.sysid}): {one}", file=sys.stderr)
             return 2
         built.append((m, vehicle, *one, log_dir))
-    fleet = Fleet([b[3] for b in built])
+    import os
+    trace_path = os.environ.get("SITL_FLEET_TRACE", "")      # a timing record of every tick (bench.fleet --trace)
+    fleet = Fleet([b[3] for b in built], trace=bool(trace_path))
     progress.cancel()
 
     def on_signal(signum, frame):
@@ -714,6 +716,12 @@ def _run_fleet(args, argv, factory, outs, listens, rates, say, t_start, progress
                 write_run_info(log_dir / "run.json", info)
             except OSError as exc:
                 print(f"hybrid-sitl: {log_dir / 'run.json'} not written: {exc}", file=sys.stderr)
+    if fleet.trace is not None:
+        import numpy as np
+        try:
+            np.savez(trace_path, **fleet.trace.arrays())
+        except OSError as exc:
+            print(f"hybrid-sitl: the fleet trace {trace_path} not written: {exc}", file=sys.stderr)
     figs = lateness_figures([b[3] for b in built])
     say(f"hybrid-sitl: fleet stopped ({fleet.stop_reason or 'done'}): {len(built)} vehicles, {figs['ticks']} ticks "
         f"in {fleet.wall_s:.2f} s wall, CPU {100 * fleet.cpu_s / max(fleet.wall_s, 1e-9):.0f} % of a core" + (f"; tick lateness p50 {figs['p50_ms']:.3f} ms, p99 {figs['p99_ms']:.3f} ms, "

@@ -44,7 +44,8 @@ from sitl.geodesy import FlatEarth
 from sitl.physics.files import InputError
 
 __all__ = ["PORT_STRIDE", "FLEET_SPACING_M", "MAX_VEHICLES", "FleetMember", "member_ports", "count_members",
-           "load_fleet_file", "check_members", "Fleet", "FleetError"]
+           "load_fleet_file", "check_members", "Fleet", "FleetTrace",
+           "FleetError"]
 
 #: default port stride: vehicle i's ports are vehicle 0's plus ``PORT_STRIDE * i``.  20, not
 #: ArduPilot's 10: the two default ports (14550, 14540) are 10 apart, so with 10 vehicle 1's 14550
@@ -322,12 +323,18 @@ class Fleet:
     stagger : bool
         Offset each vehicle's periodic work (telemetry streams, log flushes) by its index in ticks
         (``loop.stagger_ticks = i``, set here, before the loops start); default True.
+    trace : bool
+        Record every tick's and every served input's timing (:class:`FleetTrace`, in
+        :attr:`trace`): which vehicle, which of its ticks, when it was due and started, its wall and
+        CPU time (``time.thread_time``), and the garbage collections; default False (nothing
+        recorded, nothing timed beyond what the loops time themselves).
     """
 
     #: waits longer than this go to epoll (which counts in whole milliseconds); shorter ones sleep
     FINE_S = 0.0015
 
-    def __init__(self, loops, phase: bool = True, freeze_heap: bool = True, stagger: bool = True):
+    def __init__(self, loops, phase: bool = True, freeze_heap: bool = True, stagger: bool = True,
+                 trace: bool = False):
         self.loops = list(loops)
         if not self.loops:
             raise ValueError("a fleet needs at least one vehicle")
@@ -344,6 +351,8 @@ class Fleet:
         self.stagger = bool(stagger)
         for i, lp in enumerate(self.loops):     # read by the participants when the loops start
             lp.stagger_ticks = i if self.stagger else 0
+        #: the timing record of :meth:`run` (``trace=True``), else None
+        self.trace = FleetTrace() if trace else None
         self._stop = False
         self.stop_reason = ""
         self._started = False
@@ -407,6 +416,9 @@ class Fleet:
                 if fd not in owner:
                     owner[fd] = i
                     sel.register(fd, selectors.EVENT_READ, i)
+        tr = self.trace
+        if tr is not None:
+            tr.begin(origin)
         try:
             while heap and not self._stop:
                 due, i = heap[0]
@@ -422,14 +434,24 @@ class Fleet:
                         lp.stop_reason = lp.stop_reason or "duration reached"
                     self._drop(i, sel, fds_of, muted)
                     continue
-                lp.step()
-                lp._update_load()
+                if tr is None:
+                    lp.step()
+                    lp._update_load()
+                else:
+                    r0 = tr.switches()
+                    w0, c0 = time.perf_counter(), time.thread_time()
+                    lp.step()
+                    lp._update_load()
+                    w1, c1 = time.perf_counter(), time.thread_time()
+                    tr.tick(i, lp.ticks - 1, due, w0, w1 - w0, c1 - c0, tr.switches() - r0)
                 if i in muted:                         # its budget is renewed at its tick
                     muted.discard(i)
                     for fd in fds_of[i]:
                         self._register(sel, fd, i)
                 heapq.heappush(heap, ((lp.due_s if paced else lp.t_us * 1e-6), i))
         finally:
+            if tr is not None:
+                tr.end()
             self.wall_s = time.perf_counter() - origin
             self.cpu_s = time.process_time() - cpu0
             sel.close()
@@ -484,14 +506,103 @@ class Fleet:
             except (OSError, ValueError):
                 time.sleep(rem)
                 continue
+            tr = self.trace
             for key, _ in events:
                 j = key.data
                 if j in muted:
                     continue
-                if loops[j].serve_io(key.fd) is False:      # its budget for the tick is used
+                if tr is not None:
+                    w0, c0 = time.perf_counter(), time.thread_time()
+                    served = loops[j].serve_io(key.fd)
+                    tr.io(j, w0, time.perf_counter() - w0, time.thread_time() - c0)
+                else:
+                    served = loops[j].serve_io(key.fd)
+                if served is False:      # its budget for the tick is used
                     muted.add(j)
                     self._unregister(sel, fds_of[j])
             have_fds = bool(sel.get_map())
+
+
+class FleetTrace:
+    """The timing record of a traced :meth:`Fleet.run` (``Fleet(trace=True)``), for finding the
+    ticks that make the lateness tail and what runs in them.
+
+    Times are ``time.perf_counter()`` seconds from the fleet's clock origin; CPU times are this
+    thread's (``time.thread_time()``: unlike wall time, not stretched by other jobs on the machine).
+    :meth:`arrays` gives them as numpy arrays:
+
+    ``tick_vehicle, tick_index, tick_due_s, tick_start_s, tick_wall_s, tick_cpu_s, tick_preempted``
+        one entry per tick stepped (``tick_index``: the vehicle's own tick count, from 0; start
+        minus due is the tick's lateness; ``tick_preempted``: the times this thread was switched
+        out involuntarily during the tick, another task taking its core);
+    ``io_vehicle, io_start_s, io_wall_s, io_cpu_s``
+        one per input served while waiting (a vehicle's readable socket);
+    ``gc_generation, gc_start_s, gc_wall_s``
+        one per garbage collection during the run.
+    """
+
+    _TICK = ("tick_vehicle", "tick_index", "tick_due_s", "tick_start_s", "tick_wall_s", "tick_cpu_s",
+             "tick_preempted")
+    _IO = ("io_vehicle", "io_start_s", "io_wall_s", "io_cpu_s")
+    _GC = ("gc_generation", "gc_start_s", "gc_wall_s")
+
+    def __init__(self):
+        from array import array
+        self._cols = {k: array("d") for k in self._TICK + self._IO + self._GC}
+        self.origin = 0.0
+        self._gc_t0 = None
+        try:
+            import resource
+            who = resource.RUSAGE_THREAD
+            self._rusage = lambda: resource.getrusage(who)
+        except (ImportError, AttributeError):
+            self._rusage = None
+
+    def begin(self, origin: float):
+        self.origin = float(origin)
+        gc.callbacks.append(self._on_gc)
+
+    def end(self):
+        try:
+            gc.callbacks.remove(self._on_gc)
+        except ValueError:
+            pass
+
+    def _on_gc(self, phase, info):
+        if phase == "start":
+            self._gc_t0 = time.perf_counter()
+        elif self._gc_t0 is not None:
+            c = self._cols
+            c["gc_generation"].append(info.get("generation", -1))
+            c["gc_start_s"].append(self._gc_t0 - self.origin)
+            c["gc_wall_s"].append(time.perf_counter() - self._gc_t0)
+            self._gc_t0 = None
+
+    def switches(self) -> int:
+        """This thread's involuntary context switches so far (0 where the platform does not count them)."""
+        return self._rusage().ru_nivcsw if self._rusage is not None else 0
+
+    def tick(self, i, index, due, start, wall, cpu, preempted=0):
+        c, o = self._cols, self.origin
+        c["tick_preempted"].append(preempted)
+        c["tick_vehicle"].append(i)
+        c["tick_index"].append(index)
+        c["tick_due_s"].append(due - o)
+        c["tick_start_s"].append(start - o)
+        c["tick_wall_s"].append(wall)
+        c["tick_cpu_s"].append(cpu)
+
+    def io(self, i, start, wall, cpu):
+        c = self._cols
+        c["io_vehicle"].append(i)
+        c["io_start_s"].append(start - self.origin)
+        c["io_wall_s"].append(wall)
+        c["io_cpu_s"].append(cpu)
+
+    def arrays(self) -> dict:
+        """Every column as a numpy array (``np.savez(path, **trace.arrays())`` keeps them)."""
+        import numpy as np
+        return {k: np.asarray(v, dtype=float) for k, v in self._cols.items()}
 
 
 def lateness_figures(loops) -> dict:

@@ -418,6 +418,12 @@ class IdealSensors:
         alt = env.home_altitude_m if home_altitude_m is None else float(home_altitude_m)
         return cls(sensor_params(vehicle), alt, env.temperature_offset_K, env.gravity_mps2)
 
+    def warm_up(self) -> None:
+        """Load (or on a fresh machine compile) the compiled kernel of :meth:`sample` (the standard
+        atmosphere) now, not inside the first tick that sends a raw-sensor message: its first call
+        from Python loads it from numba's cache, about 5 ms, a late tick of a paced run."""
+        isa(self.home_altitude_m, self.temperature_offset_K)
+
     def sample(self, prev, truth) -> SensorSample:
         """The readings at ``truth`` after the tick that started at ``prev`` (None: no previous tick,
         the acceleration taken as zero)."""

@@ -193,6 +193,70 @@ def test_start_warms_the_core_kernels_on_a_copy(monkeypatch):
         loop.finish()
 
 
+def test_start_warms_the_telemetry_sensor_kernel_too(monkeypatch):
+    """The raw-sensor messages' ideal readings call the standard atmosphere (a compiled kernel): the
+    embedded autopilot's start calls it once, so that its first call from Python (a load from
+    numba's cache, or on a fresh machine a compile) is not inside the first tick that sends RAW_IMU."""
+    from autopilot.embedded import EmbeddedAutopilot
+    from sitl.loop import SimLoop, SitlConfig
+    from sitl.sensors import tick
+
+    calls = []
+    kernel = tick.isa
+    monkeypatch.setattr(tick, "isa", lambda *a: calls.append(a) or kernel(*a))
+    v = vehicle("hybrid_quadrotor")
+    emb = EmbeddedAutopilot(v, SitlConfig(outs=()))
+    loop = SimLoop(v, emb, speedup=0)
+    loop.start()
+    try:
+        assert len(calls) == 1
+        assert emb.face.t_us == 0 and emb.face.truth is None          # nothing published
+    finally:
+        loop.finish()
+
+
+_NO_LOAD_IN_TICKS = """
+import socket, sys
+import numba.core.dispatcher as D
+from autopilot.embedded import EmbeddedAutopilot
+from sitl.loop import SimLoop, SitlConfig
+from tests.integration.mav_helpers import vehicle
+rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+rx.bind(("127.0.0.1", 0))
+v = vehicle("hybrid_quadrotor")
+loop = SimLoop(v, EmbeddedAutopilot(v, SitlConfig(outs=(("127.0.0.1", rx.getsockname()[1]),))), speedup=0)
+loop.start()
+loaded, orig = [], D.Dispatcher._compile_for_args
+def hook(self, *a, **kw):
+    loaded.append(self.py_func.__module__ + "." + self.py_func.__qualname__)
+    return orig(self, *a, **kw)
+D.Dispatcher._compile_for_args = hook
+try:
+    for _ in range(250):        # every default stream at least twice (1 Hz: 100 ticks)
+        loop.step()
+finally:
+    loop.finish()
+print("LOADED", sorted(set(loaded)))
+"""
+
+
+@pytest.mark.skipif(not __import__("sitl._jit", fromlist=["JIT_ENABLED"]).JIT_ENABLED,
+                    reason="numba disabled: no kernel to load")
+def test_no_compiled_kernel_is_first_called_inside_a_tick():
+    """In a fresh process, every compiled kernel a vehicle's ticks call (physics, control law,
+    telemetry) has been loaded by the loop's start: a kernel's first call from Python loads it from
+    numba's cache (about 5 ms; on a fresh machine it compiles), which inside a tick of a paced run is
+    a late tick, and in a fleet every vehicle's tick behind it late too."""
+    import subprocess
+    import sys
+    from pathlib import Path
+    root = Path(__file__).resolve().parents[2]
+    out = subprocess.run([sys.executable, "-c", _NO_LOAD_IN_TICKS], cwd=root, capture_output=True, text=True,
+                         timeout=900)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "LOADED []" in out.stdout, out.stdout[-2000:]
+
+
 def test_altitude_odometry_nav_controller_output_and_wind_on_request():
     """Off by default; at a requested rate each reports the truth in its message's own frame and units."""
     v = vehicle("hybrid_quadrotor")
