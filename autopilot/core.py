@@ -2117,6 +2117,13 @@ class Autopilot:
         prof = PROFILE_NAMES[int(self.p.guidance_profile)]
         return [s for s in self.sets if s.profile in ("any", prof)]
 
+    def warm_up(self):
+        """Build now what the first flying update would (the control law's constant tables,
+        0.1-0.3 ms): a host calls it before its clock starts, so that the tick of a take-off does
+        not pay for it (with a fleet taken off together, every vehicle at once).  The tables are
+        those the update builds (the same sets and parameters); nothing else changes."""
+        self._law_tables()
+
     def _law_tables(self):
         """The constant tables of :func:`_control_law` (built once; the sets never change).
 

@@ -299,8 +299,9 @@ class EmbeddedAutopilot:
     def _warm_up(self, host):
         """Fly one controller step on a copy of the core (armed, taking off), so that its compiled
         kernels are loaded, or on a fresh machine compiled, before the loop's clock starts, not
-        at the first take-off of a paced run (seconds of lost real time).  The core itself is untouched.
-        The estimator's kernels and those of the telemetry's ideal sensor readings are loaded too."""
+        at the first take-off of a paced run (seconds of lost real time).  The core itself is untouched
+        but for its control-law tables, built now (:meth:`autopilot.core.Autopilot.warm_up`), and the
+        estimator's kernels and those of the telemetry's ideal sensor readings are loaded too."""
         import copy
         try:
             ap = copy.deepcopy(self.autopilot)
@@ -309,6 +310,12 @@ class EmbeddedAutopilot:
                 ap.update(truth)
         except Exception:          # a core that cannot be copied or flown like this just warms up later
             pass
+        warm = getattr(self.autopilot, "warm_up", None)      # the core's own tables, built once
+        if callable(warm):
+            try:
+                warm()
+            except Exception:      # built at the first flying update instead, as without it
+                pass
         if self.estimator is not None:
             self.estimator.warm_up()
         warm = getattr(self.face.ideal_sensors, "warm_up", None)      # the raw-sensor messages' readings

@@ -193,6 +193,35 @@ def test_start_warms_the_core_kernels_on_a_copy(monkeypatch):
         loop.finish()
 
 
+def test_start_builds_the_core_control_law_tables_and_flies_the_same():
+    """The embedded autopilot's start builds the core's control-law tables (built at the first
+    flying update otherwise: the take-off tick, with a fleet every vehicle's at once); a take-off
+    flown from there is the same, bit for bit, as one whose tables are built at the take-off."""
+    from autopilot.embedded import EmbeddedAutopilot
+    from sitl.loop import SimLoop, SitlConfig
+
+    v = vehicle("hybrid_quadrotor")
+    runs = []
+    for prebuilt in (True, False):
+        emb = EmbeddedAutopilot(v, SitlConfig(outs=()))
+        if not prebuilt:
+            emb.autopilot.warm_up = lambda: None
+        loop = SimLoop(v, emb, speedup=0)
+        loop.start()
+        try:
+            assert (emb.autopilot._tables is not None) is prebuilt
+            for k in range(300):
+                if k == 5:
+                    assert emb.autopilot.arm(force=True).accepted and emb.autopilot.takeoff(10.0).accepted
+                loop.step()
+            assert emb.autopilot._tables is not None
+            runs.append((loop.x.tobytes(), loop.u.tobytes()))
+        finally:
+            loop.finish()
+    assert runs[0] == runs[1]
+    assert np.frombuffer(runs[0][0])[2] < -1.0          # (it took off)
+
+
 def test_start_warms_the_telemetry_sensor_kernel_too(monkeypatch):
     """The raw-sensor messages' ideal readings call the standard atmosphere (a compiled kernel): the
     embedded autopilot's start calls it once, so that its first call from Python (a load from
