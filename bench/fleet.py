@@ -10,7 +10,8 @@ it off to 10 m, so the vehicles hover under closed-loop control for most of the 
 they stay on the ground).  Printed per trial: the tick lateness over every tick of every vehicle
 (p50, p99, max: how late each 10 ms controller tick started behind its wall-clock deadline), the
 slips (more than 0.5 s behind), the emulator's CPU use, and whether real time held: p99 < 2 ms and
-no slip.  Before and after, the machine's own jitter: the lateness of a bare sleep-until-deadline
+no slip.  ``--trace DIR`` records each trial's every tick (:class:`sitl.fleet.FleetTrace`) and prints
+which ticks carried the most work and where the late ticks came from.  Before and after, the machine's own jitter: the lateness of a bare sleep-until-deadline
 loop (on a machine shared with other jobs it alone can miss the 2 ms).
 
 Timings depend on the machine and on what else runs on it: the figures of docs/benchmarks.md
@@ -161,6 +162,58 @@ def trial(n: int, seconds: float, logs: str = "tlog", takeoff: bool = True, quie
     return out
 
 
+def replay_lateness_ms(tr: dict, overhead_s: float = 15e-6):
+    """The tick lateness (ms) the fleet's own work would give on a core of its own: the traced ticks
+    replayed in deadline order on one server, each taking its CPU time (``time.thread_time``, not
+    stretched by other jobs) plus ``overhead_s`` of scheduling; a trace of a loaded machine so tells
+    the fleet's lumps of work from the machine's interruptions."""
+    import numpy as np
+    due, cpu = tr["tick_due_s"], tr["tick_cpu_s"]
+    late = np.empty(len(due))
+    t = -np.inf
+    for j in np.lexsort((tr["tick_vehicle"], due)):
+        t = max(t, due[j])
+        late[j] = t - due[j]
+        t += cpu[j] + overhead_s
+    return late * 1e3
+
+
+def trace_summary(path, lines: int = 6) -> str:
+    """What a fleet trace (``--trace``) shows: the ticks' CPU time, the ticks where the whole fleet's
+    work was largest (the lumps: sum over the vehicles of their tick ``k``), the late episodes (runs
+    of ticks stepped back to back, with their CPU and wall time) and the replayed lateness."""
+    import numpy as np
+    tr = dict(np.load(path))
+    v, k = tr["tick_vehicle"].astype(int), tr["tick_index"].astype(int)
+    st, wall, cpu = tr["tick_start_s"], tr["tick_wall_s"], tr["tick_cpu_s"]
+    late = (st - tr["tick_due_s"]) * 1e3
+    out = [f"   trace {path}: {len(v)} ticks; CPU a tick p50 {1e3 * np.median(cpu):.3f} ms, p99 "
+           f"{1e3 * np.percentile(cpu, 99):.3f} ms, max {1e3 * cpu.max():.3f} ms; wall beyond CPU in ticks "
+           f"{(wall - cpu).sum():.2f} s, {int(tr['tick_preempted'].sum())} preemptions; "
+           f"{len(tr['gc_wall_s'])} collections (max {1e3 * tr['gc_wall_s'].max() if len(tr['gc_wall_s']) else 0:.2f} ms)"]
+    per_k = np.bincount(k, weights=cpu)
+    med = np.median(per_k)
+    top = np.argsort(per_k)[::-1][:lines]
+    out.append(f"   the fleet's CPU at tick k (all vehicles), median {1e3 * med:.2f} ms; largest: " +
+               ", ".join(f"k={j} {1e3 * per_k[j]:.2f} ms" for j in sorted(top)))
+    o = np.argsort(st)
+    gap = np.r_[np.inf, st[o][1:] - (st[o] + wall[o])[:-1]]
+    run = np.cumsum(gap > 60e-6) - 1                     # runs of ticks stepped back to back
+    n_late = np.bincount(run, weights=late[o] > P99_TARGET_MS)
+    for r in np.argsort(n_late)[::-1][:lines]:
+        if n_late[r] == 0:
+            break
+        sel = o[run == r]
+        out.append(f"   late episode at {st[sel[0]]:.3f} s (ticks k={k[sel].min()}..{k[sel].max()}): {len(sel)} ticks "
+                   f"back to back, {int(n_late[r])} later than {P99_TARGET_MS:g} ms (max {late[sel].max():.2f}), the "
+                   f"first {late[sel[0]]:.2f} ms late; CPU {1e3 * cpu[sel].sum():.1f} ms, wall {1e3 * wall[sel].sum():.1f} ms")
+    rl = replay_lateness_ms(tr)
+    out.append(f"   replayed on a core of its own (CPU time only): p50 {np.median(rl):.3f} ms, p99 "
+               f"{np.percentile(rl, 99):.3f} ms, max {rl.max():.2f} ms; {int((rl > P99_TARGET_MS).sum())} ticks later "
+               f"than {P99_TARGET_MS:g} ms")
+    return "\n".join(out)
+
+
 def find_max(start: int, seconds: float, logs: str, takeoff: bool, limit: int = 255) -> int:
     """The largest fleet whose p99 lateness stays below the target: grow by half until it fails,
     then bisect."""
@@ -193,6 +246,9 @@ def main(argv=None) -> int:
     ap.add_argument("--find-max", action="store_true",
                     help=f"also search the largest fleet that holds real time (p99 < {P99_TARGET_MS:g} ms)")
     ap.add_argument("--repeat", type=int, default=1, help="trials of --vehicles (default 1)")
+    ap.add_argument("--trace", metavar="DIR", type=Path,
+                    help="record every tick's timing of each --vehicles trial (DIR/trial-K.npz, sitl.fleet.FleetTrace) "
+                         "and print what it shows: the lumps of work, the late episodes")
     args = ap.parse_args(argv)
     sys.path.insert(0, str(ROOT))
     print(f"fleet benchmark: python -m sitl --count N --speedup 1, hybrid_quadrotor, physics 1000 Hz, autopilot "
@@ -203,8 +259,13 @@ def main(argv=None) -> int:
     print(f"0. the machine's own jitter now, a bare sleep-until-deadline loop (5 s): lateness p50 {b50:.3f} ms, "
           f"p99 {b99:.3f} ms, max {bmax:.3f} ms")
     print(f"1. {args.vehicles} vehicles for {args.seconds:g} s:")
-    for _ in range(max(1, args.repeat)):
-        trial(args.vehicles, args.seconds, args.logs, not args.ground)
+    if args.trace is not None:
+        args.trace.mkdir(parents=True, exist_ok=True)
+    for j in range(max(1, args.repeat)):
+        path = None if args.trace is None else (args.trace / f"trial-{j + 1}.npz").resolve()
+        trial(args.vehicles, args.seconds, args.logs, not args.ground, trace=path)
+        if path is not None:
+            print(trace_summary(path), flush=True)
     if args.find_max:
         print(f"2. the largest fleet holding real time (p99 < {P99_TARGET_MS:g} ms, no slip), {args.seconds:g} s "
               "trials:")

@@ -212,6 +212,38 @@ def test_paced_fleet_interleaves_the_ticks_and_counts_lateness(quad):
     assert order[:8] == [0, 1, 2, 3, 0, 1, 2, 3]
 
 
+def test_a_traced_fleet_records_every_tick_and_an_untraced_one_nothing(quad):
+    """Fleet(trace=True): one record per tick stepped (which vehicle, which of its ticks, due and
+    start instants from the clock's origin, wall and CPU time) and per served input; the run is the
+    same as untraced (the same ticks, in the same order)."""
+    import gc
+    runs = []
+    for trace in (False, True):
+        log = []
+        fleet = Fleet(_loops(quad, 3, 4.0, log), trace=trace)
+        stats = fleet.run(0.2)
+        runs.append(([s.ticks for s in stats], [name for _, name, _ in log]))
+        if not trace:
+            assert fleet.trace is None
+            continue
+        a = fleet.trace.arrays()
+        n = 3 * 20
+        assert set(a) >= {"tick_vehicle", "tick_index", "tick_due_s", "tick_start_s", "tick_wall_s", "tick_cpu_s",
+                          "tick_preempted", "io_vehicle", "io_start_s", "io_wall_s", "io_cpu_s", "gc_generation",
+                          "gc_start_s", "gc_wall_s"}
+        assert all(len(a[k]) == n for k in a if k.startswith("tick_"))
+        assert a["tick_vehicle"].tolist() == [float(name) for _, name, _ in log]
+        for i in range(3):
+            assert a["tick_index"][a["tick_vehicle"] == i].tolist() == list(range(20))
+        # paced: each tick starts at or after its deadline; the deadlines 10 ms of sim (2.5 ms of wall) apart
+        assert (a["tick_start_s"] >= a["tick_due_s"]).all()
+        due0 = a["tick_due_s"][a["tick_vehicle"] == 0]
+        assert np.allclose(np.diff(due0), 0.0025)
+        assert (a["tick_wall_s"] >= 0).all() and (a["tick_cpu_s"] >= 0).all()
+        assert fleet.trace._on_gc not in gc.callbacks          # (unhooked when the run ends)
+    assert runs[0] == runs[1]
+
+
 def test_request_stop_stops_every_vehicle(quad):
     import threading
     log = []
