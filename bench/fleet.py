@@ -9,8 +9,9 @@ writes nothing), with a ground station per vehicle in this process on the fleet'
 it off to 10 m, so the vehicles hover under closed-loop control for most of the run (``--ground``:
 they stay on the ground).  Printed per trial: the tick lateness over every tick of every vehicle
 (p50, p99, max: how late each 10 ms controller tick started behind its wall-clock deadline), the
-slips (more than 0.5 s behind), the emulator's CPU use, and whether real time held: p99 < 2 ms and
-no slip.  ``--trace DIR`` records each trial's every tick (:class:`sitl.fleet.FleetTrace`) and prints
+slips (more than 0.5 s behind), the emulator's CPU use, the load average before and after and what
+other jobs used of the machine meanwhile (its busy time less the emulator's and the bench's, from
+``/proc/stat``), and whether real time held: p99 < 2 ms and no slip.  ``--trace DIR`` records each trial's every tick (:class:`sitl.fleet.FleetTrace`) and prints
 which ticks carried the most work and where the late ticks came from.  Before and after, the machine's own jitter: the lateness of a bare sleep-until-deadline
 loop (on a machine shared with other jobs it alone can miss the 2 ms).
 
@@ -118,6 +119,18 @@ class GroundStations:
             s.close()
 
 
+def _machine_cpu_s():
+    """(busy, steal) CPU seconds of the whole machine so far, every core (``/proc/stat``; None elsewhere)."""
+    try:
+        with open("/proc/stat") as f:
+            v = [int(x) for x in f.readline().split()[1:]]
+    except (OSError, ValueError):
+        return None
+    hz = os.sysconf("SC_CLK_TCK")
+    user, nice, system, idle, iowait, irq, softirq, steal = (v + [0] * 8)[:8]
+    return (user + nice + system + irq + softirq) / hz, steal / hz
+
+
 def trial(n: int, seconds: float, logs: str = "tlog", takeoff: bool = True, quiet: bool = False,
           trace=None) -> dict:
     """One fleet of ``n`` at speed-up 1 for ``seconds``: lateness figures, CPU, whether real time held
@@ -132,10 +145,12 @@ def trial(n: int, seconds: float, logs: str = "tlog", takeoff: bool = True, quie
                "--out", f"udp:127.0.0.1:{gcs.base}"]
         cmd += ["--no-logs"] if logs == "none" else ["--log-dir", d] + (["--no-truth-log"] if logs == "tlog" else [])
         before = resource.getrusage(resource.RUSAGE_CHILDREN)
+        self0, machine0 = resource.getrusage(resource.RUSAGE_SELF), _machine_cpu_s()
         t0 = time.perf_counter()
         proc = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=seconds + 600)
         wall = time.perf_counter() - t0
         after = resource.getrusage(resource.RUSAGE_CHILDREN)
+        self1, machine1 = resource.getrusage(resource.RUSAGE_SELF), _machine_cpu_s()
     gcs.close()
     if proc.returncode != 0:
         raise RuntimeError(f"python -m sitl --count {n} exited with {proc.returncode}: {proc.stderr[-800:]}")
@@ -148,17 +163,27 @@ def trial(n: int, seconds: float, logs: str = "tlog", takeoff: bool = True, quie
                                                       float(m.group(4)), float(m.group(5)), float(m.group(6)),
                                                       int(m.group(7)))
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    # what other jobs used of the machine meanwhile: its busy time less the emulator's and this process's
+    # (the ground stations), in cores; and the time the hypervisor took (steal)
+    others = steal = float("nan")
+    if machine0 is not None and machine1 is not None and wall > 0:
+        mine = cpu + (self1.ru_utime - self0.ru_utime) + (self1.ru_stime - self0.ru_stime)
+        others = max(0.0, (machine1[0] - machine0[0]) - mine) / wall
+        steal = (machine1[1] - machine0[1]) / wall
     out = {"vehicles": n, "ticks": ticks, "wall_s": fleet_wall, "p50_ms": p50, "p99_ms": p99, "max_ms": mx,
            "slips": slips, "start_s": start_s, "process_wall_s": wall, "run_cpu_fraction": run_cpu,
            "cpu_fraction": cpu / wall if wall > 0 else float("nan"),
            "flying": sum(gcs.flying), "heard": sum(1 for p in gcs.packets if p > 0),
-           "held": p99 < P99_TARGET_MS and slips == 0, "load_before": load}
+           "held": p99 < P99_TARGET_MS and slips == 0, "load_before": load, "load_after": os.getloadavg()[0],
+           "others_cores": others, "steal_cores": steal}
     if not quiet:
         print(f"   {n:3d} vehicles: tick lateness p50 {p50:.3f} ms, p99 {p99:.3f} ms, max {mx:.3f} ms; slips {slips}; "
               f"{ticks} ticks in {fleet_wall:.1f} s; CPU while running {100 * run_cpu:.0f} % of a core "
               f"({100 * run_cpu / n:.1f} % a vehicle{', behind: it got no more' if p50 > 1.0 else ''}; start-up "
               f"{start_s:.1f} s); {out['heard']} heard, {out['flying']} commanded "
-              f"to fly; load average {load:.1f} before -> real time {'held' if out['held'] else 'NOT held'}", flush=True)
+              f"to fly; load average {load:.1f} before, {out['load_after']:.1f} after, other jobs "
+              f"{100 * others:.0f} % of a core meanwhile (steal {100 * steal:.1f} %) -> real time "
+              f"{'held' if out['held'] else 'NOT held'}", flush=True)
     return out
 
 
