@@ -539,6 +539,9 @@ class FleetTrace:
         one per input served while waiting (a vehicle's readable socket);
     ``gc_generation, gc_start_s, gc_wall_s``
         one per garbage collection during the run.
+
+    A tick's record costs about 60 bytes and a few microseconds (two clock reads and a
+    ``getrusage`` call): for finding where the late ticks come from, not for long runs.
     """
 
     _TICK = ("tick_vehicle", "tick_index", "tick_due_s", "tick_start_s", "tick_wall_s", "tick_cpu_s",
