@@ -596,10 +596,10 @@ def test_braking_from_the_wing_hovers_once_the_reference_falls_to_the_wind(monke
 
 
 def test_cruising_into_a_head_wind_flies_faster(monkeypatch):
-    """The envelope profile's cruise airspeed rises by GUID_HWIND_GAIN (the quadplane 0.5) times
+    """The envelope profile's cruise airspeed rises by GUID_HWIND_GAIN (both vehicles 0.5) times
     the head wind along the way, up to AIRSPEED_MAX (17 m/s): a 14 m/s gust against the 13 m/s
-    cruise held the quadplane still over the ground for 20 s.  Down a tail wind, with the
-    gain 0 (the tail-sitter) and in the thesis profile, the cruise stays at 13 m/s."""
+    cruise held the quadplane still over the ground for 20 s.  Down a tail wind, with the gain 0
+    and in the thesis profile, the cruise stays at 13 m/s."""
     import autopilot.core as core
     refs, law = [], core._control_law
 
@@ -608,16 +608,23 @@ def test_cruising_into_a_head_wind_flies_faster(monkeypatch):
             refs.append(args[8])                    # v_ref on the wing (flag bit 0: forward)
         return law(*args)
     monkeypatch.setattr(core, "_control_law", spy)
-    ap = Autopilot(load_vehicle("hybrid_plane"))
-    assert (ap.p.headwind_speed_gain, ap.p.max_airspeed_mps) == (0.5, 17.0)
-    for wn, profile, name, top in ((-6.0, None, "hybrid_plane", 16.0), (-10.0, None, "hybrid_plane", 17.0),
-                                   (6.0, None, "hybrid_plane", 13.0), (-6.0, "thesis", "hybrid_plane", 13.0),
-                                   (-6.0, None, "hybrid_quadrotor", 13.0)):
+    for name in ("hybrid_plane", "hybrid_quadrotor"):
+        ap = Autopilot(load_vehicle(name))
+        assert (ap.p.headwind_speed_gain, ap.p.max_airspeed_mps) == (0.5, 17.0)
+    off = Autopilot(load_vehicle("hybrid_plane"))
+    assert off.set_parameter("GUID_HWIND_GAIN", 0.0).accepted
+    for wn, profile, name, pilot, top in ((-6.0, None, "hybrid_plane", None, 16.0),
+                                          (-10.0, None, "hybrid_plane", None, 17.0),
+                                          (6.0, None, "hybrid_plane", None, 13.0),
+                                          (-6.0, "thesis", "hybrid_plane", None, 13.0),
+                                          (-6.0, None, "hybrid_plane", off, 13.0),
+                                          (-6.0, None, "hybrid_quadrotor", None, 16.0)):
         refs.clear()
         w = Wind.from_params(WindParams(steady_ned_mps=(wn, 0.0, 0.0)), duration_s=120)
-        f = fly(name, [0, 0, -40], [[0, 0, -40], [600, 0, -40]], wind=w, duration_s=60, profile=profile)
+        f = fly(name, [0, 0, -40], [[0, 0, -40], [600, 0, -40]], wind=w, duration_s=60, profile=profile,
+                autopilot=pilot)
         assert f.crashed is None and "forward" in f.phases
-        assert max(refs) == pytest.approx(top, abs=0.3), (wn, profile, name)
+        assert max(refs) == pytest.approx(top, abs=0.3), (wn, profile, name, pilot is not None)
 
 
 def test_hovering_far_from_the_goal_the_carrot_keeps_the_height_error():
