@@ -2093,7 +2093,7 @@ class Autopilot:
 
     def _downwind_carrot_m(self, to_goal: list, dist_h: float, carrot_m: float) -> float:
         """Envelope profile, hovering to a goto's target: the carrot's length (m) with the tail wind
-        made good (``to_goal``'s height clamped in place to the axial ``carrot_m``).
+        made good (``to_goal`` cut in place to it).
 
         The axial speed limit is the speed over the ground; down a tail wind it asked a hovering
         vehicle to fly backwards through the air: the quadplane braked from the wing in a 7.4 m/s
@@ -2101,9 +2101,10 @@ class Autopilot:
         speed plus the low-passed tail wind along the way (the airspeed within the axial speed),
         at most the speed braking at ``acceleration_mps2`` to the axial speed at the target allows.
         The height's share is the axial carrot's (``to_goal`` scaled in place to the carrot, the
-        horizontal to the longer reach), so the vertical speed is unchanged: with the height
-        clamped only, a hovering tail-sitter descending 15 m down a 3.4 m/s tail wind was asked
-        for 3 m/s instead of 2.4 and sank 10 m below its target.
+        horizontal to the longer reach), at least ``HOVER_HEIGHT_CARROT_M`` of a larger height
+        error as :meth:`_height_carrot_m` keeps it, so the vertical speed is the axial carrot's:
+        with the height clamped only (to the carrot's 6 m), a hovering tail-sitter descending 15 m
+        down a 3.4 m/s tail wind was asked for 3 m/s instead of 2.4 and sank 10 m below its target.
         """
         tail = (self._wind[0] * to_goal[0] + self._wind[1] * to_goal[1]) / dist_h if self._wind else 0.0
         if tail <= 0.0:
