@@ -3,8 +3,8 @@
 A vehicle hovering in a wind leans into the air on its lift rotors; the still-air hover LQR
 was designed at 0 m/s, and the wing's lift, drag and moments grow with the air's speed.  This
 module linearises the vehicle at the trim continued from the hover into each airspeed (the
-hover branch, :func:`autopilot.design.trim.trim_sweep` with ``multistart=False``, the trim the
-*hover* gain sets are designed at) and gives the largest real part of the poles of ``A - B K``
+hover branch, :func:`autopilot.design.trim.hover_trims`, the trim the *hover* gain sets are
+designed at) and gives the largest real part of the poles of ``A - B K``
 (continuous time, the error state) for each axial or hover gain set's ``K``: negative is stable.
 
 ``python -m autopilot.design.poles --vehicle hybrid_plane --airspeeds 0:14:2`` prints the table
@@ -13,7 +13,6 @@ hover sets, designed at 4 and 8 m/s, are stable from 0 to 14).
 """
 from __future__ import annotations
 
-import math
 import sys
 
 import numpy as np
@@ -21,21 +20,7 @@ import numpy as np
 from sitl import cli
 from sitl.physics.params import ParamError, main_guard, resolve_vehicle
 
-__all__ = ["hover_trims", "closed_loop_max_real", "hover_pole_table", "main"]
-
-
-def hover_trims(vehicle, airspeeds_mps, step_mps: float = 2.0) -> list:
-    """The trims continued from the hover into each airspeed (m/s, sorted ascending), by
-    continuation in steps of at most ``step_mps``: a list of
-    :class:`autopilot.design.trim.TrimPoint`, one per airspeed asked (``success`` False where the
-    hover branch has no trim)."""
-    from autopilot.design.trim import trim_sweep
-    want = sorted(float(v) for v in airspeeds_mps)
-    top = want[-1] if want else 0.0
-    n = max(1, int(math.ceil(top / step_mps)))
-    grid = sorted(set(np.linspace(0.0, top, n + 1).tolist()) | set(want))
-    pts = trim_sweep(vehicle, grid, multistart=False)
-    return [pts[grid.index(v)] for v in want]
+__all__ = ["closed_loop_max_real", "hover_pole_table", "main"]
 
 
 def closed_loop_max_real(vehicle, point, K, u=None) -> float:
@@ -52,6 +37,7 @@ def hover_pole_table(vehicle, sets, airspeeds_mps) -> list[tuple[str, list]]:
     """For each axial or hover gain set of ``sets`` (:class:`autopilot.design.schedule.GainSet`),
     its closed loop's largest real part (1/s) at each hover trim of ``airspeeds_mps``:
     ``[(label, [value or None, ...]), ...]`` (None where there is no trim)."""
+    from autopilot.design.trim import hover_trims
     trims = hover_trims(vehicle, airspeeds_mps)
     rows = []
     for s in sets:

@@ -92,15 +92,14 @@ def design_gain_set(vehicle, gs: GainSetParams, rate_hz: float) -> GainSet:
     import control
 
     from autopilot.design.linearise import linearise
-    from autopilot.design.trim import trim, trim_sweep
+    from autopilot.design.trim import hover_trims, trim
 
     if gs.use == "hover" and gs.airspeed_mps > 0.0:
         # a hover in a wind: the trim continued from the hover (lift rotors leaning into the air,
         # the pusher idle), not the least-power one (the quadplane's pitched up 8 deg on its wing,
         # the pusher pushing: a hover designed there climbed 112 m above its target in gusts, the
         # wing's lift beyond what its idle lift rotors could take off)
-        n = int(math.ceil(gs.airspeed_mps / 2.0))
-        tp = trim_sweep(vehicle, list(np.linspace(0.0, gs.airspeed_mps, n + 1)), multistart=False)[-1]
+        tp = hover_trims(vehicle, [gs.airspeed_mps])[0]
     else:
         tp = trim(vehicle, gs.airspeed_mps, 0.0, 0.0)
     if not tp.success:

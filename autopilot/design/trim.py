@@ -72,7 +72,8 @@ from sitl.physics.vehicle import B_J, D_BATT_A, D_BUS_V, DIAG_GLOBAL, DIAG_PER_R
 
 from autopilot.design.linearise import _qexp
 
-__all__ = ["TrimPoint", "trim", "trim_sweep", "TRIM_TOLERANCE", "main_wing_strips", "reference_attitude"]
+__all__ = ["TrimPoint", "trim", "trim_sweep", "hover_trims", "TRIM_TOLERANCE", "main_wing_strips",
+           "reference_attitude"]
 
 N_EQ = 7
 #: Success thresholds on the full-plant residual of a trim point (units in the keys).
@@ -813,6 +814,20 @@ def trim_sweep(vehicle, airspeeds, gamma_rad: float = 0.0, heading_rad: float = 
             progress(i + 1, len(speeds))
     return out
 
+
+
+def hover_trims(vehicle, airspeeds_mps, step_mps: float = 2.0) -> list[TrimPoint]:
+    """The trims continued from the hover into each airspeed (m/s, sorted ascending): the hover
+    branch (the vehicle leaning into the air on its lift rotors, the pusher idle), by continuation
+    without multistart from 0 m/s in steps of at most ``step_mps``, not the least-power trim
+    (:func:`trim_sweep`'s pick with its wing-borne starts).  One per airspeed asked (``success``
+    False where the branch has no trim)."""
+    want = sorted(float(v) for v in airspeeds_mps)
+    top = want[-1] if want else 0.0
+    n = max(1, int(math.ceil(top / step_mps)))
+    grid = sorted(set(np.linspace(0.0, top, n + 1).tolist()) | set(want))
+    pts = trim_sweep(vehicle, grid, multistart=False)
+    return [pts[grid.index(v)] for v in want]
 
 if __name__ == "__main__":
     # ``python -m autopilot.design.trim`` is the sweep tool of the performance module, which builds on
