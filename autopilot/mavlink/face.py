@@ -37,8 +37,10 @@ handling stop once ``RX_BUDGET_SHARE`` of the tick's wall-clock period is used
 packets parsed); the rest waits in the socket buffers, where the kernel drops
 what overflows.  Each source address has a token bucket (generous for a fixed
 or heartbeat peer, stricter for others); a datagram from a source over its rate
-is dropped unparsed, and a datagram's packets stop where its source's bucket or
-the tick's budget runs out.  Output beyond the telemetry streams is bounded
+is dropped unparsed, and a datagram's packets stop where its source's bucket
+runs out; where the tick's budget runs out inside a datagram, its remaining
+packets are kept and handled first at the next tick (nothing a budget stops is
+lost: it waits, as input in the socket buffers does).  Output beyond the telemetry streams is bounded
 too: a parameter list is sent ``PARAM_VALUES_PER_TICK`` at a time, a repeated
 request merged into the list being sent, and at most ``TX_REPLIES_PER_TICK``
 other answers leave a tick (a request repeated within one datagram is answered
@@ -132,8 +134,10 @@ class FaceStats:
     rx_untrusted: int = 0         # --gcs-sysid: control refused from another system id
     #: datagrams dropped unparsed: their source was over its rate
     rx_shed_rate: int = 0
-    #: datagrams whose remaining packets were dropped (their source's rate or the tick's budget ran out)
+    #: datagrams whose remaining packets were dropped (their source's rate ran out)
     rx_shed_cut: int = 0
+    #: datagrams whose remaining packets waited for the next tick (the tick's input budget ran out)
+    rx_carried: int = 0
     #: ticks whose input budget was used up with input left waiting in the socket buffers
     rx_budget_full: int = 0
     #: answers not sent: a repeat of a request earlier in the same datagram, or the tick's replies were used up
@@ -151,7 +155,8 @@ class _BudgetParser(mavlink.MAVLink):
 
     ``parse_buffer`` returns an iterator instead of a list: each packet is handled before the next
     is parsed, and while bytes are left ``more()`` decides whether the datagram goes on (its
-    source's rate, the tick's budget); the rest of a datagram stopped there is dropped.  An exception
+    source's rate, the tick's budget); the face drops the rest of a datagram its source's rate
+    stopped and keeps, for the next tick, the rest of one the budget stopped.  An exception
     from pymavlink ends the datagram and calls ``on_error()``, as a failed ``parse_buffer`` counted
     the datagram bad.
     """
@@ -272,13 +277,18 @@ class MavlinkFace(TelemetryMixin, CommandsMixin, SetpointsMixin, ManualMixin, Pa
         #: this tick's input budget is used up: input waits in the socket buffers until the next tick
         self.input_saturated = False
         self._rx_src = None              # (endpoint, address, trusted) of the datagram being handled
+        self._rx_seq = 0                 # the number of the datagram being handled (its rest keeps it)
+        #: the tick's budget stopped the datagram being handled: the rest is kept for the next tick
+        self._rx_cut_by_budget = False
+        #: (endpoint, address, trusted, bytes): the rest of a datagram the budget stopped, handled first next tick
+        self._rx_pending = None
         self._rx_from = None             # (endpoint, address): where answers to it go
         self._rx_heartbeat = False
         self._rx_signed = False          # the datagram being handled held a correctly signed packet
         self._tx_tick = -1
         self._tx_replies = 0
         self._tx_keys: set = set()
-        #: requester -> [next index, values left, count, trusted requester]
+        #: requester -> [next index, values left, count, trusted requester, datagram that last asked]
         self._param_lists: OrderedDict = OrderedDict()
         self._shed_seen = (0, 0, 0, 0)
         self._shed_report_wall = -math.inf
@@ -575,8 +585,9 @@ class MavlinkFace(TelemetryMixin, CommandsMixin, SetpointsMixin, ManualMixin, Pa
                 ready = self._poll.poll(0)
             except (OSError, ValueError):
                 ready = None
-            if not ready:
+            if not ready and self._rx_pending is None:
                 return 0
+            ready = ready or ()
             fds = [fd for fd, _ev in ready]
             eps = [ep for ep in eps if ep.sock.fileno() in fds]
         st = self.stats
@@ -585,6 +596,14 @@ class MavlinkFace(TelemetryMixin, CommandsMixin, SetpointsMixin, ManualMixin, Pa
         self._rx_deadline = deadline = t0 + self._rx_budget_s - self._rx_spent_s
         active = list(eps)
         try:
+            if self._rx_pending is not None:
+                # the rest of a datagram a budget stopped last tick goes before anything newer
+                ep, addr, trusted, data = self._rx_pending
+                self._rx_pending = None
+                self._rx_packets += 1
+                self._handle(ep, addr, trusted, data, continued=True)
+                if self.input_saturated:
+                    return n
             while active:
                 for ep in tuple(active):
                     for _ in range(self.RX_BATCH):
@@ -619,20 +638,32 @@ class MavlinkFace(TelemetryMixin, CommandsMixin, SetpointsMixin, ManualMixin, Pa
             self._rx_spent_s += time.perf_counter() - t0
         return n
 
-    def _handle(self, ep, addr, trusted: bool, data: bytes):
+    def _handle(self, ep, addr, trusted: bool, data: bytes, continued: bool = False):
         """One admitted datagram: its packets handled; its source answered, and learned if it sent a
-        valid one (with a signing key: a correctly signed one)."""
+        valid one (with a signing key: a correctly signed one).  ``continued``: the rest of one that
+        the tick's budget stopped (not counted again as a datagram).  If the budget stops this one,
+        its remaining bytes are kept (``_rx_pending``) and handled first at the next tick."""
         st = self.stats
         valid = st.rx_packets
         self._rx_src, self._rx_from, self._rx_heartbeat = (ep, addr, trusted), (ep, addr), False
         self._rx_signed = False
-        self._tx_keys.clear()
+        if not continued:                # a request repeated within one datagram is answered once
+            self._rx_seq += 1
+            self._tx_keys.clear()
         # answered before it is a peer (a first command gets its ACK); with a signing key only once a
         # packet of it verified (_note_signed), so refusals of unsigned packets go to the peers only
         ep.current = addr if self._signer.key is None else None
+        self._rx_cut_by_budget = False
         try:
-            self._datagram(data)
+            self._datagram(data, continued)
+            if self._rx_cut_by_budget:
+                p = self._parser
+                rest = bytes(p.buf[p.buf_index:])
+                if rest:
+                    self.stats.rx_carried += 1
+                    self._rx_pending = (ep, addr, trusted, rest)
         finally:
+            self._rx_cut_by_budget = False
             ep.current = self._rx_src = self._rx_from = None
         if st.rx_packets > valid and (self._signer.key is None or self._rx_signed):
             ep.learn(addr, self._rx_heartbeat, time.perf_counter())
@@ -651,7 +682,8 @@ class MavlinkFace(TelemetryMixin, CommandsMixin, SetpointsMixin, ManualMixin, Pa
             return True
         now = time.perf_counter()
         if now >= self._rx_deadline or self._rx_packets >= self.RX_MAX_PACKETS_PER_TICK:
-            self.stats.rx_shed_cut += 1
+            # a budget, not the sender, stopped it: the rest waits for the next tick (see _handle)
+            self._rx_cut_by_budget = True
             self._saturate()
             return False
         if not src[0].take(src[1], now, src[2]):
@@ -669,7 +701,7 @@ class MavlinkFace(TelemetryMixin, CommandsMixin, SetpointsMixin, ManualMixin, Pa
             return
         self.input_saturated = True
         try:
-            waiting = self._poll is None or bool(self._poll.poll(0))
+            waiting = self._rx_cut_by_budget or self._poll is None or bool(self._poll.poll(0))
         except (OSError, ValueError):
             waiting = True
         if waiting:          # not a tick merely slowed down (the machine busy elsewhere) with nothing left
@@ -709,9 +741,10 @@ class MavlinkFace(TelemetryMixin, CommandsMixin, SetpointsMixin, ManualMixin, Pa
         self._tx_replies += 1
         return True
 
-    def _datagram(self, data: bytes):
+    def _datagram(self, data: bytes, continued: bool = False):
         st = self.stats
-        st.rx_datagrams += 1
+        if not continued:
+            st.rx_datagrams += 1
         signing = self._signer.key is not None
         # signing on: only a correctly signed packet makes its sender a peer (see _handle)
         learn = self._note_signed if signing else None

@@ -244,7 +244,9 @@ class ParamProtocolMixin:
         key = self._rx_from                  # None outside a datagram's handling: to every peer
         todo = lists.get(key)
         if todo is not None:                 # being sent: the whole list again from where it is, once
-            todo[1] = todo[2]
+            if key is None or todo[4] != self._rx_seq:     # (once for all the repeats in one datagram)
+                todo[1] = todo[2]
+                todo[4] = self._rx_seq
             self.stats.param_lists_merged += 1
             return
         trusted = self._rx_src is None or self._rx_src[2]
@@ -257,7 +259,7 @@ class ParamProtocolMixin:
                 return
             del lists[victim]
         n = len(self._param_values())
-        lists[key] = [0, n, n, trusted]
+        lists[key] = [0, n, n, trusted, self._rx_seq]
 
     def _send_param_lists(self):
         """The next PARAM_VALUEs of the lists asked for, at most ``PARAM_VALUES_PER_TICK`` (every tick)."""

@@ -154,7 +154,7 @@ def test_a_one_datagram_parameter_request_storm_gives_one_list(make_rig):
         assert {m.param_index for m in mine} == set(range(n))
         assert got["listen"] == []                           # answers go to the requester
         st = r.face.stats
-        assert st.param_lists_merged > 0 or st.rx_shed_cut > 0
+        assert st.param_lists_merged > 0 or st.rx_shed_cut > 0 or st.rx_carried > 0
         assert c.wait("ATTITUDE", 1.0) is not None
         # a ground station's ordinary download: the whole list, quickly
         c.drain()

@@ -96,6 +96,38 @@ def test_several_packets_per_datagram_and_mavlink1(rig):
     assert rig.autopilot.mode == Mode.LOITER
 
 
+def test_a_datagram_the_tick_budget_stops_loses_nothing(rig):
+    """The tick's input budget (machine speed: a slow tick uses it up) may stop a datagram between
+    its packets; the rest waits for the next tick instead of being dropped, in order."""
+    c = rig.client
+    mav = encoder()
+    rates = (3.0, 5.0, 7.0)
+    pk = [packet(mav.command_long_encode(1, 1, mavlink.MAV_CMD_DO_CHANGE_SPEED, 0, 1, v, -1, 0, 0, 0, 0))
+          for v in rates]
+    pk.append(packet(mav.command_long_encode(1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, 1, int(Mode.LOITER),
+                                             0, 0, 0, 0, 0)))
+    c.wait("HEARTBEAT", 2.0)
+    c.drain()
+    before = (rig.face.stats.rx_shed_cut, rig.face.stats.rx_carried)
+    rig.face.RX_MAX_PACKETS_PER_TICK = 1          # the budget: one packet a tick
+    try:
+        c.send_raw(b"".join(pk))
+        acks = []
+        t0 = time.monotonic()
+        while len(acks) < 4 and time.monotonic() - t0 < 3.0:
+            m = c.wait("COMMAND_ACK", 0.5)
+            if m is not None:
+                acks.append(m)
+    finally:
+        del rig.face.RX_MAX_PACKETS_PER_TICK
+    assert [m.command for m in acks] == [mavlink.MAV_CMD_DO_CHANGE_SPEED] * 3 + [mavlink.MAV_CMD_DO_SET_MODE]
+    assert all(m.result == mavlink.MAV_RESULT_ACCEPTED for m in acks)
+    assert rig.autopilot.mode == Mode.LOITER
+    assert rig.face.stats.rx_shed_cut == before[0]             # nothing dropped
+    assert rig.face.stats.rx_carried >= before[1] + 3          # each packet after the first waited a tick
+    still_alive(rig, 0.2)
+
+
 def test_own_packets_looped_back_are_ignored(rig):
     c = rig.client
     c.send_raw(arm_packet(sysid=1, compid=1))
