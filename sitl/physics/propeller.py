@@ -771,6 +771,91 @@ def _residual(v, OR, vx, ve, pk):
     return m - T, dm - dT, exact
 
 
+@njit(borrow=True, inline="always")
+def _weight_estimate(OR, ve, Lam, pk, b):
+    """:func:`_annulus_weight` of annulus block ``b`` at ``w_mu = 0`` without the arctangent, for a
+    starting guess: inside a blend the angle beyond the band's edge is
+    ``atan((y - x) / (1 + x y))`` (``x = Lambda / (Omega R r_mid)``, ``y`` the edge's tangent), at
+    most ``stall_blend_deg`` there, and its arctangent is taken to the fifth power (1e-8 rad at 5 deg)."""
+    if not OR > 1e-9 * (1.0 + ve + abs(Lam)):
+        return 1.0, 0.0
+    q = OR * pk[b + A_RMID]
+    if q * pk[b + A_TLO] <= Lam <= q * pk[b + A_THI]:
+        return 0.0, 0.0
+    if Lam <= q * pk[b + A_TSLO] or Lam >= q * pk[b + A_TSHI]:
+        return 1.0, 0.0
+    da = pk[P_DALPHA]
+    x = Lam / q
+    # past the upper edge (alpha > alpha_max, Lambda below q tan(theta - alpha_max)) or the lower one
+    y = pk[b + A_TLO] if Lam < q * pk[b + A_TLO] else pk[b + A_THI]
+    den = 1.0 + x * y
+    if not den > 0.0 or not abs(y) < 57.0:      # an edge clipped at 89 deg: take the exact weight
+        return _annulus_weight(OR, ve, Lam, 0.0, pk, b)
+    z = (y - x) / den if Lam < q * pk[b + A_TLO] else (x - y) / den
+    z2 = z * z
+    t = z * (1.0 - z2 * (1.0 / 3.0 - 0.2 * z2)) / da
+    dt = (1.0 - z2 * (1.0 - z2)) * (1.0 + y * y) / (den * den) / (q * da)   # d t / d Lambda, magnitude
+    if t <= 0.0:
+        return 0.0, 0.0
+    if t >= 1.0:
+        return 1.0, 0.0
+    w = t * t * (3.0 - 2.0 * t)
+    return w, (-1.0 if Lam < q * pk[b + A_TLO] else 1.0) * 6.0 * t * (1.0 - t) * dt
+
+
+@njit(borrow=True, inline="always")
+def _stalled_start(OR, vx, ve, La, pk):
+    """Starting ``v`` of a rotor some of whose annuli are out of the attached band at the inflow
+    ``La``: the quadratic of the attached start with those annuli's weights taken at ``La``, Model 6
+    over the rest of the blade, their flat plate (and the weights' slope) linearised at ``La``, and
+    ``U_m`` linearised and the skew frozen there.  Returns ``(v, blend, ok)``: ``blend`` when an
+    annulus is inside a blend (its weight moves with the inflow), ``ok`` when the quadratic has a root."""
+    h = 0.5 * pk[P_SIGMA]
+    ia = 1.0 / pk[P_AREA]
+    c0 = pk[P_G + G_T0]
+    cmu = pk[P_G + G_TMU]
+    c1 = pk[P_G + G_TL]
+    c2 = pk[P_G + G_TLL]
+    tf = 0.0
+    dtf = 0.0
+    blend = False
+    va = La - vx
+    for k in range(N_ANNULI):
+        b = P_ANN + k * ANN_STRIDE
+        w, dw = _weight_estimate(OR, ve, La, pk, b)
+        if w > 0.0:
+            c0 -= w * pk[b + A_G + G_T0]
+            cmu -= w * pk[b + A_G + G_TMU]
+            c1 -= w * pk[b + A_G + G_TL]
+            c2 -= w * pk[b + A_G + G_TLL]
+            r = _flat_plate(OR, ve, La, va, 0.0, pk, b, False)
+            tf += w * r[0] * ia
+            dtf += w * r[6] * ia
+            if dw != 0.0:
+                blend = True
+                t6, _, _ = _thrust6(pk, b + A_G, OR, ve, La, 0.0)
+                dtf += dw * (r[0] - t6) * ia
+    # momentum 2 (L - vx) U_m with U_m ~ U_a + (La / U_a) (L - La) (exact at ve = 0) when the
+    # mass flow is L (no vortex-ring bridge), the skew term h c3 (k_x (L - vx))^2 with k_x at La
+    sl = 1.0
+    e = 0.0
+    s2 = 0.0
+    if La > 0.0 and ve > 0.0 and not (vx * va < 0.0 and abs(vx) < -VRS_S_WINDMILL * abs(va)):
+        ua = math.sqrt(ve * ve + La * La)
+        sl = La / ua
+        e = ve * ve / ua
+        if pk[P_NONUNI] != 0.0:
+            kx = ve / (La + ua)
+            s2 = h * pk[P_G + G_TKK] * kx * kx
+    a2 = 2.0 * sl - h * c2 - s2
+    bb = 2.0 * (sl * vx - e) + h * c1 * OR - 2.0 * s2 * vx + dtf
+    cc = 2.0 * vx * e + h * (c0 * OR * OR + 0.5 * cmu * ve * ve) + s2 * vx * vx + tf - dtf * La
+    disc = bb * bb + 4.0 * a2 * cc
+    if disc >= 0.0 and a2 > 0.0:
+        return (bb + math.sqrt(disc)) / (2.0 * a2) - vx, blend, True
+    return va, blend, False
+
+
 @njit(borrow=True)
 def _solve_inflow(OR, vx, ve, pk):
     """Mean induced velocity v (m/s) solving 2 A v U_m(v) = T(v)/rho; returns (v, iterations).
@@ -785,8 +870,14 @@ def _solve_inflow(OR, vx, ve, pk):
     one more step to confirm it would be wasted; skipped where the edgewise and axial speeds are
     below 1e-4 v, as near hover: this changes the converged root only at the 1e-12 level of that
     tolerance); zero
-    where the separated-flow model dominates.  The derivative is exact (blend weights included), so
-    a returned step of relative size 1e-6 leaves an error ~1e-12 (quadratic convergence).
+    where the separated-flow model dominates.  Where an annulus is outside the attached band at that
+    start (the hub annulus of a lightly loaded rotor in fast axial flow, as the tail-sitter's in
+    cruise), the start is taken again with the separated-flow weights (:func:`_stalled_start`),
+    and the refinement, if still needed (descent), steps on the blended blade; in axial and
+    edgewise flow outside the vortex-ring bridge that start is close enough for the full solve to
+    finish in one step, where the attached start needed three.  The derivative is exact (blend
+    weights included), so a returned step of relative size 1e-6 leaves an error ~1e-12 (quadratic
+    convergence).
     """
     h = 0.5 * pk[P_SIGMA]
     qa = pk[P_QA]
@@ -802,6 +893,29 @@ def _solve_inflow(OR, vx, ve, pk):
         # beside v (the refinement would move v by ~(V/v)^2 <= 1e-8 relative, below the full
         # solve's first-step tolerance) the refinement is skipped as well
         nref = 0 if (ve == 0.0 and vx >= 0.0) or ve * ve + vx * vx <= 1e-8 * v * v else NREF
+        # an annulus outside the attached band at the start: the start again with the annuli's
+        # separated-flow weights (twice where one is inside a blend, whose weight moves with the
+        # inflow); outside the vortex-ring bridge it leaves the full solve one step, elsewhere the
+        # refinement steps on the blended blade (Model 6 over the blade less the weighted annuli's
+        # groups, the flat plate over them).  With every annulus attached at the start nothing
+        # changes: the attached blade's steps, bit for bit
+        stalled = False
+        for k in range(N_ANNULI):
+            b = P_ANN + k * ANN_STRIDE
+            q = OR * pk[b + A_RMID]
+            if not (q * pk[b + A_TLO] <= L <= q * pk[b + A_THI]):
+                stalled = True
+                nref = NREF
+                break
+        ia = 1.0 / pk[P_AREA]
+        if stalled:
+            vs, blend, ok = _stalled_start(OR, vx, ve, L, pk)
+            if blend and ok:
+                vs, blend, ok = _stalled_start(OR, vx, ve, vx + vs, pk)
+            if ok:
+                v = vs
+                if vx + v > 0.0 and not (vx * v < 0.0 and abs(vx) < -VRS_S_WINDMILL * abs(v)):
+                    nref = 0
         ive = 1.0 / ve if ve > 0.0 else 0.0
         skew = pk[P_NONUNI] != 0.0
         for _ in range(nref):
@@ -812,10 +926,38 @@ def _solve_inflow(OR, vx, ve, pk):
             vk = 0.0
             if skew and ve > 1e-4 * abs(G):
                 vk = (Um - abs(G)) * ive * v
-            g = (2.0 * v * Um - qc - h * pk[P_G + G_TL] * OR * L - h * pk[P_G + G_TLL] * L * L
-                 - h * pk[P_G + G_TKK] * vk * vk)
-            dg = (2.0 * Um + (2.0 * v * G * dG / Um if Um > 0.0 else 0.0)
-                  - h * pk[P_G + G_TL] * OR - 2.0 * h * pk[P_G + G_TLL] * L)
+            if stalled:
+                c0 = pk[P_G + G_T0]
+                cmu = pk[P_G + G_TMU]
+                c1 = pk[P_G + G_TL]
+                c2 = pk[P_G + G_TLL]
+                ck = pk[P_G + G_TKK]
+                ts = 0.0                  # the separated share's thrust over A, and its derivative
+                dts = 0.0
+                for k in range(N_ANNULI):
+                    b = P_ANN + k * ANN_STRIDE
+                    w, dw = _weight_estimate(OR, ve, L, pk, b)
+                    if w > 0.0:
+                        c0 -= w * pk[b + A_G + G_T0]
+                        cmu -= w * pk[b + A_G + G_TMU]
+                        c1 -= w * pk[b + A_G + G_TL]
+                        c2 -= w * pk[b + A_G + G_TLL]
+                        ck -= w * pk[b + A_G + G_TKK]
+                        r = _flat_plate(OR, ve, L, v, 0.0, pk, b, False)
+                        ts += w * r[0] * ia
+                        dts += w * r[6] * ia
+                        if dw != 0.0:
+                            t6, _, _ = _thrust6(pk, b + A_G, OR, ve, L, vk)
+                            dts += dw * (r[0] - t6) * ia
+                g = (2.0 * v * Um - h * (c0 * OR * OR + 0.5 * cmu * ve * ve) - h * c1 * OR * L
+                     - h * c2 * L * L - h * ck * vk * vk - ts)
+                dg = (2.0 * Um + (2.0 * v * G * dG / Um if Um > 0.0 else 0.0)
+                      - h * c1 * OR - 2.0 * h * c2 * L - dts)
+            else:
+                g = (2.0 * v * Um - qc - h * pk[P_G + G_TL] * OR * L - h * pk[P_G + G_TLL] * L * L
+                     - h * pk[P_G + G_TKK] * vk * vk)
+                dg = (2.0 * Um + (2.0 * v * G * dG / Um if Um > 0.0 else 0.0)
+                      - h * pk[P_G + G_TL] * OR - 2.0 * h * pk[P_G + G_TLL] * L)
             if dg > 0.0:
                 dv = g / dg
                 v -= dv
