@@ -311,6 +311,72 @@ def test_annulus_weight_fast_paths_equal_the_direct_blend(prop):
     assert n_fast > 100                   # the separated shortcut was exercised
 
 
+def test_weight_estimate_is_the_annulus_weight_within_1e_7(prop):
+    """_weight_estimate (the separated-flow weight of the stalled start, no arctangent) gives
+    _annulus_weight's weight within 1e-7 and its slope within 1e-5 of its scale, the blends included."""
+    pk = prop.pk
+    rng = np.random.default_rng(7)
+    n_blend = 0
+    for _ in range(4000):
+        OR = rng.uniform(0.01, 150.0)
+        Lam = rng.normal(0.0, 1.0) * OR * rng.choice([0.05, 0.3, 1.0, 20.0])
+        for k in range(P.N_ANNULI):
+            b = P.P_ANN + k * P.ANN_STRIDE
+            w, dw = P._annulus_weight(OR, 0.0, Lam, 0.0, pk, b)
+            we, dwe = P._weight_estimate(OR, 0.0, Lam, pk, b)
+            assert abs(we - w) <= 1e-7, (OR, Lam, k, w, we)
+            q = OR * pk[b + P.A_RMID]
+            assert abs(dwe - dw) <= 1e-5 / (pk[P.P_DALPHA] * q), (OR, Lam, k, dw, dwe)
+            n_blend += 0.0 < w < 1.0
+    assert n_blend > 100                  # the blends were exercised
+
+
+def _root_by_bisection(OR, vx, ve, pk, v):
+    """The inflow equation's root bracketed around ``v`` and bisected to round-off."""
+    step = 1e-3 * (abs(v) + abs(vx) + ve + 1e-3 * OR + 1e-6)
+    lo, hi = v - step, v + step
+    while P._residual(lo, OR, vx, ve, pk)[0] > 0.0:
+        lo -= 4.0 * (hi - lo)
+    while P._residual(hi, OR, vx, ve, pk)[0] < 0.0:
+        hi += 4.0 * (hi - lo)
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        if mid in (lo, hi):
+            break
+        if P._residual(mid, OR, vx, ve, pk)[0] > 0.0:
+            hi = mid
+        else:
+            lo = mid
+    return 0.5 * (lo + hi)
+
+
+def test_stalled_start_converges_to_the_root():
+    """With annuli out of the attached band at the attached start (the stalled start of
+    _solve_inflow) the solve converges to the inflow equation's root within the solver's tolerance,
+    over climb, cruise, windmilling and descent; and the tail-sitter's cruise rotors (its APC 14x10E
+    at 277-289 rad/s, 12.9 m/s along the axis, 1.2 m/s edgewise) take one full evaluation."""
+    for name in ("apc_14x10e", "apc_17x8e"):
+        pk = P.Propeller(name).pk
+        n_stalled = 0
+        for om in (30.0, 120.0, 280.0, 500.0, 900.0):
+            OR = om * pk[P.P_R]
+            for vx in (-25.0, -8.0, -2.0, 0.0, 3.0, 8.0, 13.0, 20.0, 35.0):
+                for ve in (0.0, 0.3, 1.2, 5.0, 12.0):
+                    v, it = P._solve_inflow(OR, vx, ve, pk)
+                    L = vx + v
+                    n_stalled += any(not (OR * pk[b + P.A_RMID] * pk[b + P.A_TLO] <= L
+                                          <= OR * pk[b + P.A_RMID] * pk[b + P.A_THI])
+                                     for b in P.P_ANN + P.ANN_STRIDE * np.arange(P.N_ANNULI))
+                    ref = _root_by_bisection(OR, vx, ve, pk, v)
+                    scale = abs(ref) + abs(vx) + ve + 1e-3 * OR + 1e-6
+                    assert abs(v - ref) <= 1e-10 * scale, (name, om, vx, ve, v, ref, it)
+        assert n_stalled > 50
+    pk = P.Propeller("apc_14x10e").pk
+    for om in (276.7, 289.3):
+        r = P.prop_loads_detail(om, 12.945, 0.0, 1.193, RHO, pk)
+        assert r[8] > 0.05 and r[9] == 1, r   # the hub annulus separated, one evaluation
+
+
 def test_stopped_limit_is_continuous():
     prop = P.Propeller("apc_17x8e")
     for v in ((20.0, 0.0, 0.0), (0.0, 20.0, 0.0), (5.0, 10.0, -3.0)):
