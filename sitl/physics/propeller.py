@@ -907,8 +907,9 @@ def _solve_inflow(OR, vx, ve, pk):
                 stalled = True
                 nref = NREF
                 break
-        ia = 1.0 / pk[P_AREA]
+        ia = 0.0
         if stalled:
+            ia = 1.0 / pk[P_AREA]
             vs, blend, ok = _stalled_start(OR, vx, ve, L, pk)
             if blend and ok:
                 vs, blend, ok = _stalled_start(OR, vx, ve, vx + vs, pk)
