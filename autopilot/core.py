@@ -1843,8 +1843,14 @@ class Autopilot:
                 # (on the wing the tail-sitter rolls out at only 8-10 deg/s); the turn is over
                 # when the path through the air points at the target (the wing heading lags
                 # it by the roll-out's sideslip, the track leads or lags it by the wind)
+                # (envelope: at the crab that makes good the track: in a 5 m/s cross wind the path
+                # through the air never points at the target, and the tail-sitter flew whole legs
+                # at the turn speed, where gusts stalled its wing)
                 air = truth.velocity_ned_mps - truth.wind_ned_mps
-                off = wrap_pi(math.atan2(to_goal[1], to_goal[0]) - math.atan2(air[1], air[0]))
+                want = math.atan2(to_goal[1], to_goal[0])
+                if envelope:
+                    want = self._crabbed(want, max(self.v_ref, self._airspeed_lp, 1.0))
+                off = wrap_pi(want - math.atan2(air[1], air[0]))
                 if abs(off) > math.radians(self.p.turn_heading_deg):
                     v_goal = min(v_goal, self.p.turn_speed_mps)
             self.v_ref = approach(self.v_ref, v_goal, self.p.acceleration_mps2 * dt)
