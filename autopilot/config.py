@@ -119,7 +119,8 @@ class AutopilotParams:
         Rate at which the heading reference turns towards the target in forward flight.
     turn_speed_mps : float
         Forward flight: reference speed (at most the commanded one) while the velocity through
-        the air is more than ``turn_heading_deg`` off the target's bearing; 0: no slower turns.
+        the air is more than ``turn_heading_deg`` off the target's bearing (the envelope profile:
+        off the heading crabbed against the wind that makes good that bearing); 0: no slower turns.
     turn_heading_deg : float
         See ``turn_speed_mps``.
     trim_speeds_mps : tuple of float

@@ -627,6 +627,27 @@ def test_cruising_into_a_head_wind_flies_faster(monkeypatch):
         assert max(refs) == pytest.approx(top, abs=0.3), (wn, profile, name, pilot is not None)
 
 
+def test_the_turn_speed_ends_at_the_crab(monkeypatch):
+    """The tail-sitter turns on the wing at TURN_SPEED (11.5 m/s) while its path through the air
+    points more than 10 deg off where it should: in the envelope profile, the heading crabbed
+    against the wind that makes good the track, not the target's bearing (in a 5 m/s cross wind
+    the path through the air points 23 deg off the bearing for the whole leg: the tail-sitter flew
+    whole legs at the turn speed, just above its slowest wing-borne trim, and gusts sank it 5-11 m)."""
+    import autopilot.core as core
+    refs, law = [], core._control_law
+
+    def spy(*args):
+        if args[11] & 1:
+            refs.append(args[8])                    # v_ref on the wing (flag bit 0: forward)
+        return law(*args)
+    monkeypatch.setattr(core, "_control_law", spy)
+    assert Autopilot(load_vehicle("hybrid_quadrotor")).p.turn_speed_mps == 11.5
+    w = Wind.from_params(WindParams(steady_ned_mps=(0.0, -5.0, 0.0)), duration_s=120)
+    f = fly("hybrid_quadrotor", [0, 0, -40], [[0, 0, -40], [600, 0, -40]], wind=w, duration_s=50)
+    assert f.crashed is None and "forward" in f.phases
+    assert refs[-1] == pytest.approx(13.0, abs=0.05) and max(refs) == pytest.approx(13.0, abs=0.3)
+
+
 def test_hovering_far_from_the_goal_the_carrot_keeps_the_height_error():
     """Hovering to a goal farther than the carrot, the carrot (cut along the 3-D way) keeps at
     least HOVER_HEIGHT_CARROT_M of the height error, the downwind carrot too: cut along the way,
