@@ -216,6 +216,9 @@ class AutopilotParams:
         axial speed, rather than on the wing (0: only those within ``transition_distance_m``);
         down a tail wind ``w`` (m/s) the length is ``1 + w / axial_max_speed_mps`` times this,
         hovering making good the tail wind too.
+    hold_integral_time_s : float
+        Envelope profile: hovering within 3 m of its point, the integral time of the position
+        error (the LQRs have no integrator: leaning into a wind a vehicle holds a standing offset), s.
     departure_lead_mps : float
         Envelope profile: departing, the reference speed leads the airspeed (or the ground speed
         along the heading, if more) by at most this, m/s.
@@ -282,6 +285,7 @@ class AutopilotParams:
     envelope_attitude_limit_deg: float = field(default=22.5, metadata={"check": in_range(0.5, 90.0)})
     wing_min_alt_m: float = field(default=15.0, metadata={"check": in_range(0.0, 500.0)})
     hover_leg_max_m: float = field(default=0.0, metadata={"check": in_range(0.0, 1000.0)})
+    hold_integral_time_s: float = field(default=10.0, metadata={"check": in_range(1.0, 100.0)})
     departure_lead_mps: float = field(default=2.0, metadata={"check": in_range(0.5, 10.0)})
     headwind_speed_gain: float = field(default=0.0, metadata={"check": in_range(0.0, 2.0)})
     max_airspeed_mps: float = field(default=13.0, metadata={"check": in_range(1.0, 40.0)})

@@ -61,9 +61,9 @@ CLIMB_FIRST_M = 2.0
 WIND_FILTER_S = 5.0
 #: envelope profile: the low-pass time constant (s) of the airspeed the crab angle is computed with
 AIRSPEED_FILTER_S = 2.0
-#: envelope profile, holding a point hovering: the integral time of the position error (s), the
-#: largest offset the integral adds to the goal (m), and the distance within which it integrates (m)
-HOLD_I_TIME_S = 10.0
+#: envelope profile, holding a point hovering: the largest offset the integral of the position
+#: error adds to the goal (m), and the distance within which it integrates (m); its integral time
+#: is the vehicle's ``hold_integral_time_s`` (GUID_HOLD_ITIME)
 HOLD_I_MAX_M = 3.0
 HOLD_I_RADIUS_M = 3.0
 #: envelope profile, hovering: the carrot keeps at least this much of the height error (m; the control
@@ -2140,7 +2140,7 @@ class Autopilot:
         The LQRs have no integrator: in a steady wind a hovering vehicle leans into it against
         their attitude term and holds a standing offset (the tail-sitter 1.6 m in 6 m/s, 2.6 m in
         8 m/s with the envelope's attitude step), which the 1 m arrival never closes.  Within
-        ``HOLD_I_RADIUS_M`` of the goal the error is integrated (integral time ``HOLD_I_TIME_S``,
+        ``HOLD_I_RADIUS_M`` of the goal the error is integrated (integral time ``hold_integral_time_s``,
         the offset it adds at most ``HOLD_I_MAX_M`` per axis; the height only while not climbing or
         descending to it); on the wing the integral is reset.
         """
@@ -2148,14 +2148,15 @@ class Autopilot:
         if forward or (self.phase == ARRIVE and self.forward_trip and self.v_ref > self.p.axial_max_speed_mps):
             acc[0] = acc[1] = acc[2] = 0.0
             return
-        cap = HOLD_I_MAX_M * HOLD_I_TIME_S
+        ti = self.p.hold_integral_time_s
+        cap = HOLD_I_MAX_M * ti
         axes = (0, 1) if self.phase in (TAKEOFF, LANDING) or abs(to_goal[2]) > 2.0 else (0, 1, 2)
         if dist_h < HOLD_I_RADIUS_M and self._vel is None and not self._stick_flying:
             # (not while a velocity or the sticks move the point: that lag is no standing offset)
             for a in axes:
                 acc[a] = min(cap, max(-cap, acc[a] + to_goal[a] * dt))
         for a in axes:
-            to_goal[a] += acc[a] / HOLD_I_TIME_S
+            to_goal[a] += acc[a] / ti
 
     def active_sets(self) -> list:
         """The gain sets the control law blends: those of the current guidance profile and "any"."""

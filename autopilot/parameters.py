@@ -124,6 +124,8 @@ PARAMS: tuple[ParamDef, ...] = (
              "envelope profile: bank the turns on the wing are planned with, deg"),
     ParamDef("GUID_WING_ALT", "wing_min_alt_m", None, None, REAL32,
              "envelope profile: forward legs are flown on the wing at least this high above home, m"),
+    ParamDef("GUID_HOLD_ITIME", "hold_integral_time_s", None, None, REAL32,
+             "envelope profile: hovering within 3 m of its point, the integral time of the position error, s"),
     ParamDef("GUID_HOVER_LEG", "hover_leg_max_m", None, None, REAL32,
              "envelope profile: a leg at most this long is flown hovering, not on the wing (longer down a tail wind; 0: only within Q_TRANS_DIST), m"),
     ParamDef("GUID_PROFILE", "guidance_profile", None, None, INT32,

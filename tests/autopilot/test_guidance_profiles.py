@@ -118,6 +118,20 @@ def test_hovering_in_a_steady_wind_holds_its_point_within_the_arrival_radius(nam
     assert f.crashed is None and f.metrics["final_error_m"] < 0.8
 
 
+@pytest.mark.parametrize("name, ti", [("hybrid_plane", 10.0), ("hybrid_quadrotor", 5.0)])
+def test_the_hold_integral_time_is_the_vehicles(name, ti):
+    """Hovering within 3 m of its point, the position error is integrated at the vehicle's
+    GUID_HOLD_ITIME (the tail-sitter's 5 s: with 10 s it hovered 0.8-1 m off its target for
+    20-40 s in gusty wind before the 1 m arrival held): a standing 1 m error for 1 s adds 1/ti m."""
+    ap = Autopilot(load_vehicle(name))
+    assert ap.p.hold_integral_time_s == ti
+    for _ in range(100):
+        to = [1.0, 0.0, 0.0]
+        ap._integrate_hold(to, False, 1.0, 0.01)
+    assert to[0] == pytest.approx(1.0 + 1.0 / ti) and to[1] == 0.0
+    assert ap.set_parameter("GUID_HOLD_ITIME", 20.0).accepted and ap.p.hold_integral_time_s == 20.0
+
+
 @pytest.mark.parametrize("profile, limit_deg", [(None, 22.5), ("thesis", 11.25)])
 def test_each_profile_steps_its_attitude_reference_by_its_own_limit(profile, limit_deg, monkeypatch):
     """GUID_ATT_LIM (22.5 deg) for the envelope profile, ATT_REF_LIM (the thesis' pi/16) for the
