@@ -804,6 +804,40 @@ def _weight_estimate(OR, ve, Lam, pk, b):
 
 
 @njit(borrow=True, inline="always")
+def _separated_share(OR, ve, L, v, vk, pk, ia):
+    """The blade's thrust coefficients with the annuli out of the attached band taken out at their
+    estimated weights (:func:`_weight_estimate` at the inflow ``L``), and those annuli's weighted
+    flat-plate thrust over the disc area (``ia = 1 / A``) with its derivative in ``v`` (the weights'
+    slope included): ``(c0, cmu, c1, c2, ckk, t_sep, dt_sep, blend)``, ``blend`` when an annulus is
+    inside its blend (its weight moves with the inflow)."""
+    c0 = pk[P_G + G_T0]
+    cmu = pk[P_G + G_TMU]
+    c1 = pk[P_G + G_TL]
+    c2 = pk[P_G + G_TLL]
+    ck = pk[P_G + G_TKK]
+    ts = 0.0
+    dts = 0.0
+    blend = False
+    for k in range(N_ANNULI):
+        b = P_ANN + k * ANN_STRIDE
+        w, dw = _weight_estimate(OR, ve, L, pk, b)
+        if w > 0.0:
+            c0 -= w * pk[b + A_G + G_T0]
+            cmu -= w * pk[b + A_G + G_TMU]
+            c1 -= w * pk[b + A_G + G_TL]
+            c2 -= w * pk[b + A_G + G_TLL]
+            ck -= w * pk[b + A_G + G_TKK]
+            r = _flat_plate(OR, ve, L, v, 0.0, pk, b, False)
+            ts += w * r[0] * ia
+            dts += w * r[6] * ia
+            if dw != 0.0:
+                blend = True
+                t6, _, _ = _thrust6(pk, b + A_G, OR, ve, L, vk)
+                dts += dw * (r[0] - t6) * ia
+    return c0, cmu, c1, c2, ck, ts, dts, blend
+
+
+@njit(borrow=True, inline="always")
 def _stalled_start(OR, vx, ve, La, pk):
     """Starting ``v`` of a rotor some of whose annuli are out of the attached band at the inflow
     ``La``: the quadratic of the attached start with those annuli's weights taken at ``La``, Model 6
@@ -811,30 +845,8 @@ def _stalled_start(OR, vx, ve, La, pk):
     ``U_m`` linearised and the skew frozen there.  Returns ``(v, blend, ok)``: ``blend`` when an
     annulus is inside a blend (its weight moves with the inflow), ``ok`` when the quadratic has a root."""
     h = 0.5 * pk[P_SIGMA]
-    ia = 1.0 / pk[P_AREA]
-    c0 = pk[P_G + G_T0]
-    cmu = pk[P_G + G_TMU]
-    c1 = pk[P_G + G_TL]
-    c2 = pk[P_G + G_TLL]
-    tf = 0.0
-    dtf = 0.0
-    blend = False
     va = La - vx
-    for k in range(N_ANNULI):
-        b = P_ANN + k * ANN_STRIDE
-        w, dw = _weight_estimate(OR, ve, La, pk, b)
-        if w > 0.0:
-            c0 -= w * pk[b + A_G + G_T0]
-            cmu -= w * pk[b + A_G + G_TMU]
-            c1 -= w * pk[b + A_G + G_TL]
-            c2 -= w * pk[b + A_G + G_TLL]
-            r = _flat_plate(OR, ve, La, va, 0.0, pk, b, False)
-            tf += w * r[0] * ia
-            dtf += w * r[6] * ia
-            if dw != 0.0:
-                blend = True
-                t6, _, _ = _thrust6(pk, b + A_G, OR, ve, La, 0.0)
-                dtf += dw * (r[0] - t6) * ia
+    c0, cmu, c1, c2, _, tf, dtf, blend = _separated_share(OR, ve, La, va, 0.0, pk, 1.0 / pk[P_AREA])
     # momentum 2 (L - vx) U_m with U_m ~ U_a + (La / U_a) (L - La) (exact at ve = 0) when the
     # mass flow is L (no vortex-ring bridge), the skew term h c3 (k_x (L - vx))^2 with k_x at La
     sl = 1.0
@@ -928,28 +940,8 @@ def _solve_inflow(OR, vx, ve, pk):
             if skew and ve > 1e-4 * abs(G):
                 vk = (Um - abs(G)) * ive * v
             if stalled:
-                c0 = pk[P_G + G_T0]
-                cmu = pk[P_G + G_TMU]
-                c1 = pk[P_G + G_TL]
-                c2 = pk[P_G + G_TLL]
-                ck = pk[P_G + G_TKK]
-                ts = 0.0                  # the separated share's thrust over A, and its derivative
-                dts = 0.0
-                for k in range(N_ANNULI):
-                    b = P_ANN + k * ANN_STRIDE
-                    w, dw = _weight_estimate(OR, ve, L, pk, b)
-                    if w > 0.0:
-                        c0 -= w * pk[b + A_G + G_T0]
-                        cmu -= w * pk[b + A_G + G_TMU]
-                        c1 -= w * pk[b + A_G + G_TL]
-                        c2 -= w * pk[b + A_G + G_TLL]
-                        ck -= w * pk[b + A_G + G_TKK]
-                        r = _flat_plate(OR, ve, L, v, 0.0, pk, b, False)
-                        ts += w * r[0] * ia
-                        dts += w * r[6] * ia
-                        if dw != 0.0:
-                            t6, _, _ = _thrust6(pk, b + A_G, OR, ve, L, vk)
-                            dts += dw * (r[0] - t6) * ia
+                # the separated share's thrust over A, and its derivative
+                c0, cmu, c1, c2, ck, ts, dts, _ = _separated_share(OR, ve, L, v, vk, pk, ia)
                 g = (2.0 * v * Um - h * (c0 * OR * OR + 0.5 * cmu * ve * ve) - h * c1 * OR * L
                      - h * c2 * L * L - h * ck * vk * vk - ts)
                 dg = (2.0 * Um + (2.0 * v * G * dG / Um if Um > 0.0 else 0.0)
