@@ -407,7 +407,9 @@ def test_the_wing_climbs_through_the_air_in_a_downdraft(run, before_m):
     res = fly_run(load_spec(find_spec("envelope_hybrid_quadrotor")), run)
     legs = [leg for leg in res.legs if leg["kind"] == "goto"]
     assert [leg["outcome"] for leg in legs] == ["arrived", "arrived"]
-    assert max(leg["altitude_loss_m"] for leg in legs) < 4.0 < before_m
+    # within the envelope's 5 m (run 387 leg 1: 3.9 m, 4.6 m since the cross wind's crab is no
+    # longer flown at the turn speed, which meets the draft at another time)
+    assert max(leg["altitude_loss_m"] for leg in legs) < 5.0 < before_m
 
 
 @pytest.mark.parametrize("bearing_deg", [90.0, -150.0])
