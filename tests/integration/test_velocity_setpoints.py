@@ -60,7 +60,9 @@ def test_velocity_stream_moves_north_then_stops_and_holds(flying):
           f"{max(abs(m.vx) for m in last):.3f} m/s, x within {max(m.x for m in last) - min(m.x for m in last):.3f} m")
     assert ap.mode == Mode.QHOVER
     assert any("Setpoint failsafe: stream lost, hold" in t for t in c.texts(c.seen))
-    assert max(abs(m.vx) for m in last) < 0.15 and max(m.x for m in last) - min(m.x for m in last) < 0.2
+    # (x within 0.35 m: the hold's integral brings it back the 0.3 m it stopped past its point,
+    # the tail-sitter's at GUID_HOLD_ITIME 5 s within this window)
+    assert max(abs(m.vx) for m in last) < 0.15 and max(m.x for m in last) - min(m.x for m in last) < 0.35
     assert after[-1].x - after[0].x < 2.0 * 3.0 + 3.0      # 3 s at 2 m/s, the lag and the stop
 
 
