@@ -554,6 +554,11 @@ class Autopilot:
         most a level turn's at ``max_bank_deg``, ``g tan(bank) / V`` (``airspeed_mps`` > 0)."""
         return min(math.radians(self.p.max_turn_rate_degps), G * math.tan(math.radians(self.p.max_bank_deg)) / airspeed_mps)
 
+    def _plan_airspeed_mps(self) -> float:
+        """The airspeed (m/s) the envelope profile plans its wing-borne turns, crabs and climbs with:
+        the reference or the low-passed airspeed, whichever is more, at least 1 m/s."""
+        return max(self.v_ref, self._airspeed_lp, 1.0)
+
     def _crabbed(self, bearing: float, airspeed_mps: float) -> float:
         """The heading (rad) whose track points along ``bearing`` in the low-passed wind at
         ``airspeed_mps`` (the crab at most asin 0.9)."""
@@ -563,7 +568,7 @@ class Autopilot:
     def _turn_to_crab(self, to_goal, dt: float) -> float:
         """Turn the heading reference towards the crabbed bearing to ``to_goal`` (NED, m) at the
         wing's heading rate, at the reference or low-passed airspeed; returns the turn (rad)."""
-        va = max(self.v_ref, self._airspeed_lp, 1.0)
+        va = self._plan_airspeed_mps()
         bearing = self._crabbed(math.atan2(to_goal[1], to_goal[0]), va)
         step = self._wing_turn_rate_radps(va) * dt
         turn = min(step, max(-step, wrap_pi(bearing - self.heading_ref)))
@@ -608,7 +613,7 @@ class Autopilot:
         dn, de = to_goal[0], to_goal[1]
         if math.hypot(dn, de) < 1.0 or self.heading_ref is None:
             return True
-        va = max(self.v_ref, self._airspeed_lp, 1.0)
+        va = self._plan_airspeed_mps()
         rate = self._wing_turn_rate_radps(va)
         wn, we = self._wind[0], self._wind[1]
         psi = self.heading_ref
@@ -1849,7 +1854,7 @@ class Autopilot:
                 air = truth.velocity_ned_mps - truth.wind_ned_mps
                 want = math.atan2(to_goal[1], to_goal[0])
                 if envelope:
-                    want = self._crabbed(want, max(self.v_ref, self._airspeed_lp, 1.0))
+                    want = self._crabbed(want, self._plan_airspeed_mps())
                 off = wrap_pi(want - math.atan2(air[1], air[0]))
                 if abs(off) > math.radians(self.p.turn_heading_deg):
                     v_goal = min(v_goal, self.p.turn_speed_mps)
@@ -2066,7 +2071,7 @@ class Autopilot:
         descents too, a balloon nosed the quadplane down at 14 m/s and it overshot its target by
         15-40 m).
         """
-        va = max(self.v_ref, self._airspeed_lp, 1.0)
+        va = self._plan_airspeed_mps()
         c_max = self.p.climb_rate_mps
         ff = -self._wing[2] if self._wing is not None else 0.0
         demand = min(c_max, max(-c_max, ff - WING_HEIGHT_GAIN_PER_S * down_to_goal_m))

@@ -653,7 +653,6 @@ class MavlinkFace(TelemetryMixin, CommandsMixin, SetpointsMixin, ManualMixin, Pa
         # answered before it is a peer (a first command gets its ACK); with a signing key only once a
         # packet of it verified (_note_signed), so refusals of unsigned packets go to the peers only
         ep.current = addr if self._signer.key is None else None
-        self._rx_cut_by_budget = False
         try:
             self._datagram(data, continued)
             if self._rx_cut_by_budget:

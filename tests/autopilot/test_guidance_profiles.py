@@ -611,19 +611,26 @@ def test_braking_from_the_wing_hovers_once_the_reference_falls_to_the_wind(monke
     assert calls[braking[-1] + 1][1] & 8
 
 
-def test_cruising_into_a_head_wind_flies_faster(monkeypatch):
-    """The envelope profile's cruise airspeed rises by GUID_HWIND_GAIN (both vehicles 0.5) times
-    the head wind along the way, up to AIRSPEED_MAX (17 m/s): a 14 m/s gust against the 13 m/s
-    cruise held the quadplane still over the ground for 20 s.  Down a tail wind, with the gain 0
-    and in the thesis profile, the cruise stays at 13 m/s."""
+def _wing_speed_refs(monkeypatch) -> list:
+    """The reference airspeeds the control law is given on the wing (flag bit 0: forward), appended
+    to the returned list as the flight goes."""
     import autopilot.core as core
     refs, law = [], core._control_law
 
     def spy(*args):
         if args[11] & 1:
-            refs.append(args[8])                    # v_ref on the wing (flag bit 0: forward)
+            refs.append(args[8])
         return law(*args)
     monkeypatch.setattr(core, "_control_law", spy)
+    return refs
+
+
+def test_cruising_into_a_head_wind_flies_faster(monkeypatch):
+    """The envelope profile's cruise airspeed rises by GUID_HWIND_GAIN (both vehicles 0.5) times
+    the head wind along the way, up to AIRSPEED_MAX (17 m/s): a 14 m/s gust against the 13 m/s
+    cruise held the quadplane still over the ground for 20 s.  Down a tail wind, with the gain 0
+    and in the thesis profile, the cruise stays at 13 m/s."""
+    refs = _wing_speed_refs(monkeypatch)
     for name in ("hybrid_plane", "hybrid_quadrotor"):
         ap = Autopilot(load_vehicle(name))
         assert (ap.p.headwind_speed_gain, ap.p.max_airspeed_mps) == (0.5, 17.0)
@@ -649,14 +656,7 @@ def test_the_turn_speed_ends_at_the_crab(monkeypatch):
     against the wind that makes good the track, not the target's bearing (in a 5 m/s cross wind
     the path through the air points 23 deg off the bearing for the whole leg: the tail-sitter flew
     whole legs at the turn speed, just above its slowest wing-borne trim, and gusts sank it 5-11 m)."""
-    import autopilot.core as core
-    refs, law = [], core._control_law
-
-    def spy(*args):
-        if args[11] & 1:
-            refs.append(args[8])                    # v_ref on the wing (flag bit 0: forward)
-        return law(*args)
-    monkeypatch.setattr(core, "_control_law", spy)
+    refs = _wing_speed_refs(monkeypatch)
     assert Autopilot(load_vehicle("hybrid_quadrotor")).p.turn_speed_mps == 11.5
     w = Wind.from_params(WindParams(steady_ned_mps=(0.0, -5.0, 0.0)), duration_s=120)
     f = fly("hybrid_quadrotor", [0, 0, -40], [[0, 0, -40], [600, 0, -40]], wind=w, duration_s=50)
