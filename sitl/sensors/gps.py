@@ -1,7 +1,8 @@
 """GPS receiver: delayed position and velocity with a correlated error, fix, satellites, DOPs.
 
 Every call of :meth:`Gps.sample` or :meth:`Gps.poll` (or :meth:`Gps.record`) stores the truth
-(time, NED position, NED velocity) in a short history; a reading reports the truth of
+(time, NED position, NED velocity) in a short history (a preallocated buffer, grown when full,
+kept by the compiled :func:`sitl.sensors.kernels.gps_record`); a reading reports the truth of
 ``latency_s`` before the sample time, linearly interpolated in that history (so call it every
 physics step: the latency is resolved to the call period), plus:
 
@@ -40,7 +41,6 @@ Simplifications (named)
 from __future__ import annotations
 
 import math
-from collections import deque
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -48,6 +48,7 @@ import numpy as np
 
 from sitl.geodesy import DEFAULT_HOME, FlatEarth
 from sitl.physics.params import TomlParams, nonnegative, positive
+from sitl.sensors.kernels import gps_delayed, gps_record
 from sitl.sensors.sampling import Sensor, time_us, US_PER_S
 
 __all__ = ["GpsParams", "GpsReading", "Gps", "FIX_NONE", "FIX_3D"]
@@ -55,6 +56,8 @@ __all__ = ["GpsParams", "GpsReading", "Gps", "FIX_NONE", "FIX_3D"]
 #: MAVLink GPS_FIX_TYPE values used
 FIX_NONE = 1
 FIX_3D = 3
+#: the history's first capacity (entries): a latency of 0.1 s at a 100 Hz tick needs 12
+_HISTORY_ROWS = 32
 
 
 @dataclass(frozen=True)
@@ -157,45 +160,54 @@ class Gps(Sensor):
         self._sigma = np.array([p.horizontal_sigma_m, p.horizontal_sigma_m, p.vertical_sigma_m])
         self._acc = (math.sqrt(2.0) * p.horizontal_sigma_m, p.vertical_sigma_m, p.velocity_sigma_mps)
         self._latency_us = time_us(float(p.latency_s))
+        #: the truth's history (see :mod:`sitl.sensors.kernels`: rows of time (us), NED position and
+        #: velocity; ``history_meta`` the first row and the count), shared with the sensors' tick
+        self.history = np.zeros((_HISTORY_ROWS, 7))
+        self.history_meta = np.zeros(2, dtype=np.int64)
+        self._delayed_pv = np.zeros(6)
         #: False: the receiver has lost the sky (a fault or a test): its readings have no fix and no
         #: satellites until it is set True again; the error process runs on meanwhile
         self.enabled = True
         super().__init__(p.rate_hz, seed)
 
+    @property
+    def latency_us(self) -> int:
+        """The latency (us)."""
+        return self._latency_us
+
     def _restart(self):
         self.error_ned_m = self._sigma * self.rng.standard_normal(3)        # stationary start
-        self.history: deque = deque()
+        self.clear_history()
         self._first_us: int | None = None
 
     # ------------------------------------------------------------ the truth's history
+    def clear_history(self) -> None:
+        """Forget the truth recorded (the state was set from outside: no interpolation across the jump)."""
+        self.history_meta[:] = 0
+
+    def grow_history(self) -> None:
+        """Twice the history's rows, the entries kept (in place of a full history)."""
+        h, (start, n) = self.history, self.history_meta.tolist()
+        grown = np.zeros((2 * h.shape[0], 7))
+        grown[:n] = h[start:start + n]
+        self.history = grown
+        self.history_meta[0] = 0
+
     def record(self, t, position_ned_m, velocity_ned_mps) -> None:
         """Store the truth at ``t`` (float s or integer us) for the latency (``sample`` and ``poll``
-        do it themselves)."""
-        t_us = time_us(t)
-        h = self.history
-        if h and t_us <= h[-1][0]:
-            if t_us < h[-1][0]:
-                h.clear()                              # time went back: a new run
-            else:
-                h.pop()
-        h.append((t_us, np.array(position_ned_m, dtype=float), np.array(velocity_ned_mps, dtype=float)))
-        keep = t_us - self._latency_us
-        while len(h) > 2 and h[1][0] <= keep:         # the oldest entry still needed brackets t - latency
-            h.popleft()
+        do it themselves): an earlier time than the last clears the history (a new run), the same
+        time replaces its entry."""
+        if self.history_meta[1] >= self.history.shape[0]:
+            self.grow_history()
+        gps_record(time_us(t), np.asarray(position_ned_m, dtype=float), np.asarray(velocity_ned_mps, dtype=float),
+                   self.history, self.history_meta, self._latency_us)
 
     def _delayed(self, t_us: int):
-        """Position and velocity at ``t_us - latency`` interpolated in the history (clamped to its ends)."""
-        h = self.history
-        tq = t_us - self._latency_us
-        if tq <= h[0][0]:
-            return h[0][1], h[0][2]
-        for i in range(1, len(h)):                     # the bracket is near the front (see record)
-            t0, p0, v0 = h[i - 1]
-            t1, p1, v1 = h[i]
-            if t0 <= tq <= t1:
-                f = (tq - t0) / (t1 - t0)
-                return p0 + f * (p1 - p0), v0 + f * (v1 - v0)
-        return h[-1][1], h[-1][2]
+        """Position and velocity at ``t_us - latency`` interpolated in the history (clamped to its ends;
+        views of one scratch array)."""
+        out = self._delayed_pv
+        gps_delayed(t_us, self.history, self.history_meta, self._latency_us, out)
+        return out[0:3], out[3:6]
 
     def poll(self, t, position_ned_m, velocity_ned_mps):
         """Record the truth at ``t``, and ``sample`` if a reading is due (else None)."""
@@ -208,9 +220,15 @@ class Gps(Sensor):
     def sample(self, t, position_ned_m, velocity_ned_mps) -> GpsReading:
         """Record the truth at ``t`` (float s or integer us) and take a reading (of the truth
         ``latency_s`` earlier)."""
-        p = self.params
         t_us = time_us(t)
         self.record(t_us, position_ned_m, velocity_ned_mps)
+        return self.read(t_us)
+
+    def read(self, t_us: int, delayed=None) -> GpsReading:
+        """Take a reading at ``t_us`` (integer us) of the truth recorded (``sample`` without the
+        record; ``delayed``: the truth of ``latency_s`` earlier, position and velocity (6), when the
+        caller has it from the history already)."""
+        p = self.params
         t_s, dt = self._step(t_us)
         if self._first_us is None:
             self._first_us = t_us
@@ -228,7 +246,10 @@ class Gps(Sensor):
             nan3 = np.full(3, math.nan)
             return GpsReading(t_s, FIX_NONE, sats, math.nan, math.nan, math.nan, nan3, nan3.copy(),
                               99.99, 99.99, math.inf, math.inf, math.inf)
-        pos, vel = self._delayed(t_us)
+        if delayed is None:
+            pos, vel = self._delayed(t_us)
+        else:
+            pos, vel = delayed[0:3], delayed[3:6]
         pos = pos + self.error_ned_m
         vel = vel + p.velocity_sigma_mps * w[3:]
         lat, lon, alt = self.earth.to_geodetic(float(pos[0]), float(pos[1]), float(pos[2]))

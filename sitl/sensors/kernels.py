@@ -8,7 +8,9 @@ compare them), on arrays shared with the models: each sensor's schedule
 (:attr:`sitl.sensors.sampling.Sensor.schedule`), its noise block and position
 (:class:`sitl.sensors.sampling.NormalStream`, drawn by numpy's generator as before: the kernel only
 reads the draws), the IMU's turn-on values, bias walk and rotor phases, the barometer's drift.
-The GPS (5 Hz, with its latency history) and the faults stay in Python.
+The GPS's latency history is a preallocated buffer (:func:`gps_record`, :func:`gps_delayed`, which
+:class:`sitl.sensors.gps.Gps` itself calls) that the tick feeds too; the GPS reading (5 Hz: its
+error process and the geodetic position) and the faults stay in Python.
 
 Array layouts (float64)
 -----------------------
@@ -41,6 +43,13 @@ barometer's pressure (Pa), 10 its temperature before the 9-decimal rounding (K),
 sensor's differential pressure (Pa); 12-14 the IMU's truth (the tick-mean specific force), 15-17 its
 rates (the tick-mean rates).
 
+``par[68]`` is the GPS's latency (us). ``out`` 18-23: the GPS's truth of the latency before the
+tick (NED position, velocity), at a tick with a GPS reading due.
+
+GPS history (:class:`sitl.sensors.gps.Gps`): ``hist`` (capacity x 7: time (us), NED position (m),
+NED velocity (m/s)), its entries the rows ``meta[0]`` to ``meta[0] + meta[1] - 1`` (``meta``: 2,
+int64), oldest first.
+
 Noise streams: ``bufs`` (4 x block) and ``pos`` (4, int64), rows IMU (12 draws a sample),
 magnetometer (3), barometer (2), airspeed (1).
 """
@@ -53,14 +62,16 @@ import numpy as np
 from sitl._jit import JIT_ENABLED, njit
 from sitl.physics.atmosphere import isa
 
-__all__ = ["JIT_ENABLED", "tick_kernel", "vibration_kernel", "pack_params", "N_PAR", "N_STATE", "N_OUT",
-           "MAG_DUE", "BARO_DUE", "AIRSPEED_DUE"]
+__all__ = ["JIT_ENABLED", "tick_kernel", "vibration_kernel", "pack_params", "gps_record", "gps_delayed", "N_PAR",
+           "N_STATE", "N_OUT", "MAG_DUE", "BARO_DUE", "AIRSPEED_DUE", "GPS_DUE", "GPS_FULL"]
 
-N_PAR = 68
+N_PAR = 69
 N_STATE = 17
-N_OUT = 18
-#: bits of the kernel's result: the sensors sampled at this tick
-MAG_DUE, BARO_DUE, AIRSPEED_DUE = 1, 2, 4
+N_OUT = 24
+#: bits of the kernel's result: the sensors sampled (the GPS: due, for the caller to read) at this tick
+MAG_DUE, BARO_DUE, AIRSPEED_DUE, GPS_DUE = 1, 2, 4, 8
+#: the bit of a negative result for a full GPS history (the caller grows it, as ``Gps.record`` would)
+GPS_FULL = 16
 
 
 @njit(borrow=True, inline="always")
@@ -101,6 +112,62 @@ def _book(sch, t_us, rate_hz):
 
 
 @njit(borrow=True)
+def gps_record(t_us, position_ned_m, velocity_ned_mps, hist, meta, latency_us):
+    """Store the truth at ``t_us`` (us) in the GPS history ``hist``, ``meta`` (see the module notes;
+    it must have a free row: ``meta[1] < hist.shape[0]``): an entry at an earlier time than the last
+    clears the history (a new run), one at the same time replaces it; then the oldest entries are
+    dropped while the second oldest is at or before ``t_us - latency_us`` (the oldest still needed
+    brackets the delayed time)."""
+    start, n = meta[0], meta[1]
+    if n > 0:
+        last = hist[start + n - 1, 0]
+        if t_us <= last:
+            if t_us < last:
+                start, n = 0, 0
+            else:
+                n -= 1
+    if start + n >= hist.shape[0]:               # no row after the last: the entries moved to the front
+        for i in range(n):
+            for j in range(7):
+                hist[i, j] = hist[start + i, j]
+        start = 0
+    row = start + n
+    hist[row, 0] = t_us
+    for j in range(3):
+        hist[row, 1 + j] = position_ned_m[j]
+        hist[row, 4 + j] = velocity_ned_mps[j]
+    n += 1
+    keep = t_us - latency_us
+    while n > 2 and hist[start + 1, 0] <= keep:
+        start += 1
+        n -= 1
+    meta[0] = start
+    meta[1] = n
+
+
+@njit(borrow=True)
+def gps_delayed(t_us, hist, meta, latency_us, out):
+    """The NED position and velocity at ``t_us - latency_us`` into ``out`` (6), linearly interpolated
+    in the GPS history (clamped to its ends; it must not be empty)."""
+    start, n = meta[0], meta[1]
+    tq = t_us - latency_us
+    row = start + n - 1
+    if tq <= hist[start, 0]:
+        row = start
+    else:
+        for i in range(start + 1, start + n):    # the bracket is near the front (see gps_record)
+            t0, t1 = hist[i - 1, 0], hist[i, 0]
+            if t0 <= tq <= t1:
+                f = (tq - t0) / (t1 - t0)
+                for j in range(6):
+                    a = hist[i - 1, 1 + j]
+                    out[j] = a + f * (hist[i, 1 + j] - a)
+                return
+    for j in range(6):
+        out[j] = hist[row, 1 + j]
+
+
+@njit(borrow=True)
 def vibration_kernel(acc, par, state):
     """The vibration filters and the clipping count (:class:`sitl.sensors.tick.TickSensors`) on one
     accelerometer reading ``acc`` (3)."""
@@ -123,21 +190,23 @@ def vibration_kernel(acc, par, state):
 
 
 @njit(borrow=True)
-def tick_kernel(t_us, t_s, v1, q1, rates, rotors, has_rotors, down, wind, vibrate, par, state, e12, sched, dyn,
-                phase, bufs, pos, out):
+def tick_kernel(t_us, t_s, v1, q1, rates, rotors, has_rotors, position, wind, vibrate, par, state, e12, sched, dyn,
+                phase, bufs, pos, out, hist, gmeta):
     """One tick of :class:`sitl.sensors.tick.TickSensors`: the IMU's tick means from the previous
     tick, the IMU sample, the magnetometer, barometer and airspeed samples when due, and (``vibrate``)
-    the vibration filters on the IMU's accelerometer; readings into ``out``. Returns the bits
-    ``MAG_DUE | BARO_DUE | AIRSPEED_DUE`` of the sensors sampled; or, with nothing done, minus the
-    bits ``1 << k`` of the noise streams ``k`` that have not the draws of a sample due now (the
+    the vibration filters on the IMU's accelerometer; readings into ``out``; the truth into the
+    GPS's history (:func:`gps_record`) and, with a GPS reading due, its delayed truth into ``out``
+    (:func:`gps_delayed`; the reading itself is the caller's). Returns the bits ``MAG_DUE |
+    BARO_DUE | AIRSPEED_DUE`` of the sensors sampled and ``GPS_DUE``; or, with nothing done, minus
+    the bits ``1 << k`` of the noise streams ``k`` that have not the draws of a sample due now (the
     caller refills them, :meth:`sitl.sensors.sampling.NormalStream.refill`, as ``take`` would, and
-    calls again).
+    calls again) and ``GPS_FULL`` for a GPS history without a free row (the caller grows it).
 
-    ``v1`` (3), ``q1`` (4), ``rates`` (3), ``rotors`` (n), ``wind`` (3): the truth; ``e12`` (n x 6):
-    each rotor's disc axes; the models' state: ``sched`` (4 x 4) the schedules of the IMU,
-    magnetometer, barometer and airspeed sensor, ``dyn`` (19) the IMU's bias walk, scale and turn-on
-    bias (6 each) and the barometer's drift (Pa), ``phase`` (n) the rotors' phases; see the module
-    notes for the rest.
+    ``v1`` (3), ``q1`` (4), ``rates`` (3), ``rotors`` (n), ``position`` (3, NED, m), ``wind`` (3):
+    the truth; ``e12`` (n x 6): each rotor's disc axes; the models' state: ``sched`` (5 x 4) the
+    schedules of the IMU, magnetometer, barometer, airspeed sensor and GPS, ``dyn`` (19) the IMU's
+    bias walk, scale and turn-on bias (6 each) and the barometer's drift (Pa), ``phase`` (n) the
+    rotors' phases, ``hist`` and ``gmeta`` the GPS's history; see the module notes for the rest.
     """
     imu_sch, mag_sch, baro_sch, air_sch = sched[0], sched[1], sched[2], sched[3]
     walked, scale, b0 = dyn[0:6], dyn[6:12], dyn[12:18]
@@ -152,10 +221,13 @@ def tick_kernel(t_us, t_s, v1, q1, rates, rotors, has_rotors, down, wind, vibrat
         short |= 4
     if t_us >= air_sch[0] and pos[3] + 1 > block:
         short |= 8
+    if gmeta[1] >= hist.shape[0]:
+        short |= GPS_FULL
     if short:
         return -short
     qw, qx, qy, qz = q1[0], q1[1], q1[2], q1[3]
     g = par[0]
+    down = position[2]
     # the IMU's truth: the tick means (tick._tick_means)
     if state[0] != 0.0 and t_s > state[1]:
         T = t_s - state[1]
@@ -279,6 +351,11 @@ def tick_kernel(t_us, t_s, v1, q1, rates, rotors, has_rotors, down, wind, vibrat
         dp = 0.5 * rho * u * abs(u) + par[60] + par[59] * bufs[3, p0]
         dp = min(max(dp, -par[61]), par[61])
         out[11] = _lsb_round(dp, par[62])
+    # the GPS's history (gps.Gps.poll): recorded every tick, read when a reading is due
+    gps_record(t_us, position, v1, hist, gmeta, par[68])
+    if t_us >= sched[4, 0]:
+        result |= GPS_DUE
+        gps_delayed(t_us, hist, gmeta, par[68], out[18:24])
     return result
 
 
@@ -308,4 +385,5 @@ def pack_params(suite, gravity_mps2: float, tick_s: float, a_floor: float, a_rms
     par[59:65] = (ap.noise_sigma_Pa, ap.offset_Pa, ap.range_Pa, ap.lsb_Pa, air.home_altitude_m,
                   air.temperature_offset_K)
     par[65:68] = (a_floor, a_rms, float(imu.params.accel_range_mps2) - 1e-9)
+    par[68] = suite.gps.latency_us
     return par

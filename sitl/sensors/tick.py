@@ -27,7 +27,8 @@ Simplifications (named)
 * **Compiled.** With numba (:attr:`TickSensors.use_jit`) the IMU, magnetometer, barometer and
   airspeed samples of a tick are one call of :func:`sitl.sensors.kernels.tick_kernel`, the same
   arithmetic in the same order on the models' state arrays: the readings are those of the models'
-  ``sample`` methods, bit for bit. The GPS and the faults are applied in Python.
+  ``sample`` methods, bit for bit. The same call records the truth in the GPS's latency history;
+  the GPS reading (at its 5 Hz) and the faults are made in Python.
 * **VIBRATION** is ArduPilot's measure of the accelerometer's high-frequency content: each
   axis's reading minus its 5 Hz low-pass, squared and low-passed at 2 Hz, square-rooted
   (m/s^2 RMS), of the tick's readings: the vibration as the tick-mean IMU reads it (aliased into
@@ -209,10 +210,11 @@ class TickSensors:
         if any(x.normals.block != block or x.normals.buffer.shape[0] != block for x in sensors):
             raise ValueError("the sensors' noise streams must have blocks of one size")
         bufs, pos = np.empty((4, block)), np.zeros(4, dtype=np.int64)
-        sched = np.zeros((4, 4))
+        sched = np.zeros((5, 4))             # the four's schedules and the GPS's
         dyn = np.zeros(19)                   # IMU bias walk, scale, turn-on bias; the barometer's drift
         for k, x in enumerate(sensors):
             x.normals.share(bufs[k], pos[k:k + 1])
+        for k, x in enumerate(sensors + (s.gps,)):
             sched[k] = x.schedule
             x.schedule = sched[k]
         for i, name in enumerate(("_walked", "_scale", "_b0")):
@@ -221,14 +223,17 @@ class TickSensors:
         dyn[18] = baro.drift[0]
         baro.drift = dyn[18:19]
         self._kernel, self._vibration_kernel = K.tick_kernel, K.vibration_kernel
-        self._due = (K.MAG_DUE, K.BARO_DUE, K.AIRSPEED_DUE)
+        self._due = (K.MAG_DUE, K.BARO_DUE, K.AIRSPEED_DUE, K.GPS_DUE)
+        self._gps_full = K.GPS_FULL
         self._par = K.pack_params(s, self.g, self.tick_s, self._a_floor, self._a_rms)
         self._state = np.zeros(K.N_STATE)
         self._out = np.zeros(K.N_OUT)
         self._streams = tuple(x.normals for x in sensors)
         self._temperature_lsb = float(baro.params.temperature_lsb_K)
         e12 = np.ascontiguousarray(np.hstack([imu.e1, imu.e2]), dtype=float).reshape(-1, 6)
-        self._arrays = (self._par, self._state, e12, sched, dyn, imu._phase, bufs, pos, self._out)
+        self._gps_delayed = self._out[18:24]
+        self._arrays = (self._par, self._state, e12, sched, dyn, imu._phase, bufs, pos, self._out, s.gps.history,
+                        s.gps.history_meta)
 
     @classmethod
     def for_vehicle(cls, vehicle, tick_s: float, home=None, seed: int | None = None) -> "TickSensors":
@@ -251,7 +256,7 @@ class TickSensors:
             return
         a = [x.copy() for x in self._arrays]
         v, q = np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0])
-        self._kernel(0, 0.0, v, q, v, _NO_ROTORS, False, 0.0, v, True, *a)
+        self._kernel(0, 0.0, v, q, v, _NO_ROTORS, False, v, v, True, *a)
         self._vibration_kernel(v, a[0], a[1])
 
     def reset(self, seed: int | None = None) -> None:
@@ -272,7 +277,7 @@ class TickSensors:
         self._prev = None
         if self.use_jit:
             self._state[0] = 0.0
-        self.suite.gps.history.clear()
+        self.suite.gps.clear_history()
 
     def sample(self, truth) -> SensorSample:
         """Sample the sensors at the truth sample's time: the IMU always, the others when due."""
@@ -287,17 +292,22 @@ class TickSensors:
         faults = self.faults if self.faults.active() else None
         rotors = truth.rotor_speeds_radps
         v1 = truth.velocity_ned_mps
-        args = (t_us, t_s, v1, truth.quaternion, truth.rates_radps, _NO_ROTORS if rotors is None else rotors,
-                rotors is not None, float(truth.position_ned_m[2]), truth.wind_ned_mps, faults is None) + self._arrays
-        due = self._kernel(*args)
+        truth_args = (t_us, t_s, v1, truth.quaternion, truth.rates_radps, _NO_ROTORS if rotors is None else rotors,
+                      rotors is not None, truth.position_ned_m, truth.wind_ned_mps, faults is None)
+        due = self._kernel(*truth_args, *self._arrays)
         if due < 0:                                  # a noise block used up: the next one drawn, as take() would
             for k, stream in enumerate(self._streams):
                 if -due & (1 << k):
                     stream.refill()
-            due = self._kernel(*args)
+            if -due & self._gps_full:                # the GPS's history full: grown, as Gps.record would
+                gps = self.suite.gps
+                gps.grow_history()
+                self._arrays = self._arrays[:-2] + (gps.history, gps.history_meta)
+            due = self._kernel(*truth_args, *self._arrays)
         o = self._out
         ts = t_us / US_PER_S                         # the readings' time (Sensor._step's)
-        imu = ImuReading(ts, o[0:3].copy(), o[3:6].copy())
+        acc_gyro = o[0:6].copy()
+        imu = ImuReading(ts, acc_gyro[0:3], acc_gyro[3:6])
         fst = self._fault_state
         if faults is not None:
             imu = fst.imu(faults, imu)
@@ -306,7 +316,7 @@ class TickSensors:
             fst.stuck_imu = fst.frozen_baro = None          # the faults were cleared
         latest = self._latest
         latest[0] = imu
-        mag_due, baro_due, air_due = self._due
+        mag_due, baro_due, air_due, gps_due = self._due
         if due & mag_due and (faults is None or not faults.mag_fail):
             latest[1] = MagnetometerReading(ts, o[6:9].copy())
         if due & baro_due:
@@ -316,9 +326,10 @@ class TickSensors:
                 b = fst.baro(faults, b)
             if b is not None:
                 latest[2] = b
-        g = self.suite.gps.poll(t_us, truth.position_ned_m, v1)          # (records the truth every tick)
-        if g is not None:
-            latest[3] = g if faults is None else fst.gps(faults, g, self.suite.gps.earth)
+        if due & gps_due:                            # (the kernel recorded the truth in its history)
+            gps = self.suite.gps
+            g = gps.read(t_us, self._gps_delayed)
+            latest[3] = g if faults is None else fst.gps(faults, g, gps.earth)
         if due & air_due:
             dp = float(o[11])
             a = AirspeedReading(ts, dp, indicated_airspeed_mps(dp))
