@@ -454,9 +454,27 @@ class Eskf:
         self.position_resets = 0
         self.rejected = dict.fromkeys(_MEASUREMENTS, 0)
         self.fused = dict.fromkeys(_MEASUREMENTS, 0)
-        self.innovations: dict[str, Innovation] = {}
+        self._innovations: dict[str, Innovation] = {}
+        #: the compiled tick's scalar innovations not yet made objects: name -> (t_s, [NIS, innovation,
+        #: variance]); made at the next read of :attr:`innovations` (the status's rate, not the sensors')
+        self._pending: dict = {}
         self._seen = {}
         self._on_ground = False
+
+    @property
+    def innovations(self) -> dict:
+        """The last :class:`Innovation` of each measurement fused or rejected so far, by name
+        (``gps_vel``, ``gps_pos``, ``baro``, ``mag``, ``airspeed``, ``static``), in the order of their
+        first."""
+        pending = self._pending
+        if pending:
+            inn, th = self._innovations, self._threshold
+            for name, (t_s, row) in pending.items():
+                nis = row[0]
+                inn[name] = Innovation(t_s, np.array([row[1]]), np.array([[row[2]]]), nis, nis / th[name],
+                                       nis <= th[name])
+            pending.clear()
+        return self._innovations
 
     @property
     def quaternion(self) -> np.ndarray:
@@ -547,7 +565,8 @@ class Eskf:
         """A snapshot of the filter's flags, test ratios, counters and sigmas."""
         tilt, yaw = self.attitude_sigmas_rad()
         d = np.diag(self.P)
-        ratio = lambda k: self.innovations[k].test_ratio if k in self.innovations else 0.0     # noqa: E731
+        inn = self.innovations
+        ratio = lambda k: inn[k].test_ratio if k in inn else 0.0     # noqa: E731
         aiding = self.aiding_position
         # (converged from the sigmas at hand: the attitude's cost a few 3x3 products)
         converged = self.aligned and self.position_initialised and aiding and self._converged(tilt, yaw, d)
@@ -556,7 +575,7 @@ class Eskf:
             aiding_position=aiding, converged=bool(converged),
             velocity_test_ratio=ratio("gps_vel"), position_test_ratio=ratio("gps_pos"),
             height_test_ratio=ratio("baro"), mag_test_ratio=ratio("mag"), airspeed_test_ratio=ratio("airspeed"),
-            healthy={k: v.accepted for k, v in self.innovations.items()},
+            healthy={k: v.accepted for k, v in inn.items()},
             rejected=dict(self.rejected), fused=dict(self.fused), position_resets=self.position_resets,
             tilt_sigma_rad=tilt, yaw_sigma_rad=yaw,
             velocity_sigma_mps=np.sqrt(d[VEL:VEL + 3]), position_sigma_m=np.sqrt(d[POS:POS + 3]),
@@ -694,7 +713,9 @@ class Eskf:
                 self._inject(K @ nu)
         ok = nis <= threshold
         inn = Innovation(t_s, nu, S, nis, nis / threshold, ok)
-        self.innovations[name] = inn
+        self._innovations[name] = inn
+        if self._pending:
+            self._pending.pop(name, None)
         if ok:
             self.fused[name] += 1
         else:
@@ -938,15 +959,15 @@ class Eskf:
 
     def _record(self, name: str, t_s: float, row) -> None:
         """A scalar measurement's innovation and counters (``row``: NIS, innovation, its variance), as
-        :meth:`_fuse` keeps them."""
-        nis = row[0]
-        threshold = self._threshold[name]
-        ok = nis <= threshold
-        self.innovations[name] = Innovation(t_s, np.array([row[1]]), np.array([[row[2]]]), nis, nis / threshold, ok)
-        if ok:
+        :meth:`_fuse` keeps them (the innovation made an object when :attr:`innovations` is read)."""
+        if row[0] <= self._threshold[name]:
             self.fused[name] += 1
         else:
             self.rejected[name] += 1
+        inn = self._innovations
+        if name not in inn:
+            inn[name] = None                         # its place in the order of the first ones
+        self._pending[name] = (t_s, row)
 
     def _fresh(self, name: str, t_s: float) -> bool:
         if self._seen.get(name) == t_s:

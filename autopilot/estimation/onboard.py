@@ -65,6 +65,9 @@ _NO_VECTOR = np.zeros(3)
 #: the truth sample's fields the estimate replaces, in the order the compiled step fills them
 _ESTIMATED = ("x", "position_ned_m", "velocity_ned_mps", "velocity_body_mps", "quaternion", "rates_radps",
               "airspeed_mps", "wind_ned_mps")
+#: their places in :class:`sitl.controller.TruthSample` (1, then 3-9: the sample made as one tuple)
+_TRUTH_PLACES = (1, 3, 4, 5, 6, 7, 8, 9)
+_new_tuple = tuple.__new__
 
 
 class OnboardEstimator:
@@ -177,16 +180,23 @@ class OnboardEstimator:
         xs = truth.x.copy()                           # the truth's buffer belongs to the loop
         v, wind = np.empty(3), np.empty(3)
         imu = sens.imu
-        gyro = _NO_VECTOR if imu is None else np.asarray(imu.gyro_radps, dtype=float)
-        self._estimate(x, xs, gyro, imu is not None, truth.rates_radps, v, wind)
-        vn, ve, vd = v.tolist()
-        wn, we = x[16:18].tolist()
+        if imu is None:
+            self._estimate(x, xs, _NO_VECTOR, False, truth.rates_radps, v, wind)
+        else:
+            self._estimate(x, xs, np.asarray(imu.gyro_radps, dtype=float), True, truth.rates_radps, v, wind)
+        vn, ve, vd, _, _, _, _, _, _, _, _, _, wn, we = x[4:18].tolist()
         airspeed = math.sqrt((vn - wn) ** 2 + (ve - we) ** 2 + vd * vd)
         kind = type(truth)
-        if self._fields is None or self._fields[0] is not kind:        # the fields' places, once per type
-            self._fields = (kind, tuple(truth._fields.index(n) for n in _ESTIMATED))
+        fields = self._fields
+        if fields is None or fields[0] is not kind:        # the fields' places, once per type
+            places = tuple(truth._fields.index(n) for n in _ESTIMATED)
+            fields = self._fields = (kind, places, places == _TRUTH_PLACES)
+        if fields[2]:                                 # TruthSample's order: one tuple, no loop over the fields
+            self.sample = _new_tuple(kind, (truth[0], xs, truth[2], xs[0:3], v, xs[3:6], xs[6:10], xs[10:13],
+                                            airspeed, wind) + truth[10:])
+            return self.sample
         vals = list(truth)
-        for i, value in zip(self._fields[1], (xs, xs[0:3], v, xs[3:6], xs[6:10], xs[10:13], airspeed, wind)):
+        for i, value in zip(fields[1], (xs, xs[0:3], v, xs[3:6], xs[6:10], xs[10:13], airspeed, wind)):
             vals[i] = value
         self.sample = truth._make(vals)
         return self.sample
