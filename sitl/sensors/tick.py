@@ -66,6 +66,7 @@ _VIBE_FLOOR_HZ = 5.0
 _VIBE_RMS_HZ = 2.0
 #: the rotor speeds of a truth sample without rotors (the kernel wants an array)
 _NO_ROTORS = np.zeros(0)
+_new = tuple.__new__
 
 
 class SensorSample(NamedTuple):
@@ -307,7 +308,8 @@ class TickSensors:
         o = self._out
         ts = t_us / US_PER_S                         # the readings' time (Sensor._step's)
         acc_gyro = o[0:6].copy()
-        imu = ImuReading(ts, acc_gyro[0:3], acc_gyro[3:6])
+        # (the readings made by tuple.__new__, as NamedTuple's __new__ does, without its Python frame)
+        imu = _new(ImuReading, (ts, acc_gyro[0:3], acc_gyro[3:6]))
         fst = self._fault_state
         if faults is not None:
             imu = fst.imu(faults, imu)
@@ -318,10 +320,10 @@ class TickSensors:
         latest[0] = imu
         mag_due, baro_due, air_due, gps_due = self._due
         if due & mag_due and (faults is None or not faults.mag_fail):
-            latest[1] = MagnetometerReading(ts, o[6:9].copy())
+            latest[1] = _new(MagnetometerReading, (ts, o[6:9].copy()))
         if due & baro_due:
-            temp = float(o[10])
-            b = BarometerReading(ts, float(o[9]), round(temp, 9) if self._temperature_lsb > 0.0 else temp)
+            pres, temp, dp = o[9:12].tolist()
+            b = _new(BarometerReading, (ts, pres, round(temp, 9) if self._temperature_lsb > 0.0 else temp))
             if faults is not None:
                 b = fst.baro(faults, b)
             if b is not None:
@@ -332,11 +334,11 @@ class TickSensors:
             latest[3] = g if faults is None else fst.gps(faults, g, gps.earth)
         if due & air_due:
             dp = float(o[11])
-            a = AirspeedReading(ts, dp, indicated_airspeed_mps(dp))
+            a = _new(AirspeedReading, (ts, dp, indicated_airspeed_mps(dp)))
             latest[4] = a if faults is None else fst.airspeed(faults, a, indicated_airspeed_mps)
-        st = self._state
-        return SensorSample(t_s, imu, latest[1], latest[2], latest[3], latest[4],
-                            (math.sqrt(st[13]), math.sqrt(st[14]), math.sqrt(st[15])), int(st[16]))
+        m0, m1, m2, clip = self._state[13:17].tolist()
+        return _new(SensorSample, (t_s, imu, latest[1], latest[2], latest[3], latest[4],
+                                   (math.sqrt(m0), math.sqrt(m1), math.sqrt(m2)), int(clip)))
 
     def _sample_reference(self, truth) -> SensorSample:
         """:meth:`sample` by the models' own ``sample`` methods (without numba; the kernel's reference)."""
