@@ -428,6 +428,10 @@ class Eskf:
             self._tick_scratch = (F, T, R3, q4, self._H3, self._nu3, self._r3, self._S3, self._PHt, self._K,
                                   self._work)
             self._tick = tick_kernel
+            # the GPS's fusions (update_gps): the kernel, its results, the skew matrix of the specific force
+            from autopilot.estimation.kernels import gps_kernel
+            self._gps_kernel, self._gps_res, self._skew_f = gps_kernel, np.zeros((2, 13)), np.zeros((3, 3))
+            self._gps_scratch = (self._H3, self._nu3, self._r3, self._S3, self._PHt, self._K, self._work, self._q4)
         else:
             self._predict = predict_numpy
             self._tick = None
@@ -770,23 +774,26 @@ class Eskf:
         # back from a loss of the GPS (no reading for the aiding timeout), not from rejections
         returning = self._last_gps_s is None or t - self._last_gps_s > self.params.aiding_timeout_s
         self._last_gps_s = t
-        x, a = self.x, self._acc_ned
-        R = quat_to_dcm(x[0:4])
-        # velocity, L earlier: v - a L, with a = R f + g
-        H = self._H_gps_vel
-        H[:, TH:TH + 3] = L * R @ skew(self._f_body)
-        H[:, BA:BA + 3] = L * R
-        inn = self._fuse("gps_vel", t, H, vel - (x[4:7] - a * L), np.full(3, ss * ss))
-        if inn.accepted:
+        if self.use_jit:
+            vel_ok, pos_ok = self._fuse_gps_compiled(t, pos, vel, L, sh, sv, ss)
+        else:
+            x, a = self.x, self._acc_ned
+            R = quat_to_dcm(x[0:4])
+            # velocity, L earlier: v - a L, with a = R f + g
+            H = self._H_gps_vel
+            H[:, TH:TH + 3] = L * R @ skew(self._f_body)
+            H[:, BA:BA + 3] = L * R
+            vel_ok = self._fuse("gps_vel", t, H, vel - (x[4:7] - a * L), np.full(3, ss * ss)).accepted
+            # position, L earlier: p - v L + a L^2 / 2
+            m = self._H_gps_pos.shape[0]
+            pred = x[7:10] - x[4:7] * L + 0.5 * a * L * L
+            r = np.array([sh * sh, sh * sh, sv * sv])[:m]
+            pos_ok = self._fuse("gps_pos", t, self._H_gps_pos, (pos - pred)[:m], r).accepted
+        if vel_ok:
             self._vel_rejected_since = None
         elif self._vel_rejected_since is None:
             self._vel_rejected_since = t
-        # position, L earlier: p - v L + a L^2 / 2
-        m = self._H_gps_pos.shape[0]
-        pred = x[7:10] - x[4:7] * L + 0.5 * a * L * L
-        r = np.array([sh * sh, sh * sh, sv * sv])[:m]
-        inn = self._fuse("gps_pos", t, self._H_gps_pos, (pos - pred)[:m], r)
-        if inn.accepted:
+        if pos_ok:
             self._last_pos_fused_s = t
             self._pos_rejected_since = None
         elif self._pos_rejected_since is None:
@@ -956,6 +963,45 @@ class Eskf:
             self.update_gps(gps)
         if air_new:
             self.update_airspeed(air)
+
+    def _fuse_gps_compiled(self, t: float, pos, vel, L: float, sh: float, sv: float, ss: float) -> tuple[bool, bool]:
+        """:meth:`update_gps`'s two fusions (velocity, then position) in one compiled call
+        (:func:`~autopilot.estimation.kernels.gps_kernel`, the same numbers as :meth:`_fuse`'s); returns
+        whether each was accepted."""
+        x = self.x
+        R = quat_to_dcm(x[0:4])
+        H = self._H_gps_vel
+        # (skew(f) filled in place: the same matrix, without building one from lists)
+        sk = self._skew_f
+        f0, f1, f2 = self._f_body.tolist()
+        sk[0, 1], sk[0, 2], sk[1, 0], sk[1, 2], sk[2, 0], sk[2, 1] = -f2, f1, f2, -f0, -f1, f0
+        LR = L * R
+        H[:, TH:TH + 3] = LR @ sk
+        H[:, BA:BA + 3] = LR
+        m = self._H_gps_pos.shape[0]
+        res = self._gps_res
+        th = self._threshold
+        self._gps_kernel(x, self.P, H, self._H_gps_pos, m, vel, pos, self._acc_ned, L, ss * ss, sh * sh, sv * sv,
+                         th["gps_vel"], th["gps_pos"], res, *self._gps_scratch)
+        rows = res.tolist()
+        return self._record_gps("gps_vel", t, rows[0], 3), self._record_gps("gps_pos", t, rows[1], m)
+
+    def _record_gps(self, name: str, t_s: float, row, m: int) -> bool:
+        """A GPS fusion's innovation and counters from :func:`~autopilot.estimation.kernels.gps_kernel`'s
+        ``row`` (NIS, innovation (3), its covariance (3 x 3)) of dimension ``m``, as :meth:`_fuse` keeps
+        them; returns whether it was accepted."""
+        nis = row[0]
+        threshold = self._threshold[name]
+        ok = nis <= threshold
+        S = np.array(row[4:13]).reshape(3, 3)[:m, :m].copy()
+        self._innovations[name] = Innovation(t_s, np.array(row[1:1 + m]), S, nis, nis / threshold, ok)
+        if self._pending:
+            self._pending.pop(name, None)
+        if ok:
+            self.fused[name] += 1
+        else:
+            self.rejected[name] += 1
+        return ok
 
     def _record(self, name: str, t_s: float, row) -> None:
         """A scalar measurement's innovation and counters (``row``: NIS, innovation, its variance), as

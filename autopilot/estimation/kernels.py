@@ -14,7 +14,7 @@ from sitl._jit import JIT_ENABLED, njit
 from sitl.physics.rigid_body import quat_to_dcm_into
 
 __all__ = ["JIT_ENABLED", "predict_kernel", "fuse_kernel", "mag_heading_row", "airspeed_row", "tick_kernel",
-           "estimate_kernel"]
+           "gps_kernel", "estimate_kernel"]
 
 N = 18
 
@@ -317,6 +317,46 @@ def tick_kernel(x, P, accel_mps2, gyro_radps, dt_s, c, f_body, acc_ned, mag_body
         res[2, 0] = fuse_kernel(x, P, H, nu, r, 1, c[6], S, PHt, K, work, q4)
         res[2, 1] = v
         res[2, 2] = S[0, 0]
+
+
+@njit(borrow=True)
+def gps_kernel(x, P, H_vel, H_pos, m, vel, pos, acc_ned, L, r_vel, r_h, r_v, th_vel, th_pos, res, H, nu, r, S, PHt, K,
+               work, q4):
+    """The GPS's velocity, then its position, gated and fused in place (``Eskf.update_gps``'s fusions, with
+    :func:`fuse_kernel`: the same numbers as the two separate updates).
+
+    ``H_vel`` (3 x 18) and ``H_pos`` (``m`` x 18, ``m`` 2 or 3): the Jacobians (the velocity's made by the
+    caller from the attitude); ``vel``, ``pos`` (3): the reading's NED velocity (m/s) and position (m);
+    ``acc_ned`` (3): the last prediction's NED acceleration; ``L``: the latency (s), the predictions
+    ``v - a L`` and ``p - v L + a L^2 / 2`` (the state ``L`` earlier); ``r_vel``, ``r_h``, ``r_v``: the
+    velocity's and the horizontal and vertical position's noise variances; ``th_vel``, ``th_pos``: the
+    gates' thresholds. ``res`` (2 x 13) receives per fusion (velocity, position) the NIS, the
+    innovation (3) and its covariance (3 x 3, row-major), ``m`` used of each. The rest are scratch, as
+    for :func:`fuse_kernel`.
+    """
+    for i in range(3):
+        nu[i] = vel[i] - (x[4 + i] - acc_ned[i] * L)
+        r[i] = r_vel
+        for j in range(N):
+            H[i, j] = H_vel[i, j]
+    nis = fuse_kernel(x, P, H, nu, r, 3, th_vel, S, PHt, K, work, q4)
+    res[0, 0] = nis
+    for i in range(3):
+        res[0, 1 + i] = nu[i]
+        for j in range(3):
+            res[0, 4 + 3 * i + j] = S[i, j]
+    # the position, predicted from the state after the velocity's fusion
+    for i in range(m):
+        nu[i] = pos[i] - (x[7 + i] - x[4 + i] * L + 0.5 * acc_ned[i] * L * L)
+        r[i] = r_h if i < 2 else r_v
+        for j in range(N):
+            H[i, j] = H_pos[i, j]
+    nis = fuse_kernel(x, P, H, nu, r, m, th_pos, S, PHt, K, work, q4)
+    res[1, 0] = nis
+    for i in range(m):
+        res[1, 1 + i] = nu[i]
+        for j in range(m):
+            res[1, 4 + 3 * i + j] = S[i, j]
 
 
 @njit(borrow=True)
