@@ -408,15 +408,16 @@ class Eskf:
             use_jit = JIT_ENABLED
         self.use_jit = bool(use_jit)
         if self.use_jit:
-            from autopilot.estimation.kernels import airspeed_row, fuse_kernel, mag_heading_row, predict_kernel
+            from autopilot.estimation.kernels import (SCRATCH_SIZE, airspeed_row, fuse_kernel, mag_heading_row,
+                                                      predict_kernel, scratch_views)
             self._mag_row, self._airspeed_row, self._R3 = mag_heading_row, airspeed_row, np.empty((3, 3))
-            # scratch for the kernels, allocated once
-            F, T, R3, q4 = np.empty((N_ERROR, N_ERROR)), np.empty((N_ERROR, N_ERROR)), np.empty((3, 3)), np.empty(4)
+            # scratch for the kernels, allocated once (one array, the compiled tick's single argument)
+            self._scratch = np.zeros(SCRATCH_SIZE)
+            F, T, R3, q4, self._H3, self._nu3, self._r3, self._S3, self._PHt, self._K, self._work = \
+                scratch_views(self._scratch)
             self._predict = lambda x, P, f, w, dt, g, psd, acc: predict_kernel(x, P, f, w, dt, g, psd, acc, F, T, R3, q4)
             self._fuse_kernel = fuse_kernel
-            self._H3, self._nu3, self._r3 = np.zeros((3, N_ERROR)), np.zeros(3), np.zeros(3)
-            self._S3, self._PHt, self._K = np.zeros((3, 3)), np.zeros((N_ERROR, 3)), np.zeros((N_ERROR, 3))
-            self._work, self._q4 = np.zeros(N_ERROR), np.zeros(4)
+            self._q4 = np.zeros(4)
             # one compiled call a tick once aligned and positioned (process): its constants and scratch
             from autopilot.estimation.kernels import tick_kernel
             B = self.field_ned_nT
@@ -425,8 +426,6 @@ class Eskf:
                 [p.gravity_mps2, d, p.mag_noise_sigma_nT ** 2 / (B[0] * B[0] + B[1] * B[1]),
                  p.baro_noise_sigma_m ** 2, th["mag"], th["baro"], th["airspeed"]], self._axis, B, self.psd, self._psd_ground])
             self._tick_res = np.zeros((3, 3))
-            self._tick_scratch = (F, T, R3, q4, self._H3, self._nu3, self._r3, self._S3, self._PHt, self._K,
-                                  self._work)
             self._tick = tick_kernel
             # the GPS's fusions (update_gps): the kernel, its results, the skew matrix of the specific force
             from autopilot.estimation.kernels import gps_kernel
@@ -948,7 +947,7 @@ class Eskf:
         if todo:
             res = self._tick_res
             self._tick(self.x, self.P, f, w, dt, self._tick_c, self._f_body, self._acc_ned, m_b, h,
-                       self.home_altitude_m, ias, k, r_air, todo, res, *self._tick_scratch)
+                       self.home_altitude_m, ias, k, r_air, todo, res, self._scratch)
             if todo & 1:
                 self.t_s = t_imu
             if todo & 14:

@@ -17,6 +17,32 @@ __all__ = ["JIT_ENABLED", "predict_kernel", "fuse_kernel", "mag_heading_row", "a
            "gps_kernel", "estimate_kernel"]
 
 N = 18
+#: the tick's scratch, one array (one argument, not eleven: each costs the call's dispatch about 50 ns):
+#: ``F``, ``T`` (18 x 18), ``R`` (3 x 3), ``q4`` (4), ``H`` (3 x 18), ``nu``, ``r`` (3), ``S`` (3 x 3),
+#: ``PHt``, ``K`` (18 x 3), ``work`` (18), in that order (:func:`scratch_views`)
+SCRATCH_SHAPES = ((N, N), (N, N), (3, 3), (4,), (3, N), (3,), (3,), (3, 3), (N, 3), (N, 3), (N,))
+SCRATCH_SIZE = 856
+
+
+def scratch_views(scratch):
+    """The views of :data:`SCRATCH_SHAPES` into ``scratch`` (:data:`SCRATCH_SIZE` floats), as
+    :func:`tick_kernel` takes them apart."""
+    out, i = [], 0
+    for shape in SCRATCH_SHAPES:
+        n = 1
+        for d in shape:
+            n *= d
+        out.append(scratch[i:i + n].reshape(shape))
+        i += n
+    return tuple(out)
+
+
+@njit(borrow=True, inline="always")
+def _carve(w):
+    """:func:`scratch_views` in the kernel."""
+    return (w[0:324].reshape((N, N)), w[324:648].reshape((N, N)), w[648:657].reshape((3, 3)), w[657:661],
+            w[661:715].reshape((3, N)), w[715:718], w[718:721], w[721:730].reshape((3, 3)),
+            w[730:784].reshape((N, 3)), w[784:838].reshape((N, 3)), w[838:856])
 
 
 @njit(borrow=True, inline="always")
@@ -270,7 +296,7 @@ def airspeed_row(x, axis, k, H, R):
 
 @njit(borrow=True)
 def tick_kernel(x, P, accel_mps2, gyro_radps, dt_s, c, f_body, acc_ned, mag_body_nT, baro_altitude_m,
-                home_altitude_m, ias_mps, k_air, r_air, todo, res, F, T, R, q4, H, nu, r, S, PHt, K, work):
+                home_altitude_m, ias_mps, k_air, r_air, todo, res, scratch):
     """One tick of the aligned, positioned filter in one call (``Eskf.process``): the IMU prediction,
     then the magnetometer's heading, the barometer and the airspeed, each when its bit is in ``todo``
     (1 predict, 2 magnetometer, 4 barometer, 8 airspeed; 16: the prediction with the on-ground
@@ -284,9 +310,10 @@ def tick_kernel(x, P, accel_mps2, gyro_radps, dt_s, c, f_body, acc_ned, mag_body
     the ground (18: the wind's 0)).
     ``f_body`` (3) receives the bias-corrected specific force, ``acc_ned`` (3) the NED
     acceleration; ``res`` (3 x 3) for the magnetometer, barometer and airspeed the NIS, the
-    innovation and its variance. The rest are scratch, as for :func:`predict_kernel` and
-    :func:`fuse_kernel`.
+    innovation and its variance. ``scratch`` (:data:`SCRATCH_SIZE`): the scratch of
+    :func:`predict_kernel` and :func:`fuse_kernel` (:func:`scratch_views`).
     """
+    F, T, R, q4, H, nu, r, S, PHt, K, work = _carve(scratch)
     if todo & 1:
         predict_kernel(x, P, accel_mps2, gyro_radps, dt_s, c[0], c[31:49] if todo & 16 else c[13:31], acc_ned,
                        F, T, R, q4)
