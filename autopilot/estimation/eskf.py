@@ -156,6 +156,15 @@ def dcm_to_quat(R) -> np.ndarray:
     return -q if q[0] < 0.0 else q
 
 
+def _max(values) -> float:
+    """numpy's maximum of a list of floats (NaN if any is NaN), without numpy's per-call cost."""
+    m = values[0]
+    for v in values[1:]:
+        if not (m >= v or m != m):
+            m = v
+    return m
+
+
 def gate_threshold(gate_sigma: float, dimension: int) -> float:
     """The chi-square value of ``dimension`` degrees of freedom with the probability of a scalar
     normal within ``gate_sigma`` standard deviations (``gate_sigma^2`` for one dimension)."""
@@ -560,9 +569,11 @@ class Eskf:
     def _converged(self, tilt: float, yaw: float, d: np.ndarray) -> bool:
         """:attr:`converged`'s thresholds on the attitude sigmas and the covariance's diagonal ``d``."""
         p = self.params
-        return bool(tilt < math.radians(p.converged_tilt_sigma_deg) and yaw < math.radians(p.converged_yaw_sigma_deg)
-                    and math.sqrt(d[VEL:VEL + 3].max()) < p.converged_velocity_sigma_mps
-                    and math.sqrt(d[POS:POS + 2].max()) < p.converged_position_sigma_m)
+        if not (tilt < math.radians(p.converged_tilt_sigma_deg) and yaw < math.radians(p.converged_yaw_sigma_deg)):
+            return False
+        dl = d.tolist()
+        return bool(math.sqrt(_max(dl[VEL:VEL + 3])) < p.converged_velocity_sigma_mps
+                    and math.sqrt(_max(dl[POS:POS + 2])) < p.converged_position_sigma_m)
 
     def status(self) -> EstimatorStatus:
         """A snapshot of the filter's flags, test ratios, counters and sigmas."""
@@ -573,6 +584,7 @@ class Eskf:
         aiding = self.aiding_position
         # (converged from the sigmas at hand: the attitude's cost a few 3x3 products)
         converged = self.aligned and self.position_initialised and aiding and self._converged(tilt, yaw, d)
+        sigma = np.sqrt(d)                            # (one call; the status's sigmas are views of it)
         return EstimatorStatus(
             t_s=float(self.t_s or 0.0), aligned=self.aligned, position_initialised=self.position_initialised,
             aiding_position=aiding, converged=bool(converged),
@@ -581,8 +593,8 @@ class Eskf:
             healthy={k: v.accepted for k, v in inn.items()},
             rejected=dict(self.rejected), fused=dict(self.fused), position_resets=self.position_resets,
             tilt_sigma_rad=tilt, yaw_sigma_rad=yaw,
-            velocity_sigma_mps=np.sqrt(d[VEL:VEL + 3]), position_sigma_m=np.sqrt(d[POS:POS + 3]),
-            wind_sigma_mps=np.sqrt(d[WIND:WIND + 2]))
+            velocity_sigma_mps=sigma[VEL:VEL + 3], position_sigma_m=sigma[POS:POS + 3],
+            wind_sigma_mps=sigma[WIND:WIND + 2])
 
     # ------------------------------------------------------------ the IMU
     def predict(self, t_s: float, accel_mps2, gyro_radps) -> None:
