@@ -214,6 +214,40 @@ def test_the_compiled_tick_reads_what_the_models_read_bit_for_bit(quad):
         assert _same(a, b), (k, a, b)
 
 
+@pytest.mark.skipif(not __import__("sitl.sensors.kernels", fromlist=["JIT_ENABLED"]).JIT_ENABLED,
+                    reason="numba disabled: there is no compiled path")
+def test_the_compiled_tick_grows_the_gps_history_and_reads_the_models_gps(quad):
+    """A GPS latency of 1.5 s at the 100 Hz tick keeps 152 entries: the tick's history (32 rows at first)
+    grows, as the model's own; the readings are the models', bit for bit, through a discontinuity (the
+    history forgotten) and time going back (a new run: the history cleared)."""
+    from dataclasses import replace
+
+    from sitl.sensors.params import sensor_params
+    from sitl.sensors.suite import SensorSuite
+    p = sensor_params(quad)
+    p = replace(p, imu=replace(p.imu, rate_hz=1.0 / T), gps=replace(p.gps, latency_s=1.5, time_to_fix_s=0.0))
+    env = quad.params.environment
+    runs, rows = [], []
+    for use_jit in (True, False):
+        suite = SensorSuite(p, 3, (-35.0, 149.0, env.home_altitude_m), env.temperature_offset_K,
+                            [r.axis for r in quad.params.rotors])
+        ts = TickSensors(suite, T, env.gravity_mps2)
+        ts.use_jit = use_jit and ts.use_jit
+        truths = list(_truths(quad, 900))
+        out = []
+        for k, truth in truths + truths[100:300]:                 # then back to 1 s: a new run
+            if k == 500:
+                ts.discontinuity()
+            out.append(ts.sample(truth).gps)
+        runs.append(out)
+        rows.append(suite.gps.history.shape[0])
+    compiled, reference = runs
+    assert rows == [256, 256]
+    assert sum(g is not None and g.fix_type == 3 for g in reference) > 1000
+    for k, (a, b) in enumerate(zip(compiled, reference)):
+        assert _same(a, b), (k, a, b)
+
+
 def _quiet_tick_sensors(vehicle, use_jit, seed=5):
     """The vehicle's suite at the tick with a noiseless, error-free IMU (its vibration kept)."""
     from dataclasses import replace
