@@ -197,6 +197,8 @@ class TickSensors:
         #: sampled by the compiled kernel (:mod:`sitl.sensors.kernels`; the same readings, bit for bit)
         #: rather than by the models' Python ``sample`` methods
         self.use_jit = bool(use_jit)
+        #: the truth sample's type whose last field is ``sensors`` (attach's one-tuple path)
+        self._attach_kind = None
         if self.use_jit:
             self._share_state()
         self.reset()
@@ -397,7 +399,14 @@ class TickSensors:
 
     def attach(self, truth):
         """``truth`` with its ``sensors`` field set to :meth:`sample`'s reading."""
-        return truth._replace(sensors=self.sample(truth))
+        sample = self.sample(truth)
+        kind = type(truth)
+        if kind is not self._attach_kind:
+            if getattr(kind, "_fields", ())[-1:] != ("sensors",):
+                return truth._replace(sensors=sample)
+            self._attach_kind = kind
+        # (the last field, as in sitl.controller.TruthSample: one tuple made, a third of _replace's cost)
+        return _new(kind, truth[:-1] + (sample,))
 
 
 class IdealSensors:
