@@ -225,9 +225,17 @@ class Gps(Sensor):
         return self.read(t_us)
 
     def read(self, t_us: int, delayed=None) -> GpsReading:
-        """Take a reading at ``t_us`` (integer us) of the truth recorded (``sample`` without the
-        record; ``delayed``: the truth of ``latency_s`` earlier, position and velocity (6), when the
-        caller has it from the history already)."""
+        """Take a reading of the truth recorded (:meth:`sample` without the record).
+
+        Parameters
+        ----------
+        t_us : int
+            The reading's time (us).
+        delayed : ndarray (6,), optional
+            The truth of ``latency_s`` before ``t_us``, NED position (m) and velocity (m/s), when the
+            caller has it from the history already (the sensors' compiled tick); None: interpolated
+            here.
+        """
         p = self.params
         t_s, dt = self._step(t_us)
         if self._first_us is None:
