@@ -205,6 +205,10 @@ class AutopilotParams:
     weathervane_wind_mps : float
         Envelope profile: hovering, or braking below the wind's speed, in a wind stronger than
         this the heading turns into the wind (0: never; ArduPilot's Q_WVANE).
+    span_wind_mps : float
+        Envelope profile: hovering in a wind stronger than this, the heading turns so that the
+        wind blows along the span (the nearer of the two headings across the wind); for a
+        tail-sitter, whose wing faces the air broadside in hover (0: never).
     envelope_attitude_limit_deg : float
         Envelope profile: the attitude reference moves at most this far from the current
         attitude (the thesis profile: ``attitude_ref_limit_deg``).
@@ -282,6 +286,7 @@ class AutopilotParams:
     align_heading_deg: float = field(default=10.0, metadata={"check": in_range(1.0, 180.0)})
     max_bank_deg: float = field(default=30.0, metadata={"check": in_range(5.0, 60.0)})
     weathervane_wind_mps: float = field(default=0.0, metadata={"check": in_range(0.0, 30.0)})
+    span_wind_mps: float = field(default=0.0, metadata={"check": in_range(0.0, 30.0)})
     envelope_attitude_limit_deg: float = field(default=22.5, metadata={"check": in_range(0.5, 90.0)})
     wing_min_alt_m: float = field(default=15.0, metadata={"check": in_range(0.0, 500.0)})
     hover_leg_max_m: float = field(default=0.0, metadata={"check": in_range(0.0, 1000.0)})

@@ -1761,6 +1761,10 @@ class Autopilot:
                                      or self._align_s > grace) \
                     and pos_l[2] - self.hold[2] < CLIMB_FIRST_M:
                 self.phase = DEPART
+                # the transition holds the height hovered at, not the one it passes on the way up
+                # (departing 1.9 m below the hold, still climbing at 3.4 m/s, the tail-sitter
+                # cut its rotors for the difference as it pitched over and sank 8 m in a draft)
+                self._level_phase, self._level_down = DEPART, float(self.hold[2])
                 goal = self.target
                 to_goal = [g - p for g, p in zip(goal.tolist(), pos_l)]
                 dist_h = math.hypot(to_goal[0], to_goal[1])
@@ -1963,6 +1967,27 @@ class Autopilot:
                         self.heading_ref = wrap_pi(self.heading_ref + ahead)
                     step = math.radians(ALIGN_RATE_DEGPS) * dt
                     self.heading_ref = wrap_pi(self.heading_ref + min(step, max(-step, wrap_pi(into - self.heading_ref))))
+            elif envelope and self.p.span_wind_mps > 0.0 and not self._stick_flying and not self.v_ref > 0.0 \
+                    and (self.phase in (HOLD, ARRIVE) or (self.phase in (TAKEOFF, LANDING) and self.home[2] - pos_l[2]
+                                                          > TAKEOFF_CLEAR_REACHES * self._reach_m)) \
+                    and math.hypot(float(truth.velocity_ned_mps[0]), float(truth.velocity_ned_mps[1])) \
+                    < self.p.axial_max_speed_mps:
+                # span into the wind: hovering, a tail-sitter's wing faces the air broadside (its
+                # belly or its back: the section is symmetric), and its axial sets' closed loops
+                # are unstable from 7-8 m/s of air there; with the air along the span it leans
+                # into it as a quadrotor does.  In 12 m/s of wind and moderate turbulence it held
+                # its point within 2.1 m and 0.5 m of height, where broadside it tumbled and fell
+                # 20 m (docs/guidance.md).  Only hovering: slower than the axial speed over the
+                # ground (turned while still braking from the wing at 7 m/s, one pitched over
+                # and fell 27 m) and clear of the ground (turned just after lift-off, one tumbled)
+                wn, we = self._wind
+                if math.hypot(wn, we) > self.p.span_wind_mps:
+                    across = math.atan2(we, wn) + 0.5 * math.pi
+                    off = wrap_pi(across - self.heading_ref)
+                    if abs(off) > 0.5 * math.pi:                 # the nearer of the two
+                        off = wrap_pi(off + math.pi)
+                    step = math.radians(ALIGN_RATE_DEGPS) * dt
+                    self.heading_ref = wrap_pi(self.heading_ref + min(step, max(-step, off)))
         # ---------------- the control law (compiled, :func:`_control_law`)
         # The axial carrot: a position reference at most a few metres ahead, a velocity towards
         # it.  The gain sets' weights: by airspeed, and start/stop by distance (departing vs

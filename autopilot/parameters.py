@@ -130,6 +130,8 @@ PARAMS: tuple[ParamDef, ...] = (
              "envelope profile: a leg at most this long is flown hovering, not on the wing (longer down a tail wind; 0: only within Q_TRANS_DIST), m"),
     ParamDef("GUID_PROFILE", "guidance_profile", None, None, INT32,
              "how legs are flown: 0 envelope (stop, face, straight legs, braked arrival), 1 thesis rules"),
+    ParamDef("GUID_SPAN_WIND", "span_wind_mps", None, None, REAL32,
+             "envelope profile: hovering in a wind stronger than this, turn the span into it (a tail-sitter), m/s (0 never)"),
     ParamDef("GUID_WVANE_WIND", "weathervane_wind_mps", None, None, REAL32,
              "envelope profile: hovering in a wind stronger than this, face into it, m/s (0 never)"),
     ParamDef("Q_ACCEL", "acceleration_mps2", None, None, REAL32, "rate of change of the reference speed, m/s/s"),

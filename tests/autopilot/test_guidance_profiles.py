@@ -404,7 +404,7 @@ def test_the_wing_climbs_through_the_air_in_a_downdraft(run, before_m):
     draft (``_wing_path``)."""
     from autopilot.campaign.run import fly_run
     from autopilot.campaign.spec import find_spec, load_spec
-    res = fly_run(load_spec(find_spec("envelope_hybrid_quadrotor")), run)
+    res = fly_run(load_spec(find_spec("envelope_hybrid_quadrotor")), run, keep=True)
     legs = [leg for leg in res.legs if leg["kind"] == "goto"]
     assert [leg["outcome"] for leg in legs] == ["arrived", "arrived"]
     # within the envelope's 5 m (run 387 leg 1: 3.9 m, 4.6 m since the cross wind's crab is no
@@ -681,3 +681,79 @@ def test_hovering_far_from_the_goal_the_carrot_keeps_the_height_error():
     to = [100.0, 0.0, -5.0]
     c = ap._downwind_carrot_m(to, 100.0, carrot)
     assert to[2] == -H and c == pytest.approx(math.hypot(to[0], to[2]))
+
+
+def _hover_in_wind(span_wind_mps, from_deg=0.0, speed_mps=12.0, seed=3):
+    """The tail-sitter holding its point (belly north) for 60 s in a steady wind from ``from_deg``
+    with moderate turbulence, with GUID_SPAN_WIND set: (lowest height, largest horizontal
+    distance from the point after 15 s, the last heading reference, the last heading across the
+    autopilot's low-passed wind)."""
+    to = math.radians(from_deg + 180.0)
+    w = Wind.from_params(WindParams(steady_ned_mps=(speed_mps * math.cos(to), speed_mps * math.sin(to), 0.0),
+                                    turbulence="moderate", seed=seed), duration_s=100)
+    seen = {"low": 1e9, "off": 0.0}
+
+    def script(t, ap, truth):
+        if t == 0.0:
+            assert ap.set_parameter("GUID_SPAN_WIND", span_wind_mps).accepted
+        p = truth.position_ned_m
+        seen["low"] = min(seen["low"], -float(p[2]))
+        if t > 15.0:
+            seen["off"] = max(seen["off"], math.hypot(float(p[0]), float(p[1])))
+        if ap._wind is not None:
+            seen["heading"], seen["across"] = ap.heading_ref, math.atan2(ap._wind[1], ap._wind[0]) + 0.5 * math.pi
+        return t > 60.0
+
+    f = fly("hybrid_quadrotor", [0, 0, -30], [], wind=w, duration_s=62, script=script)
+    assert f.crashed is None
+    return seen["low"], seen["off"], seen["heading"], seen["across"]
+
+
+def test_the_tail_sitter_hovers_with_its_span_into_the_wind():
+    """Hovering, the tail-sitter's wing faces the air broadside and its axial sets' closed loops
+    are unstable from 7-8 m/s of air there: in 12 m/s of wind on its belly, with moderate
+    turbulence, it tumbled and lost 20 m. With GUID_SPAN_WIND (its 2 m/s) the heading turns
+    across the wind, the air along the span, and it holds its point."""
+    assert Autopilot(load_vehicle("hybrid_quadrotor")).p.span_wind_mps == 2.0
+    assert Autopilot(load_vehicle("hybrid_plane")).p.span_wind_mps == 0.0      # it weathervanes
+    low, off, heading, across = _hover_in_wind(2.0)
+    assert abs(wrap_pi(2.0 * (heading - across))) < math.radians(2.0)     # the span along the wind
+    assert low > 29.0 and off < 3.0
+    low_broadside, _, heading, _ = _hover_in_wind(0.0)
+    assert heading == 0.0 and low_broadside < 20.0
+
+
+def test_a_transition_after_a_climb_holds_the_height_hovered_at(monkeypatch):
+    """A leg that climbs first departs within CLIMB_FIRST_M (2 m) of the height it climbed to,
+    still climbing: the transition holds that height (the hold's), not the one it passed at the
+    switch (1.9 m lower: the tail-sitter cut its rotors for the difference as it pitched over, and
+    sank 8 m in a downdraft, to 7.8 m above the ground)."""
+    seen = {}
+    orig = Autopilot.update
+
+    def update(self, truth):
+        u = orig(self, truth)
+        if self.phase == DEPART and "level" not in seen:
+            seen["level"], seen["at"] = self._level_down, float(truth.position_ned_m[2])
+        return u
+
+    monkeypatch.setattr(Autopilot, "update", update)
+    fly("hybrid_quadrotor", [0, 0, -10], [[150, 0, -10]], duration_s=30,
+        script=lambda t, ap, truth: "level" in seen)
+    assert seen["level"] == pytest.approx(-15.0)                 # GUID_WING_ALT
+    assert seen["at"] > -15.0 + 0.3                              # still below it when departing
+
+
+@pytest.mark.parametrize("run, leg, before", [(490, 2, "82.8 m lost hovering broadside at its target in 11-13 m/s of air"),
+                                              (156, 0, "turned just after lift-off: tumbled, touchdown at 8.7 m/s"),
+                                              (209, 1, "turned braking from the wing at 7 m/s: pitched over, 27 m lost")])
+def test_the_span_turns_into_the_wind_hovering_only(run, leg, before):
+    """Runs of the tail-sitter's envelope campaign: 490 failed without the span rule; 156 and
+    209 failed with it turning off the ground (TAKEOFF_CLEAR_REACHES) or faster than the axial
+    speed over the ground."""
+    from autopilot.campaign.run import fly_run
+    from autopilot.campaign.spec import find_spec, load_spec
+    res = fly_run(load_spec(find_spec("envelope_hybrid_quadrotor")), run, keep=True)
+    assert res.flown.crashed is None, before
+    assert [x["outcome"] for x in res.legs] == ["arrived"] * 3, before
+    assert res.legs[leg]["altitude_loss_m"] < 5.0, before
