@@ -456,8 +456,8 @@ class Eskf:
         self.position_initialised = False
         self._acc_ned = np.zeros(3)
         self._f_body = np.zeros(3)
-        self._align = [np.zeros(3), np.zeros(3), 0, np.zeros(3), 0, None]   # f sum, w sum, n, m sum, n, t0
-        self._align_mag, self._align_mag_t = [], []     # the field's samples and their times, for the alignment
+        self._restart_alignment()
+        self.alignment_restarts = 0
         self._last_baro = None                  # (t_s, altitude_m, pressure_Pa, temperature_K)
         self._last_pos_fused_s: float | None = None
         self._last_gps_s: float | None = None
@@ -633,6 +633,11 @@ class Eskf:
         if not self.position_initialised:
             self._fuse_static()
 
+    def _restart_alignment(self) -> None:
+        """The alignment's averages emptied: it starts again at the next IMU sample."""
+        self._align = [np.zeros(3), np.zeros(3), 0, np.zeros(3), 0, None]   # f sum, w sum, n, m sum, n, t0
+        self._align_mag, self._align_mag_t = [], []     # the field's samples and their times, for the alignment
+
     def _do_align(self) -> None:
         p = self.params
         fs, ws, n, ms, nm, t0 = self._align
@@ -662,6 +667,14 @@ class Eskf:
                 lag = self.t_s - float(ts.mean())
                 a = slope * lag                          # the field rotated on to the alignment's instant
                 m = m * math.cos(a) + np.cross(down, m) * math.sin(a) + down * (down @ m) * (1.0 - math.cos(a))
+        bias = w - rate_d * down                        # the mean rate less the rotation seen
+        if float(np.linalg.norm(bias)) > p.alignment_max_rate_radps:
+            # moving, not a gyro bias (a vehicle started in the air settles into the wind: taken as
+            # bias, 8 deg/s of pitching span the estimate round and the tail-sitter flown on it
+            # crashed): average again
+            self._restart_alignment()
+            self.alignment_restarts += 1
+            return
         east = np.cross(down, m)
         east /= np.linalg.norm(east)
         north = np.cross(east, down)
@@ -670,7 +683,7 @@ class Eskf:
         Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
         self.x[:] = 0.0
         self.x[0:4] = dcm_to_quat(Rz @ R_mag)
-        self.x[10:13] = w - rate_d * down              # the mean rate less the rotation seen is the gyro bias
+        self.x[10:13] = bias                            # the gyro bias
         T = max(self.t_s - t0, 1e-3)
         P = np.zeros((N_ERROR, N_ERROR))
         # tilt error from the accelerometer bias: dtheta = (b / g) x down, so correlated with dba

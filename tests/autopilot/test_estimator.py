@@ -155,6 +155,32 @@ def test_the_alignment_takes_a_slow_turn_out_of_the_gyro_bias():
     assert max(worst_att) < 3.0
 
 
+def test_the_alignment_waits_for_a_vehicle_that_is_rotating():
+    """A vehicle pitching at 8 deg/s for the first 2.5 s (started in the air, settling into a wind:
+    the tail-sitter's first second did) and still afterwards: the mean rate is no gyro bias (taken as
+    one, the estimate span round at 8 deg/s and the vehicle flown on it crashed), so the alignment
+    averages again until the rate is within ``alignment_max_rate_radps``; then the bias is right."""
+    rate = math.radians(8.0)
+
+    def traj(t):
+        pitch = 0.2 + rate * min(t, 2.5)
+        return np.array([0.0, 0.0, -10.0]), np.zeros(3), et.quat_from_euler(0.02, pitch, 0.3)
+
+    for seed in range(3):
+        seen = {}
+
+        def on_tick(t, filt):
+            if filt.aligned and "t" not in seen:
+                seen["t"] = t
+
+        r = et.fly(traj, seed, 10.0, wind_walk=False, on_tick=on_tick)
+        assert r.filt.alignment_restarts >= 2 and seen["t"] > 2.5, (seed, r.filt.alignment_restarts, seen)
+        assert np.degrees(np.max(np.abs(r.err[0, 9:12]))) < 0.4, (seed, r.err[0, 9:12])
+        assert np.degrees(np.max(np.linalg.norm(r.err[:, 0:3], axis=1))) < 3.0
+    still = et.fly(lambda t: traj(0.0), 0, 3.0, wind_walk=False)
+    assert still.filt.alignment_restarts == 0                   # at rest: aligned at the first try
+
+
 def test_with_the_receivers_correlated_error_the_position_follows_the_gps():
     """The default receiver's error is correlated over 60 s: the filter cannot average it away and
     the position error is the receiver's own (1.5 m per horizontal axis, 3 m vertical, the

@@ -111,6 +111,21 @@ def test_thesis_flights_on_the_estimate_meet_the_bounds():
     assert not missed, "\n".join(missed)
 
 
+@pytest.mark.parametrize("name, attitude_rms_deg", [("hybrid_quadrotor", 3.0), ("hybrid_plane", 8.0)])
+def test_started_in_the_air_in_a_wind_the_filter_aligns_once_settled(name, attitude_rms_deg):
+    """Started hovering at 10 m in a 3.6 m/s wind, the vehicle settles into the air for a few
+    seconds; the filter aligned in its first second and took its pitching (8 deg/s) as gyro bias,
+    its estimate span round and, flown on it from the convergence, both vehicles crashed within 6 s.
+    Now the alignment waits until the vehicle is still. (The quadplane's attitude estimate hovering
+    in that wind is 6.3 deg RMS, the tail-sitter's 1.2: not this test's subject.)"""
+    from sitl.physics.wind import Wind, WindParams
+    w = Wind.from_params(WindParams(steady_ned_mps=(3.0, -2.0, 0.0)), duration_s=400)
+    f = fly(name, [0, 0, -10], [[60, -40, -10]], wind=w, estimator=True, duration_s=90)
+    _report(name, f)
+    assert f.crashed is None
+    assert f.metrics["est_attitude_rms_deg"] < attitude_rms_deg
+
+
 def test_csv_has_the_estimate_beside_the_truth(tmp_path):
     f = fly("hybrid_quadrotor", [0, 0, -30], [[0, 5, -30]], duration_s=15, estimator=True)
     path = f.to_csv(tmp_path / "truth.csv")
