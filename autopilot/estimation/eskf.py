@@ -668,10 +668,12 @@ class Eskf:
                 a = slope * lag                          # the field rotated on to the alignment's instant
                 m = m * math.cos(a) + np.cross(down, m) * math.sin(a) + down * (down @ m) * (1.0 - math.cos(a))
         bias = w - rate_d * down                        # the mean rate less the rotation seen
-        if float(np.linalg.norm(bias)) > p.alignment_max_rate_radps:
+        if float(np.linalg.norm(bias)) > p.alignment_max_rate_radps or abs(rate_d) > p.alignment_max_turn_radps:
             # moving, not a gyro bias (a vehicle started in the air settles into the wind: taken as
             # bias, 8 deg/s of pitching span the estimate round and the tail-sitter flown on it
-            # crashed): average again
+            # crashed), or turning about the vertical faster than the fit of a steady turn serves
+            # (the quadplane weathervaning in the air at up to 20 deg/s was aligned 20 deg off in
+            # heading; parked, the wind turns it on its gear at up to 4 deg/s): average again
             self._restart_alignment()
             self.alignment_restarts += 1
             return

@@ -76,6 +76,9 @@ class EstimatorParams(TomlParams):
         The largest mean body rate, less the turn about the vertical fitted from the field, taken
         as the gyro bias at alignment (rad/s); above it the vehicle is moving (rocked, or settling
         into a wind in the air) and the averaging starts again.
+    alignment_max_turn_radps : float
+        The fastest turn about the vertical (fitted from the field's heading) the alignment takes
+        out of the gyro bias (rad/s); faster, the averaging starts again.
     static_velocity_sigma_mps : float
         Before the first GPS fix the vehicle is taken as at rest: a zero velocity fused with this sigma.
     aiding_timeout_s : float
@@ -118,6 +121,7 @@ class EstimatorParams(TomlParams):
         "airspeed_gate_sigma": (1.0, 100.0),
         "alignment_time_s": (0.01, 60.0),
         "alignment_max_rate_radps": (1e-4, 1.0),
+        "alignment_max_turn_radps": (1e-4, 10.0),
         "static_velocity_sigma_mps": (0.01, 10.0),
         "aiding_timeout_s": (0.1, 60.0),
         "gps_reset_timeout_s": (0.1, 600.0),
@@ -162,6 +166,7 @@ class EstimatorParams(TomlParams):
     # modes
     alignment_time_s: float = field(default=1.0, metadata={"check": positive})
     alignment_max_rate_radps: float = field(default=0.035, metadata={"check": positive})
+    alignment_max_turn_radps: float = field(default=0.1, metadata={"check": positive})
     static_velocity_sigma_mps: float = field(default=0.3, metadata={"check": positive})
     aiding_timeout_s: float = field(default=5.0, metadata={"check": positive})
     gps_reset_timeout_s: float = field(default=10.0, metadata={"check": positive})

@@ -28,7 +28,8 @@ from sitl.sensors.tick import TickSensors
 
 PLANT_DT_S = 1e-3
 PER = 10                       # plant steps a controller tick (100 Hz)
-#: measured over 30 s from convergence (docs/estimator.md): attitude at most 2.5 deg, tilt 1.1 deg
+#: measured over 30 s from convergence (docs/estimator.md; seeds 0-2, five directions in 7 m/s): attitude
+#: at most 3.3 deg, tilt 1.4 deg
 ATTITUDE_BOUND_DEG = 3.5
 TILT_BOUND_DEG = 1.5
 

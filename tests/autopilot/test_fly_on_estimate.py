@@ -111,19 +111,21 @@ def test_thesis_flights_on_the_estimate_meet_the_bounds():
     assert not missed, "\n".join(missed)
 
 
-@pytest.mark.parametrize("name, attitude_rms_deg", [("hybrid_quadrotor", 3.0), ("hybrid_plane", 8.0)])
-def test_started_in_the_air_in_a_wind_the_filter_aligns_once_settled(name, attitude_rms_deg):
+@pytest.mark.parametrize("name", ["hybrid_quadrotor", "hybrid_plane"])
+def test_started_in_the_air_in_a_wind_the_filter_aligns_once_settled(name):
     """Started hovering at 10 m in a 3.6 m/s wind, the vehicle settles into the air for a few
     seconds; the filter aligned in its first second and took its pitching (8 deg/s) as gyro bias,
-    its estimate span round and, flown on it from the convergence, both vehicles crashed within 6 s.
-    Now the alignment waits until the vehicle is still. (The quadplane's attitude estimate hovering
-    in that wind is 6.3 deg RMS, the tail-sitter's 1.2: not this test's subject.)"""
+    its estimate span round and, flown on it from the convergence, both vehicles crashed within 6-12
+    s. Now the alignment waits until the vehicle is still, and until the quadplane has stopped
+    weathervaning (turning at up to 20 deg/s, it was aligned 20 deg off in heading and its
+    estimator failsafe landed it 10 m short): the tail-sitter's attitude estimate 1.2 deg RMS, the
+    quadplane's 2.1."""
     from sitl.physics.wind import Wind, WindParams
     w = Wind.from_params(WindParams(steady_ned_mps=(3.0, -2.0, 0.0)), duration_s=400)
     f = fly(name, [0, 0, -10], [[60, -40, -10]], wind=w, estimator=True, duration_s=90)
     _report(name, f)
     assert f.crashed is None
-    assert f.metrics["est_attitude_rms_deg"] < attitude_rms_deg
+    assert f.metrics["est_attitude_rms_deg"] < 3.0 and f.metrics["final_error_m"] < 5.0
 
 
 def test_csv_has_the_estimate_beside_the_truth(tmp_path):
