@@ -559,6 +559,13 @@ class Autopilot:
         the reference or the low-passed airspeed, whichever is more, at least 1 m/s."""
         return max(self.v_ref, self._airspeed_lp, 1.0)
 
+    def _slew_heading(self, off_rad: float, rate_degps: float, dt: float) -> float:
+        """Turn the heading reference by ``off_rad`` (rad), at most ``rate_degps`` (deg/s) for ``dt``
+        (s); returns that largest step (rad)."""
+        step = math.radians(rate_degps) * dt
+        self.heading_ref = wrap_pi(self.heading_ref + min(step, max(-step, off_rad)))
+        return step
+
     def _crabbed(self, bearing: float, airspeed_mps: float) -> float:
         """The heading (rad) whose track points along ``bearing`` in the low-passed wind at
         ``airspeed_mps`` (the crab at most asin 0.9)."""
@@ -1051,8 +1058,7 @@ class Autopilot:
         if self._yaw_rate_cmd is not None:
             self.heading_ref = wrap_pi(self.heading_ref + self._yaw_rate_cmd * dt)
         elif self._yaw_cmd is not None:
-            step = math.radians(YAW_RATE_MAX_DEGPS) * dt
-            self.heading_ref = wrap_pi(self.heading_ref + min(step, max(-step, wrap_pi(self._yaw_cmd - self.heading_ref))))
+            self._slew_heading(wrap_pi(self._yaw_cmd - self.heading_ref), YAW_RATE_MAX_DEGPS, dt)
 
     def set_speed(self, speed_mps: float) -> CommandResult:
         if not np.isfinite(speed_mps) or speed_mps <= 0:
@@ -1739,8 +1745,7 @@ class Autopilot:
             # hover on the hold point, turning the heading reference towards the target
             brg = math.atan2(self.target[1] - pos[1], self.target[0] - pos[0])
             err = wrap_pi(brg - self.heading_ref)
-            step = math.radians(ALIGN_RATE_DEGPS) * dt
-            self.heading_ref = wrap_pi(self.heading_ref + min(step, max(-step, err)))
+            step = self._slew_heading(err, ALIGN_RATE_DEGPS, dt)
             # (envelope: the rate the LQRs are given: towards the target at the reference's rate
             # until the nose is within a second of it, whether or not the reference is there)
             yaw_rate = min(step, max(-step, wrap_pi(brg - wing_heading(q)) * dt / ALIGN_RATE_TAU_S)) / dt
@@ -1965,8 +1970,7 @@ class Autopilot:
                     left = wrap_pi(into - self.heading_ref)
                     if ahead * left > 0.0 and abs(ahead) < abs(left):
                         self.heading_ref = wrap_pi(self.heading_ref + ahead)
-                    step = math.radians(ALIGN_RATE_DEGPS) * dt
-                    self.heading_ref = wrap_pi(self.heading_ref + min(step, max(-step, wrap_pi(into - self.heading_ref))))
+                    self._slew_heading(wrap_pi(into - self.heading_ref), ALIGN_RATE_DEGPS, dt)
             elif envelope and self.p.span_wind_mps > 0.0 and not self._stick_flying and not self.v_ref > 0.0 \
                     and (self.phase in (HOLD, ARRIVE) or (self.phase in (TAKEOFF, LANDING) and self.home[2] - pos_l[2]
                                                           > TAKEOFF_CLEAR_REACHES * self._reach_m)) \
@@ -1986,8 +1990,7 @@ class Autopilot:
                     off = wrap_pi(across - self.heading_ref)
                     if abs(off) > 0.5 * math.pi:                 # the nearer of the two
                         off = wrap_pi(off + math.pi)
-                    step = math.radians(ALIGN_RATE_DEGPS) * dt
-                    self.heading_ref = wrap_pi(self.heading_ref + min(step, max(-step, off)))
+                    self._slew_heading(off, ALIGN_RATE_DEGPS, dt)
         # ---------------- the control law (compiled, :func:`_control_law`)
         # The axial carrot: a position reference at most a few metres ahead, a velocity towards
         # it.  The gain sets' weights: by airspeed, and start/stop by distance (departing vs

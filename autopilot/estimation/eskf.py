@@ -741,12 +741,15 @@ class Eskf:
                 P -= K @ PHt.T
                 self.P = 0.5 * (P + P.T)
                 self._inject(K @ nu)
-        ok = nis <= threshold
-        inn = Innovation(t_s, nu, S, nis, nis / threshold, ok)
+        return self._keep(name, Innovation(t_s, nu, S, nis, nis / threshold, nis <= threshold))
+
+    def _keep(self, name: str, inn: Innovation) -> Innovation:
+        """A fusion's innovation kept as the last of ``name`` (a pending scalar one of the compiled
+        tick superseded) and counted as fused or rejected."""
         self._innovations[name] = inn
         if self._pending:
             self._pending.pop(name, None)
-        if ok:
+        if inn.accepted:
             self.fused[name] += 1
         else:
             self.rejected[name] += 1
@@ -1018,16 +1021,9 @@ class Eskf:
         them; returns whether it was accepted."""
         nis = row[0]
         threshold = self._threshold[name]
-        ok = nis <= threshold
         S = np.array(row[4:13]).reshape(3, 3)[:m, :m].copy()
-        self._innovations[name] = Innovation(t_s, np.array(row[1:1 + m]), S, nis, nis / threshold, ok)
-        if self._pending:
-            self._pending.pop(name, None)
-        if ok:
-            self.fused[name] += 1
-        else:
-            self.rejected[name] += 1
-        return ok
+        return self._keep(name, Innovation(t_s, np.array(row[1:1 + m]), S, nis, nis / threshold,
+                                           nis <= threshold)).accepted
 
     def _record(self, name: str, t_s: float, row) -> None:
         """A scalar measurement's innovation and counters (``row``: NIS, innovation, its variance), as
