@@ -1980,7 +1980,7 @@ class Autopilot:
                 # belly or its back: the section is symmetric), and its axial sets' closed loops
                 # are unstable from 7-8 m/s of air there; with the air along the span it leans
                 # into it as a quadrotor does.  In 12 m/s of wind and moderate turbulence it held
-                # its point within 2.1 m and 0.5 m of height, where broadside it tumbled and fell
+                # its point within 2.0 m and 0.5 m of height, where broadside it tumbled and fell
                 # 20 m (docs/guidance.md).  Only hovering: slower than the axial speed over the
                 # ground (turned while still braking from the wing at 7 m/s, one pitched over
                 # and fell 27 m) and clear of the ground (turned just after lift-off, one tumbled)

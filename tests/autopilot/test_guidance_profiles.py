@@ -720,6 +720,8 @@ def test_the_tail_sitter_hovers_with_its_span_into_the_wind():
     assert abs(wrap_pi(2.0 * (heading - across))) < math.radians(2.0)     # the span along the wind
     assert low > 29.0 and off < 3.0
     low_broadside, _, heading, _ = _hover_in_wind(0.0)
+    print(f"\nhovering in 12 m/s on its belly: span into the wind, lowest {low:.2f} m of 30, at most {off:.2f} m "
+          f"off after 15 s; broadside, lowest {low_broadside:.2f} m")
     assert heading == 0.0 and low_broadside < 20.0
 
 
