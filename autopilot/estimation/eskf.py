@@ -389,6 +389,8 @@ class Eskf:
             [math.cos(i) * math.cos(d), math.cos(i) * math.sin(d), math.sin(i)])
         self._declination_rad = d
         self._axis = np.array(p.airspeed_axis, dtype=float)
+        self._axis_l = tuple(self._axis.tolist())
+        self._sin_max_elevation = math.sin(math.radians(p.airspeed_max_elevation_deg))
         g2 = lambda s: s * s          # noqa: E731
         self.psd = np.array([g2(p.gyro_noise_density_radps_rthz)] * 3 + [g2(p.accel_noise_density_mps2_rthz)] * 3
                             + [0.0] * 3 + [g2(p.gyro_bias_random_walk_radps2_rthz)] * 3
@@ -889,11 +891,21 @@ class Eskf:
         nu, H = mag_heading_numpy(self.x, B, self._declination_rad, m_b)
         self._fuse("mag", float(reading.t_s), H, np.array([nu]), np.array([r]))
 
+    def pitot_level(self) -> bool:
+        """The pitot's axis, by the estimated attitude, within ``airspeed_max_elevation_deg`` of the
+        horizontal: only then does its reading tell the (horizontal) wind."""
+        qw, qx, qy, qz = self.x[0:4].tolist()
+        ax, ay, az = self._axis_l
+        # the down component of R(q) a (R's third row)
+        down = 2.0 * (qx * qz - qw * qy) * ax + 2.0 * (qy * qz + qw * qx) * ay + (1.0 - 2.0 * (qx * qx + qy * qy)) * az
+        return abs(down) <= self._sin_max_elevation
+
     def update_airspeed(self, reading) -> None:
         """Fuse an airspeed reading (:class:`sitl.sensors.airspeed.AirspeedReading`): its indicated
         airspeed along the pitot, above ``airspeed_min_mps`` only."""
         ias = float(reading.indicated_airspeed_mps)
-        if not (self.aligned and self.position_initialised) or ias < self.params.airspeed_min_mps or self._on_ground:
+        if (not (self.aligned and self.position_initialised) or ias < self.params.airspeed_min_mps or self._on_ground
+                or not self.pitot_level()):
             return
         x = self.x
         if self._last_baro is not None:
@@ -967,7 +979,7 @@ class Eskf:
             if not gps_new:                          # (else after the GPS, below)
                 air_new = False
                 ias = float(air.indicated_airspeed_mps)
-                if ias >= self.params.airspeed_min_mps and not self._on_ground:
+                if ias >= self.params.airspeed_min_mps and not self._on_ground and self.pitot_level():
                     rho = self._last_baro[2] / (_R_AIR * self._last_baro[3]) if self._last_baro is not None else _RHO0
                     k = math.sqrt(rho / _RHO0)
                     r_air = (self.params.airspeed_noise_sigma_Pa / (_RHO0 * ias)) ** 2

@@ -58,6 +58,14 @@ class EstimatorParams(TomlParams):
     airspeed_min_mps : float
         Indicated airspeeds below this are not fused (the noise through the square root reads
         1-3 m/s in hover).
+    airspeed_max_elevation_deg : float
+        Readings are fused only while the pitot's axis is within this angle of the horizontal
+        (deg). The filter's wind is horizontal, so the reading tells it the wind only through the
+        axis's horizontal part, ``cos(elevation)``, and an unmodelled vertical air speed ``w``
+        (turbulence, a climb's error) reads as ``w tan(elevation)`` of horizontal wind: a
+        tail-sitter climbing nose-up at 6 m/s, its pitot along the thrust axis, made 15 m/s of
+        wind out of 1 m/s within 2 s and dived into the ground on it. ArduPilot fuses airspeed
+        in fixed-wing flight only.
     gps_latency_s : float
         Age of the GPS's position and velocity (s); the filter predicts the measurement back by it.
     gps_use_reported_accuracy : bool
@@ -110,6 +118,7 @@ class EstimatorParams(TomlParams):
         "airspeed_axis": (-1.0, 1.0),
         "airspeed_noise_sigma_Pa": (0.01, 100.0),
         "airspeed_min_mps": (0.0, 50.0),
+        "airspeed_max_elevation_deg": (0.0, 90.0),
         "gps_latency_s": (0.0, 2.0),
         "gps_horizontal_sigma_m": (0.01, 100.0),
         "gps_vertical_sigma_m": (0.01, 200.0),
@@ -151,6 +160,7 @@ class EstimatorParams(TomlParams):
     airspeed_axis: tuple[float, float, float] = field(default=(1.0, 0.0, 0.0), metadata={"check": _unit3})
     airspeed_noise_sigma_Pa: float = field(default=1.55, metadata={"check": positive})
     airspeed_min_mps: float = field(default=5.0, metadata={"check": nonnegative})
+    airspeed_max_elevation_deg: float = field(default=45.0, metadata={"check": nonnegative})
     gps_latency_s: float = field(default=0.1, metadata={"check": nonnegative})
     gps_use_reported_accuracy: bool = True
     gps_horizontal_sigma_m: float = field(default=1.5, metadata={"check": positive})

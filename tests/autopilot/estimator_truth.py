@@ -90,6 +90,18 @@ def straight(speed_mps: float = 13.0, start_s: float = 3.0, ramp_s: float = 10.0
     return traj
 
 
+def climb(speed_mps: float = 7.0, pitch_deg: float = 84.0, start_s: float = 3.0, ramp_s: float = 4.0,
+          yaw_deg: float = 40.0, down_m: float = -10.0):
+    """A tail-sitter's take-off: on its tail (body x up, ``pitch_deg`` above the horizon), at rest
+    until ``start_s``, then climbing vertically, the speed ramped to ``speed_mps`` over ``ramp_s``."""
+    q = quat_from_euler(0.0, math.radians(pitch_deg), math.radians(yaw_deg))
+
+    def traj(t):
+        s, si, _ = _smooth((t - start_s) / ramp_s)
+        return np.array([0.0, 0.0, down_m - speed_mps * ramp_s * si]), np.array([0.0, 0.0, -speed_mps * s]), q
+    return traj
+
+
 def sensor_params(white_gps: bool = True, scale_errors: bool = False, time_to_fix_s: float = 0.0) -> SensorParams:
     """The default sensors, the IMU at the 100 Hz tick; ``white_gps``: the GPS's position error
     decorrelated between its samples (the filter models it as white); no scale errors unless asked
@@ -122,7 +134,7 @@ class Run:
 def fly(traj, seed: int, duration_s: float, sensors: SensorParams | None = None,
         params: EstimatorParams = EstimatorParams(), wind_ne_mps=None, gps_filter=None, on_tick=None,
         record_every: int = 10, wind_walk: bool = True, use_jit: bool | None = None,
-        rotor_speeds_radps=None) -> Run:
+        rotor_speeds_radps=None, wind_down_mps: float = 0.0) -> Run:
     """Fly ``traj`` for ``duration_s`` through the sensor suite (seed ``seed``) and the filter.
 
     ``wind_ne_mps``: the wind at the start (default: drawn from the filter's prior, seeded), a random
@@ -130,13 +142,15 @@ def fly(traj, seed: int, duration_s: float, sensors: SensorParams | None = None,
     ``gps_filter(t_s, reading) -> reading or None``: what reaches the filter of each GPS reading
     (a loss, a glitch); ``on_tick(t_s, filt)``: called after each tick; the error state is
     recorded every ``record_every`` ticks; ``use_jit``: the filter's (default: numba's switch);
-    ``rotor_speeds_radps``: constant rotor speeds for the IMU's vibration (default: none).
+    ``rotor_speeds_radps``: constant rotor speeds for the IMU's vibration (default: none);
+    ``wind_down_mps``: a steady vertical air speed, which the pitot reads and the filter does not
+    model (its wind is horizontal).
     """
     sensors = sensors or sensor_params()
     rng = np.random.default_rng(10_000 + seed)
     wind = (rng.normal(0.0, params.wind_init_sigma_mps, 2) if wind_ne_mps is None
             else np.asarray(wind_ne_mps, dtype=float))
-    wind3 = np.array([wind[0], wind[1], 0.0])
+    wind3 = np.array([wind[0], wind[1], float(wind_down_mps)])
     # the wind wanders as the filter's model has it (a random walk), so that NEES tests the model
     walk = params.wind_random_walk_mps_rts * math.sqrt(TICK_S) if wind_walk else 0.0
     suite = SensorSuite(sensors, seed=seed, home=HOME)

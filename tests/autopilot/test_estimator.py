@@ -108,6 +108,27 @@ def test_the_airspeed_is_fused_only_above_its_threshold_and_the_circle_finds_the
     assert rms < 0.5
 
 
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_pitot_pointing_up_is_not_fused_and_the_wind_holds(seed):
+    """A tail-sitter's take-off: its pitot along the thrust axis, 84 deg above the horizon, reads the
+    7 m/s climb, and 1.5 m/s of downdraft the filter does not model (its wind is horizontal). With
+    the axis over ``airspeed_max_elevation_deg`` (45) above the horizon nothing is fused and the
+    wind estimate stays within its prior; fused anyway (the limit at 90 deg, the filter before the
+    limit) the reading's 1.5 m/s of unmodelled air is explained as ``1.5 tan(84 deg)`` = 14 m/s of
+    horizontal wind, which the campaigns' tail-sitters took off into and flew on until they dived
+    into the ground."""
+    kw = dict(wind_ne_mps=(1.0, -0.5), wind_walk=False, wind_down_mps=1.5)
+    gated = et.fly(et.climb(), seed, 12.0, **kw)
+    fused = et.fly(et.climb(), seed, 12.0, params=EstimatorParams(airspeed_max_elevation_deg=90.0), **kw)
+    w_gated = float(np.max(np.linalg.norm(gated.err[:, 15:17], axis=1)))
+    w_fused = float(np.max(np.linalg.norm(fused.err[:, 15:17], axis=1)))
+    print(f"seed {seed}: wind error at most {w_gated:.2f} m/s with the limit, {w_fused:.1f} m/s fused "
+          f"({fused.status.fused['airspeed']} readings)")
+    assert gated.status.fused["airspeed"] == 0 and gated.status.rejected["airspeed"] == 0
+    assert fused.status.fused["airspeed"] > 100
+    assert w_gated < 2.0 < 3.0 < w_fused
+
+
 def test_on_the_ground_the_airspeed_is_not_fused_and_the_wind_is_held():
     """Told it is on the ground (``set_on_ground``, from 13 to 19 s of the circle: the pitot reads
     above 5 m/s all along), the filter fuses no airspeed and holds the wind states: their estimate
