@@ -34,6 +34,8 @@ with its error (outcome ``error``), never fatal: :func:`fly_run` returns a resul
 """
 from __future__ import annotations
 
+import dataclasses
+
 import json
 import math
 import traceback
@@ -186,6 +188,9 @@ def fly_inputs(spec: CampaignSpec, inputs: RunInputs, full: bool = True) -> Flow
         from autopilot.parameters import SimParameters
         from sitl.sensors.tick import TickSensors
         sensors = TickSensors.for_vehicle(plant, tick, seed=spec.faults.sensor_seed)
+        if spec.faults.gps_time_to_fix_s is not None:
+            gps = sensors.suite.gps
+            gps.params = dataclasses.replace(gps.params, time_to_fix_s=spec.faults.gps_time_to_fix_s)
         onboard = OnboardEstimator.for_vehicle(_nominal(spec)[0])
         failsafe = EstimatorFailsafe()
         sim = SimParameters(sensors.faults)

@@ -373,9 +373,12 @@ class Faults:
     ``autopilot.fly(..., estimator=True)``: it holds on the truth until the filter has converged,
     then the legs start) and ``schedule`` sets sensor faults by their SIM_* parameters, each
     ``{at_s, param, value}``, at times counted from then. ``sensor_seed``: the sensors' seed (default:
-    the vehicle file's ``sensors.seed``)."""
+    the vehicle file's ``sensors.seed``). ``gps_time_to_fix_s``: the receiver's time to its first
+    fix (default: the vehicle file's, a cold start); a hot start's second or so keeps the vehicle
+    from waiting parked in the run's wind."""
     schedule: Any = field(default=(), metadata={"faults": True})
     sensor_seed: int | None = field(default=None, metadata={"check": in_range(0, 2 ** 31 - 1)})
+    gps_time_to_fix_s: float | None = field(default=None, metadata={"check": in_range(0.0, 3600.0)})
 
 
 @dataclass(frozen=True)
@@ -599,6 +602,8 @@ def fingerprint(spec: CampaignSpec) -> str:
     d.pop("description")
     if d.get("faults") is None:
         d.pop("faults", None)            # (a spec without faults keeps the fingerprint it had)
+    elif d["faults"].get("gps_time_to_fix_s") is None:
+        d["faults"].pop("gps_time_to_fix_s", None)      # (and one without a time to fix, its own)
     d["output"] = {"track_hz": d["output"]["track_hz"]}     # the rest of [output] changes no table
     h = hashlib.sha256(json.dumps(d, sort_keys=True).encode())
     try:
