@@ -88,7 +88,7 @@ TH, VEL, POS, BG, BA, WIND, BARO = 0, 3, 6, 9, 12, 15, 17
 #: sea-level ISA density (kg/m^3) and the gas constant of air (J/(kg K)), as sitl.physics.atmosphere
 _RHO0 = 101325.0 / (287.05287 * 288.15)
 _R_AIR = 287.05287
-_MEASUREMENTS = ("gps_vel", "gps_pos", "baro", "mag", "airspeed", "static")
+_MEASUREMENTS = ("gps_vel", "gps_pos", "baro", "mag", "airspeed", "static", "sideslip")
 #: a vector argument of the tick kernel that it does not read
 _NO_VECTOR = np.zeros(3)
 
@@ -413,6 +413,7 @@ class Eskf:
             "mag": gate_threshold(p.mag_gate_sigma, 1),
             "airspeed": gate_threshold(p.airspeed_gate_sigma, 1),
             "static": gate_threshold(5.0, 3),
+            "sideslip": gate_threshold(p.airspeed_gate_sigma, 1),
         }
         if use_jit is None:
             from autopilot.estimation.kernels import JIT_ENABLED
@@ -474,6 +475,8 @@ class Eskf:
         self._pending: dict = {}
         self._seen = {}
         self._on_ground = False
+        self._fly_forward = False
+        self._next_sideslip_s = -math.inf
 
     @property
     def innovations(self) -> dict:
@@ -530,6 +533,12 @@ class Eskf:
         """Whether the vehicle is on the ground (not flying), as the host last said
         (:meth:`set_on_ground`; False until it says: the filter then fuses as in flight)."""
         return self._on_ground
+
+    def set_fly_forward(self, fly_forward: bool) -> None:
+        """Tell the filter whether the vehicle flies forward on its wing (ArduPilot's
+        ``set_fly_forward``): only then is "no sideslip" fused with the airspeed
+        (``sideslip_noise_sigma_rad``)."""
+        self._fly_forward = bool(fly_forward)
 
     def set_on_ground(self, on_ground: bool) -> None:
         """Tell the filter whether the vehicle is on the ground (disarmed, or touching it), as
@@ -621,6 +630,7 @@ class Eskf:
             a[0] += f
             a[1] += w
             a[2] += 1
+            self._align_f.append(f.tolist())
             self.t_s = t_s
             if t_s - a[5] >= self.params.alignment_time_s and a[4] > 0:
                 self._do_align()
@@ -639,6 +649,17 @@ class Eskf:
         """The alignment's averages emptied: it starts again at the next IMU sample."""
         self._align = [np.zeros(3), np.zeros(3), 0, np.zeros(3), 0, None]   # f sum, w sum, n, m sum, n, t0
         self._align_mag, self._align_mag_t = [], []     # the field's samples and their times, for the alignment
+        self._align_f = []                               # the specific force's samples, for its steadiness
+
+    def _accel_change(self) -> float:
+        """The largest difference between the specific force's mean over a quarter of the
+        alignment's samples and over all of them (m/s^2): how much the vehicle was accelerated
+        (vibration averages out of a quarter's mean)."""
+        F = np.array(self._align_f)
+        if len(F) < 8:
+            return 0.0
+        mean = F.mean(axis=0)
+        return max(float(np.linalg.norm(q.mean(axis=0) - mean)) for q in np.array_split(F, 4))
 
     def _do_align(self) -> None:
         p = self.params
@@ -670,7 +691,8 @@ class Eskf:
                 a = slope * lag                          # the field rotated on to the alignment's instant
                 m = m * math.cos(a) + np.cross(down, m) * math.sin(a) + down * (down @ m) * (1.0 - math.cos(a))
         bias = w - rate_d * down                        # the mean rate less the rotation seen
-        if float(np.linalg.norm(bias)) > p.alignment_max_rate_radps or abs(rate_d) > p.alignment_max_turn_radps:
+        if (float(np.linalg.norm(bias)) > p.alignment_max_rate_radps or abs(rate_d) > p.alignment_max_turn_radps
+                or self._accel_change() > p.alignment_max_accel_change_mps2):
             # moving, not a gyro bias (a vehicle started in the air settles into the wind: taken as
             # bias, 8 deg/s of pitching span the estimate round and the tail-sitter flown on it
             # crashed), or turning about the vertical faster than the fit of a steady turn serves
@@ -900,6 +922,27 @@ class Eskf:
         down = 2.0 * (qx * qz - qw * qy) * ax + 2.0 * (qy * qz + qw * qx) * ay + (1.0 - 2.0 * (qx * qx + qy * qy)) * az
         return abs(down) <= self._sin_max_elevation
 
+    def _fuse_sideslip(self, t_s: float) -> None:
+        """Fuse "no sideslip" (``beta = v / u`` of the air velocity in body axes, zero), flying
+        forward, at most every ``sideslip_interval_s``; called where an airspeed reading is fused."""
+        if not self._fly_forward or t_s < self._next_sideslip_s:
+            return
+        p = self.params
+        self._next_sideslip_s = t_s + p.sideslip_interval_s - 1e-9
+        x = self.x
+        R = quat_to_dcm(x[0:4])
+        air_b = R.T @ (x[4:7] - np.array([x[16], x[17], 0.0]))
+        u, v = float(air_b[0]), float(air_b[1])
+        if u < p.airspeed_min_mps:
+            return
+        g = np.array([-v / (u * u), 1.0 / u, 0.0])          # d beta / d air_b
+        H = np.zeros((1, N_ERROR))
+        H[0, TH:TH + 3] = g @ skew(air_b)
+        gv = R @ g                                           # (g R^T)^T
+        H[0, VEL:VEL + 3] = gv
+        H[0, WIND:WIND + 2] = -gv[:2]
+        self._fuse("sideslip", t_s, H, np.array([-v / u]), np.array([p.sideslip_noise_sigma_rad ** 2]))
+
     def update_airspeed(self, reading) -> None:
         """Fuse an airspeed reading (:class:`sitl.sensors.airspeed.AirspeedReading`): its indicated
         airspeed along the pitot, above ``airspeed_min_mps`` only."""
@@ -917,9 +960,10 @@ class Eskf:
         if self.use_jit:
             pred = self._airspeed_row(x, self._axis, k, self._H3, self._R3)
             self._fuse("airspeed", float(reading.t_s), self._H3, np.array([ias - pred]), np.array([sigma ** 2]))
-            return
-        pred, H = airspeed_numpy(x, self._axis, k)
-        self._fuse("airspeed", float(reading.t_s), H, np.array([ias - pred]), np.array([sigma ** 2]))
+        else:
+            pred, H = airspeed_numpy(x, self._axis, k)
+            self._fuse("airspeed", float(reading.t_s), H, np.array([ias - pred]), np.array([sigma ** 2]))
+        self._fuse_sideslip(float(reading.t_s))
 
     def process(self, sample) -> None:
         """Take a tick's sensor sample (:class:`sitl.sensors.tick.SensorSample`, or anything with
@@ -1000,6 +1044,7 @@ class Eskf:
                     self._record("baro", float(baro.t_s), rows[1])
                 if todo & 8:
                     self._record("airspeed", float(air.t_s), rows[2])
+                    self._fuse_sideslip(float(air.t_s))
         if gps_new:
             self.update_gps(gps)
         if air_new:

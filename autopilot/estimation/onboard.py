@@ -134,14 +134,16 @@ class OnboardEstimator:
             self._estimate(f.x, np.zeros(13), np.zeros(3), True, np.zeros(3), np.zeros(3), np.zeros(3))
 
     # ------------------------------------------------------------------ each tick
-    def step(self, truth, armed: bool | None = None):
+    def step(self, truth, armed: bool | None = None, fly_forward: bool | None = None):
         """Run the filter on ``truth.sensors`` and return the estimated sample (the truth itself when
         the sample carries no sensor readings: ``--sensors ideal``).
 
         ``armed``: the autopilot's arming state, from its last step (None: not known). The filter is
         told the vehicle is on the ground (:meth:`~autopilot.estimation.eskf.Eskf.set_on_ground`: no
         airspeed fused, the wind held) while it is disarmed or touching the ground (``contacts``, the
-        landing detector's stand-in), and flying otherwise."""
+        landing detector's stand-in), and flying otherwise. ``fly_forward``: the autopilot flies on
+        the wing (:meth:`~autopilot.estimation.eskf.Eskf.set_fly_forward`: "no sideslip" fused;
+        None: unchanged)."""
         sens = getattr(truth, "sensors", None)
         self._truth = truth
         if sens is None:
@@ -149,6 +151,8 @@ class OnboardEstimator:
             return truth
         f = self.filter
         f.set_on_ground(armed is False or truth.contacts > 0)
+        if fly_forward is not None:
+            f.set_fly_forward(fly_forward)
         f.process(sens)
         x = f.x
         if self._estimate is not None:

@@ -66,6 +66,13 @@ class EstimatorParams(TomlParams):
         tail-sitter climbing nose-up at 6 m/s, its pitot along the thrust axis, made 15 m/s of
         wind out of 1 m/s within 2 s and dived into the ground on it. ArduPilot fuses airspeed
         in fixed-wing flight only.
+    sideslip_noise_sigma_rad : float
+        The synthetic sideslip measurement's noise, one sigma (rad): in forward flight (the host's
+        :meth:`~autopilot.estimation.eskf.Eskf.set_fly_forward`) the filter fuses "no sideslip",
+        as ArduPilot's EKF3 does for planes, which makes the wind across the heading observable
+        (one pitot measures only the wind along it).
+    sideslip_interval_s : float
+        The least time between two sideslip fusions (s).
     gps_latency_s : float
         Age of the GPS's position and velocity (s); the filter predicts the measurement back by it.
     gps_use_reported_accuracy : bool
@@ -87,6 +94,14 @@ class EstimatorParams(TomlParams):
     alignment_max_turn_radps : float
         The fastest turn about the vertical (fitted from the field's heading) the alignment takes
         out of the gyro bias (rad/s); faster, the averaging starts again.
+    alignment_max_accel_change_mps2 : float
+        The largest difference between the specific force averaged over a quarter of the
+        alignment's time and over all of it (m/s^2); above it the vehicle is being accelerated
+        (a parked vehicle slid and rocked by gusts) and the averaging starts again: the
+        alignment's tilt is the mean specific force's direction, so a mean acceleration ``a`` tilts
+        it by ``a / g`` (a tail-sitter slid 1 m/s north within its second of averaging was aligned
+        6 deg off, the filter then rejected the GPS's velocity and it crashed on take-off). A
+        steady acceleration cannot be told from a tilt by the IMU (only its changes can).
     static_velocity_sigma_mps : float
         Before the first GPS fix the vehicle is taken as at rest: a zero velocity fused with this sigma.
     aiding_timeout_s : float
@@ -119,6 +134,8 @@ class EstimatorParams(TomlParams):
         "airspeed_noise_sigma_Pa": (0.01, 100.0),
         "airspeed_min_mps": (0.0, 50.0),
         "airspeed_max_elevation_deg": (0.0, 90.0),
+        "sideslip_noise_sigma_rad": (0.001, 1.0),
+        "sideslip_interval_s": (0.0, 10.0),
         "gps_latency_s": (0.0, 2.0),
         "gps_horizontal_sigma_m": (0.01, 100.0),
         "gps_vertical_sigma_m": (0.01, 200.0),
@@ -131,6 +148,7 @@ class EstimatorParams(TomlParams):
         "alignment_time_s": (0.01, 60.0),
         "alignment_max_rate_radps": (1e-4, 1.0),
         "alignment_max_turn_radps": (1e-4, 10.0),
+        "alignment_max_accel_change_mps2": (1e-3, 100.0),
         "static_velocity_sigma_mps": (0.01, 10.0),
         "aiding_timeout_s": (0.1, 60.0),
         "gps_reset_timeout_s": (0.1, 600.0),
@@ -161,6 +179,8 @@ class EstimatorParams(TomlParams):
     airspeed_noise_sigma_Pa: float = field(default=1.55, metadata={"check": positive})
     airspeed_min_mps: float = field(default=5.0, metadata={"check": nonnegative})
     airspeed_max_elevation_deg: float = field(default=45.0, metadata={"check": nonnegative})
+    sideslip_noise_sigma_rad: float = field(default=0.1, metadata={"check": positive})
+    sideslip_interval_s: float = field(default=0.1, metadata={"check": nonnegative})
     gps_latency_s: float = field(default=0.1, metadata={"check": nonnegative})
     gps_use_reported_accuracy: bool = True
     gps_horizontal_sigma_m: float = field(default=1.5, metadata={"check": positive})
@@ -177,6 +197,7 @@ class EstimatorParams(TomlParams):
     alignment_time_s: float = field(default=1.0, metadata={"check": positive})
     alignment_max_rate_radps: float = field(default=0.035, metadata={"check": positive})
     alignment_max_turn_radps: float = field(default=0.1, metadata={"check": positive})
+    alignment_max_accel_change_mps2: float = field(default=0.3, metadata={"check": positive})
     static_velocity_sigma_mps: float = field(default=0.3, metadata={"check": positive})
     aiding_timeout_s: float = field(default=5.0, metadata={"check": positive})
     gps_reset_timeout_s: float = field(default=10.0, metadata={"check": positive})

@@ -77,16 +77,23 @@ def circle(radius_m: float = 50.0, speed_mps: float = 10.0, start_s: float = 3.0
 
 
 def straight(speed_mps: float = 13.0, start_s: float = 3.0, ramp_s: float = 10.0, heading_deg: float = 30.0,
-             down_m: float = -15.0):
-    """At rest until ``start_s``, then accelerating along a straight line to ``speed_mps`` over
-    ``ramp_s`` (peak 2 m/s^2 for the defaults), level."""
+             down_m: float = -15.0, crab_wind_ne_mps=None):
+    """At rest until ``start_s``, then accelerating along a straight line (track ``heading_deg``)
+    to ``speed_mps`` over ``ramp_s`` (peak 2 m/s^2 for the defaults), level. ``crab_wind_ne_mps``:
+    the nose along the velocity through that wind (crabbed, no sideslip, as a plane flies a track
+    in a cross wind) instead of along the track."""
     h = math.radians(heading_deg)
     u = np.array([math.cos(h), math.sin(h), 0.0])
     q = quat_from_euler(0.0, 0.0, h)
 
     def traj(t):
         s, si, _ = _smooth((t - start_s) / ramp_s)
-        return (np.array([0.0, 0.0, down_m]) + speed_mps * ramp_s * si * u, speed_mps * s * u, q)
+        v = speed_mps * s * u
+        if crab_wind_ne_mps is None:
+            return np.array([0.0, 0.0, down_m]) + speed_mps * ramp_s * si * u, v, q
+        air = v[:2] - np.asarray(crab_wind_ne_mps, dtype=float)
+        return (np.array([0.0, 0.0, down_m]) + speed_mps * ramp_s * si * u, v,
+                quat_from_euler(0.0, 0.0, math.atan2(air[1], air[0])))
     return traj
 
 
