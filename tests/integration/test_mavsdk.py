@@ -2,7 +2,8 @@
 ``python -m sitl --persona px4`` over UDP on 127.0.0.1, unmodified: connect, health all ok and
 armable, arm, takeoff, goto_location, offboard set_position_ned (and, in a flight of its own,
 set_velocity_ned and set_velocity_body; in another, ManualControl in Position; in another, a geofence uploaded
-and its breach handled), mission upload and run (progress
+and its breach handled; in another, the quadplane flown on its state estimate with ``--estimator on``,
+compared with the truth log), mission upload and run (progress
 and is_mission_finished), return_to_launch (tail-sitter) or land (quadplane), and the position,
 attitude, flight-mode and in-air telemetry.  MAVSDK expects PX4's mode encoding, hence the PX4 persona (docs/personas.md).
 
@@ -176,13 +177,13 @@ _PLANE_MISSION_HOPS = pytest.mark.xfail(reason="quadplane hover-hop oscillation 
 
 
 def px4_session(tmp_path, session, vehicle: str = "hybrid_quadrotor", duration_s: int = 600,
-                timeout_s: float = 300.0):
-    """Start ``python -m sitl --persona px4`` for ``vehicle`` and run the MAVSDK ``session(udp_port,
-    grpc_port, log)`` against it (:func:`run_guarded`), then stop both.  Returns ``(result, log,
-    wall_s, returncode, stderr)``."""
+                timeout_s: float = 300.0, options: tuple = ()):
+    """Start ``python -m sitl --persona px4`` for ``vehicle`` (with the further command-line
+    ``options``) and run the MAVSDK ``session(udp_port, grpc_port, log)`` against it
+    (:func:`run_guarded`), then stop both.  Returns ``(result, log, wall_s, returncode, stderr)``."""
     port = free_udp_port()
     proc = start_sitl("--vehicle", vehicle, "--persona", "px4", "--speedup", SPEEDUP, "--log-dir", tmp_path,
-                      "--duration", str(duration_s), "--out", f"udp:127.0.0.1:{port}", controller=None)
+                      "--duration", str(duration_s), *options, "--out", f"udp:127.0.0.1:{port}", controller=None)
     log: list = []
     grpc_port = free_tcp_port()
     t0 = time.monotonic()
@@ -530,3 +531,211 @@ def test_mavsdk_uploads_a_geofence_and_sees_a_breach_handled(tmp_path):
     assert half - 1.0 <= got["north_at_breach"] <= half + 5.0
     assert half <= got["north_held"] <= half + 10.0 and got["speed_held"] < 0.3
     assert any("fence" in t.lower() for t in got["texts"]), got["texts"]
+
+
+async def _sim_time_s(drone) -> float:
+    """The vehicle's clock: ATTITUDE's ``time_boot_ms`` (sim time since the start), in seconds."""
+    return (await first(drone.telemetry.attitude_euler())).timestamp_us * 1e-6
+
+
+async def estimator_flight_with_mavsdk(udp_port: int, grpc_port: int, log: list, *, alt_m: float,
+                                       hover_s: float, north_m: float, east_m: float):
+    """The quadplane flown on its estimate: wait for MAVSDK's health to report the global and home
+    positions (the filter converged), arm (retried: refused until the filter's variances are low
+    enough), take off to ``alt_m``, hover ``hover_s`` of sim time, ``goto_location`` ``north_m``,
+    ``east_m`` from home at the same altitude, hold there, then return to launch and wait for the
+    disarm.  Returns the sim times of each phase (ATTITUDE's clock, as ``truth.csv``'s ``t_s``), what
+    MAVSDK saw and every STATUSTEXT (``texts``; the first ``texts_before_arming`` up to the arming)."""
+    from mavsdk.action import ActionError
+    drone = System(port=grpc_port)
+    out: dict = {"t": {}}
+    texts: list = []
+    try:
+        await drone.connect(system_address=f"udpin://127.0.0.1:{udp_port}")
+        await first(drone.core.connection_state(), lambda s: s.is_connected, 30.0)
+        watcher = asyncio.ensure_future(_collect_texts(drone, texts))
+        # before the filter has converged (the GPS's first fix is 26 s after the start) arming is refused
+        try:
+            await drone.action.arm()
+            out["early_arm"] = "accepted"
+        except ActionError as exc:
+            out["early_arm"] = str(exc._result.result)
+        out["t"]["early_arm"] = await _sim_time_s(drone)
+        await first(drone.telemetry.health(), lambda h: h.is_global_position_ok and h.is_home_position_ok
+                    and h.is_local_position_ok, 120.0, "a global and home position (the filter converged)")
+        out["t"]["healthy"] = await _sim_time_s(drone)
+        home = await first(drone.telemetry.home())
+        log.append("healthy")
+        refused = 0
+        end = time.monotonic() + 60.0
+        while True:
+            try:
+                await drone.action.arm()
+                break
+            except ActionError:
+                refused += 1
+                assert time.monotonic() < end, f"arming refused {refused} times: {texts[-5:]}"
+                await asyncio.sleep(0.5)
+        out["arm_refused"] = refused
+        out["texts_before_arming"] = len(texts)
+        out["t"]["armed"] = await _sim_time_s(drone)
+        await drone.action.set_takeoff_altitude(alt_m)
+        await drone.action.takeoff()
+        await first(drone.telemetry.position(), lambda p: p.relative_altitude_m > alt_m - 0.6, 90.0, f"{alt_m:g} m")
+        await first(drone.telemetry.flight_mode(), lambda m: m == FlightMode.HOLD, 30.0, "Hold after the take-off")
+        out["t"]["took_off"] = await _sim_time_s(drone)
+        log.append("takeoff")
+
+        # the hover: hover_s of sim time at the take-off altitude
+        t_end = out["t"]["took_off"] + hover_s
+        while await _sim_time_s(drone) < t_end:
+            await asyncio.sleep(0.2)
+        out["t"]["hovered"] = await _sim_time_s(drone)
+        log.append("hover")
+
+        # goto_location (DO_REPOSITION): north_m, east_m from home at the same altitude
+        lat = home.latitude_deg + north_m / M_PER_DEG
+        lon = home.longitude_deg + east_m / (M_PER_DEG * math.cos(math.radians(home.latitude_deg)))
+        await drone.action.goto_location(lat, lon, home.absolute_altitude_m + alt_m, float("nan"))
+        out["t"]["goto"] = await _sim_time_s(drone)
+        await first(drone.telemetry.position_velocity_ned(), lambda p: math.hypot(
+            p.position.north_m - north_m, p.position.east_m - east_m) < 1.0 and abs(p.position.down_m + alt_m) < 1.0
+            and math.hypot(p.velocity.north_m_s, p.velocity.east_m_s) < 0.3, 180.0, "the goto's arrival")
+        out["t"]["arrived"] = await _sim_time_s(drone)
+        await asyncio.sleep(3.0)
+        out["t"]["held"] = await _sim_time_s(drone)
+        out["held"] = await first(drone.telemetry.position_velocity_ned())
+        out["mode_held"] = await first(drone.telemetry.flight_mode())
+        log.append("goto_location")
+
+        await drone.action.return_to_launch()
+        assert await first(drone.telemetry.flight_mode(), lambda m: m == FlightMode.RETURN_TO_LAUNCH, 10.0)
+        out["t"]["rtl"] = await _sim_time_s(drone)
+        await first(drone.telemetry.in_air(), lambda a: not a, 240.0, "the touchdown")
+        assert await first(drone.telemetry.armed(), lambda a: not a, 30.0, "the disarm") is False
+        out["t"]["disarmed"] = await _sim_time_s(drone)
+        log.append("rtl")
+        watcher.cancel()
+        return out
+    finally:
+        out["texts"] = texts
+        drone._stop_mavsdk_server()
+
+
+def _truth_rows(path):
+    """``truth.csv`` as a dict of float arrays (the mode column as strings)."""
+    import csv
+    import numpy as np
+    with open(path) as f:
+        rows = list(csv.reader(f))
+    cols = {}
+    for i, name in enumerate(rows[0]):
+        col = [r[i] for r in rows[1:]]
+        try:
+            cols[name] = np.array(col, dtype=float)
+        except ValueError:
+            cols[name] = np.array(col)
+    return cols
+
+
+def _attitude_error_deg(q1, q2):
+    """The angle of the rotation between the attitudes ``q1`` and ``q2`` (arrays of shape (4, N))."""
+    import numpy as np
+    w = np.sum(q1 * q2, axis=0)
+    v = (q1[0] * q2[1:] - q2[0] * q1[1:] - np.cross(q1[1:].T, q2[1:].T).T)
+    return np.degrees(2.0 * np.arctan2(np.linalg.norm(v, axis=0), np.abs(w)))
+
+
+@pytest.mark.slow
+def test_mavsdk_flies_the_quadplane_on_its_estimate(tmp_path):
+    """MAVSDK flies the quadplane on its state estimate (``--persona px4 --estimator on``, calm air,
+    the vehicle file's sensor seed): MAVSDK's health reports the global and home positions once the
+    filter has converged (after the GPS's first fix, 26-27 s), the arming is accepted, the take-off to
+    15 m, 25 s of hover, a ``goto_location`` 60 m north and 20 m east (63 m, flown hovering at about
+    3.7 m/s), a hold there, and a return to launch that lands and disarms.  The estimate is compared
+    with the truth in ``truth.csv`` (its ``est_*`` columns are what the telemetry reports).
+
+    Measured in four runs (46-47 s wall at 3x each, the shared 2-core VM): arming refused before the
+    convergence (``PreArm: GPS 1: Bad fix``), accepted at the first try after it (27.1 s healthy,
+    30.1 s armed); from the arming to the disarm the attitude estimate was 0.32-0.51 deg off the
+    truth on average, 0.96-1.54 deg at most; the position estimate 1.31-1.44 m RMS (2.05-2.19 m at
+    most) off horizontally and 1.34-1.35 m RMS (2.15-2.16 m at most) vertically: the receiver's
+    correlated error, which the vehicle flies on (the truth hovered at 16.95 m for the 15 m asked,
+    and drifted 1.56-2.40 m in the hover while the estimate moved 0.35-0.41 m).  The goto took
+    19.6-19.8 s and held 0.10-0.17 m (estimate) and 1.64-2.05 m (truth) from its target, 0.56-0.58 m
+    (truth) off its height; MAVSDK's position was within 0.04 m of the logged estimate; the return
+    landed 0.50-0.85 m from home.  No crash, no QLAND but the return's own descent, no STATUSTEXT of
+    the estimator's failsafes; the estimator failsafe's count (replayed from the logged test ratios)
+    reached 0-2 of its 10 (at the touchdown).  The bounds below are about twice these figures (attitude
+    5 deg, position 5 m, the truth at the goto and at home within 4 m, the hover's truth within 4 m of
+    where it started).
+    """
+    import numpy as np
+    need_client(HAVE_MAVSDK, "MAVSDK-Python", 'pip install "mavsdk<4"')
+    real_autopilot_factory()
+    alt, north, east, hover_s = 15.0, 60.0, 20.0, 25.0
+    got, log, wall, code, err = px4_session(
+        tmp_path, lambda port, grpc, log: estimator_flight_with_mavsdk(port, grpc, log, alt_m=alt, hover_s=hover_s,
+                                                                       north_m=north, east_m=east),
+        "hybrid_plane", 900, 500.0, options=("--estimator", "on"))
+    tt = got["t"]
+    d = _truth_rows(tmp_path / "truth.csv")
+    t = d["t_s"]
+
+    def span(a, b):
+        return (t >= tt[a]) & (t <= tt[b])
+    flying = span("armed", "disarmed")
+    att = _attitude_error_deg(np.array([d[k][flying] for k in ("qw", "qx", "qy", "qz")]),
+                              np.array([d[k][flying] for k in ("est_qw", "est_qx", "est_qy", "est_qz")]))
+    err_h = np.hypot(d["est_north_m"] - d["north_m"], d["est_east_m"] - d["east_m"])
+    err_v = np.abs(d["est_down_m"] - d["down_m"])
+    hover = span("took_off", "hovered")
+    hover_drift = np.hypot(d["north_m"][hover] - d["north_m"][hover][0], d["east_m"][hover] - d["east_m"][hover][0])
+    hover_est = np.hypot(d["est_north_m"][hover] - d["est_north_m"][hover][0],
+                         d["est_east_m"][hover] - d["est_east_m"][hover][0])
+    held = span("arrived", "held")
+    truth_held = np.array([d["north_m"][held].mean(), d["east_m"][held].mean(), d["down_m"][held].mean()])
+    est_held = np.array([d["est_north_m"][held].mean(), d["est_east_m"][held].mean(), d["est_down_m"][held].mean()])
+    miss_h = math.hypot(truth_held[0] - north, truth_held[1] - east)
+    miss_est_h = math.hypot(est_held[0] - north, est_held[1] - east)
+    at_held = int(np.argmin(np.abs(t - tt["held"])))
+    mavsdk_held = got["held"].position
+    telemetry_vs_log = math.hypot(mavsdk_held.north_m - d["est_north_m"][at_held],
+                                  mavsdk_held.east_m - d["est_east_m"][at_held])
+    landed_h = math.hypot(d["north_m"][-1], d["east_m"][-1])
+    modes_before_rtl = set(d["mode"][span("armed", "rtl")])
+    early, texts = got["texts"][:got["texts_before_arming"]], got["texts"][got["texts_before_arming"]:]
+    print(f"\nMAVSDK, quadplane on its estimate: {', '.join(log)} in {wall:.0f} s wall at {SPEEDUP}x; sim times "
+          + ", ".join(f"{k} {v:.1f}" for k, v in tt.items()) + f" s; arming before the convergence: "
+          f"{got['early_arm']}, texts {early}; after it refused {got['arm_refused']} times")
+    print(f"  estimate against the truth, armed: attitude mean {att.mean():.2f}, max {att.max():.2f} deg; horizontal "
+          f"RMS {np.sqrt(np.mean(err_h[flying] ** 2)):.2f}, max {err_h[flying].max():.2f} m; vertical RMS "
+          f"{np.sqrt(np.mean(err_v[flying] ** 2)):.2f}, max {err_v[flying].max():.2f} m")
+    print(f"  hover {tt['hovered'] - tt['took_off']:.1f} s: the truth drifted {hover_drift.max():.2f} m (the estimate "
+          f"{hover_est.max():.2f} m), height {-d['down_m'][hover].mean():.2f} m true, "
+          f"{-d['est_down_m'][hover].mean():.2f} m estimated")
+    print(f"  goto {math.hypot(north, east):.0f} m in {tt['arrived'] - tt['goto']:.1f} s: held {miss_h:.2f} m (truth), "
+          f"{miss_est_h:.2f} m (estimate) from the target, {abs(truth_held[2] + alt):.2f} m (truth) off its height; "
+          f"MAVSDK's position {telemetry_vs_log:.3f} m from the logged estimate")
+    print(f"  RTL: landed {landed_h:.2f} m from home (truth), disarmed at {tt['disarmed']:.1f} s; modes before the "
+          f"RTL {sorted(map(str, modes_before_rtl))}; crashed {d['crashed'].max():g}; texts {texts}")
+    assert code == 0, err
+    assert log == ["healthy", "takeoff", "hover", "goto_location", "rtl"], log
+    # arming waits for the filter: refused before it converged, with ArduPilot's PreArm reason
+    assert got["early_arm"] != "accepted" and tt["early_arm"] < 20.0, (got["early_arm"], tt)
+    assert any(x.startswith("PreArm: ") for x in early), early
+    # the estimate tracks the truth
+    assert att.max() < 5.0 and att.mean() < 2.0
+    assert err_h[flying].max() < 5.0 and err_v[flying].max() < 5.0
+    assert np.all(d["est_converged"][flying] == 1) and np.all(d["est_aiding"][flying] == 1)
+    # the hover held, the goto arrived, the return landed at home
+    assert tt["hovered"] - tt["took_off"] >= hover_s
+    assert hover_drift.max() < 4.0 and abs(-d["down_m"][hover].mean() - alt) < 4.0
+    assert miss_est_h < 1.0 and miss_h < 4.0 and abs(truth_held[2] + alt) < 4.0
+    assert got["mode_held"] == FlightMode.HOLD
+    assert telemetry_vs_log < 0.5                      # MAVSDK's position is the estimate
+    assert landed_h < 4.0
+    # no crash, no estimator failsafe (its landing would be QLAND before the RTL) and no dead reckoning
+    assert d["crashed"].max() == 0
+    assert "QLAND" not in modes_before_rtl, modes_before_rtl
+    assert not any(w in x.lower() for x in texts for w in ("ekf", "failsafe", "dead reckoning")), texts
