@@ -166,16 +166,6 @@ def run_guarded(coro, timeout_s: float, log: list):
     return box["value"]
 
 
-# Known problem, not hidden: the quadplane's two mission hops (7 m and 9 m, hovering) start a roll and
-# pitch oscillation of up to +-50-130 deg at about 1 Hz right after the mission starts (seen in the
-# truth log of a passing run too); under load it sometimes ends in a crash, and the mission never
-# progresses. It is the quadplane's soft hover control (README, Known limitations): headless, the same 7 m
-# hop tilts it 51 deg, with or without the axial set's heading-error cap.
-# The test still runs and reports; it does not fail the suite until that is fixed.
-_PLANE_MISSION_HOPS = pytest.mark.xfail(reason="quadplane hover-hop oscillation in the MAVSDK mission (see comment)",
-                                        strict=False)
-
-
 def px4_session(tmp_path, session, vehicle: str = "hybrid_quadrotor", duration_s: int = 600,
                 timeout_s: float = 300.0, options: tuple = ()):
     """Start ``python -m sitl --persona px4`` for ``vehicle`` (with the further command-line
@@ -198,8 +188,7 @@ def px4_session(tmp_path, session, vehicle: str = "hybrid_quadrotor", duration_s
     return got, log, time.monotonic() - t0, code, err
 
 
-@pytest.mark.parametrize("vehicle, finish", [("hybrid_quadrotor", "rtl"),
-                                             pytest.param("hybrid_plane", "land", marks=_PLANE_MISSION_HOPS)])
+@pytest.mark.parametrize("vehicle, finish", [("hybrid_quadrotor", "rtl"), ("hybrid_plane", "land")])
 def test_mavsdk_flies_the_px4_persona(tmp_path, vehicle, finish):
     need_client(HAVE_MAVSDK, "MAVSDK-Python", 'pip install "mavsdk<4"')
     real_autopilot_factory()
