@@ -18,8 +18,12 @@ def test_axial_hops_settle_on_target(name):
     targets = [start + np.array(h) for h in np.cumsum(HOPS, axis=0)]
     f = fly(name, list(start), [list(t) for t in targets], duration_s=80.0, settle_s=1.0)
     err = float(np.linalg.norm(f.position[-1] - targets[-1]))
+    ground_speed = np.hypot(f.velocity_ned()[:, 0], f.velocity_ned()[:, 1])
+    qx, qy = f.x[:, 7], f.x[:, 8]
+    tilt_deg = np.degrees(np.arccos(np.clip(1.0 - 2.0 * (qx * qx + qy * qy), -1.0, 1.0)))   # body z from down
     print(f"\n{name}: {len(HOPS)} hops, final error {err:.2f} m, max airspeed {f.airspeed_mps.max():.1f} m/s, "
-          f"{f.t_s[-1]:.0f} s")
+          f"max ground speed {ground_speed.max():.1f} m/s, {f.t_s[-1]:.0f} s"
+          + (f", largest tilt {tilt_deg.max():.1f} deg" if name == "hybrid_plane" else ""))
     assert f.crashed is None and set(f.regimes) == {"axial"}
     # fly() ends once the last target has been held within the acceptance radius (1 m) for settle_s
     assert f.t_s[-1] < 79.0 and err < 1.0
