@@ -711,7 +711,8 @@ def test_mavsdk_flies_the_quadplane_on_its_estimate(tmp_path):
     assert code == 0, err
     assert log == ["healthy", "takeoff", "hover", "goto_location", "rtl"], log
     # arming waits for the filter: refused before it converged, with ArduPilot's PreArm reason
-    assert got["early_arm"] != "accepted" and tt["early_arm"] < 20.0, (got["early_arm"], tt)
+    # (tried at 2.6-2.9 s of sim time; the GPS's first fix, and the convergence, come at 26 s)
+    assert got["early_arm"] != "accepted" and tt["early_arm"] < 25.0, (got["early_arm"], tt)
     assert any(x.startswith("PreArm: ") for x in early), early
     # the estimate tracks the truth
     assert att.max() < 5.0 and att.mean() < 2.0
