@@ -644,17 +644,17 @@ def test_mavsdk_flies_the_quadplane_on_its_estimate(tmp_path):
     3.7 m/s), a hold there, and a return to launch that lands and disarms.  The estimate is compared
     with the truth in ``truth.csv`` (its ``est_*`` columns are what the telemetry reports).
 
-    Measured in four runs (46-47 s wall at 3x each, the shared 2-core VM): arming refused before the
+    Measured in five runs (46-47 s wall at 3x each, the shared 2-core VM): arming refused before the
     convergence (``PreArm: GPS 1: Bad fix``), accepted at the first try after it (27.1 s healthy,
     30.1 s armed); from the arming to the disarm the attitude estimate was 0.32-0.51 deg off the
-    truth on average, 0.96-1.54 deg at most; the position estimate 1.31-1.44 m RMS (2.05-2.19 m at
+    truth on average, 0.96-2.01 deg at most; the position estimate 1.31-1.54 m RMS (2.05-2.40 m at
     most) off horizontally and 1.34-1.35 m RMS (2.15-2.16 m at most) vertically: the receiver's
     correlated error, which the vehicle flies on (the truth hovered at 16.95 m for the 15 m asked,
-    and drifted 1.56-2.40 m in the hover while the estimate moved 0.35-0.41 m).  The goto took
+    and drifted 1.56-2.40 m in the hover while the estimate moved 0.35-0.60 m).  The goto took
     19.6-19.8 s and held 0.10-0.17 m (estimate) and 1.64-2.05 m (truth) from its target, 0.56-0.58 m
     (truth) off its height; MAVSDK's position was within 0.04 m of the logged estimate; the return
-    landed 0.50-0.85 m from home.  No crash, no QLAND but the return's own descent, no STATUSTEXT of
-    the estimator's failsafes; the estimator failsafe's count (replayed from the logged test ratios)
+    landed 0.50-0.89 m from home.  No crash, no QLAND but the return's own descent, no STATUSTEXT of
+    the estimator's failsafes; the estimator failsafe's count (replayed from four of the logs)
     reached 0-2 of its 10 (at the touchdown).  The bounds below are about twice these figures (attitude
     5 deg, position 5 m, the truth at the goto and at home within 4 m, the hover's truth within 4 m of
     where it started).
