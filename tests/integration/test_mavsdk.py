@@ -651,7 +651,7 @@ def test_mavsdk_flies_the_quadplane_on_its_estimate(tmp_path):
     most) off horizontally and 1.34-1.35 m RMS (2.15-2.16 m at most) vertically: the receiver's
     correlated error, which the vehicle flies on (the truth hovered at 16.95 m for the 15 m asked,
     and drifted 1.56-2.40 m in the hover while the estimate moved 0.35-0.60 m).  The goto took
-    19.6-19.8 s and held 0.10-0.17 m (estimate) and 1.64-2.05 m (truth) from its target, 0.56-0.58 m
+    19.6-19.8 s and held 0.10-0.17 m (estimate) and 1.64-2.05 m (truth) from its target, 0.55-0.58 m
     (truth) off its height; MAVSDK's position was within 0.04 m of the logged estimate; the return
     landed 0.50-0.89 m from home.  No crash, no QLAND but the return's own descent, no STATUSTEXT of
     the estimator's failsafes; the estimator failsafe's count (replayed from four of the logs)
