@@ -477,6 +477,9 @@ class Eskf:
         self._on_ground = False
         self._fly_forward = False
         self._next_sideslip_s = -math.inf
+        self._air_rejected_since: float | None = None
+        #: times the wind was reset to the airspeed (flying forward, its fusion rejected too long)
+        self.wind_resets = 0
 
     @property
     def innovations(self) -> dict:
@@ -922,11 +925,66 @@ class Eskf:
         down = 2.0 * (qx * qz - qw * qy) * ax + 2.0 * (qy * qz + qw * qx) * ay + (1.0 - 2.0 * (qx * qx + qy * qy)) * az
         return abs(down) <= self._sin_max_elevation
 
-    def _fuse_sideslip(self, t_s: float) -> None:
-        """Fuse "no sideslip" (``beta = v / u`` of the air velocity in body axes, zero), flying
-        forward, at most every ``sideslip_interval_s``; called where an airspeed reading is fused."""
-        if not self._fly_forward or t_s < self._next_sideslip_s:
+    def pitot_wind(self, reading, max_age_s: float = 0.1) -> tuple[float, float] | None:
+        """The wind north and east (m/s) that makes the estimated air velocity along the pitot
+        what ``reading`` (an :class:`~sitl.sensors.airspeed.AirspeedReading`) says, changed from
+        the filter's along the pitot's horizontal direction only; None where the reading is not
+        fused (too old, below ``airspeed_min_mps``, the pitot steep, on the ground, not aligned)."""
+        if (reading is None or self._on_ground or not (self.aligned and self.position_initialised)
+                or self.t_s - float(reading.t_s) > max_age_s):
+            return None
+        ias = float(reading.indicated_airspeed_mps)
+        if ias < self.params.airspeed_min_mps or not self.pitot_level():
+            return None
+        qw, qx, qy, qz, vn, ve, vd = self.x[0:7].tolist()
+        wn, we = self.x[16:18].tolist()
+        ax, ay, az = self._axis_l
+        # the pitot's axis in NED (R a) and the air velocity along it
+        an = (1.0 - 2.0 * (qy * qy + qz * qz)) * ax + 2.0 * (qx * qy - qw * qz) * ay + 2.0 * (qx * qz + qw * qy) * az
+        ae = 2.0 * (qx * qy + qw * qz) * ax + (1.0 - 2.0 * (qx * qx + qz * qz)) * ay + 2.0 * (qy * qz - qw * qx) * az
+        ad = 2.0 * (qx * qz - qw * qy) * ax + 2.0 * (qy * qz + qw * qx) * ay + (1.0 - 2.0 * (qx * qx + qy * qy)) * az
+        rho = self._last_baro[2] / (_R_AIR * self._last_baro[3]) if self._last_baro is not None else _RHO0
+        # the reading's true airspeed along the axis less the estimate's; the wind moves against it
+        d = ias / math.sqrt(rho / _RHO0) - (an * (vn - wn) + ae * (ve - we) + ad * vd)
+        h2 = an * an + ae * ae                         # >= cos^2 of the elevation limit
+        return wn - d * an / h2, we - d * ae / h2
+
+    def _after_airspeed(self, t_s: float, accepted: bool, tas_mps: float) -> None:
+        """After an airspeed fusion (``accepted`` or not, the reading's true airspeed ``tas_mps``):
+        flying forward, "no sideslip" fused, and the wind reset to the airspeed once the two have
+        been rejected for ``wind_reset_timeout_s``."""
+        if not self._fly_forward:
+            self._air_rejected_since = None
             return
+        ok = accepted
+        slip = self._fuse_sideslip(t_s)
+        if slip is not None:
+            ok = ok and slip.accepted
+        if ok:
+            self._air_rejected_since = None
+        elif self._air_rejected_since is None:
+            self._air_rejected_since = t_s
+        elif t_s - self._air_rejected_since >= self.params.wind_reset_timeout_s - 1e-9:
+            self._reset_wind(tas_mps)
+            self._air_rejected_since = None
+
+    def _reset_wind(self, tas_mps: float) -> None:
+        """The wind set so that the air flows along the pitot at ``tas_mps`` (its horizontal part),
+        its covariance to the prior's, uncorrelated."""
+        x, P = self.x, self.P
+        a = quat_to_dcm(x[0:4]) @ self._axis
+        x[16:18] = x[4:6] - tas_mps * a[0:2]
+        P[WIND:WIND + 2, :] = 0.0
+        P[:, WIND:WIND + 2] = 0.0
+        P[WIND:WIND + 2, WIND:WIND + 2] = self.params.wind_init_sigma_mps ** 2 * np.eye(2)
+        self.wind_resets += 1
+
+    def _fuse_sideslip(self, t_s: float) -> Innovation | None:
+        """Fuse "no sideslip" (``beta = v / u`` of the air velocity in body axes, zero), flying
+        forward, at most every ``sideslip_interval_s``; called where an airspeed reading is fused.
+        The innovation (None: not due)."""
+        if not self._fly_forward or t_s < self._next_sideslip_s:
+            return None
         p = self.params
         self._next_sideslip_s = t_s + p.sideslip_interval_s - 1e-9
         x = self.x
@@ -934,14 +992,14 @@ class Eskf:
         air_b = R.T @ (x[4:7] - np.array([x[16], x[17], 0.0]))
         u, v = float(air_b[0]), float(air_b[1])
         if u < p.airspeed_min_mps:
-            return
+            return None
         g = np.array([-v / (u * u), 1.0 / u, 0.0])          # d beta / d air_b
         H = np.zeros((1, N_ERROR))
         H[0, TH:TH + 3] = g @ skew(air_b)
         gv = R @ g                                           # (g R^T)^T
         H[0, VEL:VEL + 3] = gv
         H[0, WIND:WIND + 2] = -gv[:2]
-        self._fuse("sideslip", t_s, H, np.array([-v / u]), np.array([p.sideslip_noise_sigma_rad ** 2]))
+        return self._fuse("sideslip", t_s, H, np.array([-v / u]), np.array([p.sideslip_noise_sigma_rad ** 2]))
 
     def update_airspeed(self, reading) -> None:
         """Fuse an airspeed reading (:class:`sitl.sensors.airspeed.AirspeedReading`): its indicated
@@ -959,11 +1017,11 @@ class Eskf:
         sigma = self.params.airspeed_noise_sigma_Pa / (_RHO0 * ias)      # d IAS / d dp = 1 / (rho0 IAS)
         if self.use_jit:
             pred = self._airspeed_row(x, self._axis, k, self._H3, self._R3)
-            self._fuse("airspeed", float(reading.t_s), self._H3, np.array([ias - pred]), np.array([sigma ** 2]))
+            inn = self._fuse("airspeed", float(reading.t_s), self._H3, np.array([ias - pred]), np.array([sigma ** 2]))
         else:
             pred, H = airspeed_numpy(x, self._axis, k)
-            self._fuse("airspeed", float(reading.t_s), H, np.array([ias - pred]), np.array([sigma ** 2]))
-        self._fuse_sideslip(float(reading.t_s))
+            inn = self._fuse("airspeed", float(reading.t_s), H, np.array([ias - pred]), np.array([sigma ** 2]))
+        self._after_airspeed(float(reading.t_s), inn.accepted, ias / k)
 
     def process(self, sample) -> None:
         """Take a tick's sensor sample (:class:`sitl.sensors.tick.SensorSample`, or anything with
@@ -1044,7 +1102,7 @@ class Eskf:
                     self._record("baro", float(baro.t_s), rows[1])
                 if todo & 8:
                     self._record("airspeed", float(air.t_s), rows[2])
-                    self._fuse_sideslip(float(air.t_s))
+                    self._after_airspeed(float(air.t_s), rows[2][0] <= self._threshold["airspeed"], ias / k)
         if gps_new:
             self.update_gps(gps)
         if air_new:

@@ -172,6 +172,9 @@ class OnboardEstimator:
         imu = sens.imu
         xs[10:13] = (np.asarray(imu.gyro_radps, dtype=float) - x[10:13]) if imu is not None else truth.rates_radps
         v = x[4:7].copy()
+        pw = f.pitot_wind(sens.airspeed) if f.params.sample_pitot_wind else None
+        if pw is not None:
+            wn, we = pw
         wind = np.array([wn, we, 0.0])
         airspeed = math.sqrt((vn - wn) ** 2 + (ve - we) ** 2 + vd * vd)
         self.sample = truth._replace(x=xs, position_ned_m=xs[0:3], velocity_ned_mps=v, velocity_body_mps=xs[3:6],
@@ -189,6 +192,11 @@ class OnboardEstimator:
         else:
             self._estimate(x, xs, np.asarray(imu.gyro_radps, dtype=float), True, truth.rates_radps, v, wind)
         vn, ve, vd, _, _, _, _, _, _, _, _, _, wn, we = x[4:18].tolist()
+        f = self.filter
+        pw = f.pitot_wind(sens.airspeed) if f.params.sample_pitot_wind else None
+        if pw is not None:
+            wn, we = pw
+            wind[0], wind[1] = pw
         airspeed = math.sqrt((vn - wn) ** 2 + (ve - we) ** 2 + vd * vd)
         kind = type(truth)
         fields = self._fields

@@ -73,6 +73,18 @@ class EstimatorParams(TomlParams):
         (one pitot measures only the wind along it).
     sideslip_interval_s : float
         The least time between two sideslip fusions (s).
+    wind_reset_timeout_s : float
+        Flying forward, an airspeed or sideslip rejected by its gate continuously for this long
+        (s) resets the wind to the air flowing along the pitot at its reading's speed (ArduPilot's
+        wind alignment to the airspeed): a wind estimate the gate locks out (6 m/s wrong after a
+        tail-sitter's take-off in gusts) is otherwise never corrected, and the autopilot flies on
+        it.
+    sample_pitot_wind : bool
+        The estimated sample the autopilot flies on takes its wind along the pitot from the last
+        reading (:meth:`~autopilot.estimation.eskf.Eskf.pitot_wind`), where the pitot is fused:
+        the airspeed along the nose is then the sensor's, gusts and all, as a real autopilot's
+        airspeed is, and the filter's wind (slow: it follows the air through the covariance)
+        gives the rest.
     gps_latency_s : float
         Age of the GPS's position and velocity (s); the filter predicts the measurement back by it.
     gps_use_reported_accuracy : bool
@@ -136,6 +148,7 @@ class EstimatorParams(TomlParams):
         "airspeed_max_elevation_deg": (0.0, 90.0),
         "sideslip_noise_sigma_rad": (0.001, 1.0),
         "sideslip_interval_s": (0.0, 10.0),
+        "wind_reset_timeout_s": (0.01, 600.0),
         "gps_latency_s": (0.0, 2.0),
         "gps_horizontal_sigma_m": (0.01, 100.0),
         "gps_vertical_sigma_m": (0.01, 200.0),
@@ -181,12 +194,14 @@ class EstimatorParams(TomlParams):
     airspeed_max_elevation_deg: float = field(default=45.0, metadata={"check": nonnegative})
     sideslip_noise_sigma_rad: float = field(default=0.1, metadata={"check": positive})
     sideslip_interval_s: float = field(default=0.1, metadata={"check": nonnegative})
+    wind_reset_timeout_s: float = field(default=1.0, metadata={"check": positive})
     gps_latency_s: float = field(default=0.1, metadata={"check": nonnegative})
     gps_use_reported_accuracy: bool = True
     gps_horizontal_sigma_m: float = field(default=1.5, metadata={"check": positive})
     gps_vertical_sigma_m: float = field(default=3.0, metadata={"check": positive})
     gps_velocity_sigma_mps: float = field(default=0.1, metadata={"check": positive})
     gps_use_height: bool = True
+    sample_pitot_wind: bool = True
     # gates (standard deviations)
     gps_position_gate_sigma: float = field(default=5.0, metadata={"check": positive})
     gps_velocity_gate_sigma: float = field(default=5.0, metadata={"check": positive})

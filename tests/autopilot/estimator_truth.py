@@ -57,6 +57,22 @@ def hover(pitch_deg: float = 90.0, yaw_deg: float = 40.0, down_m: float = -10.0)
     return traj
 
 
+def pushed(accel_mps2: float = 1.5, push_s: float = 2.0, pitch_deg: float = 90.0, yaw_deg: float = 40.0,
+           down_m: float = -0.2):
+    """A parked vehicle (a tail-sitter on its tail by default) pushed north by a gust and back:
+    its acceleration ``accel_mps2 sin(2 pi t / push_s)`` for one period, then at rest, 0.6 m
+    on; no rotation."""
+    q = quat_from_euler(0.0, math.radians(pitch_deg), math.radians(yaw_deg))
+    w = 2.0 * math.pi / push_s
+
+    def traj(t):
+        tt = min(t, push_s)
+        v = accel_mps2 / w * (1.0 - math.cos(w * tt)) if t < push_s else 0.0
+        n = accel_mps2 / w * (tt - math.sin(w * tt) / w)
+        return np.array([n, 0.0, down_m]), np.array([v, 0.0, 0.0]), q
+    return traj
+
+
 def circle(radius_m: float = 50.0, speed_mps: float = 10.0, start_s: float = 3.0, ramp_s: float = 8.0,
            down_m: float = -20.0):
     """At rest until ``start_s``, then round a circle, the speed ramped up over ``ramp_s``; level,

@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from autopilot.estimation import Eskf, EstimatorParams
+from autopilot.estimation import Eskf, EstimatorParams, eskf
 from autopilot.estimation.kernels import JIT_ENABLED
 from sitl.physics.params import ParamError, unbounded_keys
 from tests.autopilot import estimator_truth as et
@@ -127,6 +127,98 @@ def test_a_pitot_pointing_up_is_not_fused_and_the_wind_holds(seed):
     assert gated.status.fused["airspeed"] == 0 and gated.status.rejected["airspeed"] == 0
     assert fused.status.fused["airspeed"] > 100
     assert w_gated < 2.0 < 3.0 < w_fused
+
+
+def _crabbed(seed: int, params: EstimatorParams, on_tick):
+    """A straight leg at 13 m/s in a 5 m/s cross wind, the nose along the air's velocity (no
+    sideslip), the airspeed fused only at full speed (``airspeed_min_mps`` 12.5 m/s) so that the
+    heading does not change while it is: the wind across it is not seen by the pitot."""
+    return et.fly(et.straight(heading_deg=30.0, crab_wind_ne_mps=(-3.0, 4.0)), seed, 40.0,
+                  params=dataclasses.replace(params, airspeed_min_mps=12.5), wind_ne_mps=(-3.0, 4.0),
+                  wind_walk=False, on_tick=on_tick)
+
+
+def test_flying_forward_no_sideslip_makes_the_wind_across_the_heading_observable():
+    """One pitot measures the wind along the nose only; flying forward (``set_fly_forward``) the
+    filter also fuses "no sideslip", as ArduPilot's EKF3 does for planes, and finds the wind across
+    it: the wind error at the end 0.01-0.06 m/s, against 0.3-1.2 m/s without."""
+    err = {}
+    for forward in (False, True):
+        for seed in range(3):
+            r = _crabbed(seed, EstimatorParams(), lambda t, f, fw=forward: f.set_fly_forward(fw))
+            err[forward, seed] = float(np.linalg.norm(r.err[-1, 15:17]))
+            assert (r.status.fused["sideslip"] > 200) == forward and r.status.rejected["sideslip"] == 0
+    print("wind error at the end without / with sideslip: "
+          + ", ".join(f"{err[False, s]:.2f} / {err[True, s]:.2f}" for s in range(3)) + " m/s")
+    assert max(err[True, s] for s in range(3)) < 0.15
+    assert min(err[False, s] for s in range(3)) > 2.0 * max(err[True, s] for s in range(3))
+
+
+def test_a_wind_the_gate_locks_out_is_reset_to_the_airspeed():
+    """At 20 s of the crabbed leg the wind estimate is put 7 m/s wrong with a small covariance (as a
+    tail-sitter's take-off in gusts left it): every airspeed and sideslip is rejected by its gate.
+    After ``wind_reset_timeout_s`` (1 s) the wind is reset to the air along the pitot and the
+    fusions find it again; with the reset off the estimate stays wrong, and the autopilot would fly
+    on it."""
+    def corrupt(t, f):
+        f.set_fly_forward(True)
+        if abs(t - 20.0) < 1e-6:
+            f.x[16:18] += (6.0, -3.5)
+            f.P[15:17, :] = f.P[:, 15:17] = 0.0
+            f.P[15:17, 15:17] = 0.05 ** 2 * np.eye(2)
+    reset = _crabbed(1, EstimatorParams(), corrupt)
+    stuck = _crabbed(1, EstimatorParams(wind_reset_timeout_s=600.0), corrupt)
+    e_reset, e_stuck = (float(np.linalg.norm(r.err[-1, 15:17])) for r in (reset, stuck))
+    print(f"wind error at the end: {e_reset:.2f} m/s with the reset ({reset.filt.wind_resets} resets), "
+          f"{e_stuck:.2f} m/s without")
+    assert reset.filt.wind_resets >= 1 and stuck.filt.wind_resets == 0
+    assert e_reset < 0.3 and e_stuck > 5.0
+
+
+def test_a_parked_vehicle_pushed_by_a_gust_is_aligned_once_still():
+    """A tail-sitter on its tail pushed north by a gust and back (1.5 m/s^2 peak, 2 s): the mean
+    specific force over the alignment's second tilts it by the push's mean acceleration. The
+    alignment waits while the specific force changes (``alignment_max_accel_change_mps2``) and
+    aligns once the vehicle is still: tilt error at most 0.3-0.9 deg; taken at once, 5.5-5.8 deg,
+    and the velocity 6 m/s off by the first fix's reset."""
+    for limit, aligned_after_s, tilt_max_deg in ((0.3, 3.0, 1.2), (100.0, 0.0, None)):
+        for seed in range(3):
+            seen = {}
+
+            def on_tick(t, f):
+                if f.aligned and "t" not in seen:
+                    seen["t"] = t
+            r = et.fly(et.pushed(), seed, 8.0, params=EstimatorParams(alignment_max_accel_change_mps2=limit),
+                       on_tick=on_tick)
+            tilt = float(np.degrees(np.max(np.linalg.norm(r.err[:, 1:3], axis=1))))  # body y, z: horizontal
+            print(f"limit {limit:g} m/s^2, seed {seed}: aligned at {seen['t']:.2f} s, "
+                  f"{r.filt.alignment_restarts} restarts, tilt error at most {tilt:.2f} deg")
+            if tilt_max_deg is not None:
+                assert seen["t"] >= aligned_after_s and r.filt.alignment_restarts >= 2
+                assert tilt < tilt_max_deg
+            else:
+                assert seen["t"] < 1.1 and tilt > 4.0
+
+
+def test_the_pitot_wind_gives_the_readings_airspeed_along_the_nose():
+    """:meth:`Eskf.pitot_wind`: the wind that makes the estimate's air velocity along the pitot the
+    reading's true airspeed, changed along the pitot's horizontal direction only; None for a
+    reading the filter would not fuse (too slow, too old)."""
+    from types import SimpleNamespace as Reading
+    r = _crabbed(0, EstimatorParams(), lambda t, f: f.set_fly_forward(True))
+    f = r.filt
+    x = f.x
+    R = eskf.quat_to_dcm(x[0:4])
+    a = R @ np.array(f.params.airspeed_axis)
+    w0 = np.array([x[16], x[17], 0.0])
+    rho = f._last_baro[2] / (eskf._R_AIR * f._last_baro[3])
+    for ias in (12.6, 14.0, 16.0):                       # a gust along the nose
+        wn, we = f.pitot_wind(Reading(t_s=f.t_s, indicated_airspeed_mps=ias))
+        w = np.array([wn, we, 0.0])
+        assert float(a @ (x[4:7] - w)) == pytest.approx(ias / math.sqrt(rho / eskf._RHO0), abs=1e-9)
+        assert float(np.cross(w - w0, a)[2]) == pytest.approx(0.0, abs=1e-9)
+    assert f.pitot_wind(Reading(t_s=f.t_s, indicated_airspeed_mps=4.0)) is None
+    assert f.pitot_wind(Reading(t_s=f.t_s - 0.5, indicated_airspeed_mps=14.0)) is None
 
 
 def test_on_the_ground_the_airspeed_is_not_fused_and_the_wind_is_held():
