@@ -192,7 +192,7 @@ class EstimatorParams(TomlParams):
     airspeed_noise_sigma_Pa: float = field(default=1.55, metadata={"check": positive})
     airspeed_min_mps: float = field(default=5.0, metadata={"check": nonnegative})
     airspeed_max_elevation_deg: float = field(default=45.0, metadata={"check": nonnegative})
-    sideslip_noise_sigma_rad: float = field(default=0.1, metadata={"check": positive})
+    sideslip_noise_sigma_rad: float = field(default=0.2, metadata={"check": positive})
     sideslip_interval_s: float = field(default=0.1, metadata={"check": nonnegative})
     wind_reset_timeout_s: float = field(default=1.0, metadata={"check": positive})
     gps_latency_s: float = field(default=0.1, metadata={"check": nonnegative})

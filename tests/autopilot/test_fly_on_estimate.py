@@ -259,7 +259,7 @@ def test_the_vehicle_files_estimator_table(name, tmp_path):
                     reason="numba is off")
 def test_the_compiled_estimated_sample_is_the_reference_one_bit_for_bit():
     """OnboardEstimator.step's sample by its kernel and by the Python reference: every field the same
-    bits, over 40 s of a tumbling truth (aligned, fixed, fused)."""
+    bits, over 40 s of a tumbling truth (aligned at rest in its first 1.5 s, then fixed and fused)."""
     from sitl.physics.vehicle import load_vehicle
     from sitl.sensors.tick import TickSensors
     from autopilot.estimation.onboard import OnboardEstimator
@@ -272,9 +272,10 @@ def test_the_compiled_estimated_sample_is_the_reference_one_bit_for_bit():
     rng = np.random.default_rng(1)
     for k in range(4000):
         x = x.copy()
-        x[3:6] += rng.normal(0.0, 0.02, 3)                  # body velocity and rates wander
-        x[10:13] = 0.3 * np.sin(0.01 * k + np.arange(3))
-        x[0:3] += 0.01 * x[3:6]
+        if k >= 150:                                        # (the alignment waits for a still vehicle)
+            x[3:6] += rng.normal(0.0, 0.02, 3)              # body velocity and rates wander
+            x[10:13] = 0.3 * np.sin(0.01 * k + np.arange(3))
+            x[0:3] += 0.01 * x[3:6]
         truth = sensors.attach(v.truth(k * 0.01, x, u))
         a, b = compiled.step(truth), reference.step(truth)
         for name, fa, fb in zip(truth._fields, a, b):
