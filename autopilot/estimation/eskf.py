@@ -916,14 +916,25 @@ class Eskf:
         nu, H = mag_heading_numpy(self.x, B, self._declination_rad, m_b)
         self._fuse("mag", float(reading.t_s), H, np.array([nu]), np.array([r]))
 
+    def _pitot_ned(self) -> tuple[float, float, float]:
+        """The pitot's axis in NED by the estimated attitude (``R(q) a``, in floats)."""
+        qw, qx, qy, qz = self.x[0:4].tolist()
+        ax, ay, az = self._axis_l
+        return ((1.0 - 2.0 * (qy * qy + qz * qz)) * ax + 2.0 * (qx * qy - qw * qz) * ay + 2.0 * (qx * qz + qw * qy) * az,
+                2.0 * (qx * qy + qw * qz) * ax + (1.0 - 2.0 * (qx * qx + qz * qz)) * ay + 2.0 * (qy * qz - qw * qx) * az,
+                2.0 * (qx * qz - qw * qy) * ax + 2.0 * (qy * qz + qw * qx) * ay + (1.0 - 2.0 * (qx * qx + qy * qy)) * az)
+
+    def _density_ratio(self) -> float:
+        """``sqrt(rho / rho0)``, equivalent over true airspeed, from the last barometer reading
+        (sea level's without one)."""
+        b = self._last_baro
+        rho = b[2] / (_R_AIR * b[3]) if b is not None else _RHO0
+        return math.sqrt(rho / _RHO0)
+
     def pitot_level(self) -> bool:
         """The pitot's axis, by the estimated attitude, within ``airspeed_max_elevation_deg`` of the
         horizontal: only then does its reading tell the (horizontal) wind."""
-        qw, qx, qy, qz = self.x[0:4].tolist()
-        ax, ay, az = self._axis_l
-        # the down component of R(q) a (R's third row)
-        down = 2.0 * (qx * qz - qw * qy) * ax + 2.0 * (qy * qz + qw * qx) * ay + (1.0 - 2.0 * (qx * qx + qy * qy)) * az
-        return abs(down) <= self._sin_max_elevation
+        return abs(self._pitot_ned()[2]) <= self._sin_max_elevation
 
     def pitot_wind(self, reading, max_age_s: float = 0.1) -> tuple[float, float] | None:
         """The wind north and east (m/s) that makes the estimated air velocity along the pitot
@@ -936,16 +947,10 @@ class Eskf:
         ias = float(reading.indicated_airspeed_mps)
         if ias < self.params.airspeed_min_mps or not self.pitot_level():
             return None
-        qw, qx, qy, qz, vn, ve, vd = self.x[0:7].tolist()
-        wn, we = self.x[16:18].tolist()
-        ax, ay, az = self._axis_l
-        # the pitot's axis in NED (R a) and the air velocity along it
-        an = (1.0 - 2.0 * (qy * qy + qz * qz)) * ax + 2.0 * (qx * qy - qw * qz) * ay + 2.0 * (qx * qz + qw * qy) * az
-        ae = 2.0 * (qx * qy + qw * qz) * ax + (1.0 - 2.0 * (qx * qx + qz * qz)) * ay + 2.0 * (qy * qz - qw * qx) * az
-        ad = 2.0 * (qx * qz - qw * qy) * ax + 2.0 * (qy * qz + qw * qx) * ay + (1.0 - 2.0 * (qx * qx + qy * qy)) * az
-        rho = self._last_baro[2] / (_R_AIR * self._last_baro[3]) if self._last_baro is not None else _RHO0
+        vn, ve, vd, wn, we = self.x[4:7].tolist() + self.x[16:18].tolist()
+        an, ae, ad = self._pitot_ned()
         # the reading's true airspeed along the axis less the estimate's; the wind moves against it
-        d = ias / math.sqrt(rho / _RHO0) - (an * (vn - wn) + ae * (ve - we) + ad * vd)
+        d = ias / self._density_ratio() - (an * (vn - wn) + ae * (ve - we) + ad * vd)
         h2 = an * an + ae * ae                         # >= cos^2 of the elevation limit
         return wn - d * an / h2, we - d * ae / h2
 
@@ -972,8 +977,9 @@ class Eskf:
         """The wind set so that the air flows along the pitot at ``tas_mps`` (its horizontal part),
         its covariance to the prior's, uncorrelated."""
         x, P = self.x, self.P
-        a = quat_to_dcm(x[0:4]) @ self._axis
-        x[16:18] = x[4:6] - tas_mps * a[0:2]
+        an, ae, _ = self._pitot_ned()
+        x[16] = x[4] - tas_mps * an
+        x[17] = x[5] - tas_mps * ae
         P[WIND:WIND + 2, :] = 0.0
         P[:, WIND:WIND + 2] = 0.0
         P[WIND:WIND + 2, WIND:WIND + 2] = self.params.wind_init_sigma_mps ** 2 * np.eye(2)
@@ -1009,11 +1015,7 @@ class Eskf:
                 or not self.pitot_level()):
             return
         x = self.x
-        if self._last_baro is not None:
-            rho = self._last_baro[2] / (_R_AIR * self._last_baro[3])
-        else:
-            rho = _RHO0
-        k = math.sqrt(rho / _RHO0)
+        k = self._density_ratio()
         sigma = self.params.airspeed_noise_sigma_Pa / (_RHO0 * ias)      # d IAS / d dp = 1 / (rho0 IAS)
         if self.use_jit:
             pred = self._airspeed_row(x, self._axis, k, self._H3, self._R3)
@@ -1082,8 +1084,7 @@ class Eskf:
                 air_new = False
                 ias = float(air.indicated_airspeed_mps)
                 if ias >= self.params.airspeed_min_mps and not self._on_ground and self.pitot_level():
-                    rho = self._last_baro[2] / (_R_AIR * self._last_baro[3]) if self._last_baro is not None else _RHO0
-                    k = math.sqrt(rho / _RHO0)
+                    k = self._density_ratio()
                     r_air = (self.params.airspeed_noise_sigma_Pa / (_RHO0 * ias)) ** 2
                     todo |= 8
         if todo & 1 and self._on_ground:
