@@ -134,7 +134,10 @@ def test_mavutil_script(sitl, vehicle, mav_type):
 
 class MavProxy:
     def __init__(self, master_port, workdir: Path):
-        exe = shutil.which("mavproxy.py") or str(Path(sys.executable).with_name("mavproxy.py"))
+        # the script installed beside this interpreter first: it is run by this interpreter, and a
+        # mavproxy.py found first on PATH may be another installation's (a pyenv shim is a shell script)
+        own = Path(sys.executable).with_name("mavproxy.py")
+        exe = str(own) if own.exists() else (shutil.which("mavproxy.py") or str(own))
         if not Path(exe).exists():
             pytest.skip("MAVProxy is not installed (pip install --no-deps MAVProxy pyserial)")
         workdir.mkdir(parents=True, exist_ok=True)
