@@ -459,6 +459,7 @@ class Eskf:
         self.position_initialised = False
         self._acc_ned = np.zeros(3)
         self._f_body = np.zeros(3)
+        self._w_imu = np.zeros(3)                # the last IMU sample's mean rate (rad/s, body)
         self._restart_alignment()
         self.alignment_restarts = 0
         self._last_baro = None                  # (t_s, altitude_m, pressure_Pa, temperature_K)
@@ -644,6 +645,7 @@ class Eskf:
         self._predict(self.x, self.P, f, w, dt, self.params.gravity_mps2,
                       self._psd_ground if self._on_ground else self.psd, self._acc_ned)
         self._f_body = f - self.x[13:16]
+        self._w_imu = w
         self.t_s = t_s
         if not self.position_initialised:
             self._fuse_static()
@@ -956,16 +958,14 @@ class Eskf:
 
     def _after_airspeed(self, t_s: float, accepted: bool, tas_mps: float) -> None:
         """After an airspeed fusion (``accepted`` or not, the reading's true airspeed ``tas_mps``):
-        flying forward, "no sideslip" fused, and the wind reset to the airspeed once the two have
-        been rejected for ``wind_reset_timeout_s``."""
+        flying forward, "no sideslip" fused, and the wind reset to the airspeed once the airspeed
+        has been rejected for ``wind_reset_timeout_s`` (a sideslip's rejection does not count: the
+        tail-sitter's roll-outs have some)."""
         if not self._fly_forward:
             self._air_rejected_since = None
             return
-        ok = accepted
-        slip = self._fuse_sideslip(t_s)
-        if slip is not None:
-            ok = ok and slip.accepted
-        if ok:
+        self._fuse_sideslip(t_s)
+        if accepted:
             self._air_rejected_since = None
         elif self._air_rejected_since is None:
             self._air_rejected_since = t_s
@@ -987,14 +987,17 @@ class Eskf:
 
     def _fuse_sideslip(self, t_s: float) -> Innovation | None:
         """Fuse "no sideslip" (``beta = v / u`` of the air velocity in body axes, zero), flying
-        forward, at most every ``sideslip_interval_s``; called where an airspeed reading is fused.
-        The innovation (None: not due)."""
+        forward and turning about the vertical slower than ``sideslip_max_turn_radps``, at most
+        every ``sideslip_interval_s``; called where an airspeed reading is fused. The innovation
+        (None: not due)."""
         if not self._fly_forward or t_s < self._next_sideslip_s:
             return None
         p = self.params
-        self._next_sideslip_s = t_s + p.sideslip_interval_s - 1e-9
         x = self.x
         R = quat_to_dcm(x[0:4])
+        if abs(float(R[2] @ (self._w_imu - x[10:13]))) > p.sideslip_max_turn_radps:
+            return None                                     # turning: not due
+        self._next_sideslip_s = t_s + p.sideslip_interval_s - 1e-9
         air_b = R.T @ (x[4:7] - np.array([x[16], x[17], 0.0]))
         u, v = float(air_b[0]), float(air_b[1])
         if u < p.airspeed_min_mps:
@@ -1061,6 +1064,7 @@ class Eskf:
                 todo = 1
                 f = np.asarray(imu.accel_mps2, dtype=float)
                 w = np.asarray(imu.gyro_radps, dtype=float)
+                self._w_imu = w
         mag = sample.mag
         if mag is not None and seen.get("mag") != mag.t_s:
             seen["mag"] = mag.t_s

@@ -73,8 +73,12 @@ class EstimatorParams(TomlParams):
         (one pitot measures only the wind along it).
     sideslip_interval_s : float
         The least time between two sideslip fusions (s).
+    sideslip_max_turn_radps : float
+        "No sideslip" is fused only while the vehicle turns about the vertical slower than this
+        (rad/s): the tail-sitter rolls out of its turns partly by yawing, with 15-30 deg of
+        sideslip.
     wind_reset_timeout_s : float
-        Flying forward, an airspeed or sideslip rejected by its gate continuously for this long
+        Flying forward, an airspeed rejected by its gate continuously for this long
         (s) resets the wind to the air flowing along the pitot at its reading's speed (ArduPilot's
         wind alignment to the airspeed): a wind estimate the gate locks out (6 m/s wrong after a
         tail-sitter's take-off in gusts) is otherwise never corrected, and the autopilot flies on
@@ -148,6 +152,7 @@ class EstimatorParams(TomlParams):
         "airspeed_max_elevation_deg": (0.0, 90.0),
         "sideslip_noise_sigma_rad": (0.001, 1.0),
         "sideslip_interval_s": (0.0, 10.0),
+        "sideslip_max_turn_radps": (0.0, 10.0),
         "wind_reset_timeout_s": (0.01, 600.0),
         "gps_latency_s": (0.0, 2.0),
         "gps_horizontal_sigma_m": (0.01, 100.0),
@@ -194,6 +199,7 @@ class EstimatorParams(TomlParams):
     airspeed_max_elevation_deg: float = field(default=45.0, metadata={"check": nonnegative})
     sideslip_noise_sigma_rad: float = field(default=0.2, metadata={"check": positive})
     sideslip_interval_s: float = field(default=0.1, metadata={"check": nonnegative})
+    sideslip_max_turn_radps: float = field(default=0.1, metadata={"check": nonnegative})
     wind_reset_timeout_s: float = field(default=1.0, metadata={"check": positive})
     gps_latency_s: float = field(default=0.1, metadata={"check": nonnegative})
     gps_use_reported_accuracy: bool = True

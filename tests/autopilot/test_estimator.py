@@ -154,6 +154,19 @@ def test_flying_forward_no_sideslip_makes_the_wind_across_the_heading_observable
     assert min(err[False, s] for s in range(3)) > 2.0 * max(err[True, s] for s in range(3))
 
 
+def test_no_sideslip_is_not_fused_while_turning():
+    """Round the 10 m/s circle (0.2 rad/s about the vertical) flying forward, "no sideslip" is not
+    fused: the tail-sitter rolls out of its turns partly by yawing, with 15-30 deg of sideslip;
+    with the turn limit above the circle's rate it is."""
+    forward = lambda t, f: f.set_fly_forward(True)          # noqa: E731
+    turning = et.fly(et.circle(), 0, 30.0, on_tick=forward)
+    allowed = et.fly(et.circle(), 0, 30.0, params=EstimatorParams(sideslip_max_turn_radps=1.0), on_tick=forward)
+    print(f"circle: sideslip fused {turning.status.fused['sideslip']} times with the turn limit, "
+          f"{allowed.status.fused['sideslip']} without")
+    assert turning.status.fused["sideslip"] == 0 and turning.status.rejected["sideslip"] == 0
+    assert allowed.status.fused["sideslip"] > 100
+
+
 def test_a_wind_the_gate_locks_out_is_reset_to_the_airspeed():
     """At 20 s of the crabbed leg the wind estimate is put 7 m/s wrong with a small covariance (as a
     tail-sitter's take-off in gusts left it): every airspeed and sideslip is rejected by its gate.
