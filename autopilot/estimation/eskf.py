@@ -702,7 +702,8 @@ class Eskf:
             # bias, 8 deg/s of pitching span the estimate round and the tail-sitter flown on it
             # crashed), or turning about the vertical faster than the fit of a steady turn serves
             # (the quadplane weathervaning in the air at up to 20 deg/s was aligned 20 deg off in
-            # heading; parked, the wind turns it on its gear at up to 4 deg/s): average again
+            # heading; parked, the wind turns it on its gear at up to 4 deg/s), or accelerated (a
+            # parked tail-sitter slid by gusts was aligned 6 deg off): average again
             self._restart_alignment()
             self.alignment_restarts += 1
             return
@@ -947,10 +948,12 @@ class Eskf:
                 or self.t_s - float(reading.t_s) > max_age_s):
             return None
         ias = float(reading.indicated_airspeed_mps)
-        if ias < self.params.airspeed_min_mps or not self.pitot_level():
+        if ias < self.params.airspeed_min_mps:
+            return None
+        an, ae, ad = self._pitot_ned()
+        if abs(ad) > self._sin_max_elevation:            # (pitot_level's test, the axis at hand)
             return None
         vn, ve, vd, wn, we = self.x[4:7].tolist() + self.x[16:18].tolist()
-        an, ae, ad = self._pitot_ned()
         # the reading's true airspeed along the axis less the estimate's; the wind moves against it
         d = ias / self._density_ratio() - (an * (vn - wn) + ae * (ve - we) + ad * vd)
         h2 = an * an + ae * ae                         # >= cos^2 of the elevation limit
