@@ -132,13 +132,25 @@ def test_mavutil_script(sitl, vehicle, mav_type):
 
 # -- 2. MAVProxy, commands typed on its stdin --------------------------------------------------------------------
 
+def _mavproxy_script() -> str | None:
+    """MAVProxy's ``mavproxy.py`` for this interpreter to run: the one installed beside it, else one
+    on PATH that is a Python script (None: neither). A ``mavproxy.py`` on PATH may be another
+    installation's launcher, e.g. a pyenv shim, a shell script this interpreter cannot run."""
+    own = Path(sys.executable).with_name("mavproxy.py")
+    if own.exists():
+        return str(own)
+    found = shutil.which("mavproxy.py")
+    if found is None:
+        return None
+    with open(found, "rb") as fh:
+        first = fh.readline()
+    return found if first.startswith(b"#!") and b"python" in first else None
+
+
 class MavProxy:
     def __init__(self, master_port, workdir: Path):
-        # the script installed beside this interpreter first: it is run by this interpreter, and a
-        # mavproxy.py found first on PATH may be another installation's (a pyenv shim is a shell script)
-        own = Path(sys.executable).with_name("mavproxy.py")
-        exe = str(own) if own.exists() else (shutil.which("mavproxy.py") or str(own))
-        if not Path(exe).exists():
+        exe = _mavproxy_script()
+        if exe is None:
             pytest.skip("MAVProxy is not installed (pip install --no-deps MAVProxy pyserial)")
         workdir.mkdir(parents=True, exist_ok=True)
         self.out_path = workdir / "mavproxy.out"
