@@ -2033,8 +2033,11 @@ class Autopilot:
             # at 0.47 m, and put a wing tip (1 m from its centre) on the ground
             h_auth = min(1.0, max(0.0, (self.home[2] - pos_l[2]) / (TAKEOFF_CLEAR_REACHES * self._reach_m)))
         braking = self.phase == ARRIVE and self.forward_trip and self.v_ref > self.p.axial_max_speed_mps
-        if envelope and (self.phase == FORWARD or braking):
-            path = self._wing_path(to_goal[2], truth, dt, climb_only=braking)
+        # (departing by the airspeed, not by the reference speed as braking: so gated, the envelope
+        # campaigns' legs within every criterion were 996 and 996 of 1000, not 997 and 997)
+        departing = self.phase == DEPART and truth.airspeed_mps > self.p.axial_max_speed_mps
+        if envelope and (self.phase == FORWARD or braking or departing):
+            path = self._wing_path(to_goal[2], truth, dt, climb_only=braking or departing)
         else:
             # (back to level at the path's rate: a step of 11 deg in the reference at the end of a
             # back-transition pitched the slow tail-sitter)
@@ -2094,10 +2097,12 @@ class Autopilot:
         (The integral alone chased the turbulence: wound 9 deg down in an updraft, it met the
         downdraft behind it, and the tail-sitter sank at 4.8 m/s.)
 
-        Braking from the wing (``climb_only``) the path only climbs, against a sink: a descent
-        for the height a braking vehicle balloons to lowers its nose and keeps its speed (with
-        descents too, a balloon nosed the quadplane down at 14 m/s and it overshot its target by
-        15-40 m).
+        Braking from the wing, and departing faster than the axial speed through the air
+        (``climb_only``), the path only climbs, against a sink: a descent for the height a
+        braking vehicle balloons to lowers its nose and keeps its speed (with descents too, a
+        balloon nosed the quadplane down at 14 m/s and it overshot its target by 15-40 m); and
+        a transition held level through the air sank with a downdraft (the tail-sitter 5-6 m
+        in 1.5-4 m/s as it pitched over onto the wing, the quadplane 5.5 m).
         """
         va = self._plan_airspeed_mps()
         c_max = self.p.climb_rate_mps

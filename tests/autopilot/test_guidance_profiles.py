@@ -412,6 +412,23 @@ def test_the_wing_climbs_through_the_air_in_a_downdraft(run, before_m):
     assert max(leg["altitude_loss_m"] for leg in legs) < 5.0 < before_m
 
 
+@pytest.mark.parametrize("vehicle, run, leg, before_m", [("hybrid_quadrotor", 5, 1, 5.3), ("hybrid_quadrotor", 91, 1, 6.2),
+                                                        ("hybrid_quadrotor", 451, 2, 6.0), ("hybrid_plane", 441, 2, 5.5)])
+def test_the_transition_climbs_through_the_air_in_a_downdraft(vehicle, run, leg, before_m):
+    """Runs of the envelope campaigns whose transition met air sinking at 1.5-4 m/s (moderate
+    turbulence): held level through the air, the departing vehicle sank with it, 5.3-6.2 m
+    below the leg's lower end (the tail-sitter as it pitched over onto the wing).  Now, departing
+    faster than the axial speed, the flight path through the air climbs against the draft as
+    on the wing (``_wing_path``, climbs only)."""
+    from autopilot.campaign.run import fly_run
+    from autopilot.campaign.spec import find_spec, load_spec
+    res = fly_run(load_spec(find_spec(f"envelope_{vehicle}")), run, keep=True)
+    assert res.flown.crashed is None
+    legs = [x for x in res.legs if x["kind"] == "goto"]
+    assert [x["outcome"] for x in legs] == ["arrived", "arrived"]
+    assert res.legs[leg]["altitude_loss_m"] < 5.0 < before_m
+
+
 @pytest.mark.parametrize("bearing_deg", [90.0, -150.0])
 def test_aligning_the_hover_turns_with_its_reference(bearing_deg):
     """Facing a target hovering (phase align), the LQRs' heading error is clipped at 3 deg: alone,
@@ -427,14 +444,17 @@ def test_aligning_the_hover_turns_with_its_reference(bearing_deg):
     assert abs(math.degrees(wrap_pi(wing_heading(f.x[k, 6:10]) - b))) < 4.0
 
 
-def test_a_short_leg_is_flown_hovering():
-    """The quadplane's legs up to GUID_HOVER_LEG (80 m) are flown hovering: aligned, transitioned
-    and braked on the wing, a 27-70 m leg took 40-60 s in the envelope campaign (1.6-2.3x its
-    time); hovering at the axial speed it is well within it.  A longer leg is flown on the wing."""
-    f = fly("hybrid_plane", [0, 0, -30], [[0, 60, -30]], duration_s=60)
+@pytest.mark.parametrize("vehicle, short_m, long_m", [("hybrid_plane", 60.0, 100.0), ("hybrid_quadrotor", 35.0, 60.0)])
+def test_a_short_leg_is_flown_hovering(vehicle, short_m, long_m):
+    """Legs up to GUID_HOVER_LEG (the quadplane 80 m, the tail-sitter 40 m) are flown hovering:
+    aligned, transitioned and braked on the wing, a 27-70 m leg took the quadplane 40-60 s in the
+    envelope campaign (1.6-2.3x its time), and a 31 m leg into a gusting wind the tail-sitter
+    44 s (1.56x); hovering at the axial speed they are well within it.  A longer leg is flown on
+    the wing."""
+    f = fly(vehicle, [0, 0, -30], [[0, short_m, -30]], duration_s=60)
     assert "depart" not in f.phases and f.crashed is None and f.metrics["final_error_m"] < 1.0
-    assert f.metrics["settle_time_s"] < 1.5 * (60.0 / 13.0 + 20.0)
-    f = fly("hybrid_plane", [0, 0, -30], [[0, 100, -30]], duration_s=15)
+    assert f.metrics["settle_time_s"] < 1.5 * (short_m / 13.0 + 20.0)
+    f = fly(vehicle, [0, 0, -30], [[0, long_m, -30]], duration_s=15)
     assert "depart" in f.phases
 
 

@@ -96,14 +96,14 @@ def test_a_flight_from_the_cache_is_the_same_flight(cache, monkeypatch):
     """The tail-sitter (gain sets, reference trims and their climb slopes) flies a forward leg from
     a designed schedule, then from the cache alone (designing is made to fail): the same flight,
     bit for bit."""
-    first = fly("hybrid_quadrotor", [0, 0, -30], [[0, -40, -30]], duration_s=12)
+    first = fly("hybrid_quadrotor", [0, 0, -30], [[0, -60, -30]], duration_s=12)
     assert sorted(f.name.split("-")[0] for f in cache.glob("*.npz")) == ["climb", "schedule", "trims"]
 
     def no_design(*a, **k):
         raise AssertionError("designed again: the cache was not used")
     monkeypatch.setattr(schedule, "design_gain_set", no_design)
     monkeypatch.setattr("autopilot.design.trim.trim", no_design)
-    second = fly("hybrid_quadrotor", [0, 0, -30], [[0, -40, -30]], duration_s=12)
+    second = fly("hybrid_quadrotor", [0, 0, -30], [[0, -60, -30]], duration_s=12)
     assert "forward" in first.regimes or "transition" in first.regimes
     assert first.x.shape == second.x.shape and first.x.tobytes() == second.x.tobytes()
     assert first.u.tobytes() == second.u.tobytes() and first.phases == second.phases
