@@ -1949,6 +1949,12 @@ class Autopilot:
                     and (not self.forward_trip or self.v_ref <= self.p.axial_max_speed_mps):
                 # (hovering, or braked from the wing to the axial speed: the leg's heading until then)
                 self._fly_heading(dt)          # a yaw setpoint: the ground station's heading, not the wind's
+            elif envelope and self.phase == TAKEOFF and truth.contacts > 0:
+                # on its gear the heading follows the vehicle (as ArduPilot's attitude controller
+                # resets its yaw target while landed): the ground holds the yaw, and the rotors'
+                # differential that fought it is the pitch's.  Holding its heading in a 12 m/s gust
+                # from behind at lift-off, the quadplane pitched 16 deg onto its tail
+                self.heading_ref = wing_heading(q)
             elif envelope and wv > 0.0 and not self._stick_flying and not crabbing and (self.phase in (HOLD, ARRIVE)
                                            or (self.phase in (TAKEOFF, LANDING) and truth.contacts == 0)):
                 # (not while the sticks fly it: turning to the velocity through the air would swing the

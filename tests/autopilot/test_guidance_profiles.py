@@ -314,6 +314,21 @@ def test_a_take_off_into_a_gust_climbs_level_near_the_ground():
     assert tilt.max() < 22.0
 
 
+def test_on_its_gear_the_heading_follows_the_vehicle():
+    """Run 382 of the quadplane's envelope campaign on master seed 2024: lift-off in a 12 m/s gust
+    from behind.  Holding its heading on the ground against the gust's yaw, the LQRs spent half the
+    lift rotors' differential on it (the rear right rotor at the bus voltage), and the plane
+    pitched 16 deg onto its tail: crashed 0.85 s after the rotors spun up.  Now, on
+    its gear, the heading reference follows the vehicle (as ArduPilot resets its yaw target while
+    landed): it lifts off, weathervanes into the wind and flies both legs."""
+    from autopilot.campaign.run import fly_run
+    from autopilot.campaign.spec import find_spec, load_spec
+    spec = dataclasses.replace(load_spec(find_spec("envelope_hybrid_plane")), seed=2024)
+    res = fly_run(spec, 382, keep=True)
+    assert res.flown.crashed is None
+    assert [leg["outcome"] for leg in res.legs] == ["arrived", "arrived", "arrived"]
+
+
 def test_a_target_the_turn_cannot_reach_is_faced_again_not_looped_to(monkeypatch):
     """Run 409 of the quadplane's envelope campaign: a 48 m leg up a 7.5 m/s wind.  The gusts
     yawed the hovering plane off the leg, it departed 30 deg off, and on the wing (6 deg/s) it
