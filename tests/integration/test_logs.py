@@ -47,7 +47,10 @@ def test_tlog_holds_both_directions_with_sim_timestamps(logged):
     # timestamps are the sim clock's calendar time: unix time at start + sim time
     t0 = r.loop.unix_time_us(0) / 1e6
     assert stamps[0] == pytest.approx(t0, abs=1e-3)
-    assert stamps[-1] == pytest.approx(r.loop.unix_time_us() / 1e6, abs=0.05)
+    # and the last within a stream's period of the end (ATTITUDE's is 0.1 s; on a loaded machine a
+    # run's last message came 0.08 s before it), which a wall-clock stamp at speed-up 4 is not
+    end = r.loop.unix_time_us() / 1e6
+    assert end - 0.25 <= stamps[-1] <= end + 1e-3
     # the raw format: 8-byte big-endian microseconds, then a MAVLink 2 packet
     raw = path.read_bytes()
     (us,) = struct.unpack(">Q", raw[:8])
