@@ -247,17 +247,8 @@ def test_a_straight_leg_in_turbulence_across_the_wind_is_not_taken_for_circling(
     those swings reached the "circling" full turn after 23 s, and the vehicle stopped twice
     mid-leg to face a target it was flying straight at (time ratio 1.71).  Now the crab uses the
     low-passed airspeed and the circling check the net turn."""
-    import autopilot.core as core
-    from autopilot.campaign.run import fly_run
-    from autopilot.campaign.spec import find_spec, load_spec
-
-    said, say = [], core.Autopilot._say
-
-    def spy(self, severity, text):
-        said.append(text)
-        return say(self, severity, text)
-    monkeypatch.setattr(core.Autopilot, "_say", spy)
-    res = fly_run(load_spec(find_spec("envelope_hybrid_quadrotor")), 497)
+    said = _said(monkeypatch)
+    res = _envelope_run("hybrid_quadrotor", 497)
     assert not [t for t in said if "circling" in t]
     legs = [leg for leg in res.legs if leg["kind"] == "goto"]
     assert [leg["outcome"] for leg in legs] == ["arrived", "arrived"]
@@ -285,6 +276,15 @@ def test_the_axial_sets_horizontal_authority_scales_their_horizontal_errors():
     assert not np.allclose(law(x, 0.0, 0.0, 0.0, t2=-3.0), law(x, 0.0, 0.0, 0.0))      # the climb is kept
 
 
+def _envelope_run(vehicle: str, run: int, keep: bool = False, **changes):
+    """Run ``run`` of ``vehicle``'s envelope campaign (``fly_run``), with the spec's fields
+    ``changes`` replaced (``seed=2024``, ``autopilot={...}``)."""
+    from autopilot.campaign.run import fly_run
+    from autopilot.campaign.spec import find_spec, load_spec
+    spec = load_spec(find_spec(f"envelope_{vehicle}"))
+    return fly_run(dataclasses.replace(spec, **changes) if changes else spec, run, keep=keep)
+
+
 def _said(monkeypatch):
     import autopilot.core as core
     said, say = [], core.Autopilot._say
@@ -302,9 +302,7 @@ def test_a_take_off_into_a_gust_climbs_level_near_the_ground():
     against the air to hold its point, and at 0.47 m a wing tip (1 m from its centre) touched the
     ground.  Now the axial sets' horizontal authority grows with the height over the first two
     reaches of the vehicle: it climbs level, drifts, and comes back once clear."""
-    from autopilot.campaign.run import fly_run
-    from autopilot.campaign.spec import find_spec, load_spec
-    res = fly_run(load_spec(find_spec("envelope_hybrid_plane")), 413, keep=True)
+    res = _envelope_run("hybrid_plane", 413, keep=True)
     assert res.flown.crashed is None
     assert [leg["outcome"] for leg in res.legs] == ["arrived", "arrived", "arrived"]
     f = res.flown
@@ -321,10 +319,7 @@ def test_on_its_gear_the_heading_follows_the_vehicle():
     pitched 16 deg onto its tail: crashed 0.85 s after the rotors spun up.  Now, on
     its gear, the heading reference follows the vehicle (as ArduPilot resets its yaw target while
     landed): it lifts off, weathervanes into the wind and flies both legs."""
-    from autopilot.campaign.run import fly_run
-    from autopilot.campaign.spec import find_spec, load_spec
-    spec = dataclasses.replace(load_spec(find_spec("envelope_hybrid_plane")), seed=2024)
-    res = fly_run(spec, 382, keep=True)
+    res = _envelope_run("hybrid_plane", 382, keep=True, seed=2024)
     assert res.flown.crashed is None
     assert [leg["outcome"] for leg in res.legs] == ["arrived", "arrived", "arrived"]
 
@@ -337,8 +332,6 @@ def test_a_target_the_turn_cannot_reach_is_faced_again_not_looped_to(monkeypatch
     abeam inside the turn, or behind), and not one ahead; run 409 now arrives without a loop
     (its alignment no longer waits out the half turn's 14 s with the nose held off by the fin, so
     it departs facing the target and the rehearsal is not needed there)."""
-    from autopilot.campaign.run import fly_run
-    from autopilot.campaign.spec import find_spec, load_spec
     ap = Autopilot(load_vehicle("hybrid_plane"))
     ap.heading_ref, ap.v_ref, ap._airspeed_lp, ap._wind = 0.0, 13.0, 13.0, [0.0, 0.0]
     assert ap._turn_reaches([400.0, 100.0])          # ahead and a little off: turned to
@@ -346,8 +339,7 @@ def test_a_target_the_turn_cannot_reach_is_faced_again_not_looped_to(monkeypatch
     assert not ap._turn_reaches([-30.0, 40.0])       # behind
     said = _said(monkeypatch)
     # (the leg on the wing, as then: GUID_HOVER_LEG now hovers a leg this short)
-    spec = dataclasses.replace(load_spec(find_spec("envelope_hybrid_plane")), autopilot={"hover_leg_max_m": 0.0})
-    res = fly_run(spec, 409, keep=True)
+    res = _envelope_run("hybrid_plane", 409, keep=True, autopilot={"hover_leg_max_m": 0.0})
     assert not [t for t in said if "circling" in t]
     legs = [leg for leg in res.legs if leg["kind"] == "goto"]
     assert [leg["outcome"] for leg in legs] == ["arrived", "arrived"]
@@ -362,12 +354,9 @@ def test_a_turn_into_a_strong_head_wind_is_not_taken_for_out_of_reach(monkeypatc
     11-12 m/s head wind, 4-6 m/s over the ground.  A turning circle of the ground speed's radius
     put targets 35-60 m ahead and 25-40 deg off inside it, and the plane stopped to face them
     (35-40 s lost); the rehearsed turn reaches them."""
-    from autopilot.campaign.run import fly_run
-    from autopilot.campaign.spec import find_spec, load_spec
     said = _said(monkeypatch)
-    spec = load_spec(find_spec("envelope_hybrid_plane"))
     for run, leg in ((137, 2), (155, 2)):
-        res = fly_run(spec, run)
+        res = _envelope_run("hybrid_plane", run)
         row = res.legs[leg]
         assert row["outcome"] == "arrived" and row["time_ratio"] < 1.6
     assert not [t for t in said if "out of the turn" in t]
@@ -417,9 +406,7 @@ def test_the_wing_climbs_through_the_air_in_a_downdraft(run, before_m):
     velocity reference and the height error seen within 3 m, let the vehicle sink with the air:
     9.3-9.4 m below the leg's lower end.  Now the flight path through the air climbs against the
     draft (``_wing_path``)."""
-    from autopilot.campaign.run import fly_run
-    from autopilot.campaign.spec import find_spec, load_spec
-    res = fly_run(load_spec(find_spec("envelope_hybrid_quadrotor")), run, keep=True)
+    res = _envelope_run("hybrid_quadrotor", run, keep=True)
     legs = [leg for leg in res.legs if leg["kind"] == "goto"]
     assert [leg["outcome"] for leg in legs] == ["arrived", "arrived"]
     # within the envelope's 5 m (run 387 leg 1: 3.9 m, 4.6 m since the cross wind's crab is no
@@ -435,9 +422,7 @@ def test_the_transition_climbs_through_the_air_in_a_downdraft(vehicle, run, leg,
     below the leg's lower end (the tail-sitter as it pitched over onto the wing).  Now, departing
     faster than the axial speed, the flight path through the air climbs against the draft as
     on the wing (``_wing_path``, climbs only)."""
-    from autopilot.campaign.run import fly_run
-    from autopilot.campaign.spec import find_spec, load_spec
-    res = fly_run(load_spec(find_spec(f"envelope_{vehicle}")), run, keep=True)
+    res = _envelope_run(vehicle, run, keep=True)
     assert res.flown.crashed is None
     legs = [x for x in res.legs if x["kind"] == "goto"]
     assert [x["outcome"] for x in legs] == ["arrived", "arrived"]
@@ -788,9 +773,7 @@ def test_the_span_turns_into_the_wind_hovering_only(run, leg, before):
     """Runs of the tail-sitter's envelope campaign: 490 failed without the span rule; 156 and
     209 failed with it turning off the ground (TAKEOFF_CLEAR_REACHES) or faster than the axial
     speed over the ground."""
-    from autopilot.campaign.run import fly_run
-    from autopilot.campaign.spec import find_spec, load_spec
-    res = fly_run(load_spec(find_spec("envelope_hybrid_quadrotor")), run, keep=True)
+    res = _envelope_run("hybrid_quadrotor", run, keep=True)
     assert res.flown.crashed is None, before
     assert [x["outcome"] for x in res.legs] == ["arrived"] * 3, before
     assert res.legs[leg]["altitude_loss_m"] < 5.0, before
