@@ -179,7 +179,7 @@ def test_a_fleet_of_ten_each_client_sees_and_flies_its_own_vehicle(tmp_path):
 
 
 async def _fly_three_with_mavsdk(ports, grpc_ports, alts, log):
-    from mavsdk import System
+    from mavsdk_grpc import System
     from tests.integration.test_mavsdk import first
     drones = [System(port=g) for g in grpc_ports]
     try:
@@ -219,7 +219,7 @@ def test_mavsdk_flies_each_vehicle_of_a_fleet_of_three(tmp_path):
     from tests.integration.conftest import need_client
     from tests.integration.mav_helpers import free_tcp_port
     from tests.integration.test_mavsdk import HAVE_MAVSDK, run_guarded
-    need_client(HAVE_MAVSDK, "MAVSDK-Python", 'pip install "mavsdk<4"')
+    need_client(HAVE_MAVSDK, "MAVSDK-Python", 'pip install mavsdk-grpc')
     real_autopilot_factory()
     base, clients = clients_on_the_port_rule(3)
     for c in clients:                 # the ports were free; mavsdk_server binds them itself

@@ -1,6 +1,6 @@
-"""MAVSDK-Python (the classic gRPC API of ``mavsdk<4``, whose wheel carries ``mavsdk_server``) flies
-``python -m sitl --persona px4`` over UDP on 127.0.0.1, unmodified: connect, health all ok and
-armable, arm, takeoff, goto_location, offboard set_position_ned (and, in a flight of its own,
+"""MAVSDK-Python (its gRPC API: the package ``mavsdk-grpc``, imported as ``mavsdk_grpc``, whose wheel
+carries ``mavsdk_server``) flies ``python -m sitl --persona px4`` over UDP on 127.0.0.1, unmodified:
+connect, health all ok and armable, arm, takeoff, goto_location, offboard set_position_ned (and, in a flight of its own,
 set_velocity_ned and set_velocity_body; in another, ManualControl in Position; in another, a geofence uploaded
 and its breach handled; in another, the quadplane flown on its state estimate with ``--estimator on``,
 compared with the truth log), mission upload and run (progress
@@ -23,13 +23,10 @@ from tests.integration.conftest import need_client, real_autopilot_factory
 from tests.integration.mav_helpers import free_tcp_port, free_udp_port, start_sitl, stop_sitl, wait_started
 
 try:
-    import warnings
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")           # 3.x warns that the name moves to mavsdk-grpc
-        from mavsdk import System
-        from mavsdk.mission import MissionItem, MissionPlan
-        from mavsdk.offboard import PositionNedYaw, VelocityBodyYawspeed, VelocityNedYaw
-        from mavsdk.telemetry import FlightMode
+    from mavsdk_grpc import System
+    from mavsdk_grpc.mission import MissionItem, MissionPlan
+    from mavsdk_grpc.offboard import PositionNedYaw, VelocityBodyYawspeed, VelocityNedYaw
+    from mavsdk_grpc.telemetry import FlightMode
     HAVE_MAVSDK = True
 except ImportError:                               # pragma: no cover - installed in CI
     HAVE_MAVSDK = False
@@ -190,7 +187,7 @@ def px4_session(tmp_path, session, vehicle: str = "hybrid_quadrotor", duration_s
 
 @pytest.mark.parametrize("vehicle, finish", [("hybrid_quadrotor", "rtl"), ("hybrid_plane", "land")])
 def test_mavsdk_flies_the_px4_persona(tmp_path, vehicle, finish):
-    need_client(HAVE_MAVSDK, "MAVSDK-Python", 'pip install "mavsdk<4"')
+    need_client(HAVE_MAVSDK, "MAVSDK-Python", 'pip install mavsdk-grpc')
     real_autopilot_factory()
     final, log, wall, code, err = px4_session(
         tmp_path, lambda port, grpc, log: fly_with_mavsdk(port, grpc, log, finish), vehicle, 900, 400.0)
@@ -251,7 +248,7 @@ def test_mavsdk_sets_px4_geofence_and_rc_loss_parameters(make_rig):
     """MAVSDK reads every PX4 parameter of the PX4 persona with its type (``get_param_int`` /
     ``_float``) at PX4's defaults, and sets GF_ACTION, GF_MAX_HOR_DIST, NAV_RCL_ACT and COM_RC_LOSS_T
     (views of the FENCE_* and RC failsafe parameters) exactly, with PX4's values."""
-    need_client(HAVE_MAVSDK, "MAVSDK-Python", 'pip install "mavsdk<4"')
+    need_client(HAVE_MAVSDK, "MAVSDK-Python", 'pip install mavsdk-grpc')
     from tests.integration.mav_helpers import vehicle
     Autopilot = real_autopilot_factory()
     port = free_udp_port()
@@ -274,7 +271,7 @@ def test_mavsdk_sets_px4_geofence_and_rc_loss_parameters(make_rig):
 def test_mavsdk_reads_and_writes_integer_and_float_parameters(make_rig):
     """MAVSDK decodes a PX4's integer parameters bytewise: FS_GCS_ACTION reads 1 (not 1065353216) and
     ``set_param_int(.., 2)`` sets 2 (not 2.8e-45 rounded to 0), with no timeout."""
-    need_client(HAVE_MAVSDK, "MAVSDK-Python", 'pip install "mavsdk<4"')
+    need_client(HAVE_MAVSDK, "MAVSDK-Python", 'pip install mavsdk-grpc')
     from tests.integration.mav_helpers import vehicle
     Autopilot = real_autopilot_factory()
     port = free_udp_port()
@@ -378,7 +375,7 @@ def test_mavsdk_offboard_velocity(tmp_path):
     """MAVSDK's ``set_velocity_ned`` and ``set_velocity_body`` fly in Offboard (PX4 persona): the stream is
     accepted, Offboard starts and holds, the tail-sitter flies 2 m/s north and 1.5 m/s forward (east,
     after a yaw setpoint of 90 deg), and ``offboard.stop()`` holds it there with no failsafe."""
-    need_client(HAVE_MAVSDK, "MAVSDK-Python", 'pip install "mavsdk<4"')
+    need_client(HAVE_MAVSDK, "MAVSDK-Python", 'pip install mavsdk-grpc')
     real_autopilot_factory()
     got, log, wall, code, err = px4_session(tmp_path, offboard_velocity_with_mavsdk)
     vn, ve, vnb = got["ned_vn"], got["body_ve"], got["body_vn"]
@@ -444,7 +441,7 @@ def test_mavsdk_manual_control_flies_position_mode(make_rig):
     """MAVSDK's ManualControl plugin (MANUAL_CONTROL at 20 Hz, ``start_position_control``) flies the
     tail-sitter in the PX4 persona's Position: full forward stick at 3 m/s (Q_LOIT_SPEED) north, the
     heading, and centred it stops and holds, in Position."""
-    need_client(HAVE_MAVSDK, "MAVSDK-Python", 'pip install "mavsdk<4"')
+    need_client(HAVE_MAVSDK, "MAVSDK-Python", 'pip install mavsdk-grpc')
     from tests.integration.mav_helpers import vehicle
     Autopilot = real_autopilot_factory()
     port = free_udp_port()
@@ -462,7 +459,7 @@ async def geofence_breach_with_mavsdk(udp_port: int, grpc_port: int, half_side_m
     """Upload an inclusion square of ``half_side_m`` round home with MAVSDK's geofence plugin, take off,
     fly north in Offboard by velocity until the breach action (PX4's default GF_ACTION 2: Hold) takes
     over.  Returns what was measured."""
-    from mavsdk.geofence import FenceType, GeofenceData, Point, Polygon
+    from mavsdk_grpc.geofence import FenceType, GeofenceData, Point, Polygon
     drone = System(port=grpc_port)
     out = {}
     try:
@@ -507,7 +504,7 @@ def test_mavsdk_uploads_a_geofence_and_sees_a_breach_handled(tmp_path):
     """MAVSDK's geofence plugin uploads an inclusion polygon (the mission protocol's FENCE type) to the
     PX4 persona; flying out of it in Offboard, the breach is handled as PX4's default GF_ACTION 2 says:
     the vehicle leaves Offboard for Hold, stops just past the fence and hovers there, and says why."""
-    need_client(HAVE_MAVSDK, "MAVSDK-Python", 'pip install "mavsdk<4"')
+    need_client(HAVE_MAVSDK, "MAVSDK-Python", 'pip install mavsdk-grpc')
     real_autopilot_factory()
     half = 20.0
     got, log, wall, code, err = px4_session(
@@ -535,7 +532,7 @@ async def estimator_flight_with_mavsdk(udp_port: int, grpc_port: int, log: list,
     ``east_m`` from home at the same altitude, hold there, then return to launch and wait for the
     disarm.  Returns the sim times of each phase (ATTITUDE's clock, as ``truth.csv``'s ``t_s``), what
     MAVSDK saw and every STATUSTEXT (``texts``; the first ``texts_before_arming`` up to the arming)."""
-    from mavsdk.action import ActionError
+    from mavsdk_grpc.action import ActionError
     drone = System(port=grpc_port)
     out: dict = {"t": {}}
     texts: list = []
@@ -660,7 +657,7 @@ def test_mavsdk_flies_the_quadplane_on_its_estimate(tmp_path):
     where it started).
     """
     import numpy as np
-    need_client(HAVE_MAVSDK, "MAVSDK-Python", 'pip install "mavsdk<4"')
+    need_client(HAVE_MAVSDK, "MAVSDK-Python", 'pip install mavsdk-grpc')
     real_autopilot_factory()
     alt, north, east, hover_s = 15.0, 60.0, 20.0, 25.0
     got, log, wall, code, err = px4_session(

@@ -24,8 +24,8 @@ from tests.integration.mav_helpers import free_tcp_port, free_udp_port, start_si
 from tests.integration.test_mavsdk import HAVE_MAVSDK, first, run_guarded
 
 if HAVE_MAVSDK:
-    from mavsdk import System
-    from mavsdk.telemetry import TelemetryError
+    from mavsdk_grpc import System
+    from mavsdk_grpc.telemetry import TelemetryError
 
 HOME_ALT_M = 584.0                 # the default home (ArduPilot's CMAC), m AMSL
 G_MPS2 = 9.80665
@@ -98,7 +98,7 @@ async def read_telemetry(udp_port: int, grpc_port: int, hover: bool):
 
 
 def _run(tmp_path, vehicle: str, *options, hover: bool = False, wind=WIND_NED_MPS):
-    need_client(HAVE_MAVSDK, "MAVSDK-Python", 'pip install "mavsdk<4"')
+    need_client(HAVE_MAVSDK, "MAVSDK-Python", 'pip install mavsdk-grpc')
     real_autopilot_factory()
     port, grpc_port = free_udp_port(), free_tcp_port()
     proc = start_sitl("--vehicle", vehicle, "--persona", "px4", "--speedup", SPEEDUP, "--no-logs",
