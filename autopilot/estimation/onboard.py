@@ -15,7 +15,10 @@ field                       from
 ``velocity_ned_mps``        the filter's velocity; ``velocity_body_mps`` the same rotated into body axes
 ``quaternion``              the filter's attitude (body -> NED, scalar first)
 ``rates_radps``             the gyro's tick-mean rate minus the estimated gyro bias
-``wind_ned_mps``            the estimated north and east wind, down 0 (the filter has no vertical wind)
+``wind_ned_mps``            the estimated north and east wind; down, the vertical wind the vehicle's
+                            model and the accelerometer give (:mod:`~autopilot.estimation.vertical_wind`,
+                            ``vertical_wind_model``; 0 where the wing does not make it observable, and
+                            with the option off or no vehicle model: the filter has no vertical wind)
 ``airspeed_mps``            the speed of the estimated velocity relative to the estimated wind (the
                             pitot reads along one axis only, and nothing in hover)
 ``x``                       the plant state with its rigid-body part (position, body velocity,
@@ -54,7 +57,7 @@ ESTIMATE_LOG_COLUMNS = ("est_north_m", "est_east_m", "est_down_m", "est_vn_mps",
                         "est_qw", "est_qx", "est_qy", "est_qz", "est_wind_n_mps", "est_wind_e_mps",
                         "est_converged", "est_aiding", "est_pos_test_ratio", "est_vel_test_ratio",
                         "est_hgt_test_ratio", "est_mag_test_ratio", "est_pos_innov_n_m", "est_pos_innov_e_m",
-                        "est_pos_innov_d_m", "est_pos_sigma_m")
+                        "est_pos_innov_d_m", "est_pos_sigma_m", "est_wind_d_mps")
 
 #: GPS_FIX_TYPE_3D_FIX
 _FIX_3D = 3
@@ -89,6 +92,9 @@ class OnboardEstimator:
             self._estimate = estimate_kernel
         #: the last estimated sample (None before the first tick)
         self.sample = None
+        #: the vertical wind from the vehicle's model (:meth:`for_vehicle`), or None: down 0
+        self.vertical_wind = None
+        self._vw_t = None
         self._truth = None
         self._status = None
         self._status_t = None
@@ -98,13 +104,21 @@ class OnboardEstimator:
         """The filter of a loaded vehicle (``sitl.physics.vehicle.Vehicle``): its ``[estimator]`` table
         validated (a malformed value names the vehicle file and the key), the defaults without one."""
         table = getattr(vehicle.params, "estimator", None)
-        return cls(EstimatorParams.from_mapping({} if table is None else table, str(vehicle.source)),
-                   home_altitude_m)
+        est = cls(EstimatorParams.from_mapping({} if table is None else table, str(vehicle.source)),
+                  home_altitude_m)
+        p = est.filter.params
+        if p.vertical_wind_model:
+            from autopilot.estimation.vertical_wind import VerticalWindObserver
+            est.vertical_wind = VerticalWindObserver(vehicle, p.gravity_mps2, p.vertical_wind_min_sensitivity_per_s,
+                                                     p.vertical_wind_max_mps, p.vertical_wind_min_airspeed_mps)
+        return est
 
     def reset(self) -> None:
         """Start again, unaligned (a reboot: the vehicle is put back at rest)."""
         self.filter.reset()
-        self.sample = self._truth = self._status = self._status_t = None
+        self.sample = self._truth = self._status = self._status_t = self._vw_t = None
+        if self.vertical_wind is not None:
+            self.vertical_wind.reset()
 
     def warm_up(self) -> None:
         """Load (or on a fresh machine compile) the filter's kernels on a throwaway filter fed readings
@@ -143,7 +157,35 @@ class OnboardEstimator:
         airspeed fused, the wind held) while it is disarmed or touching the ground (``contacts``, the
         landing detector's stand-in), and flying otherwise. ``fly_forward``: the autopilot flies on
         the wing (:meth:`~autopilot.estimation.eskf.Eskf.set_fly_forward`: "no sideslip" fused;
-        None: unchanged)."""
+        None: unchanged). With a vehicle model (:meth:`for_vehicle`), the sample's vertical wind is
+        the model's (:meth:`_with_vertical_wind`)."""
+        sample = self._filtered(truth, armed, fly_forward)
+        if self.vertical_wind is None or sample is truth:
+            return sample
+        return self._with_vertical_wind(truth, sample, armed)
+
+    def _with_vertical_wind(self, truth, sample, armed):
+        """``sample`` with the vertical wind of the vehicle's model in the specific force the IMU
+        measured (less the filter's accelerometer bias) and the airspeed through it; on the ground
+        (disarmed or touching) the model's solution starts again from 0."""
+        obs = self.vertical_wind
+        imu = truth.sensors.imu
+        t = float(truth.t_s)
+        dt = t - self._vw_t if self._vw_t is not None and t > self._vw_t else 0.0
+        self._vw_t = t
+        if imu is None or armed is False or truth.contacts > 0:
+            obs.reset()
+            return sample
+        acc = np.asarray(imu.accel_mps2, dtype=float) - self.filter.x[13:16]
+        w = obs.update(dt, sample.x, sample.wind_ned_mps, acc, float(sample.airspeed_mps))
+        wn, we = float(sample.wind_ned_mps[0]), float(sample.wind_ned_mps[1])
+        vn, ve, vd = (float(c) for c in sample.velocity_ned_mps)
+        self.sample = sample._replace(wind_ned_mps=np.array([wn, we, w]),
+                                      airspeed_mps=math.sqrt((vn - wn) ** 2 + (ve - we) ** 2 + (vd - w) ** 2))
+        return self.sample
+
+    def _filtered(self, truth, armed, fly_forward):
+        """:meth:`step` without the vertical wind: the filter's sample."""
         sens = getattr(truth, "sensors", None)
         self._truth = truth
         if sens is None:
@@ -272,6 +314,8 @@ class OnboardEstimator:
         for k, v in zip(ESTIMATE_LOG_COLUMNS[18:21], nu):
             out[k] = f"{v:.4g}"
         out["est_pos_sigma_m"] = f"{float(np.max(st.position_sigma_m[:2])):.4g}"
+        w = self.sample.wind_ned_mps[2] if self.sample is not None else 0.0
+        out["est_wind_d_mps"] = f"{float(w):.6g}"
         return out
 
 

@@ -89,6 +89,20 @@ class EstimatorParams(TomlParams):
         the airspeed along the nose is then the sensor's, gusts and all, as a real autopilot's
         airspeed is, and the filter's wind (slow: it follows the air through the covariance)
         gives the rest.
+    vertical_wind_model : bool
+        The sample's vertical wind is the one at which the vehicle's model gives the specific force
+        the accelerometer measures (:mod:`autopilot.estimation.vertical_wind`, a synthetic angle of
+        attack; only with a vehicle model, :meth:`~autopilot.estimation.onboard.OnboardEstimator.for_vehicle`);
+        off, it is 0. The wing-borne LQRs hold the angle of attack through the wind in their
+        reference: without the vertical gusts the tail-sitter dived in them.
+    vertical_wind_min_sensitivity_per_s : float
+        Least change of the specific force per m/s of vertical wind, (m/s^2)/(m/s), at which it is
+        solved for (the tail-sitter's wing at 13 m/s: 6-7; hovering about 0); below it, it decays to 0.
+    vertical_wind_max_mps : float
+        The vertical wind's limit either way (m/s).
+    vertical_wind_min_airspeed_mps : float
+        Least estimated airspeed (m/s) at which the vertical wind is solved for (the wing lifting);
+        slower, it decays to 0.
     gps_latency_s : float
         Age of the GPS's position and velocity (s); the filter predicts the measurement back by it.
     gps_use_reported_accuracy : bool
@@ -154,6 +168,9 @@ class EstimatorParams(TomlParams):
         "sideslip_interval_s": (0.0, 10.0),
         "sideslip_max_turn_radps": (0.0, 10.0),
         "wind_reset_timeout_s": (0.01, 600.0),
+        "vertical_wind_min_sensitivity_per_s": (0.01, 100.0),
+        "vertical_wind_max_mps": (0.1, 30.0),
+        "vertical_wind_min_airspeed_mps": (0.0, 50.0),
         "gps_latency_s": (0.0, 2.0),
         "gps_horizontal_sigma_m": (0.01, 100.0),
         "gps_vertical_sigma_m": (0.01, 200.0),
@@ -208,6 +225,10 @@ class EstimatorParams(TomlParams):
     gps_velocity_sigma_mps: float = field(default=0.1, metadata={"check": positive})
     gps_use_height: bool = True
     sample_pitot_wind: bool = True
+    vertical_wind_model: bool = True
+    vertical_wind_min_sensitivity_per_s: float = field(default=2.0, metadata={"check": positive})
+    vertical_wind_max_mps: float = field(default=10.0, metadata={"check": positive})
+    vertical_wind_min_airspeed_mps: float = field(default=8.0, metadata={"check": nonnegative})
     # gates (standard deviations)
     gps_position_gate_sigma: float = field(default=5.0, metadata={"check": positive})
     gps_velocity_gate_sigma: float = field(default=5.0, metadata={"check": positive})

@@ -711,7 +711,8 @@ class TelemetryMixin:
     def _msg_wind(self):
         """ArduPilot's WIND: the direction the wind comes from (deg), its horizontal speed and its
         vertical speed (up positive), from the true wind (the air's velocity, NED), or with the
-        estimator on from the estimated wind (no vertical part)."""
+        estimator on from the estimated wind (its vertical part the vehicle model's,
+        :mod:`autopilot.estimation.vertical_wind`)."""
         wn, we, wd = self.truth.wind_ned_mps.tolist()
         return self._enc.wind(math.degrees(math.atan2(-we, -wn)) % 360.0, math.hypot(wn, we), -wd)
 
@@ -719,13 +720,14 @@ class TelemetryMixin:
         """WIND_COV (PX4's wind): the air's velocity NED (m/s, where it blows to), at the vehicle's
         altitude AMSL. From the true wind: exact (accuracies 0); with the estimator on the estimated
         wind, its horizontal one-sigma accuracy (m/s) and its variability the sum of the north and east
-        variances (m^2/s^2, as PX4 fills it); the filter has no vertical wind (0, accuracy unknown)."""
+        variances (m^2/s^2, as PX4 fills it); the vertical part the vehicle model's (0 where it is
+        not observable; its accuracy unknown)."""
         wn, we, wd = self.truth.wind_ned_mps.tolist()
         alt = float(self._snapshot()["alt"])
         if self.estimator is None:
             return self._enc.wind_cov(self.t_us, wn, we, wd, 0.0, 0.0, alt, 0.0, 0.0)
         sn, se = self.estimator.status().wind_sigma_mps.tolist()
-        return self._enc.wind_cov(self.t_us, wn, we, 0.0, sn * sn + se * se, 0.0, alt, math.hypot(sn, se), math.nan)
+        return self._enc.wind_cov(self.t_us, wn, we, wd, sn * sn + se * se, 0.0, alt, math.hypot(sn, se), math.nan)
 
     def _ekf_flags(self) -> int:
         """EKF_STATUS_REPORT's / ESTIMATOR_STATUS's flags (the two enums have the same bits) from the filter's state."""
