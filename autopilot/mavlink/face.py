@@ -290,6 +290,9 @@ class MavlinkFace(TelemetryMixin, CommandsMixin, SetpointsMixin, ManualMixin, Pa
         self._tx_keys: set = set()
         #: requester -> [next index, values left, count, trusted requester, datagram that last asked]
         self._param_lists: OrderedDict = OrderedDict()
+        #: requester -> the datagram that asked for its last finished list (its carried rest, handled
+        #: over later ticks, asks for no new one)
+        self._param_lists_done: OrderedDict = OrderedDict()
         self._shed_seen = (0, 0, 0, 0)
         self._shed_report_wall = -math.inf
         self._clock = None

@@ -249,6 +249,11 @@ class ParamProtocolMixin:
                 todo[4] = self._rx_seq
             self.stats.param_lists_merged += 1
             return
+        if key is not None and self._param_lists_done.get(key) == self._rx_seq:
+            # the rest of a datagram whose list has been sent already (a storm the input budget
+            # spread over more ticks than the list took): its repeats are answered
+            self.stats.param_lists_merged += 1
+            return
         trusted = self._rx_src is None or self._rx_src[2]
         if len(lists) >= self.PARAM_LISTS_MAX:
             victim = next((k for k, t in lists.items() if not t[3]), None)   # the oldest untrusted one's
@@ -280,6 +285,12 @@ class ParamProtocolMixin:
                 budget -= 1
                 if todo[1] <= 0:
                     del lists[key]
+                    if key is not None:
+                        done = self._param_lists_done
+                        done[key] = todo[4]
+                        done.move_to_end(key)
+                        while len(done) > self.PARAM_LISTS_MAX:
+                            done.popitem(last=False)
 
     # ------------------------------------------------------------------ a persona's views (PX4's GF_*, NAV_RCL_ACT ...)
     def _view_value(self, view, vals: dict, to=None):

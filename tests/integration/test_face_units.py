@@ -395,3 +395,36 @@ def test_next_in_phase():
     assert telemetry._next_in_phase(0, 100, 7) == 107           # 7 ticks on would be too soon
     assert telemetry._next_in_phase(0, 100, 60) == 60
     assert telemetry._next_in_phase(250, 10, 3) == 263 and telemetry._next_in_phase(250, 1, 5) == 251
+
+
+def test_a_datagram_handled_over_ticks_asks_for_one_list():
+    """PARAM_REQUEST_LISTs repeated in one datagram are answered with one list, also when the input
+    budget spreads the datagram over more ticks than the list takes (its carried rest, the same
+    datagram, asks for no new list once that one is sent); the next datagram's request does."""
+    v = vehicle("hybrid_quadrotor")
+    face = mf.MavlinkFace(FakeAutopilot(v), vehicle_info(v), outs=())
+    sent = []
+    face._answer = lambda name, vals, to=None: sent.append((name, to))
+    n = len(face._param_values())
+    key = ("endpoint", ("127.0.0.1", 14550))
+    req = mavlink.MAVLink_param_request_list_message(face.sysid, 1)
+
+    def ask(seq):
+        face._rx_from, face._rx_seq = key, seq
+        face._on_param_request_list(req)
+        face._rx_from = None
+
+    def ticks():
+        for _ in range(100):
+            face._send_param_lists()
+
+    ask(7)
+    ask(7)                                   # a repeat in the same datagram, the list under way
+    ticks()
+    assert len(sent) == n and {s[1] for s in sent} == {key}
+    ask(7)                                   # the datagram's rest, a tick after its list was sent
+    ticks()
+    assert len(sent) == n
+    ask(8)                                   # a new datagram: a new list
+    ticks()
+    assert len(sent) == 2 * n
