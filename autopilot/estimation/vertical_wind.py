@@ -33,6 +33,8 @@ import math
 
 import numpy as np
 
+from autopilot.estimation.eskf import quat_to_dcm
+
 __all__ = ["VerticalWindObserver", "SCAN_RESIDUAL_MPS2", "SCAN_STEP_MPS"]
 
 #: the step of the finite difference in ``w``, m/s
@@ -121,10 +123,14 @@ class VerticalWindObserver:
         v, om = xs[3:6], xs[10:13]
         return self._out[3:6] + np.cross(om, v) - self.g * R[2, :]
 
+    def _force_and_slope(self, x, R, wind_ned, w: float):
+        """The model's specific force at ``w`` and its forward difference d/dw (m/s^2, 1/s)."""
+        f0 = self.specific_force(x, R, wind_ned, w)
+        return f0, (self.specific_force(x, R, wind_ned, w + DW_MPS) - f0) / DW_MPS
+
     def _sensitivity(self, x, R, wind_ned, w: float) -> float:
         """The norm of d(specific force)/dw at ``w`` (1/s)."""
-        s = (self.specific_force(x, R, wind_ned, w + DW_MPS) - self.specific_force(x, R, wind_ned, w)) / DW_MPS
-        ss = float(s @ s)
+        ss = float(np.sum(self._force_and_slope(x, R, wind_ned, w)[1] ** 2))
         return math.sqrt(ss) if math.isfinite(ss) else 0.0
 
     def _newton(self, x, R, wind_ned, a, w: float):
@@ -133,8 +139,7 @@ class VerticalWindObserver:
         vanishes: the step stops there)."""
         slope = 0.0
         for _ in range(NEWTON_ITERATIONS):
-            f0 = self.specific_force(x, R, wind_ned, w)
-            s = (self.specific_force(x, R, wind_ned, w + DW_MPS) - f0) / DW_MPS
+            f0, s = self._force_and_slope(x, R, wind_ned, w)
             ss = float(s @ s)
             if not (math.isfinite(ss) and ss > 1e-12):
                 break
@@ -158,10 +163,7 @@ class VerticalWindObserver:
         used), ``accel_body_mps2`` the measured specific force less the estimated bias, ``dt_s``
         the time since the last tick (s), ``airspeed_mps`` the estimated airspeed (below
         ``min_airspeed_mps`` no solution is sought). Returns the vertical wind (down, m/s)."""
-        qw, qx, qy, qz = (float(c) for c in x[6:10])
-        R = np.array([[1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qw * qz), 2 * (qx * qz + qw * qy)],
-                      [2 * (qx * qy + qw * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qw * qx)],
-                      [2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy)]])
+        R = quat_to_dcm(x[6:10])
         a = np.asarray(accel_body_mps2, dtype=float)
         if self._acc is None or dt_s <= 0.0:
             self._acc = a.copy()
@@ -182,7 +184,7 @@ class VerticalWindObserver:
         self._scan_wait -= 1
         if res > SCAN_RESIDUAL_MPS2 and self._scan_wait <= 0:
             # stopped at a minimum of the residual that is no solution (near the lift curve's
-            # peak): from the best point of a grid over the whole range, if that ends nearer
+            # peak): from the grid's best local minima over the whole range, if one ends nearer
             self._scan_wait = SCAN_EVERY_TICKS
             self.scans += 1
             grid = np.arange(-self.max_wind_mps, self.max_wind_mps + 1e-9, SCAN_STEP_MPS)

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from autopilot.estimation import vertical_wind as vw
+from autopilot.estimation.eskf import quat_to_dcm
 from autopilot.estimation.onboard import OnboardEstimator
 from autopilot.estimation.params import EstimatorParams
 from autopilot.estimation.vertical_wind import VerticalWindObserver
@@ -31,19 +32,12 @@ def _trim(vehicle_name: str, airspeed_mps: float):
     return _CACHE[key]
 
 
-def _rotation(q):
-    qw, qx, qy, qz = q
-    return np.array([[1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qw * qz), 2 * (qx * qz + qw * qy)],
-                     [2 * (qx * qy + qw * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qw * qx)],
-                     [2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy)]])
-
-
 def _plant_specific_force(vehicle, x, u, wind_ned):
     """What a perfect accelerometer reads: the plant's own force per mass in a steady wind."""
     plant = vehicle.with_wind(Wind.from_params(WindParams(steady_ned_mps=tuple(wind_ned)), 1.0))
     xd = plant.derivative(0.0, x, u)
     g = vehicle.params.environment.gravity_mps2
-    return xd[3:6] + np.cross(x[10:13], x[3:6]) - g * _rotation(x[6:10])[2, :]
+    return xd[3:6] + np.cross(x[10:13], x[3:6]) - g * quat_to_dcm(x[6:10])[2, :]
 
 
 @pytest.mark.parametrize("vehicle_name", ["hybrid_quadrotor", "hybrid_plane"])
