@@ -33,6 +33,14 @@ def make_rig():
             r.close()
 
 
+@pytest.fixture
+def mavsdk_server_tmpdir(tmp_path_factory, monkeypatch):
+    """A temporary folder of the test's own for the ``mavsdk_server`` a MAVSDK ``System`` starts: it
+    leaves a ``mavsdk-component-metadata-*`` folder in its temporary directory (``TMPDIR``) per run,
+    which in the system's /tmp nothing removes; pytest's own temporary folders are pruned."""
+    monkeypatch.setenv("TMPDIR", str(tmp_path_factory.mktemp("mavsdk_server")))
+
+
 def real_autopilot_factory():
     """``autopilot.core.Autopilot`` if it imports and builds; otherwise skip the calling test."""
     core = pytest.importorskip("autopilot.core", reason="autopilot.core (the control law) is not written yet")

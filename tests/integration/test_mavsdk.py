@@ -31,6 +31,9 @@ try:
 except ImportError:                               # pragma: no cover - installed in CI
     HAVE_MAVSDK = False
 
+# every MAVSDK System here starts its own mavsdk_server: its temporary files go to the test's folder
+pytestmark = pytest.mark.usefixtures("mavsdk_server_tmpdir")
+
 SPEEDUP = "3"
 M_PER_DEG = 111_111.0
 

@@ -27,6 +27,9 @@ if HAVE_MAVSDK:
     from mavsdk_grpc import System
     from mavsdk_grpc.telemetry import TelemetryError
 
+# every MAVSDK System here starts its own mavsdk_server: its temporary files go to the test's folder
+pytestmark = pytest.mark.usefixtures("mavsdk_server_tmpdir")
+
 HOME_ALT_M = 584.0                 # the default home (ArduPilot's CMAC), m AMSL
 G_MPS2 = 9.80665
 WIND_NED_MPS = (3.0, -2.0, 0.0)    # --wind: the air's velocity, NED
