@@ -216,10 +216,10 @@ class AutopilotParams:
         Envelope profile: forward legs are flown on the wing at least this high above home (the
         arrival descends to a lower target once braked to the axial speed), m.
     hover_leg_max_m : float
-        Envelope profile: a leg at most this long (m, horizontally) is flown hovering, at the
-        axial speed, rather than on the wing (0: only those within ``transition_distance_m``);
-        down a tail wind ``w`` (m/s) the length is ``1 + w / axial_max_speed_mps`` times this,
-        hovering making good the tail wind too.
+        Envelope profile: a floor under the leg-time model's choice (:mod:`autopilot.leg_time`):
+        a leg at most this long (m, horizontally) is always flown hovering (0, the default: the
+        model alone decides); down a tail wind ``w`` (m/s) the length is
+        ``1 + w / axial_max_speed_mps`` times this, hovering making good the tail wind too.
     hold_integral_time_s : float
         Envelope profile: hovering within 3 m of its point, the integral time of the position
         error (the LQRs have no integrator: leaning into a wind a vehicle holds a standing offset), s.

@@ -34,6 +34,7 @@ from autopilot.api import AutopilotStatus, CommandResult, FenceStatus, LandedSta
 from autopilot.config import PROFILE_NAMES, AutopilotParams, autopilot_params
 from autopilot.control_law import _control_law, _pack_tables, blend_weights, rotor_groups  # noqa: F401 (re-exported)
 from autopilot.guidance import approach, wrap_pi, quat_conj, quat_log, wing_heading
+from autopilot.leg_time import LegLimits, cruise_reached, hover_time_s, wing_time_s
 from autopilot.fence import BREACH_NONE, Circle, Fence, nearest_rally
 from autopilot.mission import MissionRunner
 from autopilot import parameters as _params
@@ -488,7 +489,7 @@ class Autopilot:
         far = dist > self.p.transition_distance_m and self.forward_allowed
         self._replan = False
         if self.p.guidance_profile == PROFILE_ENVELOPE:
-            far = far and dist > self._hover_leg_m(pos)
+            far = far and not self._hover_faster(pos, dist)
             self._goto_envelope(pos, dist, far)
             return
         if self.phase in (DEPART, FORWARD):
@@ -513,20 +514,45 @@ class Autopilot:
                     self.hold = np.array(pos, float)
                     self._align_s = 0.0
 
-    def _hover_leg_m(self, pos) -> float:
-        """Envelope profile: the longest leg to the target flown hovering (m): ``hover_leg_max_m``,
-        lengthened down a tail wind in the ratio of the hovering ground speed it makes good
-        (:meth:`_downwind_carrot_m`) to the axial speed, so that it is a time at the axial speed.
-        A quadplane departing a 114 m leg down a 4.8 m/s wind never reached the wing's speed,
-        braked from 9 m/s of airspeed and overshot by 49 m; hovering, it drifts there at 7.8 m/s."""
-        lim = self.p.hover_leg_max_m
+    def _hover_faster(self, pos, dist: float) -> bool:
+        """Envelope profile: whether the leg to the target is flown hovering rather than on the wing.
+
+        Hovering when the leg's time hovering is at most its time on the wing
+        (:mod:`autopilot.leg_time`: the vehicle's axial speed, acceleration, cruise and alignment,
+        in the low-passed wind) and the leg is too short for the wing to reach its cruise (longer,
+        every metre is faster on the wing, and a hover's time over it rests on the wind holding:
+        down a 4.3 m/s wind the quadplane's 379 m hovered took 83 s, the model's 52 s); or when it
+        is at most ``hover_leg_max_m`` long (a floor, 0 by default; lengthened down a tail wind in
+        the ratio of the hovering ground speed to the axial speed).  (Down a 4.8 m/s wind a
+        quadplane departing a 114 m leg never reached the wing's speed, braked from 9 m/s of
+        airspeed and overshot by 49 m; hovering, it drifts there at 7.8 m/s.)"""
         dn, de = float(self.target[0] - pos[0]), float(self.target[1] - pos[1])
-        d = math.hypot(dn, de)
-        wind = self._wind if self._wind is not None else (self._last.wind_ned_mps if self._last is not None else None)
-        if lim <= 0.0 or wind is None or d <= 0.0:
-            return lim
-        tail = (float(wind[0]) * dn + float(wind[1]) * de) / d
-        return lim * (1.0 + max(0.0, tail) / self.p.axial_max_speed_mps)
+        if dist <= 0.0:
+            return True
+        wind = self._wind if self._wind is not None else (
+            self._last.wind_ned_mps[:2].tolist() if self._last is not None else [0.0, 0.0])
+        wn, we = float(wind[0]), float(wind[1])
+        tail = (wn * dn + we * de) / dist
+        cross = (we * dn - wn * de) / dist
+        if self.p.hover_leg_max_m > 0.0 and dist <= self.p.hover_leg_max_m * (
+                1.0 + max(0.0, tail) / self.p.axial_max_speed_mps):
+            return True
+        if self._last is None:
+            return False
+        p = self.p
+        lim = LegLimits(p.axial_max_speed_mps, p.acceleration_mps2, self.speed_cmd, p.max_airspeed_mps,
+                        p.headwind_speed_gain, p.transition_distance_m, p.align_heading_deg, ALIGN_RATE_DEGPS,
+                        ALIGN_GRACE_S, p.weathervane_wind_mps, float(self.home[2]) - p.wing_min_alt_m)
+        bearing = math.atan2(de, dn)
+        heading = wing_heading(self._last.quaternion)
+        vel = self._last.velocity_ned_mps
+        on_wing = self._on_the_wing()
+        ground = (float(vel[0]) * dn + float(vel[1]) * de) / dist if on_wing else 0.0
+        if cruise_reached(lim, dist, tail, cross, ground):
+            return False
+        t_wing = wing_time_s(lim, dist, float(pos[2]), float(self.target[2]), wrap_pi(bearing - heading),
+                             tail, cross, math.hypot(wn, we), wrap_pi(bearing - math.atan2(-we, -wn)), ground, on_wing)
+        return hover_time_s(lim, dist, float(pos[2] - self.target[2]), tail) <= t_wing
 
     def _on_the_wing(self) -> bool:
         """Flying a forward leg at speed: departing, forward, or still braking from it."""

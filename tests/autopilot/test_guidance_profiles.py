@@ -64,7 +64,7 @@ def test_a_climbing_leg_climbs_hovering_before_it_departs(name):
 def test_a_target_inside_the_turning_circle_is_reached_by_stopping_and_facing_it():
     """The quadplane on the wing (a ~125 m turning circle) is sent a target 100 m abeam: it cannot
     turn to it, so it brakes as an arrival, faces the target hovering and flies the leg (on the
-    wing: farther than GUID_HOVER_LEG)."""
+    wing: longer than the leg-time model hovers)."""
     log, target = [], [0.0, 0.0, 0.0]
 
     def script(t, ap, truth):
@@ -338,8 +338,9 @@ def test_a_target_the_turn_cannot_reach_is_faced_again_not_looped_to(monkeypatch
     assert not ap._turn_reaches([20.0, 60.0])        # abeam, inside the 124 m turn
     assert not ap._turn_reaches([-30.0, 40.0])       # behind
     said = _said(monkeypatch)
-    # (the leg on the wing, as then: GUID_HOVER_LEG now hovers a leg this short)
-    res = _envelope_run("hybrid_plane", 409, keep=True, autopilot={"hover_leg_max_m": 0.0})
+    # (the leg on the wing, as then, whatever the leg-time model would choose for it)
+    monkeypatch.setattr(Autopilot, "_hover_faster", lambda self, pos, dist: False)
+    res = _envelope_run("hybrid_plane", 409, keep=True)
     assert not [t for t in said if "circling" in t]
     legs = [leg for leg in res.legs if leg["kind"] == "goto"]
     assert [leg["outcome"] for leg in legs] == ["arrived", "arrived"]
@@ -444,13 +445,11 @@ def test_aligning_the_hover_turns_with_its_reference(bearing_deg):
     assert abs(math.degrees(wrap_pi(wing_heading(f.x[k, 6:10]) - b))) < 4.0
 
 
-@pytest.mark.parametrize("vehicle, short_m, long_m", [("hybrid_plane", 60.0, 100.0), ("hybrid_quadrotor", 35.0, 60.0)])
+@pytest.mark.parametrize("vehicle, short_m, long_m", [("hybrid_plane", 60.0, 100.0), ("hybrid_quadrotor", 35.0, 80.0)])
 def test_a_short_leg_is_flown_hovering(vehicle, short_m, long_m):
-    """Legs up to GUID_HOVER_LEG (the quadplane 80 m, the tail-sitter 40 m) are flown hovering:
-    aligned, transitioned and braked on the wing, a 27-70 m leg took the quadplane 40-60 s in the
-    envelope campaign (1.6-2.3x its time), and a 31 m leg into a gusting wind the tail-sitter
-    44 s (1.56x); hovering at the axial speed they are well within it.  A longer leg is flown on
-    the wing."""
+    """A target abeam in calm air: the leg-time model hovers legs up to 72 m (quadplane) and 59 m
+    (tail-sitter), which aligned, transitioned and braked on the wing take longer; hovering at the
+    axial speed they are well within the envelope's time.  A longer leg is flown on the wing."""
     f = fly(vehicle, [0, 0, -30], [[0, short_m, -30]], duration_s=60)
     assert "depart" not in f.phases and f.crashed is None and f.metrics["final_error_m"] < 1.0
     assert f.metrics["settle_time_s"] < 1.5 * (short_m / 13.0 + 20.0)
@@ -488,17 +487,13 @@ def test_hovering_down_a_tail_wind_makes_it_good():
 
 
 def test_a_leg_down_a_tail_wind_is_hovered_as_far_as_the_time_allows():
-    """The quadplane's legs hovered (GUID_HOVER_LEG, 80 m) are lengthened down a tail wind in the
-    ratio of the ground speed hovering makes good to the axial speed: departing a 114 m leg down
-    a 4.8 m/s wind (campaign run 72) it never reached the wing's speed, braked from 9 m/s and
-    overshot by 49 m.  150 m down a 5 m/s wind is hovered at more than twice the axial speed and
-    arrives within the envelope's time; into the wind the same leg is flown on the wing."""
+    """Down a tail wind hovering makes good the wind too, and the leg-time model hovers longer
+    legs: departing a 114 m leg down a 4.8 m/s wind (campaign run 72) the quadplane never reached
+    the wing's speed, braked from 9 m/s and overshot by 49 m.  150 m down a 5 m/s wind (the nose
+    weathervaned into it, the target behind) is hovered at more than twice the axial speed and
+    arrives within the envelope's time; into the wind, the nose on the target, the same leg is
+    flown on the wing."""
     ap = Autopilot(load_vehicle("hybrid_plane"))
-    ap.target = np.array([150.0, 0.0, -30.0])
-    ap._wind = [5.0, 0.0]
-    assert ap._hover_leg_m(np.zeros(3)) == pytest.approx(80.0 * (1.0 + 5.0 / ap.p.axial_max_speed_mps))
-    ap._wind = [-5.0, 0.0]
-    assert ap._hover_leg_m(np.zeros(3)) == 80.0
     for wn, hovered in ((5.0, True), (-5.0, False)):
         w = Wind.from_params(WindParams(steady_ned_mps=(wn, 0.0, 0.0)), duration_s=120)
         f = fly("hybrid_plane", [0, 0, -30], [[0, 0, -30], [150, 0, -30]], wind=w, duration_s=25 if not hovered else 60)

@@ -7,13 +7,24 @@ and it circled.  Legs shorter than five transition distances whose target is mor
 off the heading, and any leg whose target is more than 100 deg off, now face the target
 hovering first ("align"), then fly straight at it; a forward leg whose heading reference has
 turned a full circle finishes in axial flight.
+
+The leg-time model (autopilot/leg_time.py) hovers many of these legs by default; the tests that
+check the wing's short legs fly them on the wing whatever it chooses (``on_the_wing``), as a
+leg the model misjudges in wind is flown.
 """
 import math
 
 import pytest
 
+from autopilot.core import Autopilot
 from autopilot.fly import fly
 from sitl.physics.wind import Wind, WindParams
+
+
+@pytest.fixture
+def on_the_wing(monkeypatch):
+    """Every leg beyond the transition distance flown on the wing (the leg-time model overruled)."""
+    monkeypatch.setattr(Autopilot, "_hover_faster", lambda self, pos, dist: False)
 
 # (distance m, bearing deg relative to the initial wing heading, north)
 QUADROTOR_LEGS = [(d, b) for d in (45, 60, 90) for b in (0, -45, -90, 135, 180)] + [(120, 180)]
@@ -34,7 +45,7 @@ def _fly_leg(name, dist, bearing, alt=30.0, wind=None, duration_s=120.0):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("dist,bearing", QUADROTOR_LEGS)
-def test_hybrid_quadrotor_short_leg(dist, bearing):
+def test_hybrid_quadrotor_short_leg(dist, bearing, on_the_wing):
     f = _fly_leg("hybrid_quadrotor", dist, bearing)
     assert f.crashed is None
     assert f.metrics["final_error_m"] < 1.0
@@ -59,7 +70,7 @@ def test_hybrid_quadrotor_short_leg_from_20_m():
 
 @pytest.mark.slow
 @pytest.mark.parametrize("dist,bearing", PLANE_LEGS)
-def test_hybrid_plane_short_leg(dist, bearing):
+def test_hybrid_plane_short_leg(dist, bearing, on_the_wing):
     f = _fly_leg("hybrid_plane", dist, bearing, duration_s=200)
     assert f.crashed is None
     assert f.metrics["final_error_m"] < 1.0
