@@ -215,6 +215,10 @@ class AutopilotParams:
     wing_min_alt_m : float
         Envelope profile: forward legs are flown on the wing at least this high above home (the
         arrival descends to a lower target once braked to the axial speed), m.
+    leg_choice : int
+        Envelope profile: how a leg beyond ``transition_distance_m`` is flown from a hover: 0 (the
+        default) hovered or on the wing as the leg-time model finds faster
+        (:mod:`autopilot.leg_time`), 1 every leg hovered, 2 every leg on the wing.
     hover_leg_max_m : float
         Envelope profile: a floor under the leg-time model's choice (:mod:`autopilot.leg_time`):
         a leg at most this long (m, horizontally) is always flown hovering (0, the default: the
@@ -289,6 +293,7 @@ class AutopilotParams:
     span_wind_mps: float = field(default=0.0, metadata={"check": in_range(0.0, 30.0)})
     envelope_attitude_limit_deg: float = field(default=22.5, metadata={"check": in_range(0.5, 90.0)})
     wing_min_alt_m: float = field(default=15.0, metadata={"check": in_range(0.0, 500.0)})
+    leg_choice: int = field(default=0, metadata={"check": in_range(0, 2)})
     hover_leg_max_m: float = field(default=0.0, metadata={"check": in_range(0.0, 1000.0)})
     hold_integral_time_s: float = field(default=10.0, metadata={"check": in_range(1.0, 100.0)})
     departure_lead_mps: float = field(default=2.0, metadata={"check": in_range(0.5, 10.0)})

@@ -50,6 +50,7 @@ ALIGN_ALWAYS_DEG = 100.0    # any leg aligns first when its target is farther of
 ALIGN_RATE_DEGPS = 20.0     # heading-reference rate while aligning (deg/s)
 ALIGN_GRACE_S = 5.0         # envelope: aligning, the time the nose has to follow its reference there (s)
 ALIGN_RATE_TAU_S = 1.0      # envelope: aligning, the body-rate reference is the heading error over this (s)
+LEG_HOVERED = 1             # leg_choice (GUID_LEG_MODE): every leg hovered (2: every leg on the wing, 0: the model)
 #: guidance profiles (``guidance_profile``)
 PROFILE_ENVELOPE, PROFILE_THESIS = 0, 1
 #: an arrival from a forward leg still counts as on the wing above this fraction of the cruise speed
@@ -517,7 +518,8 @@ class Autopilot:
     def _hover_faster(self, pos, dist: float) -> bool:
         """Envelope profile: whether the leg to the target is flown hovering rather than on the wing.
 
-        Hovering when the leg's time hovering is at most its time on the wing
+        ``leg_choice`` 1 hovers every leg, 2 flies every leg on the wing; 0 (the default):
+        hovering when the leg's time hovering is at most its time on the wing
         (:mod:`autopilot.leg_time`: the vehicle's axial speed, acceleration, cruise and alignment,
         in the low-passed wind) and the leg is too short for the wing to reach its cruise (longer,
         every metre is faster on the wing, and a hover's time over it rests on the wind holding:
@@ -526,6 +528,8 @@ class Autopilot:
         the ratio of the hovering ground speed to the axial speed).  (Down a 4.8 m/s wind a
         quadplane departing a 114 m leg never reached the wing's speed, braked from 9 m/s of
         airspeed and overshot by 49 m; hovering, it drifts there at 7.8 m/s.)"""
+        if self.p.leg_choice:
+            return self.p.leg_choice == LEG_HOVERED
         dn, de = float(self.target[0] - pos[0]), float(self.target[1] - pos[1])
         if dist <= 0.0:
             return True

@@ -128,6 +128,8 @@ PARAMS: tuple[ParamDef, ...] = (
              "envelope profile: hovering within 3 m of its point, the integral time of the position error, s"),
     ParamDef("GUID_HOVER_LEG", "hover_leg_max_m", None, None, REAL32,
              "envelope profile: a leg at most this long is always flown hovering, whatever the leg-time model finds (longer down a tail wind; 0: the model alone decides), m"),
+    ParamDef("GUID_LEG_MODE", "leg_choice", None, None, INT32,
+             "envelope profile: legs from a hover flown 0 hovered or on the wing, whichever the leg-time model finds faster; 1 all hovered; 2 all on the wing"),
     ParamDef("GUID_PROFILE", "guidance_profile", None, None, INT32,
              "how legs are flown: 0 envelope (stop, face, straight legs, braked arrival), 1 thesis rules"),
     ParamDef("GUID_SPAN_WIND", "span_wind_mps", None, None, REAL32,

@@ -339,8 +339,7 @@ def test_a_target_the_turn_cannot_reach_is_faced_again_not_looped_to(monkeypatch
     assert not ap._turn_reaches([-30.0, 40.0])       # behind
     said = _said(monkeypatch)
     # (the leg on the wing, as then, whatever the leg-time model would choose for it)
-    monkeypatch.setattr(Autopilot, "_hover_faster", lambda self, pos, dist: False)
-    res = _envelope_run("hybrid_plane", 409, keep=True)
+    res = _envelope_run("hybrid_plane", 409, keep=True, autopilot={"leg_choice": 2})
     assert not [t for t in said if "circling" in t]
     legs = [leg for leg in res.legs if leg["kind"] == "goto"]
     assert [leg["outcome"] for leg in legs] == ["arrived", "arrived"]

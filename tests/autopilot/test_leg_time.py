@@ -110,10 +110,8 @@ def test_the_autopilot_hovers_the_legs_the_model_finds_faster(vehicle, calm_brea
 def _flown_s(vehicle: str, dist: float, bearing_deg: float, hover: bool) -> float:
     """The arrival time (s) of a calm-air leg from a hover at 30 m, flown hovering or on the wing."""
     v = load_vehicle(vehicle)
-    p = dataclasses.replace(autopilot_params(v), hover_leg_max_m=1000.0 if hover else 0.0)
+    p = dataclasses.replace(autopilot_params(v), leg_choice=1 if hover else 2)
     ap = Autopilot(v, home_ned_m=(0.0, 0.0, 0.0), params=p)
-    if not hover:
-        ap._hover_faster = lambda pos, d: False           # on the wing whatever the model says
     b = math.radians(bearing_deg)
     f = fly(vehicle, (0.0, 0.0, -30.0), [(dist * math.cos(b), dist * math.sin(b), -30.0)], autopilot=ap,
             duration_s=150.0)
@@ -138,3 +136,18 @@ def test_the_model_times_calm_air_legs_as_flown(vehicle, dist, bearing):
           f"hover {flown_hover:.1f} s (model {hover:.1f})")
     assert flown_wing == pytest.approx(wing, rel=0.10)
     assert flown_hover == pytest.approx(hover, rel=0.25)
+
+
+def test_leg_choice_overrules_the_model():
+    """GUID_LEG_MODE 1 hovers every leg, 2 flies every leg on the wing; 0 is the model's choice."""
+    ap = Autopilot(load_vehicle("hybrid_plane"))
+    x, u = hover_start_state(ap.vehicle, ap, (0.0, 0.0, -30.0))
+    ap.update(ap.vehicle.truth(0.0, x, u))
+    ap.target = [0.0, 400.0, -30.0]
+    pos = ap._last.position_ned_m
+    assert ap._hover_faster(pos, 400.0) is False
+    assert ap.set_parameter("GUID_LEG_MODE", 1).accepted and ap._hover_faster(pos, 400.0) is True
+    ap.target = [0.0, 30.0, -30.0]
+    assert ap.set_parameter("GUID_LEG_MODE", 2).accepted and ap._hover_faster(pos, 30.0) is False
+    assert ap.set_parameter("GUID_LEG_MODE", 0).accepted and ap._hover_faster(pos, 30.0) is True
+    assert not ap.set_parameter("GUID_LEG_MODE", 3).accepted
