@@ -1850,7 +1850,10 @@ class Autopilot:
             # (envelope: and the reference speed too: hovering in a strong wind is no wing-borne flight)
             self.phase = FORWARD
             self._turned = 0.0
-        if self.phase == ARRIVE and dist_h < self.p.acceptance_radius_m and truth.airspeed_mps < 1.0:
+        # stopped over the point (the ground speed: the airspeed, which this asked below 1 m/s, is the
+        # wind's hovering in a wind, and an RTL in a steady 4 m/s wind hovered over home for ever)
+        if (self.phase == ARRIVE and dist_h < self.p.acceptance_radius_m
+                and math.hypot(float(truth.velocity_ned_mps[0]), float(truth.velocity_ned_mps[1])) < 1.0):
             if self.mode == Mode.RTL:
                 self.mode = Mode.QLAND
                 self.phase = LANDING

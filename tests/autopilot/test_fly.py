@@ -4,6 +4,8 @@ Each test prints its measured figures so a reader sees how close the model comes
 thesis (section 5: quadrotor turn radius ~30 m at ~13 m/s, overshoot and return; plane turn
 radius ~120 m mostly on control surfaces, slower acceleration, slight overshoot).
 """
+import math
+
 import numpy as np
 import pytest
 
@@ -215,3 +217,21 @@ def test_flight_figures_show_what_they_say(name, tmp_path):
         plt.close(fig)
     paths = plot_flight(f, tmp_path)
     assert [p.name for p in paths] == list(figs) and all(p.stat().st_size > 10_000 for p in paths)
+
+
+def test_an_rtl_in_a_steady_wind_lands():
+    """RTL switches to its landing once stopped over home: by the ground speed, not the airspeed,
+    which hovering in a wind is the wind's (asked below 1 m/s, an RTL in a steady 4 m/s wind
+    hovered over home for ever)."""
+    sent = []
+
+    def script(t, ap, truth):
+        if not sent and math.dist(truth.position_ned_m[:2], (40.0, 10.0)) < 1.0:
+            assert ap.return_to_launch().accepted
+            sent.append(t)
+        return ap.phase == "ground" and ap.mode.name == "QLAND"
+    w = Wind.from_params(WindParams(steady_ned_mps=(0.0, 4.0, 0.0)), 200)
+    f = fly("hybrid_plane", (0, 0, -15), [(40.0, 10.0, -15.0)], wind=w, duration_s=150, script=script)
+    assert sent and f.crashed is None
+    assert f.phases[-1] == "ground" and "landing" in f.phases
+    assert math.hypot(*f.x[-1, 0:2]) < 2.0
