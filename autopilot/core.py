@@ -543,10 +543,7 @@ class Autopilot:
             return True
         if self._last is None:
             return False
-        p = self.p
-        lim = LegLimits(p.axial_max_speed_mps, p.acceleration_mps2, self.speed_cmd, p.max_airspeed_mps,
-                        p.headwind_speed_gain, p.transition_distance_m, p.align_heading_deg, ALIGN_RATE_DEGPS,
-                        ALIGN_GRACE_S, p.weathervane_wind_mps, float(self.home[2]) - p.wing_min_alt_m)
+        lim = self.leg_limits()
         bearing = math.atan2(de, dn)
         heading = wing_heading(self._last.quaternion)
         vel = self._last.velocity_ned_mps
@@ -557,6 +554,14 @@ class Autopilot:
         t_wing = wing_time_s(lim, dist, float(pos[2]), float(self.target[2]), wrap_pi(bearing - heading),
                              tail, cross, math.hypot(wn, we), wrap_pi(bearing - math.atan2(-we, -wn)), ground, on_wing)
         return hover_time_s(lim, dist, float(pos[2] - self.target[2]), tail) <= t_wing
+
+    def leg_limits(self) -> LegLimits:
+        """The guidance limits the leg-time model reads (:mod:`autopilot.leg_time`): the parameters,
+        the commanded cruise speed, the alignment's rate and grace, and the wing's floor above home."""
+        p = self.p
+        return LegLimits(p.axial_max_speed_mps, p.acceleration_mps2, self.speed_cmd, p.max_airspeed_mps,
+                         p.headwind_speed_gain, p.transition_distance_m, p.align_heading_deg, ALIGN_RATE_DEGPS,
+                         ALIGN_GRACE_S, p.weathervane_wind_mps, float(self.home[2]) - p.wing_min_alt_m)
 
     def _on_the_wing(self) -> bool:
         """Flying a forward leg at speed: departing, forward, or still braking from it."""

@@ -14,10 +14,8 @@ from sitl.physics.vehicle import load_vehicle
 
 
 def _limits(vehicle: str) -> LegLimits:
-    p = autopilot_params(load_vehicle(vehicle))
-    return LegLimits(p.axial_max_speed_mps, p.acceleration_mps2, p.max_speed_mps, p.max_airspeed_mps,
-                     p.headwind_speed_gain, p.transition_distance_m, p.align_heading_deg, ALIGN_RATE_DEGPS,
-                     ALIGN_GRACE_S, p.weathervane_wind_mps, -p.wing_min_alt_m)
+    """The autopilot's limits for the model, home at the ground's level (the wing's floor 15 m up)."""
+    return Autopilot(load_vehicle(vehicle)).leg_limits()
 
 
 def test_the_ramp_is_the_closed_form_trapezoid_and_triangle():
