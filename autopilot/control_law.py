@@ -18,6 +18,10 @@ from sitl.physics.rigid_body import quat_multiply, quat_to_dcm_into
 from autopilot.guidance import _limit_attitude, _times_exp, quat_yaw
 from autopilot.design.linearise import _error           # the compiled error-state kernel behind error_state()
 
+#: the widest clip (m) of an axial set's height error when the vehicle has sunk (``sink_m``):
+#: the height the envelope's hover carrot keeps of a larger error (core.HOVER_HEIGHT_CARROT_M)
+SINK_CLIP_MAX_M = 3.0
+
 
 def blend_weights(airspeeds, v: float) -> np.ndarray:
     """Piecewise-linear (hat-function) weights of sets designed at ``airspeeds`` at airspeed ``v``."""
@@ -256,7 +260,7 @@ def _segment2(arena, ia, j):
 
 @njit
 def _control_law(x, wind_ned, fa, ia, t0, t1, t2, heading_ref, v_ref, v_blend, v_ff, flags, att_lim, kp, carrot,
-                 bus_V, h_auth, gamma, yaw_rate):
+                 bus_V, h_auth, gamma, yaw_rate, sink_m=0.0):
     """The control law below the outer loop's phase logic (compiled): the axial carrot, the
     acting gain sets and their weights, the reference trim at ``v_ref``, each set's reference
     and LQR action ``-w K clip(x (-) x_ref_i)`` added to the feed-forward, and the saturation.
@@ -283,6 +287,9 @@ def _control_law(x, wind_ned, fa, ia, t0, t1, t2, heading_ref, v_ref, v_blend, v
     ``yaw_rate`` (rad/s, about the vertical) is the rate the reference heading turns at: the
     sets' body-rate reference (0: the trim's), so that an LQR turns the vehicle with its
     reference rather than chase it on its clipped heading error alone.
+    ``sink_m`` (m, >= 0) is how far the vehicle has sunk below the height it may not go under
+    (:meth:`autopilot.core.Autopilot._sink_m`): the axial sets' height error is clipped that
+    much wider, at most ``SINK_CLIP_MAX_M``, so their authority grows with the sink.
     ``fa``, ``ia`` are :meth:`Autopilot._law_tables` (:func:`_pack_tables`).  Returns the input vector: motor
     voltages in ``[0, bus_V]``, then the servo commands within their travel.
     """
@@ -388,7 +395,11 @@ def _control_law(x, wind_ned, fa, ia, t0, t1, t2, heading_ref, v_ref, v_blend, v
         if yaw_rate != 0.0:
             for a in range(3):
                 xr[10 + a] += R_now[2, a] * yaw_rate
-        _blended_lqr_into(x, xr, K[i], clip[i], w, dx, u)
+        ci = clip[i]
+        if sink_m > 0.0 and axial[i]:
+            ci = ci.copy()
+            ci[2] = max(ci[2], min(ci[2] + sink_m, SINK_CLIP_MAX_M))
+        _blended_lqr_into(x, xr, K[i], ci, w, dx, u)
     # a group gives up its yaw first where its axis is near the vertical (45 deg)
     yaw_first = np.empty(group.shape[0], np.bool_)
     for g in range(group.shape[0]):

@@ -168,6 +168,7 @@ class Autopilot:
         self._turned = 0.0               # heading-reference turn since entering FORWARD, rad
         self._replan = False             # braking from the wing for a target it cannot turn to
         self._braking_to = None          # the target an arrival from the wing brakes to (envelope)
+        self._leg_start_down = 0.0       # the height (down, m) a goto's leg started at (envelope)
         self._wind = None                # low-passed wind (N, E), m/s: the crab's estimate
         self._airspeed_lp = 0.0          # low-passed airspeed, m/s: the crab's airspeed
         self._path = self._path_i = 0.0  # on the wing: the flight path through the air (rad) and its integral part
@@ -486,6 +487,7 @@ class Autopilot:
             return
         self.target = new
         pos = self._last.position_ned_m if self._last is not None else self.hold
+        self._leg_start_down = float(pos[2])
         dist = float(np.hypot(*(self.target[:2] - pos[:2])))
         far = dist > self.p.transition_distance_m and self.forward_allowed
         self._replan = False
@@ -2120,9 +2122,32 @@ class Autopilot:
         u = _control_law(x, truth.wind_ned_mps, fa, ia, to_goal[0], to_goal[1], to_goal[2],
                          self.heading_ref, v_law, v_blend, v_ff,
                          forward | stop << 1 | axial_only << 2 | hover_wind << 3, lim, kp,
-                         carrot, max(truth.battery_V, 0.0), h_auth, path, yaw_rate)
+                         carrot, max(truth.battery_V, 0.0), h_auth, path, yaw_rate,
+                         self._sink_m(pos_l[2]) if envelope else 0.0)
         nr = self.vehicle.n_rotors
         return ActuatorCommand(u[:nr], u[nr:])
+
+    def _sink_m(self, down_m: float) -> float:
+        """Envelope profile: how far (m) the vehicle is below the height it may not sink under
+        while it flies a goto or holds a point: the lower of the leg's start and its target, or
+        the hold point (0 when above it, and while a velocity setpoint or the sticks move the
+        point, taking off or landing).  The control law lets the axial sets see that much more
+        of their height error (:func:`autopilot.control_law._control_law`'s ``sink_m``): their
+        error is clipped at twice the set's Bryson height (1 m on the quadplane), and hovering at
+        10 m in a 3-7 m/s downdraft the quadplane sat 2.4 m below its target on 14-15 V for 1.5 s,
+        the LQR seeing 1 m of it, and touched 7.3 m.  A climb or a descent to the target is not
+        a sink: the leg's start or the target is the floor, so neither is flown faster."""
+        if self._vel is not None or self._stick_flying:
+            return 0.0
+        if self.phase == HOLD:
+            floor = float(self.hold[2])
+        elif self.phase in (ALIGN, DEPART, FORWARD, ARRIVE) and self.target is not None:
+            floor = max(self._leg_start_down, float(self.target[2]))
+            if self.phase == ALIGN:
+                floor = max(floor, float(self.hold[2]))
+        else:
+            return 0.0
+        return max(0.0, down_m - floor)
 
     def _wing_path(self, down_to_goal_m: float, truth, dt: float, climb_only: bool = False) -> float:
         """Envelope profile, on the wing: the flight-path angle through the air (rad, climb

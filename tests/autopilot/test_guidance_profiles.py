@@ -14,7 +14,7 @@ import pytest
 
 from autopilot.campaign.metrics import cruise_ground_speed_mps
 from autopilot.control_law import _control_law, _desaturate, _segment, _segment2, _trim_at, rotor_groups
-from autopilot.core import ALIGN, ARRIVE, DEPART, FORWARD, Autopilot
+from autopilot.core import ALIGN, ARRIVE, DEPART, FORWARD, HOLD, Autopilot
 from autopilot.fly import fly
 from autopilot.guidance import wrap_pi
 from sitl.physics.vehicle import load_vehicle
@@ -695,6 +695,46 @@ def test_hovering_far_from_the_goal_the_carrot_keeps_the_height_error():
     to = [100.0, 0.0, -5.0]
     c = ap._downwind_carrot_m(to, 100.0, carrot)
     assert to[2] == -H and c == pytest.approx(math.hypot(to[0], to[2]))
+
+
+def test_the_sink_is_measured_from_the_lower_of_the_legs_start_and_target():
+    """The floor under a goto is the lower of the leg's start and its target (a climb or a descent
+    to the target is no sink), under a held point the point; none while a velocity setpoint moves
+    the point."""
+    ap = Autopilot(load_vehicle("hybrid_plane"))
+    ap.phase, ap.hold = HOLD, np.array([0.0, 0.0, -10.0])
+    assert ap._sink_m(-8.0) == pytest.approx(2.0) and ap._sink_m(-12.0) == 0.0
+    ap.phase, ap.target = ARRIVE, np.array([50.0, 0.0, -10.0])
+    ap._leg_start_down = -30.0                                  # descending 30 -> 10 m
+    assert ap._sink_m(-20.0) == 0.0 and ap._sink_m(-9.0) == pytest.approx(1.0)
+    ap.target, ap._leg_start_down = np.array([50.0, 0.0, -30.0]), -10.0   # climbing 10 -> 30 m
+    assert ap._sink_m(-20.0) == 0.0 and ap._sink_m(-8.5) == pytest.approx(1.5)
+    ap._vel = (0.0, 0.0, -1.0)
+    assert ap._sink_m(-8.5) == 0.0
+
+
+def _lowest_in_a_downdraft(monkeypatch, sink: bool) -> float:
+    """The quadplane holding 10 m in a steady 10 m/s wind, hit by a 1-cos downdraft of 6 m/s
+    over 4 s: its lowest height (m)."""
+    import autopilot.core as core
+    if not sink:
+        monkeypatch.setattr(core.Autopilot, "_sink_m", lambda self, down_m: 0.0)
+    w = Wind.from_params(WindParams(steady_ned_mps=(-10.0, 0.0, 0.0), gust_start_s=30.0, gust_duration_s=4.0,
+                                    gust_amplitude_ned_mps=(0.0, 0.0, 6.0)), duration_s=50)
+    f = fly("hybrid_plane", [0, 0, -10], [[0, 0, -10]], wind=w, duration_s=45, script=lambda t, ap, tr: False)
+    assert f.crashed is None
+    return float(-f.x[f.t_s > 25.0, 2].max())
+
+
+def test_a_downdraft_on_the_hover_meets_the_full_height_error_once_sunk(monkeypatch):
+    """Sunk below its floor the axial sets see their height error whole (to 3 m), not clipped at
+    twice their Bryson height (1 m on the quadplane): hovering at 10 m in a downdraft in the
+    envelope campaigns' turbulence the quadplane sat 2.4 m low on 14-15 V for 1.5 s and touched
+    7.3 m.  Here the lowest point is 7.9 m with it, 6.2 m without."""
+    with_it = _lowest_in_a_downdraft(monkeypatch, True)
+    without = _lowest_in_a_downdraft(monkeypatch, False)
+    print(f"lowest {with_it:.2f} m, clipped {without:.2f} m")
+    assert with_it > 7.5 and with_it - without > 1.0
 
 
 def _hover_in_wind(span_wind_mps, from_deg=0.0, speed_mps=12.0, seed=3):
