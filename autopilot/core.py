@@ -1690,6 +1690,15 @@ class Autopilot:
     def flight_regime(self) -> str:
         return _REGIMES.get(self.phase, "axial")
 
+    def flies_forward(self) -> bool:
+        """Whether the vehicle flies forward for its estimator (ArduPilot's ``set_fly_forward``,
+        :meth:`autopilot.estimation.eskf.Eskf.set_fly_forward`: "no sideslip" fused): on the wing
+        and in the transition to it (phases depart and forward), as ArduPlane sets it outside its
+        VTOL modes, the forward transition included.  (On the wing only, a quadplane departing a
+        63 m leg in calm air fused its pitot alone at 5-6 m/s, the axis yawing a few degrees, and
+        the wind across it, unobserved, ran to 4.6 m/s and was left at 1.6 m/s in the hover.)"""
+        return self.phase in (DEPART, FORWARD)
+
     def status(self) -> AutopilotStatus:
         tr = self._last
         if not self.armed or self.phase == GROUND:

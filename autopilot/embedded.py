@@ -270,9 +270,9 @@ class EmbeddedAutopilot:
     def update(self, truth):
         if self.estimator is not None:
             # the core flies on what the sensors tell the filter, not on the truth
-            regime = getattr(self.autopilot, "flight_regime", None)
+            forward = getattr(self.autopilot, "flies_forward", None)
             est = self.estimator.step(truth, armed=bool(getattr(self.autopilot, "armed", True)),
-                                      fly_forward=None if regime is None else regime() == "forward")
+                                      fly_forward=None if forward is None else forward())
             self.estimator_failsafe.check(float(truth.t_s), self.estimator, self.autopilot)
             return self.autopilot.update(est)
         return self.autopilot.update(truth)

@@ -200,7 +200,7 @@ def fly(vehicle_name: str, start_ned, targets, wind=None, duration_s: float = 90
             truth = sensors.attach(truth)
         flown = truth
         if onboard is not None:
-            est = onboard.step(truth, armed=ap.armed, fly_forward=ap.flight_regime() == "forward")
+            est = onboard.step(truth, armed=ap.armed, fly_forward=ap.flies_forward())
             if not on_estimate and onboard.filter.converged:
                 on_estimate, t_est = True, t
                 end_k = k + int(round(duration_s * ap.rate_hz))

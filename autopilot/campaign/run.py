@@ -234,7 +234,7 @@ def fly_inputs(spec: CampaignSpec, inputs: RunInputs, full: bool = True) -> Flow
             flown = truth
             if sensors is not None:
                 truth = sensors.attach(truth)
-                est = onboard.step(truth, armed=ap.armed, fly_forward=ap.flight_regime() == "forward")
+                est = onboard.step(truth, armed=ap.armed, fly_forward=ap.flies_forward())
                 if not on_est and onboard.filter.converged:
                     on_est, t_est = True, t
                 if on_est:

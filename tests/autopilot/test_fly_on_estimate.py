@@ -128,6 +128,38 @@ def test_started_in_the_air_in_a_wind_the_filter_aligns_once_settled(name):
     assert f.metrics["est_attitude_rms_deg"] < 3.0 and f.metrics["final_error_m"] < 5.0
 
 
+def _wind_estimate_on_a_short_leg(monkeypatch, transition: bool):
+    """The quadplane on its estimate flying a 63 m leg (on the wing: departed, then braked at
+    5-6 m/s) in calm air: the largest and the last estimated horizontal wind (m/s)."""
+    import autopilot.core as core
+    if not transition:
+        monkeypatch.setattr(core.Autopilot, "flies_forward", lambda self: self.phase == core.FORWARD)
+    seen = []
+
+    def script(t, ap, s):
+        if ap.phase != "hold" or seen:
+            seen.append(math.hypot(float(s.wind_ned_mps[0]), float(s.wind_ned_mps[1])))
+        return False
+
+    f = fly("hybrid_plane", [0, 0, -20], [[63, 0, -20]], duration_s=20, estimator=True, script=script)
+    assert f.crashed is None and "transition" in f.metrics["regimes_visited"]
+    return max(seen), seen[-1]
+
+
+def test_the_transition_fuses_no_sideslip_so_the_wind_across_the_nose_holds(monkeypatch):
+    """The filter fuses "no sideslip" in the transition too (``Autopilot.flies_forward``, as
+    ArduPlane's fly-forward outside its VTOL modes): with the wing only, the quadplane's 63 m leg
+    in calm air fused its pitot alone at 5-6 m/s, the axis yawing a few degrees, and the wind
+    across the nose, unobserved, ran to 4.6 m/s and was left at 1.6 m/s in the hover (an RTL that
+    waited for a still airspeed never landed on it)."""
+    peak, last = _wind_estimate_on_a_short_leg(monkeypatch, True)
+    peak_wing, last_wing = _wind_estimate_on_a_short_leg(monkeypatch, False)
+    print(f"estimated wind in calm air, peak / last: {peak:.2f} / {last:.2f} m/s; "
+          f"no sideslip on the wing only: {peak_wing:.2f} / {last_wing:.2f} m/s")
+    assert peak < 1.5 and last < 0.5
+    assert peak_wing > 3.0 and last_wing > 1.0
+
+
 def test_csv_has_the_estimate_beside_the_truth(tmp_path):
     f = fly("hybrid_quadrotor", [0, 0, -30], [[0, 5, -30]], duration_s=15, estimator=True)
     path = f.to_csv(tmp_path / "truth.csv")
