@@ -543,12 +543,20 @@ async def estimator_flight_with_mavsdk(udp_port: int, grpc_port: int, log: list,
         await drone.connect(system_address=f"udpin://127.0.0.1:{udp_port}")
         await first(drone.core.connection_state(), lambda s: s.is_connected, 30.0)
         watcher = asyncio.ensure_future(_collect_texts(drone, texts))
-        # before the filter has converged (the GPS's first fix is 26 s after the start) arming is refused
-        try:
-            await drone.action.arm()
-            out["early_arm"] = "accepted"
-        except ActionError as exc:
-            out["early_arm"] = str(exc._result.result)
+        # before the filter has converged (the GPS's first fix is 26 s after the start) arming is
+        # refused, with a "PreArm: ..." text each time; asked again until one is seen (the text
+        # subscription can go live after the first refusal's text on a loaded machine)
+        until = time.monotonic() + 5.0
+        while True:
+            try:
+                await drone.action.arm()
+                out["early_arm"] = "accepted"
+                break
+            except ActionError as exc:
+                out["early_arm"] = str(exc._result.result)
+            if any(x.startswith("PreArm: ") for x in texts) or time.monotonic() > until:
+                break
+            await asyncio.sleep(0.5)
         out["t"]["early_arm"] = await _sim_time_s(drone)
         await first(drone.telemetry.health(), lambda h: h.is_global_position_ok and h.is_home_position_ok
                     and h.is_local_position_ok, 120.0, "a global and home position (the filter converged)")
