@@ -2151,9 +2151,8 @@ class Autopilot:
         if self.phase == HOLD:
             floor = float(self.hold[2])
         elif self.phase in (ALIGN, DEPART, FORWARD, ARRIVE) and self.target is not None:
+            # (aligning, the hold is at the leg's start or above it, climbing first: no lower)
             floor = max(self._leg_start_down, float(self.target[2]))
-            if self.phase == ALIGN:
-                floor = max(floor, float(self.hold[2]))
         else:
             return 0.0
         return max(0.0, down_m - floor)
